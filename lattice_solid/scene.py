@@ -1,0 +1,449 @@
+"""The scene: particles, bonds, boundaries and parameters, as a Python object and as a TOML file.
+
+Units are non-dimensional by default: lengths in r0 (the equilibrium separation of two
+unit-diameter particles), masses in m, stiffnesses in k, so time is in sqrt(m/k).
+
+Every field is validated by :meth:`Scene.validate` (called by the constructor helpers and by
+:func:`load_scene`); a broken rule raises :class:`~lattice_solid.errors.SceneError` naming the
+field, the value and the rule.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SceneError
+
+FRICTION_LAWS = ("none",)  # the friction issue adds "implicit" and "spring"
+DRIVES = ("velocity", "force")
+
+
+@dataclass
+class Params:
+    """Model parameters (non-dimensional units).
+
+    k_bond        bond stiffness k_b: F = k_b (r - r0_ij) along the pair axis
+    k_contact     repulsion stiffness k of unbonded pairs and walls: F = k (r0_ij - r) while r < r0_ij
+    break_strain  a bond breaks when r > r0_ij (1 + break_strain)            (or give r_break)
+    r_break       a bond breaks when r > r_break (absolute separation)        (or give break_strain)
+                  neither given: bonds never break
+    alpha         neighbour-table skin: pairs within (1 + alpha) r0_ij are tabled
+    damping       global viscous damping gamma: F = -gamma m v
+    restitution   normal coefficient of restitution of unbonded and wall contacts (1 = no dashpot);
+                  the dashpot is F = -c v_n with c = 2 zeta sqrt(m_eff k), zeta = -ln e / sqrt(pi^2 + ln^2 e)
+    gravity       acceleration vector g (length dim), F = m g
+    dt            the fixed time step, or the starting step when adaptive
+    adaptive_dt   choose dt each step: dt = clip(max_move * r0_min / v_max, dt_min, min(dt_max, dt_stable))
+    dt_min, dt_max, max_move   the adaptive rule's bounds (paper: 0.04 .. 0.2)
+    check_stability  refuse a fixed dt above the conservative stability bound 2 / omega_max
+    overlap_tolerance  initial overlaps r < (1 - tol) r0_ij are an error
+    friction      friction law between touching unbonded particles: "none"
+    """
+
+    k_bond: float = 1.0
+    k_contact: float = 1.0
+    break_strain: float | None = None
+    r_break: float | None = None
+    alpha: float = 0.3
+    damping: float = 0.0
+    restitution: float = 1.0
+    gravity: list | None = None
+    dt: float = 0.05
+    adaptive_dt: bool = False
+    dt_min: float = 0.04
+    dt_max: float = 0.2
+    max_move: float = 0.01
+    check_stability: bool = True
+    overlap_tolerance: float = 0.05
+    friction: str = "none"
+
+    def damping_ratio(self) -> float:
+        """zeta of the normal dashpot for the requested restitution (0 when e = 1)."""
+        e = self.restitution
+        if e >= 1.0:
+            return 0.0
+        if e <= 0.0:
+            return 1.0
+        le = math.log(e)
+        return -le / math.sqrt(math.pi**2 + le * le)
+
+
+@dataclass
+class Box:
+    """Simulation box: periodic along the axes flagged in ``periodic`` (lower/upper needed there)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    periodic: np.ndarray
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return self.upper - self.lower
+
+
+@dataclass
+class Wall:
+    """A rigid planar wall through ``point`` with unit ``normal`` pointing into the domain.
+
+    A particle of radius R at signed distance d = (x - point) . normal < R is pushed with
+    F = k_contact (R - d) normal (plus the normal dashpot)."""
+
+    point: np.ndarray
+    normal: np.ndarray
+
+
+@dataclass
+class Plate:
+    """A driving plate: a rigid group of particles.  Per axis, ``drive`` is "velocity" (the group
+    moves at ``value`` along that axis) or "force" (a total external force ``value`` acts on the
+    group, which moves rigidly along that axis under it and the forces of the rest of the model)."""
+
+    name: str
+    particles: np.ndarray
+    drive: list
+    value: np.ndarray
+
+
+@dataclass
+class Scene:
+    """Everything a simulation needs.  Arrays are shaped (N, dim) / (N,) / (B, 2)."""
+
+    dim: int
+    position: np.ndarray
+    radius: np.ndarray
+    mass: np.ndarray
+    velocity: np.ndarray | None = None
+    bonds: np.ndarray | None = None
+    params: Params = field(default_factory=Params)
+    box: Box | None = None
+    walls: list = field(default_factory=list)
+    plates: list = field(default_factory=list)
+
+    # ----------------------------------------------------------------- derived
+    @property
+    def n(self) -> int:
+        return len(self.position)
+
+    def gravity(self) -> np.ndarray:
+        g = self.params.gravity
+        return np.zeros(self.dim) if g is None else np.asarray(g, dtype=float)
+
+    def periodic(self) -> np.ndarray:
+        return np.zeros(self.dim, bool) if self.box is None else self.box.periodic
+
+    def bond_r0(self) -> np.ndarray:
+        b = self.bonds
+        return self.radius[b[:, 0]] + self.radius[b[:, 1]]
+
+    def bond_r_break(self) -> np.ndarray:
+        """Breaking separation of each bond (inf when bonds never break)."""
+        p, r0 = self.params, self.bond_r0()
+        if p.r_break is not None:
+            return np.full(len(r0), float(p.r_break))
+        if p.break_strain is not None:
+            return r0 * (1.0 + p.break_strain)
+        return np.full(len(r0), np.inf)
+
+    def replace(self, **changes) -> "Scene":
+        return dataclasses.replace(self, **changes)
+
+    # -------------------------------------------------------------- validation
+    def validate(self) -> "Scene":
+        """Check every field; normalise arrays in place.  Raises SceneError; returns self."""
+        _validate(self)
+        return self
+
+
+# ====================================================================== validation
+def _finite_array(name, value, shape, dtype=float):
+    try:
+        arr = np.array(value, dtype=dtype)
+    except (TypeError, ValueError):
+        raise SceneError(name, value, f"must be a numeric array of shape {shape}") from None
+    want = tuple(arr.shape[i] if s is None else s for i, s in enumerate(shape)) if arr.ndim == len(shape) else None
+    if want is None or arr.shape != want:
+        raise SceneError(name, f"array of shape {arr.shape}", f"must have shape {_shape_text(shape)}")
+    if dtype is float and not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise SceneError(f"{name}[{', '.join(map(str, bad))}]", arr[tuple(bad)], "must be finite")
+    return arr
+
+
+def _shape_text(shape):
+    return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+
+
+def _positive(name, value, allow_zero=False):
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        raise SceneError(name, value, "must be a finite number " + (">= 0" if allow_zero else "> 0"))
+
+
+def _validate(s: Scene) -> None:
+    if s.dim not in (2, 3):
+        raise SceneError("dim", s.dim, "must be 2 or 3")
+    d = s.dim
+    s.position = _finite_array("particles.position", s.position, (None, d))
+    n = len(s.position)
+    if n == 0:
+        raise SceneError("particles.position", "empty", "a scene needs at least one particle")
+    s.velocity = np.zeros((n, d)) if s.velocity is None else _finite_array("particles.velocity", s.velocity, (n, d))
+    s.radius = _finite_array("particles.radius", np.broadcast_to(np.asarray(s.radius, float), (n,)) if np.ndim(s.radius) == 0 else s.radius, (n,))
+    s.mass = _finite_array("particles.mass", np.broadcast_to(np.asarray(s.mass, float), (n,)) if np.ndim(s.mass) == 0 else s.mass, (n,))
+    for name, arr in (("particles.radius", s.radius), ("particles.mass", s.mass)):
+        if np.any(arr <= 0):
+            i = int(np.argmax(arr <= 0))
+            raise SceneError(f"{name}[{i}]", float(arr[i]), "must be > 0")
+    s.radius, s.mass = s.radius.copy(), s.mass.copy()
+    _validate_params(s)
+    _validate_box(s)
+    _validate_bonds(s)
+    _validate_walls(s)
+    _validate_plates(s)
+    _validate_overlaps(s)
+
+
+def _validate_params(s: Scene) -> None:
+    p = s.params
+    if not isinstance(p, Params):
+        raise SceneError("params", type(p).__name__, "must be a Params")
+    for name in ("k_bond", "k_contact", "alpha", "dt", "dt_min", "dt_max", "max_move"):
+        _positive(f"params.{name}", getattr(p, name))
+    for name in ("damping", "overlap_tolerance"):
+        _positive(f"params.{name}", getattr(p, name), allow_zero=True)
+    if not 0.0 < p.restitution <= 1.0:
+        raise SceneError("params.restitution", p.restitution, "must be in (0, 1]")
+    if p.break_strain is not None and p.r_break is not None:
+        raise SceneError("params.r_break", p.r_break, "give either r_break or break_strain, not both")
+    if p.break_strain is not None:
+        _positive("params.break_strain", p.break_strain)
+    if p.dt_min > p.dt_max:
+        raise SceneError("params.dt_min", p.dt_min, f"must be <= params.dt_max = {p.dt_max}")
+    if p.gravity is not None:
+        p.gravity = [float(g) for g in _finite_array("params.gravity", p.gravity, (s.dim,))]
+    if p.friction not in FRICTION_LAWS:
+        raise SceneError("params.friction", p.friction, f"must be one of {', '.join(FRICTION_LAWS)}")
+
+
+def _validate_box(s: Scene) -> None:
+    if s.box is None:
+        return
+    b = s.box
+    d = s.dim
+    b.periodic = np.array(b.periodic, dtype=bool)
+    if b.periodic.shape != (d,):
+        raise SceneError("box.periodic", list(b.periodic), f"must list {d} booleans")
+    b.lower = _finite_array("box.lower", b.lower, (d,))
+    b.upper = _finite_array("box.upper", b.upper, (d,))
+    if np.any(b.upper <= b.lower):
+        a = int(np.argmax(b.upper <= b.lower))
+        raise SceneError(f"box.upper[{a}]", float(b.upper[a]), f"must exceed box.lower[{a}] = {b.lower[a]}")
+    cutoff = 2.0 * float(np.max(s.radius)) * (1.0 + s.params.alpha)
+    for a in np.flatnonzero(b.periodic):
+        if b.lengths[a] <= 2.0 * cutoff:
+            raise SceneError(f"box.upper[{a}]", float(b.upper[a]),
+                             f"a periodic box must be longer than twice the neighbour cutoff ({2 * cutoff:.4g}) along axis {a}")
+        x = s.position[:, a]
+        if np.any((x < b.lower[a]) | (x >= b.upper[a])):
+            i = int(np.argmax((x < b.lower[a]) | (x >= b.upper[a])))
+            raise SceneError(f"particles.position[{i}]", s.position[i].tolist(), f"must lie inside the periodic box along axis {a}")
+
+
+def _validate_bonds(s: Scene) -> None:
+    n = s.n
+    if s.bonds is None or len(s.bonds) == 0:
+        s.bonds = np.zeros((0, 2), dtype=np.int64)
+        return
+    try:
+        b = np.array(s.bonds, dtype=np.int64)
+    except (TypeError, ValueError):
+        raise SceneError("bonds.pairs", s.bonds, "must be integer pairs") from None
+    if b.ndim != 2 or b.shape[1] != 2:
+        raise SceneError("bonds.pairs", f"array of shape {b.shape}", "must have shape (B, 2)")
+    bad = (b < 0) | (b >= n)
+    if bad.any():
+        k = int(np.argwhere(bad)[0][0])
+        raise SceneError(f"bonds.pairs[{k}]", b[k].tolist(), f"particle indices must be in 0..{n - 1}")
+    if np.any(b[:, 0] == b[:, 1]):
+        k = int(np.argmax(b[:, 0] == b[:, 1]))
+        raise SceneError(f"bonds.pairs[{k}]", b[k].tolist(), "a bond joins two different particles")
+    b = np.sort(b, axis=1)
+    key = b[:, 0] * n + b[:, 1]
+    uniq, first = np.unique(key, return_index=True)
+    if len(uniq) != len(key):
+        dup = np.setdiff1d(np.arange(len(key)), first)[0]
+        raise SceneError(f"bonds.pairs[{dup}]", b[dup].tolist(), "each pair may be bonded once")
+    s.bonds = b
+    p = s.params
+    if p.r_break is not None:
+        r0 = s.bond_r0()
+        if np.any(p.r_break <= r0):
+            k = int(np.argmax(p.r_break <= r0))
+            raise SceneError("params.r_break", p.r_break, f"must exceed r0 = R_i + R_j = {r0[k]:.6g} of bond {k}")
+    from .reference.space import Space
+    dx = Space.of(s).displacement(s.position[b[:, 0]], s.position[b[:, 1]])
+    r = np.linalg.norm(dx, axis=1)
+    rb = s.bond_r_break()
+    if np.any(r > rb):
+        k = int(np.argmax(r > rb))
+        raise SceneError(f"bonds.pairs[{k}]", b[k].tolist(), f"separation {r[k]:.6g} already exceeds r_break = {rb[k]:.6g}")
+
+
+def _unit(name, v, d):
+    v = _finite_array(name, v, (d,))
+    norm = np.linalg.norm(v)
+    if norm == 0:
+        raise SceneError(name, v.tolist(), "must be a non-zero vector")
+    return v / norm
+
+
+def _validate_walls(s: Scene) -> None:
+    out = []
+    for k, w in enumerate(s.walls):
+        if not isinstance(w, Wall):
+            raise SceneError(f"walls[{k}]", w, "must be a Wall(point, normal)")
+        out.append(Wall(_finite_array(f"walls[{k}].point", w.point, (s.dim,)), _unit(f"walls[{k}].normal", w.normal, s.dim)))
+    s.walls = out
+
+
+def _validate_plates(s: Scene) -> None:
+    seen = np.full(s.n, -1)
+    names = set()
+    for k, pl in enumerate(s.plates):
+        if not isinstance(pl, Plate):
+            raise SceneError(f"plates[{k}]", pl, "must be a Plate")
+        if pl.name in names:
+            raise SceneError(f"plates[{k}].name", pl.name, "plate names must be unique")
+        names.add(pl.name)
+        idx = np.array(pl.particles, dtype=np.int64).ravel()
+        if len(idx) == 0 or np.any((idx < 0) | (idx >= s.n)):
+            raise SceneError(f"plates[{k}].particles", pl.particles, f"must be a non-empty list of indices in 0..{s.n - 1}")
+        if np.any(seen[idx] >= 0):
+            i = int(idx[np.argmax(seen[idx] >= 0)])
+            raise SceneError(f"plates[{k}].particles", i, f"particle {i} already belongs to plate {seen[i]}")
+        seen[idx] = k
+        drive = list(pl.drive) if not isinstance(pl.drive, str) else [pl.drive] * s.dim
+        if len(drive) != s.dim or any(m not in DRIVES for m in drive):
+            raise SceneError(f"plates[{k}].drive", pl.drive, f"must list {s.dim} of {DRIVES}")
+        pl.particles, pl.drive = idx, drive
+        pl.value = _finite_array(f"plates[{k}].value", pl.value, (s.dim,))
+
+
+def _validate_overlaps(s: Scene) -> None:
+    from .reference.neighbours import build_pairs
+    from .reference.space import Space
+    tol = s.params.overlap_tolerance
+    i, j, r = build_pairs(s.position, s.radius, 0.0, Space.of(s))
+    r0 = s.radius[i] + s.radius[j]
+    bad = r < (1.0 - tol) * r0
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise SceneError(f"particles.position[{j[k]}]", s.position[j[k]].tolist(),
+                         f"overlaps particle {i[k]}: separation {r[k]:.6g} < (1 - overlap_tolerance) r0 = {(1 - tol) * r0[k]:.6g}")
+    p = s.params
+    if not p.adaptive_dt and p.check_stability:
+        from .reference.timestep import stable_dt
+        lim = stable_dt(s)
+        if p.dt > lim:
+            raise SceneError("params.dt", p.dt, f"exceeds the stability bound 2/omega_max = {lim:.4g} (set check_stability = false to override)")
+
+
+# ====================================================================== TOML
+_TOP_KEYS = {"dim", "particles", "bonds", "params", "box", "walls", "plates", "build"}
+_PARTICLE_KEYS = {"position", "velocity", "radius", "mass"}
+_PARAM_KEYS = {f.name for f in dataclasses.fields(Params)}
+
+
+def _check_keys(table, allowed, where):
+    if not isinstance(table, dict):
+        raise SceneError(where, table, "must be a table")
+    for key in table:
+        if key not in allowed:
+            raise SceneError(f"{where}.{key}" if where else key, table[key], f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def scene_from_dict(data: dict) -> Scene:
+    """Build and validate a Scene from the TOML structure (see examples/)."""
+    _check_keys(data, _TOP_KEYS, "")
+    params_table = data.get("params", {})
+    _check_keys(params_table, _PARAM_KEYS, "params")
+    if "build" in data:
+        from .builders import build_from_table
+        if "particles" in data:
+            raise SceneError("particles", "...", "give either [build] or [particles], not both")
+        scene = build_from_table(data["build"], params_table)
+    else:
+        if "dim" not in data or "particles" not in data:
+            raise SceneError("dim" if "dim" not in data else "particles", None, "required (or give a [build] table)")
+        part = data["particles"]
+        _check_keys(part, _PARTICLE_KEYS, "particles")
+        for key in ("position", "radius", "mass"):
+            if key not in part:
+                raise SceneError(f"particles.{key}", None, "required")
+        bonds = data.get("bonds", {})
+        _check_keys(bonds, {"pairs"}, "bonds")
+        scene = Scene(dim=data["dim"], position=part["position"], velocity=part.get("velocity"),
+                      radius=part["radius"], mass=part["mass"], bonds=bonds.get("pairs"),
+                      params=Params(**params_table))
+    if "box" in data:
+        _check_keys(data["box"], {"lower", "upper", "periodic"}, "box")
+        bt = data["box"]
+        d = scene.dim
+        scene.box = Box(np.array(bt.get("lower", [0.0] * d), float), np.array(bt.get("upper", [1.0] * d), float),
+                        np.array(bt.get("periodic", [False] * d), bool))
+    for k, w in enumerate(data.get("walls", [])):
+        _check_keys(w, {"point", "normal"}, f"walls[{k}]")
+        scene.walls.append(Wall(w.get("point"), w.get("normal")))
+    for k, pt in enumerate(data.get("plates", [])):
+        _check_keys(pt, {"name", "particles", "drive", "value"}, f"plates[{k}]")
+        existing = [p for p in scene.plates if p.name == pt.get("name")]
+        if existing and "particles" not in pt:  # override a builder-made plate's drive
+            existing[0].drive = pt.get("drive", existing[0].drive)
+            existing[0].value = pt.get("value", existing[0].value)
+        else:
+            scene.plates.append(Plate(pt.get("name", f"plate{k}"), pt.get("particles", []),
+                                      pt.get("drive", "velocity"), pt.get("value", [0.0] * scene.dim)))
+    return scene.validate()
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a TOML scene file."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise SceneError("scene file", str(path), "does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError("scene file", str(path), f"is not valid TOML ({exc})") from None
+    return scene_from_dict(data)
+
+
+def scene_to_dict(s: Scene) -> dict:
+    """The TOML structure of a scene, with explicit arrays (inverse of scene_from_dict)."""
+    params = {k: v for k, v in dataclasses.asdict(s.params).items() if v is not None}
+    out = {"dim": s.dim,
+           "particles": {"position": s.position.tolist(), "velocity": s.velocity.tolist(),
+                         "radius": s.radius.tolist(), "mass": s.mass.tolist()},
+           "params": params}
+    if len(s.bonds):
+        out["bonds"] = {"pairs": s.bonds.tolist()}
+    if s.box is not None:
+        out["box"] = {"lower": s.box.lower.tolist(), "upper": s.box.upper.tolist(), "periodic": s.box.periodic.tolist()}
+    if s.walls:
+        out["walls"] = [{"point": w.point.tolist(), "normal": w.normal.tolist()} for w in s.walls]
+    if s.plates:
+        out["plates"] = [{"name": p.name, "particles": p.particles.tolist(), "drive": list(p.drive),
+                          "value": p.value.tolist()} for p in s.plates]
+    return out
+
+
+def save_scene(s: Scene, path: str | Path) -> None:
+    """Write the scene as TOML (explicit arrays)."""
+    import tomli_w
+    Path(path).write_bytes(tomli_w.dumps(scene_to_dict(s)).encode())

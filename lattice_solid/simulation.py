@@ -1,0 +1,145 @@
+"""The simulation: a scene's state advanced by a backend, with observers called on a schedule."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .backends import engine_class
+from .errors import BlowUpError
+
+
+@dataclass
+class State:
+    """A copy of the dynamic state: step, time (sqrt(m/k) units), positions (N, d),
+    velocities (N, d), and which bonds are intact (B,)."""
+
+    step: int
+    time: float
+    dt: float
+    position: np.ndarray
+    velocity: np.ndarray
+    bonds_intact: np.ndarray
+
+
+@dataclass
+class RunSummary:
+    steps: int
+    dt_min: float
+    dt_max: float
+    bonds_broken: int
+    energy_residual: float
+    relative_residual: float
+    neighbour_rebuilds: int
+    wall_seconds: float
+    particle_steps_per_second: float
+
+    def lines(self) -> list[str]:
+        return [
+            f"steps                {self.steps}",
+            f"dt range             {self.dt_min:.4g} .. {self.dt_max:.4g}",
+            f"bonds broken         {self.bonds_broken}",
+            f"energy residual      {self.energy_residual:.3e} ({self.relative_residual:.2e} of the energy scale)",
+            f"neighbour rebuilds   {self.neighbour_rebuilds}",
+            f"wall time            {self.wall_seconds:.2f} s",
+            f"particle-steps/s     {self.particle_steps_per_second:.3e}",
+        ]
+
+
+class Simulation:
+    """``Simulation(scene, backend="reference")``; ``sim.run(steps, observers=[...])``.
+
+    The backend owns the arrays; ``sim.state`` and ``sim.observables()`` copy them out."""
+
+    def __init__(self, scene, backend: str = "reference", **backend_options):
+        self.scene = scene
+        self.backend = backend
+        self.engine = engine_class(backend)(scene, **backend_options)
+        self._last_call: dict[int, int] = {}
+
+    # -------------------------------------------------------------- read-outs
+    @property
+    def state(self) -> State:
+        e = self.engine
+        return State(e.step, e.time, e.dt, e.x.copy(), e.v.copy(), e.bonds_alive())
+
+    @property
+    def step(self) -> int:
+        return self.engine.step
+
+    def energy(self) -> dict:
+        return self.engine.energy()
+
+    def observables(self) -> dict:
+        """Scalars (and small vectors) for writers: step, time, dt, energies, bond and contact
+        counts, neighbour rebuilds, the pair stress tensor and the force on each plate."""
+        e = self.engine
+        out = {"step": e.step, "time": e.time, "dt": e.dt}
+        out.update(e.energy())
+        alive = e.bonds_alive()
+        out["bonds_intact"] = int(alive.sum())
+        out["bonds_broken"] = int(len(alive) - alive.sum())
+        out["contacts"] = e.contact_count()
+        out["neighbour_rebuilds"] = e.table.builds
+        out["stress"] = e.stress()
+        for name, f in e.plate_forces().items():
+            out[f"plate_force/{name}"] = f
+        return out
+
+    # -------------------------------------------------------------------- run
+    def _notify(self, observers, force=False) -> None:
+        for obs in observers:
+            key = id(obs)
+            if self._last_call.get(key) == self.engine.step:
+                continue
+            if force or self.engine.step % obs.every == 0:
+                obs(self)
+                self._last_call[key] = self.engine.step
+
+    def run(self, steps: int, observers=(), progress: bool = False) -> RunSummary:
+        """Advance ``steps`` steps, calling each observer at steps that are multiples of its
+        ``every`` (and at the start and the end).  On a blow-up the observers are called once more
+        with the last good state, closed, and the BlowUpError propagates."""
+        if not isinstance(steps, (int, np.integer)) or steps < 0:
+            raise ValueError(f"steps = {steps!r}: must be a non-negative integer")
+        observers = list(observers)
+        e = self.engine
+        for obs in observers:
+            if id(obs) not in self._last_call:
+                obs.attach(self)
+                self._last_call[id(obs)] = -1
+        self._notify(observers, force=True)
+        start_step, broken0 = e.step, int((~e.bonds_alive()).sum())
+        bar = _progress(steps) if progress else None
+        t0 = time.perf_counter()
+        end = e.step + steps
+        try:
+            while e.step < end:
+                nxt = min([end] + [(e.step // o.every + 1) * o.every for o in observers])
+                chunk = min(nxt - e.step, max(1, steps // 100) if bar else nxt - e.step)
+                e.advance(chunk)
+                if bar is not None:
+                    bar.update(chunk)
+                self._notify(observers)
+            self._notify(observers, force=True)
+        except BlowUpError:
+            self._notify(observers, force=True)
+            raise
+        finally:
+            wall = time.perf_counter() - t0
+            if bar is not None:
+                bar.close()
+            for obs in observers:
+                obs.close(self)
+        en = e.energy()
+        scale = max(abs(e.e0), en["kinetic"] + abs(en["potential"]), 1e-300)
+        done = e.step - start_step
+        return RunSummary(done, e.dt_used[0] if done else e.dt, e.dt_used[1] if done else e.dt,
+                          int((~e.bonds_alive()).sum()) - broken0, en["residual"], abs(en["residual"]) / scale,
+                          e.table.builds, wall, done * e.x.shape[0] / wall if wall > 0 else float("inf"))
+
+
+def _progress(total):
+    from tqdm import tqdm
+    return tqdm(total=total, unit="step", dynamic_ncols=True, leave=True)

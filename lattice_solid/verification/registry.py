@@ -1,0 +1,110 @@
+"""The registry of verification cases, run by both pytest (tests/test_verification.py) and
+``lsm verify`` (lattice_solid.verification.report), so the report and the tests cannot disagree.
+
+A case is a scene plus a measured quantity plus the expected value with its source and a
+tolerance.  Its ``run(backend)`` returns an :class:`Outcome`; :func:`check` builds one from a
+measured and an expected number so that every case compares the same way.
+"""
+from __future__ import annotations
+
+import math
+import traceback
+from dataclasses import dataclass, field
+from typing import Callable
+
+CASES: dict[str, "Case"] = {}
+
+
+@dataclass
+class Outcome:
+    """The result of one case on one backend.
+
+    measured / expected: numbers (or short strings for property cases); error: the deviation
+    that was compared with ``tolerance`` (relative when ``relative``); details: extra figures
+    for the report; series: {label: (x, y)} curves to plot; xlabel/ylabel/logscale for the plot."""
+
+    measured: object
+    expected: object
+    error: float
+    tolerance: float
+    passed: bool
+    relative: bool = True
+    details: dict = field(default_factory=dict)
+    series: dict = field(default_factory=dict)
+    xlabel: str = ""
+    ylabel: str = ""
+    loglog: bool = False
+    message: str = ""
+
+
+@dataclass
+class Case:
+    name: str
+    title: str
+    quantity: str
+    expected: str
+    source: str
+    tolerance: str
+    run: Callable[[str], Outcome]
+    backends: tuple = ("reference",)
+    tags: tuple = ()
+
+    def execute(self, backend: str = "reference") -> Outcome:
+        """Run the case; an exception becomes a failed outcome carrying its message."""
+        try:
+            return self.run(backend)
+        except Exception as exc:  # a failing case must be reported, not crash the report
+            return Outcome(measured="error", expected=self.expected, error=math.inf, tolerance=0.0,
+                           passed=False, message=f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}")
+
+
+def case(name: str, title: str, quantity: str, expected: str, source: str, tolerance: str, tags=()):
+    """Decorator registering ``fn(backend) -> Outcome`` as a verification case."""
+
+    def register(fn):
+        if name in CASES:
+            raise ValueError(f"verification case {name!r} registered twice")
+        CASES[name] = Case(name, title, quantity, expected, source, tolerance, fn, tags=tuple(tags))
+        return fn
+
+    return register
+
+
+def check(measured: float, expected: float, *, rel: float | None = None, abs: float | None = None, **extra) -> Outcome:
+    """Compare measured with expected: |m - e| <= rel |e| (relative) or |m - e| <= abs."""
+    if (rel is None) == (abs is None):
+        raise ValueError("give exactly one of rel= or abs=")
+    diff = float(measured) - float(expected)
+    if rel is not None:
+        err = math.fabs(diff) / math.fabs(expected) if expected != 0 else math.fabs(diff)
+        tol = rel
+    else:
+        err, tol = math.fabs(diff), abs
+    ok = bool(err <= tol) and math.isfinite(err)
+    return Outcome(measured=float(measured), expected=float(expected), error=err, tolerance=tol,
+                   passed=ok, relative=rel is not None, **extra)
+
+
+def check_at_most(measured: float, bound: float, **extra) -> Outcome:
+    """Pass when measured <= bound (e.g. a conservation residual under its round-off bound)."""
+    ok = bool(float(measured) <= bound) and math.isfinite(float(measured))
+    return Outcome(measured=float(measured), expected=f"<= {bound:.3g}", error=float(measured),
+                   tolerance=float(bound), passed=ok, relative=False, **extra)
+
+
+def property_outcome(test_fn, examples_hint: str = "") -> Outcome:
+    """Run a hypothesis-decorated property (a function of no arguments after @given);
+    pass when no counterexample is found."""
+    try:
+        test_fn()
+    except Exception as exc:
+        return Outcome(measured="counterexample", expected="no counterexample", error=1.0, tolerance=0.0,
+                       passed=False, relative=False, message=f"{type(exc).__name__}: {exc}")
+    return Outcome(measured="no counterexample", expected="no counterexample", error=0.0, tolerance=0.0,
+                   passed=True, relative=False, details={"examples": examples_hint})
+
+
+def load_all() -> dict[str, Case]:
+    """Import every case module (they register themselves) and return the registry."""
+    from . import cases  # noqa: F401  (registers on import)
+    return CASES

@@ -1,0 +1,85 @@
+"""Elastic-brittle bonds.
+
+A bond between i and j with equilibrium separation r0_ij = R_i + R_j and stiffness k_b acts
+along the unit axis n = (x_j - x_i) / r with the force on i
+
+    f_i = k_b (r - r0_ij) n,   f_j = -f_i
+
+(attractive when stretched, repulsive when compressed) and stores U = k_b (r - r0_ij)^2 / 2.
+It breaks for good the first step r > r_break_ij; the energy it held at that moment is booked
+as released.  Breaking is decided from positions after the drift and before forces, so it is
+independent of the order of particles or bonds.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .forces import ForceContext, add_virial, scatter_pair_forces
+
+
+def bond_force(dx: np.ndarray, r0: np.ndarray, k: float):
+    """Force on the first particle of each bond, the bond's energy and its separation.
+
+    dx (B, d) = x_j - x_i; returns f_i (B, d), U (B,), r (B,)."""
+    r = np.sqrt(np.einsum("ij,ij->i", dx, dx))
+    stretch = r - r0
+    f = (k * stretch / r)[:, None] * dx
+    return f, 0.5 * k * stretch * stretch, r
+
+
+class BondSet:
+    """The bonds of a scene: pairs (i < j), r0, r_break, and which are still intact.
+
+    The intact bonds are also kept as compact arrays (``live``, ``li``, ``lj``, ``lr0``, ``lrb``)
+    so the per-step pass gathers nothing it does not use."""
+
+    def __init__(self, pairs: np.ndarray, r0: np.ndarray, r_break: np.ndarray, k: float):
+        self.i, self.j = pairs[:, 0].copy(), pairs[:, 1].copy()
+        self.r0, self.r_break, self.k = r0, r_break, k
+        self.alive = np.ones(len(r0), bool)
+        self.broken_at = np.full(len(r0), -1, dtype=np.int64)  # step each bond broke, -1 if intact
+        self.released = 0.0  # energy held by bonds at the moment they broke
+        self.breakable = bool(np.isfinite(r_break).any())
+        self._set_live(np.arange(len(r0)))
+
+    def _set_live(self, live):
+        self.live = live
+        self.li, self.lj, self.lr0, self.lrb = self.i[live], self.j[live], self.r0[live], self.r_break[live]
+
+    @property
+    def count(self) -> int:
+        return len(self.live)
+
+    def break_overstretched(self, r: np.ndarray, step: int) -> np.ndarray | None:
+        """Break every intact bond whose separation r (over the live bonds) exceeds r_break; book
+        its energy as released.  Returns the mask of survivors, or None when none broke."""
+        over = r > self.lrb
+        if not over.any():
+            return None
+        gone = self.live[over]
+        self.released += float(np.sum(0.5 * self.k * (r[over] - self.r0[gone]) ** 2))
+        self.alive[gone] = False
+        self.broken_at[gone] = step
+        self._set_live(self.live[~over])
+        return ~over
+
+
+class BondTerm:
+    """Force term: breaks overstretched bonds, then the force of the intact ones (conservative).
+
+    The separations are computed once and serve both the breaking test and the force."""
+
+    name, kind = "bond", "conservative"
+
+    def __call__(self, ctx: ForceContext) -> None:
+        bs = ctx.bonds
+        dx = ctx.space.displacement(ctx.x[bs.li], ctx.x[bs.lj])
+        if bs.breakable:
+            r = np.sqrt(np.einsum("ij,ij->i", dx, dx))
+            keep = bs.break_overstretched(r, ctx.step)
+            if keep is not None:
+                dx = dx[keep]
+        f, u, r = bond_force(dx, bs.lr0, bs.k)
+        scatter_pair_forces(ctx.forces[self.kind], bs.li, bs.lj, f)
+        ctx.potential[self.name] = float(u.sum())
+        add_virial(ctx, dx, bs.k * (r - bs.lr0), r)

@@ -1,0 +1,212 @@
+"""The reference engine: velocity Verlet over a list of force terms, with energy bookkeeping.
+
+One step (dt fixed, or chosen by ``timestep.adaptive_dt`` from the velocities at its start):
+
+    1. kick   v <- v + dt/2 F/m          (plates overwrite their particles' velocities)
+    2. drift  x <- x + dt v              (stop if any particle would move > skin/2)
+    3. wrap periodic axes; rebuild the neighbour table if the criterion demands it
+    4. F <- sum of the force terms at (x, v_half); the bond term first breaks every bond with
+       r > r_break (its energy is booked as released), so breaking is order-independent
+    6. kick   v <- v + dt/2 F/m          (plates again); stop on any non-finite value
+
+Energy bookkeeping.  Each kick changes the kinetic energy of particle i by exactly
+(dt/2) F_i . (v_i + v_i')/2, so booking the work of dissipative and external forces, and the
+constraint work of the plates, with that same trapezoid makes the kinetic-energy ledger exact.
+The only residual left in
+
+    E = kinetic + potential + released + dissipated - gravity_work - plate_work
+
+is then the integrator's error on the conservative forces (O(dt^2), bounded for a symplectic
+step): ``energy()["residual"] = E - E(step 0)`` is that observable.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lattice_solid.errors import BlowUpError
+
+from .body import DampingTerm, GravityTerm
+from .bonds import BondSet, BondTerm
+from .contacts import ContactTerm
+from .forces import ForceContext
+from .neighbours import NeighbourTable
+from .plates import PlateSet
+from .space import Space
+from .timestep import adaptive_dt, stable_dt
+from .walls import WallTerm
+
+
+def build_terms(scene, bonds) -> list:
+    """The force terms this scene needs, and no others."""
+    p = scene.params
+    zeta = p.damping_ratio()
+    terms = []
+    if bonds is not None:
+        terms.append(BondTerm())
+    terms.append(ContactTerm(p.k_contact, zeta))
+    if scene.walls:
+        terms.append(WallTerm(scene.walls, p.k_contact, zeta))
+    if p.damping > 0.0:
+        terms.append(DampingTerm(p.damping))
+    if np.any(scene.gravity() != 0.0):
+        terms.append(GravityTerm(scene.gravity()))
+    return terms
+
+
+class ReferenceEngine:
+    """The NumPy/SciPy model.  Holds the state; ``advance(n)`` runs n steps."""
+
+    name = "reference"
+
+    def __init__(self, scene):
+        scene.validate()
+        self.scene = scene
+        p = self.params = scene.params
+        self.x = scene.position.astype(float).copy()
+        self.v = scene.velocity.astype(float).copy()
+        self.m = scene.mass.astype(float).copy()
+        self.radius = scene.radius.astype(float).copy()
+        self.space = Space.of(scene)
+        self.bonds = None
+        if len(scene.bonds):
+            self.bonds = BondSet(scene.bonds, scene.bond_r0(), scene.bond_r_break(), p.k_bond)
+        self.table = NeighbourTable(self.radius, p.alpha, self.space, scene.bonds)
+        self.terms = build_terms(scene, self.bonds)
+        self.kinds = sorted({t.kind for t in self.terms} | {"conservative"})
+        self.plates = PlateSet(scene.plates, self.m) if scene.plates else None
+        if self.plates is not None:
+            self.plates.initialise(self.v, self.m)
+        self.r0_min = 2.0 * float(self.radius.min())
+        self.skin = p.alpha * self.r0_min
+        self.dt_stable = stable_dt(scene)
+        self.step, self.time = 0, 0.0
+        self.dt = min(p.dt, self.dt_stable) if p.adaptive_dt else p.dt
+        self.dt_used = [math.inf, 0.0]
+        self.ledger = {"dissipated": 0.0, "gravity_work": 0.0, "plate_work": 0.0}
+        self.failed = False
+        self.table.build(self.x, 0)
+        self._compute_forces()
+        self.e0 = self.energy()["total"]
+
+    # ------------------------------------------------------------------ forces
+    def _context(self, virial=False) -> ForceContext:
+        ctx = ForceContext(self.x, self.v, self.m, self.radius, self.space, self.table, self.bonds, self.step)
+        ctx.forces = {k: np.zeros_like(self.x) for k in self.kinds}
+        if virial:
+            ctx.virial = np.zeros((self.x.shape[1],) * 2)
+        return ctx
+
+    def _compute_forces(self) -> None:
+        ctx = self._context()
+        for term in self.terms:
+            term(ctx)
+        self.ctx = ctx
+        self.F = ctx.forces["conservative"].copy()
+        for k in self.kinds:
+            if k != "conservative":
+                self.F += ctx.forces[k]
+
+    # ------------------------------------------------------------- integration
+    def _kick(self, half_dt: float) -> None:
+        v0 = self.v
+        v1 = v0 + half_dt * self.F / self.m[:, None]
+        if self.plates is not None:
+            self.plates.constrain(v1, v0, self.F, half_dt)
+        if len(self.kinds) > 1 or self.plates is not None:
+            vavg = 0.5 * (v0 + v1)
+            f = self.ctx.forces
+            if "dissipative" in f:
+                self.ledger["dissipated"] -= half_dt * float(np.sum(f["dissipative"] * vavg))
+            if "external" in f:
+                self.ledger["gravity_work"] += half_dt * float(np.sum(f["external"] * vavg))
+            if self.plates is not None:
+                mk = self.plates.mask
+                dke = 0.5 * float(np.sum(self.m[mk, None] * (v1[mk] ** 2 - v0[mk] ** 2)))
+                self.ledger["plate_work"] += dke - half_dt * float(np.sum(self.F[mk] * vavg[mk]))
+        self.v = v1
+
+    def _choose_dt(self) -> float:
+        p = self.params
+        if p.adaptive_dt:
+            self.dt = adaptive_dt(self.v, self.r0_min, p, self.dt_stable)
+        return self.dt
+
+    def advance(self, nsteps: int) -> None:
+        """Run nsteps steps.  On a blow-up the state is put back to the last good step and
+        BlowUpError is raised."""
+        if self.failed:
+            raise RuntimeError("this engine stopped on a blow-up; start a new simulation")
+        for _ in range(nsteps):
+            self._step()
+
+    def _step(self) -> None:
+        dt = self._choose_dt()
+        good = (self.x.copy(), self.v.copy(), self.F.copy(), self.ctx, self.time, dict(self.ledger))
+        self._kick(0.5 * dt)
+        dx = dt * self.v
+        move = np.einsum("ij,ij->i", dx, dx)
+        worst = int(np.argmax(move))
+        if not move[worst] <= (0.5 * self.skin) ** 2:  # also catches NaN
+            self._fail(good, worst, "displacement in one step", math.sqrt(move[worst]) if np.isfinite(move[worst]) else move[worst],
+                       f"limit: half the skin, {0.5 * self.skin:.4g}")
+        self.x += dx
+        self.table.disp += dx
+        self.space.wrap_positions(self.x)
+        self.step += 1
+        self.time += dt
+        self.dt_used = [min(self.dt_used[0], dt), max(self.dt_used[1], dt)]
+        if self.table.needs_rebuild():
+            self.table.build(self.x, self.step)
+        self._compute_forces()  # breaks overstretched bonds first (bonds.BondTerm)
+        self._kick(0.5 * dt)
+        if not (np.isfinite(self.F).all() and np.isfinite(self.v).all()):
+            bad = ~(np.isfinite(self.F).all(axis=1) & np.isfinite(self.v).all(axis=1))
+            i = int(np.argmax(bad))
+            q = "force" if not np.isfinite(self.F[i]).all() else "velocity"
+            self._fail(good, i, q, (self.F if q == "force" else self.v)[i].tolist(), "must be finite")
+
+    def _fail(self, good, particle, quantity, value, limit):
+        step = self.step + 1 if quantity == "displacement in one step" else self.step
+        self.x, self.v, self.F, self.ctx, self.time, self.ledger = good
+        self.step = step - 1
+        self.failed = True
+        raise BlowUpError(step, particle, quantity, value, limit)
+
+    # -------------------------------------------------------------- observables
+    def kinetic_energy(self) -> float:
+        return 0.5 * float(np.sum(self.m[:, None] * self.v * self.v))
+
+    def energy(self) -> dict:
+        """Energies (non-dimensional): kinetic, each term's potential, the ledger, total, residual."""
+        e = {"kinetic": self.kinetic_energy()}
+        for name in ("bond", "contact", "wall"):
+            e[name] = float(self.ctx.potential.get(name, 0.0))
+        e["potential"] = e["bond"] + e["contact"] + e["wall"]
+        e.update(self.ledger)
+        e["released"] = self.bonds.released if self.bonds is not None else 0.0
+        e["total"] = (e["kinetic"] + e["potential"] + e["released"] + e["dissipated"]
+                      - e["gravity_work"] - e["plate_work"])
+        e["residual"] = e["total"] - getattr(self, "e0", e["total"])
+        return e
+
+    def stress(self) -> np.ndarray:
+        """Pair (virial) stress tensor sum r_ij n n tension / V, tension > 0 (d, d); V is the box
+        volume along periodic axes and the particles' bounding extent along open axes."""
+        ctx = self._context(virial=True)
+        for term in self.terms:
+            if term.kind == "conservative":
+                term(ctx)
+        ext = np.where(self.space.periodic, self.space.lengths, np.ptp(self.x, axis=0) + 2 * self.radius.max())
+        return ctx.virial / float(np.prod(ext))
+
+    def plate_forces(self) -> dict:
+        return {} if self.plates is None else self.plates.forces_on(self.F)
+
+    def contact_count(self) -> int:
+        c = getattr(self.ctx, "contacts", None)
+        return 0 if c is None else len(c[0])
+
+    def bonds_alive(self) -> np.ndarray:
+        return np.zeros(0, bool) if self.bonds is None else self.bonds.alive.copy()

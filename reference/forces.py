@@ -1,0 +1,50 @@
+"""The force-term protocol and the pair-force scatter shared by every pair law.
+
+A simulation's force field is a list of terms built from the scene (``engine.build_terms``):
+a scene without bonds, walls, gravity or damping simply has no such term, so it pays nothing
+for them.  Each term adds its forces into one of three accumulators, by how its work is booked:
+
+- ``conservative``: has a potential, booked as potential energy (bonds, repulsion, walls)
+- ``dissipative``:  its work is booked as dissipated energy (damping, dashpots)
+- ``external``:     its work is booked as work done on the system (gravity)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+KINDS = ("conservative", "dissipative", "external")
+
+
+@dataclass
+class ForceContext:
+    """What a term sees during one force evaluation (velocities are the half-step ones)."""
+
+    x: np.ndarray            # (N, d) positions
+    v: np.ndarray            # (N, d) velocities at which velocity-dependent forces are evaluated
+    mass: np.ndarray         # (N,)
+    radius: np.ndarray       # (N,)
+    space: object            # reference.space.Space
+    table: object            # reference.neighbours.NeighbourTable
+    bonds: object            # reference.bonds.BondSet or None
+    step: int = 0            # the step being computed (bonds record when they broke)
+    forces: dict = field(default_factory=dict)     # kind -> (N, d) accumulator
+    potential: dict = field(default_factory=dict)  # term name -> potential energy
+    virial: np.ndarray | None = None               # (d, d) sum over pairs of r_ij (x) f_ij (tension > 0)
+
+
+def scatter_pair_forces(F: np.ndarray, i: np.ndarray, j: np.ndarray, f: np.ndarray) -> None:
+    """F[i] += f, F[j] -= f for pair forces f (P, d) acting on i (Newton's third law by construction).
+
+    Uses bincount per axis: a sum of each particle's pair forces without Python loops."""
+    n = len(F)
+    for a in range(F.shape[1]):
+        F[:, a] += np.bincount(i, weights=f[:, a], minlength=n) - np.bincount(j, weights=f[:, a], minlength=n)
+
+
+def add_virial(ctx: ForceContext, dx: np.ndarray, tension: np.ndarray, r: np.ndarray) -> None:
+    """Accumulate sum r_ij n (x) n * tension (tension > 0 when the pair pulls together)."""
+    if ctx.virial is not None and len(r):
+        w = tension / np.where(r > 0, r, 1.0)
+        ctx.virial += np.einsum("p,pa,pb->ab", w, dx, dx)

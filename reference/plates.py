@@ -1,0 +1,45 @@
+"""Driving plates: rigid groups of particles driven per axis by velocity or by force.
+
+For each plate and axis a:
+- drive "velocity": every particle of the plate has v_a = value_a at all times;
+- drive "force":    the plate moves rigidly along a with V_a' = V_a + (dt/2) (sum_i F_ia + value_a) / M
+                    at each half kick, where F_ia are the model's forces on its particles and M its mass.
+
+The plate's constraint forces do work; the engine books it as ``plate_work`` from the exact
+kinetic-energy change of the plate's particles minus the work of the model's own forces on them.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class PlateSet:
+    def __init__(self, plates, mass: np.ndarray):
+        self.names = [p.name for p in plates]
+        self.index = [np.asarray(p.particles) for p in plates]
+        self.velocity_axes = [np.array([m == "velocity" for m in p.drive]) for p in plates]
+        self.value = [np.asarray(p.value, float) for p in plates]
+        self.total_mass = [float(mass[idx].sum()) for idx in self.index]
+        self.mask = np.zeros(len(mass), bool)
+        for idx in self.index:
+            self.mask[idx] = True
+
+    def initialise(self, v: np.ndarray, mass: np.ndarray) -> None:
+        """Impose the plate velocities on the initial state (force axes: the group's mean)."""
+        for idx, vel, val in zip(self.index, self.velocity_axes, self.value):
+            v[np.ix_(idx, np.flatnonzero(vel))] = val[vel]
+            for a in np.flatnonzero(~vel):
+                v[idx, a] = np.sum(mass[idx] * v[idx, a]) / mass[idx].sum()
+
+    def constrain(self, v_new: np.ndarray, v_old: np.ndarray, F: np.ndarray, half_dt: float) -> None:
+        """Overwrite the plate particles' kicked velocities with the driven ones (in place)."""
+        for idx, vel, val, M in zip(self.index, self.velocity_axes, self.value, self.total_mass):
+            for a in range(v_new.shape[1]):
+                if vel[a]:
+                    v_new[idx, a] = val[a]
+                else:
+                    v_new[idx, a] = v_old[idx[0], a] + half_dt * (F[idx, a].sum() + val[a]) / M
+
+    def forces_on(self, F: np.ndarray) -> dict:
+        """Total force of the model on each plate (excluding its drive), by plate name."""
+        return {name: F[idx].sum(axis=0) for name, idx in zip(self.names, self.index)}
