@@ -1,0 +1,270 @@
+"""The ``lsm`` command line.
+
+    lsm run SCENE.toml --steps N --out run.h5 [--every K] [--backend NAME] [--no-progress]
+    lsm verify [--out DIR] [--backend NAME] [--case NAME ...] [--list] [--no-progress]
+    lsm scene SCENE.toml
+
+Exit codes: 0 success; 1 verification failed (or an I/O error during a run); 2 invalid input
+(a scene that fails validation, an unknown backend, bad options); 3 the simulation blew up
+(the output file then holds every frame up to the last good state); 130 interrupted.
+
+Every subcommand is one ``_cmd_<name>(args) -> int`` function plus one ``_add_<name>(subparsers)``
+function registering its options; add a command by adding both and listing it in ``COMMANDS``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_BLOWUP, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+def _error(message) -> None:
+    """One line on stderr: ``error: <message>`` (newlines in the message are folded)."""
+    text = " ".join(str(message).split("\n"))
+    print(f"error: {text}", file=sys.stderr)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 0")
+    return value
+
+
+def _backends_text() -> str:
+    from .backends import available
+    return ", ".join(available())
+
+
+# =========================================================================== lsm run
+def _add_run(sub) -> None:
+    p = sub.add_parser(
+        "run", help="run a TOML scene and write an H5MD trajectory",
+        description="Load and validate SCENE (a TOML scene file, see examples/), advance it N steps "
+                    "and write an H5MD 1.1 file with positions, velocities, observables and bonds. "
+                    "A scene that fails validation exits 2 and creates no file; a blow-up exits 3 "
+                    "after writing the last good state.")
+    p.add_argument("scene", metavar="SCENE.toml", help="the scene file")
+    p.add_argument("--steps", "-n", type=_non_negative_int, required=True, metavar="N",
+                   help="number of time steps to run (required)")
+    p.add_argument("--out", "-o", required=True, metavar="FILE.h5",
+                   help="the H5MD file to write (overwritten if it exists)")
+    p.add_argument("--every", "-e", type=_positive_int, default=100, metavar="K",
+                   help="write a frame every K steps, plus the first and the last step (default: 100)")
+    p.add_argument("--backend", "-b", default="reference", metavar="NAME",
+                   help=f"the simulation backend (default: reference; available: {_backends_text()})")
+    p.add_argument("--fields", default="position,velocity", metavar="LIST",
+                   help="comma-separated per-particle fields to write per frame, from position, velocity, "
+                        "force (default: position,velocity)")
+    p.add_argument("--no-progress", action="store_true", help="do not show the progress bar (on stderr)")
+    p.add_argument("--quiet", "-q", action="store_true", help="do not print the closing summary")
+    p.set_defaults(func=_cmd_run)
+
+
+def _cmd_run(args) -> int:
+    from .errors import BackendError, BlowUpError, SceneError
+    from .h5md import FIELDS, H5MDWriter
+    from .scene import load_scene
+    from .simulation import Simulation
+
+    fields = tuple(f.strip() for f in args.fields.split(",") if f.strip())
+    bad = [f for f in fields if f not in FIELDS]
+    if bad or len(set(fields)) != len(fields):
+        _error(f"--fields = {args.fields!r}: must list distinct names from {', '.join(FIELDS)}")
+        return EXIT_INPUT
+    out = Path(args.out)
+    if out.is_dir():
+        _error(f"--out = {str(out)!r}: is a directory")
+        return EXIT_INPUT
+    if not out.parent.is_dir():
+        _error(f"--out = {str(out)!r}: directory {str(out.parent)!r} does not exist")
+        return EXIT_INPUT
+    # everything that can reject the input happens before the writer exists (so no file is left)
+    try:
+        scene = load_scene(args.scene)
+        sim = Simulation(scene, backend=args.backend)
+    except (SceneError, BackendError) as exc:
+        _error(exc)
+        return EXIT_INPUT
+    writer = H5MDWriter(out, every=args.every, fields=fields)
+    try:
+        summary = sim.run(args.steps, observers=[writer], progress=not args.no_progress)
+    except BlowUpError as exc:
+        _error(exc)
+        if not args.quiet:
+            print(f"wrote {out} ({writer.frames} frames, the last at step {writer.last_step}, the last good state)")
+        return EXIT_BLOWUP
+    except KeyboardInterrupt:
+        _error(f"interrupted at step {sim.step}; {out} holds {writer.frames} frames up to step {writer.last_step}")
+        return EXIT_INTERRUPTED
+    except OSError as exc:
+        _error(f"writing {out}: {exc}")
+        return EXIT_FAILED
+    if not args.quiet:
+        for line in summary.lines():
+            print(line)
+        print(f"wrote {out} ({writer.frames} frames)")
+    return EXIT_OK
+
+
+# ======================================================================== lsm verify
+def _add_verify(sub) -> None:
+    p = sub.add_parser(
+        "verify", help="run the verification cases and write a report",
+        description="Run the verification cases (analytic solutions, conservation laws, properties) on a "
+                    "backend and write a report to DIR. Exits 0 when every case passed, 1 otherwise.")
+    p.add_argument("--out", "-o", default="verify-report", metavar="DIR",
+                   help="directory for the report (default: verify-report)")
+    p.add_argument("--backend", "-b", default="reference", metavar="NAME",
+                   help=f"the backend to verify (default: reference; available: {_backends_text()})")
+    p.add_argument("--case", "-c", dest="cases", action="extend", nargs="+", metavar="NAME",
+                   help="run only these cases (repeatable; default: all; see --list)")
+    p.add_argument("--list", action="store_true", help="list the case names and titles and exit")
+    p.add_argument("--no-progress", action="store_true", help="do not show progress")
+    p.set_defaults(func=_cmd_verify)
+
+
+def _load_cases():
+    from .verification import load_all
+    return load_all()
+
+
+def _cmd_verify(args) -> int:
+    try:
+        cases = _load_cases()
+    except ImportError as exc:
+        _error(f"the verification cases could not be loaded ({exc})")
+        return EXIT_FAILED
+    if args.list:
+        width = max((len(n) for n in cases), default=0)
+        for name, c in cases.items():
+            print(f"{name:<{width}}  {c.title}")
+        return EXIT_OK
+    names = None
+    if args.cases:
+        unknown = [n for n in args.cases if n not in cases]
+        if unknown:
+            _error(f"--case: unknown case(s) {', '.join(unknown)} (see lsm verify --list)")
+            return EXIT_INPUT
+        names = list(dict.fromkeys(args.cases))
+    from .backends import engine_class
+    from .errors import BackendError
+    try:
+        engine_class(args.backend)
+    except BackendError as exc:
+        _error(exc)
+        return EXIT_INPUT
+    from .verification.report import run_and_write
+    _, all_passed = run_and_write(Path(args.out), backend=args.backend, names=names, progress=not args.no_progress)
+    return EXIT_OK if all_passed else EXIT_FAILED
+
+
+# ========================================================================= lsm scene
+def _add_scene(sub) -> None:
+    p = sub.add_parser(
+        "scene", help="validate a TOML scene and summarise it",
+        description="Load and validate SCENE and print a summary: dimension, particles, bonds, plates, "
+                    "walls, periodic axes, time step and its stability bound. Exits 2 if it is invalid.")
+    p.add_argument("scene", metavar="SCENE.toml", help="the scene file")
+    p.set_defaults(func=_cmd_scene)
+
+
+def describe_scene(scene) -> str:
+    """A one-paragraph summary of a validated scene."""
+    import numpy as np
+
+    from .reference.timestep import stable_dt
+
+    p = scene.params
+    periodic = [("xyz"[a]) for a in np.flatnonzero(scene.periodic())]
+    plates = ", ".join(f"{pl.name} ({len(pl.particles)} particles; "
+                       + ", ".join(f"{'xyz'[a]}: {m} {v:g}" for a, (m, v) in enumerate(zip(pl.drive, pl.value)))
+                       + ")" for pl in scene.plates) or "none"
+    if p.r_break is not None:
+        breaking = f"bonds break beyond r = {p.r_break:g}"
+    elif p.break_strain is not None:
+        breaking = f"bonds break beyond a strain of {p.break_strain:g}"
+    else:
+        breaking = "bonds never break"
+    bound = stable_dt(scene)
+    if p.adaptive_dt:
+        dt = f"dt adaptive in {p.dt_min:g} .. {min(p.dt_max, bound):.4g} (max_move {p.max_move:g})"
+    else:
+        dt = f"dt = {p.dt:g}"
+    lo, hi = scene.position.min(axis=0), scene.position.max(axis=0)
+    extent = " x ".join(f"{h - l + 2 * scene.radius.max():.4g}" for l, h in zip(lo, hi))
+    return (f"{scene.dim}D scene: {scene.n} particles (radius {_range(scene.radius)}, mass {_range(scene.mass)}, "
+            f"extent {extent}), {len(scene.bonds)} bonds ({breaking}), plates: {plates}; "
+            f"{len(scene.walls)} walls; periodic axes: {', '.join(periodic) or 'none'}; "
+            f"k_bond = {p.k_bond:g}, k_contact = {p.k_contact:g}, damping = {p.damping:g}; "
+            f"{dt}, stability bound 2/omega_max = {bound:.4g}.")
+
+
+def _range(a) -> str:
+    lo, hi = float(a.min()), float(a.max())
+    return f"{lo:g}" if lo == hi else f"{lo:g} .. {hi:g}"
+
+
+def _cmd_scene(args) -> int:
+    import textwrap
+
+    from .errors import SceneError
+    from .scene import load_scene
+
+    try:
+        scene = load_scene(args.scene)
+    except SceneError as exc:
+        _error(exc)
+        return EXIT_INPUT
+    print(textwrap.fill(describe_scene(scene), width=100))
+    return EXIT_OK
+
+
+# ============================================================================ parser
+COMMANDS = [_add_run, _add_verify, _add_scene]  # later: _add_compare, _add_bench
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="lsm",
+        description="The lattice solid model: run scenes, verify the model, inspect scene files.",
+        epilog="Run 'lsm COMMAND --help' for a command's options. Exit codes: 0 ok, 1 failed, "
+               "2 invalid input, 3 simulation blew up, 130 interrupted.")
+    parser.add_argument("--version", action="version", version=f"lsm (lattice-solid) {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
+    for add in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help / --version (0) or a usage error (2)
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_INPUT
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_INPUT
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,419 @@
+"""H5MD 1.1 output: an observer that writes a trajectory, and a reader for it.
+
+Layout written by :class:`H5MDWriter` (``<group>`` defaults to ``all``, ``d`` is the dimension,
+``N`` the particle count, ``B`` the bond count, ``T`` the number of frames)::
+
+    h5md/                        attrs version = [1, 1]
+        author/                  attrs name
+        creator/                 attrs name = "lattice-solid", version
+    particles/<group>/
+        box/                     attrs dimension = d, boundary = [b"periodic" | b"none"] * d
+            edges                (d,)  box lengths; along open axes the particle extent at attach
+        mass, radius             (N,)  time-independent
+        position/ velocity/ ...  step (T,) int, time (T,) float, value (T, N, d)
+    observables/<name>/          step (T,), time (T,), value (T,) or (T, ...) for every entry of
+                                 Simulation.observables(); "plate_force/top" -> nested groups
+    connectivity/
+        bonds                    (B, 2) particle index pairs; attr particles_group (a reference)
+        bonds_intact/            step (T,), time (T,), value (T, B) uint8 (1 = intact)
+
+A frame is written at every call (``Simulation.run`` calls at step 0, every ``every`` steps, at the
+end, and with the last good state after a blow-up), never twice for the same step, and the file is
+flushed after each frame, so a killed run leaves a readable file holding every finished frame.
+
+Reading while the run is going: :func:`read_h5md` opens the file without HDF5 file locking when a
+writer in another process holds it (the data up to the last flushed frame is consistent).
+"""
+from __future__ import annotations
+
+import getpass
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+FIELDS = ("position", "velocity", "force")
+H5MD_VERSION = (1, 1)
+
+
+def _engine_field(sim, name: str) -> np.ndarray:
+    e = sim.engine
+    if name == "position":
+        return e.x
+    if name == "velocity":
+        return e.v
+    if name == "force":
+        return e.F
+    raise KeyError(name)
+
+
+def _chunk_frames(frame_shape) -> int:
+    """Frames per chunk: about 256 KiB of float64 per chunk, at least 1, at most 1024."""
+    per = int(np.prod(frame_shape)) if len(frame_shape) else 1
+    return int(max(1, min(1024, (1 << 15) // max(per, 1))))
+
+
+class H5MDWriter:
+    """Observer writing an H5MD 1.1 file (see the module docstring for the layout).
+
+    ``H5MDWriter(path, every=100, group="all", fields=("position", "velocity"))``; ``fields`` may
+    also name ``"force"``.  ``author`` defaults to the login name; ``compression`` (e.g. "gzip")
+    is passed to h5py for the per-frame particle data.
+
+    The file is created (overwritten) when a simulation attaches the writer, not before, so a
+    scene that fails validation leaves no file.  Calling ``Simulation.run`` again with the same
+    writer after it was closed reopens the file and appends.
+    """
+
+    def __init__(self, path, every: int = 100, group: str = "all", fields=("position", "velocity"),
+                 author: str | None = None, compression: str | None = None):
+        if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+            raise ValueError(f"every = {every!r}: must be an integer >= 1")
+        if not isinstance(group, str) or not group or "/" in group:
+            raise ValueError(f"group = {group!r}: must be a non-empty name without '/'")
+        fields = (fields,) if isinstance(fields, str) else tuple(fields)
+        for f in fields:
+            if f not in FIELDS:
+                raise ValueError(f"fields: {f!r} is not one of {', '.join(FIELDS)}")
+        if len(set(fields)) != len(fields):
+            raise ValueError(f"fields = {fields!r}: each field may be listed once")
+        self.path = Path(path)
+        self.every = int(every)
+        self.group = group
+        self.fields = fields
+        self.author = author
+        self.compression = compression
+        self.frames = 0           # frames written by this writer
+        self.last_step: int | None = None
+        self._file = None
+        self._sim = None
+
+    # ------------------------------------------------------------ observer API
+    def attach(self, sim) -> None:
+        import h5py
+
+        if self._sim is not None:
+            if sim is not self._sim:
+                raise ValueError(f"H5MDWriter({str(self.path)!r}) already records another simulation; "
+                                 "use a new writer (or a new path) for a new simulation")
+            self._reopen()
+            return
+        self._file = h5py.File(self.path, "w")
+        try:
+            self._create(sim)
+        except BaseException:
+            self._file.close()
+            self._file = None
+            raise
+        self._file.flush()
+        self._sim = sim
+
+    def __call__(self, sim) -> None:
+        if self._sim is None:  # called without attach: behave as if attached now
+            self.attach(sim)
+        elif self._file is None:
+            self._reopen()
+        step = int(sim.engine.step)
+        if self.last_step is not None and step == self.last_step:
+            return
+        self._write_frame(sim, step, float(sim.engine.time))
+        self.last_step = step
+        self.frames += 1
+        self._file.flush()
+
+    def close(self, sim=None) -> None:
+        if self._file is not None:
+            try:
+                self._file.flush()
+            finally:
+                self._file.close()
+                self._file = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def __repr__(self) -> str:
+        return f"H5MDWriter({str(self.path)!r}, every={self.every}, group={self.group!r}, fields={self.fields!r})"
+
+    # ---------------------------------------------------------------- internals
+    def _reopen(self) -> None:
+        import h5py
+
+        if self._file is not None:
+            return
+        self._file = h5py.File(self.path, "a")
+        _trim_partial_frames(self._file)
+        steps = self._file.get(f"particles/{self.group}/{self.fields[0]}/step") if self.fields else None
+        if steps is None:
+            steps = self._file.get("observables/step/step")
+        if steps is not None and len(steps):
+            self.last_step = int(steps[-1])
+
+    def _create(self, sim) -> None:
+        from . import __version__
+
+        f = self._file
+        e = sim.engine
+        scene = sim.scene
+        h5 = f.create_group("h5md")
+        h5.attrs["version"] = np.array(H5MD_VERSION, dtype=np.int32)
+        author = f.create_group("h5md/author")
+        author.attrs["name"] = self.author if self.author is not None else _login_name()
+        creator = f.create_group("h5md/creator")
+        creator.attrs["name"] = "lattice-solid"
+        creator.attrs["version"] = __version__
+
+        n, d = e.x.shape
+        pg = f.create_group(f"particles/{self.group}")
+        box = pg.create_group("box")
+        periodic = np.asarray(scene.periodic(), bool)
+        box.attrs["dimension"] = np.int32(d)
+        box.attrs["boundary"] = np.array([b"periodic" if p else b"none" for p in periodic], dtype="S8")
+        if scene.box is not None:
+            lengths = np.asarray(scene.box.lengths, float)
+        else:
+            lengths = np.zeros(d)
+        extent = np.ptp(e.x, axis=0) + 2.0 * float(np.max(e.radius))
+        edges = np.where(periodic, lengths, extent)
+        box.create_dataset("edges", data=edges.astype(float))
+        pg.create_dataset("mass", data=np.asarray(e.m, float))
+        pg.create_dataset("radius", data=np.asarray(e.radius, float))
+        for name in self.fields:
+            self._create_series(pg, name, (n, d), np.float64, compression=self.compression)
+
+        f.create_group("observables")
+
+        conn = f.create_group("connectivity")
+        bonds = np.asarray(scene.bonds, np.int64).reshape(-1, 2)
+        ds = conn.create_dataset("bonds", data=bonds)
+        ds.attrs["particles_group"] = pg.ref
+        if len(bonds):
+            self._create_series(conn, "bonds_intact", (len(bonds),), np.uint8, compression=self.compression)
+
+    @staticmethod
+    def _create_series(parent, name, frame_shape, dtype, compression=None):
+        g = parent.create_group(name)
+        frame_shape = tuple(int(s) for s in frame_shape)
+        g.create_dataset("step", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(1024,))
+        g.create_dataset("time", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(1024,))
+        chunks = (_chunk_frames(frame_shape),) + tuple(max(1, s) for s in frame_shape)
+        g.create_dataset("value", shape=(0,) + frame_shape, maxshape=(None,) + frame_shape, dtype=dtype,
+                         chunks=chunks if all(s > 0 for s in frame_shape) else None,
+                         compression=compression if frame_shape else None)
+        return g
+
+    @staticmethod
+    def _append(g, step: int, time: float, value) -> None:
+        k = g["step"].shape[0]
+        for key, val in (("step", step), ("time", time), ("value", value)):
+            ds = g[key]
+            ds.resize(k + 1, axis=0)
+            ds[k] = val
+
+    def _write_frame(self, sim, step: int, time: float) -> None:
+        f = self._file
+        pg = f[f"particles/{self.group}"]
+        for name in self.fields:
+            self._append(pg[name], step, time, _engine_field(sim, name))
+        obs = f["observables"]
+        for key, val in sim.observables().items():
+            g = obs.get(key)
+            arr = np.asarray(val)
+            if g is None:
+                dtype = np.int64 if np.issubdtype(arr.dtype, np.integer) or arr.dtype == bool else np.float64
+                g = self._create_series(obs, key, arr.shape, dtype)  # '/' in key: nested groups
+            self._append(g, step, time, arr)
+        if "connectivity/bonds_intact" in f:
+            self._append(f["connectivity/bonds_intact"], step, time, sim.engine.bonds_alive().astype(np.uint8))
+
+
+def _series_groups(f):
+    """Every time-dependent element (a group holding step, time and value datasets) in the file."""
+    import h5py
+    found = []
+
+    def visit(name, item):
+        if isinstance(item, h5py.Group) and all(isinstance(item.get(k), h5py.Dataset) for k in ("step", "time", "value")):
+            found.append(item)
+
+    f.visititems(visit)
+    return found
+
+
+def _trim_partial_frames(f) -> None:
+    """A run killed inside a frame may leave step/time/value of one element at different lengths:
+    cut them back to the frames that are complete."""
+    for g in _series_groups(f):
+        ds = [g[k] for k in ("step", "time", "value")]
+        if any(d.shape == () for d in ds):
+            continue
+        n = min(d.shape[0] for d in ds)
+        for d in ds:
+            if d.shape[0] != n and d.maxshape[0] is None:
+                d.resize(n, axis=0)
+
+
+def _login_name() -> str:
+    try:
+        return getpass.getuser()
+    except Exception:  # no login name in some containers
+        return os.environ.get("USER", "unknown")
+
+
+# =========================================================================== reading
+class Series(NamedTuple):
+    """A time-dependent H5MD element: ``step`` (T,), ``time`` (T,), ``value`` (T, ...)."""
+
+    step: np.ndarray
+    time: np.ndarray
+    value: np.ndarray
+
+
+@dataclass
+class BoxInfo:
+    dimension: int
+    boundary: list          # "periodic" | "none" per axis
+    edges: np.ndarray | None
+
+    @property
+    def periodic(self) -> np.ndarray:
+        return np.array([b == "periodic" for b in self.boundary])
+
+
+@dataclass
+class H5MDData:
+    """What :func:`read_h5md` returns.
+
+    particles[group][field] -> Series(step, time, value) for time-dependent elements
+    static[group][name]     -> array, for time-independent elements (mass, radius, ...)
+    boxes[group]            -> BoxInfo; ``box`` is the first group's
+    observables[name]       -> Series (``name`` with '/' for nested groups, e.g. "plate_force/top")
+    bonds                   -> (B, 2) int array, or None; bonds_intact -> Series of bool (T, B) or None
+    version, author, creator -> the h5md group's attributes
+    """
+
+    version: tuple = ()
+    author: dict = field(default_factory=dict)
+    creator: dict = field(default_factory=dict)
+    particles: dict = field(default_factory=dict)
+    static: dict = field(default_factory=dict)
+    boxes: dict = field(default_factory=dict)
+    observables: dict = field(default_factory=dict)
+    bonds: np.ndarray | None = None
+    bonds_intact: Series | None = None
+
+    @property
+    def box(self) -> BoxInfo | None:
+        return next(iter(self.boxes.values()), None)
+
+
+def _text(v):
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.ndarray):
+        return [_text(x) for x in v.tolist()]
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _attrs(g) -> dict:
+    return {k: _text(v) for k, v in g.attrs.items()}
+
+
+def _read_time_axis(ds, count: int) -> np.ndarray:
+    """An H5MD step/time dataset: explicit (T,), or scalar (fixed interval) with optional offset."""
+    if ds.shape == ():
+        offset = ds.attrs.get("offset", 0)
+        return offset + np.arange(count) * ds[()]
+    return ds[()]
+
+
+def _read_series(g) -> Series:
+    value = g["value"][()]
+    t = value.shape[0]
+    step = _read_time_axis(g["step"], t) if "step" in g else None
+    time = _read_time_axis(g["time"], t) if "time" in g else None
+    # a run killed inside a frame: keep the frames whose step, time and value were all written
+    n = min(len(a) for a in (value, step, time) if a is not None)
+    return Series(None if step is None else step[:n], None if time is None else time[:n], value[:n])
+
+
+def _is_element(g) -> bool:
+    import h5py
+    return isinstance(g, h5py.Group) and isinstance(g.get("value"), h5py.Dataset)
+
+
+def _collect(group, prefix, out) -> None:
+    import h5py
+    for name, item in group.items():
+        key = f"{prefix}{name}"
+        if _is_element(item):
+            out[key] = _read_series(item)
+        elif isinstance(item, h5py.Group):
+            _collect(item, key + "/", out)
+        elif isinstance(item, h5py.Dataset):  # a time-independent observable
+            out[key] = Series(None, None, item[()])
+
+
+def _open_for_reading(path):
+    import h5py
+    try:
+        return h5py.File(path, "r")
+    except OSError as first:
+        # a writer in another process holds the HDF5 lock: read the flushed frames without it
+        try:
+            return h5py.File(path, "r", locking=False)
+        except (OSError, TypeError):
+            raise first from None
+
+
+def read_h5md(path) -> H5MDData:
+    """Read an H5MD file (as written by :class:`H5MDWriter`, or by another H5MD writer)."""
+    import h5py
+
+    out = H5MDData()
+    with _open_for_reading(path) as f:
+        if "h5md" in f:
+            h = f["h5md"]
+            out.version = tuple(int(x) for x in np.atleast_1d(h.attrs.get("version", [])))
+            if "author" in h:
+                out.author = _attrs(h["author"])
+            if "creator" in h:
+                out.creator = _attrs(h["creator"])
+        for gname, pg in f.get("particles", {}).items():
+            series, static = {}, {}
+            for name, item in pg.items():
+                if name == "box":
+                    dim = int(item.attrs.get("dimension", 0))
+                    boundary = [str(b) for b in _text(np.atleast_1d(item.attrs.get("boundary", [])))]
+                    edges = None
+                    if "edges" in item:
+                        e = item["edges"]
+                        edges = _read_series(e).value if isinstance(e, h5py.Group) else e[()]
+                    out.boxes[gname] = BoxInfo(dim, boundary, edges)
+                elif _is_element(item):
+                    series[name] = _read_series(item)
+                elif isinstance(item, h5py.Dataset):
+                    static[name] = item[()]
+            out.particles[gname] = series
+            out.static[gname] = static
+        if "observables" in f:
+            _collect(f["observables"], "", out.observables)
+        conn = f.get("connectivity")
+        if conn is not None:
+            if isinstance(conn.get("bonds"), h5py.Dataset):
+                out.bonds = conn["bonds"][()].astype(np.int64).reshape(-1, 2)
+            if _is_element(conn.get("bonds_intact")):
+                s = _read_series(conn["bonds_intact"])
+                out.bonds_intact = Series(s.step, s.time, s.value.astype(bool))
+    return out
+
+
+__all__ = ["H5MDWriter", "read_h5md", "H5MDData", "Series", "BoxInfo", "FIELDS"]
