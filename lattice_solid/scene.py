@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import SceneError
 
-FRICTION_LAWS = ("none",)  # the friction issue adds "implicit" and "spring"
+FRICTION_LAWS = ("none", "implicit", "spring")
 DRIVES = ("velocity", "force")
 
 
@@ -42,7 +42,12 @@ class Params:
     dt_min, dt_max, max_move   the adaptive rule's bounds (paper: 0.04 .. 0.2)
     check_stability  refuse a fixed dt above the conservative stability bound 2 / omega_max
     overlap_tolerance  initial overlaps r < (1 - tol) r0_ij are an error
-    friction      friction law between touching unbonded particles: "none"
+    friction      friction law between touching unbonded particles (and walls): "none",
+                  "implicit" (Place and Mora's coupled Coulomb solve) or "spring" (Cundall-Strack);
+                  see reference/friction.py for the exact equations
+    mu_static, mu_dynamic   Coulomb coefficients, mu_static >= mu_dynamic (mu_dynamic defaults to mu_static)
+    k_tangential  tangential spring stiffness k_t of the spring law (default: k_contact)
+    friction_tolerance, friction_max_iterations   the implicit solve's convergence test and cap
     """
 
     k_bond: float = 1.0
@@ -61,6 +66,17 @@ class Params:
     check_stability: bool = True
     overlap_tolerance: float = 0.05
     friction: str = "none"
+    mu_static: float = 0.5
+    mu_dynamic: float | None = None
+    k_tangential: float | None = None
+    friction_tolerance: float = 1e-10
+    friction_max_iterations: int = 50
+
+    def mu_d(self) -> float:
+        return self.mu_static if self.mu_dynamic is None else self.mu_dynamic
+
+    def k_t(self) -> float:
+        return self.k_contact if self.k_tangential is None else self.k_tangential
 
     def damping_ratio(self) -> float:
         """zeta of the normal dashpot for the requested restitution (0 when e = 1)."""
@@ -228,6 +244,16 @@ def _validate_params(s: Scene) -> None:
         p.gravity = [float(g) for g in _finite_array("params.gravity", p.gravity, (s.dim,))]
     if p.friction not in FRICTION_LAWS:
         raise SceneError("params.friction", p.friction, f"must be one of {', '.join(FRICTION_LAWS)}")
+    _positive("params.mu_static", p.mu_static, allow_zero=True)
+    if p.mu_dynamic is not None:
+        _positive("params.mu_dynamic", p.mu_dynamic, allow_zero=True)
+        if p.mu_dynamic > p.mu_static:
+            raise SceneError("params.mu_dynamic", p.mu_dynamic, f"must be <= params.mu_static = {p.mu_static}")
+    if p.k_tangential is not None:
+        _positive("params.k_tangential", p.k_tangential)
+    _positive("params.friction_tolerance", p.friction_tolerance)
+    if not isinstance(p.friction_max_iterations, int) or p.friction_max_iterations < 1:
+        raise SceneError("params.friction_max_iterations", p.friction_max_iterations, "must be an integer >= 1")
 
 
 def _validate_box(s: Scene) -> None:

@@ -133,7 +133,9 @@ class Simulation:
             for obs in observers:
                 obs.close(self)
         en = e.energy()
-        scale = max(abs(e.e0), en["kinetic"] + abs(en["potential"]), 1e-300)
+        # the energy scale: the largest entry of the ledger (what flowed through the system)
+        scale = max([abs(e.e0)] + [abs(en[k]) for k in ("kinetic", "potential", "released", "dissipated",
+                                                          "heat", "gravity_work", "plate_work")] + [1e-300])
         done = e.step - start_step
         return RunSummary(done, e.dt_used[0] if done else e.dt, e.dt_used[1] if done else e.dt,
                           int((~e.bonds_alive()).sum()) - broken0, en["residual"], abs(en["residual"]) / scale,

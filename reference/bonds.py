@@ -50,18 +50,35 @@ class BondSet:
     def count(self) -> int:
         return len(self.live)
 
-    def break_overstretched(self, r: np.ndarray, step: int) -> np.ndarray | None:
+    def break_overstretched(self, r: np.ndarray, step: int, ctx=None) -> np.ndarray | None:
         """Break every intact bond whose separation r (over the live bonds) exceeds r_break; book
-        its energy as released.  Returns the mask of survivors, or None when none broke."""
+        its energy as released.  Returns the mask of survivors, or None when none broke.
+
+        Released energy: the bond last acted at the previous positions x_n = x - dt v_half, where
+        it held U_n, and it did work W on the particles in this step's first half kick; booking
+        U_n - W (rather than U at the new separation) keeps the energy ledger exact across the
+        break.  Without a context (no previous step) U at r is booked."""
         over = r > self.lrb
         if not over.any():
             return None
         gone = self.live[over]
-        self.released += float(np.sum(0.5 * self.k * (r[over] - self.r0[gone]) ** 2))
+        if ctx is None or ctx.F_prev is None or ctx.dt == 0.0:
+            self.released += float(np.sum(0.5 * self.k * (r[over] - self.r0[gone]) ** 2))
+        else:
+            self.released += self._released_exact(gone, ctx)
         self.alive[gone] = False
         self.broken_at[gone] = step
         self._set_live(self.live[~over])
         return ~over
+
+    def _released_exact(self, gone, ctx) -> float:
+        i, j, dt = self.i[gone], self.j[gone], ctx.dt
+        x_prev_i, x_prev_j = ctx.x[i] - dt * ctx.v[i], ctx.x[j] - dt * ctx.v[j]
+        f, u, _ = bond_force(ctx.space.displacement(x_prev_i, x_prev_j), self.r0[gone], self.k)
+        a = ctx.F_prev / ctx.mass[:, None]
+        v_avg_i, v_avg_j = ctx.v[i] - 0.25 * dt * a[i], ctx.v[j] - 0.25 * dt * a[j]
+        work = 0.5 * dt * np.einsum("bd,bd->b", f, v_avg_i - v_avg_j)
+        return float(np.sum(u - work))
 
 
 class BondTerm:
@@ -76,7 +93,7 @@ class BondTerm:
         dx = ctx.space.displacement(ctx.x[bs.li], ctx.x[bs.lj])
         if bs.breakable:
             r = np.sqrt(np.einsum("ij,ij->i", dx, dx))
-            keep = bs.break_overstretched(r, ctx.step)
+            keep = bs.break_overstretched(r, ctx.step, ctx)
             if keep is not None:
                 dx = dx[keep]
         f, u, r = bond_force(dx, bs.lr0, bs.k)

@@ -58,9 +58,11 @@ class ContactTerm:
         scatter_pair_forces(ctx.forces["conservative"], i, j, f)
         ctx.potential[self.name] = float(u.sum())
         add_virial(ctx, dx, -self.k * (r0 - r), r)
+        normal = self.k * (r0 - r)  # normal force magnitude (repulsive > 0)
         if self.zeta > 0.0 and len(i):
             m_eff = ctx.mass[i] * ctx.mass[j] / (ctx.mass[i] + ctx.mass[j])
             c = 2.0 * self.zeta * np.sqrt(m_eff * self.k)
             fd = dashpot_force(dx, r, ctx.v[j] - ctx.v[i], c)
             scatter_pair_forces(ctx.forces["dissipative"], i, j, fd)
-        ctx.contacts = (i, j, dx, r, r0)  # for observers and the friction term
+            normal = normal - np.einsum("ij,ij->i", fd, dx) / r
+        ctx.contacts = (i, j, dx, r, r0, normal)  # for observers and the friction term

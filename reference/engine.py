@@ -31,6 +31,7 @@ from .body import DampingTerm, GravityTerm
 from .bonds import BondSet, BondTerm
 from .contacts import ContactTerm
 from .forces import ForceContext
+from .friction import ImplicitFriction, SpringFriction
 from .neighbours import NeighbourTable
 from .plates import PlateSet
 from .space import Space
@@ -52,6 +53,10 @@ def build_terms(scene, bonds) -> list:
         terms.append(DampingTerm(p.damping))
     if np.any(scene.gravity() != 0.0):
         terms.append(GravityTerm(scene.gravity()))
+    if p.friction == "implicit":  # last: it needs every other force of the step
+        terms.append(ImplicitFriction(p.mu_static, p.mu_d(), scene.n, p.friction_tolerance, p.friction_max_iterations))
+    elif p.friction == "spring":
+        terms.append(SpringFriction(p.mu_static, p.mu_d(), p.k_t(), scene.n))
     return terms
 
 
@@ -74,7 +79,9 @@ class ReferenceEngine:
             self.bonds = BondSet(scene.bonds, scene.bond_r0(), scene.bond_r_break(), p.k_bond)
         self.table = NeighbourTable(self.radius, p.alpha, self.space, scene.bonds)
         self.terms = build_terms(scene, self.bonds)
-        self.kinds = sorted({t.kind for t in self.terms} | {"conservative"})
+        dashpot = {"dissipative"} if p.damping_ratio() > 0 else set()  # contact and wall dashpots
+        self.kinds = sorted({t.kind for t in self.terms} | {"conservative"} | dashpot)
+        self.friction = next((t for t in self.terms if t.kind == "friction"), None)
         self.plates = PlateSet(scene.plates, self.m) if scene.plates else None
         if self.plates is not None:
             self.plates.initialise(self.v, self.m)
@@ -92,7 +99,8 @@ class ReferenceEngine:
 
     # ------------------------------------------------------------------ forces
     def _context(self, virial=False) -> ForceContext:
-        ctx = ForceContext(self.x, self.v, self.m, self.radius, self.space, self.table, self.bonds, self.step)
+        ctx = ForceContext(self.x, self.v, self.m, self.radius, self.space, self.table, self.bonds, self.step,
+                           self.dt, self.plates, getattr(self, "F", None))
         ctx.forces = {k: np.zeros_like(self.x) for k in self.kinds}
         if virial:
             ctx.virial = np.zeros((self.x.shape[1],) * 2)
@@ -181,12 +189,13 @@ class ReferenceEngine:
     def energy(self) -> dict:
         """Energies (non-dimensional): kinetic, each term's potential, the ledger, total, residual."""
         e = {"kinetic": self.kinetic_energy()}
-        for name in ("bond", "contact", "wall"):
+        for name in ("bond", "contact", "wall", "friction"):
             e[name] = float(self.ctx.potential.get(name, 0.0))
-        e["potential"] = e["bond"] + e["contact"] + e["wall"]
+        e["potential"] = e["bond"] + e["contact"] + e["wall"] + e["friction"]
         e.update(self.ledger)
         e["released"] = self.bonds.released if self.bonds is not None else 0.0
-        e["total"] = (e["kinetic"] + e["potential"] + e["released"] + e["dissipated"]
+        e["heat"] = self.friction.heat if self.friction is not None else 0.0
+        e["total"] = (e["kinetic"] + e["potential"] + e["released"] + e["dissipated"] + e["heat"]
                       - e["gravity_work"] - e["plate_work"])
         e["residual"] = e["total"] - getattr(self, "e0", e["total"])
         return e

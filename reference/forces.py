@@ -7,6 +7,8 @@ for them.  Each term adds its forces into one of three accumulators, by how its 
 - ``conservative``: has a potential, booked as potential energy (bonds, repulsion, walls)
 - ``dissipative``:  its work is booked as dissipated energy (damping, dashpots)
 - ``external``:     its work is booked as work done on the system (gravity)
+- ``friction``:     tangential contact forces; the term books its own heat and potential
+                    (reference.friction), and it runs last because it needs the normal forces
 """
 from __future__ import annotations
 
@@ -29,6 +31,9 @@ class ForceContext:
     table: object            # reference.neighbours.NeighbourTable
     bonds: object            # reference.bonds.BondSet or None
     step: int = 0            # the step being computed (bonds record when they broke)
+    dt: float = 0.0          # the step's time step (the implicit friction solve needs it)
+    plates: object = None    # reference.plates.PlateSet or None
+    F_prev: np.ndarray | None = None  # total force of the previous evaluation (the first kick's)
     forces: dict = field(default_factory=dict)     # kind -> (N, d) accumulator
     potential: dict = field(default_factory=dict)  # term name -> potential energy
     virial: np.ndarray | None = None               # (d, d) sum over pairs of r_ij (x) f_ij (tension > 0)

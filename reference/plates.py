@@ -40,6 +40,15 @@ class PlateSet:
                 else:
                     v_new[idx, a] = v_old[idx[0], a] + half_dt * (F[idx, a].sum() + val[a]) / M
 
+    def inverse_mass(self, inv_m: np.ndarray) -> np.ndarray:
+        """Per-DOF inverse masses (N, d) as the friction solve sees them: 0 along velocity-driven
+        axes, 1/M_plate along force-driven ones (each contact sees the plate's whole inertia)."""
+        inv_m = inv_m.copy()
+        for idx, vel, M in zip(self.index, self.velocity_axes, self.total_mass):
+            for a in range(inv_m.shape[1]):
+                inv_m[idx, a] = 0.0 if vel[a] else 1.0 / M
+        return inv_m
+
     def forces_on(self, F: np.ndarray) -> dict:
         """Total force of the model on each plate (excluding its drive), by plate name."""
         return {name: F[idx].sum(axis=0) for name, idx in zip(self.names, self.index)}

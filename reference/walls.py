@@ -33,12 +33,16 @@ class WallTerm:
 
     def __call__(self, ctx: ForceContext) -> None:
         energy = 0.0
+        ctx.wall_contacts = []  # (particles, normal, normal force) per wall, for friction
         for w in self.walls:
             idx, f, u = wall_force(ctx.x, ctx.radius, w.point, w.normal, self.k)
             ctx.forces["conservative"][idx] += f
             energy += float(u.sum())
+            normal = f @ w.normal
             if self.zeta > 0.0 and len(idx):
                 c = 2.0 * self.zeta * np.sqrt(ctx.mass[idx] * self.k)
-                vn = ctx.v[idx] @ w.normal
-                ctx.forces["dissipative"][idx] -= (c * vn)[:, None] * w.normal
+                fd = -c * (ctx.v[idx] @ w.normal)
+                ctx.forces["dissipative"][idx] += fd[:, None] * w.normal
+                normal = normal + fd
+            ctx.wall_contacts.append((idx, w.normal, normal))
         ctx.potential[self.name] = energy
