@@ -10,9 +10,13 @@ def engine_class(name: str):
         from .reference import ReferenceEngine
         return ReferenceEngine
     if name == "native":
-        raise BackendError("backend 'native' is not built yet (see native/README.md); use backend='reference'")
-    raise BackendError(f"backend = {name!r}: unknown (available: reference)")
+        from .native_engine import NativeEngine, load_library
+        load_library()  # raises BackendError naming where it looked when liblsm was not built
+        return NativeEngine
+    raise BackendError(f"backend = {name!r}: unknown (available: {', '.join(available())})")
 
 
 def available() -> list[str]:
-    return ["reference"]
+    """The backends that can run here (native only when its library was built)."""
+    from .native_engine import available as native_built
+    return ["reference"] + (["native"] if native_built() else [])

@@ -1,0 +1,557 @@
+"""The native backend: the C11 + OpenMP core (native/, built by CMake into
+``lattice_solid/_native/liblsm.so``) behind the interface of ``reference.ReferenceEngine``.
+
+    Simulation(scene, backend="native", threads=2)
+
+The whole step loop runs in C: ``advance(n)`` is one call.  The scene's arrays are handed over
+once; positions, velocities and forces are copied back (in the user's particle order) only when
+Python reads ``x``, ``v`` or ``F`` after a change.  The arrays returned are read-only copies.
+
+The equations are the reference's (reference/*.py); the C files name the module they mirror.
+What is computed in Python, once, at construction: the scene validation, the stability bound
+(``timestep.stable_dt``), the plates' initial velocities (``PlateSet.initialise``).
+Scene features the core does not implement raise :class:`~lattice_solid.errors.BackendError`.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import sys
+import sysconfig
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BackendError, BlowUpError
+
+# indices of lsm.h (kept in step with native/include/lsm.h)
+P_K_BOND, P_K_CONTACT, P_ZETA, P_ALPHA, P_DAMPING, P_GX = 0, 1, 2, 3, 4, 5
+P_DT, P_DT_STABLE, P_DT_MIN, P_DT_MAX, P_MAX_MOVE, P_MU_S, P_MU_D, P_K_T = 8, 9, 10, 11, 12, 13, 14, 15
+P_LOWER, P_LENGTH, P_COUNT = 16, 19, 22
+I_DIM, I_N, I_THREADS, I_ADAPTIVE, I_FRICTION, I_PERIODIC, I_GRAVITY, I_COUNT = 0, 1, 2, 3, 4, 5, 8, 9
+S_NAMES = ("step", "time", "dt", "dt_lo", "dt_hi", "bond", "contact", "wall", "friction", "released", "heat",
+           "dissipated", "gravity_work", "plate_work", "contacts", "builds", "failed", "pairs", "bonds_live")
+T_NAMES = ("neighbours", "forces", "friction", "integration", "total")
+F_X, F_V, F_F, F_HEAT = 0, 1, 2, 3
+QUANTITIES = ("displacement in one step", "force", "velocity")
+
+_LIB = None
+_LIB_ERROR = None
+
+
+def _candidates():
+    env = os.environ.get("LSM_NATIVE_LIB")
+    if env:
+        yield Path(env)
+    names = ("liblsm.so", "liblsm.dylib", "lsm.dll")
+    import lattice_solid
+    dirs = [Path(p) / "_native" for p in getattr(lattice_solid, "__path__", [])]
+    for key in ("platlib", "purelib"):
+        try:
+            dirs.append(Path(sysconfig.get_paths()[key]) / "lattice_solid" / "_native")
+        except KeyError:
+            pass
+    dirs += [Path(p) / "lattice_solid" / "_native" for p in sys.path if p]
+    for d in dirs:
+        for name in names:
+            yield d / name
+
+
+def load_library():
+    """The ctypes handle of liblsm (raises BackendError when it was not built)."""
+    global _LIB, _LIB_ERROR
+    if _LIB is not None:
+        return _LIB
+    if _LIB_ERROR is not None:
+        raise BackendError(_LIB_ERROR)
+    tried = []
+    for path in _candidates():
+        if path.is_file():
+            try:
+                lib = ctypes.CDLL(str(path))
+            except OSError as exc:
+                tried.append(f"{path} ({exc})")
+                continue
+            _declare(lib)
+            _LIB = lib
+            return lib
+        tried.append(str(path))
+    _LIB_ERROR = ("backend 'native': the native library liblsm was not found (build it with "
+                  "`pip install -e .`; looked in " + ", ".join(dict.fromkeys(tried)) + ")")
+    raise BackendError(_LIB_ERROR)
+
+
+def available() -> bool:
+    try:
+        load_library()
+        return True
+    except BackendError:
+        return False
+
+
+def _declare(lib):
+    c_double_p = ctypes.POINTER(ctypes.c_double)
+    c_int64_p = ctypes.POINTER(ctypes.c_int64)
+    c_uint8_p = ctypes.POINTER(ctypes.c_uint8)
+    vp = ctypes.c_void_p
+    sig = {
+        "lsm_error": (ctypes.c_char_p, []),
+        "lsm_version": (ctypes.c_int, []),
+        "lsm_new": (vp, [c_double_p, c_int64_p]),
+        "lsm_free": (None, [vp]),
+        "lsm_set_particles": (ctypes.c_int, [vp, c_double_p, c_double_p, c_double_p, c_double_p]),
+        "lsm_set_bonds": (ctypes.c_int, [vp, ctypes.c_int64, c_int64_p, c_double_p, c_double_p]),
+        "lsm_set_walls": (ctypes.c_int, [vp, ctypes.c_int64, c_double_p, c_double_p]),
+        "lsm_set_plates": (ctypes.c_int, [vp, ctypes.c_int64, c_int64_p, c_int64_p, c_int64_p, c_double_p, c_double_p]),
+        "lsm_init": (ctypes.c_int, [vp]),
+        "lsm_set_threads": (ctypes.c_int, [vp, ctypes.c_int]),
+        "lsm_advance": (ctypes.c_int, [vp, ctypes.c_int64, c_int64_p, c_double_p]),
+        "lsm_get": (ctypes.c_int, [vp, ctypes.c_int, c_double_p]),
+        "lsm_scalars": (ctypes.c_int, [vp, c_double_p]),
+        "lsm_bonds": (ctypes.c_int, [vp, c_uint8_p, c_int64_p]),
+        "lsm_build_steps": (ctypes.c_int64, [vp, c_int64_p, ctypes.c_int64]),
+        "lsm_kinetic": (ctypes.c_double, [vp]),
+        "lsm_virial": (ctypes.c_int, [vp, c_double_p]),
+        "lsm_timers": (ctypes.c_int, [vp, c_double_p]),
+        "lsm_permutation": (ctypes.c_int, [vp, c_int64_p]),
+    }
+    for name, (res, args) in sig.items():
+        fn = getattr(lib, name)
+        fn.restype = res
+        fn.argtypes = args
+
+
+# --------------------------------------------------------------------------- checks
+def check_array(name: str, arr, shape: tuple, dtype) -> np.ndarray:
+    """The binding's gate: ``arr`` must be a numpy array of exactly ``dtype``, ``shape`` (None: any
+    length), C-contiguous, and finite (floats).  Raises TypeError / ValueError naming ``name``."""
+    if not isinstance(arr, np.ndarray):
+        raise TypeError(f"{name}: expected a numpy array, got {type(arr).__name__}")
+    if arr.dtype != np.dtype(dtype):
+        raise TypeError(f"{name}: dtype {arr.dtype}, expected {np.dtype(dtype)}")
+    if arr.ndim != len(shape) or any(s is not None and s != k for s, k in zip(shape, arr.shape)):
+        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name}: shape {arr.shape}, expected {want}")
+    if not arr.flags.c_contiguous:
+        raise ValueError(f"{name}: array is not C-contiguous (use np.ascontiguousarray)")
+    if arr.dtype.kind == "f" and arr.size and not np.isfinite(arr).all():
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(f"{name}[{', '.join(map(str, bad))}] = {arr[tuple(bad)]}: must be finite")
+    return arr
+
+
+def check_threads(threads) -> int:
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)):
+        raise TypeError(f"threads = {threads!r}: must be an integer >= 1")
+    if threads < 1:
+        raise ValueError(f"threads = {threads}: must be >= 1")
+    return int(threads)
+
+
+def _ptr(arr, ctype=ctypes.c_double):
+    return arr.ctypes.data_as(ctypes.POINTER(ctype))
+
+
+class Core:
+    """The raw handle: arrays in, state out.  All inputs are checked here (dtype, shape,
+    contiguity, finiteness, index ranges) before they reach C; C checks them again."""
+
+    def __init__(self, dim, x, v, mass, radius, params, iparams, bonds=None, bond_r0=None, bond_r_break=None,
+                 walls=None, plates=None):
+        self.lib = load_library()
+        if dim not in (2, 3):
+            raise ValueError(f"dim = {dim!r}: must be 2 or 3")
+        x = check_array("x", x, (None, dim), np.float64)
+        n = len(x)
+        if n < 1:
+            raise ValueError("x: at least one particle is needed")
+        v = check_array("v", v, (n, dim), np.float64)
+        mass = check_array("mass", mass, (n,), np.float64)
+        radius = check_array("radius", radius, (n,), np.float64)
+        if np.any(mass <= 0) or np.any(radius <= 0):
+            raise ValueError("mass and radius must be > 0")
+        params = check_array("params", params, (P_COUNT,), np.float64) if np.isfinite(params).all() else \
+            _check_params(params)
+        iparams = check_array("iparams", iparams, (I_COUNT,), np.int64)
+        if iparams[I_N] != n or iparams[I_DIM] != dim:
+            raise ValueError("iparams: dim / n do not match the arrays")
+        check_threads(int(iparams[I_THREADS]))
+        self.dim, self.n = dim, n
+        self.h = self.lib.lsm_new(_ptr(params), _ptr(iparams, ctypes.c_int64))
+        if not self.h:
+            raise ValueError(f"native core: {self.lib.lsm_error().decode()}")
+        self._call("lsm_set_particles", _ptr(x), _ptr(v), _ptr(mass), _ptr(radius))
+        if bonds is not None and len(bonds):
+            bonds = check_array("bonds", bonds, (None, 2), np.int64)
+            nb = len(bonds)
+            bond_r0 = check_array("bond_r0", bond_r0, (nb,), np.float64)
+            if not isinstance(bond_r_break, np.ndarray) or bond_r_break.dtype != np.float64 or bond_r_break.shape != (nb,) \
+                    or not bond_r_break.flags.c_contiguous or np.isnan(bond_r_break).any():
+                raise ValueError("bond_r_break: float64 (B,) C-contiguous, no NaN (inf: never breaks)")
+            if bonds.min() < 0 or bonds.max() >= n or np.any(bonds[:, 0] == bonds[:, 1]):
+                raise ValueError(f"bonds: indices must be distinct particles in 0..{n - 1}")
+            self._call("lsm_set_bonds", nb, _ptr(bonds, ctypes.c_int64), _ptr(bond_r0), _ptr(bond_r_break))
+        if walls:
+            pts = np.ascontiguousarray([w[0] for w in walls], dtype=np.float64).reshape(-1, dim)
+            nrm = np.ascontiguousarray([w[1] for w in walls], dtype=np.float64).reshape(-1, dim)
+            check_array("wall points", pts, (None, dim), np.float64)
+            check_array("wall normals", nrm, (len(pts), dim), np.float64)
+            self._call("lsm_set_walls", len(pts), _ptr(pts), _ptr(nrm))
+        if plates:
+            off = np.cumsum([0] + [len(p[0]) for p in plates]).astype(np.int64)
+            mem = np.ascontiguousarray(np.concatenate([np.asarray(p[0], np.int64) for p in plates]))
+            drive = np.ascontiguousarray([p[1] for p in plates], dtype=np.int64).reshape(-1, dim)
+            value = np.ascontiguousarray([p[2] for p in plates], dtype=np.float64).reshape(-1, dim)
+            vel = np.ascontiguousarray([p[3] for p in plates], dtype=np.float64).reshape(-1, dim)
+            if mem.min() < 0 or mem.max() >= n or len(np.unique(mem)) != len(mem):
+                raise ValueError("plates: members must be distinct particles in 0..n-1")
+            check_array("plate values", value, (len(plates), dim), np.float64)
+            check_array("plate velocities", vel, (len(plates), dim), np.float64)
+            self._call("lsm_set_plates", len(plates), _ptr(off, ctypes.c_int64), _ptr(mem, ctypes.c_int64),
+                       _ptr(drive, ctypes.c_int64), _ptr(value), _ptr(vel))
+        self._call("lsm_init")
+
+    def _call(self, name, *args):
+        rc = getattr(self.lib, name)(self.h, *args)
+        if rc < 0:
+            msg = self.lib.lsm_error().decode()
+            if rc == -2:
+                raise MemoryError(f"native core: {msg}")
+            raise ValueError(f"native core: {msg}")
+        return rc
+
+    def __del__(self):
+        h = getattr(self, "h", None)
+        if h:
+            self.lib.lsm_free(h)
+            self.h = None
+
+    def set_threads(self, threads):
+        self._call("lsm_set_threads", check_threads(threads))
+
+    def advance(self, nsteps):
+        info = np.zeros(3, np.int64)
+        value = np.zeros(3)
+        rc = self._call("lsm_advance", int(nsteps), _ptr(info, ctypes.c_int64), _ptr(value))
+        return rc, info, value
+
+    def get(self, field):
+        out = np.empty(self.n if field == F_HEAT else (self.n, self.dim))
+        self._call("lsm_get", field, _ptr(out))
+        return out
+
+    def scalars(self) -> dict:
+        out = np.zeros(len(S_NAMES))
+        self._call("lsm_scalars", _ptr(out))
+        return dict(zip(S_NAMES, out.tolist()))
+
+    def bonds(self, nb):
+        alive = np.zeros(nb, np.uint8)
+        broken = np.zeros(nb, np.int64)
+        self._call("lsm_bonds", _ptr(alive, ctypes.c_uint8), _ptr(broken, ctypes.c_int64))
+        return alive.astype(bool), broken
+
+    def build_steps(self):
+        k = self.lib.lsm_build_steps(self.h, None, 0)
+        out = np.zeros(max(k, 1), np.int64)
+        self.lib.lsm_build_steps(self.h, _ptr(out, ctypes.c_int64), k)
+        return out[:k].tolist()
+
+    def kinetic(self) -> float:
+        return float(self.lib.lsm_kinetic(self.h))
+
+    def virial(self):
+        out = np.zeros((self.dim, self.dim))
+        self._call("lsm_virial", _ptr(out))
+        return out
+
+    def timers(self) -> dict:
+        out = np.zeros(len(T_NAMES))
+        self._call("lsm_timers", _ptr(out))
+        return dict(zip(T_NAMES, out.tolist()))
+
+    def permutation(self):
+        out = np.zeros(self.n, np.int64)
+        self._call("lsm_permutation", _ptr(out, ctypes.c_int64))
+        return out
+
+
+def _check_params(params):
+    params = np.asarray(params)
+    if params.dtype != np.float64 or params.shape != (P_COUNT,):
+        raise TypeError(f"params: float64 ({P_COUNT},) expected")
+    ok = np.isfinite(params)
+    ok[[P_DT_STABLE, P_DT_MAX]] = True  # may be inf
+    if not ok.all():
+        raise ValueError(f"params[{int(np.argmin(ok))}] must be finite")
+    return np.ascontiguousarray(params)
+
+
+# --------------------------------------------------------------------------- the engine
+class _Table:
+    """``table.builds`` / ``table.build_steps`` of the reference's NeighbourTable."""
+
+    def __init__(self, engine):
+        self._e = engine
+
+    @property
+    def builds(self) -> int:
+        return int(self._e._scalars()["builds"])
+
+    @property
+    def build_steps(self) -> list:
+        return self._e.core.build_steps()
+
+
+class _Bonds:
+    """The reference BondSet's read-outs: i, j, r0, r_break, k, alive, broken_at, released, count."""
+
+    def __init__(self, engine, scene):
+        self._e = engine
+        self.i, self.j = scene.bonds[:, 0].copy(), scene.bonds[:, 1].copy()
+        self.r0, self.r_break, self.k = scene.bond_r0(), scene.bond_r_break(), scene.params.k_bond
+        self.breakable = bool(np.isfinite(self.r_break).any())
+
+    @property
+    def alive(self) -> np.ndarray:
+        return self._e._bond_state()[0]
+
+    @property
+    def broken_at(self) -> np.ndarray:
+        return self._e._bond_state()[1]
+
+    @property
+    def released(self) -> float:
+        return self._e._scalars()["released"]
+
+    @property
+    def count(self) -> int:
+        return int(self._e._scalars()["bonds_live"])
+
+
+class _Friction:
+    """The reference friction term's read-outs: heat, heat_particle, potential."""
+
+    name = kind = "friction"
+
+    def __init__(self, engine):
+        self._e = engine
+
+    @property
+    def heat(self) -> float:
+        return self._e._scalars()["heat"]
+
+    @property
+    def potential(self) -> float:
+        return self._e._scalars()["friction"]
+
+    @property
+    def heat_particle(self) -> np.ndarray:
+        return self._e.core.get(F_HEAT)
+
+
+class NativeEngine:
+    """The native model.  Same interface as ``reference.ReferenceEngine``: attributes x, v, F, m,
+    step, time, dt, dt_used, table.builds, bonds, e0, failed; methods advance(n), energy(),
+    stress(), plate_forces(), contact_count(), kinetic_energy(), bonds_alive();
+    plus ``threads`` (settable) and ``timers()`` (seconds per phase, measured in C)."""
+
+    name = "native"
+
+    def __init__(self, scene, threads: int = 1):
+        from .reference.plates import PlateSet
+        from .reference.space import Space
+        from .reference.timestep import stable_dt
+
+        threads = check_threads(threads)
+        scene.validate()
+        p = scene.params
+        if p.friction == "implicit":
+            raise BackendError("backend 'native' does not implement friction = 'implicit' (the coupled Coulomb "
+                               "solve); use friction = 'spring' or backend = 'reference'")
+        if p.friction not in ("none", "spring"):
+            raise BackendError(f"backend 'native' does not implement friction = {p.friction!r}")
+        if len(scene.walls) > 32:
+            raise BackendError(f"backend 'native' supports at most 32 walls (the scene has {len(scene.walls)})")
+        if scene.n >= 2**31 - 1:
+            raise BackendError("backend 'native' supports fewer than 2^31 particles")
+        self.scene, self.params = scene, p
+        d = scene.dim
+        self.m = np.ascontiguousarray(scene.mass, dtype=np.float64).copy()
+        self.radius = np.ascontiguousarray(scene.radius, dtype=np.float64).copy()
+        self.m.flags.writeable = False
+        self.space = Space.of(scene)
+        v0 = np.ascontiguousarray(scene.velocity, dtype=np.float64).copy()
+        self._plateset = PlateSet(scene.plates, self.m) if scene.plates else None
+        plates = None
+        if self._plateset is not None:
+            self._plateset.initialise(v0, self.m)  # the reference's initial plate velocities
+            plates = [(np.asarray(pl.particles, np.int64), [1 if m == "velocity" else 0 for m in pl.drive],
+                       np.asarray(pl.value, float), v0[np.asarray(pl.particles)[0]].copy()) for pl in scene.plates]
+        self.dt_stable = stable_dt(scene)
+        self.r0_min = 2.0 * float(self.radius.min())
+        self.skin = p.alpha * self.r0_min
+        dt = min(p.dt, self.dt_stable) if p.adaptive_dt else p.dt
+        g = scene.gravity()
+        params = np.zeros(P_COUNT)
+        params[P_K_BOND], params[P_K_CONTACT], params[P_ZETA] = p.k_bond, p.k_contact, p.damping_ratio()
+        params[P_ALPHA], params[P_DAMPING] = p.alpha, p.damping
+        params[P_GX:P_GX + d] = g
+        params[P_DT], params[P_DT_STABLE], params[P_DT_MIN], params[P_DT_MAX] = dt, self.dt_stable, p.dt_min, p.dt_max
+        params[P_MAX_MOVE], params[P_MU_S], params[P_MU_D], params[P_K_T] = p.max_move, p.mu_static, p.mu_d(), p.k_t()
+        params[P_LOWER:P_LOWER + d] = self.space.lower
+        params[P_LENGTH:P_LENGTH + d] = self.space.lengths
+        ip = np.zeros(I_COUNT, np.int64)
+        ip[I_DIM], ip[I_N], ip[I_THREADS] = d, scene.n, threads
+        ip[I_ADAPTIVE], ip[I_FRICTION] = int(bool(p.adaptive_dt)), int(p.friction == "spring")
+        ip[I_PERIODIC:I_PERIODIC + d] = self.space.periodic.astype(np.int64)
+        ip[I_GRAVITY] = int(bool(np.any(g != 0.0)))
+        nb = len(scene.bonds)
+        self._nb = nb
+        self.core = Core(d, np.ascontiguousarray(scene.position, dtype=np.float64), v0, self.m.copy(),
+                         self.radius.copy(), params, ip,
+                         bonds=np.ascontiguousarray(scene.bonds, dtype=np.int64) if nb else None,
+                         bond_r0=np.ascontiguousarray(scene.bond_r0(), dtype=np.float64) if nb else None,
+                         bond_r_break=np.ascontiguousarray(scene.bond_r_break(), dtype=np.float64) if nb else None,
+                         walls=[(w.point, w.normal) for w in scene.walls], plates=plates)
+        self._threads = threads
+        self.table = _Table(self)
+        self.bonds = _Bonds(self, scene) if nb else None
+        self.friction = _Friction(self) if p.friction == "spring" else None
+        self.plates = self._plateset
+        self.failed = False
+        self._cache = {}
+        self.e0 = self.energy()["total"]
+
+    # ------------------------------------------------------------- state sync
+    def _invalidate(self):
+        self._cache.clear()
+
+    def _field(self, key, field):
+        if key not in self._cache:
+            arr = self.core.get(field)
+            arr.flags.writeable = False
+            self._cache[key] = arr
+        return self._cache[key]
+
+    def _scalars(self) -> dict:
+        if "scalars" not in self._cache:
+            self._cache["scalars"] = self.core.scalars()
+        return self._cache["scalars"]
+
+    def _bond_state(self):
+        if "bonds" not in self._cache:
+            self._cache["bonds"] = self.core.bonds(self._nb)
+        return self._cache["bonds"]
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._field("x", F_X)
+
+    @property
+    def v(self) -> np.ndarray:
+        return self._field("v", F_V)
+
+    @property
+    def F(self) -> np.ndarray:
+        return self._field("F", F_F)
+
+    @property
+    def step(self) -> int:
+        return int(self._scalars()["step"])
+
+    @property
+    def time(self) -> float:
+        return self._scalars()["time"]
+
+    @property
+    def dt(self) -> float:
+        return self._scalars()["dt"]
+
+    @property
+    def dt_used(self) -> list:
+        s = self._scalars()
+        return [s["dt_lo"], s["dt_hi"]]
+
+    @property
+    def ledger(self) -> dict:
+        s = self._scalars()
+        return {k: s[k] for k in ("dissipated", "gravity_work", "plate_work")}
+
+    @property
+    def threads(self) -> int:
+        return self._threads
+
+    @threads.setter
+    def threads(self, value):
+        self.core.set_threads(value)
+        self._threads = int(value)
+
+    # ------------------------------------------------------------------- run
+    def advance(self, nsteps: int) -> None:
+        """Run nsteps steps in C.  On a blow-up the state is put back to the last good step and
+        BlowUpError is raised (the same message as the reference)."""
+        if self.failed:
+            raise RuntimeError("this engine stopped on a blow-up; start a new simulation")
+        if isinstance(nsteps, bool) or not isinstance(nsteps, (int, np.integer)) or nsteps < 0:
+            raise ValueError(f"nsteps = {nsteps!r}: must be a non-negative integer")
+        if nsteps == 0:
+            return
+        try:
+            rc, info, value = self.core.advance(int(nsteps))
+        finally:
+            self._invalidate()
+        if rc == 1:
+            self.failed = True
+            step, particle, q = int(info[0]), int(info[1]), int(info[2])
+            quantity = QUANTITIES[q]
+            if q == 0:
+                val = float(value[0]) if math.isfinite(value[0]) else np.float64(value[0])
+                limit = f"limit: half the skin, {0.5 * self.skin:.4g}"
+            else:
+                val = value[: self.scene.dim].tolist()
+                limit = "must be finite"
+            raise BlowUpError(step, particle, quantity, val, limit)
+
+    # -------------------------------------------------------------- observables
+    def kinetic_energy(self) -> float:
+        if "kinetic" not in self._cache:
+            self._cache["kinetic"] = self.core.kinetic()
+        return self._cache["kinetic"]
+
+    def energy(self) -> dict:
+        """Energies (non-dimensional), the same keys as the reference's."""
+        s = self._scalars()
+        e = {"kinetic": self.kinetic_energy()}
+        for name in ("bond", "contact", "wall", "friction"):
+            e[name] = float(s[name])
+        e["potential"] = e["bond"] + e["contact"] + e["wall"] + e["friction"]
+        for k in ("dissipated", "gravity_work", "plate_work"):
+            e[k] = s[k]
+        e["released"] = s["released"] if self.bonds is not None else 0.0
+        e["heat"] = s["heat"] if self.friction is not None else 0.0
+        e["total"] = (e["kinetic"] + e["potential"] + e["released"] + e["dissipated"] + e["heat"]
+                      - e["gravity_work"] - e["plate_work"])
+        e["residual"] = e["total"] - getattr(self, "e0", e["total"])
+        return e
+
+    def stress(self) -> np.ndarray:
+        """Pair (virial) stress tensor, as the reference's (tension > 0)."""
+        vir = self.core.virial()
+        x = self.x
+        ext = np.where(self.space.periodic, self.space.lengths, np.ptp(x, axis=0) + 2 * self.radius.max())
+        return vir / float(np.prod(ext))
+
+    def plate_forces(self) -> dict:
+        return {} if self._plateset is None else self._plateset.forces_on(self.F)
+
+    def contact_count(self) -> int:
+        return int(self._scalars()["contacts"])
+
+    def bonds_alive(self) -> np.ndarray:
+        return np.zeros(0, bool) if self.bonds is None else self._bond_state()[0].copy()
+
+    def timers(self) -> dict:
+        """Seconds spent per phase in C since construction (omp_get_wtime)."""
+        return self.core.timers()

@@ -1,0 +1,80 @@
+/* liblsm: the lattice solid model's native core (C11 + OpenMP), public API.
+ *
+ * Units are the model's non-dimensional ones (lengths in r0, masses in m, stiffnesses in k, time
+ * in sqrt(m/k)).  Arrays handed in and out are C-contiguous float64 / int64 in the USER's
+ * particle order, (N, d) row-major; internally the core keeps structure-of-arrays in cell order
+ * and a permutation back to the user's order.  The equations are those of the NumPy reference
+ * (the reference/ modules), each kernel file naming its reference module.
+ *
+ * Life cycle: lsm_new -> lsm_set_* -> lsm_init (first neighbour build + force evaluation) ->
+ * lsm_advance(n) ... -> lsm_free.  Every function returns 0 on success or a negative code with
+ * a message readable by lsm_error().
+ */
+#ifndef LSM_H
+#define LSM_H
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* indices into the double parameter array of lsm_new */
+enum {
+  LSM_P_K_BOND, LSM_P_K_CONTACT, LSM_P_ZETA, LSM_P_ALPHA, LSM_P_DAMPING,
+  LSM_P_GX, LSM_P_GY, LSM_P_GZ,
+  LSM_P_DT, LSM_P_DT_STABLE, LSM_P_DT_MIN, LSM_P_DT_MAX, LSM_P_MAX_MOVE,
+  LSM_P_MU_S, LSM_P_MU_D, LSM_P_K_T,
+  LSM_P_LOWER_X, LSM_P_LOWER_Y, LSM_P_LOWER_Z,
+  LSM_P_LENGTH_X, LSM_P_LENGTH_Y, LSM_P_LENGTH_Z,
+  LSM_P_COUNT
+};
+/* indices into the int64 parameter array of lsm_new */
+enum {
+  LSM_I_DIM, LSM_I_N, LSM_I_THREADS, LSM_I_ADAPTIVE, LSM_I_FRICTION /* 0 none, 1 spring */,
+  LSM_I_PERIODIC_X, LSM_I_PERIODIC_Y, LSM_I_PERIODIC_Z, LSM_I_GRAVITY /* 0/1 */,
+  LSM_I_COUNT
+};
+/* scalars returned by lsm_scalars */
+enum {
+  LSM_S_STEP, LSM_S_TIME, LSM_S_DT, LSM_S_DT_LO, LSM_S_DT_HI,
+  LSM_S_E_BOND, LSM_S_E_CONTACT, LSM_S_E_WALL, LSM_S_E_FRICTION,
+  LSM_S_RELEASED, LSM_S_HEAT, LSM_S_DISSIPATED, LSM_S_GRAVITY_WORK, LSM_S_PLATE_WORK,
+  LSM_S_CONTACTS, LSM_S_BUILDS, LSM_S_FAILED, LSM_S_PAIRS, LSM_S_BONDS_LIVE,
+  LSM_S_COUNT
+};
+/* phase timers (seconds, omp_get_wtime) returned by lsm_timers */
+enum { LSM_T_NEIGHBOURS, LSM_T_FORCES, LSM_T_FRICTION, LSM_T_INTEGRATION, LSM_T_TOTAL, LSM_T_COUNT };
+/* fields for lsm_get */
+enum { LSM_F_X, LSM_F_V, LSM_F_F, LSM_F_HEAT };
+
+typedef struct lsm lsm;
+
+const char *lsm_error(void);
+int lsm_version(void);
+lsm *lsm_new(const double *params, const int64_t *iparams);
+void lsm_free(lsm *s);
+int lsm_set_particles(lsm *s, const double *x, const double *v, const double *mass, const double *radius);
+int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, const double *r_break);
+int lsm_set_walls(lsm *s, int64_t nw, const double *points, const double *normals);
+/* plate k has members[offsets[k] .. offsets[k+1]), drive[k*d + a] = 1 for velocity, 0 for force;
+ * value (np, d); velocity (np, d): the initial rigid velocity of each plate */
+int lsm_set_plates(lsm *s, int64_t np, const int64_t *offsets, const int64_t *members,
+                   const int64_t *drive, const double *value, const double *velocity);
+int lsm_init(lsm *s);
+int lsm_set_threads(lsm *s, int threads);
+/* run nsteps; returns 0, or 1 on a blow-up with info = {step, particle (user index), quantity
+ * (0 displacement, 1 force, 2 velocity)} and value = {|dx| or row of F or v (d values)} */
+int lsm_advance(lsm *s, int64_t nsteps, int64_t *info, double *value);
+int lsm_get(lsm *s, int field, double *out);
+int lsm_scalars(lsm *s, double *out);
+int lsm_bonds(lsm *s, uint8_t *alive, int64_t *broken_at);
+int64_t lsm_build_steps(lsm *s, int64_t *out, int64_t cap);
+double lsm_kinetic(lsm *s);
+int lsm_virial(lsm *s, double *out);
+int lsm_timers(lsm *s, double *out);
+int lsm_permutation(lsm *s, int64_t *out);
+
+#ifdef __cplusplus
+}
+#endif
+#endif

@@ -1,0 +1,139 @@
+/* Bonds: the per-bond pass (breaking, then the force of the intact bonds) and the bond slots
+ * (reference/bonds.py BondSet, BondTerm).
+ *
+ * A bond breaks for good the first evaluation with r > r_break; breaking is decided for every
+ * bond before any force, so it is independent of order.  The released energy is booked as in
+ * BondSet._released_exact: the bond last acted at x_n = x - dt v_half, where it held U_n, and did
+ * the work W = (dt/2) f_i . (v_avg_i - v_avg_j), v_avg = v_half - (dt/4) F_prev / m, in the first
+ * half kick; U_n - W is booked, which keeps the energy ledger exact across the break.
+ */
+#include <omp.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "bonds.h"
+
+/* live bonds as slots sorted by internal first index, with their incidence lists */
+int FN(lsm_rebuild_bonds)(lsm *s) {
+  const int n = s->n;
+  memset(s->b_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
+  memset(s->b_off2, 0, sizeof(int32_t) * (size_t)(n + 1));
+  int nl = 0;
+  for (int b = 0; b < s->nb; b++) {
+    if (!s->alive[b]) continue;
+    int32_t i = s->iperm[s->bu_i[b]], j = s->iperm[s->bu_j[b]];
+    int32_t lo = i < j ? i : j, hi = i < j ? j : i;
+    s->b_off1[lo + 1]++;
+    s->b_off2[hi + 1]++;
+    nl++;
+  }
+  s->nlive = nl;
+  for (int i = 0; i < n; i++) {
+    s->b_off1[i + 1] += s->b_off1[i];
+    s->b_off2[i + 1] += s->b_off2[i];
+  }
+  int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
+  if (!fill) return lsm_fail(-2, "out of memory (bonds)");
+  memcpy(fill, s->b_off1, sizeof(int32_t) * (size_t)(n + 1));
+  for (int b = 0; b < s->nb; b++) {
+    if (!s->alive[b]) continue;
+    int32_t i = s->iperm[s->bu_i[b]], j = s->iperm[s->bu_j[b]];
+    int32_t lo = i < j ? i : j, hi = i < j ? j : i;
+    int32_t q = fill[lo]++;
+    s->bi[q] = lo;
+    s->bj[q] = hi;
+    s->bid[q] = b;
+    s->br0[q] = s->bu_r0[b];
+    s->brb[q] = s->bu_rb[b];
+  }
+  memcpy(fill, s->b_off2, sizeof(int32_t) * (size_t)(n + 1));
+  for (int q = 0; q < nl; q++) s->b_idx2[fill[s->bj[q]]++] = q;
+  free(fill);
+  return 0;
+}
+
+/* energy of a bond broken this evaluation (BondSet._released_exact, or U at r without a
+ * previous step); t: buffer of this evaluation, s->cur: the previous one (F_prev) */
+static double released_energy(lsm *s, int q, int t, double dt, int with_prev) {
+  const int i = s->bi[q], j = s->bj[q];
+  double dx[DIM], f[DIM];
+  if (!with_prev || dt == 0.0) {
+    for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
+    min_image(s, dx);
+    double r = sqrt(dot(dx, dx));
+    double st = r - s->br0[q];
+    return 0.5 * s->k_bond * st * st;
+  }
+  const int c = s->cur;
+  for (int a = 0; a < DIM; a++) {
+    double xpi = s->x[t][a][i] - dt * s->v[t][a][i];
+    double xpj = s->x[t][a][j] - dt * s->v[t][a][j];
+    dx[a] = xpj - xpi;
+  }
+  min_image(s, dx);
+  double r = sqrt(dot(dx, dx));
+  double u = bond_force(dx, r, s->br0[q], s->k_bond, f);
+  double dvv[DIM];
+  for (int a = 0; a < DIM; a++) {
+    double ai = s->F[c][a][i] / s->m[i], aj = s->F[c][a][j] / s->m[j];
+    double vai = s->v[t][a][i] - 0.25 * dt * ai, vaj = s->v[t][a][j] - 0.25 * dt * aj;
+    dvv[a] = vai - vaj;
+  }
+  double work = 0.5 * dt * dot(f, dvv);
+  return u - work;
+}
+
+/* force fb (on bi) and energy of every intact bond; marks (bover) the overstretched ones */
+static int bond_forces(lsm *s, int t) {
+  const int64_t nl = s->nlive, nblk = lsm_nblocks(nl);
+  const double k = s->k_bond;
+  const int breakable = s->breakable;
+  double *part = lsm_partials(s, nblk);
+  int any = 0;
+#pragma omp parallel for num_threads(s->threads) reduction(| : any) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    double e = 0.0;
+    const int64_t q1 = (blk + 1) * LSM_BLK < nl ? (blk + 1) * LSM_BLK : nl;
+    for (int64_t q = blk * LSM_BLK; q < q1; q++) {
+      const int i = s->bi[q], j = s->bj[q];
+      double dx[DIM], f[DIM];
+      for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
+      min_image(s, dx);
+      double r = sqrt(dot(dx, dx));
+      if (breakable && r > s->brb[q]) {
+        s->bover[q] = 1;
+        any = 1;
+        continue;
+      }
+      double u = bond_force(dx, r, s->br0[q], k, f);
+      for (int a = 0; a < DIM; a++) s->fb[a][q] = f[a];
+      e += u;
+    }
+    part[blk * LSM_NPART] = e;
+  }
+  double e = 0.0;
+  for (int64_t blk = 0; blk < nblk; blk++) e += part[blk * LSM_NPART];
+  s->e_bond = e;
+  return any;
+}
+
+/* Break overstretched bonds (booking their energy as released), then the forces of the intact
+ * ones.  Returns the number of bonds broken, or < 0 on error. */
+int FN(lsm_bond_pass)(lsm *s, int t, int with_prev) {
+  if (!bond_forces(s, t)) return 0;
+  double rel = 0.0;
+  int m = 0;
+  for (int64_t q = 0; q < s->nlive; q++)
+    if (s->bover[q]) {
+      s->bover[q] = 0;
+      rel += released_energy(s, (int)q, t, s->dt, with_prev);
+      s->alive[s->bid[q]] = 0;
+      s->broken_at[s->bid[q]] = s->step;
+      m++;
+    }
+  s->released += rel;
+  if (FN(lsm_rebuild_bonds)(s) != 0) return -1;
+  s->cand_dirty = 1;
+  bond_forces(s, t); /* the survivors, in the new slots (none is over r_break) */
+  return m;
+}

@@ -1,0 +1,157 @@
+/* Internal state of the native core and the per-dimension kernel declarations.
+ *
+ * Layout.  Particles live in INTERNAL order (sorted by neighbour-grid cell at every table
+ * build); perm[k] is the user index of internal particle k.  Per-particle vectors are structure
+ * of arrays, x[buf][axis][k]; buf 0/1 double-buffers the state so that a failed step can be put
+ * back without copying: at the start of a step buffer `cur` holds (x, v, F) of step n, the step
+ * writes buffer 1 - cur, and `cur` flips only when the step succeeded.
+ *
+ * Determinism.  Pair forces (bonds, contacts, friction) are computed once per pair into per-pair
+ * arrays, then GATHERED per particle over its CSR incidence lists in a fixed order; reductions
+ * (energies, the ledger, the rebuild test) are per fixed-size block (LSM_BLK particles or pairs)
+ * summed serially in block order.  No atomics, nothing depends on the thread count.
+ */
+#ifndef LSM_CORE_H
+#define LSM_CORE_H
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+#include "lsm.h"
+
+#define LSM_BLK 2048
+#define LSM_MAXW 32
+#define LSM_NPART 12 /* partial sums per block */
+
+struct lsm {
+  int dim, n, threads, initialised, failed;
+  /* features present (a pass runs only when its feature is) */
+  int has_bonds, breakable, has_dashpot, has_damping, has_gravity, has_walls, has_plates,
+      has_force_plates, has_friction, has_diss, any_periodic, adaptive;
+  /* parameters */
+  double k_bond, k_contact, zeta, alpha, gamma, g[3];
+  double lower[3], length[3];
+  int periodic[3];
+  double skin, r0_min, rmin, rmax;
+  double dt, dt_stable, dt_min, dt_max, max_move;
+  double mu_s, mu_d, k_t;
+  /* particles, internal order */
+  int cur;
+  double *x[2][3], *v[2][3], *F[2][3], *Fd[2][3];
+  double *disp[3];
+  double *m, *rad, *heat_p;
+  int32_t *perm;   /* internal -> user */
+  int32_t *iperm;  /* user -> internal */
+  int32_t *plate;  /* plate id or -1 */
+  double *scratch; /* n doubles, for permutations */
+  /* walls */
+  int nw;
+  double wp[LSM_MAXW][3], wn[LSM_MAXW][3];
+  double *wft[3];   /* (n * nw): tangential spring force of wall contact (i, w), on the particle */
+  uint8_t *wsl;     /* (n * nw): sliding flag */
+  /* plates */
+  int np;
+  int32_t *pl_off, *pl_mem, *pl_umem; /* members (internal / user index), CSR by plate */
+  int *pl_vel;                  /* (np * 3) 1 = velocity drive */
+  double *pl_val, *pl_M, *pl_V, *pl_Vsave, *pl_Vnew; /* (np*3), (np), (np*3) ... */
+  /* bonds: user data (by user bond id) */
+  int nb;
+  int32_t *bu_i, *bu_j;
+  double *bu_r0, *bu_rb;
+  uint8_t *alive;
+  int64_t *broken_at;
+  /* live bond slots, sorted by internal first index bi < bj */
+  int nlive;
+  int32_t *bi, *bj, *bid;
+  double *br0, *brb, *fb[3], *ub;
+  uint8_t *bover;
+  int32_t *b_off1, *b_off2, *b_idx2; /* incidence: slots [b_off1[i], b_off1[i+1]) have bi = i;
+                                        b_idx2[b_off2[i] .. b_off2[i+1]) list slots with bj = i */
+  /* neighbour table: pairs i < j (internal), sorted by (i, j) */
+  int64_t P, Pcap;
+  int32_t *ti, *tj, *tbond; /* tbond: user bond id of the pair, or -1 */
+  double *tr0;
+  uint8_t *tflip;           /* 1 when perm[i] > perm[j]: the reference's (a, b) is (j, i) */
+  double *ft[3];            /* friction history per pair: tangential force on b (reference orientation) */
+  uint8_t *tsl, *thad;      /* sliding flag; 1 when the pair was a contact at the last evaluation */
+  /* candidates: table pairs not joined by an intact bond (compact, sorted by pair index) */
+  int64_t C, Ccap;
+  int32_t *cand;
+  double *fc[3], *fdp[3], *ffr[3], *cN, *cu, *cheat;
+  uint8_t *ctouch;
+  int32_t *c_off1, *c_off2, *c_idx2;
+  int cand_dirty;
+  /* scalars */
+  int64_t step;
+  double time, dt_lo, dt_hi, vmax2;
+  double e_bond, e_contact, e_wall, e_fric, released, heat, dissipated, gravity_work, plate_work;
+  int64_t contacts;
+  int64_t builds, nbs_cap;
+  int64_t *build_steps;
+  double timer[LSM_T_COUNT];
+  /* block partial sums */
+  int64_t part_cap;
+  double *part;
+};
+
+/* internal errors */
+int lsm_fail(int code, const char *fmt, ...);
+void *lsm_alloc(size_t bytes);
+int lsm_grow_pairs(lsm *s, int64_t P);
+int lsm_grow_cands(lsm *s, int64_t C);
+double *lsm_partials(lsm *s, int64_t nblocks);
+
+/* fixed-size blocks */
+static inline int64_t lsm_nblocks(int64_t n) { return (n + LSM_BLK - 1) / LSM_BLK; }
+
+/* round half to even for |y| < 2^51 without libm (SSE2 has no roundsd): equals rint / np.round */
+static inline double lsm_rint(double y) {
+  const double big = 6755399441055744.0; /* 1.5 * 2^52 */
+  if (fabs(y) < 2251799813685248.0) {
+    double t = y + big; /* not folded: no -fassociative-math */
+    return t - big;
+  }
+  return y;
+}
+
+#define LSM_DECLARE(D)                                                  \
+  int lsm_build_d##D(lsm *s, int initial);                              \
+  int lsm_rebuild_bonds_d##D(lsm *s);                                   \
+  int lsm_candidates_d##D(lsm *s);                                      \
+  int lsm_needs_rebuild_d##D(lsm *s, double top1, double top2);        \
+  int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \
+  void lsm_pair_pass_d##D(lsm *s, int t);                               \
+  void lsm_friction_pass_d##D(lsm *s, int t, double dt);                \
+  void lsm_gather_d##D(lsm *s, int t, double dt);                       \
+  int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev);         \
+  int lsm_advance_d##D(lsm *s, int64_t nsteps, int64_t *info, double *value); \
+  double lsm_kinetic_d##D(lsm *s);                                      \
+  void lsm_virial_d##D(lsm *s, double *out);                            \
+  double lsm_vmax2_d##D(lsm *s, int t);
+LSM_DECLARE(2)
+LSM_DECLARE(3)
+
+#ifdef LSM_DIM
+#define DIM LSM_DIM
+#define LSM_CAT2(a, b) a##_d##b
+#define LSM_CAT(a, b) LSM_CAT2(a, b)
+#define FN(name) LSM_CAT(name, LSM_DIM)
+
+/* x_j - x_i under the minimum image (reference/space.py Space.wrap_vectors):
+ *   dx_a -= L_a round(dx_a / L_a)   along periodic axes, round half to even as np.round */
+static inline void min_image(const lsm *s, double d[DIM]) {
+  if (s->any_periodic)
+    for (int a = 0; a < DIM; a++)
+      if (s->periodic[a]) {
+        double L = s->length[a];
+        d[a] = d[a] - L * lsm_rint(d[a] / L);
+      }
+}
+
+static inline double dot(const double a[DIM], const double b[DIM]) {
+  double r = a[0] * b[0];
+  for (int k = 1; k < DIM; k++) r = r + a[k] * b[k];
+  return r;
+}
+#endif
+
+#endif

@@ -1,0 +1,484 @@
+/* The step: velocity Verlet with the energy ledger (reference/engine.py), the per-particle
+ * gather of all forces, walls, damping and gravity (reference/walls.py, reference/body.py),
+ * plates (reference/plates.py) and the adaptive time step (reference/timestep.py).
+ *
+ * One step (dt fixed, or dt = clip(max_move r0_min / v_max, dt_min, min(dt_max, dt_stable))):
+ *   1. kick   v <- v + (dt/2) F / m          (plates overwrite their particles' velocities)
+ *   2. drift  x <- x + dt v                  (stop if a particle would move > skin / 2)
+ *   3. wrap periodic axes; rebuild the table when the criterion demands it
+ *   4. F <- forces at (x, v_half)            (bonds break first)
+ *   5. kick   v <- v + (dt/2) F / m          (plates again); stop on a non-finite F or v
+ * Ledger, per kick with vavg = (v + v')/2:
+ *   dissipated   -= (dt/2) sum F_diss . vavg
+ *   gravity_work += (dt/2) sum m g . vavg
+ *   plate_work   += sum_plates [ m (v'^2 - v^2) / 2 ] - (dt/2) sum_plates F . vavg
+ */
+#include <omp.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "bonds.h"
+#include "contacts.h"
+#include "friction.h"
+#include "walls.h"
+
+/* Python's (and np.mod's) floating modulo: the result has the sign of b */
+static inline double py_mod(double a, double b) {
+  if (a > 0.0 && a < b) return a; /* fmod(a, b) == a */
+  double m = fmod(a, b);
+  if (m != 0.0) {
+    if ((b < 0) != (m < 0)) m += b;
+  } else {
+    m = copysign(0.0, b);
+  }
+  return m;
+}
+
+/* ---------------------------------------------------------------- forces */
+void FN(lsm_gather)(lsm *s, int t, double dt) {
+  const int n = s->n, nw = s->nw;
+  const int64_t nblk = lsm_nblocks(n);
+  const int bonds = s->has_bonds && s->nlive > 0, pairs = s->C > 0, dashpot = s->has_dashpot,
+            fric = s->has_friction, diss_on = s->has_diss, grav = s->has_gravity, damp = s->has_damping;
+  const double kc = s->k_contact, c2z = 2.0 * s->zeta, gamma = s->gamma;
+  double *part = lsm_partials(s, nblk);
+#pragma omp parallel for num_threads(s->threads) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    double ew = 0.0, wheat = 0.0, wpot = 0.0;
+    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+    for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
+      double cons[DIM], diss[DIM], fr[DIM];
+      for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
+      if (bonds) { /* cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
+        double A[DIM] = {0}, B[DIM] = {0};
+        for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
+          for (int a = 0; a < DIM; a++) A[a] += s->fb[a][q];
+        for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++) {
+          const int32_t q = s->b_idx2[e];
+          for (int a = 0; a < DIM; a++) B[a] += s->fb[a][q];
+        }
+        for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
+      }
+      if (pairs) {
+        double A[DIM] = {0}, B[DIM] = {0}, Ad[DIM] = {0}, Bd[DIM] = {0}, Af[DIM] = {0}, Bf[DIM] = {0};
+        const int32_t q0 = s->c_off1[i], q1 = s->c_off1[i + 1];
+        for (int32_t q = q0; q < q1; q++) {
+          for (int a = 0; a < DIM; a++) A[a] += s->fc[a][q];
+          if (dashpot)
+            for (int a = 0; a < DIM; a++) Ad[a] += s->fdp[a][q];
+          if (fric) {
+            for (int a = 0; a < DIM; a++) Af[a] += s->ffr[a][q];
+            s->heat_p[i] += 0.5 * s->cheat[q];
+          }
+        }
+        for (int32_t e = s->c_off2[i]; e < s->c_off2[i + 1]; e++) {
+          const int32_t q = s->c_idx2[e];
+          for (int a = 0; a < DIM; a++) B[a] += s->fc[a][q];
+          if (dashpot)
+            for (int a = 0; a < DIM; a++) Bd[a] += s->fdp[a][q];
+          if (fric) {
+            for (int a = 0; a < DIM; a++) Bf[a] += s->ffr[a][q];
+            s->heat_p[i] += 0.5 * s->cheat[q];
+          }
+        }
+        for (int a = 0; a < DIM; a++) {
+          cons[a] = cons[a] + (A[a] - B[a]);
+          diss[a] = Ad[a] - Bd[a];
+          fr[a] = Af[a] - Bf[a];
+        }
+      }
+      double xi[DIM], vi[DIM];
+      for (int a = 0; a < DIM; a++) {
+        xi[a] = s->x[t][a][i];
+        vi[a] = s->v[t][a][i];
+      }
+      const double mi = s->m[i];
+      for (int w = 0; w < nw; w++) { /* walls, each in turn (WallTerm) */
+        double d = wall_distance(s, w, xi);
+        const int64_t hw = (int64_t)i * nw + w;
+        if (!(d < s->rad[i])) {
+          if (fric) {
+            for (int a = 0; a < DIM; a++) s->wft[a][hw] = 0.0;
+            s->wsl[hw] = 0;
+          }
+          continue;
+        }
+        double fw[DIM];
+        ew += wall_force(s, w, s->rad[i], d, fw);
+        for (int a = 0; a < DIM; a++) cons[a] += fw[a];
+        double normal = dot(fw, s->wn[w]);
+        if (dashpot) {
+          double c = c2z * sqrt(mi * kc);
+          double fd = -c * dot(vi, s->wn[w]);
+          for (int a = 0; a < DIM; a++) diss[a] += fd * s->wn[w][a];
+          normal = normal + fd;
+        }
+        if (fric) {
+          double ft[DIM];
+          for (int a = 0; a < DIM; a++) ft[a] = s->wft[a][hw];
+          uint8_t sl = s->wsl[hw];
+          double h = spring_law(s, ft, &sl, s->wn[w], vi, normal > 0.0 ? normal : 0.0, dt);
+          for (int a = 0; a < DIM; a++) {
+            s->wft[a][hw] = ft[a];
+            fr[a] += ft[a];
+          }
+          s->wsl[hw] = sl;
+          wheat += h;
+          s->heat_p[i] += h;
+          wpot += dot(ft, ft);
+        }
+      }
+      if (damp) /* f = -gamma m v  (DampingTerm) */
+        for (int a = 0; a < DIM; a++) diss[a] = diss[a] - (gamma * mi) * vi[a];
+      for (int a = 0; a < DIM; a++) {
+        double f = cons[a];
+        if (diss_on) {
+          f = f + diss[a];
+          s->Fd[t][a][i] = diss[a];
+        }
+        if (grav) f = f + mi * s->g[a]; /* f = m g  (GravityTerm) */
+        if (fric) f = f + fr[a];
+        s->F[t][a][i] = f;
+      }
+    }
+    part[blk * LSM_NPART] = ew;
+    part[blk * LSM_NPART + 1] = wheat;
+    part[blk * LSM_NPART + 2] = wpot;
+  }
+  double ew = 0.0, wheat = 0.0, wpot = 0.0;
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    ew += part[blk * LSM_NPART];
+    wheat += part[blk * LSM_NPART + 1];
+    wpot += part[blk * LSM_NPART + 2];
+  }
+  s->e_wall = ew;
+  if (fric) {
+    s->heat += wheat;
+    s->e_fric = (s->e_fric + wpot) / (2.0 * s->k_t);
+  }
+}
+
+/* every force of one evaluation at (x[t], v[t]) into F[t] (and Fd[t]) */
+int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev) {
+  double t0 = omp_get_wtime();
+  if (s->has_bonds && FN(lsm_bond_pass)(s, t, with_prev) < 0) return -2;
+  if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
+  FN(lsm_pair_pass)(s, t);
+  double t1 = omp_get_wtime();
+  if (s->has_friction) {
+    s->e_fric = 0.0;
+    FN(lsm_friction_pass)(s, t, dt);
+  }
+  double t2 = omp_get_wtime();
+  FN(lsm_gather)(s, t, dt);
+  double t3 = omp_get_wtime();
+  s->timer[LSM_T_FORCES] += (t1 - t0) + (t3 - t2);
+  s->timer[LSM_T_FRICTION] += t2 - t1;
+  return 0;
+}
+
+/* ------------------------------------------------------------ integration */
+/* the driven velocity of each plate for this kick (PlateSet.constrain): velocity axes: value;
+ * force axes: V + (dt/2) (sum_i F_ia + value_a) / M */
+static void plate_targets(lsm *s, int fb, double h) {
+  for (int p = 0; p < s->np; p++)
+    for (int a = 0; a < DIM; a++) {
+      const int k = p * 3 + a;
+      if (s->pl_vel[k]) {
+        s->pl_Vnew[k] = s->pl_val[k];
+      } else {
+        double S = 0.0;
+        for (int e = s->pl_off[p]; e < s->pl_off[p + 1]; e++) S += s->F[fb][a][s->pl_mem[e]];
+        s->pl_Vnew[k] = s->pl_V[k] + h * (S + s->pl_val[k]) / s->pl_M[p];
+      }
+    }
+}
+
+enum { A_DISS, A_GRAV, A_PKE, A_PFV, A_BAD, A_TOP1, A_TOP2, A_VMAX2 };
+
+static void book_ledger(lsm *s, const double *tot, double h) {
+  if (s->has_diss) s->dissipated -= h * tot[A_DISS];
+  if (s->has_gravity) s->gravity_work += h * tot[A_GRAV];
+  if (s->has_plates) s->plate_work += 0.5 * tot[A_PKE] - h * tot[A_PFV];
+}
+
+/* kick 1 (buffer c -> t) fused with the drift; returns 1 when a particle moved > skin / 2 */
+static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top2) {
+  const int n = s->n;
+  const int64_t nblk = lsm_nblocks(n);
+  const double h = 0.5 * dt, lim = 0.5 * s->skin, lim2 = lim * lim;
+  const int plates = s->has_plates, diss = s->has_diss, grav = s->has_gravity, per = s->any_periodic;
+  if (plates) plate_targets(s, c, h);
+  double *part = lsm_partials(s, nblk);
+#pragma omp parallel for num_threads(s->threads) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    double acc[8] = {0};
+    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+    for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
+      const double mi = s->m[i];
+      const int pl = plates ? s->plate[i] : -1;
+      double dx[DIM], dd[DIM];
+      for (int a = 0; a < DIM; a++) {
+        double v0 = s->v[c][a][i];
+        double v1 = v0 + h * s->F[c][a][i] / mi;
+        if (pl >= 0) v1 = s->pl_Vnew[pl * 3 + a];
+        if (diss | grav | plates) {
+          double vavg = 0.5 * (v0 + v1);
+          if (diss) acc[A_DISS] += s->Fd[c][a][i] * vavg;
+          if (grav) acc[A_GRAV] += mi * s->g[a] * vavg;
+          if (pl >= 0) {
+            acc[A_PKE] += mi * (v1 * v1 - v0 * v0);
+            acc[A_PFV] += s->F[c][a][i] * vavg;
+          }
+        }
+        s->v[t][a][i] = v1;
+        dx[a] = dt * v1;
+      }
+      double move = dot(dx, dx);
+      if (!(move <= lim2)) acc[A_BAD] = 1.0;
+      for (int a = 0; a < DIM; a++) {
+        double x1 = s->x[c][a][i] + dx[a];
+        dd[a] = s->disp[a][i] + dx[a];
+        s->disp[a][i] = dd[a];
+        if (per && s->periodic[a]) x1 = s->lower[a] + py_mod(x1 - s->lower[a], s->length[a]);
+        s->x[t][a][i] = x1;
+      }
+      double d2 = dot(dd, dd);
+      if (d2 > acc[A_TOP1]) {
+        acc[A_TOP2] = acc[A_TOP1];
+        acc[A_TOP1] = d2;
+      } else if (d2 > acc[A_TOP2]) {
+        acc[A_TOP2] = d2;
+      }
+    }
+    memcpy(part + blk * LSM_NPART, acc, sizeof acc);
+  }
+  double tot[8] = {0};
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    const double *pp = part + blk * LSM_NPART;
+    for (int k = 0; k < 4; k++) tot[k] += pp[k];
+    if (pp[A_BAD] != 0.0) tot[A_BAD] = 1.0;
+    for (int k = A_TOP1; k <= A_TOP2; k++) {
+      double d2 = pp[k];
+      if (d2 > tot[A_TOP1]) {
+        tot[A_TOP2] = tot[A_TOP1];
+        tot[A_TOP1] = d2;
+      } else if (d2 > tot[A_TOP2]) {
+        tot[A_TOP2] = d2;
+      }
+    }
+  }
+  *top1 = tot[A_TOP1];
+  *top2 = tot[A_TOP2];
+  if (tot[A_BAD] != 0.0) return 1;
+  book_ledger(s, tot, h);
+  return 0;
+}
+
+/* kick 2 in place on buffer t; returns 1 on a non-finite force or velocity */
+static int kick2(lsm *s, int t, double dt) {
+  const int n = s->n;
+  const int64_t nblk = lsm_nblocks(n);
+  const double h = 0.5 * dt;
+  const int plates = s->has_plates, diss = s->has_diss, grav = s->has_gravity;
+  if (plates) plate_targets(s, t, h);
+  double *part = lsm_partials(s, nblk);
+#pragma omp parallel for num_threads(s->threads) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    double acc[8] = {0};
+    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+    for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
+      const double mi = s->m[i];
+      const int pl = plates ? s->plate[i] : -1;
+      double vv[DIM], ff = 0.0;
+      for (int a = 0; a < DIM; a++) {
+        double v0 = s->v[t][a][i], f = s->F[t][a][i];
+        double v1 = v0 + h * f / mi;
+        if (pl >= 0) v1 = s->pl_Vnew[pl * 3 + a];
+        if (diss | grav | plates) {
+          double vavg = 0.5 * (v0 + v1);
+          if (diss) acc[A_DISS] += s->Fd[t][a][i] * vavg;
+          if (grav) acc[A_GRAV] += mi * s->g[a] * vavg;
+          if (pl >= 0) {
+            acc[A_PKE] += mi * (v1 * v1 - v0 * v0);
+            acc[A_PFV] += f * vavg;
+          }
+        }
+        s->v[t][a][i] = v1;
+        vv[a] = v1;
+        ff += f * 0.0 + v1 * 0.0; /* NaN/inf propagate: finite iff ff == 0 */
+      }
+      if (ff != 0.0 || ff != ff) acc[A_BAD] = 1.0;
+      double v2 = dot(vv, vv);
+      if (v2 > acc[A_VMAX2]) acc[A_VMAX2] = v2;
+    }
+    memcpy(part + blk * LSM_NPART, acc, sizeof acc);
+  }
+  double tot[8] = {0};
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    const double *pp = part + blk * LSM_NPART;
+    for (int k = 0; k < 4; k++) tot[k] += pp[k];
+    if (pp[A_BAD] != 0.0) tot[A_BAD] = 1.0;
+    if (pp[A_VMAX2] > tot[A_VMAX2]) tot[A_VMAX2] = pp[A_VMAX2];
+  }
+  s->vmax2 = tot[A_VMAX2];
+  book_ledger(s, tot, h);
+  return tot[A_BAD] != 0.0;
+}
+
+double FN(lsm_vmax2)(lsm *s, int t) {
+  double m = 0.0;
+  for (int i = 0; i < s->n; i++) {
+    double vv[DIM];
+    for (int a = 0; a < DIM; a++) vv[a] = s->v[t][a][i];
+    double v2 = dot(vv, vv);
+    if (v2 > m) m = v2;
+  }
+  return m;
+}
+
+/* reference/timestep.py adaptive_dt */
+static double adaptive_dt(const lsm *s) {
+  double vmax = s->n ? sqrt(s->vmax2) : 0.0;
+  double upper = s->dt_stable < s->dt_max ? s->dt_stable : s->dt_max;
+  if (vmax == 0.0) return upper;
+  double d = s->max_move * s->r0_min / vmax;
+  if (s->dt_min > d) d = s->dt_min;
+  return upper < d ? upper : d;
+}
+
+static int isfinite_row(const lsm *s, double *const *arr, int i) {
+  for (int a = 0; a < DIM; a++)
+    if (!isfinite(arr[a][i])) return 0;
+  return 1;
+}
+
+int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
+  double t_start = omp_get_wtime();
+  int rc = 0;
+  for (int64_t it = 0; it < nsteps; it++) {
+    const int c = s->cur, t = 1 - c;
+    if (s->adaptive) s->dt = adaptive_dt(s);
+    const double dt = s->dt;
+    /* what a failed step puts back (x, v, F of buffer c stay untouched) */
+    const double save_time = s->time, save_l[3] = {s->dissipated, s->gravity_work, s->plate_work};
+    const double save_e[4] = {s->e_bond, s->e_contact, s->e_wall, s->e_fric}, save_vmax2 = s->vmax2;
+    const int64_t save_contacts = s->contacts;
+    if (s->has_plates) memcpy(s->pl_Vsave, s->pl_V, sizeof(double) * 3 * (size_t)s->np);
+    double ti0 = omp_get_wtime(), top1, top2;
+    int bad = kick_drift(s, c, t, dt, &top1, &top2);
+    s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
+    if (bad) { /* reference: worst = argmax(move) in user order (the first NaN, else the first max) */
+      const double lim2 = (0.5 * s->skin) * (0.5 * s->skin);
+      int worst = -1;
+      double wm = -1.0;
+      for (int u = 0; u < s->n; u++) {
+        int k = s->iperm[u];
+        double dx[DIM];
+        for (int a = 0; a < DIM; a++) dx[a] = dt * s->v[t][a][k];
+        double mv = dot(dx, dx);
+        if (mv != mv) { worst = u; wm = mv; break; }
+        if (worst < 0 || mv > wm) { worst = u; wm = mv; }
+      }
+      (void)lim2;
+      info[0] = s->step + 1;
+      info[1] = worst;
+      info[2] = 0;
+      value[0] = isfinite(wm) ? sqrt(wm) : wm;
+      s->dissipated = save_l[0], s->gravity_work = save_l[1], s->plate_work = save_l[2];
+      if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
+      s->failed = 1;
+      rc = 1;
+      break;
+    }
+    if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
+    s->step += 1;
+    s->time += dt;
+    if (dt < s->dt_lo) s->dt_lo = dt;
+    if (dt > s->dt_hi) s->dt_hi = dt;
+    if (FN(lsm_needs_rebuild)(s, top1, top2)) {
+      if (FN(lsm_build)(s, 0) != 0) { rc = -2; break; }
+    }
+    if (FN(lsm_forces)(s, t, dt, 1) != 0) { rc = -2; break; }
+    ti0 = omp_get_wtime();
+    bad = kick2(s, t, dt);
+    if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
+    s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
+    if (bad) {
+      int who = 0, q = 1;
+      for (int u = 0; u < s->n; u++) {
+        int k = s->iperm[u];
+        int fok = isfinite_row(s, s->F[t], k), vok = isfinite_row(s, s->v[t], k);
+        if (!(fok && vok)) {
+          who = u;
+          q = fok ? 2 : 1;
+          for (int a = 0; a < DIM; a++) value[a] = q == 1 ? s->F[t][a][k] : s->v[t][a][k];
+          break;
+        }
+      }
+      info[0] = s->step;
+      info[1] = who;
+      info[2] = q;
+      s->step -= 1;
+      s->time = save_time;
+      s->dissipated = save_l[0], s->gravity_work = save_l[1], s->plate_work = save_l[2];
+      s->e_bond = save_e[0], s->e_contact = save_e[1], s->e_wall = save_e[2], s->e_fric = save_e[3];
+      s->vmax2 = save_vmax2;
+      s->contacts = save_contacts;
+      if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
+      s->failed = 1;
+      rc = 1;
+      break;
+    }
+    s->cur = t;
+  }
+  s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
+  return rc;
+}
+
+/* ------------------------------------------------------------ observables */
+double FN(lsm_kinetic)(lsm *s) {
+  const int n = s->n, c = s->cur;
+  const int64_t nblk = lsm_nblocks(n);
+  double *part = lsm_partials(s, nblk);
+#pragma omp parallel for num_threads(s->threads) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    double e = 0.0;
+    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+    for (int i = (int)(blk * LSM_BLK); i < i1; i++)
+      for (int a = 0; a < DIM; a++) e += s->m[i] * s->v[c][a][i] * s->v[c][a][i];
+    part[blk * LSM_NPART] = e;
+  }
+  double e = 0.0;
+  for (int64_t blk = 0; blk < nblk; blk++) e += part[blk * LSM_NPART];
+  return 0.5 * e;
+}
+
+/* sum over bonds and touching contacts of (tension / r) dx dx^T  (reference add_virial) */
+void FN(lsm_virial)(lsm *s, double *out) {
+  const int c = s->cur;
+  double vir[DIM][DIM] = {{0}};
+  for (int64_t q = 0; q < s->nlive; q++) {
+    const int i = s->bi[q], j = s->bj[q];
+    double dx[DIM];
+    for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][j] - s->x[c][a][i];
+    min_image(s, dx);
+    double r = sqrt(dot(dx, dx));
+    double w = s->k_bond * (r - s->br0[q]) / (r > 0 ? r : 1.0);
+    for (int a = 0; a < DIM; a++)
+      for (int b = 0; b < DIM; b++) vir[a][b] += w * dx[a] * dx[b];
+  }
+  for (int64_t q = 0; q < s->C; q++) {
+    const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
+    double dx[DIM];
+    for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][j] - s->x[c][a][i];
+    min_image(s, dx);
+    double r = sqrt(dot(dx, dx)), r0 = s->tr0[p];
+    if (!(r < r0)) continue;
+    double w = -s->k_contact * (r0 - r) / (r > 0 ? r : 1.0);
+    for (int a = 0; a < DIM; a++)
+      for (int b = 0; b < DIM; b++) vir[a][b] += w * dx[a] * dx[b];
+  }
+  for (int a = 0; a < DIM; a++)
+    for (int b = 0; b < DIM; b++) out[a * DIM + b] = vir[a][b];
+}

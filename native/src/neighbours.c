@@ -1,0 +1,397 @@
+/* Verlet neighbour table with a cell list, particle reordering, and the rebuild criterion
+ * (reference/neighbours.py).
+ *
+ * A pair (i, j) is tabled when r_ij < (1 + alpha)(R_i + R_j).  The table stays complete while
+ *     d_(1) + d_(2) < alpha r0_min   or   d_i < alpha R_i for every particle
+ * (d: displacement since the last build, d_(1), d_(2) the two largest), and is rebuilt the first
+ * step both fail.  At every build the particles are re-sorted along the cell order (row-major
+ * cell index) so that neighbours sit close in memory; the pair list comes out sorted by (i, j)
+ * in the new internal order, i.e. CSR by particle.
+ */
+#include <omp.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "core.h"
+
+typedef struct {
+  double lo[3], size[3];
+  int64_t count[3];
+} grid_t;
+
+/* cells at least `cutoff` wide (reference neighbours._grid, the same coarsening rule) */
+static void make_grid(lsm *s, int t, double cutoff, grid_t *g) {
+  const int n = s->n;
+  for (int a = 0; a < DIM; a++) {
+    double mn = INFINITY, mx = -INFINITY;
+    const double *xa = s->x[t][a];
+#pragma omp parallel for num_threads(s->threads) reduction(min : mn) reduction(max : mx) schedule(static)
+    for (int i = 0; i < n; i++) {
+      if (xa[i] < mn) mn = xa[i];
+      if (xa[i] > mx) mx = xa[i];
+    }
+    if (s->periodic[a]) {
+      g->lo[a] = s->lower[a];
+      int64_t c = (int64_t)floor(s->length[a] / cutoff);
+      g->count[a] = c < 1 ? 1 : c;
+      g->size[a] = s->length[a] / (double)g->count[a];
+    } else {
+      g->lo[a] = mn;
+      g->count[a] = (int64_t)floor((mx - mn) / cutoff) + 1;
+      g->size[a] = cutoff;
+    }
+  }
+  for (;;) {
+    int64_t cells = 1;
+    for (int a = 0; a < DIM; a++) cells *= g->count[a];
+    int64_t limit = 8 * (int64_t)n > 64 ? 8 * (int64_t)n : 64;
+    if (cells <= limit) break;
+    for (int a = 0; a < DIM; a++) {
+      if (g->count[a] <= 1) continue;
+      if (s->periodic[a]) {
+        g->count[a] = g->count[a] / 2 < 1 ? 1 : g->count[a] / 2;
+        g->size[a] = s->length[a] / (double)g->count[a];
+      } else {
+        double mx = -INFINITY;
+        for (int i = 0; i < n; i++) mx = s->x[t][a][i] > mx ? s->x[t][a][i] : mx;
+        g->size[a] *= 2.0;
+        g->count[a] = (int64_t)floor((mx - g->lo[a]) / g->size[a]) + 1;
+      }
+    }
+  }
+}
+
+static inline int64_t cell_coord(const grid_t *g, int a, double x) {
+  double q = floor((x - g->lo[a]) / g->size[a]);
+  if (!(q >= 0.0)) return 0;
+  if (q >= (double)(g->count[a] - 1)) return g->count[a] - 1;
+  return (int64_t)q;
+}
+
+static void permute_double(lsm *s, double **arr, const int32_t *ord) {
+  double *src = *arr, *dst = s->scratch;
+  const int n = s->n;
+#pragma omp parallel for num_threads(s->threads) schedule(static)
+  for (int k = 0; k < n; k++) dst[k] = src[ord[k]];
+  s->scratch = src;
+  *arr = dst;
+}
+
+/* friction history carried over a rebuild: (user pair key, force on b, sliding) */
+typedef struct {
+  int64_t key;
+  double f[3];
+  uint8_t sl;
+} carry_t;
+
+static int cmp_carry(const void *a, const void *b) {
+  int64_t x = ((const carry_t *)a)->key, y = ((const carry_t *)b)->key;
+  return (x > y) - (x < y);
+}
+
+static inline int64_t pair_key(const lsm *s, int32_t i, int32_t j) {
+  int64_t u = s->perm[i], w = s->perm[j];
+  return u < w ? u * (int64_t)s->n + w : w * (int64_t)s->n + u;
+}
+
+int FN(lsm_build)(lsm *s, int initial) {
+  const int n = s->n, T = s->threads;
+  const int t = initial ? s->cur : 1 - s->cur; /* buffer holding the positions of this build */
+  double t0 = omp_get_wtime();
+  /* 1. friction history of the current contacts, keyed by user pair */
+  carry_t *carry = NULL;
+  int64_t ncarry = 0;
+  if (s->has_friction && s->P > 0) {
+    for (int64_t p = 0; p < s->P; p++) ncarry += s->thad[p];
+    carry = lsm_alloc((size_t)(ncarry + 1) * sizeof(carry_t));
+    if (!carry) return lsm_fail(-2, "out of memory (friction carry)");
+    int64_t k = 0;
+    for (int64_t p = 0; p < s->P; p++)
+      if (s->thad[p]) {
+        carry[k].key = pair_key(s, s->ti[p], s->tj[p]);
+        for (int a = 0; a < DIM; a++) carry[k].f[a] = s->ft[a][p];
+        carry[k].sl = s->tsl[p];
+        k++;
+      }
+    qsort(carry, (size_t)ncarry, sizeof(carry_t), cmp_carry);
+  }
+  /* 2. grid and cell of each particle */
+  const double cutoff = (1.0 + s->alpha) * 2.0 * s->rmax;
+  grid_t g;
+  make_grid(s, t, cutoff, &g);
+  int64_t ncell = 1;
+  for (int a = 0; a < DIM; a++) ncell *= g.count[a];
+  int64_t *cell = lsm_alloc(sizeof(int64_t) * (size_t)n);
+  int64_t *cstart = lsm_alloc(sizeof(int64_t) * (size_t)(ncell + 1));
+  int32_t *ord = lsm_alloc(sizeof(int32_t) * (size_t)n);
+  if (!cell || !cstart || !ord) return lsm_fail(-2, "out of memory (cell list)");
+#pragma omp parallel for num_threads(T) schedule(static)
+  for (int i = 0; i < n; i++) {
+    int64_t c = 0;
+    for (int a = 0; a < DIM; a++) c = c * g.count[a] + cell_coord(&g, a, s->x[t][a][i]);
+    cell[i] = c;
+  }
+  /* 3. counting sort by cell (stable): the new internal order */
+  memset(cstart, 0, sizeof(int64_t) * (size_t)(ncell + 1));
+  for (int i = 0; i < n; i++) cstart[cell[i] + 1]++;
+  for (int64_t c = 0; c < ncell; c++) cstart[c + 1] += cstart[c];
+  {
+    int64_t *fill = lsm_alloc(sizeof(int64_t) * (size_t)(ncell + 1));
+    if (!fill) return lsm_fail(-2, "out of memory (cell list)");
+    memcpy(fill, cstart, sizeof(int64_t) * (size_t)(ncell + 1));
+    for (int i = 0; i < n; i++) ord[fill[cell[i]]++] = i;
+    free(fill);
+  }
+  /* 4. permute every per-particle array (both buffers: a failed step restores buffer cur) */
+  for (int b = 0; b < 2; b++)
+    for (int a = 0; a < DIM; a++) {
+      permute_double(s, &s->x[b][a], ord);
+      permute_double(s, &s->v[b][a], ord);
+      permute_double(s, &s->F[b][a], ord);
+      if (s->has_diss) permute_double(s, &s->Fd[b][a], ord);
+    }
+  permute_double(s, &s->m, ord);
+  permute_double(s, &s->rad, ord);
+  if (s->has_friction) permute_double(s, &s->heat_p, ord);
+  {
+    int32_t *np_ = lsm_alloc(sizeof(int32_t) * (size_t)n);
+    if (!np_) return lsm_fail(-2, "out of memory");
+    for (int k = 0; k < n; k++) np_[k] = s->perm[ord[k]];
+    free(s->perm);
+    s->perm = np_;
+    for (int k = 0; k < n; k++) s->iperm[s->perm[k]] = k;
+  }
+  if (s->has_friction && s->nw > 0) {
+    const int nw = s->nw;
+    double *tmp = lsm_alloc(sizeof(double) * (size_t)n * nw);
+    uint8_t *tsl = lsm_alloc((size_t)n * nw);
+    if (!tmp || !tsl) return lsm_fail(-2, "out of memory");
+    for (int a = 0; a < DIM; a++) {
+      for (int k = 0; k < n; k++)
+        for (int w = 0; w < nw; w++) tmp[(int64_t)k * nw + w] = s->wft[a][(int64_t)ord[k] * nw + w];
+      memcpy(s->wft[a], tmp, sizeof(double) * (size_t)n * nw);
+    }
+    for (int k = 0; k < n; k++)
+      for (int w = 0; w < nw; w++) tsl[(int64_t)k * nw + w] = s->wsl[(int64_t)ord[k] * nw + w];
+    memcpy(s->wsl, tsl, (size_t)n * nw);
+    free(tmp);
+    free(tsl);
+  }
+  /* sorted cell id of each new internal particle */
+  for (int k = 0; k < n; k++) ord[k] = 0; /* reuse as nothing; cells recomputed below */
+  free(ord);
+  {
+    int64_t *c2 = lsm_alloc(sizeof(int64_t) * (size_t)n);
+    if (!c2) return lsm_fail(-2, "out of memory");
+#pragma omp parallel for num_threads(T) schedule(static)
+    for (int i = 0; i < n; i++) {
+      int64_t c = 0;
+      for (int a = 0; a < DIM; a++) c = c * g.count[a] + cell_coord(&g, a, s->x[t][a][i]);
+      c2[i] = c;
+    }
+    free(cell);
+    cell = c2;
+  }
+  /* 5. bonds and plates in the new numbering */
+  if (s->has_bonds && FN(lsm_rebuild_bonds)(s) != 0) return -2;
+  if (s->has_plates) {
+    for (int k = 0; k < n; k++) s->plate[k] = -1;
+    for (int p = 0; p < s->np; p++)
+      for (int e = s->pl_off[p]; e < s->pl_off[p + 1]; e++) {
+        s->pl_mem[e] = s->iperm[s->pl_umem[e]];
+        s->plate[s->pl_mem[e]] = p;
+      }
+  }
+  /* 6. pair search: each thread a contiguous range of particles, rows sorted by j, then the
+   *    thread buffers concatenated in thread order (the same list for any thread count) */
+  int32_t *rowcnt = lsm_alloc(sizeof(int32_t) * (size_t)n);
+  int64_t *tcount = lsm_alloc(sizeof(int64_t) * (size_t)(T + 1));
+  if (!rowcnt || !tcount) return lsm_fail(-2, "out of memory (pair search)");
+  int err = 0;
+#pragma omp parallel num_threads(T)
+  {
+    const int th = omp_get_thread_num(), nth = omp_get_num_threads();
+    const int lo = (int)((int64_t)n * th / nth), hi = (int)((int64_t)n * (th + 1) / nth);
+    int64_t cap = 1024, cnt = 0;
+    int32_t *buf = malloc(sizeof(int32_t) * (size_t)cap);
+    if (!buf) {
+#pragma omp atomic write
+      err = 1;
+    }
+    for (int i = lo; i < hi && buf; i++) {
+      int64_t coord[3], c = cell[i];
+      for (int a = DIM - 1; a >= 0; a--) {
+        coord[a] = c % g.count[a];
+        c /= g.count[a];
+      }
+      int64_t nbr[27];
+      int nn = 0;
+      for (int o = 0; o < (DIM == 2 ? 9 : 27); o++) {
+        int oo = o, ok = 1;
+        int64_t id = 0;
+        for (int a = 0; a < DIM; a++) {
+          int off = oo % 3 - 1;
+          oo /= 3;
+          int64_t q = coord[a] + off;
+          if (s->periodic[a]) {
+            q = (q % g.count[a] + g.count[a]) % g.count[a];
+          } else if (q < 0 || q >= g.count[a]) {
+            ok = 0;
+          }
+          id = id * g.count[a] + q;
+        }
+        if (!ok) continue;
+        int dup = 0;
+        for (int e = 0; e < nn; e++) dup |= nbr[e] == id;
+        if (!dup) nbr[nn++] = id;
+      }
+      int64_t row0 = cnt;
+      const double ri = s->rad[i];
+      for (int e = 0; e < nn; e++)
+        for (int64_t j = cstart[nbr[e]]; j < cstart[nbr[e] + 1]; j++) {
+          if (j <= i) continue;
+          double d[DIM];
+          for (int a = 0; a < DIM; a++) d[a] = s->x[t][a][j] - s->x[t][a][i];
+          min_image(s, d);
+          double r = sqrt(dot(d, d));
+          if (r < (1.0 + s->alpha) * (ri + s->rad[j])) {
+            if (cnt == cap) {
+              cap *= 2;
+              int32_t *nb = realloc(buf, sizeof(int32_t) * (size_t)cap);
+              if (!nb) {
+                free(buf);
+                buf = NULL;
+#pragma omp atomic write
+                err = 1;
+                break;
+              }
+              buf = nb;
+            }
+            buf[cnt++] = (int32_t)j;
+          }
+        }
+      if (!buf) break;
+      /* insertion sort of the row by j */
+      for (int64_t a = row0 + 1; a < cnt; a++) {
+        int32_t key = buf[a];
+        int64_t b = a - 1;
+        while (b >= row0 && buf[b] > key) {
+          buf[b + 1] = buf[b];
+          b--;
+        }
+        buf[b + 1] = key;
+      }
+      rowcnt[i] = (int32_t)(cnt - row0);
+    }
+    tcount[th + 1] = cnt;
+#pragma omp barrier
+#pragma omp single
+    {
+      tcount[0] = 0;
+      for (int k = 0; k < nth; k++) tcount[k + 1] += tcount[k];
+      if (!err && lsm_grow_pairs(s, tcount[nth]) != 0) err = 1;
+      if (!err) s->P = tcount[nth];
+    }
+    if (!err && buf) memcpy(s->tj + tcount[th], buf, sizeof(int32_t) * (size_t)(tcount[th + 1] - tcount[th]));
+    free(buf);
+  }
+  free(tcount);
+  free(cell);
+  free(cstart);
+  if (err) {
+    free(rowcnt);
+    free(carry);
+    return lsm_fail(-2, "out of memory (pair list)");
+  }
+  {
+    int64_t off = 0;
+    for (int i = 0; i < n; i++) {
+      for (int32_t k = 0; k < rowcnt[i]; k++) s->ti[off + k] = i;
+      off += rowcnt[i];
+    }
+  }
+  free(rowcnt);
+  /* 7. pair attributes: r0, orientation, bond id, friction history */
+  const int64_t P = s->P;
+#pragma omp parallel for num_threads(T) schedule(static)
+  for (int64_t p = 0; p < P; p++) {
+    int32_t i = s->ti[p], j = s->tj[p];
+    s->tr0[p] = s->rad[i] + s->rad[j];
+    s->tflip[p] = s->perm[i] > s->perm[j];
+    int32_t b = -1;
+    if (s->has_bonds)
+      for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
+        if (s->bj[q] == j) b = s->bid[q];
+    s->tbond[p] = b;
+    if (s->has_friction) {
+      int64_t key = pair_key(s, i, j), lo = 0, hi = ncarry;
+      while (lo < hi) {
+        int64_t mid = (lo + hi) / 2;
+        if (carry[mid].key < key) lo = mid + 1; else hi = mid;
+      }
+      int hit = lo < ncarry && carry[lo].key == key;
+      for (int a = 0; a < DIM; a++) s->ft[a][p] = hit ? carry[lo].f[a] : 0.0;
+      s->tsl[p] = hit ? carry[lo].sl : 0;
+      s->thad[p] = (uint8_t)hit;
+    }
+  }
+  free(carry);
+  if (FN(lsm_candidates)(s) != 0) return -2;
+  for (int a = 0; a < DIM; a++) memset(s->disp[a], 0, sizeof(double) * (size_t)n);
+  if (s->builds == s->nbs_cap) {
+    int64_t cap = s->nbs_cap ? 2 * s->nbs_cap : 64;
+    int64_t *nb = realloc(s->build_steps, sizeof(int64_t) * (size_t)cap);
+    if (!nb) return lsm_fail(-2, "out of memory");
+    s->build_steps = nb;
+    s->nbs_cap = cap;
+  }
+  s->build_steps[s->builds++] = s->step;
+  s->timer[LSM_T_NEIGHBOURS] += omp_get_wtime() - t0;
+  return 0;
+}
+
+/* The candidate list: tabled pairs not joined by an intact bond, with their incidence CSR. */
+int FN(lsm_candidates)(lsm *s) {
+  const int n = s->n;
+  if (lsm_grow_cands(s, s->P) != 0) return -2;
+  int64_t C = 0;
+  for (int64_t p = 0; p < s->P; p++) {
+    int32_t b = s->tbond[p];
+    if (b < 0 || !s->alive[b]) s->cand[C++] = (int32_t)p;
+  }
+  s->C = C;
+  memset(s->c_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
+  memset(s->c_off2, 0, sizeof(int32_t) * (size_t)(n + 1));
+  for (int64_t k = 0; k < C; k++) {
+    s->c_off1[s->ti[s->cand[k]] + 1]++;
+    s->c_off2[s->tj[s->cand[k]] + 1]++;
+  }
+  for (int i = 0; i < n; i++) {
+    s->c_off1[i + 1] += s->c_off1[i];
+    s->c_off2[i + 1] += s->c_off2[i];
+  }
+  int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
+  if (!fill) return lsm_fail(-2, "out of memory");
+  memcpy(fill, s->c_off2, sizeof(int32_t) * (size_t)(n + 1));
+  for (int64_t k = 0; k < C; k++) s->c_idx2[fill[s->tj[s->cand[k]]]++] = (int32_t)k;
+  free(fill);
+  s->cand_dirty = 0;
+  return 0;
+}
+
+/* reference/neighbours.py rebuild_required, given the two largest squared displacements */
+int FN(lsm_needs_rebuild)(lsm *s, double top1, double top2) {
+  if (s->n < 2) return 0;
+  double two = sqrt(top2) + sqrt(top1);
+  if (two < s->alpha * 2.0 * s->rmin) return 0;
+  int any = 0;
+  const int n = s->n;
+#pragma omp parallel for num_threads(s->threads) reduction(| : any) schedule(static)
+  for (int i = 0; i < n; i++) {
+    double d[DIM];
+    for (int a = 0; a < DIM; a++) d[a] = s->disp[a][i];
+    double dist = sqrt(dot(d, d));
+    any |= !(dist < s->alpha * s->rad[i]);
+  }
+  return any;
+}
