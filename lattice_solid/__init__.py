@@ -7,7 +7,7 @@ Public API::
     summary = sim.run(1000, observers=[H5MDWriter("run.h5", every=100)])
     sim.state, sim.energy()
 """
-from .builders import cut_bonds, fcc_lattice, mark_plates, triangular_lattice
+from .builders import cut_bonds, fcc_lattice, granular_assembly, mark_plates, triangular_lattice
 from .errors import BackendError, BlowUpError, SceneError
 from .observers import Callback, Recorder
 from .scene import Box, Params, Plate, Scene, Wall, load_scene, save_scene
@@ -17,7 +17,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Scene", "Params", "Box", "Wall", "Plate", "load_scene", "save_scene",
-    "triangular_lattice", "fcc_lattice", "cut_bonds", "mark_plates",
+    "triangular_lattice", "fcc_lattice", "granular_assembly", "cut_bonds", "mark_plates",
     "Simulation", "State", "RunSummary", "Recorder", "Callback",
     "SceneError", "BlowUpError", "BackendError",
 ]

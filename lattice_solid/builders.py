@@ -1,4 +1,5 @@
-"""Scene builders: the 2D triangular lattice, the 3D face-centred cubic lattice, faults and plates.
+"""Scene builders: the 2D triangular lattice, the 3D face-centred cubic lattice, faults and plates,
+and the unbonded polydisperse granular assembly (gouge).
 
 Particles have radius R (default 0.5, so r0 = 1) and mass m (default 1); every pair of nearest
 neighbours (separation 2R) is bonded: 6 bonds per interior particle in 2D, 12 in 3D.
@@ -10,7 +11,7 @@ import inspect
 import numpy as np
 
 from .errors import SceneError
-from .scene import Box, Params, Plate, Scene
+from .scene import Box, Params, Plate, Scene, Wall
 
 
 def _bond_nearest(x, radius, box_space):
@@ -104,7 +105,88 @@ def mark_plates(scene: Scene, rows: int, axis: int) -> Scene:
     return scene.replace(plates=plates)
 
 
-BUILDERS = {"triangular_lattice": triangular_lattice, "fcc_lattice": fcc_lattice}
+def granular_assembly(n: int, dim: int = 2, r_min: float = 0.4, r_max: float = 0.6, width: float = 20.0,
+                      depth: float | None = None, density: float = 1.0 / (np.pi * 0.25), seed: int = 0,
+                      periodic: bool = True, settle_steps: int = 3000, plates: bool = True,
+                      params: Params | None = None) -> Scene:
+    """An unbonded polydisperse assembly (fault gouge), packed by a seeded, documented procedure.
+
+    1. radii uniform in [r_min, r_max] (numpy default_rng(seed)); masses density * pi R^2 (2D)
+       or density * 4/3 pi R^3 (3D) (the default density gives m = 1 at R = 0.5 in 2D);
+    2. centres on a grid of spacing 2.1 r_max (columns across ``width`` and, in 3D, ``depth``),
+       each jittered by up to 0.04 r_max, so no two particles overlap; rows fill upwards;
+    3. settling (``settle_steps`` > 0): the reference engine runs the assembly under gravity
+       g = -0.002 along the vertical axis (overlaps stay a few % of r0) onto a floor wall at 0, with viscous damping 0.05,
+       restitution 0.5 and friction off, the lateral axes periodic; then gravity is switched off
+       for max(200, settle_steps/5) steps of damped relaxation (damping 0.1) so the packing
+       unloads; the positions are kept and the velocities set to zero;
+    4. ``plates``: particles whose centres lie within 2 r_max of the bottom or top of the packing
+       become the plates "bottom" and "top" (rough plates of gouge grains, held fixed until the
+       scene drives them).
+    Lateral axes are periodic (``periodic``) with the box spanning the grid; the vertical axis
+    (y in 2D, z in 3D) is open.  ``params`` applies to the returned scene (not to settling)."""
+    if dim not in (2, 3):
+        raise SceneError("build.dim", dim, "must be 2 or 3")
+    if not 0 < r_min <= r_max:
+        raise SceneError("build.r_min", r_min, f"must satisfy 0 < r_min <= r_max = {r_max}")
+    rng = np.random.default_rng(seed)
+    radius = rng.uniform(r_min, r_max, n)
+    spacing = 2.1 * r_max
+    lateral = [width] if dim == 2 else [width, depth if depth is not None else width]
+    cols = [max(1, int(L // spacing)) for L in lateral]
+    lengths = [c * spacing for c in cols]
+    per_layer = int(np.prod(cols))
+    layers = -(-n // per_layer)
+    grid = np.stack(np.meshgrid(*[np.arange(c) for c in cols], np.arange(layers), indexing="ij"), -1).reshape(-1, dim)
+    grid = grid[np.lexsort(grid.T[::-1])][:n] if dim == 2 else grid[np.argsort(grid[:, -1], kind="stable")][:n]
+    x = (grid + 0.5) * spacing + rng.uniform(-0.04 * r_max, 0.04 * r_max, (n, dim))
+    vol = np.pi * radius**2 if dim == 2 else 4.0 / 3.0 * np.pi * radius**3
+    mass = density * vol
+    up = dim - 1
+    periodic_axes = np.array([periodic] * (dim - 1) + [False])
+    top_height = float(x[:, up].max() + 4 * r_max)
+    box = Box(np.zeros(dim), np.array(lengths + [top_height]), periodic_axes) if periodic else None
+    scene = Scene(dim=dim, position=x, radius=radius, mass=mass, params=params or Params(), box=box)
+    if settle_steps > 0:
+        scene = _settle(scene, settle_steps)
+    if plates:
+        h = scene.position[:, up]
+        zero = np.zeros(dim)
+        scene.plates = [Plate("bottom", np.flatnonzero(h < h.min() + 2 * r_max), ["velocity"] * dim, zero.copy()),
+                        Plate("top", np.flatnonzero(h > h.max() - 2 * r_max), ["velocity"] * dim, zero.copy())]
+    return scene.validate()
+
+
+def _settle(scene: Scene, steps: int) -> Scene:
+    """Step 3 of granular_assembly: settle under gravity onto a floor with damping."""
+    from .simulation import Simulation
+    d, up = scene.dim, scene.dim - 1
+    g = np.zeros(d)
+    g[up] = -0.002
+    floor = np.zeros(d)
+    floor[up] = 1.0
+    settle_params = Params(gravity=g.tolist(), damping=0.05, restitution=0.5, dt=0.1, check_stability=False,
+                           overlap_tolerance=0.5)
+    tmp = scene.replace(params=settle_params, walls=[Wall(np.zeros(d), floor)], plates=[]).validate()
+    tmp.params.dt = 0.5 * _stable(tmp)
+    sim = Simulation(tmp)
+    sim.run(steps)
+    # then relax without gravity, so the packing unloads to near-zero overlaps
+    relax = Params(damping=0.1, restitution=0.5, dt=tmp.params.dt, check_stability=False, overlap_tolerance=0.5)
+    sim = Simulation(tmp.replace(position=sim.engine.x.copy(), velocity=None, params=relax).validate())
+    sim.run(max(200, steps // 5))
+    x = sim.engine.x.copy()
+    if scene.box is not None:  # the settled packing sits lower: shrink the open axis of the box
+        scene.box.upper[up] = float(x[:, up].max() + 4 * scene.radius.max())
+    return scene.replace(position=x, velocity=np.zeros_like(x))
+
+
+def _stable(scene):
+    from .reference.timestep import stable_dt
+    return stable_dt(scene)
+
+
+BUILDERS = {"triangular_lattice": triangular_lattice, "fcc_lattice": fcc_lattice, "granular_assembly": granular_assembly}
 
 
 def build_from_table(table: dict, params_table: dict) -> Scene:

@@ -70,7 +70,7 @@ class Params:
     mu_dynamic: float | None = None
     k_tangential: float | None = None
     friction_tolerance: float = 1e-10
-    friction_max_iterations: int = 50
+    friction_max_iterations: int = 500
 
     def mu_d(self) -> float:
         return self.mu_static if self.mu_dynamic is None else self.mu_dynamic

@@ -72,8 +72,11 @@ class Simulation:
         return self.engine.energy()
 
     def observables(self) -> dict:
-        """Scalars (and small vectors) for writers: step, time, dt, energies, bond and contact
-        counts, neighbour rebuilds, the pair stress tensor and the force on each plate."""
+        """Scalars (and small vectors) for writers: step, time, dt, energies (heat among them), bond
+        and contact counts, neighbour rebuilds, the pair stress tensor, the force on each plate,
+        the macroscopic friction |F_x| / |F_normal| on the plate "top" when there is one, and with
+        friction the sliding-contact count and the implicit solve's cumulative iteration and
+        unconverged counts."""
         e = self.engine
         out = {"step": e.step, "time": e.time, "dt": e.dt}
         out.update(e.energy())
@@ -83,8 +86,20 @@ class Simulation:
         out["contacts"] = e.contact_count()
         out["neighbour_rebuilds"] = e.table.builds
         out["stress"] = e.stress()
-        for name, f in e.plate_forces().items():
+        forces = e.plate_forces()
+        for name, f in forces.items():
             out[f"plate_force/{name}"] = f
+        if "top" in forces:  # shear over normal force on the top plate (shear along x)
+            f = forces["top"]
+            out["macroscopic_friction"] = abs(float(f[0])) / abs(float(f[-1])) if f[-1] != 0 else 0.0
+        fr = getattr(e, "friction", None)
+        if fr is not None:
+            last = fr.last or {}
+            out["sliding_contacts"] = int(np.sum(~last["stuck"])) if "stuck" in last else 0
+            stats = getattr(fr, "stats", None)
+            if stats is not None:
+                out["friction_iterations"] = stats["iterations"]
+                out["friction_unconverged"] = stats["unconverged"]
         return out
 
     # -------------------------------------------------------------------- run

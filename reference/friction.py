@@ -17,7 +17,8 @@ relative tangential velocities are affine in f:
     u = W f + u_free,    W = (dt/2) J M^-1 J^T,    u_free = J v_free
 
 (J: one (d-1)-row block per contact, +T^T at b and -T^T at a; M^-1 is zero along a plate's
-velocity-driven axes and 1/M_plate along its force-driven axes).  At each contact:
+velocity-driven axes and 1/M_plate along its force-driven axes; contacts between two plate
+particles are left out: the plates are rigid and driven, so such forces would do nothing).  At each contact:
 
     stick:  u_c = 0                          and |f_c| <= mu_c N_c
     slip:   f_c = -mu_dynamic N_c u_c/|u_c|  with u_c != 0
@@ -26,19 +27,19 @@ where the stick bound mu_c is mu_static for a contact that was stuck at the prev
 is new) and mu_dynamic for one that was sliding: a sliding contact keeps sliding until
 mu_dynamic N_c suffices to stop it (its slip velocity would vanish or reverse), then sticks.
 
-The solve is an active-set (semi-smooth) Newton method on the residual
-
-    R_c = u_c                                 (c stuck)
-    R_c = f_c + mu_dynamic N_c u_c / |u_c|    (c sliding)
-
-with Jacobian rows W_c (stuck) and e_c + mu_d N_c/|u_c| (I - u^ u^T) W_c (sliding) (exact in 2D,
-where the slip direction is a sign).  After each Newton step a stuck contact whose force
-exceeds mu_c N_c starts sliding, and a sliding contact whose slip velocity reversed against its
-force (f_c . u_c > 0) sticks.  Converged: no state changed and max |R| <= tol (velocities
-relative to max |u_free|, forces relative to max mu N).  A tiny compliance eps I (eps = 1e-12
-of the mean diagonal of W) is added to the stuck rows so statically indeterminate stuck sets
-(more tangential constraints than free directions) still solve; it leaves |u_c| <= eps |f_c|.
-At most ``max_iterations`` iterations; an unconverged solve is counted and warned about.
+With the stick bounds fixed these are the optimality conditions of a strictly convex problem,
+minimise f.W f/2 + u_free.f over |f_c| <= mu_c N_c (W is positive definite when every contact
+can move), solved by a primal active-set Newton method (``solve_bounded``): the sliding set is
+the working set, the stuck block is solved exactly each iteration, a ratio test adds the first
+contact that would leave its Coulomb disc, a contact whose slip velocity no longer opposes its
+force (negative multiplier) is released, and in 3D slip directions are turned to oppose the
+slip velocity.  Converged when no contact changes state or direction (tolerance ``tol`` on
+velocities relative to max |u_free|).  The hysteresis is an outer loop (``solve_coulomb``): a
+contact bounded by mu_static that ends up sliding gets the bound mu_dynamic and the problem is
+solved again from the last forces; bounds only drop, so it terminates.  A tiny compliance
+eps I (eps = 1e-12 of the mean diagonal of W) in the stuck block keeps statically indeterminate
+stuck sets solvable.  Each solve is warm-started from the forces of the previous step, at most
+``max_iterations`` iterations per pass; an unconverged solve is counted and warned about.
 Heat: sliding contacts dissipate mu_d N_c |u_c| dt per step (>= 0; stuck contacts do no work).
 
 spring (Cundall-Strack, as in ESyS-Particle, YADE, LIGGGHTS)
@@ -150,58 +151,141 @@ class History:
 
 
 # ------------------------------------------------------------- implicit solve
-def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, stuck0, tol=1e-10, max_iterations=50):
-    """Active-set Newton solve of the implicit friction conditions (module docstring).
+def project_discs(f: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """Radial projection of each contact force f_c (C, k) onto |f_c| <= bound_c."""
+    norm = np.linalg.norm(f, axis=1)
+    scale = np.where(norm > bound, bound / np.where(norm > 0, norm, 1.0), 1.0)
+    return f * scale[:, None]
 
-    W (C k, C k) sparse, u_free (C, k), N (C,), mu_stick (C,) the stick bound per contact,
-    mu_dynamic scalar, stuck0 (C,) initial states.  Returns f (C, k), stuck (C,), iterations,
-    converged."""
+
+def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sliding0=None):
+    """Primal active-set Newton method for the convex Coulomb problem with fixed bounds:
+    minimise q(f) = f.W f/2 + u_free.f subject to |f_c| <= bound_c, whose optimality
+    conditions are exactly: stick (u_c = (W f + u_free)_c = 0, |f_c| <= bound_c) or slip at the
+    bound (f_c = bound_c e_c with u_c = -lambda_c e_c, lambda_c >= 0).
+
+    The working set S holds the contacts taken to slide, each with its force fixed at
+    bound_c e_c.  One iteration solves the stuck block exactly (Newton on the quadratic is one
+    linear solve):  (W_FF + eps I) f_F = -(u_free_F + W_FS f_S),  then
+      - if the step leaves a disc, it goes only as far as the first disc it meets (ratio test)
+        and that contact joins S (sliding in the direction of its force);
+      - else the slip velocities of S are checked: a contact whose u_c no longer opposes e_c
+        (lambda_c < 0) leaves S (it sticks); in 3D a sliding contact's direction e_c turns to
+        -u_c/|u_c| when they differ by more than the tolerance.
+    Iterations add every contact that leaves its disc and release every negative multiplier at
+    once (fast when many contacts change) until a working set repeats; from then on one contact
+    changes per iteration, the classical rule, whose objective decrease rules out cycling.
+    Converged when nothing changes: then the free block satisfies u = 0 (up to eps) and every
+    sliding contact has u opposite to its force.  Each blocked step makes q decrease; warm
+    started from the previous step's forces, a step needs a handful of iterations.
+    ``f0`` and ``sliding0`` warm-start the forces and the working set.
+    Returns f, iterations, converged."""
+    C, k = u_free.shape
+    W = sp.csr_matrix(W)
+    diag = W.diagonal()
+    eps = 1e-12 * float(diag.mean()) if C else 0.0
+    f = project_discs(np.zeros((C, k)) if f0 is None else np.array(f0, float), bound)
+    fn = np.linalg.norm(f, axis=1)
+    sliding = (fn >= bound * (1.0 - 1e-9)) if sliding0 is None else np.asarray(sliding0, bool).copy()
+    sliding &= bound > 0
+    e = f / np.where(fn > 0, fn, 1.0)[:, None]
+    no_dir = sliding & (fn == 0)
+    e[no_dir] = -u_free[no_dir] / np.maximum(np.linalg.norm(u_free[no_dir], axis=1), 1e-300)[:, None]
+    zero_bound = bound <= 0.0  # no normal force: the contact carries no friction
+    u_scale = max(float(np.abs(u_free).max()), 1e-300)
+    aggressive = max_iterations  # many contacts change at once until a working set repeats
+    seen: set[bytes] = set()
+    for it in range(1, max_iterations + 1):
+        key = np.packbits(sliding).tobytes()
+        if key in seen and aggressive >= it:
+            aggressive = it - 1  # a cycle: from now on the classical one-at-a-time rules
+        seen.add(key)
+        fixed = sliding | zero_bound
+        f[fixed] = bound[fixed, None] * e[fixed]
+        free = np.repeat(~fixed, k)
+        if free.any():
+            rhs = -(u_free.ravel() + W @ np.where(free, 0.0, f.ravel()))[free]
+            Wff = (W[free][:, free] + eps * sp.eye(int(free.sum()))).tocsc()
+            target = f.copy()
+            target.reshape(-1)[free] = spla.spsolve(Wff, rhs)
+            d = target - f
+            # ratio test: the largest alpha <= 1 keeping every free contact in its disc
+            alpha, blocking = 1.0, -1
+            tn = np.linalg.norm(target, axis=1)
+            out = np.flatnonzero(~fixed & (tn > bound * (1.0 + 1e-12)))
+            if len(out):
+                fc, dc, bc = f[out], d[out], bound[out]
+                A = np.einsum("ck,ck->c", dc, dc)
+                B = np.einsum("ck,ck->c", fc, dc)
+                Cq = np.einsum("ck,ck->c", fc, fc) - bc * bc
+                roots = (-B + np.sqrt(np.maximum(B * B - A * Cq, 0.0))) / np.where(A > 0, A, 1.0)
+                m = int(np.argmin(roots))
+                alpha, blocking = float(np.clip(roots[m], 0.0, 1.0)), int(out[m])
+            if blocking >= 0 and it <= aggressive:
+                # early iterations: every contact the full step would push out of its disc
+                # starts sliding at once, in the direction of its target force
+                tdir = target[out] / tn[out, None]
+                e[out], sliding[out] = tdir, True
+                f = np.where(free.reshape(C, k), target, f)
+                continue
+            f = f + alpha * d
+            if blocking >= 0:
+                nb = np.linalg.norm(f[blocking])
+                e[blocking] = f[blocking] / nb if nb > 0 else -u_free[blocking] / max(np.linalg.norm(u_free[blocking]), 1e-300)
+                sliding[blocking] = True
+                continue
+        u = (W @ f.ravel()).reshape(C, k) + u_free
+        lam = -np.einsum("ck,ck->c", u, e)
+        release = sliding & (lam < -tol * u_scale)
+        if release.any():
+            if it <= aggressive:
+                sliding[release] = False
+            else:  # the classical rule: release the most negative multiplier only (no cycling)
+                sliding[int(np.argmin(np.where(release, lam, np.inf)))] = False
+            continue
+        if k > 1:  # 3D: turn slip directions to oppose the slip velocity
+            un = np.linalg.norm(u, axis=1)
+            want = -u / np.where(un > 0, un, 1.0)[:, None]
+            turn = sliding & (un > tol * u_scale) & (np.linalg.norm(want - e, axis=1) > np.sqrt(tol))
+            if turn.any():
+                e[turn] = want[turn]
+                continue
+        return f, it, True
+    return f, max_iterations, False
+
+
+def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_iterations=500, sliding0=None):
+    """The implicit static/dynamic friction conditions of the module docstring.
+
+    Outer loop over the hysteresis: solve the convex problem with bounds mu_c N_c (mu_static
+    for contacts stuck at the previous step, mu_dynamic for sliding ones) by ``solve_bounded``;
+    every contact that ends up sliding while bounded by mu_static now slides, so its bound
+    drops to mu_dynamic and the problem is solved again from the last forces.  Bounds only ever
+    drop, so this ends after at most C (in practice one or two) passes.  A contact is stuck
+    when its end-of-step slip |u_c| <= tol * max|u_free| (else sliding, at mu_dynamic N_c).
+
+    f0 (C, k), sliding0 (C,): a warm start (the previous step's forces and sliding states).
+    Returns f (C, k), stuck (C,), Newton iterations (all passes), converged."""
     C, k = u_free.shape
     if C == 0:
         return np.zeros((0, k)), np.zeros(0, bool), 0, True
     W = sp.csr_matrix(W)
-    eps = 1e-12 * float(W.diagonal().mean()) if W.nnz else 0.0
-    slip_bound = mu_dynamic * N
-    stuck = stuck0.copy()
-    f = np.zeros((C, k))
-    # sliding contacts start with the force opposing their free slip
-    un = np.linalg.norm(u_free, axis=1)
-    f[~stuck] = -(slip_bound[~stuck] / np.maximum(un[~stuck], 1e-300))[:, None] * u_free[~stuck]
-    u_scale = max(float(np.abs(u_free).max()), 1e-300)
-    f_scale = max(float(slip_bound.max()), float((mu_stick * N).max()), 1e-300)
-    tiny = 1e-14 * u_scale
-    for it in range(1, max_iterations + 1):
+    mu = np.asarray(mu_stick, float).copy()
+    u_tol = tol * max(float(np.abs(u_free).max()), 1e-300)
+    f, total, ok = f0, 0, True
+    for _ in range(C + 1):
+        f, its, ok_pass = solve_bounded(W, u_free, mu * N, f, tol, max_iterations, sliding0)
+        sliding0 = None
+        total += its
+        ok = ok and ok_pass
         u = (W @ f.ravel()).reshape(C, k) + u_free
-        un = np.linalg.norm(u, axis=1)
-        R = np.where(stuck[:, None], u, f + (slip_bound / np.maximum(un, tiny))[:, None] * u)
-        # Jacobian = A W + P_D (+ eps on stuck rows); A = P_S + P_D G, G = mu N/|u| (I - u^u^T)
-        uh = u / np.maximum(un, tiny)[:, None]
-        G = (slip_bound / np.maximum(un, tiny))[:, None, None] * (np.eye(k)[None] - uh[:, :, None] * uh[:, None, :])
-        blocks = np.where(stuck[:, None, None], np.eye(k)[None], G)
-        A = sp.block_diag(list(blocks), format="csr") if k > 1 else sp.diags(blocks.ravel())
-        P_D = sp.diags(np.repeat((~stuck).astype(float), k))
-        P_S = sp.diags(np.repeat(stuck.astype(float), k) * eps)
-        jac = (A @ W + P_D + P_S).tocsc()
-        delta = spla.spsolve(jac, -R.ravel()).reshape(C, k)
-        f = f + delta
-        u = (W @ f.ravel()).reshape(C, k) + u_free
-        fn = np.linalg.norm(f, axis=1)
-        # active-set update
-        to_slip = stuck & (fn > mu_stick * N * (1.0 + tol) + tol * f_scale)
-        to_stick = ~stuck & (np.einsum("ij,ij->i", f, u) > 0.0)
-        if to_slip.any() or to_stick.any():
-            stuck = (stuck & ~to_slip) | to_stick
-            # a contact that starts sliding gets the dynamic force opposing its trial slip
-            # (the stick force it needed points against the slip: keep its direction, cap its size)
-            s = to_slip
-            f[s] *= (slip_bound[s] / np.maximum(fn[s], 1e-300))[:, None]
-            continue
-        un = np.linalg.norm(u, axis=1)
-        R = np.where(stuck[:, None], u / u_scale,
-                     (f + (slip_bound / np.maximum(un, tiny))[:, None] * u) / f_scale)
-        if float(np.abs(R).max()) <= max(tol, 1e-9 * eps * f_scale / u_scale):
-            return f, stuck, it, True
-    return f, stuck, max_iterations, False
+        sliding = np.linalg.norm(u, axis=1) > u_tol
+        drop = sliding & (mu > mu_dynamic)
+        if not drop.any():
+            break
+        mu[drop] = mu_dynamic
+        f[drop] = project_discs(f[drop], mu[drop] * N[drop])
+    return f, ~sliding, total, ok
 
 
 def solve_pgs(W, u_free, bound, sweeps=20000, tol=1e-13):
@@ -257,7 +341,7 @@ class _FrictionBase:
 class ImplicitFriction(_FrictionBase):
     """Force term: the implicit static/dynamic Coulomb solve (module docstring)."""
 
-    def __init__(self, mu_static, mu_dynamic, n_particles, tol=1e-10, max_iterations=50):
+    def __init__(self, mu_static, mu_dynamic, n_particles, tol=1e-10, max_iterations=500):
         super().__init__(mu_static, mu_dynamic, n_particles)
         self.tol, self.max_iterations = tol, max_iterations
         self.stats = {"solves": 0, "iterations": 0, "max_iterations": 0, "unconverged": 0, "seconds": 0.0}
@@ -265,6 +349,9 @@ class ImplicitFriction(_FrictionBase):
     def __call__(self, ctx: ForceContext) -> None:
         t0 = time.perf_counter()
         a, b, n, N, key = gather_contacts(ctx)
+        if ctx.plates is not None:  # contacts inside the rigid plates transmit nothing: drop them
+            inner = ctx.plates.mask[b] & np.where(a >= 0, ctx.plates.mask[np.maximum(a, 0)], False)
+            a, b, n, N, key = a[~inner], b[~inner], n[~inner], N[~inner], key[~inner]
         T = tangent_basis(n)
         F = ctx.forces
         F0 = sum(F[k] for k in F if k != self.kind)
@@ -279,14 +366,15 @@ class ImplicitFriction(_FrictionBase):
         u_free = (J @ v_free.ravel()).reshape(len(a), -1)
         sliding0 = self.history.lookup(key, "sliding", False)
         mu_stick = np.where(sliding0, self.mu_d, self.mu_s)
-        f, stuck, iters, ok = solve_coulomb(W, u_free, N, mu_stick, self.mu_d, ~sliding0, self.tol, self.max_iterations)
+        f0 = np.einsum("cdk,cd->ck", T, self.history.lookup(key, "force", np.zeros(ctx.x.shape[1])))
+        f, stuck, iters, ok = solve_coulomb(W, u_free, N, mu_stick, self.mu_d, f0, self.tol, self.max_iterations, sliding0)
         u_end = (W @ f.ravel()).reshape(f.shape) + u_free if len(a) else u_free
         force = np.einsum("cdk,ck->cd", T, f)
         self._apply(F[self.kind], a, b, force)
         heat_c = np.where(stuck, 0.0, self.mu_d * N * np.linalg.norm(u_end, axis=1) * ctx.dt)
         self._book_heat(a, b, heat_c)
         heat_hist = self.history.lookup(key, "heat", 0.0) + heat_c
-        self.history.store(key, sliding=~stuck, heat=heat_hist)
+        self.history.store(key, sliding=~stuck, heat=heat_hist, force=force)
         self.last = {"a": a, "b": b, "normal": n, "N": N, "f": f, "force": force, "stuck": stuck,
                      "mu_stick": mu_stick, "u_end": u_end, "heat": heat_hist, "key": key}
         st = self.stats
@@ -295,8 +383,10 @@ class ImplicitFriction(_FrictionBase):
         st["max_iterations"] = max(st["max_iterations"], iters)
         if not ok:
             st["unconverged"] += 1
+        if not ok and st["unconverged"] == 1:  # warn once; the count is in stats and observables
             warnings.warn(f"implicit friction: Newton solve did not converge in {iters} iterations "
-                          f"at step {ctx.step} ({len(a)} contacts)", RuntimeWarning, stacklevel=2)
+                          f"at step {ctx.step} ({len(a)} contacts); later failures are only counted "
+                          f"(observable friction_unconverged)", RuntimeWarning, stacklevel=2)
         st["seconds"] += time.perf_counter() - t0
 
 
