@@ -115,6 +115,7 @@ def _declare(lib):
         "lsm_virial": (ctypes.c_int, [vp, c_double_p]),
         "lsm_timers": (ctypes.c_int, [vp, c_double_p]),
         "lsm_permutation": (ctypes.c_int, [vp, c_int64_p]),
+        "lsm_table": (ctypes.c_int64, [vp, c_int64_p, c_int64_p, c_int64_p, ctypes.c_int64]),
     }
     for name, (res, args) in sig.items():
         fn = getattr(lib, name)
@@ -271,6 +272,15 @@ class Core:
         self._call("lsm_timers", _ptr(out))
         return dict(zip(T_NAMES, out.tolist()))
 
+    def table(self):
+        """The tabled pairs (i < j, user indices) sorted by (i, j), and their bond ids (-1: none)."""
+        P = int(self.scalars()["pairs"])
+        i, j, b = (np.zeros(max(P, 1), np.int64) for _ in range(3))
+        self.lib.lsm_table(self.h, _ptr(i, ctypes.c_int64), _ptr(j, ctypes.c_int64), _ptr(b, ctypes.c_int64), P)
+        i, j, b = i[:P], j[:P], b[:P]
+        o = np.lexsort((j, i))
+        return i[o], j[o], b[o]
+
     def permutation(self):
         out = np.zeros(self.n, np.int64)
         self._call("lsm_permutation", _ptr(out, ctypes.c_int64))
@@ -290,10 +300,34 @@ def _check_params(params):
 
 # --------------------------------------------------------------------------- the engine
 class _Table:
-    """``table.builds`` / ``table.build_steps`` of the reference's NeighbourTable."""
+    """The reference NeighbourTable's read-outs: builds, build_steps, and the pairs i, j (user
+    indices, i < j, sorted), their bond ids and r0 (copied out of C when read)."""
 
     def __init__(self, engine):
         self._e = engine
+
+    def _pairs(self):
+        c = self._e._cache
+        if "table" not in c:
+            c["table"] = self._e.core.table()
+        return c["table"]
+
+    @property
+    def i(self) -> np.ndarray:
+        return self._pairs()[0]
+
+    @property
+    def j(self) -> np.ndarray:
+        return self._pairs()[1]
+
+    @property
+    def bond(self) -> np.ndarray:
+        return self._pairs()[2]
+
+    @property
+    def r0(self) -> np.ndarray:
+        i, j, _ = self._pairs()
+        return self._e.radius[i] + self._e.radius[j]
 
     @property
     def builds(self) -> int:
@@ -328,6 +362,26 @@ class _Bonds:
     @property
     def count(self) -> int:
         return int(self._e._scalars()["bonds_live"])
+
+    @property
+    def live(self) -> np.ndarray:
+        return np.flatnonzero(self.alive)
+
+    @property
+    def li(self) -> np.ndarray:
+        return self.i[self.alive]
+
+    @property
+    def lj(self) -> np.ndarray:
+        return self.j[self.alive]
+
+    @property
+    def lr0(self) -> np.ndarray:
+        return self.r0[self.alive]
+
+    @property
+    def lrb(self) -> np.ndarray:
+        return self.r_break[self.alive]
 
 
 class _Friction:

@@ -73,6 +73,7 @@ double lsm_kinetic(lsm *s);
 int lsm_virial(lsm *s, double *out);
 int lsm_timers(lsm *s, double *out);
 int lsm_permutation(lsm *s, int64_t *out);
+int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap);
 
 #ifdef __cplusplus
 }

@@ -101,6 +101,7 @@ lsm *lsm_new(const double *p, const int64_t *ip) {
     s->g[a] = p[LSM_P_GX + a];
     s->lower[a] = p[LSM_P_LOWER_X + a];
     s->length[a] = p[LSM_P_LENGTH_X + a];
+    s->half[a] = 0.5 * s->length[a];
     s->periodic[a] = a < dim && ip[LSM_I_PERIODIC_X + a] != 0;
     if (s->periodic[a]) s->any_periodic = 1;
   }
@@ -332,7 +333,7 @@ int lsm_get(lsm *s, int field, double *out) {
       return 0;
     default: return lsm_fail(-1, "unknown field %d", field);
   }
-#pragma omp parallel for num_threads(s->threads) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) schedule(static)
   for (int k = 0; k < n; k++)
     for (int a = 0; a < d; a++) out[(int64_t)s->perm[k] * d + a] = arr[a][k];
   return 0;
@@ -397,4 +398,17 @@ int lsm_permutation(lsm *s, int64_t *out) {
   if (!s || !out) return lsm_fail(-1, "null argument");
   for (int k = 0; k < s->n; k++) out[k] = s->perm[k];
   return 0;
+}
+
+/* the neighbour table in user indices (i < j by user index) with the user bond id of each pair */
+int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap) {
+  if (!s) return -1;
+  int64_t k = s->P < cap ? s->P : cap;
+  for (int64_t p = 0; p < k; p++) {
+    int64_t u = s->perm[s->ti[p]], w = s->perm[s->tj[p]];
+    i[p] = u < w ? u : w;
+    j[p] = u < w ? w : u;
+    bond[p] = s->tbond[p];
+  }
+  return s->P;
 }

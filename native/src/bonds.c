@@ -90,7 +90,7 @@ static int bond_forces(lsm *s, int t) {
   const int breakable = s->breakable;
   double *part = lsm_partials(s, nblk);
   int any = 0;
-#pragma omp parallel for num_threads(s->threads) reduction(| : any) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) reduction(| : any) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
     double e = 0.0;
     const int64_t q1 = (blk + 1) * LSM_BLK < nl ? (blk + 1) * LSM_BLK : nl;

@@ -12,7 +12,7 @@ void FN(lsm_pair_pass)(lsm *s, int t) {
   const int dashpot = s->has_dashpot, fric = s->has_friction;
   const double c2z = 2.0 * s->zeta;
   double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
     double e = 0.0, cnt = 0.0;
     const int64_t k1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;

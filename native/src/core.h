@@ -19,6 +19,7 @@
 #include "lsm.h"
 
 #define LSM_BLK 2048
+#define LSM_PAR_MIN 4096 /* loops over fewer items run on one thread (the results do not depend on it) */
 #define LSM_MAXW 32
 #define LSM_NPART 12 /* partial sums per block */
 
@@ -29,7 +30,7 @@ struct lsm {
       has_force_plates, has_friction, has_diss, any_periodic, adaptive;
   /* parameters */
   double k_bond, k_contact, zeta, alpha, gamma, g[3];
-  double lower[3], length[3];
+  double lower[3], length[3], half[3]; /* half: length / 2 */
   int periodic[3];
   double skin, r0_min, rmin, rmax;
   double dt, dt_stable, dt_min, dt_max, max_move;
@@ -141,7 +142,9 @@ LSM_DECLARE(3)
 static inline void min_image(const lsm *s, double d[DIM]) {
   if (s->any_periodic)
     for (int a = 0; a < DIM; a++)
-      if (s->periodic[a]) {
+      /* |d| < L/2 gives round(d / L) = 0 exactly (also when d / L rounds up to 0.5: half to
+       * even), so the division is only needed across the boundary; the result is the same */
+      if (s->periodic[a] && !(fabs(d[a]) < s->half[a])) {
         double L = s->length[a];
         d[a] = d[a] - L * lsm_rint(d[a] / L);
       }

@@ -9,7 +9,7 @@
 void FN(lsm_friction_pass)(lsm *s, int t, double dt) {
   const int64_t C = s->C, nblk = lsm_nblocks(C);
   double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
     double heat = 0.0, pot = 0.0;
     const int64_t k1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;

@@ -42,7 +42,7 @@ void FN(lsm_gather)(lsm *s, int t, double dt) {
             fric = s->has_friction, diss_on = s->has_diss, grav = s->has_gravity, damp = s->has_damping;
   const double kc = s->k_contact, c2z = 2.0 * s->zeta, gamma = s->gamma;
   double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
     double ew = 0.0, wheat = 0.0, wpot = 0.0;
     const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
@@ -210,7 +210,7 @@ static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top
   const int plates = s->has_plates, diss = s->has_diss, grav = s->has_gravity, per = s->any_periodic;
   if (plates) plate_targets(s, c, h);
   double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
     double acc[8] = {0};
     const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
@@ -283,7 +283,7 @@ static int kick2(lsm *s, int t, double dt) {
   const int plates = s->has_plates, diss = s->has_diss, grav = s->has_gravity;
   if (plates) plate_targets(s, t, h);
   double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
     double acc[8] = {0};
     const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
@@ -441,7 +441,7 @@ double FN(lsm_kinetic)(lsm *s) {
   const int n = s->n, c = s->cur;
   const int64_t nblk = lsm_nblocks(n);
   double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
     double e = 0.0;
     const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);

@@ -25,7 +25,7 @@ static void make_grid(lsm *s, int t, double cutoff, grid_t *g) {
   for (int a = 0; a < DIM; a++) {
     double mn = INFINITY, mx = -INFINITY;
     const double *xa = s->x[t][a];
-#pragma omp parallel for num_threads(s->threads) reduction(min : mn) reduction(max : mx) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) reduction(min : mn) reduction(max : mx) schedule(static)
     for (int i = 0; i < n; i++) {
       if (xa[i] < mn) mn = xa[i];
       if (xa[i] > mx) mx = xa[i];
@@ -71,7 +71,7 @@ static inline int64_t cell_coord(const grid_t *g, int a, double x) {
 static void permute_double(lsm *s, double **arr, const int32_t *ord) {
   double *src = *arr, *dst = s->scratch;
   const int n = s->n;
-#pragma omp parallel for num_threads(s->threads) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) schedule(static)
   for (int k = 0; k < n; k++) dst[k] = src[ord[k]];
   s->scratch = src;
   *arr = dst;
@@ -125,7 +125,7 @@ int FN(lsm_build)(lsm *s, int initial) {
   int64_t *cstart = lsm_alloc(sizeof(int64_t) * (size_t)(ncell + 1));
   int32_t *ord = lsm_alloc(sizeof(int32_t) * (size_t)n);
   if (!cell || !cstart || !ord) return lsm_fail(-2, "out of memory (cell list)");
-#pragma omp parallel for num_threads(T) schedule(static)
+#pragma omp parallel for num_threads(T) if(n >= LSM_PAR_MIN) schedule(static)
   for (int i = 0; i < n; i++) {
     int64_t c = 0;
     for (int a = 0; a < DIM; a++) c = c * g.count[a] + cell_coord(&g, a, s->x[t][a][i]);
@@ -183,7 +183,7 @@ int FN(lsm_build)(lsm *s, int initial) {
   {
     int64_t *c2 = lsm_alloc(sizeof(int64_t) * (size_t)n);
     if (!c2) return lsm_fail(-2, "out of memory");
-#pragma omp parallel for num_threads(T) schedule(static)
+#pragma omp parallel for num_threads(T) if(n >= LSM_PAR_MIN) schedule(static)
     for (int i = 0; i < n; i++) {
       int64_t c = 0;
       for (int a = 0; a < DIM; a++) c = c * g.count[a] + cell_coord(&g, a, s->x[t][a][i]);
@@ -208,7 +208,7 @@ int FN(lsm_build)(lsm *s, int initial) {
   int64_t *tcount = lsm_alloc(sizeof(int64_t) * (size_t)(T + 1));
   if (!rowcnt || !tcount) return lsm_fail(-2, "out of memory (pair search)");
   int err = 0;
-#pragma omp parallel num_threads(T)
+#pragma omp parallel num_threads(T) if(n >= LSM_PAR_MIN)
   {
     const int th = omp_get_thread_num(), nth = omp_get_num_threads();
     const int lo = (int)((int64_t)n * th / nth), hi = (int)((int64_t)n * (th + 1) / nth);
@@ -313,7 +313,7 @@ int FN(lsm_build)(lsm *s, int initial) {
   free(rowcnt);
   /* 7. pair attributes: r0, orientation, bond id, friction history */
   const int64_t P = s->P;
-#pragma omp parallel for num_threads(T) schedule(static)
+#pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
   for (int64_t p = 0; p < P; p++) {
     int32_t i = s->ti[p], j = s->tj[p];
     s->tr0[p] = s->rad[i] + s->rad[j];
@@ -386,7 +386,7 @@ int FN(lsm_needs_rebuild)(lsm *s, double top1, double top2) {
   if (two < s->alpha * 2.0 * s->rmin) return 0;
   int any = 0;
   const int n = s->n;
-#pragma omp parallel for num_threads(s->threads) reduction(| : any) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) reduction(| : any) schedule(static)
   for (int i = 0; i < n; i++) {
     double d[DIM];
     for (int a = 0; a < DIM; a++) d[a] = s->disp[a][i];

@@ -1,0 +1,348 @@
+"""The native backend (native/, lattice_solid/native_engine.py) against the reference.
+
+- equivalence: for each kind of scene the verification cases use, native and reference
+  trajectories agree within 1e-10 relative over a few hundred steps, with the same broken bonds,
+  contact counts, neighbour rebuilds and energies; hypothesis draws small random scenes;
+- determinism: 1 and 2 threads give byte-identical states after a few thousand steps;
+- the binding refuses bad input with a Python error (never a crash);
+- blow-ups raise the reference's BlowUpError and keep the last good state.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lattice_solid import BackendError, BlowUpError, Box, Params, Recorder, Scene, Simulation, Wall
+from lattice_solid import fcc_lattice, triangular_lattice
+from lattice_solid.backends import available, engine_class
+from lattice_solid.scene import load_scene
+
+from pathlib import Path
+
+native = pytest.importorskip("lattice_solid.native_engine")
+if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
+    pytest.skip(f"native library not built: {native._LIB_ERROR}", allow_module_level=True)
+
+from lattice_solid.native_engine import Core, NativeEngine, check_array  # noqa: E402
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+REL = 1e-10
+
+
+# ----------------------------------------------------------------------------- scenes
+def gas(dim=2, n=40, friction="spring", walls=True, gravity=True, periodic=False, seed=3, restitution=0.7,
+        damping=0.01, speed=0.3, polydisperse=True, adaptive=False):
+    """A small frictional granular gas in a box of walls (optionally periodic laterally)."""
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(n ** (1 / dim)))
+    grid = np.stack(np.meshgrid(*[np.arange(side)] * dim, indexing="ij"), -1).reshape(-1, dim)[:n] * 1.02 + 0.6
+    x = grid + rng.uniform(-0.005, 0.005, grid.shape)
+    r = rng.uniform(0.45, 0.5, n) if polydisperse else np.full(n, 0.5)
+    v = rng.normal(0, speed, (n, dim))
+    p = Params(k_contact=1.0, restitution=restitution, damping=damping, friction=friction, mu_static=0.5,
+               mu_dynamic=0.4, gravity=([0.0] * (dim - 1) + [-0.01]) if gravity else None, dt=0.05,
+               adaptive_dt=adaptive, dt_max=0.1, dt_min=0.01)
+    L = side * 1.02 + 1.2
+    box = Box(np.zeros(dim), np.full(dim, L), np.array([True] * (dim - 1) + [False])) if periodic else None
+    wl = []
+    if walls:
+        up = np.zeros(dim)
+        up[-1] = 1
+        wl = [Wall(np.zeros(dim), up), Wall(np.full(dim, L), -up)]
+        if not periodic:
+            for a in range(dim - 1):
+                e = np.zeros(dim)
+                e[a] = 1
+                wl += [Wall(np.zeros(dim), e), Wall(np.full(dim, L), -e)]
+    return Scene(dim=dim, position=x, radius=r, mass=np.pi * r ** 2, velocity=v, params=p, box=box, walls=wl).validate()
+
+
+SCENES = {
+    "lattice2d_periodic_fracture": lambda: triangular_lattice(
+        12, 12, periodic=(True, True), random_velocity=0.05, seed=1, params=Params(break_strain=0.02, dt=0.05)),
+    "lattice2d_tension_plates": lambda: load_scene(EXAMPLES / "lattice2d_tension.toml"),
+    "lattice2d_fault_shear_force_plate": lambda: load_scene(EXAMPLES / "lattice2d_fault_shear.toml"),
+    "lattice3d_fcc": lambda: load_scene(EXAMPLES / "lattice3d_fcc.toml"),
+    "fcc3d_periodic_fracture": lambda: fcc_lattice(3, 3, 3, periodic=(True, True, True), random_velocity=0.05, seed=2,
+                                                   params=Params(break_strain=0.02, dt=0.05, restitution=0.8)),
+    "dimer": lambda: load_scene(EXAMPLES / "dimer.toml"),
+    "gas2d_spring_walls_gravity": lambda: gas(2),
+    "gas2d_frictionless": lambda: gas(2, friction="none"),
+    "gas3d_spring_walls": lambda: gas(3, n=27),
+    "gas2d_periodic_spring": lambda: gas(2, periodic=True),
+    "gas3d_periodic_spring": lambda: gas(3, n=27, periodic=True),
+    "gas2d_adaptive_dt": lambda: gas(2, adaptive=True),
+}
+
+
+def assert_same(ref, nat, where=""):
+    """Positions, velocities, forces within REL of the reference's scale; identical discrete state."""
+    for name in ("x", "v", "F"):
+        a, b = getattr(ref, name), getattr(nat, name)
+        scale = max(float(np.abs(a).max()), 1e-300)
+        err = float(np.abs(a - b).max()) / scale
+        assert err <= REL, f"{where}: {name} differs by {err:.3e} (relative to {scale:.3e})"
+    assert ref.step == nat.step and ref.time == pytest.approx(nat.time, rel=1e-14)
+    assert np.array_equal(ref.bonds_alive(), nat.bonds_alive()), f"{where}: broken bonds differ"
+    assert ref.contact_count() == nat.contact_count(), f"{where}: contact counts differ"
+    assert ref.table.builds == nat.table.builds, f"{where}: neighbour rebuilds differ"
+    if ref.bonds is not None:
+        assert np.array_equal(ref.bonds.broken_at, nat.bonds.broken_at), f"{where}: bonds broke at other steps"
+    ea, eb = ref.energy(), nat.energy()
+    scale = max(abs(ea["total"]), abs(ea["kinetic"]), abs(ea["potential"]), 1e-300)
+    for k in ea:
+        if k != "residual":
+            assert abs(ea[k] - eb[k]) <= REL * scale, f"{where}: energy {k}: {ea[k]!r} vs {eb[k]!r}"
+    assert abs(ea["residual"] - eb["residual"]) <= REL * scale
+
+
+@pytest.mark.parametrize("name", sorted(SCENES))
+def test_native_matches_reference(name):
+    scene = SCENES[name]()
+    ref = Simulation(scene, backend="reference").engine
+    nat = Simulation(scene, backend="native").engine
+    assert_same(ref, nat, f"{name} at start")
+    for k in range(30):
+        ref.advance(10)
+        nat.advance(10)
+        assert_same(ref, nat, f"{name} step {ref.step}")
+    if name == "lattice2d_periodic_fracture":
+        assert (~ref.bonds_alive()).sum() > 0  # the case does break bonds
+    np.testing.assert_allclose(nat.stress(), ref.stress(), rtol=1e-9, atol=1e-14)
+    for k, f in ref.plate_forces().items():
+        np.testing.assert_allclose(nat.plate_forces()[k], f, rtol=1e-9, atol=1e-13)
+
+
+def test_spring_friction_heat_and_states():
+    """Friction is active (sliding contacts make heat) and its ledger matches the reference's."""
+    scene = gas(2, n=60, speed=0.5, seed=11)
+    ref = Simulation(scene, backend="reference").engine
+    nat = NativeEngine(scene)
+    for _ in range(20):
+        ref.advance(10)
+        nat.advance(10)
+        assert_same(ref, nat, f"friction step {ref.step}")
+    assert ref.friction.heat > 0
+    assert nat.friction.heat == pytest.approx(ref.friction.heat, rel=1e-10)
+    np.testing.assert_allclose(nat.friction.heat_particle, ref.friction.heat_particle, rtol=1e-9, atol=1e-15)
+
+
+# ----------------------------------------------------------------------------- hypothesis
+hyp = pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+
+@st.composite
+def random_scenes(draw):
+    dim = draw(st.sampled_from([2, 3]))
+    seed = draw(st.integers(0, 10_000))
+    if draw(st.booleans()):  # bonded lattice, perhaps breaking, perhaps periodic, with a dashpot
+        periodic = draw(st.booleans())
+        p = Params(break_strain=draw(st.sampled_from([None, 0.01, 0.05])), dt=0.05,
+                   restitution=draw(st.sampled_from([1.0, 0.6])), damping=draw(st.sampled_from([0.0, 0.02])),
+                   friction=draw(st.sampled_from(["none", "spring"])))
+        if dim == 2:
+            return triangular_lattice(6, 6, periodic=(periodic, periodic), random_velocity=0.08, seed=seed, params=p)
+        return fcc_lattice(2, 2, 2, periodic=(periodic,) * 3, random_velocity=0.08, seed=seed, params=p)
+    return gas(dim, n=draw(st.integers(5, 30)), friction=draw(st.sampled_from(["none", "spring"])),
+               walls=draw(st.booleans()), gravity=draw(st.booleans()), periodic=draw(st.booleans()), seed=seed,
+               restitution=draw(st.sampled_from([1.0, 0.5])), damping=draw(st.sampled_from([0.0, 0.05])),
+               speed=draw(st.sampled_from([0.1, 0.4])), polydisperse=draw(st.booleans()),
+               adaptive=draw(st.booleans()))
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(random_scenes())
+def test_random_scenes_agree_step_by_step(scene):
+    ref = Simulation(scene, backend="reference").engine
+    nat = NativeEngine(scene)
+    for _ in range(60):
+        ref.advance(1)
+        nat.advance(1)
+        assert_same(ref, nat, f"step {ref.step}")
+
+
+# ----------------------------------------------------------------------------- determinism
+def _state_bytes(e):
+    en = e.energy()
+    return (e.x.tobytes(), e.v.tobytes(), e.F.tobytes(), e.bonds_alive().tobytes(),
+            np.array([en[k] for k in sorted(en)]).tobytes(), e.table.builds, e.contact_count())
+
+
+@pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring"])
+def test_thread_count_independence(kind):
+    """threads = 1 and 2: byte-identical after a few thousand steps (several blocks of 2048)."""
+    if kind == "lattice_fracture":
+        scene = triangular_lattice(72, 60, periodic=(True, True), random_velocity=0.15, seed=4,
+                                   params=Params(break_strain=0.02, dt=0.05, damping=0.01))
+        steps = 2000
+    else:
+        scene = gas(2, n=4500, periodic=True, seed=5, speed=0.2)
+        steps = 1200
+    one, two = NativeEngine(scene, threads=1), NativeEngine(scene, threads=2)
+    one.advance(steps)
+    two.advance(steps)
+    assert _state_bytes(one) == _state_bytes(two)
+    assert one.table.builds > 1 or (~one.bonds_alive()).sum() > 0
+
+
+def test_threads_setter_keeps_results():
+    scene = triangular_lattice(70, 70, periodic=(True, True), random_velocity=0.03, seed=4, params=Params(dt=0.05))
+    a, b = NativeEngine(scene, threads=1), NativeEngine(scene, threads=2)
+    a.advance(100)
+    b.advance(50)
+    b.threads = 1
+    b.advance(50)
+    assert _state_bytes(a) == _state_bytes(b)
+
+
+# ----------------------------------------------------------------------------- binding
+def _core_args(n=4, dim=2):
+    x = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]) if dim == 2 else np.eye(4, 3) * 2
+    params = np.zeros(native.P_COUNT)
+    params[[native.P_K_BOND, native.P_K_CONTACT, native.P_ALPHA, native.P_DT, native.P_DT_STABLE,
+            native.P_DT_MIN, native.P_DT_MAX, native.P_MAX_MOVE]] = [1, 1, 0.3, 0.05, 1.0, 0.04, 0.2, 0.01]
+    ip = np.zeros(native.I_COUNT, np.int64)
+    ip[native.I_DIM], ip[native.I_N], ip[native.I_THREADS] = dim, n, 1
+    return dict(dim=dim, x=x[:n].copy(), v=np.zeros((n, dim)), mass=np.ones(n), radius=np.full(n, 0.5),
+                params=params, iparams=ip)
+
+
+def test_core_accepts_good_input():
+    core = Core(**_core_args())
+    rc, _, _ = core.advance(10)
+    assert rc == 0 and core.scalars()["step"] == 10
+
+
+@pytest.mark.parametrize("change, error, text", [
+    (dict(x=np.zeros((4, 2), np.float32)), TypeError, "dtype"),
+    (dict(x=[[0.0, 0.0]] * 4), TypeError, "numpy array"),
+    (dict(x=np.zeros((4, 3))), ValueError, "shape"),
+    (dict(v=np.zeros((3, 2))), ValueError, "shape"),
+    (dict(mass=np.ones(5)), ValueError, "shape"),
+    (dict(x=np.zeros((2, 4)).T), ValueError, "contiguous"),
+    (dict(x=np.array([[0.0, 0.0], [1.0, np.nan], [0.0, 1.0], [1.0, 1.0]])), ValueError, "finite"),
+    (dict(v=np.array([[0.0, 0.0], [np.inf, 0.0], [0.0, 0.0], [0.0, 0.0]])), ValueError, "finite"),
+    (dict(radius=np.array([0.5, -0.5, 0.5, 0.5])), ValueError, "> 0"),
+    (dict(mass=np.zeros(4, np.int64)), TypeError, "dtype"),
+    (dict(bonds=np.array([[0, 7]], np.int64), bond_r0=np.ones(1), bond_r_break=np.full(1, np.inf)), ValueError, "indices"),
+    (dict(bonds=np.array([[0, 1]], np.int32), bond_r0=np.ones(1), bond_r_break=np.full(1, np.inf)), TypeError, "dtype"),
+    (dict(bonds=np.array([[0, 1]], np.int64), bond_r0=np.array([np.nan]), bond_r_break=np.full(1, np.inf)), ValueError, "finite"),
+    (dict(bonds=np.array([[0, 1]], np.int64), bond_r0=np.ones(1), bond_r_break=np.array([np.nan])), ValueError, "NaN"),
+    (dict(dim=4), ValueError, "dim"),
+])
+def test_core_rejects_bad_input(change, error, text):
+    args = _core_args()
+    args.update(change)
+    with pytest.raises(error, match=text):
+        Core(**args)
+
+
+@pytest.mark.parametrize("threads, error", [(0, ValueError), (-2, ValueError), (1.5, TypeError), ("2", TypeError),
+                                            (True, TypeError)])
+def test_bad_thread_counts(threads, error):
+    scene = triangular_lattice(4, 4)
+    with pytest.raises(error, match="threads"):
+        NativeEngine(scene, threads=threads)
+    e = NativeEngine(scene)
+    with pytest.raises(error, match="threads"):
+        e.threads = threads
+    args = _core_args()
+    args["iparams"][native.I_THREADS] = threads if isinstance(threads, int) and not isinstance(threads, bool) else 1
+    if isinstance(threads, int) and not isinstance(threads, bool):
+        with pytest.raises(error, match="threads"):
+            Core(**args)
+
+
+def test_check_array_messages():
+    with pytest.raises(ValueError, match=r"x\[1, 0\] = nan"):
+        check_array("x", np.array([[0.0], [np.nan]]), (None, 1), np.float64)
+
+
+def test_advance_rejects_bad_step_counts():
+    e = NativeEngine(triangular_lattice(4, 4))
+    for bad in (-1, 1.5, "3", True):
+        with pytest.raises(ValueError, match="nsteps"):
+            e.advance(bad)
+
+
+def test_arrays_are_read_only_copies():
+    e = NativeEngine(triangular_lattice(4, 4, random_velocity=0.01))
+    with pytest.raises(ValueError):
+        e.x[0, 0] = 1.0
+    x0 = e.x
+    e.advance(5)
+    assert not np.array_equal(x0, e.x)
+
+
+# ----------------------------------------------------------------------------- API and errors
+def test_backend_registry():
+    assert "native" in available()
+    assert engine_class("native") is NativeEngine
+
+
+def test_implicit_friction_is_refused_by_name():
+    scene = gas(2, friction="implicit")
+    with pytest.raises(BackendError, match="implicit"):
+        Simulation(scene, backend="native")
+
+
+def test_blow_up_matches_reference():
+    scene = triangular_lattice(5, 5, params=Params(dt=0.05))
+    v = np.zeros((scene.n, 2))
+    v[7] = [40.0, 0.0]
+    scene = scene.replace(velocity=v).validate()
+    errors = []
+    engines = []
+    for backend in ("reference", "native"):
+        sim = Simulation(scene, backend=backend)
+        sim.run(0)
+        with pytest.raises(BlowUpError) as info:
+            sim.engine.advance(10)
+        errors.append(info.value)
+        engines.append(sim.engine)
+    a, b = errors
+    assert str(a) == str(b)
+    assert (a.step, a.particle, a.quantity) == (b.step, b.particle, b.quantity)
+    ref, nat = engines
+    np.testing.assert_array_equal(ref.x, nat.x)
+    np.testing.assert_allclose(ref.v, nat.v, rtol=1e-12)
+    assert ref.step == nat.step and nat.failed
+    with pytest.raises(RuntimeError, match="blow-up"):
+        nat.advance(1)
+
+
+def test_simulation_observables_have_the_reference_keys():
+    scene = load_scene(EXAMPLES / "lattice2d_fault_shear.toml")
+    rows = {}
+    for backend in ("reference", "native"):
+        rec = Recorder(every=50)
+        summary = Simulation(scene, backend=backend, **({"threads": 2} if backend == "native" else {})).run(
+            200, observers=[rec])
+        rows[backend] = rec.rows[-1]
+        assert summary.steps == 200
+    assert set(rows["reference"]) == set(rows["native"])
+    for k, val in rows["reference"].items():
+        np.testing.assert_allclose(rows["native"][k], val, rtol=1e-9, atol=1e-14, err_msg=k)
+
+
+def test_h5md_output_with_native(tmp_path):
+    from lattice_solid.h5md import H5MDWriter, read_h5md
+
+    scene = triangular_lattice(6, 6, random_velocity=0.01, params=Params(break_strain=0.05))
+    out = {}
+    for backend in ("reference", "native"):
+        path = tmp_path / f"{backend}.h5"
+        Simulation(scene, backend=backend).run(40, observers=[H5MDWriter(str(path), every=20)])
+        out[backend] = path
+    assert out["native"].stat().st_size > 0
+    read_h5md(str(out["native"]))
+
+
+def test_timers_cover_the_phases():
+    e = NativeEngine(gas(2, n=40))
+    e.advance(50)
+    t = e.timers()
+    assert set(t) == {"neighbours", "forces", "friction", "integration", "total"}
+    assert t["total"] > 0 and t["forces"] > 0 and t["friction"] > 0
+    assert t["neighbours"] + t["forces"] + t["friction"] + t["integration"] <= t["total"] * 1.05
