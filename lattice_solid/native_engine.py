@@ -59,10 +59,17 @@ def _candidates():
 
 
 def load_library():
-    """The ctypes handle of liblsm (raises BackendError when it was not built)."""
+    """The ctypes handle of liblsm (raises BackendError when it was not built).
+
+    Unless the user chose otherwise (OMP_WAIT_POLICY or GOMP_SPINCOUNT set), idle OpenMP threads
+    sleep instead of spinning (OMP_WAIT_POLICY=PASSIVE, read by libgomp when liblsm loads it):
+    on a machine shared with other processes a spinning thread steals the core the other thread
+    needs, which made 2 threads several times slower than 1 in our measurements."""
     global _LIB, _LIB_ERROR
     if _LIB is not None:
         return _LIB
+    if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
     if _LIB_ERROR is not None:
         raise BackendError(_LIB_ERROR)
     tried = []
