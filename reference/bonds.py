@@ -76,6 +76,10 @@ class BondSet:
         x_prev_i, x_prev_j = ctx.x[i] - dt * ctx.v[i], ctx.x[j] - dt * ctx.v[j]
         f, u, _ = bond_force(ctx.space.displacement(x_prev_i, x_prev_j), self.r0[gone], self.k)
         a = ctx.F_prev / ctx.mass[:, None]
+        if ctx.plates is not None:  # plate particles received the plate's half kick (plates.constrain), not F/m
+            for idx, vel, val, M in zip(ctx.plates.index, ctx.plates.velocity_axes, ctx.plates.value, ctx.plates.total_mass):
+                for ax in range(a.shape[1]):
+                    a[idx, ax] = 0.0 if vel[ax] else (ctx.F_prev[idx, ax].sum() + val[ax]) / M
         v_avg_i, v_avg_j = ctx.v[i] - 0.25 * dt * a[i], ctx.v[j] - 0.25 * dt * a[j]
         work = 0.5 * dt * np.einsum("bd,bd->b", f, v_avg_i - v_avg_j)
         return float(np.sum(u - work))
