@@ -106,7 +106,8 @@ def energy_bound_3d(backend: str):
       title="Time-step stability: Verlet is stable below 2/w_max and unstable above; stable_dt is a true bound",
       quantity="max relative energy error over 1500 steps at dt = 0.95 * 2/w_max (periodic 12x12 triangular "
                "lattice, thermal velocities 0.002, w_max from its dynamical matrix); growth at 1.05 * 2/w_max; "
-               "stable_dt(scene) * w_max / 2",
+               "stable_dt(scene) * w_max / 2 for the lattice and for 20 hypothesis-drawn polydisperse scenes with "
+               "bonds, overlapping contacts (up to 30 %) and walls",
       expected="bounded by the shadow bound x/(1-x) at 0.95; exponential growth at 1.05; stable_dt <= 2/w_max",
       source="the Verlet map of a mode of frequency w has eigenvalues of modulus 1 iff w dt <= 2, and a "
              "growing eigenvalue |lambda| = (w dt)^2/2 - 1 + sqrt(((w dt)^2/2 - 1)^2 - 1) above; "
@@ -117,7 +118,8 @@ def energy_bound_3d(backend: str):
                 "bonds' geometric stiffness pushes w dt past 2: a nonlinear, physical instability); unstable side: the energy must grow by > 1e6 (or blow up) "
                 "within 600 steps, the predicted growth |lambda|^(2*600) is ~1e94 from round-off-level seeds "
                 "of the top mode, so anything bounded means the step is not Verlet; stable_dt * w_max / 2 <= 1 "
-                "exactly (it is a proven upper bound).")
+                "exactly (it is claimed as a proven bound; w_max of the random scenes from the stiffness "
+                "matrix of their bonds, touching pairs and walls as axial springs).")
 def stability_bound(backend: str):
     from lattice_solid.errors import BlowUpError
 
@@ -145,13 +147,74 @@ def stability_bound(backend: str):
         blew = True
     growth = math.inf if blew else abs(sim_u.energy()["total"]) / e0
     ratio = stable_dt(base) * w / 2.0
+    worst_random = _stable_dt_over_random_scenes()
     out = check_at_most(rel_stable, bound, series={"(E_n - E_0)/E_0 at 0.95 * 2/w_max": (t.tolist(), (res / sim.engine.e0).tolist())},
                         xlabel="time", ylabel="relative energy residual",
                         details={"w_max": w, "2/w_max": dt_lim, "stable_dt": stable_dt(base),
                                  "growth_at_1.05": growth if math.isfinite(growth) else "blow-up"})
     return require(out, [("energy growth at dt = 1.05 * 2/w_max", growth if math.isfinite(growth) else "blow-up",
                           "> 1e6 or BlowUpError", blew or growth > 1e6),
-                         ("stable_dt * w_max / 2", ratio, "<= 1", ratio <= 1.0)])
+                         ("stable_dt * w_max / 2 (lattice)", ratio, "<= 1", ratio <= 1.0),
+                         ("max stable_dt * w_max / 2 over 20 random scenes (bonds, contacts, walls)", worst_random,
+                          "<= 1", worst_random <= 1.0)])
+
+
+def _stiffness_w_max(scene) -> float:
+    """w_max of the scene's springs as they act now: intact bonds (k_bond), touching unbonded pairs
+    (k_contact) and walls (k_contact, on the diagonal), all as axial linear springs."""
+    from lattice_solid.reference.neighbours import brute_force_pairs
+    from lattice_solid.reference.space import Space
+
+    n, d = scene.position.shape
+    sp = Space.of(scene)
+    K = np.zeros((n * d, n * d))
+
+    def spring(i, j, k, dx):
+        u = dx / np.linalg.norm(dx)
+        blk = k * np.outer(u, u)
+        si, sj = slice(i * d, i * d + d), slice(j * d, j * d + d)
+        K[si, si] += blk
+        K[sj, sj] += blk
+        K[si, sj] -= blk
+        K[sj, si] -= blk
+
+    bonded = set(map(tuple, scene.bonds.tolist()))
+    for i, j in bonded:
+        spring(i, j, scene.params.k_bond, sp.displacement(scene.position[i], scene.position[j]))
+    ci, cj, _ = brute_force_pairs(scene.position, scene.radius, 0.0, sp)
+    for i, j in zip(ci.tolist(), cj.tolist()):
+        if (i, j) not in bonded:
+            spring(i, j, scene.params.k_contact, sp.displacement(scene.position[i], scene.position[j]))
+    for w in scene.walls:
+        for i in np.flatnonzero((scene.position - w.point) @ w.normal < scene.radius):
+            K[i * d:i * d + d, i * d:i * d + d] += scene.params.k_contact * np.outer(w.normal, w.normal)
+    minv = 1.0 / np.sqrt(np.repeat(scene.mass, d))
+    return float(math.sqrt(max(np.linalg.eigvalsh(K * np.outer(minv, minv)).max(), 0.0)))
+
+
+def _stable_dt_over_random_scenes() -> float:
+    """max of stable_dt * w_max / 2 over hypothesis-drawn polydisperse scenes with bonds, overlaps and walls."""
+    from hypothesis import given, strategies as st
+
+    from .conservation import _draw_scene, _scene_strategy
+    from ._common import hypothesis_settings
+
+    worst = [0.0]
+
+    @hypothesis_settings(20)
+    @given(_scene_strategy(), st.booleans(), st.floats(0.2, 5.0), st.floats(0.2, 5.0))
+    def prop(d, walls, kb, kc):
+        scene = _draw_scene(d, walls=walls)
+        scene.params.k_bond, scene.params.k_contact = kb, kc
+        r = stable_dt(scene) * _stiffness_w_max(scene) / 2.0
+        worst[0] = max(worst[0], r)
+        assert r <= 1.0, f"stable_dt exceeds 2/w_max by {r:.4g}"
+
+    try:
+        prop()
+    except AssertionError:
+        pass  # the worst ratio (> 1) is reported by the caller's sub-check
+    return worst[0]
 
 
 # ---------------------------------------------------------------------------- ledger closure

@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 
-from lattice_solid import Callback, Params, Scene, triangular_lattice
+from lattice_solid import Callback, Params, Plate, Scene, triangular_lattice
 from lattice_solid.reference.space import Space
 
-from ..registry import check
+from ..registry import check, check_at_most
 from ._common import case, hypothesis_settings, record, require, run_property, simulation
 
 
@@ -272,3 +272,63 @@ def triangular_uniaxial_modulus(backend: str):
                   "C11 eps (linear)": (strain.tolist(), (c11 * strain).tolist())}
     out.xlabel, out.ylabel = "strain eps_yy", "sigma_yy (force per length)"
     return require(out, [("sigma/eps at the smallest strain", modulus, f"{c11:.5f} +- {mtol:.2g}", abs(modulus - c11) <= mtol)])
+
+
+@case("bond_release_exact",
+      title="Released energy is booked exactly when bonds break, including bonds held by driven plates",
+      quantity="|jump of the energy residual at the breaking step| / released energy: bonded dimers flying "
+               "apart (dt = 0.1, break_strain 0.05) with both particles free, with one a velocity-driven plate and "
+               "with one a force-driven plate; and the affine uniaxial tension of tension_first_failure, where all "
+               "144 inclined bonds break in one step, 32 of them attached to the plates",
+      expected="0 (<= 1e-9)",
+      source="bonds.py books U_n - W on breaking, W the bond's work in the step's first half kick, which makes "
+             "the broken bond's contribution to the residual vanish identically; in these scenes the bond is the "
+             "only force (dimers) or every free particle is force-free (affine lattice), so the residual's jump at "
+             "the break step is exactly the booking error",
+      tolerance="1e-9 of the released energy: the identity holds to round-off (~1e-13). The first half kick of "
+                "a plate particle is the plate's (velocity axes: none; force axes: (sum F + f)/M), not F/m; "
+                "booking it as F/m errs by (dt^2/8) f_bond.(F/m - a_plate) per plate end, 1e-4..1e-3 of the "
+                "released energy here. Also required: a break happened in every scene.")
+def bond_release_exact(backend: str):
+    dt = 0.1
+    rows = {}
+
+    def dimer(kind):
+        p = Params(break_strain=0.05, dt=dt)
+        plates = []
+        if kind == "velocity plate":
+            plates = [Plate("p", [1], ["velocity", "velocity"], [0.15, 0.0])]
+        elif kind == "force plate":
+            plates = [Plate("p", [1], ["force", "velocity"], [0.02, 0.0])]
+        return Scene(dim=2, position=[[0.0, 0.0], [1.0, 0.0]], radius=[0.5, 0.5], mass=[1.0, 2.0],
+                     velocity=[[-0.05, 0.0], [0.15, 0.0]], bonds=[[0, 1]], params=p, plates=plates).validate()
+
+    def lattice():
+        p = Params(break_strain=0.01, dt=dt)
+        s = triangular_lattice(NX, NY, periodic=(True, False), params=p, plate_rows=1)
+        y = s.position[:, 1]
+        H = y.max() - y.min()
+        V = failure_strain(0.01) * H / (300.37 * dt)
+        s.plates[1].value = np.array([0.0, V])
+        v = np.zeros_like(s.position)
+        v[:, 1] = V * (y - y.min()) / H
+        s.velocity = v
+        return s.validate()
+
+    for label, scene in (("free dimer", dimer("free")), ("dimer on a velocity-driven plate", dimer("velocity plate")),
+                         ("dimer on a force-driven plate", dimer("force plate")), ("affine lattice", lattice())):
+        sim = simulation(scene)
+        res, broken = [], []
+        record(sim, 330, lambda sm: (res.append(sm.energy()["residual"]), broken.append(int((~sm.engine.bonds_alive()).sum()))))
+        res, broken = np.array(res), np.array(broken)
+        if not broken.any():
+            rows[label] = dict(jump=math.inf, broken=0)
+            continue
+        k = int(np.argmax(broken > 0))
+        released = sim.energy()["released"]
+        rows[label] = dict(jump=abs(res[k] - res[k - 1]) / released, broken=int(broken[k]), step=k, released=released)
+    worst = max(r["jump"] for r in rows.values())
+    out = check_at_most(worst, 1e-9, details={f"{lab}: {q}": v for lab, r in rows.items() for q, v in r.items()})
+    out.expected = "0 (<= 1e-9)"
+    checks = [(f"residual jump / released ({lab})", r["jump"], "<= 1e-9", r["jump"] <= 1e-9) for lab, r in rows.items()]
+    return require(out, checks)
