@@ -210,6 +210,13 @@ int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, co
     s->broken_at[b] = -1;
     if (isfinite(rb[b])) s->breakable = 1;
   }
+  s->bonds_uniform = nb > 0;
+  for (int64_t b = 0; b < nb; b++)
+    if (r0[b] != r0[0] || !(rb[b] == rb[0])) s->bonds_uniform = 0;
+  if (nb > 0) {
+    s->bonds_r0 = r0[0];
+    s->bonds_rb = rb[0];
+  }
   return 0;
 }
 
@@ -297,7 +304,7 @@ int lsm_init(lsm *s) {
   s->cur = 0;
   int rc = s->dim == 2 ? lsm_build_d2(s, 1) : lsm_build_d3(s, 1);
   if (rc) return rc;
-  rc = s->dim == 2 ? lsm_forces_d2(s, s->cur, s->dt, 0) : lsm_forces_d3(s, s->cur, s->dt, 0);
+  rc = s->dim == 2 ? lsm_forces_d2(s, s->cur, s->dt, 0, 0) : lsm_forces_d3(s, s->cur, s->dt, 0, 0);
   if (rc) return rc;
   s->vmax2 = s->dim == 2 ? lsm_vmax2_d2(s, s->cur) : lsm_vmax2_d3(s, s->cur);
   memset(s->timer, 0, sizeof s->timer);

@@ -62,6 +62,8 @@ struct lsm {
   int64_t *broken_at;
   /* live bond slots, sorted by internal first index bi < bj */
   int nlive;
+  int bonds_uniform; /* every bond has r0 = bonds_r0 and r_break = bonds_rb */
+  double bonds_r0, bonds_rb;
   int32_t *bi, *bj, *bid;
   double *br0, *brb, *fb[3], *ub;
   uint8_t *bover;
@@ -122,8 +124,8 @@ static inline double lsm_rint(double y) {
   int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \
   void lsm_pair_pass_d##D(lsm *s, int t);                               \
   void lsm_friction_pass_d##D(lsm *s, int t, double dt);                \
-  void lsm_gather_d##D(lsm *s, int t, double dt);                       \
-  int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev);         \
+  int lsm_gather_d##D(lsm *s, int t, double dt, int fuse);              \
+  int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev, int fuse); \
   int lsm_advance_d##D(lsm *s, int64_t nsteps, int64_t *info, double *value); \
   double lsm_kinetic_d##D(lsm *s);                                      \
   void lsm_virial_d##D(lsm *s, double *out);                            \

@@ -34,8 +34,92 @@ static inline double py_mod(double a, double b) {
   return m;
 }
 
+/* ------------------------------------------------------------ integration */
+/* the driven velocity of each plate for this kick (PlateSet.constrain): velocity axes: value;
+ * force axes: V + (dt/2) (sum_i F_ia + value_a) / M */
+static void plate_targets(lsm *s, int fb, double h) {
+  for (int p = 0; p < s->np; p++)
+    for (int a = 0; a < DIM; a++) {
+      const int k = p * 3 + a;
+      if (s->pl_vel[k]) {
+        s->pl_Vnew[k] = s->pl_val[k];
+      } else {
+        double S = 0.0;
+        for (int e = s->pl_off[p]; e < s->pl_off[p + 1]; e++) S += s->F[fb][a][s->pl_mem[e]];
+        s->pl_Vnew[k] = s->pl_V[k] + h * (S + s->pl_val[k]) / s->pl_M[p];
+      }
+    }
+}
+
+enum { A_DISS, A_GRAV, A_PKE, A_PFV, A_BAD, A_TOP1, A_TOP2, A_VMAX2 };
+
+static void book_ledger(lsm *s, const double *tot, double h) {
+  if (s->has_diss) s->dissipated -= h * tot[A_DISS];
+  if (s->has_gravity) s->gravity_work += h * tot[A_GRAV];
+  if (s->has_plates) s->plate_work += 0.5 * tot[A_PKE] - h * tot[A_PFV];
+}
+
+/* kick 2 of particle i in place on buffer t (acc: the block's ledger partials) */
+static inline void kick2_particle(lsm *s, int t, int i, double h, double *acc) {
+  const double mi = s->m[i];
+  const int pl = s->has_plates ? s->plate[i] : -1;
+  const int diss = s->has_diss, grav = s->has_gravity, plates = s->has_plates;
+  double vv[DIM], ff = 0.0;
+  for (int a = 0; a < DIM; a++) {
+    double v0 = s->v[t][a][i], f = s->F[t][a][i];
+    double v1 = v0 + h * f / mi;
+    if (pl >= 0) v1 = s->pl_Vnew[pl * 3 + a];
+    if (diss | grav | plates) {
+      double vavg = 0.5 * (v0 + v1);
+      if (diss) acc[A_DISS] += s->Fd[t][a][i] * vavg;
+      if (grav) acc[A_GRAV] += mi * s->g[a] * vavg;
+      if (pl >= 0) {
+        acc[A_PKE] += mi * (v1 * v1 - v0 * v0);
+        acc[A_PFV] += f * vavg;
+      }
+    }
+    s->v[t][a][i] = v1;
+    vv[a] = v1;
+    ff += f * 0.0 + v1 * 0.0; /* NaN/inf propagate: finite iff ff == 0 */
+  }
+  if (ff != 0.0 || ff != ff) acc[A_BAD] = 1.0;
+  double v2 = dot(vv, vv);
+  if (v2 > acc[A_VMAX2]) acc[A_VMAX2] = v2;
+}
+
+/* combine the blocks' kick-2 partials (at offset off of each block); book the ledger */
+static int kick2_totals(lsm *s, const double *part, int64_t nblk, int off, double h) {
+  double tot[8] = {0};
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    const double *pp = part + blk * LSM_NPART + off;
+    for (int k = 0; k < 4; k++) tot[k] += pp[k];
+    if (pp[A_BAD] != 0.0) tot[A_BAD] = 1.0;
+    if (pp[A_VMAX2] > tot[A_VMAX2]) tot[A_VMAX2] = pp[A_VMAX2];
+  }
+  s->vmax2 = tot[A_VMAX2];
+  book_ledger(s, tot, h);
+  return tot[A_BAD] != 0.0;
+}
+
+/* kick 2 in place on buffer t; returns 1 on a non-finite force or velocity */
+static int kick2(lsm *s, int t, double dt) {
+  const int n = s->n;
+  const int64_t nblk = lsm_nblocks(n);
+  const double h = 0.5 * dt;
+  if (s->has_plates) plate_targets(s, t, h);
+  double *part = lsm_partials(s, nblk);
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    double acc[8] = {0};
+    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+    for (int i = (int)(blk * LSM_BLK); i < i1; i++) kick2_particle(s, t, i, h, acc);
+    memcpy(part + blk * LSM_NPART, acc, sizeof acc);
+  }
+  return kick2_totals(s, part, nblk, 0, h);
+}
+
 /* ---------------------------------------------------------------- forces */
-void FN(lsm_gather)(lsm *s, int t, double dt) {
+int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
   const int n = s->n, nw = s->nw;
   const int64_t nblk = lsm_nblocks(n);
   const int bonds = s->has_bonds && s->nlive > 0, pairs = s->C > 0, dashpot = s->has_dashpot,
@@ -44,7 +128,7 @@ void FN(lsm_gather)(lsm *s, int t, double dt) {
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
-    double ew = 0.0, wheat = 0.0, wpot = 0.0;
+    double ew = 0.0, wheat = 0.0, wpot = 0.0, kacc[8] = {0};
     const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
     for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
       double cons[DIM], diss[DIM], fr[DIM];
@@ -140,7 +224,9 @@ void FN(lsm_gather)(lsm *s, int t, double dt) {
         if (fric) f = f + fr[a];
         s->F[t][a][i] = f;
       }
+      if (fuse) kick2_particle(s, t, i, 0.5 * dt, kacc); /* the second kick, fused */
     }
+    memcpy(part + blk * LSM_NPART + 4, kacc, sizeof kacc);
     part[blk * LSM_NPART] = ew;
     part[blk * LSM_NPART + 1] = wheat;
     part[blk * LSM_NPART + 2] = wpot;
@@ -156,10 +242,11 @@ void FN(lsm_gather)(lsm *s, int t, double dt) {
     s->heat += wheat;
     s->e_fric = (s->e_fric + wpot) / (2.0 * s->k_t);
   }
+  return fuse ? kick2_totals(s, part, nblk, 4, 0.5 * dt) : 0;
 }
 
 /* every force of one evaluation at (x[t], v[t]) into F[t] (and Fd[t]) */
-int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev) {
+int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse) {
   double t0 = omp_get_wtime();
   if (s->has_bonds && FN(lsm_bond_pass)(s, t, with_prev) < 0) return -2;
   if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
@@ -170,36 +257,11 @@ int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev) {
     FN(lsm_friction_pass)(s, t, dt);
   }
   double t2 = omp_get_wtime();
-  FN(lsm_gather)(s, t, dt);
+  int bad = FN(lsm_gather)(s, t, dt, fuse);
   double t3 = omp_get_wtime();
   s->timer[LSM_T_FORCES] += (t1 - t0) + (t3 - t2);
   s->timer[LSM_T_FRICTION] += t2 - t1;
-  return 0;
-}
-
-/* ------------------------------------------------------------ integration */
-/* the driven velocity of each plate for this kick (PlateSet.constrain): velocity axes: value;
- * force axes: V + (dt/2) (sum_i F_ia + value_a) / M */
-static void plate_targets(lsm *s, int fb, double h) {
-  for (int p = 0; p < s->np; p++)
-    for (int a = 0; a < DIM; a++) {
-      const int k = p * 3 + a;
-      if (s->pl_vel[k]) {
-        s->pl_Vnew[k] = s->pl_val[k];
-      } else {
-        double S = 0.0;
-        for (int e = s->pl_off[p]; e < s->pl_off[p + 1]; e++) S += s->F[fb][a][s->pl_mem[e]];
-        s->pl_Vnew[k] = s->pl_V[k] + h * (S + s->pl_val[k]) / s->pl_M[p];
-      }
-    }
-}
-
-enum { A_DISS, A_GRAV, A_PKE, A_PFV, A_BAD, A_TOP1, A_TOP2, A_VMAX2 };
-
-static void book_ledger(lsm *s, const double *tot, double h) {
-  if (s->has_diss) s->dissipated -= h * tot[A_DISS];
-  if (s->has_gravity) s->gravity_work += h * tot[A_GRAV];
-  if (s->has_plates) s->plate_work += 0.5 * tot[A_PKE] - h * tot[A_PFV];
+  return bad; /* fused kick 2: 1 on a non-finite force or velocity */
 }
 
 /* kick 1 (buffer c -> t) fused with the drift; returns 1 when a particle moved > skin / 2 */
@@ -275,57 +337,6 @@ static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top
   return 0;
 }
 
-/* kick 2 in place on buffer t; returns 1 on a non-finite force or velocity */
-static int kick2(lsm *s, int t, double dt) {
-  const int n = s->n;
-  const int64_t nblk = lsm_nblocks(n);
-  const double h = 0.5 * dt;
-  const int plates = s->has_plates, diss = s->has_diss, grav = s->has_gravity;
-  if (plates) plate_targets(s, t, h);
-  double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
-  for (int64_t blk = 0; blk < nblk; blk++) {
-    double acc[8] = {0};
-    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-    for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
-      const double mi = s->m[i];
-      const int pl = plates ? s->plate[i] : -1;
-      double vv[DIM], ff = 0.0;
-      for (int a = 0; a < DIM; a++) {
-        double v0 = s->v[t][a][i], f = s->F[t][a][i];
-        double v1 = v0 + h * f / mi;
-        if (pl >= 0) v1 = s->pl_Vnew[pl * 3 + a];
-        if (diss | grav | plates) {
-          double vavg = 0.5 * (v0 + v1);
-          if (diss) acc[A_DISS] += s->Fd[t][a][i] * vavg;
-          if (grav) acc[A_GRAV] += mi * s->g[a] * vavg;
-          if (pl >= 0) {
-            acc[A_PKE] += mi * (v1 * v1 - v0 * v0);
-            acc[A_PFV] += f * vavg;
-          }
-        }
-        s->v[t][a][i] = v1;
-        vv[a] = v1;
-        ff += f * 0.0 + v1 * 0.0; /* NaN/inf propagate: finite iff ff == 0 */
-      }
-      if (ff != 0.0 || ff != ff) acc[A_BAD] = 1.0;
-      double v2 = dot(vv, vv);
-      if (v2 > acc[A_VMAX2]) acc[A_VMAX2] = v2;
-    }
-    memcpy(part + blk * LSM_NPART, acc, sizeof acc);
-  }
-  double tot[8] = {0};
-  for (int64_t blk = 0; blk < nblk; blk++) {
-    const double *pp = part + blk * LSM_NPART;
-    for (int k = 0; k < 4; k++) tot[k] += pp[k];
-    if (pp[A_BAD] != 0.0) tot[A_BAD] = 1.0;
-    if (pp[A_VMAX2] > tot[A_VMAX2]) tot[A_VMAX2] = pp[A_VMAX2];
-  }
-  s->vmax2 = tot[A_VMAX2];
-  book_ledger(s, tot, h);
-  return tot[A_BAD] != 0.0;
-}
-
 double FN(lsm_vmax2)(lsm *s, int t) {
   double m = 0.0;
   for (int i = 0; i < s->n; i++) {
@@ -399,9 +410,13 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     if (FN(lsm_needs_rebuild)(s, top1, top2)) {
       if (FN(lsm_build)(s, 0) != 0) { rc = -2; break; }
     }
-    if (FN(lsm_forces)(s, t, dt, 1) != 0) { rc = -2; break; }
+    /* kick 2 is fused into the gather unless a force-driven plate needs the summed forces first */
+    const int fuse = !s->has_force_plates;
+    if (fuse && s->has_plates) plate_targets(s, t, 0.5 * dt); /* velocity drives only */
+    bad = FN(lsm_forces)(s, t, dt, 1, fuse);
+    if (bad < 0) { rc = -2; break; }
     ti0 = omp_get_wtime();
-    bad = kick2(s, t, dt);
+    if (!fuse) bad = kick2(s, t, dt);
     if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
     s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
     if (bad) {
