@@ -6,3 +6,4 @@ from . import fracture  # noqa: F401
 from . import neighbours  # noqa: F401
 from . import timestep  # noqa: F401
 from . import builders  # noqa: F401
+from . import stress  # noqa: F401

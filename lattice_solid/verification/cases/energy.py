@@ -279,8 +279,8 @@ def energy_balance_closes(backend: str):
                    max_wall_energy=r["wall"], order_ratio=order_ratio, w_max=w)
     out = check_at_most(measured, bound, details=details, xlabel="time", ylabel="energy",
                         series={"residual (dt=0.05)": (r["t"].tolist(), r["res"].tolist()),
-                                "residual (dt=0.1)": (out_runs[0.1]["t"].tolist(), out_runs[0.1]["res"].tolist()),
-                                "kinetic + potential (dt=0.05)": (r["t"].tolist(), r["emech"].tolist())})
+                                "residual (dt=0.1) / 4 (collapses on dt=0.05 if O(dt^2))":
+                                    (out_runs[0.1]["t"].tolist(), (out_runs[0.1]["res"] / 4).tolist())})
     checks = [("max|res|(0.1) / max|res|(0.05)", order_ratio, "in [2.5, 6.5]", within(order_ratio, 2.5, 6.5))]
     for k in LEDGER:
         checks.append((f"|{k}| / max|residual|", abs(en[k]) / resmax, ">= 10", abs(en[k]) >= 10 * resmax))
