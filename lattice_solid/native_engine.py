@@ -31,7 +31,8 @@ P_DT, P_DT_STABLE, P_DT_MIN, P_DT_MAX, P_MAX_MOVE, P_MU_S, P_MU_D, P_K_T = 8, 9,
 P_LOWER, P_LENGTH, P_COUNT = 16, 19, 22
 I_DIM, I_N, I_THREADS, I_ADAPTIVE, I_FRICTION, I_PERIODIC, I_GRAVITY, I_COUNT = 0, 1, 2, 3, 4, 5, 8, 9
 S_NAMES = ("step", "time", "dt", "dt_lo", "dt_hi", "bond", "contact", "wall", "friction", "released", "heat",
-           "dissipated", "gravity_work", "plate_work", "contacts", "builds", "failed", "pairs", "bonds_live")
+           "dissipated", "gravity_work", "plate_work", "contacts", "builds", "failed", "pairs", "bonds_live",
+           "sliding", "wall_sliding", "wall_contacts")
 T_NAMES = ("neighbours", "forces", "friction", "integration", "total")
 F_X, F_V, F_F, F_HEAT = 0, 1, 2, 3
 QUANTITIES = ("displacement in one step", "force", "velocity")
@@ -410,6 +411,13 @@ class _Friction:
     @property
     def heat_particle(self) -> np.ndarray:
         return self._e.core.get(F_HEAT)
+
+    def counts(self) -> dict:
+        """Frictional contacts of the last evaluation: pair contacts, of which sliding; wall
+        contacts, of which sliding (the reference's ``last["stuck"]`` summarised)."""
+        s = self._e._scalars()
+        return {"pairs": int(s["contacts"]), "pairs_sliding": int(s["sliding"]),
+                "walls": int(s["wall_contacts"]), "walls_sliding": int(s["wall_sliding"])}
 
 
 class NativeEngine:

@@ -88,6 +88,13 @@ def assert_same(ref, nat, where=""):
     assert ref.table.builds == nat.table.builds, f"{where}: neighbour rebuilds differ"
     if ref.bonds is not None:
         assert np.array_equal(ref.bonds.broken_at, nat.bonds.broken_at), f"{where}: bonds broke at other steps"
+    if ref.friction is not None and ref.friction.last is not None:  # stick / slip states
+        last = ref.friction.last
+        wall = last["a"] < 0
+        got = nat.friction.counts()
+        want = {"pairs": int((~wall).sum()), "pairs_sliding": int((~last["stuck"] & ~wall).sum()),
+                "walls": int(wall.sum()), "walls_sliding": int((~last["stuck"] & wall).sum())}
+        assert got == want, f"{where}: friction states {got} != {want}"
     ea, eb = ref.energy(), nat.energy()
     scale = max(abs(ea["total"]), abs(ea["kinetic"]), abs(ea["potential"]), 1e-300)
     for k in ea:
@@ -123,6 +130,7 @@ def test_spring_friction_heat_and_states():
         nat.advance(10)
         assert_same(ref, nat, f"friction step {ref.step}")
     assert ref.friction.heat > 0
+    assert nat.friction.counts()["pairs_sliding"] + nat.friction.counts()["walls_sliding"] >= 0
     assert nat.friction.heat == pytest.approx(ref.friction.heat, rel=1e-10)
     np.testing.assert_allclose(nat.friction.heat_particle, ref.friction.heat_particle, rtol=1e-9, atol=1e-15)
 

@@ -367,6 +367,9 @@ int lsm_scalars(lsm *s, double *o) {
   o[LSM_S_FAILED] = s->failed;
   o[LSM_S_PAIRS] = (double)s->P;
   o[LSM_S_BONDS_LIVE] = s->nlive;
+  o[LSM_S_SLIDING] = (double)s->sliding;
+  o[LSM_S_WALL_SLIDING] = (double)s->wall_sliding;
+  o[LSM_S_WALL_CONTACTS] = (double)s->wall_contacts;
   return 0;
 }
 

@@ -87,7 +87,7 @@ struct lsm {
   int64_t step;
   double time, dt_lo, dt_hi, vmax2;
   double e_bond, e_contact, e_wall, e_fric, released, heat, dissipated, gravity_work, plate_work;
-  int64_t contacts;
+  int64_t contacts, sliding, wall_sliding, wall_contacts; /* friction: sliding pair / wall contacts */
   int64_t builds, nbs_cap;
   int64_t *build_steps;
   double timer[LSM_T_COUNT];

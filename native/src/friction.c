@@ -11,7 +11,7 @@ void FN(lsm_friction_pass)(lsm *s, int t, double dt) {
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
-    double heat = 0.0, pot = 0.0;
+    double heat = 0.0, pot = 0.0, nsl = 0.0;
     const int64_t k1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;
     for (int64_t q = blk * LSM_BLK; q < k1; q++) {
       const int32_t p = s->cand[q];
@@ -44,6 +44,7 @@ void FN(lsm_friction_pass)(lsm *s, int t, double dt) {
         s->ffr[a][q] = flip ? ft[a] : -ft[a]; /* on the internal first particle */
       }
       s->tsl[p] = sl;
+      nsl += sl;
       s->thad[p] = 1;
       s->cheat[q] = h;
       heat += h;
@@ -51,12 +52,15 @@ void FN(lsm_friction_pass)(lsm *s, int t, double dt) {
     }
     part[blk * LSM_NPART] = heat;
     part[blk * LSM_NPART + 1] = pot;
+    part[blk * LSM_NPART + 2] = nsl;
   }
-  double heat = 0.0, pot = 0.0;
+  double heat = 0.0, pot = 0.0, nsl = 0.0;
   for (int64_t blk = 0; blk < nblk; blk++) {
     heat += part[blk * LSM_NPART];
     pot += part[blk * LSM_NPART + 1];
+    nsl += part[blk * LSM_NPART + 2];
   }
+  s->sliding = (int64_t)nsl;
   s->heat += heat;
   s->e_fric = pot; /* sum |f_t|^2 of the pairs; the walls' are added by the gather, then / (2 k_t) */
 }

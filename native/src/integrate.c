@@ -128,7 +128,7 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
-    double ew = 0.0, wheat = 0.0, wpot = 0.0, kacc[8] = {0};
+    double ew = 0.0, wheat = 0.0, wpot = 0.0, wsl = 0.0, wcn = 0.0, kacc[8] = {0};
     const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
     for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
       double cons[DIM], diss[DIM], fr[DIM];
@@ -207,6 +207,8 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
             fr[a] += ft[a];
           }
           s->wsl[hw] = sl;
+          wsl += sl;
+          wcn += 1.0;
           wheat += h;
           s->heat_p[i] += h;
           wpot += dot(ft, ft);
@@ -230,13 +232,20 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
     part[blk * LSM_NPART] = ew;
     part[blk * LSM_NPART + 1] = wheat;
     part[blk * LSM_NPART + 2] = wpot;
+    part[blk * LSM_NPART + 3] = wsl + 1048576.0 * wcn; /* sliding + 2^20 x wall contacts (each <= 2048 x 32 < 2^20: exact) */
   }
   double ew = 0.0, wheat = 0.0, wpot = 0.0;
+  int64_t wsl = 0, wcn = 0;
   for (int64_t blk = 0; blk < nblk; blk++) {
     ew += part[blk * LSM_NPART];
     wheat += part[blk * LSM_NPART + 1];
     wpot += part[blk * LSM_NPART + 2];
+    int64_t packed = (int64_t)part[blk * LSM_NPART + 3];
+    wsl += packed % 1048576;
+    wcn += packed / 1048576;
   }
+  s->wall_sliding = wsl;
+  s->wall_contacts = wcn;
   s->e_wall = ew;
   if (fric) {
     s->heat += wheat;
