@@ -29,7 +29,7 @@ from .errors import BackendError, BlowUpError
 P_K_BOND, P_K_CONTACT, P_ZETA, P_ALPHA, P_DAMPING, P_GX = 0, 1, 2, 3, 4, 5
 P_DT, P_DT_STABLE, P_DT_MIN, P_DT_MAX, P_MAX_MOVE, P_MU_S, P_MU_D, P_K_T = 8, 9, 10, 11, 12, 13, 14, 15
 P_LOWER, P_LENGTH, P_COUNT = 16, 19, 22
-I_DIM, I_N, I_THREADS, I_ADAPTIVE, I_FRICTION, I_PERIODIC, I_GRAVITY, I_COUNT = 0, 1, 2, 3, 4, 5, 8, 9
+I_DIM, I_N, I_THREADS, I_ADAPTIVE, I_FRICTION, I_PERIODIC, I_GRAVITY, I_INITIAL_NO_SLIP, I_COUNT = 0, 1, 2, 3, 4, 5, 8, 9, 10
 S_NAMES = ("step", "time", "dt", "dt_lo", "dt_hi", "bond", "contact", "wall", "friction", "released", "heat",
            "dissipated", "gravity_work", "plate_work", "contacts", "builds", "failed", "pairs", "bonds_live",
            "sliding", "wall_sliding", "wall_contacts")
@@ -476,6 +476,11 @@ class NativeEngine:
         ip[I_ADAPTIVE], ip[I_FRICTION] = int(bool(p.adaptive_dt)), int(p.friction == "spring")
         ip[I_PERIODIC:I_PERIODIC + d] = self.space.periodic.astype(np.int64)
         ip[I_GRAVITY] = int(bool(np.any(g != 0.0)))
+        # The reference's spring friction sees no tangential displacement at the initial evaluation
+        # when its ForceContext has the ``drifted`` flag (added with the friction rework); follow
+        # whichever reference is installed.  (Drop the test once that change is committed.)
+        from .reference.forces import ForceContext
+        ip[I_INITIAL_NO_SLIP] = int("drifted" in getattr(ForceContext, "__dataclass_fields__", {}))
         nb = len(scene.bonds)
         self._nb = nb
         self.core = Core(d, np.ascontiguousarray(scene.position, dtype=np.float64), v0, self.m.copy(),

@@ -32,6 +32,7 @@ enum {
 enum {
   LSM_I_DIM, LSM_I_N, LSM_I_THREADS, LSM_I_ADAPTIVE, LSM_I_FRICTION /* 0 none, 1 spring */,
   LSM_I_PERIODIC_X, LSM_I_PERIODIC_Y, LSM_I_PERIODIC_Z, LSM_I_GRAVITY /* 0/1 */,
+  LSM_I_INITIAL_NO_SLIP /* 1: the initial force evaluation sees no tangential displacement */,
   LSM_I_COUNT
 };
 /* scalars returned by lsm_scalars */

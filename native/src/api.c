@@ -116,6 +116,7 @@ lsm *lsm_new(const double *p, const int64_t *ip) {
   s->adaptive = ip[LSM_I_ADAPTIVE] != 0;
   s->has_friction = ip[LSM_I_FRICTION] == 1;
   s->has_gravity = ip[LSM_I_GRAVITY] != 0;
+  s->initial_no_slip = ip[LSM_I_INITIAL_NO_SLIP] != 0;
   s->has_dashpot = s->zeta > 0.0;
   s->has_damping = s->gamma > 0.0;
   s->has_diss = s->has_dashpot || s->has_damping;
@@ -304,7 +305,9 @@ int lsm_init(lsm *s) {
   s->cur = 0;
   int rc = s->dim == 2 ? lsm_build_d2(s, 1) : lsm_build_d3(s, 1);
   if (rc) return rc;
+  s->still_initial = s->initial_no_slip;
   rc = s->dim == 2 ? lsm_forces_d2(s, s->cur, s->dt, 0, 0) : lsm_forces_d3(s, s->cur, s->dt, 0, 0);
+  s->still_initial = 0;
   if (rc) return rc;
   s->vmax2 = s->dim == 2 ? lsm_vmax2_d2(s, s->cur) : lsm_vmax2_d3(s, s->cur);
   memset(s->timer, 0, sizeof s->timer);

@@ -52,6 +52,17 @@ int FN(lsm_rebuild_bonds)(lsm *s) {
   return 0;
 }
 
+/* acceleration of particle k's first half kick along a: 0 on a velocity-driven plate axis,
+ * (sum_plate F_prev + value) / M on a force-driven one, else F/m (given) */
+static double plate_accel(const lsm *s, int c, int k, int a, double free_accel) {
+  const int p = s->plate[k];
+  if (p < 0) return free_accel;
+  if (s->pl_vel[p * 3 + a]) return 0.0;
+  double S = 0.0;
+  for (int e = s->pl_off[p]; e < s->pl_off[p + 1]; e++) S += s->F[c][a][s->pl_mem[e]];
+  return (S + s->pl_val[p * 3 + a]) / s->pl_M[p];
+}
+
 /* energy of a bond broken this evaluation (BondSet._released_exact, or U at r without a
  * previous step); t: buffer of this evaluation, s->cur: the previous one (F_prev) */
 static double released_energy(lsm *s, int q, int t, double dt, int with_prev) {
@@ -76,6 +87,10 @@ static double released_energy(lsm *s, int q, int t, double dt, int with_prev) {
   double dvv[DIM];
   for (int a = 0; a < DIM; a++) {
     double ai = s->F[c][a][i] / s->m[i], aj = s->F[c][a][j] / s->m[j];
+    if (s->has_plates) { /* a plate particle got the plate's half kick (PlateSet.constrain), not F/m */
+      ai = plate_accel(s, c, i, a, ai);
+      aj = plate_accel(s, c, j, a, aj);
+    }
     double vai = s->v[t][a][i] - 0.25 * dt * ai, vaj = s->v[t][a][j] - 0.25 * dt * aj;
     dvv[a] = vai - vaj;
   }

@@ -25,6 +25,8 @@
 
 struct lsm {
   int dim, n, threads, initialised, failed;
+  int initial_no_slip; /* friction sees no displacement at the initial evaluation (reference ForceContext.drifted) */
+  int still_initial;   /* set during the initial evaluation when initial_no_slip */
   /* features present (a pass runs only when its feature is) */
   int has_bonds, breakable, has_dashpot, has_damping, has_gravity, has_walls, has_plates,
       has_force_plates, has_friction, has_diss, any_periodic, adaptive;

@@ -27,6 +27,8 @@ static inline double spring_law(const lsm *s, double ft[DIM], uint8_t *sliding, 
   for (int a = 0; a < DIM; a++) ft[a] = ft[a] * fac;
   double dvn = dot(dv, n), du[DIM], trial[DIM], sv[DIM];
   for (int a = 0; a < DIM; a++) du[a] = dv[a] - dvn * n[a];
+  if (s->still_initial) /* the first evaluation, before any step: no displacement yet */
+    for (int a = 0; a < DIM; a++) du[a] = 0.0;
   double ktdt = s->k_t * dt;
   for (int a = 0; a < DIM; a++) trial[a] = ft[a] - ktdt * du[a];
   double tn = sqrt(dot(trial, trial));
