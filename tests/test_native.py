@@ -354,3 +354,36 @@ def test_timers_cover_the_phases():
     assert set(t) == {"neighbours", "forces", "friction", "integration", "total"}
     assert t["total"] > 0 and t["forces"] > 0 and t["friction"] > 0
     assert t["neighbours"] + t["forces"] + t["friction"] + t["integration"] <= t["total"] * 1.05
+
+
+# ----------------------------------------------------------------------------- verification cases
+# The registry's cases that run on the native core (every case whose scenes need no feature the
+# core lacks).  Cases needing friction = "implicit" raise BackendError naming it; new cases join
+# this list once they run here.
+NATIVE_CASES = {
+    "adaptive_dt_bounds", "angular_momentum_conservation", "bond_breaking_rule", "bond_release_exact",
+    "dimer_period", "energy_balance_closes", "energy_bound_3d", "energy_drift_order", "fault_cut",
+    "fcc_coordination", "force_is_gradient", "force_law_oracle", "gravity_free_fall", "momentum_conservation",
+    "neighbour_table_validity", "newton_third_law", "plate_work_integral", "restitution_dashpot",
+    "stability_bound", "tension_first_failure", "triangular_coordination", "triangular_uniaxial_modulus",
+    "virial_stress", "wall_restitution",
+}
+
+
+def _registry():
+    try:
+        from lattice_solid.verification import load_all
+        return sorted(load_all())
+    except Exception:  # pragma: no cover - the cases module is being written concurrently
+        return []
+
+
+@pytest.mark.parametrize("name", _registry())
+def test_verification_case_on_native(name):
+    from lattice_solid.verification import CASES
+
+    if name not in NATIVE_CASES:
+        pytest.skip(f"{name}: not in NATIVE_CASES (needs friction='implicit', or not yet checked on native)")
+    outcome = CASES[name].execute("native")
+    assert outcome.passed, f"{name} on native: measured {outcome.measured!r}, expected {outcome.expected!r}, " \
+                           f"error {outcome.error!r} vs {outcome.tolerance!r}; {outcome.message}"
