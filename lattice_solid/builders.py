@@ -88,7 +88,8 @@ def cut_bonds(scene: Scene, point, normal) -> Scene:
     xi = scene.position[b[:, 0]]
     xj = xi + Space.of(scene).displacement(xi, scene.position[b[:, 1]])
     si, sj = (xi - point) @ normal, (xj - point) @ normal
-    return scene.replace(bonds=b[np.sign(si) == np.sign(sj)])
+    # a particle on the plane counts as above it (so a plane through a row keeps that row whole)
+    return scene.replace(bonds=b[(si >= 0) == (sj >= 0)])
 
 
 def mark_plates(scene: Scene, rows: int, axis: int) -> Scene:

@@ -100,7 +100,7 @@ class ReferenceEngine:
     # ------------------------------------------------------------------ forces
     def _context(self, virial=False) -> ForceContext:
         ctx = ForceContext(self.x, self.v, self.m, self.radius, self.space, self.table, self.bonds, self.step,
-                           self.dt, self.plates, getattr(self, "F", None))
+                           self.dt, self.plates, getattr(self, "F", None), hasattr(self, "F"))
         ctx.forces = {k: np.zeros_like(self.x) for k in self.kinds}
         if virial:
             ctx.virial = np.zeros((self.x.shape[1],) * 2)

@@ -34,6 +34,7 @@ class ForceContext:
     dt: float = 0.0          # the step's time step (the implicit friction solve needs it)
     plates: object = None    # reference.plates.PlateSet or None
     F_prev: np.ndarray | None = None  # total force of the previous evaluation (the first kick's)
+    drifted: bool = True     # False for the initial evaluation, before any drift (v is not v_half)
     forces: dict = field(default_factory=dict)     # kind -> (N, d) accumulator
     potential: dict = field(default_factory=dict)  # term name -> potential energy
     virial: np.ndarray | None = None               # (d, d) sum over pairs of r_ij (x) f_ij (tension > 0)

@@ -25,7 +25,8 @@ particles are left out: the plates are rigid and driven, so such forces would do
 
 where the stick bound mu_c is mu_static for a contact that was stuck at the previous step (or
 is new) and mu_dynamic for one that was sliding: a sliding contact keeps sliding until
-mu_dynamic N_c suffices to stop it (its slip velocity would vanish or reverse), then sticks.
+mu_dynamic N_c suffices to stop it, and when its slip would reverse it has stopped, so it is
+tested for sticking against mu_static again (see ``solve_coulomb``).
 
 With the stick bounds fixed these are the optimality conditions of a strictly convex problem,
 minimise f.W f/2 + u_free.f over |f_c| <= mu_c N_c (W is positive definite when every contact
@@ -40,7 +41,8 @@ solved again from the last forces; bounds only drop, so it terminates.  A tiny c
 eps I (eps = 1e-12 of the mean diagonal of W) in the stuck block keeps statically indeterminate
 stuck sets solvable.  Each solve is warm-started from the forces of the previous step, at most
 ``max_iterations`` iterations per pass; an unconverged solve is counted and warned about.
-Heat: sliding contacts dissipate mu_d N_c |u_c| dt per step (>= 0; stuck contacts do no work).
+Heat: a sliding contact dissipates mu_d N_c |u_c^drift| dt per step, its Coulomb force times the
+slip of the step's drift (v_half); >= 0, and stuck contacts make none.
 
 spring (Cundall-Strack, as in ESyS-Particle, YADE, LIGGGHTS)
 -------------------------------------------------------------
@@ -246,61 +248,139 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
         if k > 1:  # 3D: turn slip directions to oppose the slip velocity
             un = np.linalg.norm(u, axis=1)
             want = -u / np.where(un > 0, un, 1.0)[:, None]
-            turn = sliding & (un > tol * u_scale) & (np.linalg.norm(want - e, axis=1) > np.sqrt(tol))
+            turn = sliding & (un > tol * u_scale) & (np.linalg.norm(want - e, axis=1) > 10.0 * tol)
             if turn.any():
-                e[turn] = want[turn]
+                f = _newton_directions(W, u_free, f, u, sliding & (un > 0), zero_bound, bound, eps)
+                fs = np.linalg.norm(f, axis=1)
+                e[sliding] = f[sliding] / np.where(fs[sliding] > 0, fs[sliding], 1.0)[:, None]
                 continue
         return f, it, True
-    return f, max_iterations, False
+    # no convergence within the cap: finish with projected Gauss-Seidel from here (slow but
+    # convergent for this convex problem), judged by the same natural residual
+    f, sweeps = solve_pgs(W, u_free, bound, sweeps=2000, tol=tol, f0=f)
+    u = (W @ f.ravel()).reshape(C, k) + u_free
+    rho = 1.0 / np.where(diag > 0, diag, 1.0).reshape(C, k).max(axis=1)
+    ok = float(np.abs(f - project_discs(f - rho[:, None] * u, bound)).max()) <= tol * max(float(bound.max()), 1e-300)
+    return f, max_iterations + sweeps, ok
 
 
-def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_iterations=500, sliding0=None):
+def _newton_directions(W, u_free, f, u, S, zero, bound, eps):
+    """One Newton step (3D) on the stick rows u_F = 0 and the slip rows f_S + bound_S u_S/|u_S| = 0
+    jointly: Jacobian rows W_F and e_S + G_S W_S with G = bound/|u| (I - u^ u^T).  Turns the
+    slip directions with the derivative instead of a fixed-point update."""
+    C, k = f.shape
+    un = np.linalg.norm(u, axis=1)
+    uh = u / np.where(un > 0, un, 1.0)[:, None]
+    G = np.zeros((C, k, k))
+    G[S] = (bound[S] / un[S])[:, None, None] * (np.eye(k)[None] - uh[S][:, :, None] * uh[S][:, None, :])
+    rows_s = np.repeat(S, k).astype(float)
+    rows_z = np.repeat(zero, k).astype(float)
+    rows_f = 1.0 - rows_s - rows_z
+    Gm = sp.block_diag(list(G), format="csr")
+    jac = sp.diags(rows_f) @ W + sp.diags(rows_s) @ (sp.eye(C * k) + Gm @ W) + sp.diags(rows_z + eps * rows_f)
+    def residual(ff):
+        uu = (W @ ff.ravel()).reshape(C, k) + u_free
+        nn = np.linalg.norm(uu, axis=1)
+        hh = uu / np.where(nn > 0, nn, 1.0)[:, None]
+        return np.where(S[:, None], ff + bound[:, None] * hh, np.where(zero[:, None], ff, uu))
+
+    def on_circles(ff):
+        fs = np.linalg.norm(ff[S], axis=1)
+        ff[S] *= (bound[S] / np.where(fs > 0, fs, 1.0))[:, None]  # sliding contacts stay on their circle
+        return ff
+
+    R = np.where(S[:, None], f + bound[:, None] * uh, np.where(zero[:, None], f, u))
+    step = spla.spsolve(jac.tocsc(), -R.ravel()).reshape(C, k)
+    r0 = float(np.linalg.norm(R))
+    alpha = 1.0
+    while alpha > 1e-3:  # damped: accept the first step that lowers the residual
+        trial = on_circles(f + alpha * step)
+        if float(np.linalg.norm(residual(trial))) < r0:
+            return trial
+        alpha *= 0.5
+    return on_circles(f + alpha * step)
+
+
+def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_iterations=500, sliding0=None,
+                  mu_static=None, slip0=None, stopping0=None):
     """The implicit static/dynamic friction conditions of the module docstring.
 
-    Outer loop over the hysteresis: solve the convex problem with bounds mu_c N_c (mu_static
-    for contacts stuck at the previous step, mu_dynamic for sliding ones) by ``solve_bounded``;
-    every contact that ends up sliding while bounded by mu_static now slides, so its bound
-    drops to mu_dynamic and the problem is solved again from the last forces.  Bounds only ever
-    drop, so this ends after at most C (in practice one or two) passes.  A contact is stuck
-    when its end-of-step slip |u_c| <= tol * max|u_free| (else sliding, at mu_dynamic N_c).
+    Outer loop over the hysteresis: solve the convex problem with bounds mu_c N_c (``mu_stick``:
+    mu_static for contacts stuck at the previous step, mu_dynamic for sliding ones) by
+    ``solve_bounded``; then
+      - a contact bounded by mu_static that ends up sliding now slides: its bound drops to
+        mu_dynamic;
+      - a contact that was sliding (``sliding0``) whose slip would now reverse against its
+        previous slip ``slip0`` (C, k) has stopped, so it is tested for sticking against
+        mu_static: its bound rises to mu_static (once, and it never drops again this step);
+    and the problem is solved again from the last forces.  Each contact's bound rises at most
+    once and drops at most once, so this ends after at most 2 C + 1 passes (in practice one or
+    two).  A contact is stuck when its end-of-step slip |u_c| <= tol * max|u_free| (else
+    sliding, at mu_dynamic N_c).  A stopped contact that mu_static N_c cannot bring to rest in
+    this half step (the first half kick already carried it past zero slip) is "stopping": it
+    carries exactly mu_static N_c against its small reversed slip and stays stopping (bound
+    mu_static) over the next steps while that slip keeps shrinking, until it is at rest (it does
+    not start sliding backwards at mu_dynamic: in continuous time it stopped within the step, and
+    from rest only mu_static can be overcome).  ``stopping0`` marks the contacts stopping at the
+    previous step; one whose slip grows again breaks free and slides at mu_dynamic.
 
-    f0 (C, k), sliding0 (C,): a warm start (the previous step's forces and sliding states).
-    Returns f (C, k), stuck (C,), Newton iterations (all passes), converged."""
+    Returns f (C, k), stuck (C,) (stopping contacts included), Newton iterations (all passes),
+    converged, stopping (C,).
+
+    f0 (C, k), sliding0 (C,): a warm start (the previous step's forces and sliding states)."""
     C, k = u_free.shape
     if C == 0:
-        return np.zeros((0, k)), np.zeros(0, bool), 0, True
+        return np.zeros((0, k)), np.zeros(0, bool), 0, True, np.zeros(0, bool)
     W = sp.csr_matrix(W)
     mu = np.asarray(mu_stick, float).copy()
+    mu_s = float(mu.max()) if mu_static is None else float(mu_static)
+    prev = np.zeros(C, bool) if sliding0 is None else np.asarray(sliding0, bool)
+    was_stopping = np.zeros(C, bool) if stopping0 is None else np.asarray(stopping0, bool)
+    raised = was_stopping.copy()
+    mu[raised] = mu_s
+    slip0_norm = np.zeros(C) if slip0 is None else np.linalg.norm(slip0, axis=1)
     u_tol = tol * max(float(np.abs(u_free).max()), 1e-300)
-    f, total, ok = f0, 0, True
-    for _ in range(C + 1):
-        f, its, ok_pass = solve_bounded(W, u_free, mu * N, f, tol, max_iterations, sliding0)
-        sliding0 = None
+    f, total, ok, start = f0, 0, True, sliding0
+    for _ in range(2 * C + 1):
+        f, its, ok_pass = solve_bounded(W, u_free, mu * N, f, tol, max_iterations, start)
+        start = None
         total += its
         ok = ok and ok_pass
         u = (W @ f.ravel()).reshape(C, k) + u_free
         sliding = np.linalg.norm(u, axis=1) > u_tol
-        drop = sliding & (mu > mu_dynamic)
-        if not drop.any():
+        # stopping contacts keep mu_static while their slip shrinks (new ones: this step's first)
+        protected = raised & ~(was_stopping & (np.linalg.norm(u, axis=1) >= slip0_norm))
+        drop = sliding & (mu > mu_dynamic) & ~protected
+        rise = np.zeros(C, bool)
+        if slip0 is not None and mu_s > mu_dynamic:
+            rise = prev & ~raised & ~was_stopping & sliding & (np.einsum("ck,ck->c", u, slip0) < 0.0)
+        if not (drop.any() or rise.any()):
             break
         mu[drop] = mu_dynamic
+        mu[rise] = mu_s
+        raised = (raised & ~drop) | rise
+        was_stopping &= ~drop
         f[drop] = project_discs(f[drop], mu[drop] * N[drop])
-    return f, ~sliding, total, ok
+    stopping = raised & sliding
+    return f, ~sliding | stopping, total, ok, stopping
 
 
-def solve_pgs(W, u_free, bound, sweeps=20000, tol=1e-13):
+def solve_pgs(W, u_free, bound, sweeps=20000, tol=1e-13, f0=None):
     """Projected Gauss-Seidel for |f_c| <= bound_c (a single friction coefficient): the slow,
-    robust, independent oracle for ``solve_coulomb`` in tests.  Returns f (C, k), sweeps used."""
+    robust, independent oracle for ``solve_coulomb`` in tests, and the fallback when the Newton
+    method hits its iteration cap.  Returns f (C, k), sweeps used."""
     C, k = u_free.shape
     W = sp.csr_matrix(W).toarray()
-    f = np.zeros((C, k))
+    f = np.zeros((C, k)) if f0 is None else np.array(f0, float)
     for sweep in range(1, sweeps + 1):
         change = 0.0
         for c in range(C):
             s = slice(c * k, (c + 1) * k)
             Wcc = W[s, s]
+            if not np.any(Wcc):
+                continue
             u = W[s] @ f.ravel() + u_free[c]
-            trial = f[c] - np.linalg.solve(Wcc, u)
+            trial = f[c] - np.linalg.lstsq(Wcc, u, rcond=None)[0]
             norm = np.linalg.norm(trial)
             new = trial if norm <= bound[c] else trial * (bound[c] / norm)
             change = max(change, float(np.abs(new - f[c]).max()))
@@ -363,20 +443,29 @@ class ImplicitFriction(_FrictionBase):
             inv_m = ctx.plates.inverse_mass(inv_m)
         J = contact_jacobian(a, b, T, len(ctx.x))
         W = half * (J @ sp.diags(inv_m.ravel()) @ J.T)
-        u_free = (J @ v_free.ravel()).reshape(len(a), -1)
+        u_free = (J @ v_free.ravel()).reshape(len(a), ctx.x.shape[1] - 1)
         sliding0 = self.history.lookup(key, "sliding", False)
         mu_stick = np.where(sliding0, self.mu_d, self.mu_s)
         f0 = np.einsum("cdk,cd->ck", T, self.history.lookup(key, "force", np.zeros(ctx.x.shape[1])))
-        f, stuck, iters, ok = solve_coulomb(W, u_free, N, mu_stick, self.mu_d, f0, self.tol, self.max_iterations, sliding0)
+        slip0 = np.einsum("cdk,cd->ck", T, self.history.lookup(key, "slip", np.zeros(ctx.x.shape[1])))
+        stopping0 = self.history.lookup(key, "stopping", False)
+        f, stuck, iters, ok, stopping = solve_coulomb(W, u_free, N, mu_stick, self.mu_d, f0, self.tol,
+                                                      self.max_iterations, sliding0, self.mu_s, slip0, stopping0)
         u_end = (W @ f.ravel()).reshape(f.shape) + u_free if len(a) else u_free
         force = np.einsum("cdk,ck->cd", T, f)
         self._apply(F[self.kind], a, b, force)
-        heat_c = np.where(stuck, 0.0, self.mu_d * N * np.linalg.norm(u_end, axis=1) * ctx.dt)
+        # heat: the sliding force times the slip of the drift just made (v_half)
+        u_drift = (J @ ctx.v.ravel()).reshape(f.shape) if len(a) else u_free
+        heat_c = np.where(stuck, 0.0, self.mu_d * N * np.linalg.norm(u_drift, axis=1) * ctx.dt)
+        heat_c[stopping] = self.mu_s * N[stopping] * np.linalg.norm(u_drift[stopping], axis=1) * ctx.dt
+        if not ctx.drifted:  # the first evaluation, before any step: nothing has slid yet
+            heat_c[:] = 0.0
         self._book_heat(a, b, heat_c)
         heat_hist = self.history.lookup(key, "heat", 0.0) + heat_c
-        self.history.store(key, sliding=~stuck, heat=heat_hist, force=force)
+        self.history.store(key, sliding=~stuck, stopping=stopping, heat=heat_hist, force=force,
+                           slip=np.einsum("cdk,ck->cd", T, u_end))
         self.last = {"a": a, "b": b, "normal": n, "N": N, "f": f, "force": force, "stuck": stuck,
-                     "mu_stick": mu_stick, "u_end": u_end, "heat": heat_hist, "key": key}
+                     "mu_stick": mu_stick, "u_end": u_end, "heat": heat_hist, "key": key, "stopping": stopping}
         st = self.stats
         st["solves"] += 1
         st["iterations"] += iters
@@ -412,6 +501,8 @@ class SpringFriction(_FrictionBase):
         va = np.where((a >= 0)[:, None], ctx.v[np.maximum(a, 0)], 0.0)
         dv = vb - va
         du = dv - np.einsum("cd,cd->c", dv, n)[:, None] * n
+        if not ctx.drifted:  # the first evaluation, before any step: no displacement yet
+            du = np.zeros_like(du)
         trial = ft - self.k_t * ctx.dt * du
         tn = np.linalg.norm(trial, axis=1)
         bound = np.where(sliding0, self.mu_d, self.mu_s) * N

@@ -107,4 +107,5 @@ def property_outcome(test_fn, examples_hint: str = "") -> Outcome:
 def load_all() -> dict[str, Case]:
     """Import every case module (they register themselves) and return the registry."""
     from . import cases  # noqa: F401  (registers on import)
+    from . import friction_cases  # noqa: F401
     return CASES
