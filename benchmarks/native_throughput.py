@@ -65,9 +65,12 @@ SCENES = {"lattice2d_bonded": (lattice2d, "2D bonded triangular lattice, periodi
 
 
 def _rate(sim, steps):
-    t0 = time.perf_counter()
+    """(wall-clock rate, rate per CPU second of the calling thread).  On one thread the second
+    is immune to other processes sharing the machine (the thread is only charged while it runs)."""
+    t0, c0 = time.perf_counter(), time.thread_time()
     sim.engine.advance(steps)
-    return steps * sim.engine.x.shape[0] / (time.perf_counter() - t0)
+    work = steps * sim.engine.x.shape[0]
+    return work / (time.perf_counter() - t0), work / max(time.thread_time() - c0, 1e-12)
 
 
 def _summary(rates):
@@ -85,12 +88,17 @@ def measure_scene(key, n, steps, ref_steps, repeats, with_reference=True):
         sim.engine.advance(2 if name == "reference" else 20)
     t_phase = {name: sim.engine.timers() for name, sim in configs.items() if name != "reference"}
     rates = {name: [] for name in configs}
+    cpu_rates = {name: [] for name in configs}
     for _ in range(repeats):  # alternate
         for name, sim in configs.items():
-            rates[name].append(_rate(sim, ref_steps if name == "reference" else steps))
+            w, c = _rate(sim, ref_steps if name == "reference" else steps)
+            rates[name].append(w)
+            cpu_rates[name].append(c)
     out = {"scene": text, "particles": scene.n, "bonds": int(len(scene.bonds)),
            "steps_per_repeat": {"native": steps, "reference": ref_steps},
            "particle_steps_per_second": {name: _summary(r) for name, r in rates.items()},
+           "particle_steps_per_cpu_second_of_the_calling_thread": {
+               name: _summary(r) for name, r in cpu_rates.items() if name != "native_2"},
            "neighbour_rebuilds_native_1": configs["native_1"].engine.table.builds,
            "contacts": configs["native_1"].engine.contact_count()}
     if with_reference:
@@ -180,8 +188,10 @@ def main(argv=None) -> None:
     result["peak_rss"] = {key: {b: peak_rss(key, n, b, 5) for b in ("native", "reference")}
                           for key, n in sizes.items()}
     goal = result["results"]["lattice2d_bonded"]["particle_steps_per_second"]["native_1"]["median"]
+    goal_cpu = result["results"]["lattice2d_bonded"]["particle_steps_per_cpu_second_of_the_calling_thread"]["native_1"]["median"]
     result["goals"] = {
-        "lattice2d_100k_1_thread_>=_3e7": {"measured": goal, "met": goal >= 3e7},
+        "lattice2d_100k_1_thread_>=_3e7": {"measured": goal, "measured_per_cpu_second": goal_cpu,
+                                           "met": goal >= 3e7},
         "parallel_fraction_overall_>=_0.95": {
             "measured": result["results"]["lattice2d_bonded"]["phases"].get("total", {}).get("amdahl_parallel_fraction"),
         },
