@@ -70,7 +70,7 @@ def _add_run(sub) -> None:
                    help=f"the simulation backend (default: reference; available: {_backends_text()})")
     p.add_argument("--fields", default="position,velocity", metavar="LIST",
                    help="comma-separated per-particle fields to write per frame, from position, velocity, "
-                        "force (default: position,velocity)")
+                        "force, heat (frictional heat per particle) (default: position,velocity)")
     p.add_argument("--no-progress", action="store_true", help="do not show the progress bar (on stderr)")
     p.add_argument("--quiet", "-q", action="store_true", help="do not print the closing summary")
     p.set_defaults(func=_cmd_run)

@@ -34,7 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-FIELDS = ("position", "velocity", "force")
+FIELDS = ("position", "velocity", "force", "heat")
 H5MD_VERSION = (1, 1)
 
 
@@ -46,6 +46,10 @@ def _engine_field(sim, name: str) -> np.ndarray:
         return e.v
     if name == "force":
         return e.F
+    if name == "heat":  # frictional heat per particle (half of each contact's heat to each side)
+        if not hasattr(e, "particle_heat"):
+            raise ValueError(f"fields: 'heat' is not available on the {sim.backend} backend")
+        return e.particle_heat()
     raise KeyError(name)
 
 
@@ -59,7 +63,7 @@ class H5MDWriter:
     """Observer writing an H5MD 1.1 file (see the module docstring for the layout).
 
     ``H5MDWriter(path, every=100, group="all", fields=("position", "velocity"))``; ``fields`` may
-    also name ``"force"``.  ``author`` defaults to the login name; ``compression`` (e.g. "gzip")
+    also name ``"force"`` and ``"heat"`` (frictional heat per particle, shape [T][N]).  ``author`` defaults to the login name; ``compression`` (e.g. "gzip")
     is passed to h5py for the per-frame particle data.
 
     The file is created (overwritten) when a simulation attaches the writer, not before, so a
@@ -185,7 +189,8 @@ class H5MDWriter:
         pg.create_dataset("mass", data=np.asarray(e.m, float))
         pg.create_dataset("radius", data=np.asarray(e.radius, float))
         for name in self.fields:
-            self._create_series(pg, name, (n, d), np.float64, compression=self.compression)
+            shape = (n,) if name == "heat" else (n, d)
+            self._create_series(pg, name, shape, np.float64, compression=self.compression)
 
         f.create_group("observables")
 

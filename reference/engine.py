@@ -217,5 +217,12 @@ class ReferenceEngine:
         c = getattr(self.ctx, "contacts", None)
         return 0 if c is None else len(c[0])
 
+    def particle_heat(self) -> np.ndarray:
+        """Frictional heat per particle (N,): each contact's heat split evenly between its two
+        particles (all of it to the particle at a wall)."""
+        if self.friction is None:
+            return np.zeros(len(self.x))
+        return self.friction.heat_particle.copy()
+
     def bonds_alive(self) -> np.ndarray:
         return np.zeros(0, bool) if self.bonds is None else self.bonds.alive.copy()
