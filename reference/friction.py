@@ -31,16 +31,20 @@ tested for sticking against mu_static again (see ``solve_coulomb``).
 With the stick bounds fixed these are the optimality conditions of a strictly convex problem,
 minimise f.W f/2 + u_free.f over |f_c| <= mu_c N_c (W is positive definite when every contact
 can move), solved by a primal active-set Newton method (``solve_bounded``): the sliding set is
-the working set, the stuck block is solved exactly each iteration, a ratio test adds the first
-contact that would leave its Coulomb disc, a contact whose slip velocity no longer opposes its
-force (negative multiplier) is released, and in 3D slip directions are turned to oppose the
-slip velocity.  Converged when no contact changes state or direction (tolerance ``tol`` on
-velocities relative to max |u_free|).  The hysteresis is an outer loop (``solve_coulomb``): a
-contact bounded by mu_static that ends up sliding gets the bound mu_dynamic and the problem is
-solved again from the last forces; bounds only drop, so it terminates.  A tiny compliance
-eps I (eps = 1e-12 of the mean diagonal of W) in the stuck block keeps statically indeterminate
-stuck sets solvable.  Each solve is warm-started from the forces of the previous step, at most
-``max_iterations`` iterations per pass; an unconverged solve is counted and warned about.
+the working set, the stuck block is solved exactly each iteration (one sparse LU solve), a
+ratio test adds the contacts that would leave their Coulomb disc, contacts whose slip velocity
+no longer opposes their force (negative multipliers) are released, and in 3D a joint Newton
+step with the derivative of u/|u| turns the slip directions.  Many contacts change at once
+until a working set repeats; then one at a time (the classical rule, which cannot cycle).
+Converged when no contact changes state or direction (tolerance ``tol`` on velocities relative
+to max |u_free|); at the iteration cap, projected Gauss-Seidel finishes from the last iterate.
+A tiny compliance eps I (eps = 1e-12 of the mean diagonal of W) keeps statically
+indeterminate stuck sets solvable.  Each solve is warm-started from the previous step's forces
+and states.  The hysteresis is an outer loop (``solve_coulomb``): a contact bounded by
+mu_static that ends up sliding gets mu_dynamic; a sliding contact whose slip would reverse has
+stopped and is re-tested against mu_static ("stopping" while the first half kick's overshoot
+dies out); each bound changes at most twice, so the loop ends.  An unconverged solve is
+counted (observable ``friction_unconverged``) and warned about once.
 Heat: a sliding contact dissipates mu_d N_c |u_c^drift| dt per step, its Coulomb force times the
 slip of the step's drift (v_half); >= 0, and stuck contacts make none.
 
