@@ -22,11 +22,8 @@ void FN(lsm_pair_pass)(lsm *s, int t) {
       for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
       min_image(s, dx);
       double r = sqrt(dot(dx, dx)), r0 = s->tr0[p];
-      if (!(r < r0)) {
+      if (!(r < r0)) { /* not touching: the gather skips it (its force arrays are left stale) */
         s->ctouch[q] = 0;
-        for (int a = 0; a < DIM; a++) s->fc[a][q] = 0.0;
-        if (dashpot)
-          for (int a = 0; a < DIM; a++) s->fdp[a][q] = 0.0;
         continue;
       }
       s->ctouch[q] = 1;

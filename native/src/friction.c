@@ -15,14 +15,12 @@ void FN(lsm_friction_pass)(lsm *s, int t, double dt) {
     const int64_t k1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;
     for (int64_t q = blk * LSM_BLK; q < k1; q++) {
       const int32_t p = s->cand[q];
-      if (!s->ctouch[q]) {
-        for (int a = 0; a < DIM; a++) {
-          s->ft[a][p] = 0.0;
-          s->ffr[a][q] = 0.0;
+      if (!s->ctouch[q]) { /* open: its history is dropped (a pair never in contact holds none) */
+        if (s->thad[p]) {
+          for (int a = 0; a < DIM; a++) s->ft[a][p] = 0.0;
+          s->tsl[p] = 0;
+          s->thad[p] = 0;
         }
-        s->tsl[p] = 0;
-        s->thad[p] = 0;
-        s->cheat[q] = 0.0;
         continue;
       }
       const int flip = s->tflip[p];

@@ -147,6 +147,7 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
         double A[DIM] = {0}, B[DIM] = {0}, Ad[DIM] = {0}, Bd[DIM] = {0}, Af[DIM] = {0}, Bf[DIM] = {0};
         const int32_t q0 = s->c_off1[i], q1 = s->c_off1[i + 1];
         for (int32_t q = q0; q < q1; q++) {
+          if (!s->ctouch[q]) continue; /* only touching pairs act (touching_pairs) */
           for (int a = 0; a < DIM; a++) A[a] += s->fc[a][q];
           if (dashpot)
             for (int a = 0; a < DIM; a++) Ad[a] += s->fdp[a][q];
@@ -157,6 +158,7 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
         }
         for (int32_t e = s->c_off2[i]; e < s->c_off2[i + 1]; e++) {
           const int32_t q = s->c_idx2[e];
+          if (!s->ctouch[q]) continue;
           for (int a = 0; a < DIM; a++) B[a] += s->fc[a][q];
           if (dashpot)
             for (int a = 0; a < DIM; a++) Bd[a] += s->fdp[a][q];
