@@ -201,12 +201,20 @@ class ReferenceEngine:
         return e
 
     def stress(self) -> np.ndarray:
-        """Pair (virial) stress tensor sum r_ij n n tension / V, tension > 0 (d, d); V is the box
-        volume along periodic axes and the particles' bounding extent along open axes."""
+        """Pair (virial) stress tensor -sum_pairs (x_j - x_i) (x) f_j / V, tension > 0 (d, d): the
+        normal forces of bonds and contacts and the tangential friction forces of particle pairs
+        (walls and plates' drives are external).  V is the box volume along periodic axes and the
+        particles' bounding extent along open axes."""
         ctx = self._context(virial=True)
         for term in self.terms:
             if term.kind == "conservative":
                 term(ctx)
+        last = self.friction.last if self.friction is not None else None
+        if last is not None and len(last["a"]):  # tangential forces of particle pairs (walls are external)
+            pair = last["a"] >= 0
+            a, b = last["a"][pair], last["b"][pair]
+            dx = self.space.displacement(self.x[a], self.x[b])
+            ctx.virial -= np.einsum("pa,pb->ab", dx, last["force"][pair])
         ext = np.where(self.space.periodic, self.space.lengths, np.ptp(self.x, axis=0) + 2 * self.radius.max())
         return ctx.virial / float(np.prod(ext))
 
