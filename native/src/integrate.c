@@ -480,7 +480,8 @@ double FN(lsm_kinetic)(lsm *s) {
   return 0.5 * e;
 }
 
-/* sum over bonds and touching contacts of (tension / r) dx dx^T  (reference add_virial) */
+/* sum over bonds and touching contacts of (tension / r) dx dx^T  (reference add_virial), and the
+ * friction forces of touching particle pairs */
 void FN(lsm_virial)(lsm *s, double *out) {
   const int c = s->cur;
   double vir[DIM][DIM] = {{0}};
@@ -505,6 +506,18 @@ void FN(lsm_virial)(lsm *s, double *out) {
     for (int a = 0; a < DIM; a++)
       for (int b = 0; b < DIM; b++) vir[a][b] += w * dx[a] * dx[b];
   }
+  /* tangential friction forces of particle pairs (reference engine.stress): -sum (x_b - x_a) (x) f_b,
+   * = + dx (x) ffr with dx = x_j - x_i and ffr the force on the internal first particle i */
+  if (s->has_friction)
+    for (int64_t q = 0; q < s->C; q++) {
+      if (!s->ctouch[q]) continue;
+      const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
+      double dx[DIM];
+      for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][j] - s->x[c][a][i];
+      min_image(s, dx);
+      for (int a = 0; a < DIM; a++)
+        for (int b = 0; b < DIM; b++) vir[a][b] += dx[a] * s->ffr[b][q];
+    }
   for (int a = 0; a < DIM; a++)
     for (int b = 0; b < DIM; b++) out[a * DIM + b] = vir[a][b];
 }
