@@ -50,6 +50,19 @@ class BondSet:
     def count(self) -> int:
         return len(self.live)
 
+    def snapshot(self):
+        """What a failed step must put back (``_set_live`` replaces arrays, so no copies)."""
+        return self.live, self.released
+
+    def restore(self, snap, failed_step: int) -> None:
+        """Undo the breaks of ``failed_step``: those bonds are intact again, their energy unbooked."""
+        live, released = snap
+        undo = self.broken_at == failed_step
+        self.alive[undo] = True
+        self.broken_at[undo] = -1
+        self._set_live(live)
+        self.released = released
+
     def break_overstretched(self, r: np.ndarray, step: int, ctx=None) -> np.ndarray | None:
         """Break every intact bond whose separation r (over the live bonds) exceeds r_break; book
         its energy as released.  Returns the mask of survivors, or None when none broke.

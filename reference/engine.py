@@ -151,7 +151,9 @@ class ReferenceEngine:
 
     def _step(self) -> None:
         dt = self._choose_dt()
-        good = (self.x.copy(), self.v.copy(), self.F.copy(), self.ctx, self.time, dict(self.ledger))
+        good = (self.x.copy(), self.v.copy(), self.F.copy(), self.ctx, self.time, dict(self.ledger),
+                self.bonds.snapshot() if self.bonds is not None else None,
+                self.friction.snapshot() if self.friction is not None else None)
         self._kick(0.5 * dt)
         dx = dt * self.v
         move = np.einsum("ij,ij->i", dx, dx)
@@ -177,7 +179,11 @@ class ReferenceEngine:
 
     def _fail(self, good, particle, quantity, value, limit):
         step = self.step + 1 if quantity == "displacement in one step" else self.step
-        self.x, self.v, self.F, self.ctx, self.time, self.ledger = good
+        self.x, self.v, self.F, self.ctx, self.time, self.ledger, bonds, friction = good
+        if bonds is not None:  # bonds broken and heat made in the failed step are undone too
+            self.bonds.restore(bonds, step)
+        if friction is not None:
+            self.friction.restore(friction)
         self.step = step - 1
         self.failed = True
         raise BlowUpError(step, particle, quantity, value, limit)

@@ -406,12 +406,23 @@ class _FrictionBase:
         self.last = None  # per-contact record of the last evaluation (for observers and tests)
 
     def _book_heat(self, a, b, heat_c):
-        """Add per-contact heat: total, contact history, half to each particle (all at a wall)."""
+        """Add per-contact heat: total, contact history, half to each particle (all at a wall).
+        (A new per-particle array each time, so a snapshot of the old one stays valid.)"""
         self.heat += float(heat_c.sum())
         n = len(self.heat_particle)
         pair = a >= 0
-        self.heat_particle += 0.5 * np.bincount(b[pair], heat_c[pair], n) + 0.5 * np.bincount(a[pair], heat_c[pair], n)
-        self.heat_particle += np.bincount(b[~pair], heat_c[~pair], n)
+        self.heat_particle = (self.heat_particle + 0.5 * np.bincount(b[pair], heat_c[pair], n)
+                              + 0.5 * np.bincount(a[pair], heat_c[pair], n) + np.bincount(b[~pair], heat_c[~pair], n))
+
+    def snapshot(self):
+        """The state a failed step must put back (history.store and _book_heat replace arrays)."""
+        h = self.history
+        return h.keys, h.values, self.heat, self.heat_particle, self.last, getattr(self, "potential", None)
+
+    def restore(self, snap) -> None:
+        self.history.keys, self.history.values, self.heat, self.heat_particle, self.last, pot = snap
+        if pot is not None:
+            self.potential = pot
 
     @staticmethod
     def _apply(F, a, b, force):

@@ -42,7 +42,9 @@ class Space:
         return self.wrap_vectors(xj - xi)
 
     def wrap_positions(self, x: np.ndarray) -> None:
-        """Bring positions back into [lower, lower + L) along periodic axes (in place)."""
+        """Bring positions back into [lower, lower + L) along periodic axes (in place).  (np.mod
+        of a tiny negative offset rounds to L, so lower + L itself can occur; the cell list clips
+        it into the last cell and the minimum image is unaffected.)"""
         if self.any_periodic:
             p = self.periodic
             lo, L = self.lower[p], self.lengths[p]
