@@ -94,8 +94,9 @@ class Simulation:
             out["macroscopic_friction"] = abs(float(f[0])) / abs(float(f[-1])) if f[-1] != 0 else 0.0
         fr = getattr(e, "friction", None)
         if fr is not None:
-            last = fr.last or {}
-            out["sliding_contacts"] = int(np.sum(~last["stuck"])) if "stuck" in last else 0
+            last = getattr(fr, "last", None) or {}  # the native engine's friction has counts() instead
+            out["sliding_contacts"] = int(np.sum(~last["stuck"])) if "stuck" in last else \
+                (sum(fr.counts()[k] for k in ("pairs_sliding", "walls_sliding")) if hasattr(fr, "counts") else 0)
             stats = getattr(fr, "stats", None)
             if stats is not None:
                 out["friction_iterations"] = stats["iterations"]
