@@ -235,8 +235,14 @@ def _cmd_scene(args) -> int:
     return EXIT_OK
 
 
+# ========================================================================= lsm bench
+def _add_bench(sub) -> None:
+    from .benchmarks.cli import add_parser  # benchmarks/cli.py: its options and run(args)
+    add_parser(sub)
+
+
 # ============================================================================ parser
-COMMANDS = [_add_run, _add_verify, _add_scene]  # later: _add_compare, _add_bench
+COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench]  # later: _add_compare
 
 
 def build_parser() -> argparse.ArgumentParser:

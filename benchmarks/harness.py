@@ -1,0 +1,379 @@
+"""What the suites share: machine facts, timing, repeats, alternation, the JSON file, plots, the table.
+
+Rules every suite follows (the machines are shared and noisy):
+
+- every figure is a median of repeats, stored with its spread (min, max, quartiles, repeats);
+- a comparison of A and B is measured in the same run, alternating: repeat k runs the
+  configurations in a rotated order (A B C, B C A, C A B, ...), and a ratio is the median of the
+  per-repeat ratios (paired), so slow phases of the machine hit both sides alike;
+- sizes come in two kinds: ``quick`` (a smoke run, each suite well under a minute) and full;
+- no test asserts a time: the figures are reported, never checked.
+
+A suite is a module with ``NAME``, ``TITLE`` and ``run(ctx) -> dict``, where ``ctx`` is a
+:class:`Context` (output directory, quick flag, thread count, repeats, log) and the dict holds
+``results`` (the figures), ``table`` ({"columns": [...], "rows": [[...], ...]}), ``plots``
+(file names in the output directory) and ``notes`` (list of strings).  :func:`run_suites`
+runs suites, adds machine facts and timings, writes ``DIR/bench.json`` and prints the tables.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import os
+import platform
+import re
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from . import SUITES
+
+SCHEMA = "lsm-bench/1"
+MODULES = {"throughput": "suite_throughput", "parallel": "suite_parallel",
+           "work-precision": "suite_work_precision", "stability": "suite_stability", "skip": "suite_skip"}
+assert tuple(MODULES) == SUITES
+
+
+# =========================================================================== machine facts
+def _compiler_of(lib_path: str) -> str:
+    """The compiler identification string embedded in a shared library (ELF .comment)."""
+    try:
+        data = Path(lib_path).read_bytes()
+    except OSError:
+        return ""
+    found = re.findall(rb"(GCC: \([^)]*\) [0-9][0-9.]*|clang version [0-9][0-9.]*)", data)
+    return sorted({f.decode(errors="replace") for f in found})[-1] if found else ""
+
+
+def _native_flags() -> str:
+    """LSM_C_FLAGS of native/CMakeLists.txt (the flags liblsm is compiled with)."""
+    here = Path(__file__).resolve().parent.parent / "native" / "CMakeLists.txt"
+    try:
+        m = re.search(r"set\(LSM_C_FLAGS\s+([^)]*)\)", here.read_text())
+    except OSError:
+        return ""
+    return " ".join(m.group(1).split()) if m else ""
+
+
+def _caches() -> dict:
+    out = {}
+    base = Path("/sys/devices/system/cpu/cpu0/cache")
+    for d in sorted(base.glob("index*")) if base.is_dir() else []:
+        try:
+            level = (d / "level").read_text().strip()
+            kind = (d / "type").read_text().strip()
+            size = (d / "size").read_text().strip()
+        except OSError:
+            continue
+        if kind in ("Data", "Unified"):
+            out[f"L{level}"] = size
+    return out
+
+
+def machine_facts() -> dict:
+    """``benchmarks/throughput.machine_facts()`` (CPU, cores, Python, NumPy, SciPy, git commit,
+    date) plus: cores this process may use, caches, load average, library versions, the native
+    library's path, compiler and flags, and the OpenMP environment."""
+    from .throughput import machine_facts as base
+
+    facts = base()
+    try:
+        facts["cores_available"] = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        facts["cores_available"] = os.cpu_count()
+    facts["caches"] = _caches()
+    facts["load_average"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    facts["platform"] = platform.platform()
+    versions = {}
+    for mod in ("numpy", "scipy", "h5py", "matplotlib", "lattice_solid"):
+        try:
+            versions[mod] = importlib.import_module(mod).__version__
+        except Exception:  # noqa: BLE001 - a missing optional library is a fact, not an error
+            versions[mod] = None
+    facts["versions"] = versions
+    native = {"available": False}
+    try:
+        from lattice_solid.native_engine import load_library
+        lib = load_library()
+        native = {"available": True, "library": lib._name, "compiler": _compiler_of(lib._name),
+                  "flags": _native_flags(), "version": int(lib.lsm_version())}
+    except Exception as exc:  # noqa: BLE001
+        native["reason"] = str(exc)
+    facts["native"] = native
+    facts["openmp_env"] = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OMP_WAIT_POLICY", "OMP_PROC_BIND",
+                                                           "GOMP_SPINCOUNT")}
+    return facts
+
+
+def native_available() -> bool:
+    from lattice_solid.native_engine import available
+    return available()
+
+
+# =========================================================================== statistics
+def summarize(values) -> dict:
+    """Median with the spread of repeats: min, max, quartiles, relative spread (max - min) / median."""
+    v = sorted(float(x) for x in values if x is not None and math.isfinite(x))
+    if not v:
+        return {"median": None, "min": None, "max": None, "q1": None, "q3": None, "repeats": 0, "spread": None}
+    med = statistics.median(v)
+    q1, q3 = (float(np.percentile(v, 25)), float(np.percentile(v, 75))) if len(v) > 1 else (v[0], v[0])
+    return {"median": med, "min": v[0], "max": v[-1], "q1": q1, "q3": q3, "repeats": len(v),
+            "spread": (v[-1] - v[0]) / med if med else None}
+
+
+def alternate(configs: dict, repeats: int) -> dict:
+    """Run each configuration's callable ``repeats`` times, alternating: repeat k starts at
+    configuration k mod C (A B C, B C A, ...).  Each callable returns one measurement (a number or
+    a dict of numbers).  Returns {name: [measurement per repeat]} in repeat order, so index k of
+    two configurations comes from the same round (for paired ratios)."""
+    names = list(configs)
+    out = {n: [None] * repeats for n in names}
+    for k in range(repeats):
+        order = names[k % len(names):] + names[:k % len(names)]
+        for n in order:
+            out[n][k] = configs[n]()
+    return out
+
+
+def paired_ratio(a, b) -> dict:
+    """Summary of a[k] / b[k] over the rounds k (A and B measured alternating, same round)."""
+    return summarize([x / y for x, y in zip(a, b) if x is not None and y])
+
+
+def timed(fn: Callable[[], object]) -> tuple:
+    """(wall seconds, CPU seconds of the calling thread, result) of one call."""
+    t0, c0 = time.perf_counter(), time.thread_time()
+    res = fn()
+    return time.perf_counter() - t0, time.thread_time() - c0, res
+
+
+def steps_for(seconds_per_step: float, target: float, lo: int, hi: int) -> int:
+    """How many steps take about ``target`` seconds (clipped to [lo, hi])."""
+    if not seconds_per_step or seconds_per_step <= 0:
+        return hi
+    return int(max(lo, min(hi, round(target / seconds_per_step))))
+
+
+# =========================================================================== peers (optional)
+def peer_throughput(scene, steps: int) -> dict:
+    """Peer columns (YADE, LIGGGHTS) through ``lattice_solid.comparisons.throughput`` when that
+    package provides it; otherwise ``{"skipped": reason}``.  The contract expected of it:
+    ``throughput(scene, steps) -> {peer_name: {"particle_steps_per_second": float, ...}}`` (a peer
+    it cannot run may map to ``{"skipped": reason}``).  Any error is reported, never raised."""
+    try:
+        comparisons = importlib.import_module("lattice_solid.comparisons")
+    except Exception as exc:  # noqa: BLE001 - not installed yet, or broken: the harness goes on
+        return {"skipped": f"lattice_solid.comparisons is not importable ({type(exc).__name__}: {exc})"}
+    fn = getattr(comparisons, "throughput", None)
+    if not callable(fn):
+        return {"skipped": "lattice_solid.comparisons provides no throughput(scene, steps)"}
+    try:
+        res = fn(scene, steps)
+    except Exception as exc:  # noqa: BLE001
+        return {"skipped": f"{type(exc).__name__}: {exc}"}
+    if not isinstance(res, dict):
+        return {"skipped": f"throughput() returned {type(res).__name__}, expected a dict"}
+    return {str(k): v for k, v in res.items()}
+
+
+# =========================================================================== JSON
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else (None if math.isnan(f) else ("inf" if f > 0 else "-inf"))
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json(path: Path, obj) -> None:
+    """JSON with numpy scalars made plain, NaN as null and infinities as "inf" / "-inf"."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_plain(obj), indent=1, allow_nan=False) + "\n")
+
+
+# =========================================================================== plots
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_series(path: Path, panels: list, title: str = "", ncols: int | None = None) -> str:
+    """One PNG with one panel per entry of ``panels``: dicts with ``title``, ``xlabel``, ``ylabel``,
+    ``series`` ({label: (x, y)} or {label: (x, y, style)}), optional ``logx``/``logy``, ``hlines``
+    ({label: y}) and ``vlines`` ({label: x}).  Returns the file name."""
+    plt = _plt()
+    n = max(1, len(panels))
+    ncols = ncols or min(n, 3)
+    nrows = -(-n // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.9 * nrows), squeeze=False)
+    for ax, panel in zip(axes.ravel(), panels):
+        for label, data in panel.get("series", {}).items():
+            if isinstance(data, dict):  # {"x", "y", optional "lo", "hi" (spread bars), "style"}
+                x, y, style = data["x"], data["y"], data.get("style", "o-")
+                lo, hi = data.get("lo"), data.get("hi")
+            else:
+                x, y = data[0], data[1]
+                style = data[2] if len(data) > 2 else "o-"
+                lo = hi = None
+            keep = [k for k, (a, b) in enumerate(zip(x, y)) if a is not None and b is not None
+                    and math.isfinite(a) and math.isfinite(b) and (b > 0 or not panel.get("logy"))
+                    and (a > 0 or not panel.get("logx"))]
+            if not keep:
+                continue
+            xs, ys = [x[k] for k in keep], [y[k] for k in keep]
+            if lo is not None and hi is not None:
+                err = [[max(0.0, ys[i] - lo[k]) for i, k in enumerate(keep)],
+                       [max(0.0, hi[k] - ys[i]) for i, k in enumerate(keep)]]
+                ax.errorbar(xs, ys, yerr=err, fmt=style, label=label, ms=4, capsize=2)
+            else:
+                ax.plot(xs, ys, style, label=label, ms=4)
+        for label, yv in panel.get("hlines", {}).items():
+            if yv is not None and math.isfinite(yv):
+                ax.axhline(yv, ls="--", lw=1, color="grey")
+                ax.annotate(label, (0.01, yv), xycoords=("axes fraction", "data"), fontsize=7, va="bottom")
+        for label, xv in panel.get("vlines", {}).items():
+            if xv is not None and math.isfinite(xv):
+                ax.axvline(xv, ls=":", lw=1, color="k")
+                ax.annotate(label, (xv, 0.98), xycoords=("data", "axes fraction"), fontsize=7, rotation=90,
+                            va="top", ha="right")
+        if panel.get("logx"):
+            ax.set_xscale("log")
+        if panel.get("logy"):
+            ax.set_yscale("log")
+        ax.set_title(panel.get("title", ""), fontsize=9)
+        ax.set_xlabel(panel.get("xlabel", ""))
+        ax.set_ylabel(panel.get("ylabel", ""))
+        ax.grid(True, which="both", alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path.name
+
+
+# =========================================================================== table
+def fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        if not math.isfinite(f):
+            return str(f)
+        if f == 0:
+            return "0"
+        if 1e-3 <= abs(f) < 1e5:
+            return f"{f:.4g}"
+        return f"{f:.3e}"
+    return str(v)
+
+
+def format_table(table: dict) -> str:
+    cols = table.get("columns", [])
+    rows = [[fmt(c) for c in r] for r in table.get("rows", [])]
+    widths = [max([len(str(c))] + [len(r[i]) for r in rows if i < len(r)]) for i, c in enumerate(cols)]
+    line = "  ".join(str(c).ljust(w) for c, w in zip(cols, widths))
+    out = [line, "  ".join("-" * w for w in widths)]
+    for r in rows:
+        out.append("  ".join(c.ljust(w) for c, w in zip(r, widths)))
+    return "\n".join(out)
+
+
+def med(summary: dict | None):
+    """The median of a :func:`summarize` dict (None when absent)."""
+    return None if not summary else summary.get("median")
+
+
+# =========================================================================== running
+@dataclass
+class Context:
+    """What a suite needs: output directory, sizes, threads, repeats, a log function."""
+
+    out: Path
+    quick: bool = False
+    threads: int = 0          # 0: every core this process may use
+    repeats: int = 0          # 0: the suite's default (quick: 2-3, full: 5)
+    log: Callable[[str], None] = field(default=lambda s: print(s, flush=True))
+
+    def __post_init__(self):
+        self.out = Path(self.out)
+        if self.threads <= 0:
+            try:
+                self.threads = len(os.sched_getaffinity(0))
+            except (AttributeError, OSError):
+                self.threads = os.cpu_count() or 1
+
+    def reps(self, quick: int = 2, full: int = 5) -> int:
+        return self.repeats if self.repeats > 0 else (quick if self.quick else full)
+
+    def thread_counts(self) -> list:
+        return list(range(1, self.threads + 1))
+
+
+def run_suites(names, out: Path, quick: bool = False, threads: int = 0, repeats: int = 0,
+               log: Callable[[str], None] | None = None) -> dict:
+    """Run the named suites, write ``out/bench.json`` (machine facts, one entry per suite) and the
+    PNG plots, print each suite's table; return the JSON document."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = Context(out=out, quick=quick, threads=threads, repeats=repeats, **({"log": log} if log else {}))
+    doc = {"schema": SCHEMA, "command": " ".join(["lsm", "bench"] + list(names) + ["--out", str(out)]
+                                               + (["--quick"] if quick else [])),
+           "quick": quick, "threads": ctx.threads, "machine": machine_facts(), "suites": {}}
+    t_all = time.perf_counter()
+    for name in names:
+        mod = importlib.import_module(f".{MODULES[name]}", __package__)
+        ctx.log(f"== {name}: {mod.TITLE}{' (quick)' if quick else ''}")
+        t0 = time.perf_counter()
+        load0 = os.getloadavg() if hasattr(os, "getloadavg") else None
+        res = mod.run(ctx)
+        res = {"title": mod.TITLE, **res}
+        res["seconds"] = time.perf_counter() - t0
+        res["load_average_start"] = list(load0) if load0 else None
+        res["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+        for key in ("results", "table", "plots", "notes"):
+            res.setdefault(key, [] if key in ("plots", "notes") else {})
+        doc["suites"][name] = res
+        ctx.log(format_table(res["table"]))
+        for note in res["notes"]:
+            ctx.log(f"  note: {note}")
+        ctx.log(f"  plots: {', '.join(res['plots']) or '-'}; {res['seconds']:.1f} s")
+        write_json(out / "bench.json", doc)  # after every suite, so a long run leaves its figures
+    doc["wall_seconds"] = time.perf_counter() - t_all
+    write_json(out / "bench.json", doc)
+    ctx.log(f"wrote {out / 'bench.json'} ({doc['wall_seconds']:.1f} s)")
+    return doc
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit("use: lsm bench [SUITE ...] --out DIR [--quick]")

@@ -1,0 +1,235 @@
+"""Suite 2, parallel fraction: seconds per step of each phase at 1..T threads (T = every core this
+process may use), the Amdahl fit of the parallel fraction and the Karp-Flatt serial fraction,
+overall and per phase, as Place and Mora report them (80% overall; 90% expected for the friction
+solve).
+
+Phases are the native core's own timers (omp_get_wtime inside C, ``NativeEngine.timers()``):
+``neighbours`` (table rebuilds), ``forces`` (bond pass, candidate-pair pass, per-particle gather
+fused with the second kick), ``friction`` (the spring-friction pass), ``integration`` (first kick
+fused with the drift), ``total`` (the C step loop).  The core has one timer for bonded and contact
+forces, so the suite names them by scene: ``forces`` on the bonded lattice is the bonded-force
+phase, on the unbonded granular assembly the contact-force phase.  ``output`` is measured in
+Python: an H5MD writer (positions and velocities) every ``every`` steps, wrapped in a timer;
+``overall`` is the wall time of ``Simulation.run`` including output and the Python loop.
+
+Per scene one simulation per thread count is built from the same scene, so every round advances
+each through the same steps; rounds alternate the thread counts.  Fits (p = thread count,
+S_p = t_1 / t_p from paired rounds):
+
+    Amdahl:      1/S_p = (1 - f) + f/p, least squares over p = 2..T: f = sum (1 - 1/S)(1 - 1/p) / sum (1 - 1/p)^2
+    Karp-Flatt:  e_p = (1/S_p - 1/p) / (1 - 1/p)        (with T = 2 the fit is exact and f = 1 - e_2)
+
+The spread of f is that of the per-round f values (median, min, max).  On one core nothing is fitted.
+"""
+from __future__ import annotations
+
+import gc
+import math
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from . import harness as H
+from .native_throughput import SCENES
+
+NAME = "parallel"
+TITLE = "parallel fraction: per-phase time at 1..T threads, Amdahl and Karp-Flatt, overall and per phase"
+
+FULL = {"lattice2d_bonded": 100_000, "granular2d_spring": 50_000, "fcc3d_bonded": 32_000}
+QUICK = {"lattice2d_bonded": 6_000, "granular2d_spring": 6_000, "fcc3d_bonded": 6_000}
+PHASES = ("neighbours", "forces", "friction", "integration", "output", "total", "overall")
+PHASE_NAMES = {"lattice2d_bonded": {"forces": "bonded forces"}, "fcc3d_bonded": {"forces": "bonded forces"},
+               "granular2d_spring": {"forces": "contact forces", "friction": "friction (spring law)"}}
+PAPER = {"overall": 0.80, "friction solve (implicit)": 0.90,
+         "source": "Place and Mora: 80% parallel overall, 90% expected for the friction solve"}
+
+
+class TimedObserver:
+    """Wraps an observer and adds the seconds spent in it (attach, calls, close) to ``seconds``."""
+
+    def __init__(self, inner):
+        self.inner, self.every, self.seconds = inner, inner.every, 0.0
+
+    def _t(self, fn, sim):
+        t0 = time.perf_counter()
+        fn(sim)
+        self.seconds += time.perf_counter() - t0
+
+    def attach(self, sim):
+        self._t(self.inner.attach, sim)
+
+    def __call__(self, sim):
+        self._t(self.inner, sim)
+
+    def close(self, sim):
+        self._t(self.inner.close, sim)
+
+
+def amdahl(ps, speedups):
+    """Least-squares Amdahl parallel fraction from speedups S_p at thread counts p >= 2."""
+    num = sum((1 - 1 / s) * (1 - 1 / p) for p, s in zip(ps, speedups) if p > 1 and s and s > 0)
+    den = sum((1 - 1 / p) ** 2 for p in ps if p > 1)
+    return num / den if den else None
+
+
+def karp_flatt(p, s):
+    return (1 / s - 1 / p) / (1 - 1 / p) if p > 1 and s and s > 0 else None
+
+
+def measure(ctx, key, n, tmp: Path):
+    from lattice_solid import H5MDWriter, Simulation
+    scene = SCENES[key][0](n)
+    counts = ctx.thread_counts()
+    sims = {p: Simulation(scene, backend="native", threads=p) for p in counts}
+    for sim in sims.values():
+        sim.engine.advance(3)  # warm-up: first builds
+    w, _, _ = H.timed(lambda: sims[1].engine.advance(5))
+    steps = H.steps_for(w / 5, 0.15 if ctx.quick else 1.0, 10, 5000)
+    every = max(1, steps // 4)
+    writers = {p: TimedObserver(H5MDWriter(tmp / f"{key}_{p}.h5", every=every)) for p in counts}
+
+    def one(p):
+        def go():
+            sim = sims[p]
+            t0 = sim.engine.timers()
+            o0 = writers[p].seconds
+            wall, _, _ = H.timed(lambda: sim.run(steps, observers=[writers[p]]))
+            t1 = sim.engine.timers()
+            rec = {k: (t1[k] - t0[k]) / steps for k in t0}
+            rec["output"] = (writers[p].seconds - o0) / steps
+            rec["overall"] = wall / steps
+            rec["python"] = rec["overall"] - rec["total"] - rec["output"]
+            return rec
+        return go
+
+    reps = ctx.reps(3, 5)
+    rounds = H.alternate({p: one(p) for p in counts}, reps)
+    phases = {}
+    t1 = {ph: H.summarize([r[ph] for r in rounds[1]]) for ph in PHASES + ("python",)}
+    for ph in PHASES:
+        if not t1[ph]["median"] or t1[ph]["median"] <= 0:
+            continue
+        entry = {"name": PHASE_NAMES.get(key, {}).get(ph, ph),
+                 "seconds_per_step": {str(p): H.summarize([r[ph] for r in rounds[p]]) for p in counts},
+                 "share_of_1_thread_overall": t1[ph]["median"] / t1["overall"]["median"]}
+        if ph in ("neighbours",) and t1[ph]["median"] * steps < 1e-4:
+            entry["note"] = "too little time to fit (no rebuild in the timed steps)"
+        if len(counts) > 1:
+            per_round_S = {p: [a[ph] / b[ph] if b[ph] > 0 else None for a, b in zip(rounds[1], rounds[p])]
+                           for p in counts if p > 1}
+            S = {p: H.summarize(v) for p, v in per_round_S.items()}
+            entry["speedup"] = {str(p): s for p, s in S.items()}
+            f_rounds = []
+            for k in range(reps):
+                ss = [per_round_S[p][k] for p in per_round_S]
+                if all(s for s in ss):
+                    f_rounds.append(amdahl(list(per_round_S), ss))
+            entry["amdahl_parallel_fraction"] = H.summarize(f_rounds)
+            entry["amdahl_parallel_fraction_of_medians"] = amdahl(list(S), [s["median"] for s in S.values()])
+            entry["karp_flatt_serial_fraction"] = {str(p): karp_flatt(p, S[p]["median"]) for p in S}
+        phases[ph] = entry
+    out = {"scene": key, "description": SCENES[key][1], "particles": scene.n, "steps_per_round": steps,
+           "output_every": every, "rounds": reps, "threads": counts, "phases": phases,
+           "neighbour_rebuilds_per_round": sims[1].engine.table.builds / max(1, reps + 1),
+           "python_seconds_per_step": {str(p): H.summarize([r["python"] for r in rounds[p]]) for p in counts}}
+    del sims
+    gc.collect()
+    return out
+
+
+def run(ctx) -> dict:
+    if not H.native_available():
+        return {"results": {"skipped": "native backend not built"}, "table": {"columns": ["skipped"], "rows": []},
+                "plots": [], "notes": ["native backend not built: nothing to measure"]}
+    sizes = QUICK if ctx.quick else FULL
+    tmp = Path(tempfile.mkdtemp(prefix="lsm-bench-parallel-"))
+    rows, notes = [], []
+    try:
+        for key, n in sizes.items():
+            r = measure(ctx, key, n, tmp)
+            rows.append(r)
+            tot = r["phases"].get("total", {}).get("amdahl_parallel_fraction", {})
+            ctx.log(f"  {key:18s} N={r['particles']:7d}: parallel fraction of the C step loop {H.fmt(H.med(tot))}")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    T = ctx.threads
+    if T < 2:
+        notes.append("one core: speedups and parallel fractions need at least 2 threads (none fitted)")
+    else:
+        notes.append(f"fitted from 1..{T} threads on this machine ({T} cores"
+                     + ("; with 2 the Amdahl fit is exact and f = 1 - Karp-Flatt e" if T == 2 else "") + ")")
+    notes.append("the native core has one timer for bonded and contact forces: 'bonded forces' is that phase on "
+                 "the bonded lattices, 'contact forces' on the unbonded granular assembly")
+    notes.append("the implicit friction solve (the paper's 90%) exists only in the reference (NumPy/SciPy, one "
+                 "thread): the friction phase measured here is the native spring law")
+    # headline per phase (each phase's figure from the scene where it matters most)
+    headline = {}
+    for r in rows:
+        for ph, e in r["phases"].items():
+            f = H.med(e.get("amdahl_parallel_fraction"))
+            if f is None:
+                continue
+            headline[f"{r['scene']}/{e['name']}"] = {"amdahl_parallel_fraction": f,
+                                                     "share_of_1_thread_overall": e["share_of_1_thread_overall"]}
+    cols = ["scene", "phase", "s/step 1 thread"] + [f"speedup {p}" for p in ctx.thread_counts()[1:]] + \
+           ["Amdahl f", "f min..max", "Karp-Flatt e", "share"]
+    trows = []
+    for r in rows:
+        for ph in PHASES:
+            e = r["phases"].get(ph)
+            if e is None:
+                continue
+            f = e.get("amdahl_parallel_fraction") or {}
+            kf = e.get("karp_flatt_serial_fraction") or {}
+            trows.append([r["scene"], e["name"], H.med(e["seconds_per_step"]["1"])]
+                         + [H.med(e.get("speedup", {}).get(str(p))) for p in ctx.thread_counts()[1:]]
+                         + [f.get("median"), f"{H.fmt(f.get('min'))}..{H.fmt(f.get('max'))}" if f else "-",
+                            kf.get(str(T)), e["share_of_1_thread_overall"]])
+    panels = []
+    for r in rows:
+        series = {}
+        for ph in PHASES:
+            e = r["phases"].get(ph)
+            if e is None:
+                continue
+            sps = [e["seconds_per_step"][str(p)] for p in r["threads"]]
+            series[e["name"]] = {"x": r["threads"], "y": [s["median"] for s in sps],
+                                 "lo": [s["min"] for s in sps], "hi": [s["max"] for s in sps]}
+        panels.append({"title": f"{r['scene']} N={r['particles']}: seconds per step by phase", "xlabel": "threads",
+                       "ylabel": "seconds per step (median, min..max)", "series": series, "logy": True})
+    bars = {}
+    for r in rows:
+        for ph in PHASES:
+            e = r["phases"].get(ph)
+            f = H.med(e.get("amdahl_parallel_fraction")) if e else None
+            if f is not None:
+                bars[f"{r['scene'][:9]}:{e['name']}"] = f
+    plot = H.plot_series(ctx.out / "parallel.png", panels, title=TITLE, ncols=3)
+    plot2 = _bar_plot(ctx.out / "parallel_fraction.png", bars)
+    return {"results": {"runs": rows, "parallel_fraction": headline, "paper": PAPER, "threads": ctx.thread_counts()},
+            "table": {"columns": cols, "rows": trows}, "plots": [plot] + ([plot2] if plot2 else []), "notes": notes}
+
+
+def _bar_plot(path, bars):
+    if not bars:
+        return None
+    plt = H._plt()
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    names = list(bars)
+    ax.bar(range(len(names)), [bars[k] for k in names], color="tab:blue")
+    ax.axhline(PAPER["overall"], ls="--", color="k", lw=1)
+    ax.annotate("paper: 80% overall", (0, PAPER["overall"]), fontsize=7, va="bottom")
+    ax.axhline(PAPER["friction solve (implicit)"], ls=":", color="r", lw=1)
+    ax.annotate("paper: 90% friction solve (expected)", (0, PAPER["friction solve (implicit)"]), fontsize=7,
+                va="bottom", color="r")
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("Amdahl parallel fraction f (median of rounds)")
+    ax.set_ylim(min(0.0, min(bars.values()) - 0.05), 1.05)
+    ax.set_title("parallel fraction per scene and phase")
+    ax.grid(True, axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return Path(path).name

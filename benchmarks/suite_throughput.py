@@ -1,0 +1,167 @@
+"""Suite 1, throughput: particle-steps per second and ns per particle-step, reference vs native at
+1..T threads (vs the peers when ``lattice_solid.comparisons`` provides a throughput function), on
+the three scenes of ``benchmarks/native_throughput.py`` (2D bonded lattice, 2D frictional
+granular assembly, 3D FCC block) at N = 1e3 .. 1e6 (quick: 1e3 and 4e3).
+
+At each (scene, N) the configurations are built from the same scene, warmed up (first table
+build), and timed in alternating rounds; each round advances each configuration by a number of
+steps sized from the warm-up so that one round takes about the same time per configuration.
+Rates are wall-clock particle-steps per second, plus per CPU second of the calling thread
+(immune to other processes when the work runs on that thread: reference, native at 1 thread).
+Speedups are medians of per-round ratios.  Linearity: ns per particle-step against N; a change of
+more than 25% between sizes is named (fixed per-step costs at small N, caches at large N).
+"""
+from __future__ import annotations
+
+import gc
+import math
+
+from . import harness as H
+from .native_throughput import SCENES, _rate
+
+NAME = "throughput"
+TITLE = "throughput: particle-steps/s, reference vs native at 1..T threads (vs peers), N = 1e3 .. 1e6"
+
+FULL_SIZES = (1_000, 10_000, 100_000, 1_000_000)
+QUICK_SIZES = (1_000, 4_000)
+PEER_SIZE = {True: 1_000, False: 10_000}  # where peer columns are asked for (one size per scene)
+
+
+def _configs(ctx, scene, with_reference):
+    from lattice_solid import Simulation
+    sims = {}
+    if with_reference:
+        sims["reference"] = Simulation(scene, backend="reference")
+    if H.native_available():
+        for p in ctx.thread_counts():
+            sims[f"native_{p}"] = Simulation(scene, backend="native", threads=p)
+    return sims
+
+
+def measure(ctx, key, n, with_reference=True):
+    build, text = SCENES[key]
+    scene = build(n)
+    sims = _configs(ctx, scene, with_reference)
+    target = 0.06 if ctx.quick else (0.5 if n < 1_000_000 else 0.8)
+    steps = {}
+    for name, sim in sims.items():  # warm-up (first neighbour build), then size the rounds
+        sim.engine.advance(1)
+        w, _, _ = H.timed(lambda: sim.engine.advance(2 if name == "reference" else 5))
+        per = w / (2 if name == "reference" else 5)
+        steps[name] = H.steps_for(per, target, 1, 2000)
+    reps = ctx.reps(2, 5 if n < 1_000_000 else 3)
+
+    def runner(name):
+        sim = sims[name]
+        return lambda: _rate(sim, steps[name])
+
+    rounds = H.alternate({name: runner(name) for name in sims}, reps)
+    wall = {name: [r[0] for r in rs] for name, rs in rounds.items()}
+    cpu = {name: [r[1] for r in rs] for name, rs in rounds.items()}
+    out = {"scene": key, "description": text, "particles": scene.n, "bonds": int(len(scene.bonds)),
+           "steps_per_round": steps, "rounds": reps,
+           "particle_steps_per_second": {k: H.summarize(v) for k, v in wall.items()},
+           "particle_steps_per_cpu_second_of_the_calling_thread": {
+               k: H.summarize(v) for k, v in cpu.items() if k in ("reference", "native_1")},
+           "ns_per_particle_step": {k: 1e9 / H.med(H.summarize(v)) for k, v in wall.items()}}
+    if "reference" in wall:
+        out["speedup_vs_reference"] = {k: H.paired_ratio(wall[k], wall["reference"]) for k in wall if k != "reference"}
+    if "native_1" in wall:
+        out["speedup_vs_native_1"] = {k: H.paired_ratio(wall[k], wall["native_1"])
+                                      for k in wall if k.startswith("native_") and k != "native_1"}
+    if n == PEER_SIZE[ctx.quick] or (ctx.quick and n == QUICK_SIZES[0]):
+        out["peers"] = H.peer_throughput(scene, max(steps.values()))
+    del sims
+    gc.collect()
+    return out
+
+
+def _linearity(rows, configs):
+    """Per scene and configuration: ns per particle-step at each N and where it changes > 25%."""
+    notes, table = [], {}
+    for key in SCENES:
+        rs = sorted((r for r in rows if r["scene"] == key), key=lambda r: r["particles"])
+        for c in configs:
+            pts = [(r["particles"], r["ns_per_particle_step"].get(c)) for r in rs if c in r["ns_per_particle_step"]]
+            if len(pts) < 2:
+                continue
+            table[f"{key}/{c}"] = pts
+            for (n0, a), (n1, b) in zip(pts, pts[1:]):
+                change = b / a - 1
+                if abs(change) > 0.25:
+                    why = ("fixed per-step costs (loop set-up, OpenMP fork/join, Python call) spread over fewer "
+                           "particles" if change < 0 and n0 <= 10_000 else
+                           "the working set outgrows the caches (memory bandwidth bound)" if change > 0 and n1 >= 100_000
+                           else "noise or a change of regime")
+                    notes.append(f"{key} {c}: ns/particle-step {a:.4g} at N={n0} -> {b:.4g} at N={n1} "
+                                 f"({change:+.0%}): not linear here ({why})")
+    return table, notes
+
+
+def run(ctx) -> dict:
+    sizes = QUICK_SIZES if ctx.quick else FULL_SIZES
+    rows, notes = [], []
+    for key in SCENES:
+        for n in sizes:
+            r = measure(ctx, key, n)
+            rows.append(r)
+            ps = r["particle_steps_per_second"]
+            ctx.log(f"  {key:18s} N={r['particles']:8d}  " + "  ".join(
+                f"{k} {H.fmt(H.med(v))}" for k, v in ps.items()) + " particle-steps/s")
+    configs = ["reference"] + [f"native_{p}" for p in ctx.thread_counts()] if H.native_available() else ["reference"]
+    lin, lin_notes = _linearity(rows, configs)
+    notes += lin_notes
+    if not H.native_available():
+        notes.append("native backend not built: reference only")
+    peer_notes = {r["scene"]: r["peers"] for r in rows if "peers" in r}
+    for key, peers in peer_notes.items():
+        if "skipped" in peers:
+            notes.append(f"peers ({key}): {peers['skipped']}")
+            break
+    # headline: native at T threads vs reference, at the largest size with both
+    headline = {}
+    for key in SCENES:
+        both = [r for r in rows if r["scene"] == key and "speedup_vs_reference" in r]
+        if both:
+            r = max(both, key=lambda r: r["particles"])
+            headline[key] = {"particles": r["particles"],
+                             **{k: H.med(v) for k, v in r["speedup_vs_reference"].items()}}
+    # table: one row per scene, size and configuration
+    cols = ["scene", "N", "config", "particle-steps/s", "spread", "ns/particle-step", "x reference"]
+    trows = []
+    for r in rows:
+        for c in configs:
+            ps = r["particle_steps_per_second"].get(c)
+            if not ps:
+                continue
+            trows.append([r["scene"], r["particles"], c, ps["median"], f"{ps['spread']:.0%}" if ps["spread"] is not None else "-",
+                          r["ns_per_particle_step"][c], H.med(r.get("speedup_vs_reference", {}).get(c))])
+    # plots: ns per particle-step against N (spread bars: min..max of the rounds), and the speedups
+    panels = []
+    for key in SCENES:
+        rs = sorted((r for r in rows if r["scene"] == key), key=lambda r: r["particles"])
+        series = {}
+        for c in configs:
+            pts = [(r["particles"], r["particle_steps_per_second"][c]) for r in rs if c in r["particle_steps_per_second"]]
+            if pts:
+                series[c] = {"x": [p[0] for p in pts], "y": [1e9 / p[1]["median"] for p in pts],
+                             "lo": [1e9 / p[1]["max"] for p in pts], "hi": [1e9 / p[1]["min"] for p in pts]}
+        panels.append({"title": f"{key}: cost per particle-step (flat = linear in N)", "xlabel": "particles N",
+                       "ylabel": "ns per particle-step (median, min..max)", "series": series, "logx": True,
+                       "logy": True})
+    for key in SCENES:
+        rs = sorted((r for r in rows if r["scene"] == key and "speedup_vs_reference" in r), key=lambda r: r["particles"])
+        series = {}
+        for c in configs[1:]:
+            pts = [(r["particles"], r["speedup_vs_reference"][c]) for r in rs if c in r["speedup_vs_reference"]]
+            if pts:
+                series[f"{c} / reference"] = {"x": [p[0] for p in pts], "y": [p[1]["median"] for p in pts],
+                                              "lo": [p[1]["min"] for p in pts], "hi": [p[1]["max"] for p in pts]}
+        panels.append({"title": f"{key}: speedup over the reference (paired rounds)", "xlabel": "particles N",
+                       "ylabel": "ratio of particle-steps/s", "series": series, "logx": True})
+    plot = H.plot_series(ctx.out / "throughput.png", panels, title=TITLE, ncols=3)
+    notes.append("rates are wall clock on a machine that may be shared; the per-CPU-second rate of the calling "
+                 "thread (reference, native_1) is immune to other load")
+    return {"results": {"runs": rows, "ns_per_particle_step_vs_n": lin, "native_vs_reference": headline,
+                        "peers": peer_notes},
+            "table": {"columns": cols, "rows": trows}, "plots": [plot], "notes": notes}
