@@ -25,6 +25,7 @@ TITLE = "throughput: particle-steps/s, reference vs native at 1..T threads (vs p
 FULL_SIZES = (1_000, 10_000, 100_000, 1_000_000)
 QUICK_SIZES = (1_000, 4_000)
 PEER_SIZE = {True: 1_000, False: 10_000}  # where peer columns are asked for (one size per scene)
+REFERENCE_MAX = {"fcc3d_bonded": 100_000}  # the reference at 1e6 FCC particles needs ~9.5 GB and a minute to build
 
 
 def _configs(ctx, scene, with_reference):
@@ -103,7 +104,7 @@ def run(ctx) -> dict:
     rows, notes = [], []
     for key in SCENES:
         for n in sizes:
-            r = measure(ctx, key, n)
+            r = measure(ctx, key, n, with_reference=n <= REFERENCE_MAX.get(key, n))
             rows.append(r)
             ps = r["particle_steps_per_second"]
             ctx.log(f"  {key:18s} N={r['particles']:8d}  " + "  ".join(
@@ -113,6 +114,9 @@ def run(ctx) -> dict:
     notes += lin_notes
     if not H.native_available():
         notes.append("native backend not built: reference only")
+    for key, nmax in REFERENCE_MAX.items():
+        if any(r["scene"] == key and r["particles"] > nmax for r in rows):
+            notes.append(f"{key}: no reference above N = {nmax} (memory ~10 GB, build time)")
     peer_notes = {r["scene"]: r["peers"] for r in rows if "peers" in r}
     for key, peers in peer_notes.items():
         if "skipped" in peers:
