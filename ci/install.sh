@@ -2,6 +2,19 @@
 # Install the package and its test dependencies into .venv (fresh Debian 12 / Python 3.11).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+# The peer codes of the cross-code comparisons (tests marked `peer`; lattice_solid.comparisons):
+# Debian's YADE and LIGGGHTS packages (~2 minutes).  Best effort: when apt is unavailable, slow or
+# fails, CI goes on and the peer tests skip with the reason.
+if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    if ! command -v yade >/dev/null 2>&1 || ! command -v liggghts >/dev/null 2>&1; then
+        export DEBIAN_FRONTEND=noninteractive
+        { timeout 300 apt-get update -qq \
+          && timeout 900 apt-get install -y -qq --no-install-recommends yade liggghts >/dev/null; } \
+          || echo "warning: could not install yade/liggghts with apt; the peer comparisons will be skipped" >&2
+    fi
+fi
+
 python3 -m venv .venv
 .venv/bin/python -m pip install --upgrade --quiet pip
 .venv/bin/python -m pip install --quiet -e '.[test]'

@@ -3,6 +3,7 @@
     lsm run SCENE.toml --steps N --out run.h5 [--every K] [--backend NAME] [--no-progress]
     lsm verify [--out DIR] [--backend NAME] [--case NAME ...] [--list] [--no-progress]
     lsm scene SCENE.toml
+    lsm compare SCENE.toml --with yade,liggghts --out DIR [--steps N]
 
 Exit codes: 0 success; 1 verification failed (or an I/O error during a run); 2 invalid input
 (a scene that fails validation, an unknown backend, bad options); 3 the simulation blew up
@@ -241,8 +242,46 @@ def _add_bench(sub) -> None:
     add_parser(sub)
 
 
+# ======================================================================= lsm compare
+def _add_compare(sub) -> None:
+    p = sub.add_parser(
+        "compare", help="run a TOML scene in ours and in YADE / LIGGGHTS side by side",
+        description="Run SCENE on our backend and on each peer code named in --with (as subprocesses; "
+                    "decks kept in DIR/<peer>/), measure every code the same way and write DIR/compare.md, "
+                    "DIR/compare.json and one overlay plot per observable. A peer that is not installed is "
+                    "skipped with a line saying how to install it; one that cannot express the scene is "
+                    "refused with the feature named. Exits 0 when every compared observable is within "
+                    "tolerance, 1 otherwise (or when a peer failed), 2 on invalid input.")
+    p.add_argument("scene", metavar="SCENE.toml", help="the scene file")
+    p.add_argument("--with", dest="peers", default="yade,liggghts", metavar="LIST",
+                   help="comma-separated peers: yade, liggghts (default: both)")
+    p.add_argument("--out", "-o", required=True, metavar="DIR", help="output folder (created)")
+    p.add_argument("--steps", "-n", type=_positive_int, default=1000, metavar="N",
+                   help="number of time steps (default: 1000)")
+    p.add_argument("--every", "-e", type=_positive_int, default=None, metavar="K",
+                   help="record every K steps (default: steps / 200)")
+    p.add_argument("--backend", "-b", default="reference", metavar="NAME",
+                   help=f"our backend (default: reference; available: {_backends_text()})")
+    p.add_argument("--rtol", type=float, default=0.05, metavar="X",
+                   help="tolerance on max |peer - ours| / max |ours| of each time series (default: 0.05)")
+    p.set_defaults(func=_cmd_compare)
+
+
+def _cmd_compare(args) -> int:
+    from .backends import engine_class
+    from .errors import BackendError
+
+    try:
+        engine_class(args.backend)
+    except BackendError as exc:
+        _error(exc)
+        return EXIT_INPUT
+    from .comparisons.compare import main_args
+    return main_args(args)
+
+
 # ============================================================================ parser
-COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench]  # later: _add_compare
+COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench, _add_compare]
 
 
 def build_parser() -> argparse.ArgumentParser:

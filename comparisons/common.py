@@ -1,0 +1,443 @@
+"""What both peer adapters share: the scene-to-peer mapping, refusals, results, derived observables.
+
+The mapping (per parameter; both peers use SI-style consistent units, so our non-dimensional
+numbers are passed through unchanged: lengths in r0, masses in m, time in sqrt(m/k)):
+
+================  ===========================================  =============================================
+ours              YADE 2023.02a (comparisons/yade.py)          LIGGGHTS 3.8.0 (comparisons/liggghts.py)
+================  ===========================================  =============================================
+k_contact         kn MatchMaker of the Ip2 functor (no-bond    kn peratomtypepair (model hooke/stiffness)
+                  scenes); young = k / R (bond scenes, since
+                  CohFrictMat derives kn = E R for equal R)
+k_tangential      kRatio = k_t / k_n  /  poisson = k_t / k_n   kt peratomtypepair
+friction spring   Law2 Cundall-Strack, tan(frictionAngle)=mu   tangential history, coefficientFriction mu
+friction none     frictionAngle = 0                            coefficientFriction 0
+restitution       FrictViscoMat betan = zeta: cn = zeta *      gamman = 2 zeta sqrt(k / m_eff) per type pair
+                  2 sqrt(m_eff kn), m_eff = m for walls        (non-absolute: F = gamman m_eff v_n); one atom
+                                                               type per distinct mass, walls their own type
+tangential damp.  none in CundallStrackVisco                   tangential_damping off, gammat 0
+global damping    refused (NewtonIntegrator damping = 0:       refused (no fix viscous)
+                  YADE's local damping is off)
+gravity           NewtonIntegrator(gravity=g)                  fix gravity |g| vector g/|g|
+dt                O.dt                                         timestep
+rotation          blockedDOFs 'XYZ' (our model has none)       fix nve (not nve/sphere): omega never integrated
+2D                plane-constrained 3D: blockedDOFs 'z',       dimension 2 + fix enforce2d; data-file density
+                  masses set per body (b.state.mass = m)       m / (pi R^2) (area density); masses checked
+walls             utils.wall (axis-aligned, sense = normal)    fix wall/gran primitive xplane/yplane/zplane
+plates            velocity axes: blockedDOFs, state.vel = V;   velocity axes: fix move linear V; force axes:
+                  force axes: free, a driver PyRunner sets     NULL in fix move (integrated) + fix aveforce
+                  every plate particle's force to the plate    (each atom: the group's mean force + F/n);
+                  mean + F/n (rigid for equal masses)          equal plate masses required
+periodic axes     O.periodic, cell = box (others: a cell       boundary p (others m, shrink-wrapped)
+                  large enough that nothing reaches round)
+bonds             CohFrictMat, Law2 CohesionMoment, bonds      refused (no breakable bonds)
+                  created per pair, normalCohesion = k_b
+                  (r_break - r0) / min(R)^2, ks = 0 on bonds
+friction implicit refused                                      refused
+================  ===========================================  =============================================
+
+Walls that are not axis-aligned (an incline) are handled exactly by one rigid rotation of the
+whole scene (positions, velocities, gravity, walls, plates) into a frame where every wall is
+axis-aligned; results are rotated back.  A scene with a periodic box cannot be rotated.
+
+Time integration.  Ours and LIGGGHTS are velocity Verlet (kick-drift-kick, velocity-dependent
+forces at the half-step velocity).  YADE is the equivalent leapfrog (state.vel is the half-step
+velocity): its iteration 0 runs at O.dt = 0 to evaluate F(x0) as ours does (no tangential
+increment yet), the first half kick and drift are then done by hand, and its recorder runs
+between the force loop and the integrator, reporting v(t) = v(t - dt/2) + dt/2 F(t)/m, so all
+three produce the same sequence of (x_n, v_n) up to floating-point order.
+
+Derived observables (:func:`derived_series`) are computed from each code's positions and
+velocities by the same function, so every code is measured the same way: kinetic energy,
+touching pairs, wall contacts and the elastic wall force k (R - d), packing height.
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lattice_solid.errors import BackendError
+
+INSTALL_HINT = ("install it with: apt-get update && apt-get install -y --no-install-recommends yade liggghts "
+                "(Debian 12; see ../shared/notes/peers.md)")
+
+
+class PeerUnavailable(BackendError):
+    """The peer's executable is not installed here."""
+
+
+class PeerUnsupported(BackendError):
+    """The scene uses a feature the peer cannot express; the message names it."""
+
+    def __init__(self, peer: str, feature: str, why: str):
+        self.peer, self.feature = peer, feature
+        super().__init__(f"{peer} cannot run this scene: {feature} ({why}); refused rather than approximated")
+
+
+class PeerRunError(RuntimeError):
+    """The peer ran but failed; the message carries its log tail and the deck's folder."""
+
+
+# ============================================================================ recording
+@dataclass
+class Record:
+    """What to record: every ``every`` steps (and the last step) positions and velocities, the
+    plate forces and (bond scenes) intact bond counts; ``contacts``: the contact forces of the
+    last frame."""
+
+    every: int = 100
+    contacts: bool = False
+
+
+@dataclass
+class Result:
+    """One code's run, in our frame and units.
+
+    steps (T,), time (T,), position (T, N, dim), velocity (T, N, dim); plate_force {name: (T, dim)}
+    (the model's total force on the plate, gravity included, as ``Simulation.observables``);
+    bonds_intact (T,) or None; contacts: last frame's contact forces {"i", "j", "force" (C, dim)}
+    (force on j) or None; loop_seconds: the time stepping alone (no start-up, no output);
+    deck: the generated script/deck (kept); extra: code-specific read-outs."""
+
+    code: str
+    steps: np.ndarray
+    time: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    plate_force: dict = field(default_factory=dict)
+    bonds_intact: np.ndarray | None = None
+    contacts: dict | None = None
+    loop_seconds: float = float("nan")
+    wall_seconds: float = float("nan")
+    deck: Path | None = None
+    version: str = ""
+    mapping: list = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.position.shape[1]
+
+    def particle_steps_per_second(self) -> float:
+        done = int(self.steps[-1] - self.steps[0])
+        return done * self.n / self.loop_seconds if self.loop_seconds > 0 else float("nan")
+
+
+def record_steps(steps: int, every: int) -> np.ndarray:
+    """The recorded steps: 0, every, 2 every, ... and the last step."""
+    s = list(range(0, steps + 1, max(1, every)))
+    if s[-1] != steps:
+        s.append(steps)
+    return np.array(s, dtype=np.int64)
+
+
+# ============================================================================ mapping
+@dataclass
+class PeerScene:
+    """A scene in the peer's frame (3D arrays, the 2D plane at z = 0) with its parameters."""
+
+    dim: int
+    x: np.ndarray
+    v: np.ndarray
+    radius: np.ndarray
+    mass: np.ndarray
+    gravity: np.ndarray
+    kn: float
+    kt: float
+    mu: float
+    zeta: float
+    dt: float
+    walls: list             # dicts: axis, position, sign (+1: normal along +axis)
+    plates: list            # dicts: name, index, velocity (3,), force (3,), force_axes (3,) bool
+    periodic: np.ndarray    # (3,) bool
+    lower: np.ndarray       # (3,) box (periodic axes)
+    upper: np.ndarray
+    bonds: np.ndarray       # (B, 2)
+    k_bond: float
+    r_break: np.ndarray     # (B,) inf: never breaks
+    rotation: np.ndarray    # (dim, dim): x_peer = R x_ours
+
+    def to_ours(self, arr: np.ndarray) -> np.ndarray:
+        """(..., 3) peer-frame vectors -> (..., dim) our frame."""
+        return arr[..., : self.dim] @ self.rotation
+
+
+def _alignment_rotation(scene) -> np.ndarray:
+    """A rotation R with every wall normal R n along a coordinate axis (identity when they are
+    already); raises ValueError when no single rotation does it."""
+    d = scene.dim
+    normals = [np.asarray(w.normal, float) for w in scene.walls]
+    aligned = lambda n: np.isclose(np.max(np.abs(n)), 1.0, rtol=0, atol=1e-12)  # noqa: E731
+    if all(aligned(n) for n in normals):
+        return np.eye(d)
+    if d == 3:
+        raise ValueError("a 3D wall that is not axis-aligned")
+    n = next(n for n in normals if not aligned(n))
+    ang = math.atan2(n[1], n[0])
+    target = round(ang / (math.pi / 2)) * (math.pi / 2)
+    c, s = math.cos(target - ang), math.sin(target - ang)
+    R = np.array([[c, -s], [s, c]])
+    if not all(aligned(R @ m) for m in normals):
+        raise ValueError("walls that no single rotation makes axis-aligned")
+    return R
+
+
+def common_refusals(scene, peer: str) -> None:
+    """Refuse what neither peer can express (raises PeerUnsupported naming the feature)."""
+    p = scene.params
+    if p.friction == "implicit":
+        raise PeerUnsupported(peer, "friction = 'implicit'", "Place and Mora's coupled implicit Coulomb solve exists "
+                              "in no peer code; use friction = 'spring' (Cundall-Strack) to compare")
+    if p.friction == "spring" and p.mu_d() != p.mu_static:
+        raise PeerUnsupported(peer, f"mu_dynamic = {p.mu_d()} != mu_static = {p.mu_static}",
+                              "the peers' Coulomb spring has one friction coefficient")
+    if p.adaptive_dt:
+        raise PeerUnsupported(peer, "adaptive_dt = true", "the peers run a fixed time step")
+    if p.damping > 0:
+        raise PeerUnsupported(peer, f"global viscous damping (params.damping = {p.damping})",
+                              "no peer force matches F = -gamma m v on every particle")
+    for pl in scene.plates:
+        idx = np.asarray(pl.particles)
+        if any(m == "force" for m in pl.drive) and not np.all(scene.mass[idx] == scene.mass[idx[0]]):
+            raise PeerUnsupported(peer, f"a force-driven plate of unequal particle masses (plate {pl.name!r})",
+                                  "the peers share the plate's force out per particle (LIGGGHTS fix aveforce, the "
+                                  "YADE driver), which moves the plate rigidly only when its masses are equal")
+
+
+def map_scene(scene, peer: str) -> PeerScene:
+    """The scene in the peer's frame, after the common refusals."""
+    scene.validate()
+    common_refusals(scene, peer)
+    d = scene.dim
+    try:
+        R = _alignment_rotation(scene)
+    except ValueError as exc:
+        raise PeerUnsupported(peer, str(exc), "both peers' planar walls are axis-aligned") from None
+    rotated = not np.allclose(R, np.eye(d))
+    if rotated and scene.periodic().any():
+        raise PeerUnsupported(peer, "a tilted wall together with a periodic box",
+                              "the rotation that aligns the wall would tilt the periodic cell")
+    p = scene.params
+
+    def lift(a):  # (N, d) -> (N, 3) in the peer frame
+        a = np.atleast_2d(np.asarray(a, float)) @ R.T
+        return np.hstack([a, np.zeros((len(a), 3 - d))]) if d == 2 else a.copy()
+
+    walls = []
+    for w in scene.walls:
+        n = R @ np.asarray(w.normal, float)
+        axis = int(np.argmax(np.abs(n)))
+        walls.append({"axis": axis, "position": float((R @ np.asarray(w.point, float))[axis]),
+                      "sign": 1 if n[axis] > 0 else -1})
+    plates = []
+    for pl in scene.plates:
+        idx = np.asarray(pl.particles, np.int64)
+        force_axes = np.array([m == "force" for m in pl.drive] + [False] * (3 - d))
+        if force_axes.any() and rotated:
+            raise PeerUnsupported(peer, "a force-driven plate together with a tilted wall",
+                                  "the plate's drive axes would not stay coordinate axes in the rotated frame")
+        value = np.asarray(pl.value, float)
+        vel = np.zeros(3)
+        vel[:d] = np.where(force_axes[:d], 0.0, value)
+        mean_v = (scene.mass[idx, None] * scene.velocity[idx]).sum(axis=0) / scene.mass[idx].sum()
+        vel[:d] = np.where(force_axes[:d], mean_v, vel[:d])  # force axes start at the plate's mean velocity
+        force = np.zeros(3)
+        force[:d] = np.where(force_axes[:d], value, 0.0)
+        plates.append({"name": pl.name, "index": idx, "velocity": lift(vel[None, :d])[0], "force": force,
+                       "force_axes": force_axes})
+    periodic = np.zeros(3, bool)
+    lower, upper = np.zeros(3), np.zeros(3)
+    if scene.box is not None:
+        periodic[:d] = scene.box.periodic
+        lower[:d], upper[:d] = scene.box.lower, scene.box.upper
+    g = lift(scene.gravity()[None])[0]
+    return PeerScene(dim=d, x=lift(scene.position), v=lift(scene.velocity), radius=scene.radius.copy(),
+                     mass=scene.mass.copy(), gravity=g, kn=p.k_contact, kt=p.k_t(),
+                     mu=p.mu_static if p.friction == "spring" else 0.0, zeta=p.damping_ratio(), dt=p.dt,
+                     walls=walls, plates=plates, periodic=periodic, lower=lower, upper=upper,
+                     bonds=np.asarray(scene.bonds, np.int64).reshape(-1, 2), k_bond=p.k_bond,
+                     r_break=scene.bond_r_break() if len(scene.bonds) else np.zeros(0), rotation=R)
+
+
+def mapping_lines(ps: PeerScene, peer: str) -> list[str]:
+    """Human-readable parameter mapping written next to the deck (mapping.txt)."""
+    lines = [f"# how the scene was mapped to {peer} (see comparisons/common.py for the table)",
+             f"dimension            {ps.dim}D" + (" as plane-constrained 3D" if ps.dim == 2 else ""),
+             f"particles            {len(ps.x)}",
+             f"k_n                  {ps.kn!r}", f"k_t                  {ps.kt!r}",
+             f"mu                   {ps.mu!r}", f"zeta (dashpot)       {ps.zeta!r}",
+             f"dt                   {ps.dt!r}", f"gravity              {ps.gravity.tolist()}",
+             f"walls                {[(w['axis'], w['position'], w['sign']) for w in ps.walls]}",
+             f"plates               {[(p['name'], len(p['index']), p['velocity'].tolist(), p['force'].tolist()) for p in ps.plates]}",
+             f"periodic axes        {np.flatnonzero(ps.periodic).tolist()}",
+             f"bonds                {len(ps.bonds)} (k_b = {ps.k_bond!r})",
+             "rotation into the peer frame " + json.dumps(np.round(ps.rotation, 15).tolist()),
+             "rotations blocked; no local/global damping; tangential damping off"]
+    return lines
+
+
+# ============================================================================ running
+def find_executable(name: str) -> str | None:
+    return shutil.which(name)
+
+
+def require_executable(name: str, peer: str) -> str:
+    exe = find_executable(name)
+    if exe is None:
+        raise PeerUnavailable(f"{peer} is not installed (no '{name}' on PATH): {INSTALL_HINT}")
+    return exe
+
+
+def run_process(cmd, cwd: Path, log: Path, timeout: float, env_extra=None) -> float:
+    """Run a peer; its stdout and stderr go to ``log``.  Returns the wall time; raises PeerRunError
+    with the log's tail when it fails."""
+    import os
+
+    env = dict(os.environ)
+    env.update({"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
+    env.pop("PYTHONPATH", None)  # YADE runs Debian's own python: keep our environment out of it
+    env.pop("PYTHONHOME", None)
+    env.update(env_extra or {})
+    t0 = time.perf_counter()
+    with open(log, "w") as fh:
+        try:
+            proc = subprocess.run(cmd, cwd=cwd, stdout=fh, stderr=subprocess.STDOUT, env=env, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise PeerRunError(f"{cmd[0]} timed out after {timeout:.0f} s (deck in {cwd})") from None
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        tail = log.read_text(errors="replace").strip().splitlines()[-15:]
+        raise PeerRunError(f"{cmd[0]} exited {proc.returncode} (deck in {cwd}); log tail:\n" + "\n".join(tail))
+    return wall
+
+
+# ============================================================================ ours
+def run_ours(scene, steps: int, record: Record, backend: str = "reference", **backend_options) -> Result:
+    """Our backend on the same scene with the same recording (time stepping timed alone)."""
+    from lattice_solid import Simulation
+    from lattice_solid.observers import Callback
+
+    sim = Simulation(scene, backend=backend, **backend_options)
+    want = set(record_steps(steps, record.every).tolist())
+    rows = []
+    spent = [0.0]
+
+    def grab(s):
+        if s.engine.step not in want or (rows and rows[-1][0] == s.engine.step):
+            return
+        t0 = time.perf_counter()
+        e = s.engine
+        rows.append((e.step, e.time, e.x.copy(), e.v.copy(),
+                     {k: np.asarray(v, float).copy() for k, v in e.plate_forces().items()},
+                     int(np.sum(e.bonds_alive()))))
+        spent[0] += time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    sim.run(steps, observers=[Callback(grab, every=max(1, record.every))])
+    wall = time.perf_counter() - t0
+    names = list(rows[0][4]) if rows else []
+    res = Result(code=f"ours ({backend})", steps=np.array([r[0] for r in rows]), time=np.array([r[1] for r in rows]),
+                 position=np.array([r[2] for r in rows]), velocity=np.array([r[3] for r in rows]),
+                 plate_force={n: np.array([r[4][n] for r in rows]) for n in names},
+                 bonds_intact=np.array([r[5] for r in rows]) if len(scene.bonds) else None,
+                 loop_seconds=wall - spent[0], wall_seconds=wall, version="lattice-solid")
+    if record.contacts:
+        res.contacts = our_contacts(sim)
+    return res
+
+
+def our_contacts(sim) -> dict:
+    """Last-frame contact forces of our engine (touching unbonded pairs: normal + friction), force on j."""
+    e = sim.engine
+    ctx = getattr(e, "ctx", None)
+    c = getattr(ctx, "contacts", None) if ctx is not None else None
+    if c is None:
+        return {"i": np.zeros(0, int), "j": np.zeros(0, int), "force": np.zeros((0, e.x.shape[1]))}
+    i, j, dx, r, r0, normal = c
+    f = (normal / r)[:, None] * dx
+    fr = getattr(e, "friction", None)
+    last = getattr(fr, "last", None) if fr is not None else None
+    if last and "force" in last:
+        pair = last["a"] >= 0
+        key = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(last["a"][pair], last["b"][pair]))}
+        ft = last["force"][pair]
+        for k, (a, b) in enumerate(zip(i, j)):
+            m = key.get((int(a), int(b)))
+            if m is not None:
+                f[k] += ft[m]
+    return {"i": np.asarray(i), "j": np.asarray(j), "force": f}
+
+
+# ============================================================================ observables
+def derived_series(scene, res: Result) -> dict:
+    """Observables computed the same way for every code from its positions and velocities.
+
+    kinetic (T,): sum m v^2 / 2; contacts (T,): touching pairs r < R_i + R_j that are not bonded in
+    the scene; wall_contacts (T,); wall_force/<k> (T,): elastic normal force sum k (R - d)+ on wall k;
+    overlap_energy (T,): k delta^2 / 2 over pairs and walls; height (T,): max over particles of the
+    vertical coordinate plus radius (vertical: the last axis); mean_height (T,)."""
+    from lattice_solid.reference.neighbours import build_pairs
+    from lattice_solid.reference.space import Space
+
+    space = Space.of(scene)
+    k = scene.params.k_contact
+    R, m = scene.radius, scene.mass
+    n = scene.n
+    bonded = set((scene.bonds[:, 0] * n + scene.bonds[:, 1]).tolist()) if len(scene.bonds) else set()
+    out = {"kinetic": [], "contacts": [], "wall_contacts": [], "overlap_energy": [], "height": [], "mean_height": []}
+    for w in range(len(scene.walls)):
+        out[f"wall_force/{w}"] = []
+    up = scene.dim - 1
+    for x, v in zip(res.position, res.velocity):
+        out["kinetic"].append(0.5 * float(np.sum(m[:, None] * v * v)))
+        if n > 1:
+            i, j, r = build_pairs(x, R, 1e-9, space)
+            touch = r < R[i] + R[j]
+            if bonded:
+                key = i * n + j
+                touch &= ~np.isin(key, np.fromiter(bonded, np.int64))
+            delta = (R[i] + R[j] - r)[touch]
+        else:
+            delta = np.zeros(0)
+        out["contacts"].append(int(len(delta)))
+        energy = 0.5 * k * float(np.sum(delta**2))
+        wc = 0
+        for w_i, w in enumerate(scene.walls):
+            dist = (x - w.point) @ w.normal
+            ov = np.maximum(R - dist, 0.0)
+            wc += int(np.count_nonzero(ov))
+            out[f"wall_force/{w_i}"].append(k * float(ov.sum()))
+            energy += 0.5 * k * float(np.sum(ov**2))
+        out["wall_contacts"].append(wc)
+        out["overlap_energy"].append(energy)
+        out["height"].append(float(np.max(x[:, up] + R)))
+        out["mean_height"].append(float(np.mean(x[:, up])))
+    return {key: np.asarray(val) for key, val in out.items()}
+
+
+def unwrap(scene, position: np.ndarray) -> np.ndarray:
+    """Positions (T, N, d) made continuous in time along periodic axes (for displacements)."""
+    from lattice_solid.reference.space import Space
+
+    space = Space.of(scene)
+    if not space.any_periodic:
+        return position
+    out = position.copy()
+    for t in range(1, len(out)):
+        step = space.displacement(position[t - 1], position[t])
+        out[t] = out[t - 1] + step
+    return out
+
+
+def relative_deviation(a, b, scale=None) -> float:
+    """max |a - b| / scale (scale: max |b|, at least tiny)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    s = float(np.max(np.abs(b))) if scale is None else float(scale)
+    return float(np.max(np.abs(a - b))) / max(s, 1e-300)

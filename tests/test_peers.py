@@ -1,0 +1,189 @@
+"""Cross-code comparisons (lattice_solid.comparisons): the peer verification cases, the adapters'
+refusals and deck generation, and ``lsm compare``.
+
+Tests that run YADE or LIGGGHTS are marked ``peer`` and skipped with the reason when the peer is
+not installed (CI installs both: ci/install.sh).  Refusals and deck generation need no peer."""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from lattice_solid import Params, Scene, Wall, triangular_lattice
+from lattice_solid.comparisons import PeerUnsupported, Record, adapter
+from lattice_solid.verification.registry import CASES, load_all
+
+HAVE = {name: shutil.which(name) is not None for name in ("yade", "liggghts")}
+HAVE_ALL = all(HAVE.values())
+MISSING = ", ".join(n for n, ok in HAVE.items() if not ok)
+
+
+def _peer_case_names():
+    import lattice_solid.verification.peer_cases  # noqa: F401  (registers them even before load_all knows)
+
+    load_all()
+    return sorted(n for n, c in CASES.items() if "peer" in c.tags)
+
+
+@pytest.fixture(autouse=True)
+def _decks_in_tmp(tmp_path, monkeypatch):
+    monkeypatch.setenv("LSM_PEER_OUT", str(tmp_path / "peer-runs"))
+
+
+# ============================================================================ registry cases
+@pytest.mark.peer
+@pytest.mark.parametrize("name", _peer_case_names())
+def test_peer_case(name):
+    outcome = CASES[name].execute("reference")
+    if outcome.details.get("skipped"):
+        pytest.skip(f"{name}: {outcome.details['skipped']}")
+    failed = [r for r in outcome.details.get("deviations", []) if not r["passed"]]
+    lines = [f"{r['peer']}: {r['quantity']} = {r['deviation']:.4g} > {r['tolerance']:.4g}" for r in failed]
+    assert outcome.passed, "\n".join([outcome.message] + lines)
+
+
+def test_seven_peer_cases_are_registered_and_tagged():
+    names = _peer_case_names()
+    assert len(names) == 7, names
+    for n in names:
+        c = CASES[n]
+        for field in ("title", "quantity", "expected", "source", "tolerance"):
+            assert getattr(c, field).strip(), f"{n}: empty {field}"
+
+
+def test_a_missing_peer_skips_rather_than_passes(monkeypatch):
+    import lattice_solid.comparisons.common as common
+
+    monkeypatch.setattr(common, "find_executable", lambda name: None)
+    outcome = CASES["peer_wall_sliding"].execute("reference")
+    assert outcome.passed is False
+    assert "not installed" in outcome.details["skipped"]
+
+
+# ============================================================================ refusals
+def _pair(**params):
+    return Scene(dim=2, position=[[0.0, 0.0], [1.2, 0.0]], radius=[0.5, 0.5], mass=[1.0, 1.0],
+                 params=Params(**params)).validate()
+
+
+@pytest.mark.parametrize("peer", ["yade", "liggghts"])
+def test_implicit_friction_is_refused_by_name(peer):
+    with pytest.raises(PeerUnsupported, match="friction = 'implicit'"):
+        adapter(peer).check(_pair(friction="implicit"))
+
+
+@pytest.mark.parametrize("peer", ["yade", "liggghts"])
+@pytest.mark.parametrize("params,feature", [
+    (dict(friction="spring", mu_static=0.6, mu_dynamic=0.4), "mu_dynamic"),
+    (dict(adaptive_dt=True), "adaptive_dt"),
+    (dict(damping=0.1), "global viscous damping"),
+])
+def test_other_inexpressible_features_are_refused(peer, params, feature):
+    with pytest.raises(PeerUnsupported, match=feature):
+        adapter(peer).check(_pair(**params))
+
+
+def test_liggghts_refuses_breakable_bonds_yade_accepts_them():
+    scene = triangular_lattice(4, 4, params=Params(r_break=1.02))
+    with pytest.raises(PeerUnsupported, match="breakable bonds"):
+        adapter("liggghts").check(scene)
+    adapter("yade").check(scene)
+
+
+def test_tilted_walls_map_by_one_rotation_and_crossed_tilts_are_refused():
+    th = math.radians(20)
+    n = [-math.sin(th), math.cos(th)]
+    one = Scene(dim=2, position=[[0.0, 0.6]], radius=[0.5], mass=[1.0], walls=[Wall([0.0, 0.0], n)]).validate()
+    ps = adapter("liggghts").check(one)
+    assert ps.walls[0]["axis"] == 1 and np.allclose(ps.rotation @ np.array(n), [0.0, 1.0])
+    m = [math.cos(0.3), math.sin(0.3)]  # not perpendicular to n
+    two = one.replace(walls=[Wall([0.0, 0.0], n), Wall([0.0, 0.0], m)]).validate()
+    with pytest.raises(PeerUnsupported, match="no single rotation"):
+        adapter("yade").check(two)
+
+
+def test_decks_are_written_without_running_the_peer(tmp_path):
+    from lattice_solid.comparisons import liggghts, yade
+    from lattice_solid.comparisons.cases import settling_scene
+
+    scene = settling_scene(40, 2, 8.0)
+    liggghts.write(scene, 100, Record(every=10), tmp_path / "l")
+    yade.write(scene, 100, Record(every=10), tmp_path / "y")
+    deck = (tmp_path / "l" / "liggghts.in").read_text()
+    for line in ("dimension 2", "fix e2d all enforce2d", "pair_style gran model hooke/stiffness",
+                 "tangential_damping off", "fix integr free nve", "wall/gran"):
+        assert line in deck, line
+    assert "nve/sphere" not in deck
+    data = (tmp_path / "l" / "liggghts.data").read_text()
+    rho = float(1.0 / (math.pi * scene.radius[0] ** 2))  # 2D area density: mass 1 = rho pi R^2
+    assert f"{rho!r}" in data
+    params = json.loads((tmp_path / "y" / "yade_params.json").read_text())
+    assert params["law"] == "visco" and params["zeta"] == pytest.approx(scene.params.damping_ratio())
+    script = (tmp_path / "y" / "yade_script.py").read_text()
+    assert "NewtonIntegrator(damping=0.0" in script and "XYZ" in script
+    assert (tmp_path / "y" / "mapping.txt").exists() and (tmp_path / "l" / "mapping.txt").exists()
+
+
+# ============================================================================ lsm compare
+COMPARE_TOML = """
+dim = 2
+[particles]
+position = [[0.0, 0.0], [1.2, 0.0]]
+velocity = [[0.05, 0.0], [-0.05, 0.0]]
+radius = [0.5, 0.5]
+mass = [1.0, 1.0]
+[params]
+dt = 0.01
+restitution = 0.8
+"""
+
+
+@pytest.mark.peer
+@pytest.mark.skipif(not HAVE_ALL, reason=f"not installed: {MISSING}")
+def test_compare_writes_table_plots_and_decks(tmp_path):
+    from lattice_solid import cli
+
+    scene = tmp_path / "pair.toml"
+    scene.write_text(COMPARE_TOML)
+    out = tmp_path / "cmp"
+    rc = cli.main(["compare", str(scene), "--with", "yade,liggghts", "--out", str(out), "--steps", "400",
+                   "--every", "2"])
+    assert rc == 0
+    table = json.loads((out / "compare.json").read_text())
+    assert set(table["codes"]) >= {"ours (reference)", "yade", "liggghts"}
+    assert (out / "compare.md").read_text().startswith("# lsm compare")
+    assert list(out.glob("*.png"))
+    assert (out / "yade" / "yade_script.py").exists() and (out / "liggghts" / "liggghts.in").exists()
+    row = next(r for r in table["rows"] if r["peer"] == "liggghts" and r["observable"] == "kinetic")
+    assert row["passed"]
+
+
+def test_compare_without_a_peer_says_how_to_install_and_skips_it(tmp_path, monkeypatch, capsys):
+    import lattice_solid.comparisons.common as common
+    from lattice_solid import cli
+
+    monkeypatch.setattr(common, "find_executable", lambda name: None)
+    scene = tmp_path / "pair.toml"
+    scene.write_text(COMPARE_TOML)
+    rc = cli.main(["compare", str(scene), "--with", "yade", "--out", str(tmp_path / "c"), "--steps", "50"])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert "yade" in err and "apt-get install" in err
+    table = json.loads((tmp_path / "c" / "compare.json").read_text())
+    assert table["skipped"]["yade"]
+
+
+def test_compare_refusal_is_reported_not_approximated(tmp_path, capsys):
+    from lattice_solid import cli
+
+    scene = tmp_path / "implicit.toml"
+    scene.write_text(COMPARE_TOML + 'friction = "implicit"\n')
+    rc = cli.main(["compare", str(scene), "--with", "yade,liggghts", "--out", str(tmp_path / "c"), "--steps", "20"])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert "friction = 'implicit'" in err
+    table = json.loads((tmp_path / "c" / "compare.json").read_text())
+    assert set(table["refused"]) == {"yade", "liggghts"}
