@@ -484,13 +484,13 @@ def peer_bonded_fracture(backend: str):
                                "bonds_left": int(runs.ours.bonds_intact[-1]), "bonds": len(lat.bonds),
                                "peak_force": float(np.max(np.abs(fo)))}
     disp = runs.ours.time * float(lat.plates[1].value[1])
-    series["ours lattice plate force"] = (disp.tolist(), fo.tolist())
+    series["ours lattice: tension on the top plate"] = (disp.tolist(), (-fo).tolist())
     for name, res in runs.peers.items():
         f = res.plate_force["top"][:, 1]
         k = first_break(res)
         details[f"lattice {name}"] = {"first_break_step": int(res.steps[k]) if k is not None else None,
                                       "bonds_left": int(res.bonds_intact[-1]), "peak_force": float(np.max(np.abs(f)))}
-        series[f"{name} lattice plate force"] = (disp.tolist(), f.tolist())
+        series[f"{name} lattice: tension on the top plate"] = (disp.tolist(), (-f).tolist())
         table.add(name, "lattice plate force history vs ours", float(np.max(np.abs(f - fo))), 0.0,
                   float(np.max(np.abs(f - fo))) / float(np.max(np.abs(fo))), 1e-6, "abs")
         table.add(name, "lattice first break (recorded frame) vs ours", k, ko,

@@ -1,0 +1,76 @@
+"""Run every peer verification case and record each measured deviation next to its tolerance, and
+the throughput of every code on the 2D settling case, in one JSON file.
+
+    python -m lattice_solid.comparisons.record [--out comparisons/results/peer_cases.json] [--backend reference]
+
+The committed ``comparisons/results/peer_cases.json`` was written by this command; it also lists
+the machine, the peer versions and each case's wall time.  Decks of the run go to ``$LSM_PEER_OUT``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "peer_cases.json"
+
+
+def record(out: Path, backend: str = "reference") -> dict:
+    from lattice_solid.verification.registry import CASES, load_all
+    from lattice_solid.verification.report import _jsonable, machine_facts
+
+    load_all()
+    names = sorted(n for n, c in CASES.items() if "peer" in c.tags)
+    doc = {"machine": machine_facts(backend), "peers": _peer_versions(), "cases": {}}
+    for name in names:
+        c = CASES[name]
+        t0 = time.perf_counter()
+        o = c.execute(backend)
+        wall = time.perf_counter() - t0
+        entry = {"title": c.title, "passed": o.passed, "wall_seconds": wall, "tolerance_rationale": c.tolerance,
+                 "skipped": o.details.get("skipped"), "refused": o.details.get("refused", {}),
+                 "worst": o.details.get("worst"), "message": o.message,
+                 "deviations": [{k: r[k] for k in ("peer", "quantity", "deviation", "tolerance", "kind", "passed")}
+                                for r in o.details.get("deviations", [])]}
+        if "throughput" in o.details:
+            entry["throughput"] = o.details["throughput"]
+        doc["cases"][name] = _jsonable(entry)
+        print(f"{name:28s} {'PASS' if o.passed else ('SKIP' if entry['skipped'] else 'FAIL')}  {wall:6.1f} s",
+              file=sys.stderr)
+    settle = doc["cases"].get("peer_settling_2d", {})
+    if "throughput" in settle:
+        doc["throughput_case4"] = {
+            "case": "peer_settling_2d (2000 discs, 4000 steps, one core each, measured in the same run)",
+            "particle_steps_per_second": {k: v["particle_steps_per_second"] for k, v in settle["throughput"].items()}}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    return doc
+
+
+def _peer_versions() -> dict:
+    import subprocess
+
+    out = {}
+    for pkg in ("yade", "liggghts"):
+        try:
+            r = subprocess.run(["dpkg-query", "-W", "-f=${Version}", pkg], capture_output=True, text=True, timeout=10)
+            out[pkg] = r.stdout.strip() or None
+        except (OSError, subprocess.SubprocessError):
+            out[pkg] = None
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m lattice_solid.comparisons.record", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--backend", default="reference")
+    args = ap.parse_args(argv)
+    doc = record(args.out, args.backend)
+    print(f"wrote {args.out}")
+    return 0 if all(c["passed"] for c in doc["cases"].values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
