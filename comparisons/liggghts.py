@@ -188,7 +188,8 @@ def write(scene, steps: int, record: Record, out: Path) -> dict:
              "dump_modify d sort id format \"%d" + " %.17g" * 7 + "\""]
     if record.contacts:
         deck += ["compute cpg all pair/gran/local id force",
-                 f"dump dc all local {steps} liggghts_contacts.txt c_cpg[1] c_cpg[2] c_cpg[3] c_cpg[4] c_cpg[5] c_cpg[6]"]
+                 f"dump dc all local {steps} liggghts_contacts.txt c_cpg[1] c_cpg[2] c_cpg[3] c_cpg[4] c_cpg[5] c_cpg[6]",
+                 "dump_modify dc format \"%.17g %.17g %.17g %.17g %.17g %.17g\""]
     deck.append(f"run {steps}")
     if steps % every:
         deck += ["# the last step is not a multiple of the dump period: dump it with a zero-step run",
@@ -307,7 +308,10 @@ def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0) ->
 
 def _read_contacts(path: Path, ids, ps: PeerScene, step: int) -> dict:
     """Last-frame pair contacts: LIGGGHTS IDs back to our indices, force as written by
-    pair/gran/local (the force on the first atom of the pair); we report the force on j."""
+    pair/gran/local (the force on the first atom of the pair); we report the force on j.
+    pair/gran/local re-evaluates each contact at output time, with the end-of-step velocities, so
+    its dashpot part differs from the force that acted (evaluated at the half-step velocity) by
+    c (dt/2) dv'; without a dashpot it is the acting force exactly."""
     inv = {int(v): k for k, v in enumerate(ids)}
     blocks, cur, k = {}, None, 0
     lines = path.read_text().split("\n") if path.exists() else []

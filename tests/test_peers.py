@@ -127,6 +127,28 @@ def test_decks_are_written_without_running_the_peer(tmp_path):
     assert (tmp_path / "y" / "mapping.txt").exists() and (tmp_path / "l" / "mapping.txt").exists()
 
 
+@pytest.mark.peer
+@pytest.mark.skipif(not HAVE_ALL, reason=f"not installed: {MISSING}")
+def test_contact_forces_are_read_back_in_our_convention(tmp_path):
+    import dataclasses
+
+    from lattice_solid.comparisons.cases import run_all_codes, settling_scene
+
+    s = settling_scene(60, 2, 10.0)
+    s = s.replace(params=dataclasses.replace(s.params, friction="none", restitution=1.0)).validate()
+    runs = run_all_codes("contacts", s, 300, Record(every=100, contacts=True))
+
+    def by_pair(c):  # force on the higher index of each pair
+        return {(min(i, j), max(i, j)): (f if i < j else -f) for i, j, f in zip(c["i"], c["j"], c["force"])}
+
+    ours = by_pair(runs.ours.contacts)
+    assert ours
+    for name, res in runs.peers.items():
+        theirs = by_pair(res.contacts)
+        assert set(theirs) == set(ours), name
+        assert max(np.abs(theirs[k] - ours[k]).max() for k in ours) < 1e-12, name
+
+
 # ============================================================================ lsm compare
 COMPARE_TOML = """
 dim = 2
