@@ -20,7 +20,7 @@ import numpy as np
 from lattice_solid import Params, Scene, Wall
 
 from . import PEERS, adapter
-from .common import PeerUnsupported, Record, Result, derived_series, run_ours, unwrap
+from .common import PeerUnsupported, Record, Result, derived_series, run_ours
 
 
 def output_root() -> Path:

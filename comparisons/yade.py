@@ -22,7 +22,6 @@ Laws (see comparisons/common.py for the full mapping table):
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
