@@ -1,6 +1,6 @@
 """The ``lsm`` command line.
 
-    lsm run SCENE.toml --steps N --out run.h5 [--every K] [--backend NAME] [--no-progress]
+    lsm run SCENE.toml --steps N --out run.h5 [--every K] [--backend NAME] [--threads T] [--no-progress]
     lsm verify [--out DIR] [--backend NAME] [--case NAME ...] [--list] [--no-progress]
     lsm scene SCENE.toml
     lsm compare SCENE.toml --with yade,liggghts --out DIR [--steps N]
@@ -69,6 +69,9 @@ def _add_run(sub) -> None:
                    help="write a frame every K steps, plus the first and the last step (default: 100)")
     p.add_argument("--backend", "-b", default="reference", metavar="NAME",
                    help=f"the simulation backend (default: reference; available: {_backends_text()})")
+    p.add_argument("--threads", "-t", type=_positive_int, default=None, metavar="T",
+                   help="OpenMP threads of the native backend (default: its own default); results do not "
+                        "depend on it")
     p.add_argument("--fields", default="position,velocity", metavar="LIST",
                    help="comma-separated per-particle fields to write per frame, from position, velocity, "
                         "force, heat (frictional heat per particle) (default: position,velocity)")
@@ -98,7 +101,8 @@ def _cmd_run(args) -> int:
     # everything that can reject the input happens before the writer exists (so no file is left)
     try:
         scene = load_scene(args.scene)
-        sim = Simulation(scene, backend=args.backend)
+        options = {} if args.threads is None or args.backend != "native" else {"threads": args.threads}
+        sim = Simulation(scene, backend=args.backend, **options)
     except (SceneError, BackendError) as exc:
         _error(exc)
         return EXIT_INPUT

@@ -20,8 +20,8 @@ def _explain(name, outcome) -> str:
     return "\n".join(lines)
 
 
-@pytest.mark.parametrize("name", sorted(load_all()))
-def test_case(name):
+@pytest.mark.parametrize("name", sorted(n for n, c in load_all().items() if "peer" not in c.tags))
+def test_case(name):  # the peer-code cases run in tests/test_peers.py, skipped where a peer is missing
     outcome = CASES[name].execute("reference")
     assert outcome.passed, _explain(name, outcome)
 

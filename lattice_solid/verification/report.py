@@ -152,9 +152,11 @@ def plot_outcome(name: str, title: str, o: Outcome, path: Path) -> bool:
 # ============================================================================ markdown
 def _markdown(facts: dict, rows: list[dict], all_passed: bool, total_wall: float) -> str:
     passed = sum(r["passed"] for r in rows)
+    skipped = [r for r in rows if r.get("skipped")]
     lines = [f"# lattice-solid verification report ({facts['backend']} backend)", "",
-             f"**{passed} of {len(rows)} cases passed** - {'ALL PASSED' if all_passed else 'FAILURES'}; "
-             f"{total_wall:.1f} s.", "",
+             f"**{passed} of {len(rows) - len(skipped)} cases passed** - {'ALL PASSED' if all_passed else 'FAILURES'}"
+             + (f", {len(skipped)} skipped ({'; '.join(sorted({str(r['skipped']) for r in skipped}))})" if skipped else "")
+             + f"; {total_wall:.1f} s.", "",
              "| machine | |", "|---|---|"]
     for k in ("date", "platform", "python", "numpy", "scipy", "matplotlib", "hypothesis", "cpu_count",
               "git_commit", "git_dirty"):
@@ -166,7 +168,8 @@ def _markdown(facts: dict, rows: list[dict], all_passed: bool, total_wall: float
         kind = "rel" if r["relative"] else "abs"
         err = f"{_num(r['error'], 3)} / {_num(r['tolerance'], 3)} ({kind})"
         lines.append(f"| [{r['name']}](#{r['name']}) | {_cell(r['quantity'])} | {_cell(_num(r['measured']))} | "
-                     f"{_cell(_num(r['expected']))} | {_cell(err)} | {'yes' if r['passed'] else '**NO**'} |")
+                     f"{_cell(_num(r['expected']))} | {_cell(err)} | "
+                     f"{'skipped' if r.get('skipped') else 'yes' if r['passed'] else '**NO**'} |")
     for r in rows:
         lines += ["", f"<a id=\"{r['name']}\"></a>", f"## {r['name']}: {r['title']}", "",
                   f"- **result**: {'PASS' if r['passed'] else '**FAIL**'} ({r['wall_seconds']:.2f} s)",
@@ -239,8 +242,13 @@ def run_and_write(out_dir, backend: str = "reference", names=None, progress: boo
     if bar is not None:
         bar.close()
     total = time.perf_counter() - t_all
-    all_passed = bool(results) and all(o.passed for o in results.values())
+    # a peer case whose peer code is not installed is skipped: neither a pass nor a failure
+    ran = {k: o for k, o in results.items() if not o.details.get("skipped")}
+    all_passed = bool(ran) and all(o.passed for o in ran.values())
+    for r in rows:
+        r["skipped"] = r["details"].get("skipped") if isinstance(r.get("details"), dict) else None
     report = {"machine": _jsonable(facts), "all_passed": all_passed, "passed": sum(r["passed"] for r in rows),
+              "skipped": sum(bool(r["skipped"]) for r in rows),
               "total": len(rows), "wall_seconds": total, "cases": rows}
     (out / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False) + "\n")
     (out / "report.md").write_text(_markdown(facts, rows, all_passed, total))
