@@ -226,7 +226,8 @@ def plot_series(path: Path, panels: list, title: str = "", ncols: int | None = N
     n = max(1, len(panels))
     ncols = ncols or min(n, 3)
     nrows = -(-n // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(5.2 * ncols, 3.9 * nrows), squeeze=False)
+    size = (7.5, 5.4) if n == 1 else (5.2 * ncols, 3.9 * nrows)
+    fig, axes = plt.subplots(nrows, ncols, figsize=size, squeeze=False)
     for ax, panel in zip(axes.ravel(), panels):
         for label, data in panel.get("series", {}).items():
             if isinstance(data, dict):  # {"x", "y", optional "lo", "hi" (spread bars), "style"}
@@ -252,8 +253,17 @@ def plot_series(path: Path, panels: list, title: str = "", ncols: int | None = N
             if yv is not None and math.isfinite(yv):
                 ax.axhline(yv, ls="--", lw=1, color="grey")
                 ax.annotate(label, (0.01, yv), xycoords=("axes fraction", "data"), fontsize=7, va="bottom")
+        merged = {}  # lines at (nearly) the same x share one label
         for label, xv in panel.get("vlines", {}).items():
-            if xv is not None and math.isfinite(xv):
+            if xv is None or not math.isfinite(xv):
+                continue
+            near = next((k for k in merged if abs(k - xv) <= 1e-3 * max(abs(k), abs(xv))), None)
+            if near is None:
+                merged[xv] = label
+            else:
+                merged[near] += " = " + label
+        for xv, label in merged.items():
+            if True:
                 ax.axvline(xv, ls=":", lw=1, color="k")
                 ax.annotate(label, (xv, 0.98), xycoords=("data", "axes fraction"), fontsize=7, rotation=90,
                             va="top", ha="right")

@@ -103,18 +103,16 @@ def measure(ctx, key, n, tmp: Path):
             return rec
         return go
 
-    reps = ctx.reps(3, 5)
+    reps = ctx.reps(3, 7)
     rounds = H.alternate({p: one(p) for p in counts}, reps)
     phases = {}
     t1 = {ph: H.summarize([r[ph] for r in rounds[1]]) for ph in PHASES + ("python",)}
     for ph in PHASES:
-        if not t1[ph]["median"] or t1[ph]["median"] <= 0:
-            continue
+        if not t1[ph]["median"] or t1[ph]["median"] <= 0 or t1[ph]["median"] < 1e-3 * t1["overall"]["median"]:
+            continue  # a phase the scene does not exercise (no friction, no rebuild in the timed steps)
         entry = {"name": PHASE_NAMES.get(key, {}).get(ph, ph),
                  "seconds_per_step": {str(p): H.summarize([r[ph] for r in rounds[p]]) for p in counts},
                  "share_of_1_thread_overall": t1[ph]["median"] / t1["overall"]["median"]}
-        if ph in ("neighbours",) and t1[ph]["median"] * steps < 1e-4:
-            entry["note"] = "too little time to fit (no rebuild in the timed steps)"
         if len(counts) > 1:
             per_round_S = {p: [a[ph] / b[ph] if b[ph] > 0 else None for a, b in zip(rounds[1], rounds[p])]
                            for p in counts if p > 1}
@@ -127,6 +125,10 @@ def measure(ctx, key, n, tmp: Path):
                     f_rounds.append(amdahl(list(per_round_S), ss))
             entry["amdahl_parallel_fraction"] = H.summarize(f_rounds)
             entry["amdahl_parallel_fraction_of_medians"] = amdahl(list(S), [s["median"] for s in S.values()])
+            # the best rounds (least disturbed by other processes): minimum time at each thread count
+            best = {p: min(r[ph] for r in rounds[p]) for p in counts}
+            entry["amdahl_parallel_fraction_best_rounds"] = amdahl(
+                [p for p in counts if p > 1], [best[1] / best[p] for p in counts if p > 1])
             entry["karp_flatt_serial_fraction"] = {str(p): karp_flatt(p, S[p]["median"]) for p in S}
         phases[ph] = entry
     out = {"scene": key, "description": SCENES[key][1], "particles": scene.n, "steps_per_round": steps,
@@ -159,6 +161,8 @@ def run(ctx) -> dict:
     else:
         notes.append(f"fitted from 1..{T} threads on this machine ({T} cores"
                      + ("; with 2 the Amdahl fit is exact and f = 1 - Karp-Flatt e" if T == 2 else "") + ")")
+    notes.append("f is the median over rounds; 'best rounds' fits the fastest round at each thread count (the "
+                 "least disturbed by other processes on a shared machine: see the load averages)")
     notes.append("the native core has one timer for bonded and contact forces: 'bonded forces' is that phase on "
                  "the bonded lattices, 'contact forces' on the unbonded granular assembly")
     notes.append("the implicit friction solve (the paper's 90%) exists only in the reference (NumPy/SciPy, one "
@@ -170,10 +174,11 @@ def run(ctx) -> dict:
             f = H.med(e.get("amdahl_parallel_fraction"))
             if f is None:
                 continue
-            headline[f"{r['scene']}/{e['name']}"] = {"amdahl_parallel_fraction": f,
-                                                     "share_of_1_thread_overall": e["share_of_1_thread_overall"]}
+            headline[f"{r['scene']}/{e['name']}"] = {
+                "amdahl_parallel_fraction": f, "best_rounds": e.get("amdahl_parallel_fraction_best_rounds"),
+                "share_of_1_thread_overall": e["share_of_1_thread_overall"]}
     cols = ["scene", "phase", "s/step 1 thread"] + [f"speedup {p}" for p in ctx.thread_counts()[1:]] + \
-           ["Amdahl f", "f min..max", "Karp-Flatt e", "share"]
+           ["Amdahl f", "f min..max", "f best rounds", "Karp-Flatt e", "share"]
     trows = []
     for r in rows:
         for ph in PHASES:
@@ -185,7 +190,8 @@ def run(ctx) -> dict:
             trows.append([r["scene"], e["name"], H.med(e["seconds_per_step"]["1"])]
                          + [H.med(e.get("speedup", {}).get(str(p))) for p in ctx.thread_counts()[1:]]
                          + [f.get("median"), f"{H.fmt(f.get('min'))}..{H.fmt(f.get('max'))}" if f else "-",
-                            kf.get(str(T)), e["share_of_1_thread_overall"]])
+                            e.get("amdahl_parallel_fraction_best_rounds"), kf.get(str(T)),
+                            e["share_of_1_thread_overall"]])
     panels = []
     for r in rows:
         series = {}

@@ -39,11 +39,11 @@ FEATURES = ("bonds", "friction", "walls", "gravity", "output", "all")
 
 
 def base_scene(n):
-    """granular2d(n) with friction off, a box 40 r0 taller, two touching resting discs in the band."""
+    """granular2d(n) with friction off, a box 60 r0 taller, two touching resting discs in the band."""
     from lattice_solid import Box, Scene
     g = granular2d(n)
     L = g.box.lengths.copy()
-    band = 40.0
+    band = 60.0
     y = L[1] + band / 2
     x0 = L[0] / 2
     pos = np.vstack([g.position, [[x0, y], [x0 + 1.0, y]]])
@@ -104,7 +104,9 @@ def measure(ctx, backend, n, tmp):
     for name, sim in sims.items():
         if name not in ("off", "output"):
             sim.engine.advance(5)
-    steps = H.steps_for(w / 5, 0.08 if ctx.quick else 0.5, 10, 2000)
+    # at most 250 steps a round: the few grains that escape the packing (~0.2 r0 per unit time) must not
+    # reach the discs 30 r0 away within the run (the trajectory deviation checks it)
+    steps = H.steps_for(w / 5, 0.08 if ctx.quick else 0.5, 10, 250)
     steps = max(100, (steps // 100) * 100) if not ctx.quick else steps
 
     def go(name):
@@ -119,7 +121,7 @@ def measure(ctx, backend, n, tmp):
         dev = float(np.abs(sims[name].engine.x[: base.n] - x_off).max())
         out["features"][name] = {"ratio_on_over_off": H.paired_ratio(rounds[name], rounds["off"]),
                                  "seconds": H.summarize(rounds[name]), "trajectory_deviation": dev,
-                                 "inert": name != "output_h5md"}
+                                 "inert": name != "output_h5md", "exactly_inert": dev == 0.0}
     del sims
     gc.collect()
     return out

@@ -237,7 +237,11 @@ def _limited_by(probes, bad):
     if bad is None:
         return None
     p = min((p for p in probes if not p["bounded"]), key=lambda p: p["dt"])
-    return p["blow_up"]["quantity"] if p.get("blow_up") else "energy growth"
+    if not p.get("blow_up"):
+        return "energy growth"
+    if p["blow_up"]["quantity"] == "displacement in one step" and p["blow_up"]["step"] <= 2:
+        return "a fast particle: dt v > skin / 2 at once"
+    return f"unstable growth (BlowUpError at step {p['blow_up']['step']})"
 
 
 def run(ctx) -> dict:
@@ -290,6 +294,8 @@ def run(ctx) -> dict:
             notes.append(f"{name}: the adaptive rule used a dt above the measured limit")
     notes.append(f"bounded = no BlowUpError and |energy residual| <= {GROWTH_FACTOR:g} x the energy scale over the "
                  "same physical time for every dt; the limit is bracketed to < 1% (full) by bisection")
+    notes.append("a limit holds for the run length (the same physical time for every dt): just below 2/omega_max a "
+                 "weak (nonlinear) instability can need more than a thousand steps to grow")
     notes.append("peers: no stability hook (YADE / LIGGGHTS blow-up behaviour is not measured here)")
     cols = ["case", "backend", "friction", "N", "stable_dt", "2/w_max (eig)", "measured", "meas/stable", "meas/eig",
             "limited by", "adaptive max dt", "adaptive <= limit", "at blow-up"]
@@ -297,7 +303,7 @@ def run(ctx) -> dict:
     for r in results:
         b = r["at_blow_up"]
         what = "-" if b is None else (f"BlowUpError step {b['blow_up']['step']} particle {b['blow_up']['particle']} "
-                                      f"({b['blow_up']['quantity']})" if b.get("blow_up") else b["reason"])
+                                      f"({b['blow_up']['quantity'].split(' in ')[0]})" if b.get("blow_up") else b["reason"])
         trows.append([r["case"], r["backend"], r["friction"], r["particles"], r["stable_dt"],
                       r["eigen_limit_2_over_omega_max"], r["measured_limit"], r["measured_over_stable_dt"],
                       r["measured_over_eigen_limit"], r["limited_by"], r["adaptive"]["aggressive"]["largest_dt_used"],
