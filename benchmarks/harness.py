@@ -87,6 +87,13 @@ def machine_facts() -> dict:
         facts["cores_available"] = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         facts["cores_available"] = os.cpu_count()
+    try:  # tracked files with uncommitted changes when the figures were measured (a shared tree)
+        import subprocess
+        st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True,
+                            check=False, cwd=Path(__file__).resolve().parent)
+        facts["git_modified"] = [line[3:] for line in st.stdout.splitlines()] if st.returncode == 0 else None
+    except OSError:
+        facts["git_modified"] = None
     facts["caches"] = _caches()
     facts["load_average"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     facts["platform"] = platform.platform()
