@@ -274,6 +274,9 @@ def plot_series(path: Path, panels: list, title: str = "", ncols: int | None = N
                 ax.axvline(xv, ls=":", lw=1, color="k")
                 ax.annotate(label, (xv, 0.98), xycoords=("data", "axes fraction"), fontsize=7, rotation=90,
                             va="top", ha="right")
+        if panel.get("xticks"):  # {position: label}
+            ax.set_xticks(list(panel["xticks"]))
+            ax.set_xticklabels(list(panel["xticks"].values()), rotation=panel.get("xtick_rotation", 0), fontsize=8)
         if panel.get("logx"):
             ax.set_xscale("log")
         if panel.get("logy"):

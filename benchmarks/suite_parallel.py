@@ -203,7 +203,8 @@ def run(ctx) -> dict:
             series[e["name"]] = {"x": r["threads"], "y": [s["median"] for s in sps],
                                  "lo": [s["min"] for s in sps], "hi": [s["max"] for s in sps]}
         panels.append({"title": f"{r['scene']} N={r['particles']}: seconds per step by phase", "xlabel": "threads",
-                       "ylabel": "seconds per step (median, min..max)", "series": series, "logy": True})
+                       "ylabel": "seconds per step (median, min..max)", "series": series, "logy": True,
+                       "xticks": {p: str(p) for p in r["threads"]}})
     bars = {}
     for r in rows:
         for ph in PHASES:

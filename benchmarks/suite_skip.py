@@ -157,9 +157,9 @@ def run(ctx) -> dict:
                                         "lo": [r["features"][f]["ratio_on_over_off"]["min"] for f in feats],
                                         "hi": [r["features"][f]["ratio_on_over_off"]["max"] for f in feats],
                                         "style": "o"}}
-        panels.append({"title": f"{r['backend']} (N={r['particles']}): x = " + ", ".join(
-            f"{k}:{f}" for k, f in enumerate(feats)), "xlabel": "feature", "ylabel": "time on (inert) / time off",
-            "series": series, "hlines": {"no cost": 1.0}})
+        panels.append({"title": f"{r['backend']} (N={r['particles']})", "ylabel": "time on (inert) / time off",
+                       "series": series, "hlines": {"no cost": 1.0}, "xtick_rotation": 30,
+                       "xticks": {k: f.replace("output_h5md", "H5MD (active)") for k, f in enumerate(feats)}})
     plot = H.plot_series(ctx.out / "skip.png", panels, title=TITLE, ncols=2)
     notes = ["ratio: median over alternating rounds of (time with the inert feature) / (time without it), same "
              "scene, same steps; 'output_h5md' is real output (not inert), shown for scale",
