@@ -77,13 +77,23 @@ def measure(ctx, key, n, with_reference=True):
     return out
 
 
+def _ns(r, c):
+    """ns per particle-step of configuration c: per CPU second of the calling thread where the work
+    runs on it (reference, native_1: immune to other processes), else wall clock."""
+    cpu = r["particle_steps_per_cpu_second_of_the_calling_thread"].get(c)
+    if cpu and cpu.get("median"):
+        return 1e9 / cpu["median"]
+    return r["ns_per_particle_step"].get(c)
+
+
 def _linearity(rows, configs):
-    """Per scene and configuration: ns per particle-step at each N and where it changes > 25%."""
+    """Per scene and configuration: ns per particle-step at each N (per CPU second where the work runs
+    on the calling thread) and where it changes by more than 25% between sizes."""
     notes, table = [], {}
     for key in SCENES:
         rs = sorted((r for r in rows if r["scene"] == key), key=lambda r: r["particles"])
         for c in configs:
-            pts = [(r["particles"], r["ns_per_particle_step"].get(c)) for r in rs if c in r["ns_per_particle_step"]]
+            pts = [(r["particles"], _ns(r, c)) for r in rs if c in r["ns_per_particle_step"]]
             if len(pts) < 2:
                 continue
             table[f"{key}/{c}"] = pts
@@ -93,7 +103,7 @@ def _linearity(rows, configs):
                     why = ("fixed per-step costs (loop set-up, OpenMP fork/join, Python call) spread over fewer "
                            "particles" if change < 0 and n0 <= 10_000 else
                            "the working set outgrows the caches (memory bandwidth bound)" if change > 0 and n1 >= 100_000
-                           else "noise or a change of regime")
+                           else "a different state of the scene, or noise")
                     notes.append(f"{key} {c}: ns/particle-step {a:.4g} at N={n0} -> {b:.4g} at N={n1} "
                                  f"({change:+.0%}): not linear here ({why})")
     return table, notes
@@ -150,6 +160,11 @@ def run(ctx) -> dict:
             if pts:
                 series[c] = {"x": [p[0] for p in pts], "y": [1e9 / p[1]["median"] for p in pts],
                              "lo": [1e9 / p[1]["max"] for p in pts], "hi": [1e9 / p[1]["min"] for p in pts]}
+            cpu = [(r["particles"], r["particle_steps_per_cpu_second_of_the_calling_thread"][c]) for r in rs
+                   if c in r["particle_steps_per_cpu_second_of_the_calling_thread"]]
+            if cpu:
+                series[f"{c} per CPU s"] = {"x": [p[0] for p in cpu], "y": [1e9 / p[1]["median"] for p in cpu],
+                                            "style": "x:"}
         panels.append({"title": f"{key}: cost per particle-step (flat = linear in N)", "xlabel": "particles N",
                        "ylabel": "ns per particle-step (median, min..max)", "series": series, "logx": True,
                        "logy": True})
@@ -166,6 +181,8 @@ def run(ctx) -> dict:
     plot = H.plot_series(ctx.out / "throughput.png", panels, title=TITLE, ncols=3)
     notes.append("rates are wall clock on a machine that may be shared; the per-CPU-second rate of the calling "
                  "thread (reference, native_1) is immune to other load")
+    notes.append("linearity notes use ns per particle-step per CPU second of the calling thread for the reference "
+                 "and native_1 (immune to other processes), wall clock for more threads")
     return {"results": {"runs": rows, "ns_per_particle_step_vs_n": lin, "native_vs_reference": headline,
                         "peers": peer_notes},
             "table": {"columns": cols, "rows": trows}, "plots": [plot], "notes": notes}
