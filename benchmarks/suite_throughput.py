@@ -3,8 +3,9 @@
 the three scenes of ``benchmarks/native_throughput.py`` (2D bonded lattice, 2D frictional
 granular assembly, 3D FCC block) at N = 1e3 .. 1e6 (quick: 1e3 and 4e3).
 
-At each (scene, N) the configurations are built from the same scene, warmed up (first table
-build), and timed in alternating rounds; each round advances each configuration by a number of
+At each (scene, N) the scene is first run 100 steps (native; quick: 20) so that the granular
+contact network has formed, then the configurations are built from that state, warmed up (first
+table build), and timed in alternating rounds; each round advances each configuration by a number of
 steps sized from the warm-up so that one round takes about the same time per configuration.
 Rates are wall-clock particle-steps per second, plus per CPU second of the calling thread
 (immune to other processes when the work runs on that thread: reference, native at 1 thread).
@@ -39,9 +40,26 @@ def _configs(ctx, scene, with_reference):
     return sims
 
 
+def prerun(ctx, scene, steps):
+    """The scene after ``steps`` steps (native when built), so every size is timed in a formed state:
+    the granular assembly starts with no contact and builds its contact network over the first tens
+    of steps, which would make the cost per particle-step depend on how many steps a size is run."""
+    import dataclasses
+
+    from lattice_solid import Simulation
+    backend = "native" if H.native_available() else "reference"
+    sim = Simulation(scene, backend=backend, **({"threads": ctx.threads} if backend == "native" else {}))
+    sim.engine.advance(steps if backend == "native" else min(steps, 5))
+    p = dataclasses.replace(scene.params, overlap_tolerance=max(scene.params.overlap_tolerance, 0.5))
+    return scene.replace(position=sim.engine.x.copy(), velocity=sim.engine.v.copy(), params=p).validate()
+
+
+PRERUN_STEPS = {True: 20, False: 100}
+
+
 def measure(ctx, key, n, with_reference=True):
     build, text = SCENES[key]
-    scene = build(n)
+    scene = prerun(ctx, build(n), PRERUN_STEPS[ctx.quick])
     sims = _configs(ctx, scene, with_reference)
     target = 0.06 if ctx.quick else (0.5 if n < 1_000_000 else 0.8)
     steps = {}
