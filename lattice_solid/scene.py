@@ -48,6 +48,8 @@ class Params:
     mu_static, mu_dynamic   Coulomb coefficients, mu_static >= mu_dynamic (mu_dynamic defaults to mu_static)
     k_tangential  tangential spring stiffness k_t of the spring law (default: k_contact)
     friction_tolerance, friction_max_iterations   the implicit solve's convergence test and cap
+    friction_subdomains  None: the implicit system is solved at once; a length (r0 units): it is
+                  solved by overlapping spatial blocks of that edge (reference/friction_schwarz.py)
     """
 
     k_bond: float = 1.0
@@ -71,6 +73,7 @@ class Params:
     k_tangential: float | None = None
     friction_tolerance: float = 1e-10
     friction_max_iterations: int = 500
+    friction_subdomains: float | None = None
 
     def mu_d(self) -> float:
         return self.mu_static if self.mu_dynamic is None else self.mu_dynamic
@@ -254,6 +257,8 @@ def _validate_params(s: Scene) -> None:
     _positive("params.friction_tolerance", p.friction_tolerance)
     if not isinstance(p.friction_max_iterations, int) or p.friction_max_iterations < 1:
         raise SceneError("params.friction_max_iterations", p.friction_max_iterations, "must be an integer >= 1")
+    if p.friction_subdomains is not None:
+        _positive("params.friction_subdomains", p.friction_subdomains)
 
 
 def _validate_box(s: Scene) -> None:

@@ -54,7 +54,8 @@ def build_terms(scene, bonds) -> list:
     if np.any(scene.gravity() != 0.0):
         terms.append(GravityTerm(scene.gravity()))
     if p.friction == "implicit":  # last: it needs every other force of the step
-        terms.append(ImplicitFriction(p.mu_static, p.mu_d(), scene.n, p.friction_tolerance, p.friction_max_iterations))
+        terms.append(ImplicitFriction(p.mu_static, p.mu_d(), scene.n, p.friction_tolerance, p.friction_max_iterations,
+                                      subdomains=p.friction_subdomains))
     elif p.friction == "spring":
         terms.append(SpringFriction(p.mu_static, p.mu_d(), p.k_t(), scene.n))
     return terms

@@ -306,7 +306,7 @@ def _newton_directions(W, u_free, f, u, S, zero, bound, eps):
 
 
 def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_iterations=500, sliding0=None,
-                  mu_static=None, slip0=None, stopping0=None):
+                  mu_static=None, slip0=None, stopping0=None, inner=None):
     """The implicit static/dynamic friction conditions of the module docstring.
 
     Outer loop over the hysteresis: solve the convex problem with bounds mu_c N_c (``mu_stick``:
@@ -331,7 +331,9 @@ def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_it
     Returns f (C, k), stuck (C,) (stopping contacts included), Newton iterations (all passes),
     converged, stopping (C,).
 
-    f0 (C, k), sliding0 (C,): a warm start (the previous step's forces and sliding states)."""
+    f0 (C, k), sliding0 (C,): a warm start (the previous step's forces and sliding states).
+    inner: the convex solve of each pass, called like ``solve_bounded`` (the default) and
+    returning (f, iterations, converged); e.g. ``friction_schwarz.solve_schwarz``'s."""
     C, k = u_free.shape
     if C == 0:
         return np.zeros((0, k)), np.zeros(0, bool), 0, True, np.zeros(0, bool)
@@ -345,8 +347,9 @@ def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_it
     slip0_norm = np.zeros(C) if slip0 is None else np.linalg.norm(slip0, axis=1)
     u_tol = tol * max(float(np.abs(u_free).max()), 1e-300)
     f, total, ok, start = f0, 0, True, sliding0
+    solve = solve_bounded if inner is None else inner
     for _ in range(2 * C + 1):
-        f, its, ok_pass = solve_bounded(W, u_free, mu * N, f, tol, max_iterations, start)
+        f, its, ok_pass = solve(W, u_free, mu * N, f, tol, max_iterations, start)
         start = None
         total += its
         ok = ok and ok_pass
@@ -434,11 +437,15 @@ class _FrictionBase:
 
 
 class ImplicitFriction(_FrictionBase):
-    """Force term: the implicit static/dynamic Coulomb solve (module docstring)."""
+    """Force term: the implicit static/dynamic Coulomb solve (module docstring).  ``subdomains``:
+    None solves the coupled system at once; a block edge length (r0 units) solves it by
+    overlapping spatial sub-systems instead (``friction_schwarz``, ``overlap_width`` layers)."""
 
-    def __init__(self, mu_static, mu_dynamic, n_particles, tol=1e-10, max_iterations=500):
+    def __init__(self, mu_static, mu_dynamic, n_particles, tol=1e-10, max_iterations=500, subdomains=None,
+                 overlap_width=2):
         super().__init__(mu_static, mu_dynamic, n_particles)
         self.tol, self.max_iterations = tol, max_iterations
+        self.subdomains, self.overlap_width = subdomains, overlap_width
         self.stats = {"solves": 0, "iterations": 0, "max_iterations": 0, "unconverged": 0, "seconds": 0.0}
 
     def __call__(self, ctx: ForceContext) -> None:
@@ -464,8 +471,15 @@ class ImplicitFriction(_FrictionBase):
         f0 = np.einsum("cdk,cd->ck", T, self.history.lookup(key, "force", np.zeros(ctx.x.shape[1])))
         slip0 = np.einsum("cdk,cd->ck", T, self.history.lookup(key, "slip", np.zeros(ctx.x.shape[1])))
         stopping0 = self.history.lookup(key, "stopping", False)
-        f, stuck, iters, ok, stopping = solve_coulomb(W, u_free, N, mu_stick, self.mu_d, f0, self.tol,
-                                                      self.max_iterations, sliding0, self.mu_s, slip0, stopping0)
+        if self.subdomains is None:
+            f, stuck, iters, ok, stopping = solve_coulomb(W, u_free, N, mu_stick, self.mu_d, f0, self.tol,
+                                                          self.max_iterations, sliding0, self.mu_s, slip0, stopping0)
+        else:  # the same problem, solved by overlapping spatial sub-systems (iterations: outer ones)
+            from .friction_schwarz import contact_centres, partition_contacts, solve_coulomb_schwarz
+            blocks = partition_contacts(contact_centres(ctx.x, a, b, ctx.space), self.subdomains, ctx.space.lower)
+            f, stuck, iters, ok, stopping = solve_coulomb_schwarz(
+                W, u_free, N, mu_stick, self.mu_d, blocks, self.overlap_width, f0, self.tol, self.max_iterations,
+                sliding0, self.mu_s, slip0, stopping0, max_outer=self.max_iterations)
         u_end = (W @ f.ravel()).reshape(f.shape) + u_free if len(a) else u_free
         force = np.einsum("cdk,ck->cd", T, f)
         self._apply(F[self.kind], a, b, force)

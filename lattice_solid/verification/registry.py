@@ -108,5 +108,6 @@ def load_all() -> dict[str, Case]:
     """Import every case module (they register themselves) and return the registry."""
     from . import cases  # noqa: F401  (registers on import)
     from . import friction_cases  # noqa: F401
+    from . import schwarz_cases  # noqa: F401
     from . import peer_cases  # noqa: F401
     return CASES

@@ -1,0 +1,124 @@
+"""Verification of the overlapping-subdomain (restricted additive Schwarz) friction solve of
+reference/friction_schwarz.py: it converges to the global solution, and its outer iteration count
+against the overlap width and the number of blocks, on the contact networks of a sheared gouge
+layer.  ``sheared_layer_problems`` captures those networks (also used by the tests).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from lattice_solid import Params
+
+from .cases._common import case, require, simulation
+from .registry import check_at_most
+
+
+def sheared_layer_scene(n=120, width=8.0, seed=5, settle_steps=1500, **params):
+    """The sheared gouge layer of friction_cases._sheared_layer with the implicit law: the bottom
+    plate fixed, the top one sliding at 0.01 and pressed down by 0.1."""
+    from lattice_solid import granular_assembly
+
+    scene = granular_assembly(n, width=width, seed=seed, settle_steps=settle_steps)
+    scene.params = Params(friction="implicit", mu_static=0.5, mu_dynamic=0.4, dt=0.1, restitution=0.5, **params)
+    scene.plates[1].drive = ["velocity", "force"]
+    scene.plates[1].value = np.array([0.01, -0.1])
+    return scene.validate()
+
+
+def sheared_layer_problems(steps=150, count=3, **scene_args):
+    """The friction problems of ``count`` consecutive steps after ``steps`` steps of shear: dicts
+    with W, u_free, bound (the first hysteresis pass's mu_stick N), N, mu_stick, mu_dynamic,
+    f0 (the warm start: the previous step's forces), centres (``contact_centres``), lower (the
+    box corner the block grid is anchored at)."""
+    from lattice_solid.reference import friction
+    from lattice_solid.reference.friction_schwarz import contact_centres
+
+    sim = simulation(sheared_layer_scene(**scene_args))
+    sim.run(steps)
+    captured, solve = [], friction.solve_coulomb
+
+    def capture(W, u_free, N, mu_stick, mu_dynamic, f0=None, *args, **kwargs):
+        captured.append({"W": W.copy(), "u_free": u_free.copy(), "N": N.copy(), "mu_stick": mu_stick.copy(),
+                         "mu_dynamic": mu_dynamic, "bound": mu_stick * N,
+                         "f0": np.zeros_like(u_free) if f0 is None else np.array(f0)})
+        return solve(W, u_free, N, mu_stick, mu_dynamic, f0, *args, **kwargs)
+
+    problems = []
+    friction.solve_coulomb = capture  # the engine's friction term looks it up at each call
+    try:
+        for _ in range(count):
+            sim.run(1)
+            e, last = sim.engine, sim.engine.friction.last
+            problems.append(dict(captured[-1], centres=contact_centres(e.x, last["a"], last["b"], e.space),
+                                 lower=e.space.lower.copy()))
+    finally:
+        friction.solve_coulomb = solve
+    return problems
+
+
+def end_slip(W, u_free, f):
+    """u = W f + u_free (C, k): the end-of-step slip velocities, the same for every minimiser."""
+    return (W @ f.ravel()).reshape(f.shape) + u_free
+
+
+WIDTHS = (0, 1, 2, 4)
+BLOCK_EDGES = (3.0, 4.0, 8.0)
+
+
+@case("friction_schwarz_overlap",
+      title="Overlapping-subdomain friction solve: converges to the global solution; outer iterations against "
+            "overlap width and number of blocks",
+      quantity="outer iterations of restricted additive Schwarz (reference/friction_schwarz.py, damping 1e-3) to "
+               "the natural residual 1e-10 max(bound), warm-started from the previous step's forces, on the "
+               "191-contact network of a sheared 120-particle gouge layer (step 151), for overlap widths 0, 1, 2, 4 "
+               "contact layers and blocks of edge 3, 4, 8 r0 (15, 8, 2 blocks); max |u - u_global| / max |u_free| "
+               "(u = W f + u_free, the end-of-step slip) against the global solve_bounded",
+      expected="converged for every width >= 1 to the global solution; iterations do not increase with the width "
+               "(and grow with the number of blocks); width 0 (block Jacobi) is reported, not required to converge",
+      source="restricted additive Schwarz (Cai and Sarkis 1999) on the convex problem of reference/friction.py, as "
+             "in the founding paper's parallel friction solve (overlapping sub-systems updated between "
+             "iterations); the fixed point of the damped iteration is the global minimiser",
+      tolerance="1e-8 on u relative to max |u_free|: the solve stops at a natural residual of 1e-10 max(bound); "
+                "f itself is compared only through u, because this network is statically indeterminate "
+                "(W singular: self-equilibrated forces move nothing and the global solve's own f changes by "
+                "~0.1 of max(bound) between a cold and a warm start)")
+def friction_schwarz_overlap(backend):
+    from lattice_solid.reference.friction import solve_bounded
+    from lattice_solid.reference.friction_schwarz import natural_residual, partition_contacts, solve_schwarz
+
+    p = sheared_layer_problems(steps=150, count=1)[0]
+    W, u_free, bound, f0 = p["W"], p["u_free"], p["bound"], p["f0"]
+    f_global, global_iterations, global_ok = solve_bounded(W, u_free, bound, f0)
+    u_global = end_slip(W, u_free, f_global)
+    u_scale = float(np.abs(u_free).max())
+    rows, series, checks, worst = [], {}, [], 0.0
+    times = {"local": 0.0, "exchange": 0.0}
+    for edge in BLOCK_EDGES:
+        blocks = partition_contacts(p["centres"], edge, p["lower"])
+        its = []
+        for width in WIDTHS:
+            f, outer, inner, ok = solve_schwarz(W, u_free, bound, blocks, width, f0=f0, stats=times,
+                                                max_outer=60 if width == 0 else 300)
+            du = float(np.abs(end_slip(W, u_free, f) - u_global).max()) / u_scale
+            rows.append({"block_edge": edge, "blocks": len(blocks), "width": width, "outer": outer, "inner": inner,
+                         "converged": ok, "residual": natural_residual(W, u_free, bound, f) / float(bound.max()),
+                         "du": du})
+            its.append(outer if ok else np.inf)
+            if width >= 1:
+                worst = max(worst, du)
+                checks.append((f"{len(blocks)} blocks, width {width}: converged", ok, "True", ok))
+        label = f"{len(blocks)} blocks (edge {edge:g} r0)"
+        shown = [w for w, n in zip(WIDTHS, its) if np.isfinite(n)]
+        series[label] = (np.array(shown, float), np.array([n for n in its if np.isfinite(n)], float))
+        finite = all(np.isfinite(its[1:]))
+        increasing = any(b > a for a, b in zip(its[1:], its[2:]))
+        checks.append((f"{label}: outer iterations at widths 1, 2, 4", [int(n) if np.isfinite(n) else None for n in its[1:]],
+                       "non-increasing", finite and not increasing))
+    out = check_at_most(worst, 1e-8, series=series, xlabel="overlap width (contact layers)",
+                        ylabel="outer Schwarz iterations")
+    out.details.update({"contacts": int(len(bound)), "global_newton_iterations": int(global_iterations),
+                        "runs": rows, "seconds_local_solves": times["local"], "seconds_exchange": times["exchange"],
+                        "local_share": times["local"] / max(times["local"] + times["exchange"], 1e-300),
+                        "width0_converged": {r["blocks"]: r["converged"] for r in rows if r["width"] == 0}})
+    checks.append(("global solve converged", global_ok, "True", global_ok))
+    return require(out, checks)
