@@ -120,7 +120,7 @@ def _linearity(rows, configs):
                 if abs(change) > 0.25:
                     why = ("fixed per-step costs (loop set-up, OpenMP fork/join, Python call) spread over fewer "
                            "particles" if change < 0 and n0 <= 10_000 else
-                           "the working set outgrows the caches (memory bandwidth bound)" if change > 0 and n1 >= 100_000
+                           "the working set outgrows the caches (memory bandwidth bound)" if change > 0 and n1 >= 50_000
                            else "a different state of the scene, or noise")
                     notes.append(f"{key} {c}: ns/particle-step {a:.4g} at N={n0} -> {b:.4g} at N={n1} "
                                  f"({change:+.0%}): not linear here ({why})")
