@@ -40,14 +40,25 @@ Every block reads the same f^n and writes only its own result, so the outcome is
 for any number of ``workers`` (threads solving the blocks) and any order.
 
 Damping (needed, so added): sigma = 1e-3 by default.  The contact networks of sheared granular
-layers are statically indeterminate (W is singular: self-equilibrated tangential forces on the
-particles next to the velocity-driven plates), and solve_bounded keeps those stuck blocks
-solvable with a compliance of only 1e-12 of the mean diagonal.  Without damping (sigma = 0) the
-undamped iteration can stall at a point that is not the solution, with a natural residual
-~1e-5 that grows as 1/eps when the compliance eps shrinks (round-off amplified by the
-near-singular local blocks); the proximal term bounds the local condition numbers by ~1/sigma
-and the iteration then converges for every overlap width >= 1.  It changes no solution: it is
-zero when g = f^n, and convergence is judged on the undamped global problem (below).
+layers can be statically indeterminate (W singular: self-equilibrated tangential forces z with
+W z = 0; 9 of them among the 191 contacts at step 300 of the layer of
+``friction_schwarz_overlap``), and solve_bounded keeps such stuck blocks solvable with a compliance
+eps of only 1e-12 of the mean diagonal.  Undamped (sigma = 0), the iteration then stalls on some
+steps at a point that is not the solution.  Linearised on the stuck set of the layer at step 290
+(116 sticking contacts, one self-stress state), the undamped iteration matrix I - M^-1 W_FF has
+spectral radius 1 + 3e-5: the self-stress component grows instead of staying put, until the
+forces it carries run into their bounds, and the natural residual stalls at 1e-6..1e-5 of max
+bound (on the step-300 network: 6e-6; 3e-8 with eps = 1e-10, 6e-4 with eps = 1e-14).  With the
+proximal term that radius is 1 + 5e-14 (self-stress modes are neutral: they carry no residual),
+and on the rest of the space the contraction is unchanged (0.74, 0.50, 0.14 per outer iteration
+for widths 1, 2, 4 with 15 blocks, undamped 0.74, 0.50, 0.13).  Every damped run with width
+>= 1 tried converged, in about as many outer iterations as the undamped runs that converge.
+The result is not biased: the returned f is judged on the undamped global problem (below).
+
+Local tolerance: each local solve_bounded runs with LOCAL_TOL * tol (0.1 tol).  Its own stopping
+test (velocities relative to the local max |u_free|, 3D slip directions to 10 tol) can otherwise
+leave a natural residual just above tol * max(bound), where the outer iteration then stalls
+(seen on 3D networks at 1.9e-10 for tol = 1e-10).
 
 Convergence criterion (the natural residual of solve_bounded's fallback)
 -------------------------------------------------------------------------
@@ -60,10 +71,20 @@ circle with u_c opposite to it), tested on the starting forces (a warm start tha
 the problem costs no outer iteration) and after every outer iteration.
 
 What is unique.  u = W f + u_free (hence every particle's velocity) is the same for every
-minimiser; f itself is unique only where W is positive definite.  On a singular network the
-minimisers differ by self-equilibrated forces (W z = 0) that move nothing: the global solve picks
-one through its tiny compliance (and even it picks different ones from different warm starts),
-this iteration another.  Compare u, or f where W is definite.
+minimiser; f itself is unique when W restricted to the sticking contacts (u_c = 0) is positive
+definite (a sliding contact's force is fixed by its slip).  Otherwise the minimisers differ by
+self-equilibrated forces (W z = 0) that move nothing: the global solve picks one through its tiny
+compliance (on some steps different ones from a cold and a warm start), this iteration keeps the
+warm start's self-equilibrated component (on the layer at step 290: 0.09 max(bound) apart, u equal
+to 1e-11).
+Compare u, and f where it is unique.
+
+Known limitation (of solve_bounded, met here): on some heavily stuck 3D local problems its
+classical one-at-a-time phase alternates forever between two working sets (a contact on its circle
+blocks at step length 0 with its current direction, then its multiplier is negative and it is
+released), runs to its iteration cap and finishes with projected Gauss-Seidel.  The outer
+iteration still converges (it judges the global residual), only slower; such local solves are
+counted in ``stats["local_unconverged"]``.
 
 The static/dynamic hysteresis loop is ``friction.solve_coulomb``'s, unchanged:
 ``solve_coulomb_schwarz`` hands it ``solve_schwarz`` as its inner convex solve.
@@ -79,7 +100,7 @@ import scipy.sparse as sp
 from .friction import project_discs, solve_bounded, solve_coulomb
 
 DAMPING = 1e-3  # sigma of the proximal term (module docstring)
-LOCAL_TOL = 1.0  # the local solves' tolerance, relative to the outer one (module docstring)
+LOCAL_TOL = 0.1  # the local solves' tolerance, relative to the outer one (module docstring)
 
 
 # ------------------------------------------------------------------ the partition
@@ -115,8 +136,7 @@ def contact_graph(W, k: int) -> sp.csr_matrix:
     W = sp.coo_matrix(W)
     C = W.shape[0] // k
     nz = W.data != 0
-    G = sp.csr_matrix((np.ones(int(nz.sum())), (W.row[nz] // k, W.col[nz] // k)), shape=(C, C))
-    return G
+    return sp.csr_matrix((np.ones(int(nz.sum())), (W.row[nz] // k, W.col[nz] // k)), shape=(C, C))
 
 
 def overlap(blocks, W, width: int, k: int | None = None) -> list[np.ndarray]:
@@ -163,7 +183,8 @@ class Subdomain:
 
     def solve(self, f, u_free, bound, tol, max_iterations):
         """The local problem with the outside frozen at f.  Returns the forces on E, the local
-        Newton iterations, and the seconds spent on the exchange and on the local solve."""
+        Newton iterations, whether the local solve converged, and the seconds spent on the
+        exchange and on the local solve."""
         t0 = time.perf_counter()
         k = u_free.shape[1]
         outside = f.ravel().copy()
@@ -171,8 +192,8 @@ class Subdomain:
         f_E = f[self.extended]
         u_local = (u_free[self.extended].ravel() + self.W_rows @ outside - self.D * f_E.ravel()).reshape(-1, k)
         t1 = time.perf_counter()
-        g, iterations, _ = solve_bounded(self.A, u_local, bound[self.extended], f_E, LOCAL_TOL * tol, max_iterations)
-        return g, iterations, t1 - t0, time.perf_counter() - t1
+        g, iterations, ok = solve_bounded(self.A, u_local, bound[self.extended], f_E, LOCAL_TOL * tol, max_iterations)
+        return g, iterations, ok, t1 - t0, time.perf_counter() - t1
 
 
 def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f0=None, workers=1,
@@ -181,7 +202,9 @@ def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f
     docstring).  ``blocks``: the owned sets (``partition_contacts``); ``width``: overlap layers;
     ``f0``: warm start; ``workers``: threads solving the blocks (any value gives the same bits);
     ``max_iterations``: the cap of each local ``solve_bounded``; ``damping``: sigma; ``stats``:
-    a dict to add seconds to ("local" solves, "exchange" incl. the owner gather and residual).
+    a dict to add to: seconds of the "local" solves and of the "exchange" (the frozen outside
+    terms, the owner gather and the residual), and "local_unconverged" (local solves that hit
+    their cap; the outer iteration goes on from their result, judged by the global residual).
 
     Returns f (C, k), outer iterations, inner iterations (local Newton iterations summed over
     blocks and outer iterations), converged (natural residual <= tol * max(bound))."""
@@ -198,7 +221,7 @@ def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f
     subs = [Subdomain(W, o, e, k, damping) for o, e in zip(blocks, overlap(blocks, W, width, k))]
     f = project_discs(np.zeros((C, k)) if f0 is None else np.array(f0, float), bound)
     threshold = tol * max(float(bound.max()), 1e-300)
-    times = {"local": 0.0, "exchange": 0.0}
+    times = {"local": 0.0, "exchange": 0.0, "local_unconverged": 0}
     inner, outer, converged = 0, 0, natural_residual(W, u_free, bound, f) <= threshold
     pool = ThreadPoolExecutor(workers) if workers > 1 and len(subs) > 1 else None
     try:
@@ -212,9 +235,10 @@ def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f
             results = list(pool.map(local, subs)) if pool else [local(s) for s in subs]
             t0 = time.perf_counter()
             f = np.empty_like(current)
-            for s, (g, its, t_exchange, t_local) in zip(subs, results):
+            for s, (g, its, ok, t_exchange, t_local) in zip(subs, results):
                 f[s.owned] = g[s.owned_in_extended]  # the owner's value, not the overlap copies
                 inner += its
+                times["local_unconverged"] += not ok
                 times["exchange"] += t_exchange
                 times["local"] += t_local
             converged = natural_residual(W, u_free, bound, f) <= threshold
@@ -234,7 +258,8 @@ def solve_coulomb_schwarz(W, u_free, N, mu_stick, mu_dynamic, blocks, width=2, f
     """``friction.solve_coulomb`` (the static/dynamic hysteresis loop, unchanged) with
     ``solve_schwarz`` as its convex solve.  Same arguments and returns, plus the partition
     (``blocks``, ``width``) and the Schwarz options; its "iterations" are outer Schwarz
-    iterations summed over the hysteresis passes."""
+    iterations summed over the hysteresis passes.  ``sliding0`` still drives the hysteresis; as a
+    warm start of the working set it is not used (each local solve derives its own from f0)."""
     def inner(W_, u_free_, bound_, f0_, tol_, max_iterations_, sliding0_):
         f, outer, _, ok = solve_schwarz(W_, u_free_, bound_, blocks, width, tol_, max_outer, f0_, workers,
                                         max_iterations_, damping, stats)

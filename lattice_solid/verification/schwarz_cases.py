@@ -63,61 +63,74 @@ def end_slip(W, u_free, f):
 
 WIDTHS = (0, 1, 2, 4)
 BLOCK_EDGES = (3.0, 4.0, 8.0)
+STEP = 290  # a step whose network is statically indeterminate and where the undamped iteration stalls
 
 
 @case("friction_schwarz_overlap",
       title="Overlapping-subdomain friction solve: converges to the global solution; outer iterations against "
             "overlap width and number of blocks",
-      quantity="outer iterations of restricted additive Schwarz (reference/friction_schwarz.py, damping 1e-3) to "
-               "the natural residual 1e-10 max(bound), warm-started from the previous step's forces, on the "
-               "191-contact network of a sheared 120-particle gouge layer (step 151), for overlap widths 0, 1, 2, 4 "
-               "contact layers and blocks of edge 3, 4, 8 r0 (15, 8, 2 blocks); max |u - u_global| / max |u_free| "
-               "(u = W f + u_free, the end-of-step slip) against the global solve_bounded",
-      expected="converged for every width >= 1 to the global solution; iterations do not increase with the width "
-               "(and grow with the number of blocks); width 0 (block Jacobi) is reported, not required to converge",
+      quantity=f"outer iterations of restricted additive Schwarz (reference/friction_schwarz.py, damping 1e-3) to "
+               f"the natural residual 1e-10 max(bound), warm-started from the previous step's forces, on the "
+               f"contact network (~190 contacts) of a sheared 120-particle gouge layer at step {STEP}, for overlap "
+               f"widths 0, 1, 2, 4 contact layers and blocks of edge 3, 4, 8 r0 (15, 8, 2 blocks); "
+               f"max |u - u_global| / max |u_free| (u = W f + u_free, the end-of-step slip) against the global "
+               f"solve_bounded; also reported: the undamped iteration, and the time share of the local solves",
+      expected="converged for every width >= 1 to the global solution; iterations do not increase with the width; "
+               "width 0 (block Jacobi) and the undamped iteration are reported, not required to converge",
       source="restricted additive Schwarz (Cai and Sarkis 1999) on the convex problem of reference/friction.py, as "
              "in the founding paper's parallel friction solve (overlapping sub-systems updated between "
-             "iterations); the fixed point of the damped iteration is the global minimiser",
+             "iterations); the iteration stops only where the global natural residual is below tolerance",
       tolerance="1e-8 on u relative to max |u_free|: the solve stops at a natural residual of 1e-10 max(bound); "
-                "f itself is compared only through u, because this network is statically indeterminate "
-                "(W singular: self-equilibrated forces move nothing and the global solve's own f changes by "
-                "~0.1 of max(bound) between a cold and a warm start)")
+                "f is compared through u because this network is statically indeterminate (W singular, rank 183 "
+                "of 192): the Schwarz f keeps the warm start's self-equilibrated component (W z = 0, it moves "
+                "nothing) and differs from the global solve's (chosen by its 1e-12 compliance) by ~0.09 max(bound)")
 def friction_schwarz_overlap(backend):
     from lattice_solid.reference.friction import solve_bounded
     from lattice_solid.reference.friction_schwarz import natural_residual, partition_contacts, solve_schwarz
 
-    p = sheared_layer_problems(steps=150, count=1)[0]
+    p = sheared_layer_problems(steps=STEP - 1, count=1)[0]
     W, u_free, bound, f0 = p["W"], p["u_free"], p["bound"], p["f0"]
     f_global, global_iterations, global_ok = solve_bounded(W, u_free, bound, f0)
     u_global = end_slip(W, u_free, f_global)
     u_scale = float(np.abs(u_free).max())
+    f_cold = solve_bounded(W, u_free, bound)[0]  # the global solve from a cold start: another f, the same u
+    indeterminacy = {"df_cold_vs_warm": float(np.abs(f_cold - f_global).max() / bound.max()),
+                     "du_cold_vs_warm": float(np.abs(end_slip(W, u_free, f_cold) - u_global).max() / u_scale)}
     rows, series, checks, worst = [], {}, [], 0.0
     times = {"local": 0.0, "exchange": 0.0}
+
+    def run(blocks, width, damping, stats, max_outer=300):
+        f, outer, inner, ok = solve_schwarz(W, u_free, bound, blocks, width, f0=f0, stats=stats, damping=damping,
+                                            max_outer=max_outer)
+        du = float(np.abs(end_slip(W, u_free, f) - u_global).max()) / u_scale
+        return {"blocks": len(blocks), "width": width, "damping": damping, "outer": outer, "inner": inner,
+                "converged": ok, "residual": natural_residual(W, u_free, bound, f) / float(bound.max()), "du": du,
+                "df": float(np.abs(f - f_global).max() / bound.max())}
+
     for edge in BLOCK_EDGES:
         blocks = partition_contacts(p["centres"], edge, p["lower"])
+        label = f"{len(blocks)} blocks (edge {edge:g} r0)"
         its = []
         for width in WIDTHS:
-            f, outer, inner, ok = solve_schwarz(W, u_free, bound, blocks, width, f0=f0, stats=times,
-                                                max_outer=60 if width == 0 else 300)
-            du = float(np.abs(end_slip(W, u_free, f) - u_global).max()) / u_scale
-            rows.append({"block_edge": edge, "blocks": len(blocks), "width": width, "outer": outer, "inner": inner,
-                         "converged": ok, "residual": natural_residual(W, u_free, bound, f) / float(bound.max()),
-                         "du": du})
-            its.append(outer if ok else np.inf)
+            r = run(blocks, width, 1e-3, times, 60 if width == 0 else 300)
+            rows.append(dict(r, block_edge=edge))
+            its.append(r["outer"] if r["converged"] else None)
             if width >= 1:
-                worst = max(worst, du)
-                checks.append((f"{len(blocks)} blocks, width {width}: converged", ok, "True", ok))
-        label = f"{len(blocks)} blocks (edge {edge:g} r0)"
-        shown = [w for w, n in zip(WIDTHS, its) if np.isfinite(n)]
-        series[label] = (np.array(shown, float), np.array([n for n in its if np.isfinite(n)], float))
-        finite = all(np.isfinite(its[1:]))
-        increasing = any(b > a for a, b in zip(its[1:], its[2:]))
-        checks.append((f"{label}: outer iterations at widths 1, 2, 4", [int(n) if np.isfinite(n) else None for n in its[1:]],
-                       "non-increasing", finite and not increasing))
+                worst = max(worst, r["du"])
+                checks.append((f"{label}, width {width}: converged", r["converged"], "True", r["converged"]))
+        shown = [(w, n) for w, n in zip(WIDTHS, its) if n is not None]
+        series[label] = (np.array([w for w, _ in shown], float), np.array([n for _, n in shown], float))
+        ok_widths = all(n is not None for n in its[1:])
+        increasing = ok_widths and any(b > a for a, b in zip(its[1:], its[2:]))
+        checks.append((f"{label}: outer iterations at widths 1, 2, 4", its[1:], "non-increasing",
+                       ok_widths and not increasing))
+    undamped = [run(partition_contacts(p["centres"], BLOCK_EDGES[0], p["lower"]), w, 0.0, {}, 100) for w in WIDTHS[1:]]
     out = check_at_most(worst, 1e-8, series=series, xlabel="overlap width (contact layers)",
                         ylabel="outer Schwarz iterations")
-    out.details.update({"contacts": int(len(bound)), "global_newton_iterations": int(global_iterations),
-                        "runs": rows, "seconds_local_solves": times["local"], "seconds_exchange": times["exchange"],
+    rank = int(np.linalg.matrix_rank(W.toarray()))
+    out.details.update({"contacts": int(len(bound)), "rank_W": rank, "global_newton_iterations": int(global_iterations),
+                        "global_cold_vs_warm": indeterminacy, "runs": rows, "undamped_runs": undamped,
+                        "seconds_local_solves": times["local"], "seconds_exchange": times["exchange"],
                         "local_share": times["local"] / max(times["local"] + times["exchange"], 1e-300),
                         "width0_converged": {r["blocks"]: r["converged"] for r in rows if r["width"] == 0}})
     checks.append(("global solve converged", global_ok, "True", global_ok))
