@@ -200,17 +200,9 @@ def _eig_limit(scene, bonded):
     the dashpot factor sqrt(1 + zeta^2) - zeta: the exact Verlet limit of the linear system."""
     if not bonded or len(scene.bonds) == 0 or scene.n * scene.dim > 2500:
         return None
-    from lattice_solid.verification.cases._common import bond_vectors
+    from lattice_solid.verification.cases._common import bond_stiffness
     n, d = scene.position.shape
-    u, _ = bond_vectors(scene)
-    K = np.zeros((n * d, n * d))
-    for (i, j), e in zip(scene.bonds, u):
-        blk = scene.params.k_bond * np.outer(e, e)
-        si, sj = slice(i * d, i * d + d), slice(j * d, j * d + d)
-        K[si, si] += blk
-        K[sj, sj] += blk
-        K[si, sj] -= blk
-        K[sj, si] -= blk
+    K = bond_stiffness(scene)
     free = np.ones(n, bool)
     for pl in scene.plates:
         free[np.asarray(pl.particles)] = False

@@ -108,12 +108,10 @@ def bond_vectors(scene, x=None):
     return dx / r[:, None], r
 
 
-def omega_max(scene) -> float:
-    """Largest angular frequency of the bonded network linearised about the scene's positions
-    (eigenvalues of M^-1/2 K M^-1/2, K the stiffness matrix of the bonds as axial springs)."""
+def bond_stiffness(scene) -> np.ndarray:
+    """Stiffness matrix K (N d, N d) of the bonds as axial springs k_bond, linearised about the
+    scene's positions."""
     n, d = scene.position.shape
-    if len(scene.bonds) == 0:
-        return 0.0
     u, _ = bond_vectors(scene)
     K = np.zeros((n * d, n * d))
     for (i, j), e in zip(scene.bonds, u):
@@ -123,6 +121,16 @@ def omega_max(scene) -> float:
         K[sj, sj] += blk
         K[si, sj] -= blk
         K[sj, si] -= blk
+    return K
+
+
+def omega_max(scene) -> float:
+    """Largest angular frequency of the bonded network linearised about the scene's positions
+    (eigenvalues of M^-1/2 K M^-1/2, K = bond_stiffness(scene))."""
+    n, d = scene.position.shape
+    if len(scene.bonds) == 0:
+        return 0.0
+    K = bond_stiffness(scene)
     minv = 1.0 / np.sqrt(np.repeat(scene.mass, d))
     w2 = np.linalg.eigvalsh(K * np.outer(minv, minv))
     return float(math.sqrt(max(w2.max(), 0.0)))
