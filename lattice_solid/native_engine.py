@@ -28,11 +28,15 @@ from .errors import BackendError, BlowUpError
 # indices of lsm.h (kept in step with native/include/lsm.h)
 P_K_BOND, P_K_CONTACT, P_ZETA, P_ALPHA, P_DAMPING, P_GX = 0, 1, 2, 3, 4, 5
 P_DT, P_DT_STABLE, P_DT_MIN, P_DT_MAX, P_MAX_MOVE, P_MU_S, P_MU_D, P_K_T = 8, 9, 10, 11, 12, 13, 14, 15
-P_LOWER, P_LENGTH, P_COUNT = 16, 19, 22
-I_DIM, I_N, I_THREADS, I_ADAPTIVE, I_FRICTION, I_PERIODIC, I_GRAVITY, I_INITIAL_NO_SLIP, I_COUNT = 0, 1, 2, 3, 4, 5, 8, 9, 10
+P_LOWER, P_LENGTH, P_FR_TOL, P_FR_BLOCK, P_COUNT = 16, 19, 22, 23, 24
+I_DIM, I_N, I_THREADS, I_ADAPTIVE, I_FRICTION, I_PERIODIC, I_GRAVITY, I_INITIAL_NO_SLIP = 0, 1, 2, 3, 4, 5, 8, 9
+I_FR_MAXIT, I_FR_WIDTH, I_COUNT = 10, 11, 12
+FRICTION_CODES = {"none": 0, "spring": 1, "implicit": 2}
+OVERLAP_WIDTH = 2  # layers of coupled contacts added to each friction subdomain (the reference's default)
 S_NAMES = ("step", "time", "dt", "dt_lo", "dt_hi", "bond", "contact", "wall", "friction", "released", "heat",
            "dissipated", "gravity_work", "plate_work", "contacts", "builds", "failed", "pairs", "bonds_live",
-           "sliding", "wall_sliding", "wall_contacts")
+           "sliding", "wall_sliding", "wall_contacts", "fr_solves", "fr_iterations", "fr_max_iterations",
+           "fr_unconverged", "fr_local_unconverged")
 T_NAMES = ("neighbours", "forces", "friction", "integration", "total")
 F_X, F_V, F_F, F_HEAT = 0, 1, 2, 3
 QUANTITIES = ("displacement in one step", "force", "velocity")
@@ -420,6 +424,24 @@ class _Friction:
                 "walls": int(s["wall_contacts"]), "walls_sliding": int(s["wall_sliding"])}
 
 
+class _ImplicitFriction(_Friction):
+    """The implicit law's read-outs, plus the solve's counters as the reference's ``stats``:
+    solves, iterations (outer Schwarz iterations summed over the hysteresis passes; with one
+    block: the global solves), max_iterations (of one step), unconverged (steps), and
+    local_unconverged (subdomain solves that hit their cap and finished with Gauss-Seidel)."""
+
+    @property
+    def potential(self) -> float:
+        return 0.0
+
+    @property
+    def stats(self) -> dict:
+        s = self._e._scalars()
+        return {"solves": int(s["fr_solves"]), "iterations": int(s["fr_iterations"]),
+                "max_iterations": int(s["fr_max_iterations"]), "unconverged": int(s["fr_unconverged"]),
+                "local_unconverged": int(s["fr_local_unconverged"]), "seconds": self._e.timers()["friction"]}
+
+
 class NativeEngine:
     """The native model.  Same interface as ``reference.ReferenceEngine``: attributes x, v, F, m,
     step, time, dt, dt_used, table.builds, bonds, e0, failed; methods advance(n), energy(),
@@ -436,10 +458,7 @@ class NativeEngine:
         threads = check_threads(threads)
         scene.validate()
         p = scene.params
-        if p.friction == "implicit":
-            raise BackendError("backend 'native' does not implement friction = 'implicit' (the coupled Coulomb "
-                               "solve); use friction = 'spring' or backend = 'reference'")
-        if p.friction not in ("none", "spring"):
+        if p.friction not in FRICTION_CODES:
             raise BackendError(f"backend 'native' does not implement friction = {p.friction!r}")
         if len(scene.walls) > 32:
             raise BackendError(f"backend 'native' supports at most 32 walls (the scene has {len(scene.walls)})")
@@ -473,7 +492,11 @@ class NativeEngine:
         params[P_LENGTH:P_LENGTH + d] = self.space.lengths
         ip = np.zeros(I_COUNT, np.int64)
         ip[I_DIM], ip[I_N], ip[I_THREADS] = d, scene.n, threads
-        ip[I_ADAPTIVE], ip[I_FRICTION] = int(bool(p.adaptive_dt)), int(p.friction == "spring")
+        ip[I_ADAPTIVE], ip[I_FRICTION] = int(bool(p.adaptive_dt)), FRICTION_CODES[p.friction]
+        # the implicit solve: always by subdomains (one block holding every contact when the scene
+        # asks for the coupled system at once), each extended by OVERLAP_WIDTH layers
+        params[P_FR_TOL], params[P_FR_BLOCK] = p.friction_tolerance, p.friction_subdomains or 0.0
+        ip[I_FR_MAXIT], ip[I_FR_WIDTH] = p.friction_max_iterations, OVERLAP_WIDTH
         ip[I_PERIODIC:I_PERIODIC + d] = self.space.periodic.astype(np.int64)
         ip[I_GRAVITY] = int(bool(np.any(g != 0.0)))
         # The reference's spring friction sees no tangential displacement at the initial evaluation
@@ -492,7 +515,7 @@ class NativeEngine:
         self._threads = threads
         self.table = _Table(self)
         self.bonds = _Bonds(self, scene) if nb else None
-        self.friction = _Friction(self) if p.friction == "spring" else None
+        self.friction = {"spring": _Friction, "implicit": _ImplicitFriction}.get(p.friction, lambda e: None)(self)
         self.plates = self._plateset
         self.failed = False
         self._cache = {}

@@ -7,6 +7,7 @@ set(LSM_DIM_SOURCES
   src/bonds.c
   src/contacts.c
   src/friction.c
+  src/friction_implicit.c
   src/integrate.c)
 
 # -O3, no FMA contraction (results must not depend on whether the compiler fuses a*b+c, and

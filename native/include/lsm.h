@@ -26,13 +26,15 @@ enum {
   LSM_P_MU_S, LSM_P_MU_D, LSM_P_K_T,
   LSM_P_LOWER_X, LSM_P_LOWER_Y, LSM_P_LOWER_Z,
   LSM_P_LENGTH_X, LSM_P_LENGTH_Y, LSM_P_LENGTH_Z,
+  LSM_P_FR_TOL /* implicit friction: tolerance */, LSM_P_FR_BLOCK /* subdomain edge, 0: one block */,
   LSM_P_COUNT
 };
 /* indices into the int64 parameter array of lsm_new */
 enum {
-  LSM_I_DIM, LSM_I_N, LSM_I_THREADS, LSM_I_ADAPTIVE, LSM_I_FRICTION /* 0 none, 1 spring */,
+  LSM_I_DIM, LSM_I_N, LSM_I_THREADS, LSM_I_ADAPTIVE, LSM_I_FRICTION /* 0 none, 1 spring, 2 implicit */,
   LSM_I_PERIODIC_X, LSM_I_PERIODIC_Y, LSM_I_PERIODIC_Z, LSM_I_GRAVITY /* 0/1 */,
   LSM_I_INITIAL_NO_SLIP /* 1: the initial force evaluation sees no tangential displacement */,
+  LSM_I_FR_MAXIT /* implicit friction: iteration cap */, LSM_I_FR_WIDTH /* overlap layers */,
   LSM_I_COUNT
 };
 /* scalars returned by lsm_scalars */
@@ -42,6 +44,7 @@ enum {
   LSM_S_RELEASED, LSM_S_HEAT, LSM_S_DISSIPATED, LSM_S_GRAVITY_WORK, LSM_S_PLATE_WORK,
   LSM_S_CONTACTS, LSM_S_BUILDS, LSM_S_FAILED, LSM_S_PAIRS, LSM_S_BONDS_LIVE,
   LSM_S_SLIDING, LSM_S_WALL_SLIDING, LSM_S_WALL_CONTACTS,
+  LSM_S_FR_SOLVES, LSM_S_FR_ITERATIONS, LSM_S_FR_MAX_ITERATIONS, LSM_S_FR_UNCONVERGED, LSM_S_FR_LOCAL_UNCONVERGED,
   LSM_S_COUNT
 };
 /* phase timers (seconds, omp_get_wtime) returned by lsm_timers */

@@ -42,6 +42,10 @@ int lsm_grow_pairs(lsm *s, int64_t P) {
   if (s->has_friction) {
     for (int a = 0; a < s->dim; a++) REALLOC(s->ft[a], cap);
     REALLOC(s->tsl, cap); REALLOC(s->thad, cap);
+    if (s->implicit) {
+      for (int a = 0; a < s->dim; a++) REALLOC(s->tsp[a], cap);
+      REALLOC(s->tstop, cap);
+    }
   }
   s->Pcap = cap;
   return 0;
@@ -114,7 +118,25 @@ lsm *lsm_new(const double *p, const int64_t *ip) {
   s->mu_d = p[LSM_P_MU_D];
   s->k_t = p[LSM_P_K_T];
   s->adaptive = ip[LSM_I_ADAPTIVE] != 0;
-  s->has_friction = ip[LSM_I_FRICTION] == 1;
+  if (ip[LSM_I_FRICTION] < 0 || ip[LSM_I_FRICTION] > 2) {
+    lsm_fail(-1, "friction = %lld: must be 0 (none), 1 (spring) or 2 (implicit)", (long long)ip[LSM_I_FRICTION]);
+    free(s);
+    return NULL;
+  }
+  if (ip[LSM_I_FRICTION] == 2 && (!(p[LSM_P_FR_TOL] > 0.0) || !(p[LSM_P_FR_BLOCK] >= 0.0) || ip[LSM_I_FR_MAXIT] < 1 ||
+                                  ip[LSM_I_FR_MAXIT] > 100000000 || ip[LSM_I_FR_WIDTH] < 0 || ip[LSM_I_FR_WIDTH] > 1000)) {
+    lsm_fail(-1, "implicit friction: tolerance %g must be > 0, block edge %g >= 0, iteration cap %lld >= 1, "
+             "overlap width %lld in 0..1000", p[LSM_P_FR_TOL], p[LSM_P_FR_BLOCK], (long long)ip[LSM_I_FR_MAXIT],
+             (long long)ip[LSM_I_FR_WIDTH]);
+    free(s);
+    return NULL;
+  }
+  s->has_friction = ip[LSM_I_FRICTION] >= 1;
+  s->implicit = ip[LSM_I_FRICTION] == 2;
+  s->fr_tol = p[LSM_P_FR_TOL];
+  s->fr_block = p[LSM_P_FR_BLOCK];
+  s->fr_maxit = (int)ip[LSM_I_FR_MAXIT];
+  s->fr_width = (int)ip[LSM_I_FR_WIDTH];
   s->has_gravity = ip[LSM_I_GRAVITY] != 0;
   s->initial_no_slip = ip[LSM_I_INITIAL_NO_SLIP] != 0;
   s->has_dashpot = s->zeta > 0.0;
@@ -146,11 +168,11 @@ void lsm_free(lsm *s) {
   for (int b = 0; b < 2; b++)
     for (int a = 0; a < 3; a++) { free(s->x[b][a]); free(s->v[b][a]); free(s->F[b][a]); free(s->Fd[b][a]); }
   for (int a = 0; a < 3; a++) {
-    free(s->disp[a]); free(s->wft[a]); free(s->fb[a]); free(s->ft[a]);
+    free(s->disp[a]); free(s->wft[a]); free(s->wsp[a]); free(s->tsp[a]); free(s->fb[a]); free(s->ft[a]);
     free(s->fc[a]); free(s->fdp[a]); free(s->ffr[a]);
   }
   free(s->m); free(s->rad); free(s->heat_p); free(s->perm); free(s->iperm); free(s->plate); free(s->scratch);
-  free(s->wsl); free(s->pl_off); free(s->pl_mem); free(s->pl_umem); free(s->pl_vel); free(s->pl_val);
+  free(s->wsl); free(s->wstop); free(s->wN); free(s->wtouch); free(s->tstop); free(s->pl_off); free(s->pl_mem); free(s->pl_umem); free(s->pl_vel); free(s->pl_val);
   free(s->pl_M); free(s->pl_V); free(s->pl_Vsave); free(s->pl_Vnew);
   free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
   free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
@@ -237,6 +259,12 @@ int lsm_set_walls(lsm *s, int64_t nw, const double *points, const double *normal
   if (s->has_friction && nw > 0) {
     for (int a = 0; a < s->dim; a++) ALLOC(s->wft[a], (int64_t)s->n * nw);
     ALLOC(s->wsl, (int64_t)s->n * nw);
+    if (s->implicit) {
+      for (int a = 0; a < s->dim; a++) ALLOC(s->wsp[a], (int64_t)s->n * nw);
+      ALLOC(s->wstop, (int64_t)s->n * nw);
+      ALLOC(s->wN, (int64_t)s->n * nw);
+      ALLOC(s->wtouch, (int64_t)s->n * nw);
+    }
   }
   return 0;
 }
@@ -373,6 +401,11 @@ int lsm_scalars(lsm *s, double *o) {
   o[LSM_S_SLIDING] = (double)s->sliding;
   o[LSM_S_WALL_SLIDING] = (double)s->wall_sliding;
   o[LSM_S_WALL_CONTACTS] = (double)s->wall_contacts;
+  o[LSM_S_FR_SOLVES] = (double)s->fr_solves;
+  o[LSM_S_FR_ITERATIONS] = (double)s->fr_iterations;
+  o[LSM_S_FR_MAX_ITERATIONS] = (double)s->fr_max_iterations;
+  o[LSM_S_FR_UNCONVERGED] = (double)s->fr_unconverged;
+  o[LSM_S_FR_LOCAL_UNCONVERGED] = (double)s->fr_local_unconverged;
   return 0;
 }
 

@@ -30,6 +30,7 @@ struct lsm {
   /* features present (a pass runs only when its feature is) */
   int has_bonds, breakable, has_dashpot, has_damping, has_gravity, has_walls, has_plates,
       has_force_plates, has_friction, has_diss, any_periodic, adaptive;
+  int implicit; /* friction = implicit (has_friction is set too: the history arrays are shared) */
   /* parameters */
   double k_bond, k_contact, zeta, alpha, gamma, g[3];
   double lower[3], length[3], half[3]; /* half: length / 2 */
@@ -37,6 +38,8 @@ struct lsm {
   double skin, r0_min, rmin, rmax;
   double dt, dt_stable, dt_min, dt_max, max_move;
   double mu_s, mu_d, k_t;
+  double fr_tol, fr_block; /* implicit solve: tolerance; block edge of the subdomains (0: one block) */
+  int fr_maxit, fr_width;  /* implicit solve: iteration cap; overlap layers */
   /* particles, internal order */
   int cur;
   double *x[2][3], *v[2][3], *F[2][3], *Fd[2][3];
@@ -51,6 +54,10 @@ struct lsm {
   double wp[LSM_MAXW][3], wn[LSM_MAXW][3];
   double *wft[3];   /* (n * nw): tangential spring force of wall contact (i, w), on the particle */
   uint8_t *wsl;     /* (n * nw): sliding flag */
+  double *wsp[3];   /* implicit: (n * nw) end-of-step slip velocity of the last evaluation */
+  uint8_t *wstop;   /* implicit: (n * nw) stopping flag */
+  double *wN;       /* implicit: (n * nw) normal force of this evaluation (gather) */
+  uint8_t *wtouch;  /* implicit: (n * nw) 1 when touching at this evaluation */
   /* plates */
   int np;
   int32_t *pl_off, *pl_mem, *pl_umem; /* members (internal / user index), CSR by plate */
@@ -78,6 +85,8 @@ struct lsm {
   uint8_t *tflip;           /* 1 when perm[i] > perm[j]: the reference's (a, b) is (j, i) */
   double *ft[3];            /* friction history per pair: tangential force on b (reference orientation) */
   uint8_t *tsl, *thad;      /* sliding flag; 1 when the pair was a contact at the last evaluation */
+  double *tsp[3];           /* implicit: end-of-step slip velocity (global, reference orientation) */
+  uint8_t *tstop;           /* implicit: stopping flag */
   /* candidates: table pairs not joined by an intact bond (compact, sorted by pair index) */
   int64_t C, Ccap;
   int32_t *cand;
@@ -91,6 +100,7 @@ struct lsm {
   double e_bond, e_contact, e_wall, e_fric, released, heat, dissipated, gravity_work, plate_work;
   int64_t contacts, sliding, wall_sliding, wall_contacts; /* friction: sliding pair / wall contacts */
   int64_t builds, nbs_cap;
+  int64_t fr_solves, fr_iterations, fr_max_iterations, fr_unconverged, fr_local_unconverged;
   int64_t *build_steps;
   double timer[LSM_T_COUNT];
   /* block partial sums */
@@ -126,6 +136,7 @@ static inline double lsm_rint(double y) {
   int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \
   void lsm_pair_pass_d##D(lsm *s, int t);                               \
   void lsm_friction_pass_d##D(lsm *s, int t, double dt);                \
+  int lsm_implicit_pass_d##D(lsm *s, int t, double dt);                 \
   int lsm_gather_d##D(lsm *s, int t, double dt, int fuse);              \
   int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev, int fuse); \
   int lsm_advance_d##D(lsm *s, int64_t nsteps, int64_t *info, double *value); \

@@ -122,8 +122,11 @@ static int kick2(lsm *s, int t, double dt) {
 int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
   const int n = s->n, nw = s->nw;
   const int64_t nblk = lsm_nblocks(n);
+  /* fric: the spring law, evaluated here; impl: the implicit solve, after the gather (walls: only
+   * their normal forces are recorded here) */
   const int bonds = s->has_bonds && s->nlive > 0, pairs = s->C > 0, dashpot = s->has_dashpot,
-            fric = s->has_friction, diss_on = s->has_diss, grav = s->has_gravity, damp = s->has_damping;
+            fric = s->has_friction && !s->implicit, impl = s->implicit, diss_on = s->has_diss,
+            grav = s->has_gravity, damp = s->has_damping;
   const double kc = s->k_contact, c2z = 2.0 * s->zeta, gamma = s->gamma;
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
@@ -183,9 +186,14 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
         double d = wall_distance(s, w, xi);
         const int64_t hw = (int64_t)i * nw + w;
         if (!(d < s->rad[i])) {
-          if (fric) {
+          if (fric | impl) { /* open: the history is dropped */
             for (int a = 0; a < DIM; a++) s->wft[a][hw] = 0.0;
             s->wsl[hw] = 0;
+          }
+          if (impl) {
+            for (int a = 0; a < DIM; a++) s->wsp[a][hw] = 0.0;
+            s->wstop[hw] = 0;
+            s->wtouch[hw] = 0;
           }
           continue;
         }
@@ -198,6 +206,10 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
           double fd = -c * dot(vi, s->wn[w]);
           for (int a = 0; a < DIM; a++) diss[a] += fd * s->wn[w][a];
           normal = normal + fd;
+        }
+        if (impl) {
+          s->wN[hw] = normal;
+          s->wtouch[hw] = 1;
         }
         if (fric) {
           double ft[DIM];
@@ -263,15 +275,20 @@ int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse) {
   if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
   FN(lsm_pair_pass)(s, t);
   double t1 = omp_get_wtime();
-  if (s->has_friction) {
+  if (s->has_friction && !s->implicit) {
     s->e_fric = 0.0;
     FN(lsm_friction_pass)(s, t, dt);
   }
   double t2 = omp_get_wtime();
-  int bad = FN(lsm_gather)(s, t, dt, fuse);
+  int bad = FN(lsm_gather)(s, t, dt, fuse && !s->implicit);
   double t3 = omp_get_wtime();
+  if (s->implicit) { /* F[t] holds every other force: the plates' free velocities, then the solve */
+    if (s->has_plates) plate_targets(s, t, 0.5 * dt);
+    if (FN(lsm_implicit_pass)(s, t, dt) != 0) return -2;
+  }
+  double t4 = omp_get_wtime();
   s->timer[LSM_T_FORCES] += (t1 - t0) + (t3 - t2);
-  s->timer[LSM_T_FRICTION] += t2 - t1;
+  s->timer[LSM_T_FRICTION] += (t2 - t1) + (t4 - t3);
   return bad; /* fused kick 2: 1 on a non-finite force or velocity */
 }
 
@@ -422,8 +439,9 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     if (FN(lsm_needs_rebuild)(s, top1, top2)) {
       if (FN(lsm_build)(s, 0) != 0) { rc = -2; break; }
     }
-    /* kick 2 is fused into the gather unless a force-driven plate needs the summed forces first */
-    const int fuse = !s->has_force_plates;
+    /* kick 2 is fused into the gather unless a force-driven plate needs the summed forces first,
+     * or the implicit friction solve needs every other force first */
+    const int fuse = !s->has_force_plates && !s->implicit;
     if (fuse && s->has_plates) plate_targets(s, t, 0.5 * dt); /* velocity drives only */
     bad = FN(lsm_forces)(s, t, dt, 1, fuse);
     if (bad < 0) { rc = -2; break; }

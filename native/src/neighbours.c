@@ -80,8 +80,8 @@ static void permute_double(lsm *s, double **arr, const int32_t *ord) {
 /* friction history carried over a rebuild: (user pair key, force on b, sliding) */
 typedef struct {
   int64_t key;
-  double f[3];
-  uint8_t sl;
+  double f[3], sp[3]; /* sp, stop: the implicit law's slip and stopping flag */
+  uint8_t sl, stop;
 } carry_t;
 
 static int cmp_carry(const void *a, const void *b) {
@@ -111,6 +111,8 @@ int FN(lsm_build)(lsm *s, int initial) {
         carry[k].key = pair_key(s, s->ti[p], s->tj[p]);
         for (int a = 0; a < DIM; a++) carry[k].f[a] = s->ft[a][p];
         carry[k].sl = s->tsl[p];
+        for (int a = 0; a < DIM; a++) carry[k].sp[a] = s->implicit ? s->tsp[a][p] : 0.0;
+        carry[k].stop = s->implicit ? s->tstop[p] : 0;
         k++;
       }
     qsort(carry, (size_t)ncarry, sizeof(carry_t), cmp_carry);
@@ -174,6 +176,16 @@ int FN(lsm_build)(lsm *s, int initial) {
     for (int k = 0; k < n; k++)
       for (int w = 0; w < nw; w++) tsl[(int64_t)k * nw + w] = s->wsl[(int64_t)ord[k] * nw + w];
     memcpy(s->wsl, tsl, (size_t)n * nw);
+    if (s->implicit) { /* the implicit law's wall history: slip and stopping flag */
+      for (int a = 0; a < DIM; a++) {
+        for (int k = 0; k < n; k++)
+          for (int w = 0; w < nw; w++) tmp[(int64_t)k * nw + w] = s->wsp[a][(int64_t)ord[k] * nw + w];
+        memcpy(s->wsp[a], tmp, sizeof(double) * (size_t)n * nw);
+      }
+      for (int k = 0; k < n; k++)
+        for (int w = 0; w < nw; w++) tsl[(int64_t)k * nw + w] = s->wstop[(int64_t)ord[k] * nw + w];
+      memcpy(s->wstop, tsl, (size_t)n * nw);
+    }
     free(tmp);
     free(tsl);
   }
@@ -333,6 +345,10 @@ int FN(lsm_build)(lsm *s, int initial) {
       for (int a = 0; a < DIM; a++) s->ft[a][p] = hit ? carry[lo].f[a] : 0.0;
       s->tsl[p] = hit ? carry[lo].sl : 0;
       s->thad[p] = (uint8_t)hit;
+      if (s->implicit) {
+        for (int a = 0; a < DIM; a++) s->tsp[a][p] = hit ? carry[lo].sp[a] : 0.0;
+        s->tstop[p] = hit ? carry[lo].stop : 0;
+      }
     }
   }
   free(carry);
