@@ -237,8 +237,13 @@ spent = [0.0]
 contacts = {}
 
 
+clock = {}  # the loop timer: from the end of iteration 0's recorder to the start of the last one's
+
+
 def record():
     it = O.iter
+    if it == steps:
+        clock["end"], clock["spent"] = time.perf_counter(), spent[0]
     if it != 0 and it not in want:
         return
     t0 = time.perf_counter()
@@ -287,6 +292,8 @@ def record():
         contacts.update(c_i=np.array(ci, dtype=np.int64), c_j=np.array(cj, dtype=np.int64),
                         c_f=np.array(cf).reshape(-1, 3))
     spent[0] += time.perf_counter() - t0
+    if it == 0:
+        clock["start"], spent[0] = time.perf_counter(), 0.0
 
 
 def start():  # after the integrator of iteration 0: from now on the real time step
@@ -317,9 +324,15 @@ def drive():
 mass_error = max(abs(O.bodies[i].state.mass - mass[k]) / mass[k] for k, i in enumerate(spheres))
 t0 = time.perf_counter()
 O.run(steps + 1, True)  # the extra iteration lets the recorder see step `steps`
-loop = time.perf_counter() - t0 - spent[0]
+if "start" in clock and "end" in clock:
+    # exactly `steps` steps of work (iteration 0's integrator to iteration `steps`' forces), without the
+    # first collider build and force evaluation, the recorder's time, or O.run/O.wait's thread hand-off
+    # (O.wait polls: timing O.run from outside has a 40 ms granularity)
+    loop, timed = clock["end"] - clock["start"] - clock["spent"], steps
+else:
+    loop, timed = time.perf_counter() - t0 - spent[0], steps + 1
 meta = {"loop_seconds": loop, "mass_error": float(mass_error), "version": str(getattr(yade.config, "version", "?")),
-        "iterations": O.iter}
+        "iterations": O.iter, "timed_steps": timed}
 np.savez(os.path.join(HERE, "yade_output.npz"), steps=np.array(rows["steps"]), x=np.array(rows["x"]),
          v=np.array(rows["v"]), plate_force=np.array(rows["plate_force"]).reshape(len(rows["steps"]), n_plates, 3),
          wall_force=np.array(rows["wall_force"]).reshape(len(rows["steps"]), len(walls), 3),
