@@ -169,11 +169,22 @@ def steps_for(seconds_per_step: float, target: float, lo: int, hi: int) -> int:
 
 
 # =========================================================================== peers (optional)
-def peer_throughput(scene, steps: int) -> dict:
+def peer_bench():
+    """``(lattice_solid.comparisons.bench, None)``, or ``(None, reason)`` when it cannot be imported
+    (the suites' peer parts are then reported as skipped with that reason)."""
+    try:
+        return importlib.import_module("lattice_solid.comparisons.bench"), None
+    except Exception as exc:  # noqa: BLE001 - not installed, or broken: the harness goes on
+        return None, f"lattice_solid.comparisons.bench is not importable ({type(exc).__name__}: {exc})"
+
+
+def peer_throughput(scene, steps: int, peers=None) -> dict:
     """Peer columns (YADE, LIGGGHTS) through ``lattice_solid.comparisons.throughput`` when that
     package provides it; otherwise ``{"skipped": reason}``.  The contract expected of it:
     ``throughput(scene, steps) -> {peer_name: {"particle_steps_per_second": float, ...}}`` (a peer
-    it cannot run may map to ``{"skipped": reason}``).  Any error is reported, never raised."""
+    it cannot run may map to ``{"skipped": reason}``); ``peers`` (a list of names) asks for those
+    peers only (one measurement each, so a suite can alternate them with its own rounds).  Any
+    error is reported, never raised."""
     try:
         comparisons = importlib.import_module("lattice_solid.comparisons")
     except Exception as exc:  # noqa: BLE001 - not installed yet, or broken: the harness goes on
@@ -182,7 +193,7 @@ def peer_throughput(scene, steps: int) -> dict:
     if not callable(fn):
         return {"skipped": "lattice_solid.comparisons provides no throughput(scene, steps)"}
     try:
-        res = fn(scene, steps)
+        res = fn(scene, steps) if peers is None else fn(scene, steps, peers=list(peers))
     except Exception as exc:  # noqa: BLE001
         return {"skipped": f"{type(exc).__name__}: {exc}"}
     if not isinstance(res, dict):

@@ -3,7 +3,8 @@
 ``lattice_solid.comparisons.yade`` / ``.liggghts``: the adapters (``run(scene, steps, record, out)``);
 ``.common``: the shared mapping, refusals and observables; ``.compare``: ``lsm compare``;
 ``.cases``: the scenes and measurements of the peer verification cases
-(``lattice_solid.verification.peer_cases``).
+(``lattice_solid.verification.peer_cases``); ``.bench``: what ``lsm bench`` runs in the peers
+(``throughput(scene, steps)``, the dt stability sweep, timed runs).
 """
 from .common import INSTALL_HINT, PeerRunError, PeerUnavailable, PeerUnsupported, Record, Result
 
@@ -21,4 +22,10 @@ def adapter(name: str):
     raise ValueError(f"unknown peer {name!r} (known: {', '.join(PEERS)})")
 
 
-__all__ = ["PEERS", "adapter", "INSTALL_HINT", "PeerRunError", "PeerUnavailable", "PeerUnsupported", "Record", "Result"]
+def throughput(scene, steps: int, peers=None, out=None, timeout: float = 900.0) -> dict:
+    """Particle-steps/s of each peer on the scene (``bench.throughput``; the hook of ``lsm bench``)."""
+    from .bench import throughput as run
+    return run(scene, steps, peers=peers, out=out, timeout=timeout)
+
+
+__all__ = ["PEERS", "adapter", "throughput", "INSTALL_HINT", "PeerRunError", "PeerUnavailable", "PeerUnsupported", "Record", "Result"]
