@@ -31,6 +31,10 @@ Adaptive: dt_max = 10 x the measured limit and max_move = 1 (so only the stabili
 the default max_move; the largest dt used must not exceed the measured limit.  At blow-up: the run
 at the first unbounded dt is continued (no energy stop) and the BlowUpError message (step,
 particle, quantity), or the absence of one, is recorded, with whether the kept state is finite.
+
+Peers (:func:`peer_stability`, ``PEER_CASES``): the gouge (and, full size, the impact) swept in
+YADE and LIGGGHTS and in ours with one criterion for all (``comparisons.bench.stability_probe``),
+and what each does at its first unbounded dt.
 """
 from __future__ import annotations
 
@@ -162,20 +166,27 @@ def probe(scene, backend, t_run, dt=None, adaptive=None, stop_on_growth=True):
 
 def sweep(scene, backend, t_run, dt0, halvings, log):
     """Largest bounded fixed dt: grow from dt0 by 1.25 until unbounded, then bisect."""
+    return sweep_dt(lambda dt: probe(scene, backend, t_run, dt=dt), dt0, halvings)
+
+
+def sweep_dt(run_at, dt0, halvings, grow=1.25):
+    """The sweep rule for any code: ``run_at(dt)`` -> a probe dict with ``bounded``; dt0 x grow^k
+    until unbounded (or down from dt0 when it is unbounded already), then ``halvings`` geometric
+    bisections.  Returns (largest bounded dt, smallest unbounded dt, probes, non-monotone)."""
     probes = []
     dt, good, bad = dt0, None, None
     for _ in range(16):
-        r = probe(scene, backend, t_run, dt=dt)
+        r = run_at(dt)
         probes.append(r)
         if r["bounded"]:
-            good, dt = dt, dt * 1.25
+            good, dt = dt, dt * grow
         else:
             bad = dt
             break
     if good is None:  # unbounded already at dt0: go down
         while bad is not None and len(probes) < 30:
-            dt = (good or bad) / 1.25
-            r = probe(scene, backend, t_run, dt=dt)
+            dt = (good or bad) / grow
+            r = run_at(dt)
             probes.append(r)
             if r["bounded"]:
                 good = dt
@@ -184,7 +195,7 @@ def sweep(scene, backend, t_run, dt0, halvings, log):
     if good is not None and bad is not None:
         for _ in range(halvings):
             mid = math.sqrt(good * bad)
-            r = probe(scene, backend, t_run, dt=mid)
+            r = run_at(mid)
             probes.append(r)
             if r["bounded"]:
                 good = mid
@@ -236,6 +247,90 @@ def _limited_by(probes, bad):
     return f"unstable growth (BlowUpError at step {p['blow_up']['step']})"
 
 
+# ============================================================================ peers
+PEER_CASES = {"gouge_spring": True, "impact": False}  # case -> also at the quick size
+
+
+def peer_stability(ctx, name, scene, backend, t_run, bound, halvings):
+    """The same dt sweep for each peer (YADE, LIGGGHTS) and, for an apples-to-apples limit, for ours,
+    all judged by one criterion (``comparisons.bench.stability_probe``: the run completes, stays
+    finite, loses no particle and keeps kinetic + elastic overlap energy within GROWTH_FACTOR x its
+    initial value) on the scene made peer-mappable (``mappable_variant``; changes listed); then what
+    each does at its first unbounded dt over a 3 x longer run (an error message, NaN, particles lost,
+    energy growth, or our BlowUpError naming step and particle)."""
+    bench, why = H.peer_bench()
+    if bench is None:
+        return {"skipped": why}
+    from lattice_solid.comparisons import PEERS
+    variant, changes = bench.mappable_variant(scene)
+    # quick: from stable_dt in steps of 1.5, one halving, no longer rerun (the first unbounded probe tells)
+    sweep = ({"dt0": bound, "grow": 1.5, "halvings": 1, "longer": 0.0, "min_timeout": 10.0} if ctx.quick else
+             {"dt0": 0.5 * bound, "grow": 1.25, "halvings": halvings, "longer": 3.0, "min_timeout": 30.0})
+    out = {"scene_changes": changes, "sweep": sweep,
+           "criterion": f"completes, finite, no particle lost, kinetic + overlap energy <= {GROWTH_FACTOR:g} x initial",
+           "codes": {}}
+    for code in [f"ours:{backend}", *PEERS]:
+        r = _peer_sweep(bench, variant, code, t_run, sweep)
+        if "skipped" not in r:
+            r["measured_over_stable_dt"] = r["measured_limit"] / bound if r["measured_limit"] else None
+            b = r["at_blow_up"] or {}
+            r["behaviour_over_limit"] = _peer_behaviour(b)
+        out["codes"][code] = r
+        ctx.log(f"  {name:15s} {code:12s} " + (f"skipped: {r['skipped'].splitlines()[0][:100]}" if "skipped" in r else
+                f"limit {H.fmt(r['measured_limit'])} (x{H.fmt(r['measured_over_stable_dt'])} stable_dt)  over it: "
+                f"{r['behaviour_over_limit']}"))
+    return out
+
+
+def _peer_sweep(bench, scene, code, t_run, sweep):
+    """:func:`sweep_dt` of one code by ``bench.stability_probe``, then its first unbounded dt rerun
+    ``sweep["longer"]`` x longer (0: the sweep's own probe tells).  A run over the limit can slow
+    down without end (YADE's periodic collider once particles fly off), so each probe is killed
+    after max(min_timeout, 20 x the slowest bounded probe) seconds.  ``{"skipped"}`` when the code
+    cannot run the scene."""
+    if not code.startswith("ours"):
+        why = bench.refusal(scene, code)
+        if why is not None:
+            return {"code": code, **why}
+    slowest = [0.0]
+
+    def run_at(dt, t=t_run):
+        p = bench.stability_probe(scene, code, dt, t, GROWTH_FACTOR,
+                                  timeout=max(sweep["min_timeout"], 20 * slowest[0]))
+        if p["bounded"] is None:  # refused or gone while sweeping: unbounded is not the word for it
+            p["bounded"] = False
+        if p["bounded"]:
+            slowest[0] = max(slowest[0], p["seconds"])
+        return p
+
+    good, bad, probes, nonmono = sweep_dt(run_at, sweep["dt0"], sweep["halvings"], sweep["grow"])
+    first_bad = min((p for p in probes if not p["bounded"]), key=lambda p: p["dt"]) if bad else None
+    over = run_at(bad, sweep["longer"] * t_run) if bad and sweep["longer"] else first_bad
+    return {"code": code, "measured_limit": good, "first_unbounded_dt": bad, "probes": probes, "non_monotone": nonmono,
+            "at_blow_up": over, "at_blow_up_run_length": (sweep["longer"] or 1.0) if bad else None,
+            "limited_by": first_bad["reason"] if first_bad else None}
+
+
+def _peer_behaviour(b) -> str:
+    """One line: what a code did at its first unbounded dt (the 3 x longer run)."""
+    if not b:
+        return "-"
+    if b.get("outcome") == "stopped: BlowUpError":
+        return b["message"]
+    if b.get("outcome") == "error":
+        return "error: " + " | ".join(b["message"].splitlines()[-2:])
+    if b.get("outcome") == "timed out":
+        return b["reason"]
+    what = [b.get("outcome", "?")]
+    if b.get("first_nonfinite_step") is not None:
+        what.append(f"first NaN/inf at recorded step {b['first_nonfinite_step']}")
+    if b.get("max_energy_ratio") is not None:
+        what.append(f"energy x{b['max_energy_ratio']:.3g} of initial" +
+                    (f" (> {GROWTH_FACTOR:g} x from step {b['first_step_over_growth']})"
+                     if b.get("first_step_over_growth") is not None else ""))
+    return "; ".join(what)
+
+
 def run(ctx) -> dict:
     from lattice_solid.reference.timestep import stable_dt
     steps_at_limit = 150 if ctx.quick else 2000
@@ -274,6 +369,8 @@ def run(ctx) -> dict:
                "displacement_limit": _displacement_limit(scene),
                "probes": probes, "non_monotone": nonmono, "at_blow_up": at_blowup, "adaptive": adaptive,
                "adaptive_within_limit": all(a["within_measured_limit"] for a in adaptive.values())}
+        if name in PEER_CASES and (PEER_CASES[name] or not ctx.quick):
+            res["peers"] = peer_stability(ctx, name, scene, backend, t_run, bound, halvings)
         results.append(res)
         what = at_blowup["blow_up"]["message"] if at_blowup and at_blowup.get("blow_up") else (
             at_blowup["reason"] if at_blowup else "-")
@@ -288,7 +385,21 @@ def run(ctx) -> dict:
                  "same physical time for every dt; the limit is bracketed to < 1% (full) by bisection")
     notes.append("a limit holds for the run length (the same physical time for every dt): just below 2/omega_max a "
                  "weak (nonlinear) instability can need more than a thousand steps to grow")
-    notes.append("peers: no stability hook (YADE / LIGGGHTS blow-up behaviour is not measured here)")
+    for r in results:
+        pe = r.get("peers")
+        if not pe:
+            continue
+        if "skipped" in pe:
+            notes.append(f"peers ({r['case']}): {pe['skipped']}")
+            continue
+        changed = f" on the peer-mappable scene ({'; '.join(pe['scene_changes'])})" if pe["scene_changes"] else ""
+        notes.append(f"peers ({r['case']}){changed}, criterion: {pe['criterion']}:")
+        for code, c in pe["codes"].items():
+            notes.append(f"  {r['case']} {code}: " + (f"skipped: {c['skipped'].splitlines()[0]}" if "skipped" in c else
+                         f"limit dt {H.fmt(c['measured_limit'])} (x{H.fmt(c['measured_over_stable_dt'])} stable_dt); "
+                         f"first unbounded dt {H.fmt(c['first_unbounded_dt'])}: {c['limited_by']}; "
+                         f"{H.fmt(c['at_blow_up_run_length'])} x the run there: "
+                         f"{c['behaviour_over_limit']}"))
     cols = ["case", "backend", "friction", "N", "stable_dt", "2/w_max (eig)", "measured", "meas/stable", "meas/eig",
             "limited by", "adaptive max dt", "adaptive <= limit", "at blow-up"]
     trows = []
@@ -300,6 +411,11 @@ def run(ctx) -> dict:
                       r["eigen_limit_2_over_omega_max"], r["measured_limit"], r["measured_over_stable_dt"],
                       r["measured_over_eigen_limit"], r["limited_by"], r["adaptive"]["aggressive"]["largest_dt_used"],
                       r["adaptive_within_limit"], what])
+        for code, c in (r.get("peers") or {}).get("codes", {}).items():
+            if "skipped" in c:
+                continue
+            trows.append([r["case"], code, r["friction"], r["particles"], r["stable_dt"], None, c["measured_limit"],
+                          c["measured_over_stable_dt"], None, c["limited_by"], None, None, c["behaviour_over_limit"]])
     panels = []
     for r in results:
         ps = sorted(r["probes"], key=lambda p: p["dt"])
@@ -309,16 +425,32 @@ def run(ctx) -> dict:
                               "style": "go"},
                   "unbounded": {"x": [p["dt"] for p in no],
                                 "y": [min(max(p["max_relative_residual"], 1e-16), 1e6) for p in no], "style": "rx"}}
+        vl = {}
+        for code, c in (r.get("peers") or {}).get("codes", {}).items():
+            if "skipped" in c:
+                continue
+            pp = sorted(c["probes"], key=lambda p: p["dt"])
+            series[f"{code}: max energy / initial"] = {
+                "x": [p["dt"] for p in pp], "y": [min(max(p.get("max_energy_ratio") or 1e6, 1e-16), 1e6) for p in pp],
+                "style": "^:"}
+            vl[f"{code} limit"] = c["measured_limit"]
         panels.append({"title": f"{r['case']} ({r['backend']}, friction {r['friction']}, N={r['particles']})",
                        "xlabel": "dt", "ylabel": "max |energy residual| / energy scale", "series": series,
                        "logy": True, "hlines": {f"unbounded above {GROWTH_FACTOR:g}": GROWTH_FACTOR},
                        "vlines": {"stable_dt": r["stable_dt"], "2/w_max eig": r["eigen_limit_2_over_omega_max"],
                                   "measured": r["measured_limit"],
-                                  "adaptive max": r["adaptive"]["aggressive"]["largest_dt_used"]}})
+                                  "adaptive max": r["adaptive"]["aggressive"]["largest_dt_used"], **vl}})
     plot = H.plot_series(ctx.out / "stability.png", panels, title=TITLE, ncols=3)
     headline = {r["case"]: {"measured_limit": r["measured_limit"], "stable_dt": r["stable_dt"],
                             "eigen_limit": r["eigen_limit_2_over_omega_max"],
                             "measured_over_stable_dt": r["measured_over_stable_dt"], "limited_by": r["limited_by"],
                             "adaptive_within_limit": r["adaptive_within_limit"]} for r in results}
-    return {"results": {"cases": results, "limits": headline, "growth_factor": GROWTH_FACTOR},
+    peers = {r["case"]: ({"skipped": r["peers"]["skipped"]} if "skipped" in r["peers"] else
+                         {code: ({"skipped": c["skipped"]} if "skipped" in c else
+                                 {"measured_limit": c["measured_limit"], "first_unbounded_dt": c["first_unbounded_dt"],
+                                  "measured_over_stable_dt": c["measured_over_stable_dt"],
+                                  "behaviour_over_limit": c["behaviour_over_limit"]})
+                          for code, c in r["peers"]["codes"].items()})
+             for r in results if r.get("peers")}
+    return {"results": {"cases": results, "limits": headline, "growth_factor": GROWTH_FACTOR, "peers": peers},
             "table": {"columns": cols, "rows": trows}, "plots": [plot], "notes": notes}

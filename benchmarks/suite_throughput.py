@@ -9,7 +9,9 @@ table build), and timed in alternating rounds; each round advances each configur
 steps sized from the warm-up so that one round takes about the same time per configuration.
 Rates are wall-clock particle-steps per second, plus per CPU second of the calling thread
 (immune to other processes when the work runs on that thread: reference, native at 1 thread).
-Speedups are medians of per-round ratios.  Linearity: ns per particle-step against N; a change of
+Speedups are medians of per-round ratios.  Peers (:func:`measure_peers`, at N = 1e4, quick 1e3):
+YADE and LIGGGHTS through ``lattice_solid.comparisons.throughput`` (one core, their own loop
+timers), alternating with ours on the same (peer-mappable) state.  Linearity: ns per particle-step against N; a change of
 more than 25% between sizes is named (fixed per-step costs at small N, caches at large N).
 """
 from __future__ import annotations
@@ -57,17 +59,23 @@ def prerun(ctx, scene, steps):
 PRERUN_STEPS = {True: 20, False: 100}
 
 
+def _sized(sims, target):
+    """Warm up every configuration (first neighbour build) and size its rounds to ``target`` seconds."""
+    steps = {}
+    for name, sim in sims.items():
+        sim.engine.advance(1)
+        w, _, _ = H.timed(lambda: sim.engine.advance(2 if name == "reference" else 5))
+        per = w / (2 if name == "reference" else 5)
+        steps[name] = H.steps_for(per, target, 1, 2000)
+    return steps
+
+
 def measure(ctx, key, n, with_reference=True):
     build, text = SCENES[key]
     scene = prerun(ctx, build(n), PRERUN_STEPS[ctx.quick])
     sims = _configs(ctx, scene, with_reference)
     target = 0.06 if ctx.quick else (0.5 if n < 1_000_000 else 0.8)
-    steps = {}
-    for name, sim in sims.items():  # warm-up (first neighbour build), then size the rounds
-        sim.engine.advance(1)
-        w, _, _ = H.timed(lambda: sim.engine.advance(2 if name == "reference" else 5))
-        per = w / (2 if name == "reference" else 5)
-        steps[name] = H.steps_for(per, target, 1, 2000)
+    steps = _sized(sims, target)
     reps = ctx.reps(2, 5 if n < 1_000_000 else 3)
 
     def runner(name):
@@ -88,10 +96,83 @@ def measure(ctx, key, n, with_reference=True):
     if "native_1" in wall:
         out["speedup_vs_native_1"] = {k: H.paired_ratio(wall[k], wall["native_1"])
                                       for k in wall if k.startswith("native_") and k != "native_1"}
-    if n == PEER_SIZE[ctx.quick] or (ctx.quick and n == QUICK_SIZES[0]):
-        out["peers"] = H.peer_throughput(scene, max(steps.values()))
     del sims
     gc.collect()
+    if n == PEER_SIZE[ctx.quick] or (ctx.quick and n == QUICK_SIZES[0]):
+        out["peers"] = measure_peers(ctx, scene, target, reps)
+    return out
+
+
+def measure_peers(ctx, scene, target, reps):
+    """Ours (reference, native at 1..T threads) and each peer (one core) on the same scene, in
+    alternating rounds: the scene made peer-mappable first (``comparisons.bench.mappable_variant``:
+    the changes are listed; the cost of a step is the same), our rounds sized as in :func:`measure`,
+    each peer run for native_1's steps per round (its loop timer: the time stepping alone).  Ratios
+    are medians of per-round ratios.  A peer that cannot run the scene is ``{"skipped": reason}``."""
+    bench, why = H.peer_bench()
+    if bench is None:
+        return {"skipped": why}
+    variant, changes = bench.mappable_variant(scene)
+    sims = _configs(ctx, variant, with_reference=True)
+    steps = _sized(sims, target)
+    peer_steps = max(steps.get("native_1", max(steps.values())), 20)
+    skipped, detail = {}, {}
+
+    def ours(name):
+        return lambda: _rate(sims[name], steps[name])[0]
+
+    def peer(name):
+        def go():
+            if name in skipped:
+                return None
+            got = H.peer_throughput(variant, peer_steps, peers=[name])
+            r = got.get(name) or {"skipped": got.get("skipped", f"no answer for {name}")}
+            if "skipped" in r:
+                skipped[name] = r
+                return None
+            detail.setdefault(name, []).append(r)
+            return r["particle_steps_per_second"]
+        return go
+
+    from lattice_solid.comparisons import PEERS
+    configs = {**{name: ours(name) for name in sims}, **{name: peer(name) for name in PEERS}}
+    rounds = H.alternate(configs, reps)
+    del sims
+    gc.collect()
+    out = {"particles": variant.n, "scene_changes": changes, "steps_per_round": {**steps, "peers": peer_steps},
+           "rounds": reps, "ours": {name: H.summarize(rounds[name]) for name in configs if name not in PEERS}}
+    for name in PEERS:
+        if name in skipped:
+            out[name] = skipped[name]
+            continue
+        ds = detail[name]
+        out[name] = {"particle_steps_per_second": H.summarize(rounds[name]),
+                     "loop_seconds": H.summarize([d["loop_seconds"] for d in ds]),
+                     "process_seconds": H.summarize([d["process_seconds"] for d in ds]),
+                     "iterations_timed": ds[0]["iterations_timed"], "method": ds[0]["method"],
+                     "version": ds[0]["version"],
+                     "ours_over_peer": {c: H.paired_ratio(rounds[c], rounds[name]) for c in out["ours"]}}
+    out["speedup_vs_reference"] = {c: H.paired_ratio(rounds[c], rounds["reference"]) for c in configs
+                                   if c != "reference" and c not in skipped}
+    return out
+
+
+def _peer_lines(key, peers):
+    """One note per scene: the ratios of ours over each peer, or why a peer was skipped."""
+    if "skipped" in peers:
+        return [f"peers ({key}): {peers['skipped']}"]
+    from lattice_solid.comparisons import PEERS
+    out = []
+    changed = f" (peer-mappable scene: {'; '.join(peers['scene_changes'])})" if peers.get("scene_changes") else ""
+    for name in PEERS:
+        r = peers.get(name, {})
+        if "skipped" in r:
+            out.append(f"peers ({key}, N={peers['particles']}): {name} skipped: {r['skipped'].splitlines()[0]}")
+            continue
+        ratios = ", ".join(f"{c} / {name} = {H.fmt(H.med(v))}" for c, v in r["ours_over_peer"].items())
+        out.append(f"peers ({key}, N={peers['particles']}){changed}: {name} {H.fmt(H.med(r['particle_steps_per_second']))} "
+                   f"particle-steps/s (one core, loop timer); {ratios} (paired rounds)")
+        changed = ""
     return out
 
 
@@ -147,9 +228,7 @@ def run(ctx) -> dict:
             notes.append(f"{key}: no reference above N = {nmax} (memory ~10 GB, build time)")
     peer_notes = {r["scene"]: r["peers"] for r in rows if "peers" in r}
     for key, peers in peer_notes.items():
-        if "skipped" in peers:
-            notes.append(f"peers ({key}): {peers['skipped']}")
-            break
+        notes += _peer_lines(key, peers)
     # headline: native at T threads vs reference, at the largest size with both
     headline = {}
     for key in SCENES:
@@ -168,6 +247,18 @@ def run(ctx) -> dict:
                 continue
             trows.append([r["scene"], r["particles"], c, ps["median"], f"{ps['spread']:.0%}" if ps["spread"] is not None else "-",
                           r["ns_per_particle_step"][c], H.med(r.get("speedup_vs_reference", {}).get(c))])
+        peers = r.get("peers", {})
+        if "skipped" in peers or not peers:
+            continue
+        from lattice_solid.comparisons import PEERS
+        block = {**{f"{c} (with peers)": v for c, v in peers["ours"].items()},
+                 **{name: peers[name]["particle_steps_per_second"] for name in PEERS if "skipped" not in peers[name]}}
+        for label, ps in block.items():
+            c = label.split(" (")[0]
+            trows.append([r["scene"], peers["particles"], label, ps["median"],
+                          f"{ps['spread']:.0%}" if ps["spread"] is not None else "-",
+                          1e9 / ps["median"] if ps["median"] else None,
+                          H.med(peers["speedup_vs_reference"].get(c)) if c != "reference" else None])
     # plots: ns per particle-step against N (spread bars: min..max of the rounds), and the speedups
     panels = []
     for key in SCENES:
@@ -183,6 +274,13 @@ def run(ctx) -> dict:
             if cpu:
                 series[f"{c} per CPU s"] = {"x": [p[0] for p in cpu], "y": [1e9 / p[1]["median"] for p in cpu],
                                             "style": "x:"}
+        for r in rs:  # the peers (one core), measured in their own alternating rounds with ours
+            peers = r.get("peers", {})
+            for name, pr in peers.items() if "skipped" not in peers else ():
+                if isinstance(pr, dict) and pr.get("particle_steps_per_second", {}).get("median"):
+                    ps = pr["particle_steps_per_second"]
+                    series[f"{name} (1 core)"] = {"x": [peers["particles"]], "y": [1e9 / ps["median"]],
+                                                  "lo": [1e9 / ps["max"]], "hi": [1e9 / ps["min"]], "style": "D"}
         panels.append({"title": f"{key}: cost per particle-step (flat = linear in N)", "xlabel": "particles N",
                        "ylabel": "ns per particle-step (median, min..max)", "series": series, "logx": True,
                        "logy": True})

@@ -17,6 +17,9 @@ fixed dt and the adaptive-dt rule (max_move swept), on cases with a known answer
   RMS position difference (minimum image, in r0) at t = T against a converged run (native, dt =
   dt_min / 8; its own error is reported as the floor).
 
+The impact case also runs the peers (YADE, LIGGGHTS; fixed dt only) through the comparisons
+adapters: errors from a run recorded every step, seconds from the peer's loop timer.
+
 Seconds are the median over repeats of ``engine.advance(steps)`` on a fresh engine without
 observers (the steps of the recorded run, which gives the error; runs are deterministic, so both
 follow the same trajectory).  Repeats alternate over the configurations of a case.
@@ -30,6 +33,7 @@ import numpy as np
 from . import harness as H
 
 NAME = "work-precision"
+PEER_NAMES = ("yade", "liggghts")  # lattice_solid.comparisons.PEERS (the impact case runs them where they can)
 TITLE = "work-precision: run time against error across fixed and adaptive dt (dimer, impact, stick-slip, chaotic)"
 
 
@@ -54,7 +58,16 @@ def record(scene, backend, t_end, sample, fixed_steps=None):
 
 
 def timing_runner(scene, backend, steps):
-    """A callable timing advance(steps) on a fresh engine (construction not timed)."""
+    """A callable timing advance(steps) on a fresh engine (construction not timed); for a peer
+    (YADE, LIGGGHTS) the peer's own loop timer of a run of ``steps`` (start-up not timed), None
+    when that run fails."""
+    if backend in PEER_NAMES:
+        def peer():
+            bench, _ = H.peer_bench()
+            r = bench.loop_seconds(scene, backend, steps)
+            return r if isinstance(r, float) else None
+        return peer
+
     def go():
         e = _sim(scene, backend).engine
         w, _, _ = H.timed(lambda: e.advance(steps))
@@ -154,26 +167,53 @@ def impact(ctx, backends):
     adaptive = (0.004, 0.002) if ctx.quick else (0.008, 0.004, 0.002, 0.001)
 
     def make(backend, kind, value):
+        if backend in PEER_NAMES and kind != "fixed":
+            return None  # the peers run a fixed dt only
         return Scene(dim=2, position=[[0.0, 0.0], [1.0 + gap, 0.0]], radius=[0.5, 0.5], mass=[1.0, 1.0],
                      velocity=[[v0 / 2, 0.0], [-v0 / 2, 0.0]], params=_params(p0, kind, value)).validate()
 
+    peers, peer_status = _peers_for(make("reference", "fixed", fixed[0]))
+
     def measure(scene, backend, t_end, fixed_steps):
-        t, s, n = record(scene, backend, t_end, lambda e: (float(e.x[1, 0] - e.x[0, 0] - 1.0),
-                                                           float(e.v[1, 0] - e.v[0, 0])), fixed_steps)
-        g = np.array([a for a, _ in s])
-        vr = np.array([b for _, b in s])
+        if backend in PEER_NAMES:  # every step recorded by the peer (comparisons' mapping of the scene)
+            from lattice_solid.comparisons import Record
+            bench, _ = H.peer_bench()
+            res, why = bench.attempt(scene, backend, fixed_steps, Record(every=1),
+                                     bench.deck_folder(None, "work_precision", backend))
+            if why is not None:
+                return {"restitution": math.nan, "contact_time": math.nan}, {"steps": fixed_steps,
+                                                                            "note": why["skipped"]}
+            t, n = res.time, fixed_steps
+            g, vr = res.position[:, 1, 0] - res.position[:, 0, 0] - 1.0, res.velocity[:, 1, 0] - res.velocity[:, 0, 0]
+        else:
+            t, s, n = record(scene, backend, t_end, lambda e: (float(e.x[1, 0] - e.x[0, 0] - 1.0),
+                                                               float(e.v[1, 0] - e.v[0, 0])), fixed_steps)
+            g = np.array([a for a, _ in s])
+            vr = np.array([b for _, b in s])
         cr = crossings(t, g)
         dur = float(cr[1] - cr[0]) if len(cr) >= 2 else math.nan
         return ({"restitution": abs(abs(vr[-1]) / v0 - e_req) / e_req, "contact_time": abs(dur / tc - 1)},
                 {"steps": n})
 
-    rows = _sweep(ctx, "impact", backends, _settings(ctx, fixed, adaptive), make, t_end, measure,
+    rows = _sweep(ctx, "impact", list(backends) + peers, _settings(ctx, fixed, adaptive), make, t_end, measure,
                   ("restitution", "contact_time"))
     return {"case": "impact", "answer": {"restitution": e_req, "contact_time": tc, "zeta": zeta, "w0": w0,
                                          "source": "m_eff d'' + c d' + k d = 0: e = exp(-zeta pi / sqrt(1 - zeta^2)), "
                                                    "t_c = pi / (w0 sqrt(1 - zeta^2))"},
             "errors": {"restitution": "|e_measured / e - 1|", "contact_time": "|t_c measured / t_c - 1|"},
-            "rows": rows}
+            "rows": rows, "peers": peer_status}
+
+
+def _peers_for(scene):
+    """(the peers that can run the scene here, {peer: "runs" or its skipped reason})."""
+    bench, why = H.peer_bench()
+    if bench is None:
+        return [], {p: why for p in PEER_NAMES}
+    status = {}
+    for p in PEER_NAMES:
+        r = bench.refusal(scene, p)
+        status[p] = "runs (fixed dt only; seconds: the peer's loop timer)" if r is None else r["skipped"]
+    return [p for p in PEER_NAMES if status[p].startswith("runs")], status
 
 
 # ============================================================================ stick-slip
@@ -344,8 +384,14 @@ def run(ctx) -> dict:
     cases = [fn(ctx, backends) for fn in CASES]
     notes = ["seconds: median of advance(steps) on a fresh engine without observers (rounds alternate over the "
              "configurations of a case); errors from a recorded run of the same steps",
-             "friction = 'implicit' runs on the reference only (the native core raises BackendError for it)",
-             "peers: no work-precision hook (lattice_solid.comparisons has throughput only, if anything)"]
+             "friction = 'implicit' runs on the reference only (the native core raises BackendError for it)"]
+    for c in cases:
+        for peer, st in c.get("peers", {}).items():
+            notes.append(f"peers ({c['case']}): {peer} {st}" if st.startswith("runs") else
+                         f"peers ({c['case']}): {peer} skipped: {st}")
+    notes.append("peers on the impact case only (the head-on two-particle impact of comparisons case 1, mapped by the "
+                 "same adapters); YADE's dashpot carries ScGeom's alpha factor, so its restitution error has a floor "
+                 "of about 1.4% (comparisons/README.md)")
     cols = ["case", "backend", "setting", "steps", "seconds", "spread", "error", "error 2"]
     trows = []
     for c in cases:
@@ -365,8 +411,8 @@ def run(ctx) -> dict:
         for case, rs in groups.items():
             series = {}
             for key in c["errors"]:
-                for backend in backends:
-                    for kind, style in (("fixed", "o-"), ("adaptive", "s--")):
+                for backend in list(backends) + [p for p in PEER_NAMES if any(r["backend"] == p for r in rs)]:
+                    for kind, style in (("fixed", "o-" if backend in backends else "^:"), ("adaptive", "s--")):
                         pts = [r for r in rs if r["backend"] == backend and r["kind"] == kind]
                         if pts:
                             series[f"{key}: {backend}, {kind} dt"] = {

@@ -1,10 +1,13 @@
 """``lsm bench --quick``: each suite runs and writes bench.json with the expected keys and its plots.
 
-A smoke test only (CI runs the quick sizes): no figure, time or ratio is asserted.
+A smoke test only (CI runs the quick sizes): no figure, time or ratio is asserted.  The peer parts
+(YADE, LIGGGHTS) must be present when a peer is installed and skipped with the reason when not.
 """
 from __future__ import annotations
 
 import json
+import math
+import shutil
 
 import pytest
 
@@ -19,6 +22,43 @@ RESULT_KEYS = {
     "stability": ("cases", "limits", "growth_factor"),
     "skip": ("runs", "ratios"),
 }
+
+
+PEERS = ("yade", "liggghts")
+HAVE = {p: shutil.which(p) is not None for p in PEERS}
+
+
+def _peer_entries(suite, results):
+    """{peer: the entry a peer-aware suite wrote for it} (None: the suite has no peer part)."""
+    if suite == "throughput":  # the granular scene's columns (the peers can run it)
+        return results["peers"]["granular2d_spring"]
+    if suite == "stability":  # the dense frictional gouge (spring law)
+        return results["peers"]["gouge_spring"]
+    if suite == "work-precision":  # the two-particle impact
+        impact = next(c for c in results["cases"] if c["case"] == "impact")
+        return {p: ({"rows": [r for r in impact["rows"] if r["backend"] == p]} if impact["peers"][p].startswith("runs")
+                    else {"skipped": impact["peers"][p]}) for p in PEERS}
+    return None
+
+
+def _check_peers(suite, results):
+    entries = _peer_entries(suite, results)
+    if entries is None:
+        return
+    for p in PEERS:
+        e = entries[p]
+        if not HAVE[p]:
+            assert "skipped" in e and "not installed" in e["skipped"], (p, e)
+            continue
+        assert "skipped" not in e, (p, e)
+        if suite == "throughput":
+            assert e["particle_steps_per_second"]["median"] > 0 and e["particle_steps_per_second"]["repeats"] >= 1
+            assert e["ours_over_peer"]["native_1" if "native_1" in e["ours_over_peer"] else "reference"]["median"] > 0
+        elif suite == "stability":
+            assert e["measured_limit"] is not None and e["behaviour_over_limit"]
+        else:
+            assert e["rows"] and all(math.isfinite(r["errors"]["contact_time"]) and r["seconds"]["median"]
+                                     for r in e["rows"])
 
 
 @pytest.mark.parametrize("suite", SUITES)
@@ -41,6 +81,30 @@ def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
     assert all(len(r) == len(res["table"]["columns"]) for r in res["table"]["rows"])
     assert res["plots"] and all((out / p).is_file() and (out / p).stat().st_size > 0 for p in res["plots"])
     assert res["table"]["columns"][0] in printed  # the table is printed
+    _check_peers(suite, res["results"])  # the peer parts: present where installed, else skipped with the reason
+
+
+def test_peer_hook_reports_refusals_and_missing_peers_as_skipped(monkeypatch):
+    """The throughput hook never raises for a peer's sake: a scene a peer cannot express comes back
+    as "unsupported" naming the feature; a peer that is not installed as "unavailable"."""
+    import lattice_solid.comparisons.common as common
+    from lattice_solid import Params, triangular_lattice
+    from lattice_solid.benchmarks.harness import peer_throughput
+    from lattice_solid.benchmarks.native_throughput import granular2d
+    from lattice_solid.comparisons import throughput
+    from lattice_solid.comparisons.bench import mappable_variant
+
+    bonded = triangular_lattice(4, 4, params=Params(r_break=1.02))
+    r = throughput(bonded, 5, peers=["liggghts"])
+    assert r["liggghts"]["status"] == "unsupported" and "breakable bonds" in r["liggghts"]["skipped"]
+    granular = granular2d(36)
+    assert throughput(granular, 5, peers=["yade"])["yade"]["status"] == "unsupported"  # mu_dynamic != mu_static
+    variant, changes = mappable_variant(granular)
+    assert len(changes) == 2 and variant.params.mu_d() == variant.params.mu_static
+    monkeypatch.setattr(common, "find_executable", lambda name: None)
+    got = peer_throughput(variant, 5)
+    assert set(got) == set(PEERS)
+    assert all(got[p]["status"] == "unavailable" and "not installed" in got[p]["skipped"] for p in PEERS)
 
 
 def test_medians_carry_their_spread(tmp_path):
