@@ -99,19 +99,19 @@ static double released_energy(lsm *s, int q, int t, double dt, int with_prev) {
 }
 
 /* one bond (scalar): force into fb, returns U (0 and marks bover when overstretched) */
-static inline double bond_slot(lsm *s, int t, int64_t q, int *any) {
+static inline __attribute__((always_inline)) double bond_slot(lsm *s, int t, int64_t q, int *any, const int uni) {
   const int i = s->bi[q], j = s->bj[q];
   double dx[DIM], f[DIM];
   for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
   min_image(s, dx);
   double r = sqrt(dot(dx, dx));
-  if (s->breakable && r > s->brb[q]) {
+  if (s->breakable && r > (uni ? s->bonds_rb : s->brb[q])) {
     s->bover[q] = 1;
     *any = 1;
     for (int a = 0; a < DIM; a++) s->fb[a][q] = 0.0;
     return 0.0;
   }
-  double u = bond_force(dx, r, s->br0[q], s->k_bond, f);
+  double u = bond_force(dx, r, uni ? s->bonds_r0 : s->br0[q], s->k_bond, f);
   for (int a = 0; a < DIM; a++) s->fb[a][q] = f[a];
   return u;
 }
@@ -122,7 +122,7 @@ static inline double bond_slot(lsm *s, int t, int64_t q, int *any) {
  * lane by lane, so the results are bit-identical to the scalar code.  Returns 0 when done (the
  * energies added to *e in slot order), 1 when the pair needs the scalar code (a bond crossing a
  * periodic boundary or overstretched); nothing is written then. */
-static inline int bond_pair_sse2(lsm *s, int t, int64_t q, double *e) {
+static inline __attribute__((always_inline)) int bond_pair_sse2(lsm *s, int t, int64_t q, double *e, const int uni) {
   const int i0 = s->bi[q], j0 = s->bj[q], i1 = s->bi[q + 1], j1 = s->bj[q + 1];
   __m128d dx[DIM];
   int wrap = 0;
@@ -137,9 +137,10 @@ static inline int bond_pair_sse2(lsm *s, int t, int64_t q, double *e) {
   __m128d r2 = _mm_mul_pd(dx[0], dx[0]);
   for (int a = 1; a < DIM; a++) r2 = _mm_add_pd(r2, _mm_mul_pd(dx[a], dx[a]));
   __m128d r = _mm_sqrt_pd(r2);
-  if (s->breakable && _mm_movemask_pd(_mm_cmpgt_pd(r, _mm_loadu_pd(s->brb + q)))) return 1;
+  if (s->breakable && _mm_movemask_pd(_mm_cmpgt_pd(r, uni ? _mm_set1_pd(s->bonds_rb) : _mm_loadu_pd(s->brb + q))))
+    return 1;
   const __m128d k = _mm_set1_pd(s->k_bond);
-  __m128d stretch = _mm_sub_pd(r, _mm_loadu_pd(s->br0 + q));
+  __m128d stretch = _mm_sub_pd(r, uni ? _mm_set1_pd(s->bonds_r0) : _mm_loadu_pd(s->br0 + q));
   __m128d sc = _mm_div_pd(_mm_mul_pd(k, stretch), r); /* k stretch / r */
   for (int a = 0; a < DIM; a++) _mm_storeu_pd(s->fb[a] + q, _mm_mul_pd(sc, dx[a]));
   __m128d u = _mm_mul_pd(_mm_mul_pd(_mm_mul_pd(_mm_set1_pd(0.5), k), stretch), stretch); /* 0.5 k st st */
@@ -151,6 +152,23 @@ static inline int bond_pair_sse2(lsm *s, int t, int64_t q, double *e) {
 }
 #endif
 
+/* slots [q0, q1): forces into fb, returns their energy (in slot order); uni: every bond has
+ * r0 = bonds_r0 and r_break = bonds_rb (two loads per bond less: the pass is memory bound) */
+static inline __attribute__((always_inline)) double bond_block(lsm *s, int t, int64_t q0, int64_t q1, int *over,
+                                                               const int uni) {
+  double e = 0.0;
+  int64_t q = q0;
+#if defined(__SSE2__)
+  for (; q + 1 < q1; q += 2)
+    if (bond_pair_sse2(s, t, q, &e, uni)) {
+      e += bond_slot(s, t, q, over, uni);
+      e += bond_slot(s, t, q + 1, over, uni);
+    }
+#endif
+  for (; q < q1; q++) e += bond_slot(s, t, q, over, uni);
+  return e;
+}
+
 /* force fb (on bi) and energy of every intact bond; marks (bover) the overstretched ones */
 static int bond_forces(lsm *s, int t) {
   const int64_t nl = s->nlive, nblk = lsm_nblocks(nl);
@@ -158,18 +176,9 @@ static int bond_forces(lsm *s, int t) {
   int any = 0;
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) reduction(| : any) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
-    double e = 0.0;
     int over = 0;
     const int64_t q0 = blk * LSM_BLK, q1 = (blk + 1) * LSM_BLK < nl ? (blk + 1) * LSM_BLK : nl;
-    int64_t q = q0;
-#if defined(__SSE2__)
-    for (; q + 1 < q1; q += 2)
-      if (bond_pair_sse2(s, t, q, &e)) {
-        e += bond_slot(s, t, q, &over);
-        e += bond_slot(s, t, q + 1, &over);
-      }
-#endif
-    for (; q < q1; q++) e += bond_slot(s, t, q, &over);
+    double e = s->bonds_uniform ? bond_block(s, t, q0, q1, &over, 1) : bond_block(s, t, q0, q1, &over, 0);
     any |= over;
     part[blk * LSM_NPART] = e;
   }
