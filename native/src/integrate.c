@@ -21,6 +21,10 @@
 #include "contacts.h"
 #include "friction.h"
 #include "walls.h"
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 
 /* Python's (and np.mod's) floating modulo: the result has the sign of b */
 static inline double py_mod(double a, double b) {
@@ -87,6 +91,36 @@ static inline void kick2_particle(lsm *s, int t, int i, double h, double *acc) {
   if (v2 > acc[A_VMAX2]) acc[A_VMAX2] = v2;
 }
 
+/* kick 2 of particles [i0, i1) without dissipation, gravity or plates (F of all of them final):
+ * two particles at a time with SSE2, lane by lane the operations of kick2_particle (so the same
+ * velocities); the non-finite flag and the largest v^2 do not depend on the order */
+static void kick2_block_plain(lsm *s, int t, int i0, int i1, double h, double *acc) {
+  int i = i0;
+#if defined(__SSE2__)
+  const __m128d hv = _mm_set1_pd(h), z = _mm_setzero_pd();
+  __m128d vmax = _mm_setzero_pd(), bad = _mm_setzero_pd();
+  for (; i + 1 < i1; i += 2) {
+    const __m128d mi = _mm_loadu_pd(s->m + i);
+    __m128d ff = _mm_setzero_pd(), v2 = _mm_setzero_pd();
+    for (int a = 0; a < DIM; a++) {
+      const __m128d f = _mm_loadu_pd(s->F[t][a] + i);
+      const __m128d v1 = _mm_add_pd(_mm_loadu_pd(s->v[t][a] + i), _mm_div_pd(_mm_mul_pd(hv, f), mi));
+      _mm_storeu_pd(s->v[t][a] + i, v1);
+      ff = _mm_add_pd(ff, _mm_add_pd(_mm_mul_pd(f, z), _mm_mul_pd(v1, z))); /* NaN/inf propagate */
+      v2 = a == 0 ? _mm_mul_pd(v1, v1) : _mm_add_pd(v2, _mm_mul_pd(v1, v1));
+    }
+    bad = _mm_or_pd(bad, _mm_cmpneq_pd(ff, z)); /* ff != 0 or NaN */
+    vmax = _mm_max_pd(v2, vmax);                /* a NaN v2 is skipped, as by v2 > max */
+  }
+  if (_mm_movemask_pd(bad)) acc[A_BAD] = 1.0;
+  double vm[2];
+  _mm_storeu_pd(vm, vmax);
+  for (int k = 0; k < 2; k++)
+    if (vm[k] > acc[A_VMAX2]) acc[A_VMAX2] = vm[k];
+#endif
+  for (; i < i1; i++) kick2_particle(s, t, i, h, acc);
+}
+
 /* combine the blocks' kick-2 partials (at offset off of each block); book the ledger */
 static int kick2_totals(lsm *s, const double *part, int64_t nblk, int off, double h) {
   double tot[8] = {0};
@@ -125,6 +159,7 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
   const int bonds = s->has_bonds && s->nlive > 0, pairs = s->C > 0, dashpot = s->has_dashpot,
             fric = s->has_friction, diss_on = s->has_diss, grav = s->has_gravity, damp = s->has_damping;
   const double kc = s->k_contact, c2z = 2.0 * s->zeta, gamma = s->gamma;
+  const int plain = !(s->has_diss | s->has_gravity | s->has_plates); /* kick 2 of the block after its forces */
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
@@ -228,8 +263,9 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
         if (fric) f = f + fr[a];
         s->F[t][a][i] = f;
       }
-      if (fuse) kick2_particle(s, t, i, 0.5 * dt, kacc); /* the second kick, fused */
+      if (fuse && !plain) kick2_particle(s, t, i, 0.5 * dt, kacc); /* the second kick, fused */
     }
+    if (fuse && plain) kick2_block_plain(s, t, (int)(blk * LSM_BLK), i1, 0.5 * dt, kacc);
     memcpy(part + blk * LSM_NPART + 4, kacc, sizeof kacc);
     part[blk * LSM_NPART] = ew;
     part[blk * LSM_NPART + 1] = wheat;
@@ -275,6 +311,60 @@ int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse) {
   return bad; /* fused kick 2: 1 on a non-finite force or velocity */
 }
 
+/* the two largest squared displacements of a block, in order of arrival (NaN skipped): the
+ * result, the two largest of the values, does not depend on the order */
+static inline void top2_update(double d2, double *top1, double *top2) {
+  if (d2 > *top1) {
+    *top2 = *top1;
+    *top1 = d2;
+  } else if (d2 > *top2) {
+    *top2 = d2;
+  }
+}
+
+#if defined(__SSE2__)
+/* kick 1 + drift of particles i0, i0 + 1 without dissipation, gravity or plates: lane by lane
+ * the operations of the scalar loop of kick_drift (bit-identical), with its wrap fast path */
+static inline void kick_drift_pair(lsm *s, int c, int t, int i, double h, double dt, double lim2, int per,
+                                   double *acc, double *top1, double *top2) {
+  const __m128d mi = _mm_loadu_pd(s->m + i), hv = _mm_set1_pd(h), dtv = _mm_set1_pd(dt);
+  __m128d dx[DIM], dd[DIM];
+  for (int a = 0; a < DIM; a++) {
+    const __m128d v1 = _mm_add_pd(_mm_loadu_pd(s->v[c][a] + i), _mm_div_pd(_mm_mul_pd(hv, _mm_loadu_pd(s->F[c][a] + i)), mi));
+    _mm_storeu_pd(s->v[t][a] + i, v1);
+    dx[a] = _mm_mul_pd(dtv, v1);
+  }
+  __m128d move = _mm_mul_pd(dx[0], dx[0]);
+  for (int a = 1; a < DIM; a++) move = _mm_add_pd(move, _mm_mul_pd(dx[a], dx[a]));
+  if (_mm_movemask_pd(_mm_cmpnle_pd(move, _mm_set1_pd(lim2)))) acc[A_BAD] = 1.0; /* !(move <= lim2) */
+  for (int a = 0; a < DIM; a++) {
+    __m128d x1 = _mm_add_pd(_mm_loadu_pd(s->x[c][a] + i), dx[a]);
+    dd[a] = _mm_add_pd(_mm_loadu_pd(s->disp[a] + i), dx[a]);
+    _mm_storeu_pd(s->disp[a] + i, dd[a]);
+    if (per && s->periodic[a]) { /* x1 = lower + py_mod(x1 - lower, L) */
+      const __m128d lo = _mm_set1_pd(s->lower[a]), L = _mm_set1_pd(s->length[a]);
+      const __m128d y = _mm_sub_pd(x1, lo);
+      if (_mm_movemask_pd(_mm_and_pd(_mm_cmpgt_pd(y, _mm_setzero_pd()), _mm_cmplt_pd(y, L))) == 3) {
+        x1 = _mm_add_pd(lo, y); /* py_mod's fast path: y itself */
+      } else {
+        double yy[2];
+        _mm_storeu_pd(yy, y);
+        x1 = _mm_set_pd(s->lower[a] + py_mod(yy[1], s->length[a]), s->lower[a] + py_mod(yy[0], s->length[a]));
+      }
+    }
+    _mm_storeu_pd(s->x[t][a] + i, x1);
+  }
+  __m128d d2 = _mm_mul_pd(dd[0], dd[0]);
+  for (int a = 1; a < DIM; a++) d2 = _mm_add_pd(d2, _mm_mul_pd(dd[a], dd[a]));
+  if (_mm_movemask_pd(_mm_cmpgt_pd(d2, _mm_set1_pd(*top2)))) { /* rare after a block's first particles */
+    double dv[2];
+    _mm_storeu_pd(dv, d2);
+    top2_update(dv[0], top1, top2);
+    top2_update(dv[1], top1, top2);
+  }
+}
+#endif
+
 /* kick 1 (buffer c -> t) fused with the drift; returns 1 when a particle moved > skin / 2 */
 static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top2) {
   const int n = s->n;
@@ -287,7 +377,16 @@ static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top
   for (int64_t blk = 0; blk < nblk; blk++) {
     double acc[8] = {0};
     const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-    for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
+    int i0 = (int)(blk * LSM_BLK);
+#if defined(__SSE2__)
+    if (!(diss | grav | plates)) {
+      double top1 = 0.0, top2 = 0.0;
+      for (; i0 + 1 < i1; i0 += 2) kick_drift_pair(s, c, t, i0, h, dt, lim2, per, acc, &top1, &top2);
+      acc[A_TOP1] = top1;
+      acc[A_TOP2] = top2;
+    }
+#endif
+    for (int i = i0; i < i1; i++) {
       const double mi = s->m[i];
       const int pl = plates ? s->plate[i] : -1;
       double dx[DIM], dd[DIM];
@@ -316,13 +415,7 @@ static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top
         if (per && s->periodic[a]) x1 = s->lower[a] + py_mod(x1 - s->lower[a], s->length[a]);
         s->x[t][a][i] = x1;
       }
-      double d2 = dot(dd, dd);
-      if (d2 > acc[A_TOP1]) {
-        acc[A_TOP2] = acc[A_TOP1];
-        acc[A_TOP1] = d2;
-      } else if (d2 > acc[A_TOP2]) {
-        acc[A_TOP2] = d2;
-      }
+      top2_update(dot(dd, dd), &acc[A_TOP1], &acc[A_TOP2]);
     }
     memcpy(part + blk * LSM_NPART, acc, sizeof acc);
   }
