@@ -265,7 +265,7 @@ def peer_stability(ctx, name, scene, backend, t_run, bound, halvings):
     variant, changes = bench.mappable_variant(scene)
     # quick: from stable_dt in steps of 1.5, one halving, no longer rerun (the first unbounded probe tells)
     sweep = ({"dt0": bound, "grow": 1.5, "halvings": 1, "longer": 0.0, "min_timeout": 10.0} if ctx.quick else
-             {"dt0": 0.5 * bound, "grow": 1.25, "halvings": halvings, "longer": 3.0, "min_timeout": 30.0})
+             {"dt0": 0.5 * bound, "grow": 1.25, "halvings": halvings, "longer": 3.0, "min_timeout": 20.0})
     out = {"scene_changes": changes, "sweep": sweep,
            "criterion": f"completes, finite, no particle lost, kinetic + overlap energy <= {GROWTH_FACTOR:g} x initial",
            "codes": {}}
@@ -286,7 +286,7 @@ def _peer_sweep(bench, scene, code, t_run, sweep):
     """:func:`sweep_dt` of one code by ``bench.stability_probe``, then its first unbounded dt rerun
     ``sweep["longer"]`` x longer (0: the sweep's own probe tells).  A run over the limit can slow
     down without end (YADE's periodic collider once particles fly off), so each probe is killed
-    after max(min_timeout, 20 x the slowest bounded probe) seconds.  ``{"skipped"}`` when the code
+    after max(min_timeout, 5 x the slowest bounded probe) seconds (x the run length).  ``{"skipped"}`` when the code
     cannot run the scene."""
     if not code.startswith("ours"):
         why = bench.refusal(scene, code)
@@ -296,7 +296,7 @@ def _peer_sweep(bench, scene, code, t_run, sweep):
 
     def run_at(dt, t=t_run):
         p = bench.stability_probe(scene, code, dt, t, GROWTH_FACTOR,
-                                  timeout=max(sweep["min_timeout"], 20 * slowest[0]))
+                                  timeout=max(sweep["min_timeout"], 5 * slowest[0]) * t / t_run)
         if p["bounded"] is None:  # refused or gone while sweeping: unbounded is not the word for it
             p["bounded"] = False
         if p["bounded"]:

@@ -390,8 +390,8 @@ def run(ctx) -> dict:
             notes.append(f"peers ({c['case']}): {peer} {st}" if st.startswith("runs") else
                          f"peers ({c['case']}): {peer} skipped: {st}")
     notes.append("peers on the impact case only (the head-on two-particle impact of comparisons case 1, mapped by the "
-                 "same adapters); YADE's dashpot carries ScGeom's alpha factor, so its restitution error has a floor "
-                 "of about 1.4% (comparisons/README.md)")
+                 "same adapters); YADE's dashpot carries ScGeom's alpha factor, so its restitution error does not "
+                 "converge: 1.5-1.8% at dt <= 0.0125 (comparisons/README.md: 0.4928 for e = 0.5)")
     cols = ["case", "backend", "setting", "steps", "seconds", "spread", "error", "error 2"]
     trows = []
     for c in cases:

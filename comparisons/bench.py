@@ -145,9 +145,19 @@ def mappable_variant(scene):
 # ============================================================================ stability
 def mechanical_energy(scene, res) -> np.ndarray:
     """Kinetic + elastic overlap energy per recorded frame (the same function for every code; the
-    tangential springs' energy is not in it: no code writes it out here)."""
-    d = derived_series(scene, res)
-    return d["kinetic"] + d["overlap_energy"]
+    tangential springs' energy is not in it: no code writes it out here).  Once the particles have
+    flown apart (a frame spreads over more than 1e6 x the first frame's extent) the overlap energy
+    is not searched for: those frames carry their kinetic energy alone (a lower bound)."""
+    with np.errstate(over="ignore", invalid="ignore"):  # a blown-up run's energy may overflow to inf
+        ke = 0.5 * np.sum(scene.mass[None, :, None] * res.velocity ** 2, axis=(1, 2))
+        extent = np.ptp(res.position, axis=1).max(axis=1)
+    sane = np.flatnonzero(~(extent <= 1e6 * max(float(extent[0]), 1.0)))
+    k = int(sane[0]) if len(sane) else len(ke)
+    pe = np.zeros_like(ke)
+    if k:
+        sub = dataclasses.replace(res, position=res.position[:k], velocity=res.velocity[:k], steps=res.steps[:k])
+        pe[:k] = derived_series(scene, sub)["overlap_energy"]
+    return ke + pe
 
 
 def stability_probe(scene, code: str, dt: float, t_run: float, growth: float, out=None, frames: int = 50,
