@@ -5,7 +5,8 @@ solve).
 
 Phases are the native core's own timers (omp_get_wtime inside C, ``NativeEngine.timers()``):
 ``neighbours`` (table rebuilds), ``forces`` (bond pass, candidate-pair pass, per-particle gather
-fused with the second kick), ``friction`` (the spring-friction pass), ``integration`` (first kick
+fused with the second kick), ``friction`` (the spring-friction pass, or the implicit friction solve:
+assembling W, the subdomain solves in parallel, the exchange), ``integration`` (first kick
 fused with the drift), ``total`` (the C step loop).  The core has one timer for bonded and contact
 forces, so the suite names them by scene: ``forces`` on the bonded lattice is the bonded-force
 phase, on the unbonded granular assembly the contact-force phase.  ``output`` is measured in
@@ -23,6 +24,7 @@ The spread of f is that of the per-round f values (median, min, max).  On one co
 """
 from __future__ import annotations
 
+import dataclasses
 import gc
 import math
 import shutil
@@ -31,16 +33,31 @@ import time
 from pathlib import Path
 
 from . import harness as H
-from .native_throughput import SCENES
+from .native_throughput import SCENES as _THROUGHPUT_SCENES, granular2d
+
+IMPLICIT_BLOCK = 8.0  # edge (r0 units) of the implicit friction solve's subdomains
+
+
+def granular2d_implicit(n: int):
+    """The granular assembly of the throughput suite with the implicit (Place-Mora) friction solve
+    by overlapping subdomains: blocks of edge IMPLICIT_BLOCK, 2 layers of overlap."""
+    scene = granular2d(n, friction="implicit")
+    return scene.replace(params=dataclasses.replace(scene.params, friction_subdomains=IMPLICIT_BLOCK))
+
+
+SCENES = {**_THROUGHPUT_SCENES, "granular2d_implicit": (
+    granular2d_implicit, f"2D dense polydisperse granular assembly, implicit friction by overlapping subdomains "
+                         f"(edge {IMPLICIT_BLOCK:g} r0, 2 layers), periodic")}
 
 NAME = "parallel"
 TITLE = "parallel fraction: per-phase time at 1..T threads, Amdahl and Karp-Flatt, overall and per phase"
 
-FULL = {"lattice2d_bonded": 100_000, "granular2d_spring": 50_000, "fcc3d_bonded": 32_000}
-QUICK = {"lattice2d_bonded": 6_000, "granular2d_spring": 6_000, "fcc3d_bonded": 6_000}
+FULL = {"lattice2d_bonded": 100_000, "granular2d_spring": 50_000, "fcc3d_bonded": 32_000, "granular2d_implicit": 10_000}
+QUICK = {"lattice2d_bonded": 6_000, "granular2d_spring": 6_000, "fcc3d_bonded": 6_000, "granular2d_implicit": 1_500}
 PHASES = ("neighbours", "forces", "friction", "integration", "output", "total", "overall")
 PHASE_NAMES = {"lattice2d_bonded": {"forces": "bonded forces"}, "fcc3d_bonded": {"forces": "bonded forces"},
-               "granular2d_spring": {"forces": "contact forces", "friction": "friction (spring law)"}}
+               "granular2d_spring": {"forces": "contact forces", "friction": "friction (spring law)"},
+               "granular2d_implicit": {"forces": "contact forces", "friction": "friction solve (implicit)"}}
 PAPER = {"overall": 0.80, "friction solve (implicit)": 0.90,
          "source": "Place and Mora: 80% parallel overall, 90% expected for the friction solve"}
 

@@ -32,11 +32,10 @@ P_LOWER, P_LENGTH, P_FR_TOL, P_FR_BLOCK, P_COUNT = 16, 19, 22, 23, 24
 I_DIM, I_N, I_THREADS, I_ADAPTIVE, I_FRICTION, I_PERIODIC, I_GRAVITY, I_INITIAL_NO_SLIP = 0, 1, 2, 3, 4, 5, 8, 9
 I_FR_MAXIT, I_FR_WIDTH, I_COUNT = 10, 11, 12
 FRICTION_CODES = {"none": 0, "spring": 1, "implicit": 2}
-OVERLAP_WIDTH = 2  # layers of coupled contacts added to each friction subdomain (the reference's default)
 S_NAMES = ("step", "time", "dt", "dt_lo", "dt_hi", "bond", "contact", "wall", "friction", "released", "heat",
            "dissipated", "gravity_work", "plate_work", "contacts", "builds", "failed", "pairs", "bonds_live",
            "sliding", "wall_sliding", "wall_contacts", "fr_solves", "fr_iterations", "fr_max_iterations",
-           "fr_unconverged", "fr_local_unconverged")
+           "fr_unconverged", "fr_local_unconverged", "fr_newton_iterations", "fr_pairs")
 T_NAMES = ("neighbours", "forces", "friction", "integration", "total")
 F_X, F_V, F_F, F_HEAT = 0, 1, 2, 3
 QUANTITIES = ("displacement in one step", "force", "velocity")
@@ -427,19 +426,28 @@ class _Friction:
 class _ImplicitFriction(_Friction):
     """The implicit law's read-outs, plus the solve's counters as the reference's ``stats``:
     solves, iterations (outer Schwarz iterations summed over the hysteresis passes; with one
-    block: the global solves), max_iterations (of one step), unconverged (steps), and
-    local_unconverged (subdomain solves that hit their cap and finished with Gauss-Seidel)."""
+    block: Newton iterations, as the reference's global solve), max_iterations (of one step), unconverged (steps), and
+    local_unconverged (subdomain solves that hit their cap and finished with Gauss-Seidel),
+    local_iterations (Newton iterations of the subdomain solves, summed)."""
 
     @property
     def potential(self) -> float:
         return 0.0
+
+    def counts(self) -> dict:
+        """As the spring law's, but "pairs" counts the contacts in the solve: contacts between two
+        plate particles are left out (as in the reference), not the other touching pairs."""
+        c = super().counts()
+        c["pairs"] = int(self._e._scalars()["fr_pairs"])
+        return c
 
     @property
     def stats(self) -> dict:
         s = self._e._scalars()
         return {"solves": int(s["fr_solves"]), "iterations": int(s["fr_iterations"]),
                 "max_iterations": int(s["fr_max_iterations"]), "unconverged": int(s["fr_unconverged"]),
-                "local_unconverged": int(s["fr_local_unconverged"]), "seconds": self._e.timers()["friction"]}
+                "local_unconverged": int(s["fr_local_unconverged"]),
+                "local_iterations": int(s["fr_newton_iterations"]), "seconds": self._e.timers()["friction"]}
 
 
 class NativeEngine:
@@ -494,9 +502,9 @@ class NativeEngine:
         ip[I_DIM], ip[I_N], ip[I_THREADS] = d, scene.n, threads
         ip[I_ADAPTIVE], ip[I_FRICTION] = int(bool(p.adaptive_dt)), FRICTION_CODES[p.friction]
         # the implicit solve: always by subdomains (one block holding every contact when the scene
-        # asks for the coupled system at once), each extended by OVERLAP_WIDTH layers
+        # asks for the coupled system at once), each extended by friction_overlap layers
         params[P_FR_TOL], params[P_FR_BLOCK] = p.friction_tolerance, p.friction_subdomains or 0.0
-        ip[I_FR_MAXIT], ip[I_FR_WIDTH] = p.friction_max_iterations, OVERLAP_WIDTH
+        ip[I_FR_MAXIT], ip[I_FR_WIDTH] = p.friction_max_iterations, p.friction_overlap
         ip[I_PERIODIC:I_PERIODIC + d] = self.space.periodic.astype(np.int64)
         ip[I_GRAVITY] = int(bool(np.any(g != 0.0)))
         # The reference's spring friction sees no tangential displacement at the initial evaluation

@@ -50,6 +50,7 @@ class Params:
     friction_tolerance, friction_max_iterations   the implicit solve's convergence test and cap
     friction_subdomains  None: the implicit system is solved at once; a length (r0 units): it is
                   solved by overlapping spatial blocks of that edge (reference/friction_schwarz.py)
+    friction_overlap  layers of coupled contacts each block is extended by (default 2; 0: block Jacobi)
     """
 
     k_bond: float = 1.0
@@ -74,6 +75,7 @@ class Params:
     friction_tolerance: float = 1e-10
     friction_max_iterations: int = 500
     friction_subdomains: float | None = None
+    friction_overlap: int = 2
 
     def mu_d(self) -> float:
         return self.mu_static if self.mu_dynamic is None else self.mu_dynamic
@@ -259,6 +261,8 @@ def _validate_params(s: Scene) -> None:
         raise SceneError("params.friction_max_iterations", p.friction_max_iterations, "must be an integer >= 1")
     if p.friction_subdomains is not None:
         _positive("params.friction_subdomains", p.friction_subdomains)
+    if isinstance(p.friction_overlap, bool) or not isinstance(p.friction_overlap, int) or not 0 <= p.friction_overlap <= 1000:
+        raise SceneError("params.friction_overlap", p.friction_overlap, "must be an integer in 0..1000")
 
 
 def _validate_box(s: Scene) -> None:

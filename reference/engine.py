@@ -55,7 +55,7 @@ def build_terms(scene, bonds) -> list:
         terms.append(GravityTerm(scene.gravity()))
     if p.friction == "implicit":  # last: it needs every other force of the step
         terms.append(ImplicitFriction(p.mu_static, p.mu_d(), scene.n, p.friction_tolerance, p.friction_max_iterations,
-                                      subdomains=p.friction_subdomains))
+                                      subdomains=p.friction_subdomains, overlap_width=p.friction_overlap))
     elif p.friction == "spring":
         terms.append(SpringFriction(p.mu_static, p.mu_d(), p.k_t(), scene.n))
     return terms

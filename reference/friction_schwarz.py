@@ -67,8 +67,9 @@ With rho_c = 1 / max(diag W_cc) and P_c the radial projection onto |f_c| <= boun
     r(f) = max_c |f_c - P_c(f_c - rho_c u_c)|  <=  tol * max_c bound_c,
 
 zero exactly at the optimality conditions (stick: u_c = 0 inside the disc; slip: f_c on the
-circle with u_c opposite to it), tested on the starting forces (a warm start that already solves
-the problem costs no outer iteration) and after every outer iteration.
+circle with u_c opposite to it), tested after every outer iteration; there is always at least
+one (a warm start within the tolerance is still improved: otherwise the slips a stuck contact is
+left with accumulate over the steps, see ``solve_schwarz``).
 
 What is unique.  u = W f + u_free (hence every particle's velocity) is the same for every
 minimiser; f itself is unique when W restricted to the sticking contacts (u_c = 0) is positive
@@ -222,7 +223,11 @@ def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f
     f = project_discs(np.zeros((C, k)) if f0 is None else np.array(f0, float), bound)
     threshold = tol * max(float(bound.max()), 1e-300)
     times = {"local": 0.0, "exchange": 0.0, "local_unconverged": 0}
-    inner, outer, converged = 0, 0, natural_residual(W, u_free, bound, f) <= threshold
+    # at least one outer iteration, even when the warm start is within the tolerance: a stuck
+    # contact's slip must be driven to zero at every step, or the residual slips the tolerance
+    # leaves accumulate in the velocities, step after step, until the contact counts as sliding
+    # (a particle resting on an incline then creeps and breaks free)
+    inner, outer, converged = 0, 0, False
     pool = ThreadPoolExecutor(workers) if workers > 1 and len(subs) > 1 else None
     try:
         while not converged and outer < max_outer:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lattice_solid import BackendError, BlowUpError, Box, Params, Recorder, Scene, Simulation, Wall
+from lattice_solid import BlowUpError, Box, Params, Recorder, Scene, Simulation, Wall
 from lattice_solid import fcc_lattice, triangular_lattice
 from lattice_solid.backends import available, engine_class
 from lattice_solid.scene import load_scene
@@ -75,20 +75,22 @@ SCENES = {
 }
 
 
-def assert_same(ref, nat, where=""):
-    """Positions, velocities, forces within REL of the reference's scale; identical discrete state."""
+def assert_same(ref, nat, where="", rel_F=REL, states=True):
+    """Positions, velocities, forces within REL (forces: rel_F) of the reference's scale;
+    identical discrete state."""
     for name in ("x", "v", "F"):
         a, b = getattr(ref, name), getattr(nat, name)
         scale = max(float(np.abs(a).max()), 1e-300)
         err = float(np.abs(a - b).max()) / scale
-        assert err <= REL, f"{where}: {name} differs by {err:.3e} (relative to {scale:.3e})"
+        tol = rel_F if name == "F" else REL
+        assert err <= tol, f"{where}: {name} differs by {err:.3e} (relative to {scale:.3e})"
     assert ref.step == nat.step and ref.time == pytest.approx(nat.time, rel=1e-14)
     assert np.array_equal(ref.bonds_alive(), nat.bonds_alive()), f"{where}: broken bonds differ"
     assert ref.contact_count() == nat.contact_count(), f"{where}: contact counts differ"
     assert ref.table.builds == nat.table.builds, f"{where}: neighbour rebuilds differ"
     if ref.bonds is not None:
         assert np.array_equal(ref.bonds.broken_at, nat.bonds.broken_at), f"{where}: bonds broke at other steps"
-    if ref.friction is not None and ref.friction.last is not None:  # stick / slip states
+    if states and ref.friction is not None and ref.friction.last is not None:  # stick / slip states
         last = ref.friction.last
         wall = last["a"] < 0
         got = nat.friction.counts()
@@ -289,12 +291,6 @@ def test_backend_registry():
     assert engine_class("native") is NativeEngine
 
 
-def test_implicit_friction_is_refused_by_name():
-    scene = gas(2, friction="implicit")
-    with pytest.raises(BackendError, match="implicit"):
-        Simulation(scene, backend="native")
-
-
 def test_blow_up_matches_reference():
     scene = triangular_lattice(5, 5, params=Params(dt=0.05))
     v = np.zeros((scene.n, 2))
@@ -357,9 +353,10 @@ def test_timers_cover_the_phases():
 
 
 # ----------------------------------------------------------------------------- verification cases
-# The registry's cases that run on the native core (every case whose scenes need no feature the
-# core lacks).  Cases needing friction = "implicit" raise BackendError naming it; new cases join
-# this list once they run here.
+# The registry's cases that run on the native core.  Left out: the cases that examine the
+# reference's friction solver itself through its per-contact record (coulomb_limits,
+# newton_iterations, newton_vs_oracles, friction_schwarz_overlap: the native core's solve is
+# checked against the reference in tests/test_native_implicit.py instead), and the peer cases.
 NATIVE_CASES = {
     "adaptive_dt_bounds", "angular_momentum_conservation", "bond_breaking_rule", "bond_release_exact",
     "dimer_period", "energy_balance_closes", "energy_bound_3d", "energy_drift_order", "fault_cut",
@@ -367,6 +364,8 @@ NATIVE_CASES = {
     "neighbour_table_validity", "newton_third_law", "plate_work_integral", "restitution_dashpot",
     "stability_bound", "tension_first_failure", "triangular_coordination", "triangular_uniaxial_modulus",
     "virial_stress", "wall_restitution",
+    "friction_incline", "friction_incline_3d", "friction_slide_stop", "friction_hysteresis",
+    "friction_energy_heat", "frictionless_unchanged",
 }
 
 
@@ -383,7 +382,7 @@ def test_verification_case_on_native(name):
     from lattice_solid.verification import CASES
 
     if name not in NATIVE_CASES:
-        pytest.skip(f"{name}: not in NATIVE_CASES (needs friction='implicit', or not yet checked on native)")
+        pytest.skip(f"{name}: not in NATIVE_CASES (a reference-solver or peer case, or not yet checked on native)")
     outcome = CASES[name].execute("native")
     assert outcome.passed, f"{name} on native: measured {outcome.measured!r}, expected {outcome.expected!r}, " \
                            f"error {outcome.error!r} vs {outcome.tolerance!r}; {outcome.message}"

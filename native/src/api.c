@@ -406,6 +406,8 @@ int lsm_scalars(lsm *s, double *o) {
   o[LSM_S_FR_MAX_ITERATIONS] = (double)s->fr_max_iterations;
   o[LSM_S_FR_UNCONVERGED] = (double)s->fr_unconverged;
   o[LSM_S_FR_LOCAL_UNCONVERGED] = (double)s->fr_local_unconverged;
+  o[LSM_S_FR_NEWTON_ITERATIONS] = (double)s->fr_newton_iterations;
+  o[LSM_S_FR_PAIRS] = (double)s->fr_pairs;
   return 0;
 }
 

@@ -100,7 +100,8 @@ struct lsm {
   double e_bond, e_contact, e_wall, e_fric, released, heat, dissipated, gravity_work, plate_work;
   int64_t contacts, sliding, wall_sliding, wall_contacts; /* friction: sliding pair / wall contacts */
   int64_t builds, nbs_cap;
-  int64_t fr_solves, fr_iterations, fr_max_iterations, fr_unconverged, fr_local_unconverged;
+  int64_t fr_solves, fr_iterations, fr_max_iterations, fr_unconverged, fr_local_unconverged,
+          fr_newton_iterations, fr_pairs;
   int64_t *build_steps;
   double timer[LSM_T_COUNT];
   /* block partial sums */

@@ -767,7 +767,7 @@ static void lprob_free(lprob_t *P) { free(P->off); free(P->len); free(P->col); f
 
 /* restricted additive Schwarz on the bounds y->bound from the warm start y->f; returns outer
  * iterations (>= 0), or -1 out of memory; *ok: converged */
-static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_unconv) {
+static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_unconv, int64_t *newton) {
   const int64_t C = y->C;
   double bmax = 1e-300;
   for (int64_t c = 0; c < C; c++) {
@@ -778,7 +778,10 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
   y->W.bound = y->bound;
   const double threshold = s->fr_tol * bmax;
   const double sigma = B->nblk > 1 ? DAMPING : 0.0;
-  *ok = natural_residual(&y->W, y->f, y->u) <= threshold;
+  /* at least one outer iteration, even from a warm start within the tolerance: a stuck contact's
+   * slip must be driven to zero at every step, or the residual slips the tolerance leaves
+   * accumulate in the velocities step after step until the contact counts as sliding */
+  *ok = 0;
   double *fn = malloc(sizeof(double) * (size_t)(C + 1) * K);
   int32_t *locs = malloc(sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads);
   if (!fn || !locs) { free(fn); free(locs); return -1; }
@@ -786,8 +789,8 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
   int outer = 0, fail = 0;
   while (!*ok && outer < s->fr_maxit) {
     outer++;
-    int64_t unconv = 0;
-#pragma omp parallel for num_threads(s->threads) if(B->nblk >= 2) schedule(dynamic, 1) reduction(+ : unconv, fail)
+    int64_t unconv = 0, nits = 0;
+#pragma omp parallel for num_threads(s->threads) if(B->nblk >= 2) schedule(dynamic, 1) reduction(+ : unconv, fail, nits)
     for (int b = 0; b < B->nblk; b++) {
       int32_t *loc = locs + (int64_t)omp_get_thread_num() * (C + 1);
       const int32_t *E = B->ext + B->eoff[b];
@@ -805,6 +808,7 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
         int its, conv = local_bounded(&P, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, &w);
         if (conv < 0) fail += 1;
         unconv += conv == 0;
+        nits += its;
         /* the owners' values (owned and extended lists are both ascending) */
         int r = 0;
         for (int64_t o = B->ooff[b]; o < B->ooff[b + 1]; o++) {
@@ -819,6 +823,7 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
     }
     if (fail) break;
     *local_unconv += unconv;
+    *newton += nits;
     memcpy(y->f, fn, sizeof(double) * (size_t)C * K);
     *ok = natural_residual(&y->W, y->f, y->u) <= threshold;
   }
@@ -829,7 +834,7 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
 
 /* the static/dynamic hysteresis loop (reference solve_coulomb); returns iterations or -1 */
 static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_t *stopping, int *ok_all,
-                            int64_t *local_unconv) {
+                            int64_t *local_unconv, int64_t *newton) {
   const int64_t C = y->C;
   uint8_t *raised = malloc((size_t)C + 1), *was = malloc((size_t)C + 1), *drop = malloc((size_t)C + 1),
           *rise = malloc((size_t)C + 1), *sliding = malloc((size_t)C + 1);
@@ -849,7 +854,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   for (int64_t pass = 0; pass < 2 * C + 1; pass++) {
     for (int64_t c = 0; c < C; c++) y->bound[c] = y->mu[c] * y->N[c];
     int ok;
-    int its = schwarz(s, y, B, &ok, local_unconv);
+    int its = schwarz(s, y, B, &ok, local_unconv, newton);
     if (its < 0) return -1;
     total += its;
     *ok_all = *ok_all && ok;
@@ -1109,11 +1114,12 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   TRY(stuck = malloc((size_t)C + 1));
   TRY(stopping = malloc((size_t)C + 1));
   int ok = 1;
-  int64_t iters = 0, lu = 0;
+  int64_t iters = 0, lu = 0, newton = 0;
   if (C > 0) {
     if (make_blocks(s, &y, &B) != 0) { rc = lsm_fail(-2, "out of memory (implicit friction blocks)"); goto done; }
-    iters = coulomb_loop(s, &y, &B, stuck, stopping, &ok, &lu);
+    iters = coulomb_loop(s, &y, &B, stuck, stopping, &ok, &lu, &newton);
     if (iters < 0) { rc = lsm_fail(-2, "out of memory (implicit friction solve)"); goto done; }
+    if (B.nblk <= 1) iters = newton; /* one block: count Newton iterations, as the reference's global solve */
     matvec(&y.W, y.f, y.u); /* u_end */
   }
   /* 6. forces, heat, history */
@@ -1158,6 +1164,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   }
   s->heat += heat;
   s->sliding = nsl;
+  s->fr_pairs = C - wcn;
   s->wall_sliding = wsl;
   s->wall_contacts = wcn;
   s->e_fric = 0.0;
@@ -1179,6 +1186,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   if (iters > s->fr_max_iterations) s->fr_max_iterations = iters;
   s->fr_unconverged += !ok;
   s->fr_local_unconverged += lu;
+  s->fr_newton_iterations += newton;
 done:
   sys_free(&y);
   blocks_free(&B);

@@ -1,0 +1,180 @@
+"""The implicit friction solve of the native core (native/src/friction_implicit.c) against the
+reference (reference/friction.py, reference/friction_schwarz.py).
+
+The end-of-step slip velocities u (hence every velocity and position) are the unique solution of
+the friction problem, so the backends agree to the solver tolerance although the native core
+orders its contacts differently and solves its subdomains with its own factorisation:
+trajectories within 1e-10 relative over a few hundred steps, the same stick / slip counts, heat
+and energies.  Thread-count independence: byte-identical states for 1 and 2 threads with many
+subdomains.  The subdomain (Schwarz) solve reaches the global solution.
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+from lattice_solid import Simulation
+from lattice_solid.builders import granular_assembly
+from lattice_solid.scene import load_scene
+
+native = pytest.importorskip("lattice_solid.native_engine")
+if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
+    pytest.skip(f"native library not built: {native._LIB_ERROR}", allow_module_level=True)
+
+from lattice_solid.native_engine import NativeEngine  # noqa: E402
+
+from test_native import EXAMPLES, assert_same, gas, _state_bytes  # noqa: E402
+
+
+def with_params(scene, **changes):
+    return scene.replace(params=dataclasses.replace(scene.params, **changes))
+
+
+def implicit(scene, **changes):
+    return with_params(scene, friction="implicit", **changes)
+
+
+SCENES = {
+    "gas2d_walls_gravity": lambda: gas(2, friction="implicit"),
+    "gas2d_periodic": lambda: gas(2, friction="implicit", periodic=True, seed=7),
+    "gas3d_walls": lambda: gas(3, n=27, friction="implicit"),
+    "gas3d_periodic_gravity": lambda: gas(3, n=27, friction="implicit", periodic=True, seed=5),
+    "gas2d_subdomains": lambda: with_params(gas(2, n=60, friction="implicit", seed=9), friction_subdomains=2.0),
+    "gouge2d_shear_plates": lambda: with_params(load_scene(EXAMPLES / "gouge2d_shear.toml"), friction_subdomains=None),
+    "gouge2d_shear_subdomains": lambda: with_params(load_scene(EXAMPLES / "gouge2d_shear.toml"), friction_subdomains=6.0),
+}
+
+
+# The coupled (one-block) solves run to 1e-11 here: the default 1e-10 leaves force differences of
+# that order between two different solvers, which the 1e-10 comparison would then measure instead
+# of the model.  The subdomain solves keep 1e-10: both backends run the same outer iteration, and
+# the reference's cannot always reach 1e-12 (its local solves stall at their cap).  Not tighter:
+# the reference's stuck block carries the compliance eps = 1e-12 mean(diag W), which leaves stuck
+# slips ~ eps |f|; at tol 1e-12 those exceed tol max|u_free| and stuck contacts count as sliding.
+TIGHT = 1e-11
+
+
+# Forces: the friction forces are the solve's output, determined to tol * max|u_free| in velocity,
+# i.e. to about 2 m tol max|u_free| / dt in force, which relative to max |F| is up to ~1e-10 here:
+# positions and velocities are compared at 1e-10, forces at 1e-9.
+REL_F = 1e-9
+
+
+def tight(scene):
+    return with_params(scene, friction_tolerance=TIGHT if scene.params.friction_subdomains is None else 1e-10)
+
+
+
+@pytest.mark.parametrize("name", sorted(SCENES))
+def test_implicit_native_matches_reference(name):
+    scene = tight(SCENES[name]())
+    assert scene.params.friction == "implicit"
+    ref = Simulation(scene, backend="reference").engine
+    nat = Simulation(scene, backend="native").engine
+    # Stick / slip states: identical for the coupled solve.  The subdomain solve converges on the
+    # natural residual (forces to tol max(bound)), which leaves stuck slips of the order of the
+    # stick test's threshold tol max|u_free|: contacts that close to the threshold may be counted
+    # either way by two solvers (a few in 400), so there the counts agree to 2 % of the contacts.
+    exact = scene.params.friction_subdomains is None
+
+    def check(where):
+        assert_same(ref, nat, where, REL_F, states=exact)
+        if not exact:
+            last, got = ref.friction.last, nat.friction.counts()
+            assert got["pairs"] == int((last["a"] >= 0).sum())
+            want = int((~last["stuck"] & (last["a"] >= 0)).sum())
+            assert abs(got["pairs_sliding"] - want) <= 0.02 * got["pairs"] + 1, (where, got, want)
+
+    check(f"{name} at start")
+    sliding = 0
+    steps = {"gouge2d_shear_subdomains": 10, "gas2d_subdomains": 100}.get(name, 200)  # the reference's Schwarz is slow
+    for _ in range(steps // 10):
+        ref.advance(10)
+        nat.advance(10)
+        check(f"{name} step {ref.step}")
+        sliding += int((~ref.friction.last["stuck"]).sum())
+    assert sliding > 0, "the case should have sliding contacts"
+    assert ref.friction.heat > 0 and nat.friction.heat == pytest.approx(ref.friction.heat, rel=1e-9)
+    np.testing.assert_allclose(nat.friction.heat_particle, ref.friction.heat_particle, rtol=1e-8, atol=1e-15)
+    np.testing.assert_allclose(nat.stress(), ref.stress(), rtol=1e-7, atol=1e-12)
+    for k, f in ref.plate_forces().items():
+        np.testing.assert_allclose(nat.plate_forces()[k], f, rtol=1e-8, atol=1e-12)
+    assert nat.friction.stats["unconverged"] == 0
+    if scene.params.friction_subdomains is not None:  # the same outer iteration: the same counts, up to
+        # a solve that ends just either side of the tolerance
+        n_its, r_its = nat.friction.stats["iterations"], ref.friction.stats["iterations"]
+        assert abs(n_its - r_its) <= max(2, 0.02 * r_its), (n_its, r_its)
+
+
+@st.composite
+def implicit_scenes(draw):
+    dim = draw(st.sampled_from([2, 3]))
+    scene = gas(dim, n=draw(st.integers(4, 30)), friction="implicit", walls=draw(st.booleans()),
+                gravity=draw(st.booleans()), periodic=draw(st.booleans()), seed=draw(st.integers(0, 10_000)),
+                restitution=draw(st.sampled_from([1.0, 0.5])), damping=draw(st.sampled_from([0.0, 0.05])),
+                speed=draw(st.sampled_from([0.1, 0.4])), polydisperse=draw(st.booleans()))
+    p = dataclasses.replace(scene.params, mu_static=draw(st.sampled_from([0.3, 0.6])),
+                            mu_dynamic=draw(st.sampled_from([None, 0.2])),
+                            friction_subdomains=draw(st.sampled_from([None, None, 3.0])),
+                            friction_overlap=draw(st.sampled_from([1, 2])))
+    return tight(scene.replace(params=p))
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(implicit_scenes())
+def test_random_implicit_scenes_agree_step_by_step(scene):
+    ref = Simulation(scene, backend="reference").engine
+    nat = NativeEngine(scene)
+    for _ in range(40):
+        ref.advance(1)
+        nat.advance(1)
+        assert_same(ref, nat, f"step {ref.step}", REL_F, states=scene.params.friction_subdomains is None)
+
+
+def test_implicit_thread_count_independence():
+    """Many subdomains solved by 1 and 2 threads: byte-identical after hundreds of steps."""
+    scene = implicit(gas(2, n=900, periodic=True, seed=5, speed=0.2), friction_subdomains=4.0)
+    one, two = NativeEngine(scene, threads=1), NativeEngine(scene, threads=2)
+    one.advance(300)
+    two.advance(300)
+    assert _state_bytes(one) == _state_bytes(two)
+    assert one.friction.stats == {**two.friction.stats, "seconds": one.friction.stats["seconds"]}
+    assert one.friction.counts()["pairs_sliding"] + one.friction.counts()["walls_sliding"] >= 0
+    assert one.friction.stats["iterations"] > one.friction.stats["solves"]  # several outer iterations
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_subdomain_solve_reaches_the_global_solution(dim):
+    """The overlapping-subdomain solve (native) and the coupled solve (native) give the same
+    trajectory: u is unique, and both are converged to 1e-12."""
+    base = gas(dim, n=60 if dim == 2 else 64, friction="implicit", seed=21, speed=0.3)
+    runs = {}
+    for sub in (None, 1.5):
+        scene = with_params(base, friction_subdomains=sub, friction_tolerance=1e-12)
+        e = NativeEngine(scene)
+        e.advance(150)
+        runs[sub] = e
+    a, b = runs[None], runs[1.5]
+    scale = float(np.abs(a.v).max())
+    assert float(np.abs(a.v - b.v).max()) <= 1e-9 * scale
+    assert float(np.abs(a.x - b.x).max()) <= 1e-9 * float(np.abs(a.x).max())
+    assert b.friction.stats["iterations"] > b.friction.stats["solves"]
+
+
+def test_overlap_width_cuts_outer_iterations():
+    """More overlap, fewer outer iterations (the paper's trade-off); converged from 2 layers on
+    (one layer of overlap converges too slowly for the 500-iteration cap on some steps)."""
+    scene = with_params(load_scene(EXAMPLES / "gouge2d_shear.toml"), friction_subdomains=5.0)
+    its = {}
+    for width in (1, 2, 4):
+        e = NativeEngine(with_params(scene, friction_overlap=width))
+        e.advance(150)
+        assert width < 2 or e.friction.stats["unconverged"] == 0
+        its[width] = e.friction.stats["iterations"]
+    assert its[1] > its[2] > its[4], its
+
+
+def test_implicit_blow_up_and_errors_are_clear():
+    with pytest.raises(Exception, match="friction_overlap"):
+        implicit(gas(2), friction_overlap=-1).validate()
