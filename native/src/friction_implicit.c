@@ -351,10 +351,50 @@ static int turn_directions(const lprob_t *P, double *f, lws_t *w, double eps) {
   return 0;
 }
 
+/* the residual of one contact (u_c given) */
+static double contact_residual(const lprob_t *P, int c, const double *f, const double *u);
+
 static double natural_residual(const lprob_t *P, const double *f, double *u) {
   matvec(P, f, u);
   double r = 0.0;
   for (int c = 0; c < P->m; c++) {
+    double v = contact_residual(P, c, f, u);
+    if (v > r) r = v;
+  }
+  return r;
+}
+
+/* u = W f + u0 over the whole system, rows in parallel (each row is summed alone: the same bits
+ * for any thread count) */
+static void matvec_par(const lsm *s, const lprob_t *P, const double *f, double *u) {
+#pragma omp parallel for num_threads(s->threads) if(P->m >= LSM_PAR_MIN) schedule(static)
+  for (int c = 0; c < P->m; c++)
+    for (int k = 0; k < K; k++) {
+      double acc = P->u0[c * K + k];
+      for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
+        const double *B = P->val + e * KK + k * K;
+        const double *fc = f + (int64_t)P->col[e] * K;
+        for (int k2 = 0; k2 < K; k2++) acc = acc + B[k2] * fc[k2];
+      }
+      u[c * K + k] = acc;
+    }
+}
+
+/* natural_residual over the whole system in parallel (a maximum: independent of the order) */
+static double natural_residual_par(const lsm *s, const lprob_t *P, const double *f, double *u) {
+  matvec_par(s, P, f, u);
+  double r = 0.0;
+#pragma omp parallel for num_threads(s->threads) if(P->m >= LSM_PAR_MIN) schedule(static) reduction(max : r)
+  for (int c = 0; c < P->m; c++) {
+    double v = contact_residual(P, c, f, u);
+    if (v > r) r = v;
+  }
+  return r;
+}
+
+static double contact_residual(const lprob_t *P, int c, const double *f, const double *u) {
+  double r = 0.0;
+  {
     const double *B = diag_block(P, c);
     double dm = 0.0;
     for (int k = 0; k < K; k++) {
@@ -637,6 +677,11 @@ static int cmp_cellkey(const void *x, const void *y) {
   return (p->c > q->c) - (p->c < q->c);
 }
 
+static int cmp_int32(const void *x, const void *y) {
+  const int32_t a = *(const int32_t *)x, b = *(const int32_t *)y;
+  return (a > b) - (a < b);
+}
+
 static int same_cell(const cellkey_t *p, const cellkey_t *q) {
   for (int d = 0; d < DIM; d++)
     if (p->cell[d] != q->cell[d]) return 0;
@@ -669,49 +714,57 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
   }
   B->ooff[nblk] = C;
   free(keys);
-  /* extension: breadth-first over `width` layers (member lists sorted ascending) */
-  uint8_t *member = calloc((size_t)(C + 1), 1);
-  int32_t *list = malloc(sizeof(int32_t) * (size_t)(C + 1));
-  int64_t cap = 2 * C + 16, used = 0;
-  B->ext = malloc(sizeof(int32_t) * (size_t)cap);
+  /* extension: breadth-first over `width` layers, each block on its own (in parallel: every block's
+   * list depends on the graph only), then sorted ascending and concatenated in block order */
+  int32_t **lists = calloc((size_t)nblk + 1, sizeof(int32_t *));
+  int64_t *counts = calloc((size_t)nblk + 1, sizeof(int64_t));
   B->eoff = malloc(sizeof(int64_t) * (size_t)(nblk + 1));
-  if (!member || !list || !B->ext || !B->eoff) { free(member); free(list); return -1; }
-  for (int b = 0; b < nblk; b++) {
-    int64_t cnt = 0;
-    for (int64_t r = B->ooff[b]; r < B->ooff[b + 1]; r++) { member[B->own[r]] = 1; list[cnt++] = B->own[r]; }
-    int64_t lo = 0;
-    for (int l = 0; l < s->fr_width; l++) {
-      const int64_t hi = cnt;
-      for (int64_t r = lo; r < hi; r++) {
-        const int32_t c = list[r];
-        for (int64_t e = y->W.off[c]; e < y->W.off[c] + y->W.len[c]; e++) {
-          const int32_t c2 = y->W.col[e];
-          if (!member[c2]) { member[c2] = 1; list[cnt++] = c2; }
+  if (!lists || !counts || !B->eoff) { free(lists); free(counts); return -1; }
+  int fail = 0;
+#pragma omp parallel num_threads(s->threads) if(nblk >= 2) reduction(+ : fail)
+  {
+    uint8_t *member = calloc((size_t)(C + 1), 1);
+    int32_t *list = malloc(sizeof(int32_t) * (size_t)(C + 1));
+    if (!member || !list) fail += 1;
+#pragma omp for schedule(dynamic, 4)
+    for (int b = 0; b < nblk; b++) {
+      if (!member || !list) continue;
+      int64_t cnt = 0;
+      for (int64_t r = B->ooff[b]; r < B->ooff[b + 1]; r++) { member[B->own[r]] = 1; list[cnt++] = B->own[r]; }
+      int64_t lo = 0;
+      for (int l = 0; l < s->fr_width; l++) {
+        const int64_t hi = cnt;
+        for (int64_t r = lo; r < hi; r++) {
+          const int32_t c = list[r];
+          for (int64_t e = y->W.off[c]; e < y->W.off[c] + y->W.len[c]; e++) {
+            const int32_t c2 = y->W.col[e];
+            if (!member[c2]) { member[c2] = 1; list[cnt++] = c2; }
+          }
         }
+        lo = hi;
       }
-      lo = hi;
+      for (int64_t r = 0; r < cnt; r++) member[list[r]] = 0;
+      qsort(list, (size_t)cnt, sizeof(int32_t), cmp_int32);
+      lists[b] = malloc(sizeof(int32_t) * (size_t)(cnt + 1));
+      if (!lists[b]) { fail += 1; continue; }
+      memcpy(lists[b], list, sizeof(int32_t) * (size_t)cnt);
+      counts[b] = cnt;
     }
-    if (used + cnt > cap) {
-      cap = 2 * (used + cnt) + 16;
-      int32_t *ne = realloc(B->ext, sizeof(int32_t) * (size_t)cap);
-      if (!ne) { free(member); free(list); return -1; }
-      B->ext = ne;
-    }
-    B->eoff[b] = used;
-    int64_t w = 0;
-    for (int64_t r = 1; r < cnt; r++) {
-      int32_t v = list[r];
-      int64_t j = r - 1;
-      while (j >= 0 && list[j] > v) { list[j + 1] = list[j]; j--; }
-      list[j + 1] = v;
-    }
-    for (int64_t r = 0; r < cnt; r++) { B->ext[used + w++] = list[r]; member[list[r]] = 0; }
-    used += cnt;
+    free(member);
+    free(list);
   }
+  int64_t used = 0;
+  for (int b = 0; b < nblk; b++) { B->eoff[b] = used; used += counts[b]; }
   B->eoff[nblk] = used;
-  free(member);
-  free(list);
-  return 0;
+  B->ext = malloc(sizeof(int32_t) * (size_t)(used + 1));
+  if (!B->ext) fail += 1;
+  for (int b = 0; b < nblk; b++) {
+    if (!fail) memcpy(B->ext + B->eoff[b], lists[b], sizeof(int32_t) * (size_t)counts[b]);
+    free(lists[b]);
+  }
+  free(lists);
+  free(counts);
+  return fail ? -1 : 0;
 }
 
 static void blocks_free(blocks_t *B) { free(B->ooff); free(B->eoff); free(B->own); free(B->ext); }
@@ -825,7 +878,7 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
     *local_unconv += unconv;
     *newton += nits;
     memcpy(y->f, fn, sizeof(double) * (size_t)C * K);
-    *ok = natural_residual(&y->W, y->f, y->u) <= threshold;
+    *ok = natural_residual_par(s, &y->W, y->f, y->u) <= threshold;
   }
   free(fn);
   free(locs);
@@ -858,7 +911,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
     if (its < 0) return -1;
     total += its;
     *ok_all = *ok_all && ok;
-    matvec(&y->W, y->f, y->u);
+    matvec_par(s, &y->W, y->f, y->u);
     int any = 0;
     for (int64_t c = 0; c < C; c++) {
       const double *uc = y->u + c * K;
@@ -1120,7 +1173,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
     iters = coulomb_loop(s, &y, &B, stuck, stopping, &ok, &lu, &newton);
     if (iters < 0) { rc = lsm_fail(-2, "out of memory (implicit friction solve)"); goto done; }
     if (B.nblk <= 1) iters = newton; /* one block: count Newton iterations, as the reference's global solve */
-    matvec(&y.W, y.f, y.u); /* u_end */
+    matvec_par(s, &y.W, y.f, y.u); /* u_end */
   }
   /* 6. forces, heat, history */
   TRY(heat_c = malloc(sizeof(double) * (size_t)(C + 1)));
