@@ -496,7 +496,7 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     const double save_time = s->time, save_l[3] = {s->dissipated, s->gravity_work, s->plate_work};
     const double save_e[4] = {s->e_bond, s->e_contact, s->e_wall, s->e_fric}, save_vmax2 = s->vmax2;
     const int64_t save_contacts = s->contacts;
-    const double save_released = s->released;
+    const double save_released = s->released, save_heat = s->heat;
     if (s->has_plates) memcpy(s->pl_Vsave, s->pl_V, sizeof(double) * 3 * (size_t)s->np);
     double ti0 = omp_get_wtime(), top1, top2;
     int bad = kick_drift(s, c, t, dt, &top1, &top2);
@@ -568,6 +568,7 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
       for (int64_t q = 0; q < s->nb; q++)
         if (s->broken_at[q] == s->step + 1) { s->alive[q] = 1; s->broken_at[q] = -1; unbroke = 1; }
       s->released = save_released;
+      s->heat = save_heat; /* (the per-particle heat and the friction history are not put back) */
       if (unbroke) { FN(lsm_rebuild_bonds)(s); s->cand_dirty = 1; }
       if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
       s->failed = 1;
