@@ -57,8 +57,15 @@ TIGHT = 1e-11
 
 # Forces: the friction forces are the solve's output, determined to tol * max|u_free| in velocity,
 # i.e. to about 2 m tol max|u_free| / dt in force, which relative to max |F| is up to ~1e-10 here:
-# positions and velocities are compared at 1e-10, forces at 1e-9.
+# positions and velocities are compared at 1e-10, forces at 1e-9.  The subdomain solve converges
+# on forces instead (natural residual: each contact's force to tol max(bound)); a particle sums up
+# to 12 contacts (3D), so there forces are compared at 1e-8 (seen: 1.0e-9 in a 3D gas, overlap 1).
 REL_F = 1e-9
+REL_F_SUBDOMAINS = 1e-8
+
+
+def rel_F(scene):
+    return REL_F if scene.params.friction_subdomains is None else REL_F_SUBDOMAINS
 
 
 def tight(scene):
@@ -79,7 +86,7 @@ def test_implicit_native_matches_reference(name):
     exact = scene.params.friction_subdomains is None
 
     def check(where):
-        assert_same(ref, nat, where, REL_F, states=exact)
+        assert_same(ref, nat, where, rel_F(scene), states=exact)
         if not exact:
             last, got = ref.friction.last, nat.friction.counts()
             assert got["pairs"] == int((last["a"] >= 0).sum())
@@ -129,7 +136,7 @@ def test_random_implicit_scenes_agree_step_by_step(scene):
     for _ in range(40):
         ref.advance(1)
         nat.advance(1)
-        assert_same(ref, nat, f"step {ref.step}", REL_F, states=scene.params.friction_subdomains is None)
+        assert_same(ref, nat, f"step {ref.step}", rel_F(scene), states=scene.params.friction_subdomains is None)
 
 
 def test_implicit_thread_count_independence():
