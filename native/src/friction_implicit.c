@@ -45,7 +45,10 @@
 #define K (DIM - 1)
 #define KK (K * K)
 #define LOCAL_TOL 0.1 /* the local solves' tolerance relative to the outer one (friction_schwarz.py) */
-#define DAMPING 1e-3  /* sigma of the proximal term with more than one block (friction_schwarz.py) */
+#define DAMPING 1e-3
+/* contact loops of at least this many run in parallel (a contact costs far more than a particle
+ * does in the force passes; the results do not depend on it) */
+#define FR_PAR_MIN 512  /* sigma of the proximal term with more than one block (friction_schwarz.py) */
 
 enum { ST_FREE = 0, ST_SLIDE = 1, ST_ZERO = 2 };
 
@@ -367,7 +370,7 @@ static double natural_residual(const lprob_t *P, const double *f, double *u) {
 /* u = W f + u0 over the whole system, rows in parallel (each row is summed alone: the same bits
  * for any thread count) */
 static void matvec_par(const lsm *s, const lprob_t *P, const double *f, double *u) {
-#pragma omp parallel for num_threads(s->threads) if(P->m >= LSM_PAR_MIN) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(P->m >= FR_PAR_MIN) schedule(static)
   for (int c = 0; c < P->m; c++)
     for (int k = 0; k < K; k++) {
       double acc = P->u0[c * K + k];
@@ -380,16 +383,18 @@ static void matvec_par(const lsm *s, const lprob_t *P, const double *f, double *
     }
 }
 
-/* natural_residual over the whole system in parallel (a maximum: independent of the order) */
-static double natural_residual_par(const lsm *s, const lprob_t *P, const double *f, double *u) {
-  matvec_par(s, P, f, u);
-  double r = 0.0;
-#pragma omp parallel for num_threads(s->threads) if(P->m >= LSM_PAR_MIN) schedule(static) reduction(max : r)
-  for (int c = 0; c < P->m; c++) {
-    double v = contact_residual(P, c, f, u);
-    if (v > r) r = v;
+/* u_c = (W f + u0)_c and the natural residual of contact c */
+static double row_residual(const lprob_t *P, int c, const double *f, double *u) {
+  for (int k = 0; k < K; k++) {
+    double acc = P->u0[c * K + k];
+    for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
+      const double *B = P->val + e * KK + k * K;
+      const double *fc = f + (int64_t)P->col[e] * K;
+      for (int k2 = 0; k2 < K; k2++) acc = acc + B[k2] * fc[k2];
+    }
+    u[c * K + k] = acc;
   }
-  return r;
+  return contact_residual(P, c, f, u);
 }
 
 static double contact_residual(const lprob_t *P, int c, const double *f, const double *u) {
@@ -700,7 +705,36 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
       for (int d = 0; d < DIM; d++) keys[c].cell[d] = (int64_t)floor((y->centre[c * DIM + d] - s->lower[d]) / s->fr_block);
     keys[c].c = (int32_t)c;
   }
-  qsort(keys, (size_t)C, sizeof(cellkey_t), cmp_cellkey);
+  /* sort by (cell, contact): a counting sort over the occupied range of cells (stable, so the
+   * contacts stay ascending within a cell) when that range is small, else qsort */
+  int64_t lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0}, span = 1;
+  for (int64_t c = 0; c < C; c++)
+    for (int d = 0; d < DIM; d++) {
+      if (c == 0 || keys[c].cell[d] < lo[d]) lo[d] = keys[c].cell[d];
+      if (c == 0 || keys[c].cell[d] > hi[d]) hi[d] = keys[c].cell[d];
+    }
+  for (int d = 0; d < DIM && span <= 4 * C + 1024; d++) span *= hi[d] - lo[d] + 1;
+  int64_t *cnt = span <= 4 * C + 1024 ? calloc((size_t)span + 1, sizeof(int64_t)) : NULL;
+  cellkey_t *sorted = cnt ? malloc(sizeof(cellkey_t) * (size_t)(C + 1)) : NULL;
+  if (cnt && sorted) {
+    for (int64_t c = 0; c < C; c++) {
+      int64_t lin = 0;
+      for (int d = 0; d < DIM; d++) lin = lin * (hi[d] - lo[d] + 1) + (keys[c].cell[d] - lo[d]);
+      keys[c].c = (int32_t)c;
+      cnt[lin + 1]++;
+    }
+    for (int64_t q = 0; q < span; q++) cnt[q + 1] += cnt[q];
+    for (int64_t c = 0; c < C; c++) {
+      int64_t lin = 0;
+      for (int d = 0; d < DIM; d++) lin = lin * (hi[d] - lo[d] + 1) + (keys[c].cell[d] - lo[d]);
+      sorted[cnt[lin]++] = keys[c];
+    }
+    memcpy(keys, sorted, sizeof(cellkey_t) * (size_t)C);
+  } else {
+    qsort(keys, (size_t)C, sizeof(cellkey_t), cmp_cellkey);
+  }
+  free(cnt);
+  free(sorted);
   int nblk = 0;
   for (int64_t r = 0; r < C; r++) nblk += !(r > 0 && same_cell(&keys[r], &keys[r - 1]));
   B->nblk = nblk;
@@ -823,6 +857,7 @@ static void lprob_free(lprob_t *P) { free(P->off); free(P->len); free(P->col); f
 static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_unconv, int64_t *newton) {
   const int64_t C = y->C;
   double bmax = 1e-300;
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : bmax)
   for (int64_t c = 0; c < C; c++) {
     project(y->f + c * K, y->bound[c]);
     if (y->bound[c] > bmax) bmax = y->bound[c];
@@ -838,47 +873,59 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
   double *fn = malloc(sizeof(double) * (size_t)(C + 1) * K);
   int32_t *locs = malloc(sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads);
   if (!fn || !locs) { free(fn); free(locs); return -1; }
-  for (int64_t k = 0; k < (C + 1) * (int64_t)s->threads; k++) locs[k] = -1;
+  memset(locs, 0xff, sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads); /* -1 */
   int outer = 0, fail = 0;
   while (!*ok && outer < s->fr_maxit) {
     outer++;
     int64_t unconv = 0, nits = 0;
-#pragma omp parallel for num_threads(s->threads) if(B->nblk >= 2) schedule(dynamic, 1) reduction(+ : unconv, fail, nits)
-    for (int b = 0; b < B->nblk; b++) {
+    double res = 0.0;
+    /* one parallel region per outer iteration: the blocks (dynamic: each reads the iterate y->f
+     * and writes only the contacts it owns into fn), then u = W fn + u_free and the residual */
+#pragma omp parallel num_threads(s->threads) if(B->nblk >= 2 || C >= FR_PAR_MIN) reduction(+ : unconv, fail, nits) reduction(max : res)
+    {
       int32_t *loc = locs + (int64_t)omp_get_thread_num() * (C + 1);
-      const int32_t *E = B->ext + B->eoff[b];
-      const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
-      lprob_t P;
-      memset(&P, 0, sizeof P);
-      lws_t w;
-      memset(&w, 0, sizeof w);
-      double *g = malloc(sizeof(double) * (size_t)(m + 1) * K);
-      if (!g || lws_alloc(&w, m, s->fr_maxit) != 0 || local_problem(y, E, m, y->f, sigma, loc, &P) != 0) {
-        fail += 1;
-      } else {
-        for (int r = 0; r < m; r++)
-          for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
-        int its, conv = local_bounded(&P, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, &w);
-        if (conv < 0) fail += 1;
-        unconv += conv == 0;
-        nits += its;
-        /* the owners' values (owned and extended lists are both ascending) */
-        int r = 0;
-        for (int64_t o = B->ooff[b]; o < B->ooff[b + 1]; o++) {
-          const int32_t c = B->own[o];
-          while (E[r] != c) r++;
-          for (int k = 0; k < K; k++) fn[(int64_t)c * K + k] = g[r * K + k];
+#pragma omp for schedule(dynamic, 1)
+      for (int b = 0; b < B->nblk; b++) {
+        const int32_t *E = B->ext + B->eoff[b];
+        const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
+        lprob_t P;
+        memset(&P, 0, sizeof P);
+        lws_t w;
+        memset(&w, 0, sizeof w);
+        double *g = malloc(sizeof(double) * (size_t)(m + 1) * K);
+        if (!g || lws_alloc(&w, m, s->fr_maxit) != 0 || local_problem(y, E, m, y->f, sigma, loc, &P) != 0) {
+          fail += 1;
+        } else {
+          for (int r = 0; r < m; r++)
+            for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
+          int its, conv = local_bounded(&P, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, &w);
+          if (conv < 0) fail += 1;
+          unconv += conv == 0;
+          nits += its;
+          /* the owners' values (owned and extended lists are both ascending) */
+          int r = 0;
+          for (int64_t o = B->ooff[b]; o < B->ooff[b + 1]; o++) {
+            const int32_t c = B->own[o];
+            while (E[r] != c) r++;
+            for (int k = 0; k < K; k++) fn[(int64_t)c * K + k] = g[r * K + k];
+          }
         }
+        lprob_free(&P);
+        lws_free(&w);
+        free(g);
       }
-      lprob_free(&P);
-      lws_free(&w);
-      free(g);
+      /* (implicit barrier: fn is complete) */
+#pragma omp for schedule(static)
+      for (int64_t c = 0; c < C; c++) {
+        double v = row_residual(&y->W, (int)c, fn, y->u);
+        if (v > res) res = v;
+      }
     }
     if (fail) break;
     *local_unconv += unconv;
     *newton += nits;
-    memcpy(y->f, fn, sizeof(double) * (size_t)C * K);
-    *ok = natural_residual_par(s, &y->W, y->f, y->u) <= threshold;
+    { double *tmp = y->f; y->f = fn; fn = tmp; } /* the new iterate (no copy) */
+    *ok = res <= threshold;
   }
   free(fn);
   free(locs);
@@ -894,6 +941,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   double *s0n = malloc(sizeof(double) * (size_t)(C + 1));
   if (!raised || !was || !drop || !rise || !sliding || !s0n) return -1;
   double mu_s = s->mu_s, mu_d = s->mu_d, umax = 0.0;
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : umax)
   for (int64_t c = 0; c < C; c++) {
     was[c] = y->stop0[c];
     raised[c] = was[c];
@@ -905,6 +953,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   int64_t total = 0;
   *ok_all = 1;
   for (int64_t pass = 0; pass < 2 * C + 1; pass++) {
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
     for (int64_t c = 0; c < C; c++) y->bound[c] = y->mu[c] * y->N[c];
     int ok;
     int its = schwarz(s, y, B, &ok, local_unconv, newton);
@@ -913,6 +962,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
     *ok_all = *ok_all && ok;
     matvec_par(s, &y->W, y->f, y->u);
     int any = 0;
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(| : any)
     for (int64_t c = 0; c < C; c++) {
       const double *uc = y->u + c * K;
       const double un = vnorm(uc);
@@ -925,6 +975,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
       any |= drop[c] | rise[c];
     }
     if (!any) break;
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
     for (int64_t c = 0; c < C; c++) {
       if (drop[c]) y->mu[c] = mu_d;
       if (rise[c]) y->mu[c] = mu_s;
@@ -935,6 +986,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
       }
     }
   }
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
   for (int64_t c = 0; c < C; c++) {
     stopping[c] = raised[c] && sliding[c];
     stuck[c] = !sliding[c] || stopping[c];
@@ -1032,7 +1084,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
     }
   }
   /* 3. geometry, warm start and history of each contact */
-#pragma omp parallel for num_threads(s->threads) if(C >= LSM_PAR_MIN) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
   for (int64_t c = 0; c < C; c++) {
     const int32_t ia = y.a[c], ib = y.b[c];
     double nrm[DIM], g[DIM], sl[DIM];
@@ -1112,7 +1164,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
     TRY(y.W.col = malloc(sizeof(int32_t) * (size_t)(tot + 1)));
     TRY(y.W.val = malloc(sizeof(double) * (size_t)(tot + 1) * KK));
   }
-#pragma omp parallel for num_threads(s->threads) if(C >= LSM_PAR_MIN) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
   for (int64_t c = 0; c < C; c++) {
     /* neighbours: the contacts at a_c, then at b_c (each list ascending); merge, summing c itself */
     int64_t at = y.W.off[c];
