@@ -68,18 +68,22 @@ static double vnorm(const double *a) {
   return sqrt(r);
 }
 
+/* row c of u = W f + u0 */
+static inline void matvec_row(const lprob_t *P, int c, const double *f, double *u) {
+  for (int k = 0; k < K; k++) {
+    double acc = P->u0[c * K + k];
+    for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
+      const double *B = P->val + e * KK + k * K;
+      const double *fc = f + (int64_t)P->col[e] * K;
+      for (int k2 = 0; k2 < K; k2++) acc = acc + B[k2] * fc[k2];
+    }
+    u[c * K + k] = acc;
+  }
+}
+
 /* u = W f + u0 */
 static void matvec(const lprob_t *P, const double *f, double *u) {
-  for (int c = 0; c < P->m; c++)
-    for (int k = 0; k < K; k++) {
-      double acc = P->u0[c * K + k];
-      for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
-        const double *B = P->val + e * KK + k * K;
-        const double *fc = f + (int64_t)P->col[e] * K;
-        for (int k2 = 0; k2 < K; k2++) acc = acc + B[k2] * fc[k2];
-      }
-      u[c * K + k] = acc;
-    }
+  for (int c = 0; c < P->m; c++) matvec_row(P, c, f, u);
 }
 
 static const double *diag_block(const lprob_t *P, int c) {
@@ -371,29 +375,12 @@ static double natural_residual(const lprob_t *P, const double *f, double *u) {
  * for any thread count) */
 static void matvec_par(const lsm *s, const lprob_t *P, const double *f, double *u) {
 #pragma omp parallel for num_threads(s->threads) if(P->m >= FR_PAR_MIN) schedule(static)
-  for (int c = 0; c < P->m; c++)
-    for (int k = 0; k < K; k++) {
-      double acc = P->u0[c * K + k];
-      for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
-        const double *B = P->val + e * KK + k * K;
-        const double *fc = f + (int64_t)P->col[e] * K;
-        for (int k2 = 0; k2 < K; k2++) acc = acc + B[k2] * fc[k2];
-      }
-      u[c * K + k] = acc;
-    }
+  for (int c = 0; c < P->m; c++) matvec_row(P, c, f, u);
 }
 
 /* u_c = (W f + u0)_c and the natural residual of contact c */
 static double row_residual(const lprob_t *P, int c, const double *f, double *u) {
-  for (int k = 0; k < K; k++) {
-    double acc = P->u0[c * K + k];
-    for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
-      const double *B = P->val + e * KK + k * K;
-      const double *fc = f + (int64_t)P->col[e] * K;
-      for (int k2 = 0; k2 < K; k2++) acc = acc + B[k2] * fc[k2];
-    }
-    u[c * K + k] = acc;
-  }
+  matvec_row(P, c, f, u);
   return contact_residual(P, c, f, u);
 }
 
