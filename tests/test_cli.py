@@ -230,3 +230,23 @@ def test_python_dash_m(tmp_path):
     assert res.returncode == 2
     assert res.stderr.startswith("error: params.k_bond")
     assert not (tmp_path / "x.h5").exists()
+
+
+@pytest.mark.parametrize("example", sorted(p.name for p in EXAMPLES.glob("*.toml") if p.name != "bad_scene.toml"))
+def test_every_example_runs_on_native_like_the_reference(example, tmp_path, capsys):
+    """`lsm run --backend native` works on every example, and its written frames agree with the
+    reference's (short runs: 20 steps, positions to 1e-9 relative)."""
+    from lattice_solid import native_engine
+    if not native_engine.available():
+        pytest.skip("native library not built")
+    frames = {}
+    for backend in ("reference", "native"):
+        out = tmp_path / f"{backend}.h5"
+        rc = cli.main(["run", str(EXAMPLES / example), "--steps", "20", "--every", "10", "--out", str(out),
+                       "--no-progress", "--backend", backend])
+        captured = capsys.readouterr()
+        assert rc == 0, captured.err
+        frames[backend] = read_h5md(out).particles["all"]["position"].value
+    ref, nat = frames["reference"], frames["native"]
+    assert ref.shape == nat.shape
+    assert float(np.abs(ref - nat).max()) <= 1e-9 * float(np.abs(ref).max())
