@@ -182,8 +182,8 @@ def run(ctx) -> dict:
                  "least disturbed by other processes on a shared machine: see the load averages)")
     notes.append("the native core has one timer for bonded and contact forces: 'bonded forces' is that phase on "
                  "the bonded lattices, 'contact forces' on the unbonded granular assembly")
-    notes.append("the implicit friction solve (the paper's 90%) exists only in the reference (NumPy/SciPy, one "
-                 "thread): the friction phase measured here is the native spring law")
+    notes.append("friction: the native spring law on granular2d_spring; the implicit solve by overlapping "
+                 f"subdomains (edge {IMPLICIT_BLOCK:g} r0, 2 layers; the paper's 90%) on granular2d_implicit")
     # headline per phase (each phase's figure from the scene where it matters most)
     headline = {}
     for r in rows:
