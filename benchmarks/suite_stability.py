@@ -16,7 +16,7 @@ Cases (full sizes; quick ones are smaller and shorter):
 - ``shatter``: a lattice (break strain 0.01) with random velocities 0.05: it breaks into fragments
   that collide;
 - ``gouge_spring``: a dense polydisperse frictional assembly (Cundall-Strack spring, native);
-- ``gouge_implicit``: the same, smaller, with the implicit Coulomb solve (reference only).
+- ``gouge_implicit``: the same, smaller, with the implicit Coulomb solve (native core, coupled solve).
 
 Bounded: the run reaches its end (the same physical time for every dt: ``steps_at_limit`` steps
 at the code's bound ``stable_dt``) without BlowUpError and with |energy residual| <= 10 x the
@@ -108,8 +108,7 @@ CASES = {
                     "drive": _compression_drive},
     "shatter": {"build": shatter_case, "backend": "native", "friction": "none", "bonded": True},
     "gouge_spring": {"build": lambda q: gouge_case(q, "spring"), "backend": "native", "friction": "spring"},
-    "gouge_implicit": {"build": lambda q: gouge_case(q, "implicit"), "backend": "reference", "friction": "implicit",
-                       "steps_factor": 0.25},
+    "gouge_implicit": {"build": lambda q: gouge_case(q, "implicit"), "backend": "native", "friction": "implicit"},
 }
 
 

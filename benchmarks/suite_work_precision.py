@@ -11,7 +11,7 @@ fixed dt and the adaptive-dt rule (max_move swept), on cases with a known answer
   mu_d) N / k, so u = A (1 - cos w t) + V t - (V / w) sin w t (w = sqrt(k / m)) until u' = 0 again at
   w t = 2 pi - 2 atan(A w / V): slip distance u(t_end) (2A as V -> 0), duration t_end.  Measured
   between the block's crossings of a speed threshold v_th (both in the simulation and in the
-  closed form), for friction = "implicit" (reference only: the native core refuses it) and
+  closed form), for friction = "implicit" (both backends) and
   "spring" (Cundall-Strack, k_t = 10: its elastic flex adds a model error of order k / k_t);
 - ``chaotic``: a dense 2D soft-disc gas (64 polydisperse discs, periodic, elastic contacts), error =
   RMS position difference (minimum image, in r0) at t = T against a converged run (native, dt =
@@ -266,8 +266,6 @@ def stick_slip(ctx, backends):
 
     def scene_for(law):
         def make(backend, kind, value):
-            if law == "implicit" and backend == "native":
-                return None  # the native core refuses friction = "implicit"
             p = Params(k_bond=k, k_contact=1.0, gravity=[0.0, -g], friction=law, mu_static=SS["mu_s"],
                        mu_dynamic=SS["mu_d"], k_tangential=SS["k_t"], restitution=0.3)
             y = 0.5 - m * g / 1.0  # static overlap: N = m g from the first step
@@ -384,7 +382,7 @@ def run(ctx) -> dict:
     cases = [fn(ctx, backends) for fn in CASES]
     notes = ["seconds: median of advance(steps) on a fresh engine without observers (rounds alternate over the "
              "configurations of a case); errors from a recorded run of the same steps",
-             "friction = 'implicit' runs on the reference only (the native core raises BackendError for it)"]
+             "friction = 'implicit' on both backends (the native core: one subdomain holding both contacts)"]
     for c in cases:
         for peer, st in c.get("peers", {}).items():
             notes.append(f"peers ({c['case']}): {peer} {st}" if st.startswith("runs") else
