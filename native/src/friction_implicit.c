@@ -792,19 +792,23 @@ static void blocks_free(blocks_t *B) { free(B->ooff); free(B->eoff); free(B->own
 
 /* the local problem of extended block E with the outside frozen at f (damping sigma); loc: a
  * (C) map filled with -1, left so */
-static int local_problem(const sys_t *y, const int32_t *E, int m, const double *f, double sigma, int32_t *loc,
-                         lprob_t *P) {
-  const lprob_t *W = &y->W;
-  int64_t nnz = 0;
-  for (int r = 0; r < m; r++) { loc[E[r]] = r; nnz += W->len[E[r]]; }
-  P->m = m;
+/* arrays of a local problem for up to m contacts and nnz blocks (one per thread, reused) */
+static int lprob_alloc(lprob_t *P, int m, int64_t nnz) {
   P->off = malloc(sizeof(int64_t) * (size_t)(m + 1));
   P->len = malloc(sizeof(int32_t) * (size_t)(m + 1));
   P->col = malloc(sizeof(int32_t) * (size_t)(nnz + 1));
   P->val = malloc(sizeof(double) * (size_t)(nnz + 1) * KK);
   P->u0 = malloc(sizeof(double) * (size_t)(m + 1) * K);
   P->bound = malloc(sizeof(double) * (size_t)(m + 1));
-  if (!P->off || !P->len || !P->col || !P->val || !P->u0 || !P->bound) return -1;
+  return (P->off && P->len && P->col && P->val && P->u0 && P->bound) ? 0 : -1;
+}
+
+/* fill P (allocated by lprob_alloc for at least m contacts and their blocks) */
+static void local_problem(const sys_t *y, const int32_t *E, int m, const double *f, double sigma, int32_t *loc,
+                          lprob_t *P) {
+  const lprob_t *W = &y->W;
+  for (int r = 0; r < m; r++) loc[E[r]] = r;
+  P->m = m;
   int64_t at = 0;
   for (int r = 0; r < m; r++) {
     const int32_t c = E[r];
@@ -834,7 +838,6 @@ static int local_problem(const sys_t *y, const int32_t *E, int m, const double *
     for (int k = 0; k < K; k++) P->u0[r * K + k] = uc[k];
   }
   for (int r = 0; r < m; r++) loc[E[r]] = -1;
-  return 0;
 }
 
 static void lprob_free(lprob_t *P) { free(P->off); free(P->len); free(P->col); free(P->val); free(P->u0); free(P->bound); }
@@ -861,7 +864,15 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
   int32_t *locs = malloc(sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads);
   if (!fn || !locs) { free(fn); free(locs); return -1; }
   memset(locs, 0xff, sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads); /* -1 */
-  int outer = 0, fail = 0;
+  int outer = 0, fail = 0, mmax = 0;
+  int64_t nnzmax = 0;
+  for (int b = 0; b < B->nblk; b++) { /* the largest extended block: each thread's workspace */
+    const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
+    int64_t nnz = 0;
+    for (int64_t r = B->eoff[b]; r < B->eoff[b + 1]; r++) nnz += y->W.len[B->ext[r]];
+    if (m > mmax) mmax = m;
+    if (nnz > nnzmax) nnzmax = nnz;
+  }
   while (!*ok && outer < s->fr_maxit) {
     outer++;
     int64_t unconv = 0, nits = 0;
@@ -871,36 +882,36 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
 #pragma omp parallel num_threads(s->threads) if(B->nblk >= 2 || C >= FR_PAR_MIN) reduction(+ : unconv, fail, nits) reduction(max : res)
     {
       int32_t *loc = locs + (int64_t)omp_get_thread_num() * (C + 1);
+      lprob_t P;
+      memset(&P, 0, sizeof P);
+      lws_t w;
+      memset(&w, 0, sizeof w);
+      double *g = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
+      const int ready = g && lws_alloc(&w, mmax, s->fr_maxit) == 0 && lprob_alloc(&P, mmax, nnzmax) == 0;
+      if (!ready) fail += 1;
 #pragma omp for schedule(dynamic, 1)
       for (int b = 0; b < B->nblk; b++) {
+        if (!ready) continue;
         const int32_t *E = B->ext + B->eoff[b];
         const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
-        lprob_t P;
-        memset(&P, 0, sizeof P);
-        lws_t w;
-        memset(&w, 0, sizeof w);
-        double *g = malloc(sizeof(double) * (size_t)(m + 1) * K);
-        if (!g || lws_alloc(&w, m, s->fr_maxit) != 0 || local_problem(y, E, m, y->f, sigma, loc, &P) != 0) {
-          fail += 1;
-        } else {
-          for (int r = 0; r < m; r++)
-            for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
-          int its, conv = local_bounded(&P, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, &w);
-          if (conv < 0) fail += 1;
-          unconv += conv == 0;
-          nits += its;
-          /* the owners' values (owned and extended lists are both ascending) */
-          int r = 0;
-          for (int64_t o = B->ooff[b]; o < B->ooff[b + 1]; o++) {
-            const int32_t c = B->own[o];
-            while (E[r] != c) r++;
-            for (int k = 0; k < K; k++) fn[(int64_t)c * K + k] = g[r * K + k];
-          }
+        local_problem(y, E, m, y->f, sigma, loc, &P);
+        for (int r = 0; r < m; r++)
+          for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
+        int its, conv = local_bounded(&P, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, &w);
+        if (conv < 0) fail += 1;
+        unconv += conv == 0;
+        nits += its;
+        /* the owners' values (owned and extended lists are both ascending) */
+        int r = 0;
+        for (int64_t o = B->ooff[b]; o < B->ooff[b + 1]; o++) {
+          const int32_t c = B->own[o];
+          while (E[r] != c) r++;
+          for (int k = 0; k < K; k++) fn[(int64_t)c * K + k] = g[r * K + k];
         }
-        lprob_free(&P);
-        lws_free(&w);
-        free(g);
       }
+      lprob_free(&P);
+      lws_free(&w);
+      free(g);
       /* (implicit barrier: fn is complete) */
 #pragma omp for schedule(static)
       for (int64_t c = 0; c < C; c++) {
