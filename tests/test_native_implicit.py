@@ -15,8 +15,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from lattice_solid import Simulation
-from lattice_solid.builders import granular_assembly
 from lattice_solid.scene import load_scene
+from lattice_solid.errors import SceneError
 
 native = pytest.importorskip("lattice_solid.native_engine")
 if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
@@ -147,7 +147,7 @@ def test_implicit_thread_count_independence():
     two.advance(300)
     assert _state_bytes(one) == _state_bytes(two)
     assert one.friction.stats == {**two.friction.stats, "seconds": one.friction.stats["seconds"]}
-    assert one.friction.counts()["pairs_sliding"] + one.friction.counts()["walls_sliding"] >= 0
+    assert one.friction.heat > 0 and one.friction.counts()["pairs_sliding"] > 0  # friction is at work
     assert one.friction.stats["iterations"] > one.friction.stats["solves"]  # several outer iterations
 
 
@@ -182,6 +182,6 @@ def test_overlap_width_cuts_outer_iterations():
     assert its[1] > its[2] > its[4], its
 
 
-def test_implicit_blow_up_and_errors_are_clear():
-    with pytest.raises(Exception, match="friction_overlap"):
+def test_friction_overlap_is_validated():
+    with pytest.raises(SceneError, match="friction_overlap"):
         implicit(gas(2), friction_overlap=-1).validate()

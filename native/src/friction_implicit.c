@@ -655,7 +655,8 @@ static void sys_free(sys_t *y) {
 
 /* ------------------------------------------------------------------ the Schwarz iteration */
 typedef struct {
-  int nblk;
+  int nblk, mmax;  /* blocks; contacts of the largest extended block */
+  int64_t nnzmax;  /* W blocks of the largest extended block (the size of each thread's workspace) */
   int64_t *ooff, *eoff; /* owned / extended contacts of block k: own[ooff[k] ..), ext[eoff[k] ..) */
   int32_t *own, *ext;
 } blocks_t;
@@ -775,7 +776,14 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
     free(list);
   }
   int64_t used = 0;
-  for (int b = 0; b < nblk; b++) { B->eoff[b] = used; used += counts[b]; }
+  for (int b = 0; b < nblk; b++) {
+    B->eoff[b] = used;
+    used += counts[b];
+    int64_t nnz = 0;
+    for (int64_t r = 0; r < counts[b] && lists[b]; r++) nnz += y->W.len[lists[b][r]];
+    if (counts[b] > B->mmax) B->mmax = (int)counts[b];
+    if (nnz > B->nnzmax) B->nnzmax = nnz;
+  }
   B->eoff[nblk] = used;
   B->ext = malloc(sizeof(int32_t) * (size_t)(used + 1));
   if (!B->ext) fail += 1;
@@ -864,15 +872,9 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
   int32_t *locs = malloc(sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads);
   if (!fn || !locs) { free(fn); free(locs); return -1; }
   memset(locs, 0xff, sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads); /* -1 */
-  int outer = 0, fail = 0, mmax = 0;
-  int64_t nnzmax = 0;
-  for (int b = 0; b < B->nblk; b++) { /* the largest extended block: each thread's workspace */
-    const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
-    int64_t nnz = 0;
-    for (int64_t r = B->eoff[b]; r < B->eoff[b + 1]; r++) nnz += y->W.len[B->ext[r]];
-    if (m > mmax) mmax = m;
-    if (nnz > nnzmax) nnzmax = nnz;
-  }
+  int outer = 0, fail = 0;
+  const int mmax = B->mmax;
+  const int64_t nnzmax = B->nnzmax;
   while (!*ok && outer < s->fr_maxit) {
     outer++;
     int64_t unconv = 0, nits = 0;
