@@ -6,7 +6,6 @@ set(LSM_DIM_SOURCES
   src/neighbours.c
   src/bonds.c
   src/contacts.c
-  src/friction.c
   src/friction_implicit.c
   src/integrate.c)
 

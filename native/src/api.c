@@ -54,7 +54,7 @@ int lsm_grow_pairs(lsm *s, int64_t P) {
 int lsm_grow_cands(lsm *s, int64_t C) {
   if (C <= s->Ccap) return 0;
   int64_t cap = C + C / 4 + 16;
-  REALLOC(s->cand, cap); REALLOC(s->ctouch, cap); REALLOC(s->c_idx2, cap);
+  REALLOC(s->cand, cap); REALLOC(s->ctouch, cap); REALLOC(s->c_inc, 2 * cap);
   for (int a = 0; a < s->dim; a++) {
     REALLOC(s->fc[a], cap);
     if (s->has_dashpot) REALLOC(s->fdp[a], cap);
@@ -157,7 +157,7 @@ static int alloc_particles(lsm *s) {
   for (int a = 0; a < s->dim; a++) ALLOC(s->disp[a], n);
   ALLOC(s->m, n); ALLOC(s->rad, n); ALLOC(s->scratch, n);
   ALLOC(s->perm, n); ALLOC(s->iperm, n); ALLOC(s->plate, n);
-  ALLOC(s->c_off1, n + 1); ALLOC(s->c_off2, n + 1);
+  ALLOC(s->c_off1, n + 1); ALLOC(s->c_ioff, n + 1);
   if (s->has_friction) ALLOC(s->heat_p, n);
   for (int k = 0; k < n; k++) { s->perm[k] = k; s->iperm[k] = k; s->plate[k] = -1; }
   return 0;
@@ -176,10 +176,10 @@ void lsm_free(lsm *s) {
   free(s->pl_M); free(s->pl_V); free(s->pl_Vsave); free(s->pl_Vnew);
   free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
   free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
-  free(s->b_off1); free(s->b_off2); free(s->b_idx2);
+  free(s->b_off1); free(s->b_ioff); free(s->b_inc);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
-  free(s->c_off1); free(s->c_off2); free(s->c_idx2);
+  free(s->c_off1); free(s->c_ioff); free(s->c_inc);
   free(s->build_steps); free(s->part);
   free(s);
 }
@@ -215,8 +215,8 @@ int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, co
   ALLOC(s->bu_i, nb); ALLOC(s->bu_j, nb); ALLOC(s->bu_r0, nb); ALLOC(s->bu_rb, nb);
   ALLOC(s->alive, nb); ALLOC(s->broken_at, nb);
   ALLOC(s->bi, nb); ALLOC(s->bj, nb); ALLOC(s->bid, nb); ALLOC(s->br0, nb); ALLOC(s->brb, nb);
-  ALLOC(s->ub, nb); ALLOC(s->bover, nb); ALLOC(s->b_idx2, nb);
-  ALLOC(s->b_off1, n + 1); ALLOC(s->b_off2, n + 1);
+  ALLOC(s->ub, nb); ALLOC(s->bover, nb); ALLOC(s->b_inc, 2 * nb);
+  ALLOC(s->b_off1, n + 1); ALLOC(s->b_ioff, n + 1);
   for (int a = 0; a < s->dim; a++) ALLOC(s->fb[a], nb);
   for (int64_t b = 0; b < nb; b++) {
     int64_t i = pairs[2 * b], j = pairs[2 * b + 1];

@@ -1,29 +1,36 @@
 /* The pair pass over the candidate pairs (tabled, not joined by an intact bond):
  * repulsion (conservative) and the normal dashpot (dissipative) of the touching ones
- * (reference/contacts.py ContactTerm).  Forces are stored per candidate, acting on the pair's
- * internal first particle; the gather (integrate.c) sums them per particle. */
+ * (reference/contacts.py ContactTerm), and with friction = "spring" the friction law of each
+ * touching pair in the same loop (friction.h spring_pair: reference/friction.py SpringFriction).
+ * Forces are stored per candidate, acting on the pair's internal first particle; the gather
+ * (integrate.c) sums those of the touching pairs per particle. */
 #include <omp.h>
 
 #include "contacts.h"
+#include "friction.h"
 
-void FN(lsm_pair_pass)(lsm *s, int t) {
+void FN(lsm_pair_pass)(lsm *s, int t, double dt) {
   const int64_t C = s->C, nblk = lsm_nblocks(C);
   const double k = s->k_contact;
-  const int dashpot = s->has_dashpot, fric = s->has_friction;
+  const int dashpot = s->has_dashpot, fric = s->has_friction, spring = s->has_friction && !s->implicit;
   const double c2z = 2.0 * s->zeta;
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
-    double e = 0.0, cnt = 0.0;
+    double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
     const int64_t k1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;
     for (int64_t q = blk * LSM_BLK; q < k1; q++) {
       const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
       double dx[DIM], f[DIM];
       for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
       min_image(s, dx);
-      double r = sqrt(dot(dx, dx)), r0 = s->tr0[p];
-      if (!(r < r0)) { /* not touching: the gather skips it (its force arrays are left stale) */
+      const double r2 = dot(dx, dx), r0 = s->tr0[p];
+      /* most candidates are open: r^2 well above r0^2 decides it without the square root
+       * (sqrt is correctly rounded and monotone, so this never disagrees with r < r0) */
+      const double r = r2 > (r0 * r0) * (1.0 + 1e-9) ? INFINITY : sqrt(r2);
+      if (!(r < r0)) { /* not touching: the gather skips it (its force slots are left stale) */
         s->ctouch[q] = 0;
+        if (spring) spring_open(s, p);
         continue;
       }
       s->ctouch[q] = 1;
@@ -41,16 +48,24 @@ void FN(lsm_pair_pass)(lsm *s, int t) {
         for (int a = 0; a < DIM; a++) s->fdp[a][q] = fd[a];
         normal = normal - dot(fd, dx) / r;
       }
-      if (fric) s->cN[q] = normal;
+      if (spring)
+        spring_pair(s, t, q, p, dx, r, normal, dt, &heat, &pot, &nsl);
+      else if (fric)
+        s->cN[q] = normal; /* the implicit solve's normal force */
     }
-    part[blk * LSM_NPART] = e;
-    part[blk * LSM_NPART + 1] = cnt;
+    double *pp = part + blk * LSM_NPART;
+    pp[0] = e, pp[1] = cnt, pp[2] = heat, pp[3] = pot, pp[4] = nsl;
   }
-  double e = 0.0, cnt = 0.0;
+  double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
   for (int64_t blk = 0; blk < nblk; blk++) {
-    e += part[blk * LSM_NPART];
-    cnt += part[blk * LSM_NPART + 1];
+    const double *pp = part + blk * LSM_NPART;
+    e += pp[0], cnt += pp[1], heat += pp[2], pot += pp[3], nsl += pp[4];
   }
   s->e_contact = e;
   s->contacts = (int64_t)cnt;
+  if (spring) {
+    s->sliding = (int64_t)nsl;
+    s->heat += heat;
+    s->e_fric = pot; /* sum |f_t|^2 of the pairs; the walls' are added by the gather, then / (2 k_t) */
+  }
 }

@@ -76,8 +76,9 @@ struct lsm {
   int32_t *bi, *bj, *bid;
   double *br0, *brb, *fb[3], *ub;
   uint8_t *bover;
-  int32_t *b_off1, *b_off2, *b_idx2; /* incidence: slots [b_off1[i], b_off1[i+1]) have bi = i;
-                                        b_idx2[b_off2[i] .. b_off2[i+1]) list slots with bj = i */
+  int32_t *b_off1, *b_ioff, *b_inc; /* slots [b_off1[i], b_off1[i+1]) have bi = i; incidence of i:
+                                       b_inc[b_ioff[i] .. b_ioff[i+1]) = (q << 1) | (i == bj[q]),
+                                       the slots with bi = i first, in order, then those with bj = i */
   /* neighbour table: pairs i < j (internal), sorted by (i, j) */
   int64_t P, Pcap;
   int32_t *ti, *tj, *tbond; /* tbond: user bond id of the pair, or -1 */
@@ -92,7 +93,8 @@ struct lsm {
   int32_t *cand;
   double *fc[3], *fdp[3], *ffr[3], *cN, *cu, *cheat;
   uint8_t *ctouch;
-  int32_t *c_off1, *c_off2, *c_idx2;
+  int32_t *c_off1, *c_ioff, *c_inc; /* candidates [c_off1[i], c_off1[i+1]) have ti = i; incidence as
+                                       b_inc: c_inc[c_ioff[i] .. c_ioff[i+1]) = (q << 1) | (i == tj) */
   int cand_dirty;
   /* scalars */
   int64_t step;
@@ -135,8 +137,7 @@ static inline double lsm_rint(double y) {
   int lsm_candidates_d##D(lsm *s);                                      \
   int lsm_needs_rebuild_d##D(lsm *s, double top1, double top2);        \
   int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \
-  void lsm_pair_pass_d##D(lsm *s, int t);                               \
-  void lsm_friction_pass_d##D(lsm *s, int t, double dt);                \
+  void lsm_pair_pass_d##D(lsm *s, int t, double dt);                    \
   int lsm_implicit_pass_d##D(lsm *s, int t, double dt);                 \
   int lsm_gather_d##D(lsm *s, int t, double dt, int fuse);              \
   int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev, int fuse); \

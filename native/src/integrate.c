@@ -171,45 +171,28 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
     for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
       double cons[DIM], diss[DIM], fr[DIM];
       for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
-      if (bonds) { /* cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
-        double A[DIM] = {0}, B[DIM] = {0};
-        for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
-          for (int a = 0; a < DIM; a++) A[a] += s->fb[a][q];
-        for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++) {
-          const int32_t q = s->b_idx2[e];
-          for (int a = 0; a < DIM; a++) B[a] += s->fb[a][q];
+      if (bonds) /* cons = sum over i's bonds of +f (i first) or -f (i second), in incidence order */
+        for (int32_t e = s->b_ioff[i]; e < s->b_ioff[i + 1]; e++) {
+          const int32_t c = s->b_inc[e], q = c >> 1;
+          const double sg = (c & 1) ? -1.0 : 1.0; /* exact: f or -f */
+          for (int a = 0; a < DIM; a++) cons[a] += sg * s->fb[a][q];
         }
-        for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
-      }
       if (pairs) {
-        double A[DIM] = {0}, B[DIM] = {0}, Ad[DIM] = {0}, Bd[DIM] = {0}, Af[DIM] = {0}, Bf[DIM] = {0};
-        const int32_t q0 = s->c_off1[i], q1 = s->c_off1[i + 1];
-        for (int32_t q = q0; q < q1; q++) {
+        double A[DIM] = {0}, hp = fric ? s->heat_p[i] : 0.0;
+        for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
+          const int32_t c = s->c_inc[e], q = c >> 1;
           if (!s->ctouch[q]) continue; /* only touching pairs act (touching_pairs) */
-          for (int a = 0; a < DIM; a++) A[a] += s->fc[a][q];
+          const double sg = (c & 1) ? -1.0 : 1.0; /* exact: f or -f */
+          for (int a = 0; a < DIM; a++) A[a] += sg * s->fc[a][q];
           if (dashpot)
-            for (int a = 0; a < DIM; a++) Ad[a] += s->fdp[a][q];
+            for (int a = 0; a < DIM; a++) diss[a] += sg * s->fdp[a][q];
           if (fric) {
-            for (int a = 0; a < DIM; a++) Af[a] += s->ffr[a][q];
-            s->heat_p[i] += 0.5 * s->cheat[q];
+            for (int a = 0; a < DIM; a++) fr[a] += sg * s->ffr[a][q];
+            hp += 0.5 * s->cheat[q];
           }
         }
-        for (int32_t e = s->c_off2[i]; e < s->c_off2[i + 1]; e++) {
-          const int32_t q = s->c_idx2[e];
-          if (!s->ctouch[q]) continue;
-          for (int a = 0; a < DIM; a++) B[a] += s->fc[a][q];
-          if (dashpot)
-            for (int a = 0; a < DIM; a++) Bd[a] += s->fdp[a][q];
-          if (fric) {
-            for (int a = 0; a < DIM; a++) Bf[a] += s->ffr[a][q];
-            s->heat_p[i] += 0.5 * s->cheat[q];
-          }
-        }
-        for (int a = 0; a < DIM; a++) {
-          cons[a] = cons[a] + (A[a] - B[a]);
-          diss[a] = Ad[a] - Bd[a];
-          fr[a] = Af[a] - Bf[a];
-        }
+        if (fric) s->heat_p[i] = hp;
+        for (int a = 0; a < DIM; a++) cons[a] = cons[a] + A[a];
       }
       double xi[DIM], vi[DIM];
       for (int a = 0; a < DIM; a++) {
@@ -309,13 +292,7 @@ int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse) {
   double t0 = omp_get_wtime();
   if (s->has_bonds && FN(lsm_bond_pass)(s, t, with_prev) < 0) return -2;
   if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
-  FN(lsm_pair_pass)(s, t);
-  double t1 = omp_get_wtime();
-  if (s->has_friction && !s->implicit) {
-    s->e_fric = 0.0;
-    FN(lsm_friction_pass)(s, t, dt);
-  }
-  double t2 = omp_get_wtime();
+  FN(lsm_pair_pass)(s, t, dt); /* with friction = "spring", the friction law too */
   int bad = FN(lsm_gather)(s, t, dt, fuse && !s->implicit);
   double t3 = omp_get_wtime();
   if (s->implicit) { /* F[t] holds every other force: the plates' free velocities, then the solve */
@@ -323,8 +300,8 @@ int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse) {
     if (FN(lsm_implicit_pass)(s, t, dt) != 0) return -2;
   }
   double t4 = omp_get_wtime();
-  s->timer[LSM_T_FORCES] += (t1 - t0) + (t3 - t2);
-  s->timer[LSM_T_FRICTION] += (t2 - t1) + (t4 - t3);
+  s->timer[LSM_T_FORCES] += t3 - t0; /* the spring friction law runs inside the pair pass */
+  s->timer[LSM_T_FRICTION] += t4 - t3;
   return bad; /* fused kick 2: 1 on a non-finite force or velocity */
 }
 

@@ -366,7 +366,9 @@ int FN(lsm_build)(lsm *s, int initial) {
   return 0;
 }
 
-/* The candidate list: tabled pairs not joined by an intact bond, with their incidence CSR. */
+/* The candidate list: tabled pairs not joined by an intact bond, with their incidence (c_off1: the
+ * candidates by first particle; c_inc: every candidate of a particle, its first ones in order, then
+ * its second ones, as for the bonds). */
 int FN(lsm_candidates)(lsm *s) {
   const int n = s->n;
   if (lsm_grow_cands(s, s->P) != 0) return -2;
@@ -377,19 +379,21 @@ int FN(lsm_candidates)(lsm *s) {
   }
   s->C = C;
   memset(s->c_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
-  memset(s->c_off2, 0, sizeof(int32_t) * (size_t)(n + 1));
+  memset(s->c_ioff, 0, sizeof(int32_t) * (size_t)(n + 1));
   for (int64_t k = 0; k < C; k++) {
     s->c_off1[s->ti[s->cand[k]] + 1]++;
-    s->c_off2[s->tj[s->cand[k]] + 1]++;
+    s->c_ioff[s->ti[s->cand[k]] + 1]++;
+    s->c_ioff[s->tj[s->cand[k]] + 1]++;
   }
   for (int i = 0; i < n; i++) {
     s->c_off1[i + 1] += s->c_off1[i];
-    s->c_off2[i + 1] += s->c_off2[i];
+    s->c_ioff[i + 1] += s->c_ioff[i];
   }
   int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
   if (!fill) return lsm_fail(-2, "out of memory");
-  memcpy(fill, s->c_off2, sizeof(int32_t) * (size_t)(n + 1));
-  for (int64_t k = 0; k < C; k++) s->c_idx2[fill[s->tj[s->cand[k]]]++] = (int32_t)k;
+  memcpy(fill, s->c_ioff, sizeof(int32_t) * (size_t)(n + 1));
+  for (int64_t k = 0; k < C; k++) s->c_inc[fill[s->ti[s->cand[k]]]++] = (int32_t)(k << 1);
+  for (int64_t k = 0; k < C; k++) s->c_inc[fill[s->tj[s->cand[k]]]++] = (int32_t)((k << 1) | 1);
   free(fill);
   s->cand_dirty = 0;
   return 0;
