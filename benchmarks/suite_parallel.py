@@ -21,13 +21,24 @@ S_p = t_1 / t_p from paired rounds):
     Karp-Flatt:  e_p = (1/S_p - 1/p) / (1 - 1/p)        (with T = 2 the fit is exact and f = 1 - e_2)
 
 The spread of f is that of the per-round f values (median, min, max).  On one core nothing is fitted.
+
+Wait policy.  Between two parallel loops an idle OpenMP thread either sleeps at once (PASSIVE, what
+``lattice_solid`` sets unless the user chose a policy: safe when other processes share the cores)
+or spins for a while first (libgomp's own default, GOMP_SPINCOUNT = 300,000: cheaper wake-ups on
+dedicated cores, but several times slower when another process competes for the cores).  The
+suite measures every scene under both: in this process (the library default) and in a child
+process with GOMP_SPINCOUNT=300000 (``spin`` rows).
 """
 from __future__ import annotations
 
 import dataclasses
 import gc
+import json
 import math
+import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -157,6 +168,34 @@ def measure(ctx, key, n, tmp: Path):
     return out
 
 
+SPIN = {"GOMP_SPINCOUNT": "300000"}  # libgomp's default spin before sleeping (when no policy is set)
+
+
+def wait_policy() -> str:
+    """The OpenMP wait policy this process runs under (after lattice_solid loaded the core)."""
+    if os.environ.get("GOMP_SPINCOUNT"):
+        return f"spin (GOMP_SPINCOUNT={os.environ['GOMP_SPINCOUNT']})"
+    return (os.environ.get("OMP_WAIT_POLICY") or "libgomp default").lower()
+
+
+def measure_child(ctx, key, n, env: dict):
+    """measure() in a child process with the environment changed by env (a wait policy is read
+    by libgomp once, when it is loaded); None when the child fails."""
+    child_env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    child_env.update(env)
+    cmd = [sys.executable, "-m", "benchmarks.suite_parallel", "--child", key, str(n), str(int(ctx.quick)),
+           str(ctx.threads), str(ctx.repeats)]
+    try:
+        done = subprocess.run(cmd, env=child_env, capture_output=True, text=True, timeout=3600)
+    except subprocess.TimeoutExpired:
+        ctx.log(f"  {key}: child measurement timed out")
+        return None
+    if done.returncode != 0:
+        ctx.log(f"  {key}: child measurement failed: {done.stderr.strip().splitlines()[-1:]}")
+        return None
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def run(ctx) -> dict:
     if not H.native_available():
         return {"results": {"skipped": "native backend not built"}, "table": {"columns": ["skipped"], "rows": []},
@@ -164,12 +203,25 @@ def run(ctx) -> dict:
     sizes = QUICK if ctx.quick else FULL
     tmp = Path(tempfile.mkdtemp(prefix="lsm-bench-parallel-"))
     rows, notes = [], []
+    policy = wait_policy()
     try:
         for key, n in sizes.items():
             r = measure(ctx, key, n, tmp)
+            r["wait_policy"] = policy
             rows.append(r)
             tot = r["phases"].get("total", {}).get("amdahl_parallel_fraction", {})
-            ctx.log(f"  {key:18s} N={r['particles']:7d}: parallel fraction of the C step loop {H.fmt(H.med(tot))}")
+            ctx.log(f"  {key:18s} N={r['particles']:7d} ({policy}): parallel fraction of the C step loop "
+                    f"{H.fmt(H.med(tot))}")
+        if ctx.threads >= 2:
+            for key, n in sizes.items():
+                r = measure_child(ctx, key, n, SPIN)
+                if r is None:
+                    continue
+                r["wait_policy"] = f"spin (GOMP_SPINCOUNT={SPIN['GOMP_SPINCOUNT']})"
+                rows.append(r)
+                tot = r["phases"].get("total", {}).get("amdahl_parallel_fraction", {})
+                ctx.log(f"  {key:18s} N={r['particles']:7d} (spin): parallel fraction of the C step loop "
+                        f"{H.fmt(H.med(tot))}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     T = ctx.threads
@@ -182,7 +234,11 @@ def run(ctx) -> dict:
                  "least disturbed by other processes on a shared machine: see the load averages)")
     notes.append("the native core has one timer for bonded and contact forces: 'bonded forces' is that phase on "
                  "the bonded lattices, 'contact forces' on the unbonded granular assembly")
-    notes.append("friction: the native spring law on granular2d_spring; the implicit solve by overlapping "
+    notes.append(f"wait policy: rows without a mark ran under this process's policy ({policy}); rows marked "
+                 "'spin' in a child process with GOMP_SPINCOUNT=300000 (libgomp's default spinning): see the "
+                 "module docstring for which to expect on a dedicated or a shared machine")
+    notes.append("friction: the spring law runs inside the contact pass (one timer: contact forces) on "
+                 "granular2d_spring; the implicit solve by overlapping "
                  f"subdomains (edge {IMPLICIT_BLOCK:g} r0, 2 layers; the paper's 90%) on granular2d_implicit")
     # headline per phase (each phase's figure from the scene where it matters most)
     headline = {}
@@ -191,7 +247,7 @@ def run(ctx) -> dict:
             f = H.med(e.get("amdahl_parallel_fraction"))
             if f is None:
                 continue
-            headline[f"{r['scene']}/{e['name']}"] = {
+            headline[f"{_label(r)}/{e['name']}"] = {
                 "amdahl_parallel_fraction": f, "best_rounds": e.get("amdahl_parallel_fraction_best_rounds"),
                 "share_of_1_thread_overall": e["share_of_1_thread_overall"]}
     cols = ["scene", "phase", "s/step 1 thread"] + [f"speedup {p}" for p in ctx.thread_counts()[1:]] + \
@@ -204,7 +260,7 @@ def run(ctx) -> dict:
                 continue
             f = e.get("amdahl_parallel_fraction") or {}
             kf = e.get("karp_flatt_serial_fraction") or {}
-            trows.append([r["scene"], e["name"], H.med(e["seconds_per_step"]["1"])]
+            trows.append([_label(r), e["name"], H.med(e["seconds_per_step"]["1"])]
                          + [H.med(e.get("speedup", {}).get(str(p))) for p in ctx.thread_counts()[1:]]
                          + [f.get("median"), f"{H.fmt(f.get('min'))}..{H.fmt(f.get('max'))}" if f else "-",
                             e.get("amdahl_parallel_fraction_best_rounds"), kf.get(str(T)),
@@ -219,7 +275,7 @@ def run(ctx) -> dict:
             sps = [e["seconds_per_step"][str(p)] for p in r["threads"]]
             series[e["name"]] = {"x": r["threads"], "y": [s["median"] for s in sps],
                                  "lo": [s["min"] for s in sps], "hi": [s["max"] for s in sps]}
-        panels.append({"title": f"{r['scene']} N={r['particles']}: seconds per step by phase", "xlabel": "threads",
+        panels.append({"title": f"{_label(r)} N={r['particles']}: seconds per step by phase", "xlabel": "threads",
                        "ylabel": "seconds per step (median, min..max)", "series": series, "logy": True,
                        "xticks": {p: str(p) for p in r["threads"]}})
     bars = {}
@@ -228,11 +284,19 @@ def run(ctx) -> dict:
             e = r["phases"].get(ph)
             f = H.med(e.get("amdahl_parallel_fraction")) if e else None
             if f is not None:
-                bars[f"{r['scene'][:9]}:{e['name']}"] = f
+                bars[f"{r['scene'][:9]}{'/spin' if _spin(r) else ''}:{e['name']}"] = f
     plot = H.plot_series(ctx.out / "parallel.png", panels, title=TITLE, ncols=3)
     plot2 = _bar_plot(ctx.out / "parallel_fraction.png", bars)
     return {"results": {"runs": rows, "parallel_fraction": headline, "paper": PAPER, "threads": ctx.thread_counts()},
             "table": {"columns": cols, "rows": trows}, "plots": [plot] + ([plot2] if plot2 else []), "notes": notes}
+
+
+def _spin(r) -> bool:
+    return str(r.get("wait_policy", "")).startswith("spin") and not wait_policy().startswith("spin")
+
+
+def _label(r) -> str:
+    return r["scene"] + (" [spin]" if _spin(r) else "")
 
 
 def _bar_plot(path, bars):
@@ -257,3 +321,19 @@ def _bar_plot(path, bars):
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return Path(path).name
+
+
+if __name__ == "__main__":  # child process of measure_child: one scene, JSON on the last stdout line
+    if len(sys.argv) == 7 and sys.argv[1] == "--child":
+        _, _, key_, n_, quick_, threads_, repeats_ = sys.argv
+        import lattice_solid.native_engine as _ne
+        _ne.load_library()
+        ctx_ = H.Context(out=Path(tempfile.gettempdir()), quick=bool(int(quick_)), threads=int(threads_),
+                         repeats=int(repeats_), log=lambda m: print(m, file=sys.stderr))
+        tmp_ = Path(tempfile.mkdtemp(prefix="lsm-bench-parallel-child-"))
+        try:
+            print(json.dumps(H._plain(measure(ctx_, key_, int(n_), tmp_))))
+        finally:
+            shutil.rmtree(tmp_, ignore_errors=True)
+    else:
+        sys.exit("internal: python -m benchmarks.suite_parallel --child KEY N QUICK THREADS REPEATS")
