@@ -40,15 +40,16 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "barrier.h"
 #include "core.h"
 
 #define K (DIM - 1)
 #define KK (K * K)
 #define LOCAL_TOL 0.1 /* the local solves' tolerance relative to the outer one (friction_schwarz.py) */
-#define DAMPING 1e-3
+#define DAMPING 1e-3 /* sigma of the proximal term with more than one block (friction_schwarz.py) */
 /* contact loops of at least this many run in parallel (a contact costs far more than a particle
  * does in the force passes; the results do not depend on it) */
-#define FR_PAR_MIN 512  /* sigma of the proximal term with more than one block (friction_schwarz.py) */
+#define FR_PAR_MIN 512
 
 enum { ST_FREE = 0, ST_SLIDE = 1, ST_ZERO = 2 };
 
@@ -687,6 +688,7 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
   memset(B, 0, sizeof *B);
   cellkey_t *keys = malloc(sizeof(cellkey_t) * (size_t)(C + 1));
   if (!keys) return -1;
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
   for (int64_t c = 0; c < C; c++) {
     for (int d = 0; d < 3; d++) keys[c].cell[d] = 0;
     if (s->fr_block > 0.0)
@@ -739,9 +741,9 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
   /* extension: breadth-first over `width` layers, each block on its own (in parallel: every block's
    * list depends on the graph only), then sorted ascending and concatenated in block order */
   int32_t **lists = calloc((size_t)nblk + 1, sizeof(int32_t *));
-  int64_t *counts = calloc((size_t)nblk + 1, sizeof(int64_t));
+  int64_t *counts = calloc((size_t)nblk + 1, sizeof(int64_t)), *nnzs = calloc((size_t)nblk + 1, sizeof(int64_t));
   B->eoff = malloc(sizeof(int64_t) * (size_t)(nblk + 1));
-  if (!lists || !counts || !B->eoff) { free(lists); free(counts); return -1; }
+  if (!lists || !counts || !nnzs || !B->eoff) { free(lists); free(counts); free(nnzs); return -1; }
   int fail = 0;
 #pragma omp parallel num_threads(s->threads) if(nblk >= 2) reduction(+ : fail)
   {
@@ -771,6 +773,9 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
       if (!lists[b]) { fail += 1; continue; }
       memcpy(lists[b], list, sizeof(int32_t) * (size_t)cnt);
       counts[b] = cnt;
+      int64_t nnz = 0;
+      for (int64_t r = 0; r < cnt; r++) nnz += y->W.len[list[r]];
+      nnzs[b] = nnz;
     }
     free(member);
     free(list);
@@ -779,10 +784,8 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
   for (int b = 0; b < nblk; b++) {
     B->eoff[b] = used;
     used += counts[b];
-    int64_t nnz = 0;
-    for (int64_t r = 0; r < counts[b] && lists[b]; r++) nnz += y->W.len[lists[b][r]];
     if (counts[b] > B->mmax) B->mmax = (int)counts[b];
-    if (nnz > B->nnzmax) B->nnzmax = nnz;
+    if (nnzs[b] > B->nnzmax) B->nnzmax = nnzs[b];
   }
   B->eoff[nblk] = used;
   B->ext = malloc(sizeof(int32_t) * (size_t)(used + 1));
@@ -793,6 +796,7 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
   }
   free(lists);
   free(counts);
+  free(nnzs);
   return fail ? -1 : 0;
 }
 
@@ -875,58 +879,93 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
   int outer = 0, fail = 0;
   const int mmax = B->mmax;
   const int64_t nnzmax = B->nnzmax;
-  while (!*ok && outer < s->fr_maxit) {
-    outer++;
+  /* one local-problem workspace per thread for the whole solve, sized for the largest block (the
+   * skyline keeps its grown envelope): no allocation, no page faults inside the outer iterations */
+  const int nth = s->threads;
+  lprob_t *Ps = calloc((size_t)nth, sizeof(lprob_t));
+  lws_t *ws = calloc((size_t)nth, sizeof(lws_t));
+  double **gs = calloc((size_t)nth, sizeof(double *));
+  double *resv = calloc((size_t)nth * 8, sizeof(double)); /* each thread's residual, a cache line apart */
+  int ready = Ps && ws && gs && resv;
+  for (int th = 0; ready && th < nth; th++) {
+    gs[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
+    ready = gs[th] && lws_alloc(&ws[th], mmax, s->fr_maxit) == 0 && lprob_alloc(&Ps[th], mmax, nnzmax) == 0;
+  }
+  if (!ready) fail = 1;
+  /* the outer iterations, all inside one parallel region: (1) the blocks (handed out one at a
+   * time: each reads the iterate y->f and writes only the contacts it owns into fn), (2) u =
+   * W fn + u_free and the natural residual (static slices), (3) thread 0 takes the new iterate
+   * and decides; a spin-then-yield barrier between the phases (barrier.h) */
+  if (!fail && s->fr_maxit > 0) {
+    lsm_barrier bar;
+    atomic_int next, failed;
+    atomic_store(&next, 0);
+    atomic_store(&failed, 0);
+    int done = 0;
     int64_t unconv = 0, nits = 0;
-    double res = 0.0;
-    /* one parallel region per outer iteration: the blocks (dynamic: each reads the iterate y->f
-     * and writes only the contacts it owns into fn), then u = W fn + u_free and the residual */
-#pragma omp parallel num_threads(s->threads) if(B->nblk >= 2 || C >= FR_PAR_MIN) reduction(+ : unconv, fail, nits) reduction(max : res)
+    const int par = B->nblk >= 2 || C >= FR_PAR_MIN;
+#pragma omp parallel num_threads(nth) if(par) reduction(+ : unconv, nits)
     {
-      int32_t *loc = locs + (int64_t)omp_get_thread_num() * (C + 1);
-      lprob_t P;
-      memset(&P, 0, sizeof P);
-      lws_t w;
-      memset(&w, 0, sizeof w);
-      double *g = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
-      const int ready = g && lws_alloc(&w, mmax, s->fr_maxit) == 0 && lprob_alloc(&P, mmax, nnzmax) == 0;
-      if (!ready) fail += 1;
-#pragma omp for schedule(dynamic, 1)
-      for (int b = 0; b < B->nblk; b++) {
-        if (!ready) continue;
-        const int32_t *E = B->ext + B->eoff[b];
-        const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
-        local_problem(y, E, m, y->f, sigma, loc, &P);
-        for (int r = 0; r < m; r++)
-          for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
-        int its, conv = local_bounded(&P, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, &w);
-        if (conv < 0) fail += 1;
-        unconv += conv == 0;
-        nits += its;
-        /* the owners' values (owned and extended lists are both ascending) */
-        int r = 0;
-        for (int64_t o = B->ooff[b]; o < B->ooff[b + 1]; o++) {
-          const int32_t c = B->own[o];
-          while (E[r] != c) r++;
-          for (int k = 0; k < K; k++) fn[(int64_t)c * K + k] = g[r * K + k];
+      const int th = omp_get_thread_num(), T = omp_get_num_threads();
+#pragma omp single
+      lsm_barrier_init(&bar, T); /* (implicit barrier after single) */
+      int32_t *loc = locs + (int64_t)th * (C + 1);
+      lprob_t *const Pp = &Ps[th];
+      lws_t *const wp = &ws[th];
+      double *const g = gs[th];
+      const int64_t c0 = C * th / T, c1 = C * (th + 1) / T;
+      int sense = 0;
+      for (;;) {
+        for (int b; (b = atomic_fetch_add(&next, 1)) < B->nblk;) {
+          const int32_t *E = B->ext + B->eoff[b];
+          const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
+          local_problem(y, E, m, y->f, sigma, loc, Pp);
+          for (int r = 0; r < m; r++)
+            for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
+          int its, conv = local_bounded(Pp, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp);
+          if (conv < 0) atomic_store(&failed, 1);
+          unconv += conv == 0;
+          nits += its;
+          /* the owners' values (owned and extended lists are both ascending) */
+          int r = 0;
+          for (int64_t o = B->ooff[b]; o < B->ooff[b + 1]; o++) {
+            const int32_t c = B->own[o];
+            while (E[r] != c) r++;
+            for (int k = 0; k < K; k++) fn[(int64_t)c * K + k] = g[r * K + k];
+          }
         }
-      }
-      lprob_free(&P);
-      lws_free(&w);
-      free(g);
-      /* (implicit barrier: fn is complete) */
-#pragma omp for schedule(static)
-      for (int64_t c = 0; c < C; c++) {
-        double v = row_residual(&y->W, (int)c, fn, y->u);
-        if (v > res) res = v;
+        lsm_barrier_wait(&bar, &sense); /* fn is complete */
+        double res = 0.0;
+        for (int64_t c = c0; c < c1; c++) {
+          double v = row_residual(&y->W, (int)c, fn, y->u);
+          if (v > res) res = v;
+        }
+        resv[8 * th] = res;
+        lsm_barrier_wait(&bar, &sense); /* every slice's residual is in */
+        if (th == 0) {
+          double rmax = 0.0;
+          for (int k = 0; k < T; k++)
+            if (resv[8 * k] > rmax) rmax = resv[8 * k];
+          outer++;
+          { double *tmp = y->f; y->f = fn; fn = tmp; } /* the new iterate (no copy) */
+          *ok = rmax <= threshold;
+          fail = atomic_load(&failed);
+          done = fail || *ok || outer >= s->fr_maxit;
+          atomic_store(&next, 0);
+        }
+        lsm_barrier_wait(&bar, &sense); /* the decision and the iterate are visible */
+        if (done) break;
       }
     }
-    if (fail) break;
     *local_unconv += unconv;
     *newton += nits;
-    { double *tmp = y->f; y->f = fn; fn = tmp; } /* the new iterate (no copy) */
-    *ok = res <= threshold;
   }
+  for (int th = 0; th < nth; th++) {
+    if (Ps) lprob_free(&Ps[th]);
+    if (ws) lws_free(&ws[th]);
+    if (gs) free(gs[th]);
+  }
+  free(Ps); free(ws); free(gs); free(resv);
   free(fn);
   free(locs);
   return fail ? -1 : outer;
@@ -1016,18 +1055,29 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   blocks_t B;
   memset(&B, 0, sizeof B);
   double *vfree = NULL, *im = NULL, *heat_c = NULL, *force = NULL;
+  int64_t *qoff = NULL;
   uint8_t *stuck = NULL, *stopping = NULL;
-  /* 1. the contacts: touching pairs (not both in plates), then touching walls */
-  int64_t C = 0;
-  for (int64_t q = 0; q < s->C; q++) {
-    const int32_t p = s->cand[q];
-    for (int a = 0; a < DIM; a++) s->ffr[a][q] = 0.0;
-    if (!s->ctouch[q] || (s->has_plates && s->plate[s->ti[p]] >= 0 && s->plate[s->tj[p]] >= 0)) {
-      if (s->thad[p]) reset_pair_history(s, p);
-      continue;
+  /* 1. the contacts: touching pairs (not both in plates) in candidate order, then touching walls;
+   * counted per fixed block of candidates, then filled from each block's offset (in parallel) */
+  const int64_t nqb = lsm_nblocks(s->C);
+  TRY(qoff = calloc((size_t)nqb + 1, sizeof(int64_t)));
+#pragma omp parallel for num_threads(s->threads) if(s->C >= FR_PAR_MIN) schedule(static)
+  for (int64_t blk = 0; blk < nqb; blk++) {
+    const int64_t q1 = (blk + 1) * LSM_BLK < s->C ? (blk + 1) * LSM_BLK : s->C;
+    int64_t cnt = 0;
+    for (int64_t q = blk * LSM_BLK; q < q1; q++) {
+      const int32_t p = s->cand[q];
+      for (int a = 0; a < DIM; a++) s->ffr[a][q] = 0.0;
+      if (!s->ctouch[q] || (s->has_plates && s->plate[s->ti[p]] >= 0 && s->plate[s->tj[p]] >= 0)) {
+        if (s->thad[p]) reset_pair_history(s, p);
+        continue;
+      }
+      cnt++;
     }
-    C++;
+    qoff[blk + 1] = cnt;
   }
+  for (int64_t blk = 0; blk < nqb; blk++) qoff[blk + 1] += qoff[blk];
+  int64_t C = qoff[nqb];
   if (nw)
     for (int64_t hw = 0; hw < (int64_t)n * nw; hw++) C += s->wtouch[hw];
   y.C = C;
@@ -1047,9 +1097,11 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   TRY(y.f = malloc(sizeof(double) * (size_t)(C + 1) * K));
   TRY(y.slip0 = malloc(sizeof(double) * (size_t)(C + 1) * K));
   TRY(y.u = malloc(sizeof(double) * (size_t)(C + 1) * K));
-  {
-    int64_t c = 0;
-    for (int64_t q = 0; q < s->C; q++) {
+#pragma omp parallel for num_threads(s->threads) if(s->C >= FR_PAR_MIN) schedule(static)
+  for (int64_t blk = 0; blk < nqb; blk++) {
+    const int64_t q1 = (blk + 1) * LSM_BLK < s->C ? (blk + 1) * LSM_BLK : s->C;
+    int64_t c = qoff[blk];
+    for (int64_t q = blk * LSM_BLK; q < q1; q++) {
       const int32_t p = s->cand[q];
       if (!s->ctouch[q] || (s->has_plates && s->plate[s->ti[p]] >= 0 && s->plate[s->tj[p]] >= 0)) continue;
       const int flip = s->tflip[p];
@@ -1060,6 +1112,9 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
       y.N[c] = s->cN[q] > 0.0 ? s->cN[q] : 0.0;
       c++;
     }
+  }
+  {
+    int64_t c = qoff[nqb];
     for (int i = 0; i < n && nw; i++)
       for (int w = 0; w < nw; w++) {
         const int64_t hw = (int64_t)i * nw + w;
@@ -1230,9 +1285,14 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   /* 6. forces, heat, history */
   TRY(heat_c = malloc(sizeof(double) * (size_t)(C + 1)));
   TRY(force = malloc(sizeof(double) * (size_t)(C + 1) * DIM));
-  int64_t nsl = 0, wsl = 0, wcn = 0;
-  double heat = 0.0;
-  for (int64_t c = 0; c < C; c++) {
+  /* per fixed block of contacts (in parallel), the block sums added in block order */
+  const int64_t ncb = lsm_nblocks(C);
+  double *part = lsm_partials(s, ncb);
+#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
+  for (int64_t blk = 0; blk < ncb; blk++) {
+  const int64_t c1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;
+  double heat = 0.0, nsl = 0.0, wsl = 0.0, wcn = 0.0;
+  for (int64_t c = blk * LSM_BLK; c < c1; c++) {
     const double *T = y.T + c * DIM * K;
     double fg[DIM], sg[DIM];
     for (int a = 0; a < DIM; a++) {
@@ -1267,6 +1327,15 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
       wcn++;
     }
   }
+  double *pp = part + blk * LSM_NPART;
+  pp[0] = heat, pp[1] = nsl, pp[2] = wsl, pp[3] = wcn;
+  }
+  double heat = 0.0;
+  int64_t nsl = 0, wsl = 0, wcn = 0;
+  for (int64_t blk = 0; blk < ncb; blk++) {
+    const double *pp = part + blk * LSM_NPART;
+    heat += pp[0], nsl += (int64_t)pp[1], wsl += (int64_t)pp[2], wcn += (int64_t)pp[3];
+  }
   s->heat += heat;
   s->sliding = nsl;
   s->fr_pairs = C - wcn;
@@ -1295,6 +1364,6 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
 done:
   sys_free(&y);
   blocks_free(&B);
-  free(vfree); free(im); free(heat_c); free(force); free(stuck); free(stopping);
+  free(vfree); free(im); free(heat_c); free(force); free(stuck); free(stopping); free(qoff);
   return rc;
 }
