@@ -196,6 +196,29 @@ def test_thread_count_independence(kind):
     assert one.table.builds > 1 or (~one.bonds_alive()).sum() > 0
 
 
+@pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring", "fcc_damped"])
+def test_fused_kick_drift_same_bits(kind):
+    """With a fixed dt the gather of a step also does the next step's first kick and drift (the
+    blocks still in cache); the last step of an advance() call does not, so advancing one step
+    at a time takes the separate kick-drift pass every step: both must give the same bytes
+    (ledger included), through bond breaks, rebuilds, walls, gravity and dissipation."""
+    if kind == "lattice_fracture":
+        scene = triangular_lattice(40, 36, periodic=(True, True), random_velocity=0.15, seed=4,
+                                   params=Params(break_strain=0.02, dt=0.05))
+    elif kind == "granular_spring":
+        scene = gas(2, n=600, periodic=True, seed=5, speed=0.2)
+    else:
+        scene = fcc_lattice(5, 5, 5, periodic=(True, True, True), random_velocity=0.1, seed=2,
+                            params=Params(break_strain=0.05, dt=0.05, damping=0.02))
+    fused, stepped = NativeEngine(scene), NativeEngine(scene)
+    fused.advance(400)
+    for _ in range(400):
+        stepped.advance(1)
+    assert _state_bytes(fused) == _state_bytes(stepped)
+    assert fused.ledger == stepped.ledger
+    assert fused.table.builds > 1 or (~fused.bonds_alive()).sum() > 0
+
+
 def test_threads_setter_keeps_results():
     scene = triangular_lattice(70, 70, periodic=(True, True), random_velocity=0.03, seed=4, params=Params(dt=0.05))
     a, b = NativeEngine(scene, threads=1), NativeEngine(scene, threads=2)

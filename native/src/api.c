@@ -149,7 +149,7 @@ lsm *lsm_new(const double *p, const int64_t *ip) {
 
 static int alloc_particles(lsm *s) {
   const int n = s->n;
-  for (int b = 0; b < 2; b++)
+  for (int b = 0; b < 3; b++)
     for (int a = 0; a < s->dim; a++) {
       ALLOC(s->x[b][a], n); ALLOC(s->v[b][a], n); ALLOC(s->F[b][a], n);
       if (s->has_diss) ALLOC(s->Fd[b][a], n);
@@ -165,7 +165,7 @@ static int alloc_particles(lsm *s) {
 
 void lsm_free(lsm *s) {
   if (!s) return;
-  for (int b = 0; b < 2; b++)
+  for (int b = 0; b < 3; b++)
     for (int a = 0; a < 3; a++) { free(s->x[b][a]); free(s->v[b][a]); free(s->F[b][a]); free(s->Fd[b][a]); }
   for (int a = 0; a < 3; a++) {
     free(s->disp[a]); free(s->wft[a]); free(s->wsp[a]); free(s->tsp[a]); free(s->fb[a]); free(s->ft[a]);
@@ -176,7 +176,7 @@ void lsm_free(lsm *s) {
   free(s->pl_M); free(s->pl_V); free(s->pl_Vsave); free(s->pl_Vnew);
   free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
   free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
-  free(s->b_off1); free(s->b_ioff); free(s->b_inc);
+  free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
   free(s->c_off1); free(s->c_ioff); free(s->c_inc);
@@ -195,8 +195,8 @@ int lsm_set_particles(lsm *s, const double *x, const double *v, const double *ma
     for (int a = 0; a < d; a++) {
       if (!isfinite(x[(int64_t)i * d + a])) return lsm_fail(-1, "position[%d] is not finite", i);
       if (!isfinite(v[(int64_t)i * d + a])) return lsm_fail(-1, "velocity[%d] is not finite", i);
-      s->x[0][a][i] = s->x[1][a][i] = x[(int64_t)i * d + a];
-      s->v[0][a][i] = s->v[1][a][i] = v[(int64_t)i * d + a];
+      s->x[0][a][i] = s->x[1][a][i] = s->x[2][a][i] = x[(int64_t)i * d + a];
+      s->v[0][a][i] = s->v[1][a][i] = s->v[2][a][i] = v[(int64_t)i * d + a];
     }
     s->m[i] = mass[i];
     s->rad[i] = radius[i];
@@ -215,8 +215,8 @@ int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, co
   ALLOC(s->bu_i, nb); ALLOC(s->bu_j, nb); ALLOC(s->bu_r0, nb); ALLOC(s->bu_rb, nb);
   ALLOC(s->alive, nb); ALLOC(s->broken_at, nb);
   ALLOC(s->bi, nb); ALLOC(s->bj, nb); ALLOC(s->bid, nb); ALLOC(s->br0, nb); ALLOC(s->brb, nb);
-  ALLOC(s->ub, nb); ALLOC(s->bover, nb); ALLOC(s->b_inc, 2 * nb);
-  ALLOC(s->b_off1, n + 1); ALLOC(s->b_ioff, n + 1);
+  ALLOC(s->ub, nb); ALLOC(s->bover, nb); ALLOC(s->b_idx2, nb);
+  ALLOC(s->b_off1, n + 1); ALLOC(s->b_off2, n + 1);
   for (int a = 0; a < s->dim; a++) ALLOC(s->fb[a], nb);
   for (int64_t b = 0; b < nb; b++) {
     int64_t i = pairs[2 * b], j = pairs[2 * b + 1];
@@ -334,7 +334,7 @@ int lsm_init(lsm *s) {
   int rc = s->dim == 2 ? lsm_build_d2(s, 1) : lsm_build_d3(s, 1);
   if (rc) return rc;
   s->still_initial = s->initial_no_slip;
-  rc = s->dim == 2 ? lsm_forces_d2(s, s->cur, s->dt, 0, 0) : lsm_forces_d3(s, s->cur, s->dt, 0, 0);
+  rc = s->dim == 2 ? lsm_forces_d2(s, s->cur, s->dt, 0, 0, -1) : lsm_forces_d3(s, s->cur, s->dt, 0, 0, -1);
   s->still_initial = 0;
   if (rc) return rc;
   s->vmax2 = s->dim == 2 ? lsm_vmax2_d2(s, s->cur) : lsm_vmax2_d3(s, s->cur);

@@ -17,21 +17,20 @@
 int FN(lsm_rebuild_bonds)(lsm *s) {
   const int n = s->n;
   memset(s->b_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
-  memset(s->b_ioff, 0, sizeof(int32_t) * (size_t)(n + 1));
+  memset(s->b_off2, 0, sizeof(int32_t) * (size_t)(n + 1));
   int nl = 0;
   for (int b = 0; b < s->nb; b++) {
     if (!s->alive[b]) continue;
     int32_t i = s->iperm[s->bu_i[b]], j = s->iperm[s->bu_j[b]];
     int32_t lo = i < j ? i : j, hi = i < j ? j : i;
     s->b_off1[lo + 1]++;
-    s->b_ioff[lo + 1]++;
-    s->b_ioff[hi + 1]++;
+    s->b_off2[hi + 1]++;
     nl++;
   }
   s->nlive = nl;
   for (int i = 0; i < n; i++) {
     s->b_off1[i + 1] += s->b_off1[i];
-    s->b_ioff[i + 1] += s->b_ioff[i];
+    s->b_off2[i + 1] += s->b_off2[i];
   }
   int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
   if (!fill) return lsm_fail(-2, "out of memory (bonds)");
@@ -47,11 +46,8 @@ int FN(lsm_rebuild_bonds)(lsm *s) {
     s->br0[q] = s->bu_r0[b];
     s->brb[q] = s->bu_rb[b];
   }
-  /* incidence: one list per particle (one predictable loop in the gather, not two short ones of
-   * varying length): its first slots in slot order, then its second ones */
-  memcpy(fill, s->b_ioff, sizeof(int32_t) * (size_t)(n + 1));
-  for (int q = 0; q < nl; q++) s->b_inc[fill[s->bi[q]]++] = q << 1;
-  for (int q = 0; q < nl; q++) s->b_inc[fill[s->bj[q]]++] = (q << 1) | 1;
+  memcpy(fill, s->b_off2, sizeof(int32_t) * (size_t)(n + 1));
+  for (int q = 0; q < nl; q++) s->b_idx2[fill[s->bj[q]]++] = q;
   free(fill);
   return 0;
 }

@@ -2,9 +2,11 @@
  *
  * Layout.  Particles live in INTERNAL order (sorted by neighbour-grid cell at every table
  * build); perm[k] is the user index of internal particle k.  Per-particle vectors are structure
- * of arrays, x[buf][axis][k]; buf 0/1 double-buffers the state so that a failed step can be put
- * back without copying: at the start of a step buffer `cur` holds (x, v, F) of step n, the step
- * writes buffer 1 - cur, and `cur` flips only when the step succeeded.
+ * of arrays, x[buf][axis][k]; three buffers rotate so that a failed step can be put back without
+ * copying: at the start of a step buffer `cur` holds (x, v, F) of step n, the step writes buffer
+ * lsm_next(cur), and `cur` moves on only when the step succeeded.  The third buffer takes the
+ * first kick and drift of step n + 1, done in the gather of step n while each block's forces and
+ * velocities are still in cache (fixed dt, no plates: see lsm_advance).
  *
  * Determinism.  Pair forces (bonds, contacts, friction) are computed once per pair into per-pair
  * arrays, then GATHERED per particle over its CSR incidence lists in a fixed order; reductions
@@ -21,7 +23,7 @@
 #define LSM_BLK 2048
 #define LSM_PAR_MIN 4096 /* loops over fewer items run on one thread (the results do not depend on it) */
 #define LSM_MAXW 32
-#define LSM_NPART 12 /* partial sums per block */
+#define LSM_NPART 24 /* partial sums per block */
 
 struct lsm {
   int dim, n, threads, initialised, failed;
@@ -42,7 +44,10 @@ struct lsm {
   int fr_maxit, fr_width;  /* implicit solve: iteration cap; overlap layers */
   /* particles, internal order */
   int cur;
-  double *x[2][3], *v[2][3], *F[2][3], *Fd[2][3];
+  int sbuf;   /* the buffer the step in progress writes (the neighbour build reads it) */
+  int pend;   /* 1: the last gather already did the next step's first kick and drift */
+  double pend_tot[8]; /* ... their ledger partials, non-finite flag, two largest squared displacements */
+  double *x[3][3], *v[3][3], *F[3][3], *Fd[3][3];
   double *disp[3];
   double *m, *rad, *heat_p;
   int32_t *perm;   /* internal -> user */
@@ -76,9 +81,8 @@ struct lsm {
   int32_t *bi, *bj, *bid;
   double *br0, *brb, *fb[3], *ub;
   uint8_t *bover;
-  int32_t *b_off1, *b_ioff, *b_inc; /* slots [b_off1[i], b_off1[i+1]) have bi = i; incidence of i:
-                                       b_inc[b_ioff[i] .. b_ioff[i+1]) = (q << 1) | (i == bj[q]),
-                                       the slots with bi = i first, in order, then those with bj = i */
+  int32_t *b_off1, *b_off2, *b_idx2; /* incidence: slots [b_off1[i], b_off1[i+1]) have bi = i;
+                                        b_idx2[b_off2[i] .. b_off2[i+1]) list slots with bj = i */
   /* neighbour table: pairs i < j (internal), sorted by (i, j) */
   int64_t P, Pcap;
   int32_t *ti, *tj, *tbond; /* tbond: user bond id of the pair, or -1 */
@@ -118,6 +122,9 @@ int lsm_grow_pairs(lsm *s, int64_t P);
 int lsm_grow_cands(lsm *s, int64_t C);
 double *lsm_partials(lsm *s, int64_t nblocks);
 
+/* the buffer after b (three rotate) */
+static inline int lsm_next(int b) { return b == 2 ? 0 : b + 1; }
+
 /* fixed-size blocks */
 static inline int64_t lsm_nblocks(int64_t n) { return (n + LSM_BLK - 1) / LSM_BLK; }
 
@@ -139,8 +146,8 @@ static inline double lsm_rint(double y) {
   int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \
   void lsm_pair_pass_d##D(lsm *s, int t, double dt);                    \
   int lsm_implicit_pass_d##D(lsm *s, int t, double dt);                 \
-  int lsm_gather_d##D(lsm *s, int t, double dt, int fuse);              \
-  int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev, int fuse); \
+  int lsm_gather_d##D(lsm *s, int t, double dt, int fuse, int drift_to); \
+  int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to); \
   int lsm_advance_d##D(lsm *s, int64_t nsteps, int64_t *info, double *value); \
   double lsm_kinetic_d##D(lsm *s);                                      \
   void lsm_virial_d##D(lsm *s, double *out);                            \

@@ -153,7 +153,13 @@ static int kick2(lsm *s, int t, double dt) {
 }
 
 /* ---------------------------------------------------------------- forces */
-int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
+static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, double dt, double *acc);
+static int kick_drift_totals(const double *part, int64_t nblk, int off, double *tot);
+
+/* Sum every force per particle into F[t] (and Fd[t]); fuse: kick 2 too; drift_to >= 0 (with
+ * fuse): then also the next step's kick 1 and drift of each block, from buffer t into buffer
+ * drift_to, while the block is in cache (s->pend, s->pend_tot: booked by the next step). */
+int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
   const int n = s->n, nw = s->nw;
   const int64_t nblk = lsm_nblocks(n);
   /* fric: the spring law, evaluated here; impl: the implicit solve, after the gather (walls: only
@@ -171,12 +177,16 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
     for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
       double cons[DIM], diss[DIM], fr[DIM];
       for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
-      if (bonds) /* cons = sum over i's bonds of +f (i first) or -f (i second), in incidence order */
-        for (int32_t e = s->b_ioff[i]; e < s->b_ioff[i + 1]; e++) {
-          const int32_t c = s->b_inc[e], q = c >> 1;
-          const double sg = (c & 1) ? -1.0 : 1.0; /* exact: f or -f */
-          for (int a = 0; a < DIM; a++) cons[a] += sg * s->fb[a][q];
+      if (bonds) { /* cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
+        double A[DIM] = {0}, B[DIM] = {0};
+        for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
+          for (int a = 0; a < DIM; a++) A[a] += s->fb[a][q];
+        for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++) {
+          const int32_t q = s->b_idx2[e];
+          for (int a = 0; a < DIM; a++) B[a] += s->fb[a][q];
         }
+        for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
+      }
       if (pairs) {
         double A[DIM] = {0}, hp = fric ? s->heat_p[i] : 0.0;
         for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
@@ -262,6 +272,11 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
     }
     if (fuse && plain) kick2_block_plain(s, t, (int)(blk * LSM_BLK), i1, 0.5 * dt, kacc);
     memcpy(part + blk * LSM_NPART + 4, kacc, sizeof kacc);
+    if (drift_to >= 0) {
+      double dacc[8] = {0};
+      kick_drift_block(s, t, drift_to, (int)(blk * LSM_BLK), i1, dt, dacc);
+      memcpy(part + blk * LSM_NPART + 12, dacc, sizeof dacc);
+    }
     part[blk * LSM_NPART] = ew;
     part[blk * LSM_NPART + 1] = wheat;
     part[blk * LSM_NPART + 2] = wpot;
@@ -284,16 +299,20 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse) {
     s->heat += wheat;
     s->e_fric = (s->e_fric + wpot) / (2.0 * s->k_t);
   }
+  if (drift_to >= 0) {
+    kick_drift_totals(part, nblk, 12, s->pend_tot);
+    s->pend = 1;
+  }
   return fuse ? kick2_totals(s, part, nblk, 4, 0.5 * dt) : 0;
 }
 
 /* every force of one evaluation at (x[t], v[t]) into F[t] (and Fd[t]) */
-int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse) {
+int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to) {
   double t0 = omp_get_wtime();
   if (s->has_bonds && FN(lsm_bond_pass)(s, t, with_prev) < 0) return -2;
   if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
   FN(lsm_pair_pass)(s, t, dt); /* with friction = "spring", the friction law too */
-  int bad = FN(lsm_gather)(s, t, dt, fuse && !s->implicit);
+  int bad = FN(lsm_gather)(s, t, dt, fuse && !s->implicit, fuse && !s->implicit ? drift_to : -1);
   double t3 = omp_get_wtime();
   if (s->implicit) { /* F[t] holds every other force: the plates' free velocities, then the solve */
     if (s->has_plates) plate_targets(s, t, 0.5 * dt);
@@ -359,63 +378,58 @@ static inline void kick_drift_pair(lsm *s, int c, int t, int i, double h, double
 }
 #endif
 
-/* kick 1 (buffer c -> t) fused with the drift; returns 1 when a particle moved > skin / 2 */
-static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top2) {
-  const int n = s->n;
-  const int64_t nblk = lsm_nblocks(n);
+/* kick 1 (buffer c -> t) fused with the drift of particles [i0, i1): the ledger partials, the
+ * too-far flag (a particle moving > skin / 2) and the two largest squared displacements into acc */
+static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, double dt, double *acc) {
   const double h = 0.5 * dt, lim = 0.5 * s->skin, lim2 = lim * lim;
   const int plates = s->has_plates, diss = s->has_diss, grav = s->has_gravity, per = s->any_periodic;
-  if (plates) plate_targets(s, c, h);
-  double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
-  for (int64_t blk = 0; blk < nblk; blk++) {
-    double acc[8] = {0};
-    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-    int i0 = (int)(blk * LSM_BLK);
 #if defined(__SSE2__)
-    if (!(diss | grav | plates)) {
-      double top1 = 0.0, top2 = 0.0;
-      for (; i0 + 1 < i1; i0 += 2) kick_drift_pair(s, c, t, i0, h, dt, lim2, per, acc, &top1, &top2);
-      acc[A_TOP1] = top1;
-      acc[A_TOP2] = top2;
-    }
-#endif
-    for (int i = i0; i < i1; i++) {
-      const double mi = s->m[i];
-      const int pl = plates ? s->plate[i] : -1;
-      double dx[DIM], dd[DIM];
-      for (int a = 0; a < DIM; a++) {
-        double v0 = s->v[c][a][i];
-        double v1 = v0 + h * s->F[c][a][i] / mi;
-        if (pl >= 0) v1 = s->pl_Vnew[pl * 3 + a];
-        if (diss | grav | plates) {
-          double vavg = 0.5 * (v0 + v1);
-          if (diss) acc[A_DISS] += s->Fd[c][a][i] * vavg;
-          if (grav) acc[A_GRAV] += mi * s->g[a] * vavg;
-          if (pl >= 0) {
-            acc[A_PKE] += mi * (v1 * v1 - v0 * v0);
-            acc[A_PFV] += s->F[c][a][i] * vavg;
-          }
-        }
-        s->v[t][a][i] = v1;
-        dx[a] = dt * v1;
-      }
-      double move = dot(dx, dx);
-      if (!(move <= lim2)) acc[A_BAD] = 1.0;
-      for (int a = 0; a < DIM; a++) {
-        double x1 = s->x[c][a][i] + dx[a];
-        dd[a] = s->disp[a][i] + dx[a];
-        s->disp[a][i] = dd[a];
-        if (per && s->periodic[a]) x1 = s->lower[a] + py_mod(x1 - s->lower[a], s->length[a]);
-        s->x[t][a][i] = x1;
-      }
-      top2_update(dot(dd, dd), &acc[A_TOP1], &acc[A_TOP2]);
-    }
-    memcpy(part + blk * LSM_NPART, acc, sizeof acc);
+  if (!(diss | grav | plates)) {
+    double top1 = 0.0, top2 = 0.0;
+    for (; i0 + 1 < i1; i0 += 2) kick_drift_pair(s, c, t, i0, h, dt, lim2, per, acc, &top1, &top2);
+    acc[A_TOP1] = top1;
+    acc[A_TOP2] = top2;
   }
-  double tot[8] = {0};
+#endif
+  for (int i = i0; i < i1; i++) {
+    const double mi = s->m[i];
+    const int pl = plates ? s->plate[i] : -1;
+    double dx[DIM], dd[DIM];
+    for (int a = 0; a < DIM; a++) {
+      double v0 = s->v[c][a][i];
+      double v1 = v0 + h * s->F[c][a][i] / mi;
+      if (pl >= 0) v1 = s->pl_Vnew[pl * 3 + a];
+      if (diss | grav | plates) {
+        double vavg = 0.5 * (v0 + v1);
+        if (diss) acc[A_DISS] += s->Fd[c][a][i] * vavg;
+        if (grav) acc[A_GRAV] += mi * s->g[a] * vavg;
+        if (pl >= 0) {
+          acc[A_PKE] += mi * (v1 * v1 - v0 * v0);
+          acc[A_PFV] += s->F[c][a][i] * vavg;
+        }
+      }
+      s->v[t][a][i] = v1;
+      dx[a] = dt * v1;
+    }
+    double move = dot(dx, dx);
+    if (!(move <= lim2)) acc[A_BAD] = 1.0;
+    for (int a = 0; a < DIM; a++) {
+      double x1 = s->x[c][a][i] + dx[a];
+      dd[a] = s->disp[a][i] + dx[a];
+      s->disp[a][i] = dd[a];
+      if (per && s->periodic[a]) x1 = s->lower[a] + py_mod(x1 - s->lower[a], s->length[a]);
+      s->x[t][a][i] = x1;
+    }
+    top2_update(dot(dd, dd), &acc[A_TOP1], &acc[A_TOP2]);
+  }
+}
+
+/* combine the blocks' kick-1 partials (at offset off of each block) into tot (the two largest
+ * displacements merged, independent of the block order's ties); returns the too-far flag */
+static int kick_drift_totals(const double *part, int64_t nblk, int off, double *tot) {
+  for (int k = 0; k < 8; k++) tot[k] = 0.0;
   for (int64_t blk = 0; blk < nblk; blk++) {
-    const double *pp = part + blk * LSM_NPART;
+    const double *pp = part + blk * LSM_NPART + off;
     for (int k = 0; k < 4; k++) tot[k] += pp[k];
     if (pp[A_BAD] != 0.0) tot[A_BAD] = 1.0;
     for (int k = A_TOP1; k <= A_TOP2; k++) {
@@ -428,10 +442,28 @@ static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top
       }
     }
   }
+  return tot[A_BAD] != 0.0;
+}
+
+/* kick 1 (buffer c -> t) fused with the drift; returns 1 when a particle moved > skin / 2 */
+static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top2) {
+  const int n = s->n;
+  const int64_t nblk = lsm_nblocks(n);
+  if (s->has_plates) plate_targets(s, c, 0.5 * dt);
+  double *part = lsm_partials(s, nblk);
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    double acc[8] = {0};
+    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+    kick_drift_block(s, c, t, (int)(blk * LSM_BLK), i1, dt, acc);
+    memcpy(part + blk * LSM_NPART, acc, sizeof acc);
+  }
+  double tot[8];
+  const int bad = kick_drift_totals(part, nblk, 0, tot);
   *top1 = tot[A_TOP1];
   *top2 = tot[A_TOP2];
-  if (tot[A_BAD] != 0.0) return 1;
-  book_ledger(s, tot, h);
+  if (bad) return 1;
+  book_ledger(s, tot, 0.5 * dt);
   return 0;
 }
 
@@ -466,7 +498,8 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
   double t_start = omp_get_wtime();
   int rc = 0;
   for (int64_t it = 0; it < nsteps; it++) {
-    const int c = s->cur, t = 1 - c;
+    const int c = s->cur, t = lsm_next(c);
+    s->sbuf = t;
     if (s->adaptive) s->dt = adaptive_dt(s);
     const double dt = s->dt;
     /* what a failed step puts back (x, v, F of buffer c stay untouched) */
@@ -476,7 +509,16 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     const double save_released = s->released, save_heat = s->heat;
     if (s->has_plates) memcpy(s->pl_Vsave, s->pl_V, sizeof(double) * 3 * (size_t)s->np);
     double ti0 = omp_get_wtime(), top1, top2;
-    int bad = kick_drift(s, c, t, dt, &top1, &top2);
+    int bad;
+    if (s->pend) { /* the last step's gather did this kick and drift already (into buffer t) */
+      s->pend = 0;
+      top1 = s->pend_tot[A_TOP1];
+      top2 = s->pend_tot[A_TOP2];
+      bad = s->pend_tot[A_BAD] != 0.0;
+      if (!bad) book_ledger(s, s->pend_tot, 0.5 * dt);
+    } else {
+      bad = kick_drift(s, c, t, dt, &top1, &top2);
+    }
     s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
     if (bad) { /* reference: worst = argmax(move) in user order (the first NaN, else the first max) */
       const double lim2 = (0.5 * s->skin) * (0.5 * s->skin);
@@ -513,7 +555,9 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
      * or the implicit friction solve needs every other force first */
     const int fuse = !s->has_force_plates && !s->implicit;
     if (fuse && s->has_plates) plate_targets(s, t, 0.5 * dt); /* velocity drives only */
-    bad = FN(lsm_forces)(s, t, dt, 1, fuse);
+    /* with a fixed dt and no plates the next step's kick 1 and drift go into the gather too */
+    const int drift_to = fuse && !s->adaptive && !s->has_plates && it + 1 < nsteps ? lsm_next(t) : -1;
+    bad = FN(lsm_forces)(s, t, dt, 1, fuse, drift_to);
     if (bad < 0) { rc = -2; break; }
     ti0 = omp_get_wtime();
     if (!fuse) bad = kick2(s, t, dt);
@@ -554,6 +598,7 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     }
     s->cur = t;
   }
+  s->pend = 0; /* (a stop inside the loop leaves none pending; the last step drifts nothing) */
   s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
   return rc;
 }

@@ -96,7 +96,7 @@ static inline int64_t pair_key(const lsm *s, int32_t i, int32_t j) {
 
 int FN(lsm_build)(lsm *s, int initial) {
   const int n = s->n, T = s->threads;
-  const int t = initial ? s->cur : 1 - s->cur; /* buffer holding the positions of this build */
+  const int t = initial ? s->cur : s->sbuf; /* buffer holding the positions of this build */
   double t0 = omp_get_wtime();
   /* 1. friction history of the current contacts, keyed by user pair */
   carry_t *carry = NULL;
@@ -144,8 +144,8 @@ int FN(lsm_build)(lsm *s, int initial) {
     for (int i = 0; i < n; i++) ord[fill[cell[i]]++] = i;
     free(fill);
   }
-  /* 4. permute every per-particle array (both buffers: a failed step restores buffer cur) */
-  for (int b = 0; b < 2; b++)
+  /* 4. permute every per-particle array (every buffer: a failed step restores buffer cur) */
+  for (int b = 0; b < 3; b++)
     for (int a = 0; a < DIM; a++) {
       permute_double(s, &s->x[b][a], ord);
       permute_double(s, &s->v[b][a], ord);
