@@ -5,9 +5,11 @@ solve).
 
 Phases are the native core's own timers (omp_get_wtime inside C, ``NativeEngine.timers()``):
 ``neighbours`` (table rebuilds), ``forces`` (bond pass, candidate-pair pass, per-particle gather
-fused with the second kick), ``friction`` (the spring-friction pass, or the implicit friction solve:
+fused with the second kick and the next step's first kick and drift; with friction = "spring" the
+spring law too, inside the contact pass), ``friction`` (the implicit friction solve:
 assembling W, the subdomain solves in parallel, the exchange), ``integration`` (first kick
-fused with the drift), ``total`` (the C step loop).  The core has one timer for bonded and contact
+fused with the drift where the gather does not do it: the first step of each ``advance`` call,
+adaptive dt, plates; and the second kick where it is not fused), ``total`` (the C step loop).  The core has one timer for bonded and contact
 forces, so the suite names them by scene: ``forces`` on the bonded lattice is the bonded-force
 phase, on the unbonded granular assembly the contact-force phase.  ``output`` is measured in
 Python: an H5MD writer (positions and velocities) every ``every`` steps, wrapped in a timer;
@@ -67,7 +69,7 @@ FULL = {"lattice2d_bonded": 100_000, "granular2d_spring": 50_000, "fcc3d_bonded"
 QUICK = {"lattice2d_bonded": 6_000, "granular2d_spring": 6_000, "fcc3d_bonded": 6_000, "granular2d_implicit": 1_500}
 PHASES = ("neighbours", "forces", "friction", "integration", "output", "total", "overall")
 PHASE_NAMES = {"lattice2d_bonded": {"forces": "bonded forces"}, "fcc3d_bonded": {"forces": "bonded forces"},
-               "granular2d_spring": {"forces": "contact forces", "friction": "friction (spring law)"},
+               "granular2d_spring": {"forces": "contact forces and the spring friction law"},
                "granular2d_implicit": {"forces": "contact forces", "friction": "friction solve (implicit)"}}
 PAPER = {"overall": 0.80, "friction solve (implicit)": 0.90,
          "source": "Place and Mora: 80% parallel overall, 90% expected for the friction solve"}
