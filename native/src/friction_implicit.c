@@ -93,15 +93,27 @@ static const double *diag_block(const lprob_t *P, int c) {
   return NULL;
 }
 
-/* reverse Cuthill-McKee order of the contact graph (rank -> contact) */
+/* reverse Cuthill-McKee order of the contact graph (rank -> contact); mark, queue: m + 1 ints */
 static void rcm(const lprob_t *P, int *order, int *mark, int *queue) {
   const int m = P->m;
+  /* the contacts by degree, ties by index (a stable counting sort, in `order`, which is written
+   * only at the end): each component starts at the first unvisited contact of this list, the one
+   * a scan for the least degree would pick, but in O(m) for all components together (a sparse
+   * contact graph has hundreds of components in a block) */
+  int *byd = order;
+  for (int d = 0; d <= m; d++) mark[d] = 0;
+  for (int c = 0; c < m; c++) mark[P->len[c] < m ? P->len[c] : m]++;
+  for (int d = 0, acc = 0; d <= m; d++) {
+    const int k = mark[d];
+    mark[d] = acc;
+    acc += k;
+  }
+  for (int c = 0; c < m; c++) byd[mark[P->len[c] < m ? P->len[c] : m]++] = c;
   for (int c = 0; c < m; c++) mark[c] = 0;
-  int head = 0, tail = 0;
+  int head = 0, tail = 0, next = 0;
   while (tail < m) {
-    int start = -1; /* an unvisited contact of least degree */
-    for (int c = 0; c < m; c++)
-      if (!mark[c] && (start < 0 || P->len[c] < P->len[start])) start = c;
+    while (mark[byd[next]]) next++;
+    const int start = byd[next]; /* an unvisited contact of least degree */
     mark[start] = 1;
     queue[tail++] = start;
     while (head < tail) {
