@@ -58,7 +58,7 @@ enum { ST_FREE = 0, ST_SLIDE = 1, ST_ZERO = 2 };
  * row-major); u0 (m*K); bound (m) */
 typedef struct {
   int m;
-  int64_t *off;
+  int64_t *off, *dia; /* dia[c]: the entry of c's own block in its row (-1: none), NULL: search */
   int32_t *len, *col;
   double *val, *u0, *bound;
 } lprob_t;
@@ -88,6 +88,7 @@ static void matvec(const lprob_t *P, const double *f, double *u) {
 }
 
 static const double *diag_block(const lprob_t *P, int c) {
+  if (P->dia) return P->dia[c] >= 0 ? P->val + P->dia[c] * KK : NULL;
   for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++)
     if (P->col[e] == c) return P->val + e * KK;
   return NULL;
@@ -468,7 +469,8 @@ static uint64_t hash_set(const int *st, int m) {
 
 /* minimise f.W f/2 + u0.f over |f_c| <= bound_c from the warm start f (m*K, in/out).
  * Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters: iterations. */
-static int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w) {
+static int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
+                         int32_t *order_cache, uint8_t *order_known) {
   const int m = P->m;
   *iters = 0;
   if (m == 0) return 1;
@@ -480,7 +482,17 @@ static int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int
   }
   const double eps = 1e-12 * dsum / (double)(m * K);
   if (!(u_scale > 1e-300)) u_scale = 1e-300;
-  rcm(P, w->order, w->mark, w->queue);
+  /* the elimination order depends on the block's graph only, the same in every outer iteration
+   * of a solve: computed once per block (order_cache, when given), then copied */
+  if (order_cache && *order_known) {
+    for (int r = 0; r < m; r++) w->order[r] = order_cache[r];
+  } else {
+    rcm(P, w->order, w->mark, w->queue);
+    if (order_cache) {
+      for (int r = 0; r < m; r++) order_cache[r] = w->order[r];
+      *order_known = 1;
+    }
+  }
   for (int c = 0; c < m; c++) {
     double *fc = f + c * K;
     const double b = P->bound[c];
@@ -663,7 +675,7 @@ static void tangent_basis(const double n[DIM], double *T) {
 static void sys_free(sys_t *y) {
   free(y->a); free(y->b); free(y->hist); free(y->q); free(y->T); free(y->N); free(y->ufree); free(y->udrift);
   free(y->f); free(y->mu); free(y->slip0); free(y->bound); free(y->u); free(y->sl0); free(y->stop0);
-  free(y->W.off); free(y->W.len); free(y->W.col); free(y->W.val); free(y->ioff); free(y->ic); free(y->centre);
+  free(y->W.off); free(y->W.dia); free(y->W.len); free(y->W.col); free(y->W.val); free(y->ioff); free(y->ic); free(y->centre);
 }
 
 /* ------------------------------------------------------------------ the Schwarz iteration */
@@ -820,11 +832,12 @@ static void blocks_free(blocks_t *B) { free(B->ooff); free(B->eoff); free(B->own
 static int lprob_alloc(lprob_t *P, int m, int64_t nnz) {
   P->off = malloc(sizeof(int64_t) * (size_t)(m + 1));
   P->len = malloc(sizeof(int32_t) * (size_t)(m + 1));
+  P->dia = malloc(sizeof(int64_t) * (size_t)(m + 1));
   P->col = malloc(sizeof(int32_t) * (size_t)(nnz + 1));
   P->val = malloc(sizeof(double) * (size_t)(nnz + 1) * KK);
   P->u0 = malloc(sizeof(double) * (size_t)(m + 1) * K);
   P->bound = malloc(sizeof(double) * (size_t)(m + 1));
-  return (P->off && P->len && P->col && P->val && P->u0 && P->bound) ? 0 : -1;
+  return (P->off && P->len && P->dia && P->col && P->val && P->u0 && P->bound) ? 0 : -1;
 }
 
 /* fill P (allocated by lprob_alloc for at least m contacts and their blocks) */
@@ -837,6 +850,7 @@ static void local_problem(const sys_t *y, const int32_t *E, int m, const double 
   for (int r = 0; r < m; r++) {
     const int32_t c = E[r];
     P->off[r] = at;
+    P->dia[r] = -1;
     P->bound[r] = y->bound[c];
     double uc[K];
     for (int k = 0; k < K; k++) uc[k] = y->ufree[c * K + k];
@@ -844,6 +858,7 @@ static void local_problem(const sys_t *y, const int32_t *E, int m, const double 
       const int32_t c2 = W->col[e];
       const double *Bv = W->val + e * KK;
       if (loc[c2] >= 0) {
+        if (c2 == c) P->dia[r] = at;
         P->col[at] = loc[c2];
         memcpy(P->val + at * KK, Bv, sizeof(double) * KK);
         if (c2 == c && sigma > 0.0)
@@ -864,11 +879,12 @@ static void local_problem(const sys_t *y, const int32_t *E, int m, const double 
   for (int r = 0; r < m; r++) loc[E[r]] = -1;
 }
 
-static void lprob_free(lprob_t *P) { free(P->off); free(P->len); free(P->col); free(P->val); free(P->u0); free(P->bound); }
+static void lprob_free(lprob_t *P) { free(P->off); free(P->dia); free(P->len); free(P->col); free(P->val); free(P->u0); free(P->bound); }
 
 /* restricted additive Schwarz on the bounds y->bound from the warm start y->f; returns outer
  * iterations (>= 0), or -1 out of memory; *ok: converged */
-static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_unconv, int64_t *newton) {
+static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_unconv, int64_t *newton,
+                   int32_t *ocache, uint8_t *oknown) {
   const int64_t C = y->C;
   double bmax = 1e-300;
 #pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : bmax)
@@ -934,7 +950,8 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
           local_problem(y, E, m, y->f, sigma, loc, Pp);
           for (int r = 0; r < m; r++)
             for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
-          int its, conv = local_bounded(Pp, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp);
+          int its, conv = local_bounded(Pp, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, ocache + B->eoff[b],
+                                        oknown + b);
           if (conv < 0) atomic_store(&failed, 1);
           unconv += conv == 0;
           nits += its;
@@ -990,7 +1007,11 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   uint8_t *raised = malloc((size_t)C + 1), *was = malloc((size_t)C + 1), *drop = malloc((size_t)C + 1),
           *rise = malloc((size_t)C + 1), *sliding = malloc((size_t)C + 1);
   double *s0n = malloc(sizeof(double) * (size_t)(C + 1));
-  if (!raised || !was || !drop || !rise || !sliding || !s0n) return -1;
+  /* each block's elimination order, computed by its first local solve of the step (the blocks'
+   * graphs, from W, are the same in every pass and outer iteration) */
+  int32_t *ocache = malloc(sizeof(int32_t) * (size_t)(B->eoff[B->nblk] + 1));
+  uint8_t *oknown = calloc((size_t)B->nblk + 1, 1);
+  if (!raised || !was || !drop || !rise || !sliding || !s0n || !ocache || !oknown) return -1;
   double mu_s = s->mu_s, mu_d = s->mu_d, umax = 0.0;
 #pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : umax)
   for (int64_t c = 0; c < C; c++) {
@@ -1007,7 +1028,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
 #pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
     for (int64_t c = 0; c < C; c++) y->bound[c] = y->mu[c] * y->N[c];
     int ok;
-    int its = schwarz(s, y, B, &ok, local_unconv, newton);
+    int its = schwarz(s, y, B, &ok, local_unconv, newton, ocache, oknown);
     if (its < 0) return -1;
     total += its;
     *ok_all = *ok_all && ok;
@@ -1042,7 +1063,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
     stopping[c] = raised[c] && sliding[c];
     stuck[c] = !sliding[c] || stopping[c];
   }
-  free(raised); free(was); free(drop); free(rise); free(sliding); free(s0n);
+  free(raised); free(was); free(drop); free(rise); free(sliding); free(s0n); free(ocache); free(oknown);
   return total;
 }
 
@@ -1221,6 +1242,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   }
   TRY(y.W.off = malloc(sizeof(int64_t) * (size_t)(C + 1)));
   TRY(y.W.len = malloc(sizeof(int32_t) * (size_t)(C + 1)));
+  TRY(y.W.dia = malloc(sizeof(int64_t) * (size_t)(C + 1)));
   y.W.m = (int)C;
   {
     int64_t tot = 0;
@@ -1281,6 +1303,9 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
       y.W.col[j + 1] = cv;
       memcpy(y.W.val + (j + 1) * KK, bv, sizeof bv);
     }
+    y.W.dia[c] = -1;
+    for (int64_t e = y.W.off[c]; e < at; e++)
+      if (y.W.col[e] == c) y.W.dia[c] = e;
   }
   /* 5. the solve */
   TRY(stuck = malloc((size_t)C + 1));
