@@ -64,6 +64,7 @@ typedef struct {
 } lprob_t;
 
 static double vnorm(const double *a) {
+  if (K == 1) return fabs(a[0]); /* = sqrt(a^2) exactly in binary floating point, unless a^2 underflows */
   double r = a[0] * a[0];
   for (int k = 1; k < K; k++) r = r + a[k] * a[k];
   return sqrt(r);
