@@ -144,6 +144,19 @@ typedef struct {
   int64_t cap;
 } sky_t;
 
+/* a block's factorised free block, kept for the step: the block's matrix is the same in every
+ * Coulomb pass and outer iteration, so while its free set is too the factors are (reused as they
+ * are: the same bits as refactorising) */
+typedef struct {
+  int valid, m;
+  uint8_t *nd; /* the free set the factors belong to (dofs per contact) */
+  sky_t S;
+} fcache_t;
+
+static void fcache_free(fcache_t *c) {
+  free(c->nd); free(c->S.first); free(c->S.row); free(c->S.D); free(c->S.val);
+}
+
 /* column k of Z_c: a free contact (nd = K) has the unit vectors, a turning one (3D, nd = 1) its
  * circle's tangent tdir */
 static const double unit_z[2] = {1.0, 0.0}; /* (unused stand-in when no contact turns) */
@@ -471,7 +484,7 @@ static uint64_t hash_set(const int *st, int m) {
 /* minimise f.W f/2 + u0.f over |f_c| <= bound_c from the warm start f (m*K, in/out).
  * Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters: iterations. */
 static int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
-                         int32_t *order_cache, uint8_t *order_known) {
+                         int32_t *order_cache, uint8_t *order_known, fcache_t *fc) {
   const int m = P->m;
   *iters = 0;
   if (m == 0) return 1;
@@ -519,16 +532,36 @@ static int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int
     if (nfree) { /* the free block, exactly: (W_FF + eps) d = -u_F */
       matvec(P, f, w->u);
       number_dofs(P, w);
-      if (sky_build(&w->S, P, w->order, w->nd, w->start, NULL, eps, NULL) != 0) return -1;
-      double maxd = 0.0;
-      for (int R = 0; R < w->S.n; R++) {
-        double v = w->S.val[w->S.row[R] + (R - w->S.first[R])];
-        if (v > maxd) maxd = v;
+      sky_t *S = &w->S;
+      int known = 0;
+      if (fc) { /* this block's factors, kept while its free set stays */
+        S = &fc->S;
+        known = fc->valid && fc->m == m;
+        for (int c = 0; known && c < m; c++) known = fc->nd[c] == w->nd[c];
+        if (!known && !fc->nd) {
+          const size_t mk = (size_t)(m + 1) * K;
+          fc->nd = malloc((size_t)m + 1);
+          S->first = malloc(sizeof(int) * mk); S->row = malloc(sizeof(int64_t) * mk); S->D = malloc(sizeof(double) * mk);
+          if (!fc->nd || !S->first || !S->row || !S->D) return -1;
+        }
       }
-      sky_factor(&w->S, 1e-15 * maxd);
+      if (!known) {
+        if (sky_build(S, P, w->order, w->nd, w->start, NULL, eps, NULL) != 0) return -1;
+        double maxd = 0.0;
+        for (int R = 0; R < S->n; R++) {
+          double v = S->val[S->row[R] + (R - S->first[R])];
+          if (v > maxd) maxd = v;
+        }
+        sky_factor(S, 1e-15 * maxd);
+        if (fc) {
+          fc->m = m;
+          for (int c = 0; c < m; c++) fc->nd[c] = (uint8_t)w->nd[c];
+          fc->valid = 1;
+        }
+      }
       for (int c = 0; c < m; c++)
         if (w->nd[c]) for (int k = 0; k < K; k++) w->rhs[w->start[c] + k] = -w->u[c * K + k];
-      sky_solve(&w->S, w->rhs);
+      sky_solve(S, w->rhs);
       double alpha = 1.0, best = INFINITY;
       int blocking = -1, nout = 0;
       for (int c = 0; c < m; c++) {
@@ -885,7 +918,7 @@ static void lprob_free(lprob_t *P) { free(P->off); free(P->dia); free(P->len); f
 /* restricted additive Schwarz on the bounds y->bound from the warm start y->f; returns outer
  * iterations (>= 0), or -1 out of memory; *ok: converged */
 static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_unconv, int64_t *newton,
-                   int32_t *ocache, uint8_t *oknown) {
+                   int32_t *ocache, uint8_t *oknown, fcache_t *fcache) {
   const int64_t C = y->C;
   double bmax = 1e-300;
 #pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : bmax)
@@ -952,7 +985,7 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
           for (int r = 0; r < m; r++)
             for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
           int its, conv = local_bounded(Pp, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, ocache + B->eoff[b],
-                                        oknown + b);
+                                        oknown + b, fcache + b);
           if (conv < 0) atomic_store(&failed, 1);
           unconv += conv == 0;
           nits += its;
@@ -1012,7 +1045,8 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
    * graphs, from W, are the same in every pass and outer iteration) */
   int32_t *ocache = malloc(sizeof(int32_t) * (size_t)(B->eoff[B->nblk] + 1));
   uint8_t *oknown = calloc((size_t)B->nblk + 1, 1);
-  if (!raised || !was || !drop || !rise || !sliding || !s0n || !ocache || !oknown) return -1;
+  fcache_t *fcache = calloc((size_t)B->nblk + 1, sizeof(fcache_t)); /* and its factors */
+  if (!raised || !was || !drop || !rise || !sliding || !s0n || !ocache || !oknown || !fcache) return -1;
   double mu_s = s->mu_s, mu_d = s->mu_d, umax = 0.0;
 #pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : umax)
   for (int64_t c = 0; c < C; c++) {
@@ -1029,7 +1063,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
 #pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
     for (int64_t c = 0; c < C; c++) y->bound[c] = y->mu[c] * y->N[c];
     int ok;
-    int its = schwarz(s, y, B, &ok, local_unconv, newton, ocache, oknown);
+    int its = schwarz(s, y, B, &ok, local_unconv, newton, ocache, oknown, fcache);
     if (its < 0) return -1;
     total += its;
     *ok_all = *ok_all && ok;
@@ -1065,6 +1099,8 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
     stuck[c] = !sliding[c] || stopping[c];
   }
   free(raised); free(was); free(drop); free(rise); free(sliding); free(s0n); free(ocache); free(oknown);
+  for (int b = 0; b < B->nblk; b++) fcache_free(&fcache[b]);
+  free(fcache);
   return total;
 }
 
