@@ -913,12 +913,101 @@ static void local_problem(const sys_t *y, const int32_t *E, int m, const double 
   for (int r = 0; r < m; r++) loc[E[r]] = -1;
 }
 
+/* a block's local problem kept for the step: the matrix part of local_problem (W restricted to
+ * the block, plus the damping) is the same in every Coulomb pass and outer iteration; only u0
+ * (the outside held at the iterate) and the bounds change.  upd lists, row by row in W's order,
+ * the entries that move u0: the outside ones and, with damping, the own block */
+typedef struct {
+  int valid;
+  lprob_t P;     /* off, dia, len, col, val (u0, bound: the thread's) */
+  int64_t *uoff, *ue;
+  int32_t *ucol;
+} lcache_t;
+
+static void lcache_free(lcache_t *L) {
+  free(L->P.off); free(L->P.dia); free(L->P.len); free(L->P.col); free(L->P.val);
+  free(L->uoff); free(L->ue); free(L->ucol);
+}
+
+/* the matrix part of block E's local problem into L (once a step), as local_problem makes it */
+static int lcache_build(const sys_t *y, const int32_t *E, int m, double sigma, int32_t *loc, lcache_t *L) {
+  const lprob_t *W = &y->W;
+  int64_t nnz = 0;
+  for (int r = 0; r < m; r++) nnz += W->len[E[r]];
+  L->P.off = malloc(sizeof(int64_t) * (size_t)(m + 1));
+  L->P.dia = malloc(sizeof(int64_t) * (size_t)(m + 1));
+  L->P.len = malloc(sizeof(int32_t) * (size_t)(m + 1));
+  L->P.col = malloc(sizeof(int32_t) * (size_t)(nnz + 1));
+  L->P.val = malloc(sizeof(double) * (size_t)(nnz + 1) * KK);
+  L->uoff = malloc(sizeof(int64_t) * (size_t)(m + 1));
+  L->ue = malloc(sizeof(int64_t) * (size_t)(nnz + 1));
+  L->ucol = malloc(sizeof(int32_t) * (size_t)(nnz + 1));
+  if (!L->P.off || !L->P.dia || !L->P.len || !L->P.col || !L->P.val || !L->uoff || !L->ue || !L->ucol) return -1;
+  for (int r = 0; r < m; r++) loc[E[r]] = r;
+  L->P.m = m;
+  int64_t at = 0, nu = 0;
+  for (int r = 0; r < m; r++) {
+    const int32_t c = E[r];
+    L->P.off[r] = at;
+    L->P.dia[r] = -1;
+    L->uoff[r] = nu;
+    for (int64_t e = W->off[c]; e < W->off[c] + W->len[c]; e++) {
+      const int32_t c2 = W->col[e];
+      const double *Bv = W->val + e * KK;
+      if (loc[c2] >= 0) {
+        if (c2 == c) L->P.dia[r] = at;
+        L->P.col[at] = loc[c2];
+        memcpy(L->P.val + at * KK, Bv, sizeof(double) * KK);
+        if (c2 == c && sigma > 0.0) {
+          for (int k = 0; k < K; k++) L->P.val[at * KK + k * K + k] = Bv[k * K + k] + sigma * Bv[k * K + k];
+          L->ue[nu] = e, L->ucol[nu] = c2, nu++;
+        }
+        at++;
+      } else {
+        L->ue[nu] = e, L->ucol[nu] = c2, nu++;
+      }
+    }
+    L->P.len[r] = (int32_t)(at - L->P.off[r]);
+  }
+  L->uoff[m] = nu;
+  for (int r = 0; r < m; r++) loc[E[r]] = -1;
+  L->valid = 1;
+  return 0;
+}
+
+/* u0 and the bounds of block E from its cached matrix part: the very updates of local_problem,
+ * in the same order */
+static void lcache_u0(const sys_t *y, const int32_t *E, int m, const double *f, double sigma, const lcache_t *L,
+                      double *u0, double *bound) {
+  const lprob_t *W = &y->W;
+  for (int r = 0; r < m; r++) {
+    const int32_t c = E[r];
+    bound[r] = y->bound[c];
+    double uc[K];
+    for (int k = 0; k < K; k++) uc[k] = y->ufree[c * K + k];
+    for (int64_t q = L->uoff[r]; q < L->uoff[r + 1]; q++) {
+      const int32_t c2 = L->ucol[q];
+      const double *Bv = W->val + L->ue[q] * KK;
+      if (c2 == c) {
+        for (int k = 0; k < K; k++) {
+          const double D = sigma * Bv[k * K + k];
+          uc[k] = uc[k] - D * f[c * K + k];
+        }
+      } else {
+        for (int k = 0; k < K; k++)
+          for (int k2 = 0; k2 < K; k2++) uc[k] = uc[k] + Bv[k * K + k2] * f[(int64_t)c2 * K + k2];
+      }
+    }
+    for (int k = 0; k < K; k++) u0[r * K + k] = uc[k];
+  }
+}
+
 static void lprob_free(lprob_t *P) { free(P->off); free(P->dia); free(P->len); free(P->col); free(P->val); free(P->u0); free(P->bound); }
 
 /* restricted additive Schwarz on the bounds y->bound from the warm start y->f; returns outer
  * iterations (>= 0), or -1 out of memory; *ok: converged */
 static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_unconv, int64_t *newton,
-                   int32_t *ocache, uint8_t *oknown, fcache_t *fcache) {
+                   int32_t *ocache, uint8_t *oknown, fcache_t *fcache, lcache_t *lcache) {
   const int64_t C = y->C;
   double bmax = 1e-300;
 #pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : bmax)
@@ -981,10 +1070,17 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
         for (int b; (b = atomic_fetch_add(&next, 1)) < B->nblk;) {
           const int32_t *E = B->ext + B->eoff[b];
           const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
-          local_problem(y, E, m, y->f, sigma, loc, Pp);
+          /* the block's matrix part once a step (lcache), u0 and the bounds every time */
+          lcache_t *L = lcache + b;
+          if (!L->valid && lcache_build(y, E, m, sigma, loc, L) != 0) atomic_store(&failed, 1);
+          lprob_t Pv = L->P;
+          Pv.u0 = Pp->u0;
+          Pv.bound = Pp->bound;
+          if (L->valid) lcache_u0(y, E, m, y->f, sigma, L, Pv.u0, Pv.bound);
+          else local_problem(y, E, m, y->f, sigma, loc, Pp), Pv = *Pp;
           for (int r = 0; r < m; r++)
             for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
-          int its, conv = local_bounded(Pp, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, ocache + B->eoff[b],
+          int its, conv = local_bounded(&Pv, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, ocache + B->eoff[b],
                                         oknown + b, fcache + b);
           if (conv < 0) atomic_store(&failed, 1);
           unconv += conv == 0;
@@ -1046,7 +1142,8 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   int32_t *ocache = malloc(sizeof(int32_t) * (size_t)(B->eoff[B->nblk] + 1));
   uint8_t *oknown = calloc((size_t)B->nblk + 1, 1);
   fcache_t *fcache = calloc((size_t)B->nblk + 1, sizeof(fcache_t)); /* and its factors */
-  if (!raised || !was || !drop || !rise || !sliding || !s0n || !ocache || !oknown || !fcache) return -1;
+  lcache_t *lcache = calloc((size_t)B->nblk + 1, sizeof(lcache_t)); /* and its matrix */
+  if (!raised || !was || !drop || !rise || !sliding || !s0n || !ocache || !oknown || !fcache || !lcache) return -1;
   double mu_s = s->mu_s, mu_d = s->mu_d, umax = 0.0;
 #pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : umax)
   for (int64_t c = 0; c < C; c++) {
@@ -1063,7 +1160,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
 #pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
     for (int64_t c = 0; c < C; c++) y->bound[c] = y->mu[c] * y->N[c];
     int ok;
-    int its = schwarz(s, y, B, &ok, local_unconv, newton, ocache, oknown, fcache);
+    int its = schwarz(s, y, B, &ok, local_unconv, newton, ocache, oknown, fcache, lcache);
     if (its < 0) return -1;
     total += its;
     *ok_all = *ok_all && ok;
@@ -1099,8 +1196,9 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
     stuck[c] = !sliding[c] || stopping[c];
   }
   free(raised); free(was); free(drop); free(rise); free(sliding); free(s0n); free(ocache); free(oknown);
-  for (int b = 0; b < B->nblk; b++) fcache_free(&fcache[b]);
+  for (int b = 0; b < B->nblk; b++) { fcache_free(&fcache[b]); lcache_free(&lcache[b]); }
   free(fcache);
+  free(lcache);
   return total;
 }
 
