@@ -161,15 +161,20 @@ def random_scenes(draw):
                adaptive=draw(st.booleans()))
 
 
+def assert_lockstep(scene, steps, **same):
+    """Reference and native advanced one step at a time agree after every step (assert_same)."""
+    ref = Simulation(scene, backend="reference").engine
+    nat = NativeEngine(scene)
+    for _ in range(steps):
+        ref.advance(1)
+        nat.advance(1)
+        assert_same(ref, nat, f"step {ref.step}", **same)
+
+
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_scenes())
 def test_random_scenes_agree_step_by_step(scene):
-    ref = Simulation(scene, backend="reference").engine
-    nat = NativeEngine(scene)
-    for _ in range(60):
-        ref.advance(1)
-        nat.advance(1)
-        assert_same(ref, nat, f"step {ref.step}")
+    assert_lockstep(scene, 60)
 
 
 # ----------------------------------------------------------------------------- determinism

@@ -24,7 +24,7 @@ if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
 
 from lattice_solid.native_engine import NativeEngine  # noqa: E402
 
-from test_native import EXAMPLES, assert_same, gas, _state_bytes  # noqa: E402
+from test_native import EXAMPLES, assert_lockstep, assert_same, gas, _state_bytes  # noqa: E402
 
 
 def with_params(scene, **changes):
@@ -131,12 +131,7 @@ def implicit_scenes(draw):
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(implicit_scenes())
 def test_random_implicit_scenes_agree_step_by_step(scene):
-    ref = Simulation(scene, backend="reference").engine
-    nat = NativeEngine(scene)
-    for _ in range(40):
-        ref.advance(1)
-        nat.advance(1)
-        assert_same(ref, nat, f"step {ref.step}", rel_F(scene), states=scene.params.friction_subdomains is None)
+    assert_lockstep(scene, 40, rel_F=rel_F(scene), states=scene.params.friction_subdomains is None)
 
 
 def test_implicit_thread_count_independence():

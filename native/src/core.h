@@ -44,7 +44,6 @@ struct lsm {
   int fr_maxit, fr_width;  /* implicit solve: iteration cap; overlap layers */
   /* particles, internal order */
   int cur;
-  int sbuf;   /* the buffer the step in progress writes (the neighbour build reads it) */
   int pend;   /* 1: the last gather already did the next step's first kick and drift */
   double pend_tot[8]; /* ... their ledger partials, non-finite flag, two largest squared displacements */
   double *x[3][3], *v[3][3], *F[3][3], *Fd[3][3];

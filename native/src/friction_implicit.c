@@ -714,8 +714,7 @@ static void sys_free(sys_t *y) {
 
 /* ------------------------------------------------------------------ the Schwarz iteration */
 typedef struct {
-  int nblk, mmax;  /* blocks; contacts of the largest extended block */
-  int64_t nnzmax;  /* W blocks of the largest extended block (the size of each thread's workspace) */
+  int nblk, mmax;  /* blocks; contacts of the largest extended block (the size of each thread's workspace) */
   int64_t *ooff, *eoff; /* owned / extended contacts of block k: own[ooff[k] ..), ext[eoff[k] ..) */
   int32_t *own, *ext;
 } blocks_t;
@@ -799,9 +798,9 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
   /* extension: breadth-first over `width` layers, each block on its own (in parallel: every block's
    * list depends on the graph only), then sorted ascending and concatenated in block order */
   int32_t **lists = calloc((size_t)nblk + 1, sizeof(int32_t *));
-  int64_t *counts = calloc((size_t)nblk + 1, sizeof(int64_t)), *nnzs = calloc((size_t)nblk + 1, sizeof(int64_t));
+  int64_t *counts = calloc((size_t)nblk + 1, sizeof(int64_t));
   B->eoff = malloc(sizeof(int64_t) * (size_t)(nblk + 1));
-  if (!lists || !counts || !nnzs || !B->eoff) { free(lists); free(counts); free(nnzs); return -1; }
+  if (!lists || !counts || !B->eoff) { free(lists); free(counts); return -1; }
   int fail = 0;
 #pragma omp parallel num_threads(s->threads) if(nblk >= 2) reduction(+ : fail)
   {
@@ -831,9 +830,6 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
       if (!lists[b]) { fail += 1; continue; }
       memcpy(lists[b], list, sizeof(int32_t) * (size_t)cnt);
       counts[b] = cnt;
-      int64_t nnz = 0;
-      for (int64_t r = 0; r < cnt; r++) nnz += y->W.len[list[r]];
-      nnzs[b] = nnz;
     }
     free(member);
     free(list);
@@ -843,7 +839,6 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
     B->eoff[b] = used;
     used += counts[b];
     if (counts[b] > B->mmax) B->mmax = (int)counts[b];
-    if (nnzs[b] > B->nnzmax) B->nnzmax = nnzs[b];
   }
   B->eoff[nblk] = used;
   B->ext = malloc(sizeof(int32_t) * (size_t)(used + 1));
@@ -854,69 +849,17 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
   }
   free(lists);
   free(counts);
-  free(nnzs);
   return fail ? -1 : 0;
 }
 
 static void blocks_free(blocks_t *B) { free(B->ooff); free(B->eoff); free(B->own); free(B->ext); }
 
-/* the local problem of extended block E with the outside frozen at f (damping sigma); loc: a
- * (C) map filled with -1, left so */
-/* arrays of a local problem for up to m contacts and nnz blocks (one per thread, reused) */
-static int lprob_alloc(lprob_t *P, int m, int64_t nnz) {
-  P->off = malloc(sizeof(int64_t) * (size_t)(m + 1));
-  P->len = malloc(sizeof(int32_t) * (size_t)(m + 1));
-  P->dia = malloc(sizeof(int64_t) * (size_t)(m + 1));
-  P->col = malloc(sizeof(int32_t) * (size_t)(nnz + 1));
-  P->val = malloc(sizeof(double) * (size_t)(nnz + 1) * KK);
-  P->u0 = malloc(sizeof(double) * (size_t)(m + 1) * K);
-  P->bound = malloc(sizeof(double) * (size_t)(m + 1));
-  return (P->off && P->len && P->dia && P->col && P->val && P->u0 && P->bound) ? 0 : -1;
-}
-
-/* fill P (allocated by lprob_alloc for at least m contacts and their blocks) */
-static void local_problem(const sys_t *y, const int32_t *E, int m, const double *f, double sigma, int32_t *loc,
-                          lprob_t *P) {
-  const lprob_t *W = &y->W;
-  for (int r = 0; r < m; r++) loc[E[r]] = r;
-  P->m = m;
-  int64_t at = 0;
-  for (int r = 0; r < m; r++) {
-    const int32_t c = E[r];
-    P->off[r] = at;
-    P->dia[r] = -1;
-    P->bound[r] = y->bound[c];
-    double uc[K];
-    for (int k = 0; k < K; k++) uc[k] = y->ufree[c * K + k];
-    for (int64_t e = W->off[c]; e < W->off[c] + W->len[c]; e++) {
-      const int32_t c2 = W->col[e];
-      const double *Bv = W->val + e * KK;
-      if (loc[c2] >= 0) {
-        if (c2 == c) P->dia[r] = at;
-        P->col[at] = loc[c2];
-        memcpy(P->val + at * KK, Bv, sizeof(double) * KK);
-        if (c2 == c && sigma > 0.0)
-          for (int k = 0; k < K; k++) {
-            const double D = sigma * Bv[k * K + k];
-            P->val[at * KK + k * K + k] = Bv[k * K + k] + D;
-            uc[k] = uc[k] - D * f[c * K + k];
-          }
-        at++;
-      } else {
-        for (int k = 0; k < K; k++)
-          for (int k2 = 0; k2 < K; k2++) uc[k] = uc[k] + Bv[k * K + k2] * f[(int64_t)c2 * K + k2];
-      }
-    }
-    P->len[r] = (int32_t)(at - P->off[r]);
-    for (int k = 0; k < K; k++) P->u0[r * K + k] = uc[k];
-  }
-  for (int r = 0; r < m; r++) loc[E[r]] = -1;
-}
-
-/* a block's local problem kept for the step: the matrix part of local_problem (W restricted to
- * the block, plus the damping) is the same in every Coulomb pass and outer iteration; only u0
- * (the outside held at the iterate) and the bounds change.  upd lists, row by row in W's order,
- * the entries that move u0: the outside ones and, with damping, the own block */
+/* The local problem of extended block E: W restricted to the block, the own blocks damped by
+ * sigma (the proximal term), and u0 = u_free + the outside held at the iterate f - the damping
+ * times f.  Its matrix part is the same in every Coulomb pass and outer iteration of a step, so it
+ * is built once (lcache_build); only u0 and the bounds are made every time (lcache_u0).  ue/ucol
+ * list, row by row in W's order, the entries that move u0: the outside ones and, with damping,
+ * the own block. */
 typedef struct {
   int valid;
   lprob_t P;     /* off, dia, len, col, val (u0, bound: the thread's) */
@@ -929,7 +872,8 @@ static void lcache_free(lcache_t *L) {
   free(L->uoff); free(L->ue); free(L->ucol);
 }
 
-/* the matrix part of block E's local problem into L (once a step), as local_problem makes it */
+/* the matrix part of block E's local problem into L (once a step); loc: a (C) map filled with -1,
+ * left so */
 static int lcache_build(const sys_t *y, const int32_t *E, int m, double sigma, int32_t *loc, lcache_t *L) {
   const lprob_t *W = &y->W;
   int64_t nnz = 0;
@@ -975,8 +919,7 @@ static int lcache_build(const sys_t *y, const int32_t *E, int m, double sigma, i
   return 0;
 }
 
-/* u0 and the bounds of block E from its cached matrix part: the very updates of local_problem,
- * in the same order */
+/* u0 and the bounds of block E, the updates in W's row order */
 static void lcache_u0(const sys_t *y, const int32_t *E, int m, const double *f, double sigma, const lcache_t *L,
                       double *u0, double *bound) {
   const lprob_t *W = &y->W;
@@ -1002,7 +945,6 @@ static void lcache_u0(const sys_t *y, const int32_t *E, int m, const double *f, 
   }
 }
 
-static void lprob_free(lprob_t *P) { free(P->off); free(P->dia); free(P->len); free(P->col); free(P->val); free(P->u0); free(P->bound); }
 
 /* restricted additive Schwarz on the bounds y->bound from the warm start y->f; returns outer
  * iterations (>= 0), or -1 out of memory; *ok: converged */
@@ -1029,18 +971,19 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
   memset(locs, 0xff, sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads); /* -1 */
   int outer = 0, fail = 0;
   const int mmax = B->mmax;
-  const int64_t nnzmax = B->nnzmax;
-  /* one local-problem workspace per thread for the whole solve, sized for the largest block (the
-   * skyline keeps its grown envelope): no allocation, no page faults inside the outer iterations */
+  /* one workspace per thread for the whole solve, sized for the largest block (iterate g, u0 and
+   * bounds of the block in hand, the local solver's arrays): no allocation inside the iterations */
   const int nth = s->threads;
-  lprob_t *Ps = calloc((size_t)nth, sizeof(lprob_t));
   lws_t *ws = calloc((size_t)nth, sizeof(lws_t));
-  double **gs = calloc((size_t)nth, sizeof(double *));
+  double **gs = calloc((size_t)nth, sizeof(double *)), **u0s = calloc((size_t)nth, sizeof(double *)),
+         **bds = calloc((size_t)nth, sizeof(double *));
   double *resv = calloc((size_t)nth * 8, sizeof(double)); /* each thread's residual, a cache line apart */
-  int ready = Ps && ws && gs && resv;
+  int ready = ws && gs && u0s && bds && resv;
   for (int th = 0; ready && th < nth; th++) {
     gs[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
-    ready = gs[th] && lws_alloc(&ws[th], mmax, s->fr_maxit) == 0 && lprob_alloc(&Ps[th], mmax, nnzmax) == 0;
+    u0s[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
+    bds[th] = malloc(sizeof(double) * (size_t)(mmax + 1));
+    ready = gs[th] && u0s[th] && bds[th] && lws_alloc(&ws[th], mmax, s->fr_maxit) == 0;
   }
   if (!ready) fail = 1;
   /* the outer iterations, all inside one parallel region: (1) the blocks (handed out one at a
@@ -1061,7 +1004,6 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
 #pragma omp single
       lsm_barrier_init(&bar, T); /* (implicit barrier after single) */
       int32_t *loc = locs + (int64_t)th * (C + 1);
-      lprob_t *const Pp = &Ps[th];
       lws_t *const wp = &ws[th];
       double *const g = gs[th];
       const int64_t c0 = C * th / T, c1 = C * (th + 1) / T;
@@ -1072,12 +1014,14 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
           const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
           /* the block's matrix part once a step (lcache), u0 and the bounds every time */
           lcache_t *L = lcache + b;
-          if (!L->valid && lcache_build(y, E, m, sigma, loc, L) != 0) atomic_store(&failed, 1);
+          if (!L->valid && lcache_build(y, E, m, sigma, loc, L) != 0) {
+            atomic_store(&failed, 1); /* out of memory: the solve stops after this iteration */
+            continue;
+          }
           lprob_t Pv = L->P;
-          Pv.u0 = Pp->u0;
-          Pv.bound = Pp->bound;
-          if (L->valid) lcache_u0(y, E, m, y->f, sigma, L, Pv.u0, Pv.bound);
-          else local_problem(y, E, m, y->f, sigma, loc, Pp), Pv = *Pp;
+          Pv.u0 = u0s[th];
+          Pv.bound = bds[th];
+          lcache_u0(y, E, m, y->f, sigma, L, Pv.u0, Pv.bound);
           for (int r = 0; r < m; r++)
             for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
           int its, conv = local_bounded(&Pv, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, ocache + B->eoff[b],
@@ -1120,11 +1064,12 @@ static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_
     *newton += nits;
   }
   for (int th = 0; th < nth; th++) {
-    if (Ps) lprob_free(&Ps[th]);
     if (ws) lws_free(&ws[th]);
     if (gs) free(gs[th]);
+    if (u0s) free(u0s[th]);
+    if (bds) free(bds[th]);
   }
-  free(Ps); free(ws); free(gs); free(resv);
+  free(ws); free(gs); free(u0s); free(bds); free(resv);
   free(fn);
   free(locs);
   return fail ? -1 : outer;

@@ -63,6 +63,25 @@ static void book_ledger(lsm *s, const double *tot, double h) {
   if (s->has_plates) s->plate_work += 0.5 * tot[A_PKE] - h * tot[A_PFV];
 }
 
+/* one kick of particle i along axis a by force f: v1 = v0 + h f / m (a plate particle takes its
+ * plate's velocity), and the kick's ledger partials with vavg = (v0 + v1) / 2 (fd: the buffer of
+ * the dissipative force; diss, grav, plates: the scene's features) */
+static inline double kick_axis(const lsm *s, int fd, int i, int a, int pl, double mi, double v0, double f, double h,
+                               int diss, int grav, int plates, double *acc) {
+  double v1 = v0 + h * f / mi;
+  if (pl >= 0) v1 = s->pl_Vnew[pl * 3 + a];
+  if (diss | grav | plates) {
+    double vavg = 0.5 * (v0 + v1);
+    if (diss) acc[A_DISS] += s->Fd[fd][a][i] * vavg;
+    if (grav) acc[A_GRAV] += mi * s->g[a] * vavg;
+    if (pl >= 0) {
+      acc[A_PKE] += mi * (v1 * v1 - v0 * v0);
+      acc[A_PFV] += f * vavg;
+    }
+  }
+  return v1;
+}
+
 /* kick 2 of particle i in place on buffer t (acc: the block's ledger partials) */
 static inline void kick2_particle(lsm *s, int t, int i, double h, double *acc) {
   const double mi = s->m[i];
@@ -70,18 +89,8 @@ static inline void kick2_particle(lsm *s, int t, int i, double h, double *acc) {
   const int diss = s->has_diss, grav = s->has_gravity, plates = s->has_plates;
   double vv[DIM], ff = 0.0;
   for (int a = 0; a < DIM; a++) {
-    double v0 = s->v[t][a][i], f = s->F[t][a][i];
-    double v1 = v0 + h * f / mi;
-    if (pl >= 0) v1 = s->pl_Vnew[pl * 3 + a];
-    if (diss | grav | plates) {
-      double vavg = 0.5 * (v0 + v1);
-      if (diss) acc[A_DISS] += s->Fd[t][a][i] * vavg;
-      if (grav) acc[A_GRAV] += mi * s->g[a] * vavg;
-      if (pl >= 0) {
-        acc[A_PKE] += mi * (v1 * v1 - v0 * v0);
-        acc[A_PFV] += f * vavg;
-      }
-    }
+    double f = s->F[t][a][i];
+    double v1 = kick_axis(s, t, i, a, pl, mi, s->v[t][a][i], f, h, diss, grav, plates, acc);
     s->v[t][a][i] = v1;
     vv[a] = v1;
     ff += f * 0.0 + v1 * 0.0; /* NaN/inf propagate: finite iff ff == 0 */
@@ -396,18 +405,7 @@ static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, double dt, do
     const int pl = plates ? s->plate[i] : -1;
     double dx[DIM], dd[DIM];
     for (int a = 0; a < DIM; a++) {
-      double v0 = s->v[c][a][i];
-      double v1 = v0 + h * s->F[c][a][i] / mi;
-      if (pl >= 0) v1 = s->pl_Vnew[pl * 3 + a];
-      if (diss | grav | plates) {
-        double vavg = 0.5 * (v0 + v1);
-        if (diss) acc[A_DISS] += s->Fd[c][a][i] * vavg;
-        if (grav) acc[A_GRAV] += mi * s->g[a] * vavg;
-        if (pl >= 0) {
-          acc[A_PKE] += mi * (v1 * v1 - v0 * v0);
-          acc[A_PFV] += s->F[c][a][i] * vavg;
-        }
-      }
+      double v1 = kick_axis(s, c, i, a, pl, mi, s->v[c][a][i], s->F[c][a][i], h, diss, grav, plates, acc);
       s->v[t][a][i] = v1;
       dx[a] = dt * v1;
     }
@@ -498,8 +496,7 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
   double t_start = omp_get_wtime();
   int rc = 0;
   for (int64_t it = 0; it < nsteps; it++) {
-    const int c = s->cur, t = lsm_next(c);
-    s->sbuf = t;
+    const int c = s->cur, t = lsm_next(c); /* (lsm_build reads buffer lsm_next(cur) too) */
     if (s->adaptive) s->dt = adaptive_dt(s);
     const double dt = s->dt;
     /* what a failed step puts back (x, v, F of buffer c stay untouched) */
@@ -598,7 +595,7 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     }
     s->cur = t;
   }
-  s->pend = 0; /* (a stop inside the loop leaves none pending; the last step drifts nothing) */
+  s->pend = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
   s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
   return rc;
 }

@@ -96,7 +96,7 @@ static inline int64_t pair_key(const lsm *s, int32_t i, int32_t j) {
 
 int FN(lsm_build)(lsm *s, int initial) {
   const int n = s->n, T = s->threads;
-  const int t = initial ? s->cur : s->sbuf; /* buffer holding the positions of this build */
+  const int t = initial ? s->cur : lsm_next(s->cur); /* buffer holding the positions of this build */
   double t0 = omp_get_wtime();
   /* 1. friction history of the current contacts, keyed by user pair */
   carry_t *carry = NULL;
