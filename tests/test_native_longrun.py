@@ -1,0 +1,158 @@
+"""Long runs: reference and native agree over thousands of steps, not only a few hundred.
+
+Two regimes, two kinds of agreement:
+
+- Damped bonded lattices pulled to complete failure are not chaotic on these horizons: over
+  the whole run (thousands of steps, fracture included) the two backends stay within round-off
+  of each other, break the same bonds at the same steps and see the same peak plate force.
+- A sheared frictional gouge is chaotic: round-off differences between the backends grow until
+  the discrete state (contacts, sliding) differs, here within ~4000 steps.  From then on only
+  statistics can agree.  The yardstick is the scatter that round-off alone produces: an
+  ensemble of native runs of the same scene, member m differing by a 1e-12 nudge to one
+  velocity component.  The reference's time-averaged macroscopic observables (macroscopic
+  friction, sliding contacts, contacts, frictional heating rate, dilation, kinetic energy) must
+  fall inside that scatter: |z| < Z_MAX with z = (ref - mean) / (sd sqrt(1 + 1/M)).
+  The same statistic must reject native runs with a 10 % error in a friction coefficient
+  (test_long_run_statistics_detect_a_friction_error), so the comparison has power.
+
+The members are deterministic: this is a fixed draw, not a random test.  With M = 16 members,
+six observables and Z_MAX = 4 (Student t, 15 degrees of freedom), the chance that a correct
+backend fails on a given platform's round-off is about 0.7 %.
+"""
+from __future__ import annotations
+
+import copy
+import functools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lattice_solid import Params, Simulation, triangular_lattice, fcc_lattice
+from lattice_solid.scene import Plate, load_scene
+
+native = pytest.importorskip("lattice_solid.native_engine")
+if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
+    pytest.skip(f"native library not built: {native._LIB_ERROR}", allow_module_level=True)
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+STEPS, EVERY, WINDOW = 16_000, 50, 6_000  # gouge: run length, sampling, start of the averaging window
+MEMBERS, Z_MAX = 16, 4.0
+OBSERVABLES = ("macroscopic friction", "sliding contacts", "contacts", "heating rate", "top plate height",
+               "kinetic energy")
+
+
+# ----------------------------------------------------------------------------- bonded: trajectories
+def tension_2d():
+    """20 x 20 triangular lattice with a little thermal noise, top row pulled up until it fails."""
+    scene = triangular_lattice(20, 20, plate_rows=1, random_velocity=0.01, seed=3,
+                               params=Params(break_strain=0.05, damping=0.01, dt=0.05, friction="spring"))
+    plates = load_scene(EXAMPLES / "lattice2d_tension.toml").plates
+    scene.plates = plates
+    return scene.validate()
+
+
+def tension_3d():
+    """4 x 4 x 5 FCC block, top layer pulled up along z until it fails."""
+    scene = fcc_lattice(4, 4, 5, plate_rows=1, random_velocity=0.01, seed=2,
+                        params=Params(break_strain=0.05, damping=0.01, dt=0.05, friction="spring"))
+    bottom, top = (p for p in sorted(scene.plates, key=lambda p: p.name))
+    scene.plates = [Plate("bottom", bottom.particles, ["velocity"] * 3, np.zeros(3)),
+                    Plate("top", top.particles, ["velocity"] * 3, np.array([0.0, 0.0, 0.01]))]
+    return scene.validate()
+
+
+@pytest.mark.parametrize("build,steps", [(tension_2d, 6000), (tension_3d, 3000)], ids=["2d", "3d"])
+def test_long_run_fracture_stays_trajectory_equal(build, steps):
+    scene = build()
+    ref = Simulation(scene, backend="reference").engine
+    nat = Simulation(scene, backend="native").engine
+    peak = [0.0, 0.0]
+    for _ in range(steps // 100):
+        ref.advance(100)
+        nat.advance(100)
+        scale = float(np.abs(ref.v).max())
+        assert float(np.abs(ref.x - nat.x).max()) <= 1e-9, f"positions separated at step {ref.step}"
+        assert float(np.abs(ref.v - nat.v).max()) <= 1e-8 * scale, f"velocities separated at step {ref.step}"
+        assert np.array_equal(ref.bonds.broken_at, nat.bonds.broken_at), f"bonds broke differently by {ref.step}"
+        assert ref.contact_count() == nat.contact_count(), f"contact counts differ at step {ref.step}"
+        peak = [max(peak[0], abs(ref.plate_forces()["top"][-1])), max(peak[1], abs(nat.plate_forces()["top"][-1]))]
+    broken = int((~ref.bonds_alive()).sum())
+    assert broken > 0.05 * len(ref.bonds_alive()), "the block did not fail: the run tests nothing"
+    assert peak[1] == pytest.approx(peak[0], rel=1e-9)
+    ea, eb = ref.energy(), nat.energy()
+    for k in ("kinetic", "potential", "heat", "residual"):
+        assert abs(ea[k] - eb[k]) <= 1e-9 * max(abs(ea["total"]), 1.0), k
+
+
+# ----------------------------------------------------------------------------- gouge: statistics
+@functools.cache
+def _gouge_example():
+    return load_scene(EXAMPLES / "gouge2d_shear.toml")  # settles its packing: build it once
+
+
+def gouge(mu_dynamic=None, mu_static=None, nudge=0):
+    """The example gouge (300 grains, rough plates, normal force on top) with the spring law;
+    ``nudge`` m > 0 adds 1e-12 to one velocity component (a different one per member)."""
+    scene = copy.deepcopy(_gouge_example())
+    scene.params.friction = "spring"
+    if mu_dynamic is not None:
+        scene.params.mu_dynamic = mu_dynamic
+    if mu_static is not None:
+        scene.params.mu_static = mu_static
+    if nudge:
+        scene.velocity = scene.velocity.copy()
+        scene.velocity[nudge % len(scene.velocity), 0] += 1e-12
+    return scene.validate()
+
+
+def macroscopic(scene, backend="native"):
+    """Time averages over steps WINDOW..STEPS of OBSERVABLES, plus the sliding-count series
+    (to see when the discrete state of two runs parted)."""
+    sim = Simulation(scene, backend=backend)
+    e = sim.engine
+    top = next(p.particles for p in scene.plates if p.name == "top")
+    rows = []
+    for _ in range(STEPS // EVERY):
+        e.advance(EVERY)
+        o = sim.observables()  # the quantities a user's writer records
+        rows.append([o["macroscopic_friction"], o["sliding_contacts"], o["contacts"], e.friction.heat,
+                     float(e.x[top, 1].mean()), o["kinetic"]])
+    rows = np.array(rows)
+    w = WINDOW // EVERY
+    means = rows[w:].mean(0)
+    means[3] = (rows[-1, 3] - rows[w - 1, 3]) / ((STEPS - WINDOW) * scene.params.dt)  # heat per unit time
+    return means, rows[:, 1]
+
+
+@pytest.fixture(scope="module")
+def null_ensemble():
+    runs = [macroscopic(gouge(nudge=m)) for m in range(1, MEMBERS + 1)]
+    means = np.array([r[0] for r in runs])
+    mean, sd = means.mean(0), means.std(0, ddof=1)
+    # the members must have parted (otherwise the scatter is round-off, and z meaningless)
+    assert np.all(sd > 1e-4 * np.abs(mean)), dict(zip(OBSERVABLES, sd))
+    return mean, sd * np.sqrt(1 + 1 / MEMBERS)
+
+
+def z_scores(values, ensemble):
+    mean, spread = ensemble
+    return dict(zip(OBSERVABLES, (values - mean) / spread))
+
+
+def test_long_run_gouge_statistics_match(null_ensemble):
+    ref, ref_sliding = macroscopic(gouge(), backend="reference")
+    nat, nat_sliding = macroscopic(gouge())
+    assert not np.array_equal(ref_sliding, nat_sliding), "runs never parted: lengthen the run"
+    z = z_scores(ref, null_ensemble)
+    bad = {k: round(float(v), 2) for k, v in z.items() if abs(v) >= Z_MAX}
+    assert not bad, f"reference outside the native round-off scatter (|z| >= {Z_MAX}): {bad}; all z: {z}"
+    assert max(abs(v) for v in z_scores(nat, null_ensemble).values()) < Z_MAX
+
+
+@pytest.mark.parametrize("change", [dict(mu_dynamic=0.45), dict(mu_static=0.66)], ids=["mu_dynamic", "mu_static"])
+def test_long_run_statistics_detect_a_friction_error(null_ensemble, change):
+    """A native run whose friction coefficient is 10 % off lies far outside the scatter, member by member."""
+    for m in (1, 2):
+        z = z_scores(macroscopic(gouge(nudge=m, **change))[0], null_ensemble)
+        assert max(abs(v) for v in z.values()) >= 2 * Z_MAX, z
