@@ -344,6 +344,32 @@ def test_blow_up_matches_reference():
         nat.advance(1)
 
 
+@pytest.mark.parametrize("friction", ["spring", "implicit"])
+def test_force_stage_blow_up_keeps_friction_read_outs(friction):
+    """A blow-up found after the forces (a 1e-318 mass: finite drift, infinite velocity at its
+    first contact) puts back what the failed step's friction changed: per-particle heat,
+    sliding and contact counts, as the reference's snapshot does."""
+    scene = gas(2, n=40, friction=friction, seed=3, speed=0.3)
+    scene.params.check_stability = False
+    mass = scene.mass.copy()
+    mass[5] = 1e-318
+    scene = scene.replace(mass=mass).validate()
+    errors, engines = [], []
+    for backend in ("reference", "native"):
+        sim = Simulation(scene, backend=backend)
+        with pytest.raises(BlowUpError) as info, np.errstate(all="ignore"):
+            sim.engine.advance(400)
+        errors.append(info.value)
+        engines.append(sim.engine)
+    assert str(errors[0]) == str(errors[1]) and errors[1].quantity in ("force", "velocity")
+    ref, nat = engines
+    assert ref.friction.heat_particle.sum() > 0
+    np.testing.assert_allclose(nat.friction.heat_particle, ref.friction.heat_particle, rtol=1e-10, atol=1e-16)
+    assert nat.friction.heat == pytest.approx(ref.friction.heat, rel=1e-12)
+    with np.errstate(all="ignore"):
+        assert_same(ref, nat, "after the blow-up")
+
+
 def test_simulation_observables_have_the_reference_keys():
     scene = load_scene(EXAMPLES / "lattice2d_fault_shear.toml")
     rows = {}

@@ -158,7 +158,7 @@ static int alloc_particles(lsm *s) {
   ALLOC(s->m, n); ALLOC(s->rad, n); ALLOC(s->scratch, n);
   ALLOC(s->perm, n); ALLOC(s->iperm, n); ALLOC(s->plate, n);
   ALLOC(s->c_off1, n + 1); ALLOC(s->c_ioff, n + 1);
-  if (s->has_friction) ALLOC(s->heat_p, n);
+  if (s->has_friction) { ALLOC(s->heat_p, n); ALLOC(s->heat_n, n); }
   for (int k = 0; k < n; k++) { s->perm[k] = k; s->iperm[k] = k; s->plate[k] = -1; }
   return 0;
 }
@@ -171,7 +171,7 @@ void lsm_free(lsm *s) {
     free(s->disp[a]); free(s->wft[a]); free(s->wsp[a]); free(s->tsp[a]); free(s->fb[a]); free(s->ft[a]);
     free(s->fc[a]); free(s->fdp[a]); free(s->ffr[a]);
   }
-  free(s->m); free(s->rad); free(s->heat_p); free(s->perm); free(s->iperm); free(s->plate); free(s->scratch);
+  free(s->m); free(s->rad); free(s->heat_p); free(s->heat_n); free(s->perm); free(s->iperm); free(s->plate); free(s->scratch);
   free(s->wsl); free(s->wstop); free(s->wN); free(s->wtouch); free(s->tstop); free(s->pl_off); free(s->pl_mem); free(s->pl_umem); free(s->pl_vel); free(s->pl_val);
   free(s->pl_M); free(s->pl_V); free(s->pl_Vsave); free(s->pl_Vnew);
   free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
@@ -337,6 +337,7 @@ int lsm_init(lsm *s) {
   rc = s->dim == 2 ? lsm_forces_d2(s, s->cur, s->dt, 0, 0, -1) : lsm_forces_d3(s, s->cur, s->dt, 0, 0, -1);
   s->still_initial = 0;
   if (rc) return rc;
+  lsm_commit_heat(s);
   s->vmax2 = s->dim == 2 ? lsm_vmax2_d2(s, s->cur) : lsm_vmax2_d3(s, s->cur);
   memset(s->timer, 0, sizeof s->timer);
   s->initialised = 1;

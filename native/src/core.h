@@ -49,6 +49,8 @@ struct lsm {
   double *x[3][3], *v[3][3], *F[3][3], *Fd[3][3];
   double *disp[3];
   double *m, *rad, *heat_p;
+  double *heat_n; /* friction: per-particle heat written by the evaluation under way (heat_p plus its
+                     heat); swapped with heat_p when the step succeeds, so a failed step leaves heat_p */
   int32_t *perm;   /* internal -> user */
   int32_t *iperm;  /* user -> internal */
   int32_t *plate;  /* plate id or -1 */
@@ -123,6 +125,13 @@ double *lsm_partials(lsm *s, int64_t nblocks);
 
 /* the buffer after b (three rotate) */
 static inline int lsm_next(int b) { return b == 2 ? 0 : b + 1; }
+/* a force evaluation succeeded: its per-particle heat (heat_n) becomes the state's */
+static inline void lsm_commit_heat(lsm *s) {
+  if (!s->has_friction) return;
+  double *h = s->heat_p;
+  s->heat_p = s->heat_n;
+  s->heat_n = h;
+}
 
 /* fixed-size blocks */
 static inline int64_t lsm_nblocks(int64_t n) { return (n + LSM_BLK - 1) / LSM_BLK; }

@@ -1470,7 +1470,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
       hp += y.a[c] >= 0 ? 0.5 * heat_c[c] : heat_c[c];
     }
     for (int a = 0; a < DIM; a++) s->F[t][a][i] = s->F[t][a][i] + (A[a] - Bs[a]);
-    s->heat_p[i] += hp;
+    s->heat_n[i] = s->heat_p[i] + hp;
   }
   s->fr_solves += 1;
   s->fr_iterations += iters;

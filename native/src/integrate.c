@@ -184,7 +184,7 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
     double ew = 0.0, wheat = 0.0, wpot = 0.0, wsl = 0.0, wcn = 0.0, kacc[8] = {0};
     const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
     for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
-      double cons[DIM], diss[DIM], fr[DIM];
+      double cons[DIM], diss[DIM], fr[DIM], hp = fric ? s->heat_p[i] : 0.0; /* heat: pairs, then walls */
       for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
       if (bonds) { /* cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
         double A[DIM] = {0}, B[DIM] = {0};
@@ -197,7 +197,7 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
         for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
       }
       if (pairs) {
-        double A[DIM] = {0}, hp = fric ? s->heat_p[i] : 0.0;
+        double A[DIM] = {0};
         for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
           const int32_t c = s->c_inc[e], q = c >> 1;
           if (!s->ctouch[q]) continue; /* only touching pairs act (touching_pairs) */
@@ -210,7 +210,6 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
             hp += 0.5 * s->cheat[q];
           }
         }
-        if (fric) s->heat_p[i] = hp;
         for (int a = 0; a < DIM; a++) cons[a] = cons[a] + A[a];
       }
       double xi[DIM], vi[DIM];
@@ -261,10 +260,11 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
           wsl += sl;
           wcn += 1.0;
           wheat += h;
-          s->heat_p[i] += h;
+          hp += h;
           wpot += dot(ft, ft);
         }
       }
+      if (fric) s->heat_n[i] = hp;
       if (damp) /* f = -gamma m v  (DampingTerm) */
         for (int a = 0; a < DIM; a++) diss[a] = diss[a] - (gamma * mi) * vi[a];
       for (int a = 0; a < DIM; a++) {
@@ -502,7 +502,8 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     /* what a failed step puts back (x, v, F of buffer c stay untouched) */
     const double save_time = s->time, save_l[3] = {s->dissipated, s->gravity_work, s->plate_work};
     const double save_e[4] = {s->e_bond, s->e_contact, s->e_wall, s->e_fric}, save_vmax2 = s->vmax2;
-    const int64_t save_contacts = s->contacts;
+    const int64_t save_contacts = s->contacts, save_counts[4] = {s->sliding, s->wall_sliding, s->wall_contacts,
+                                                                 s->fr_pairs};
     const double save_released = s->released, save_heat = s->heat;
     if (s->has_plates) memcpy(s->pl_Vsave, s->pl_V, sizeof(double) * 3 * (size_t)s->np);
     double ti0 = omp_get_wtime(), top1, top2;
@@ -581,12 +582,15 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
       s->e_bond = save_e[0], s->e_contact = save_e[1], s->e_wall = save_e[2], s->e_fric = save_e[3];
       s->vmax2 = save_vmax2;
       s->contacts = save_contacts;
+      s->sliding = save_counts[0], s->wall_sliding = save_counts[1], s->wall_contacts = save_counts[2];
+      s->fr_pairs = save_counts[3];
       /* bonds broken in the failed step are intact again (Engine._fail / BondSet.restore) */
       int unbroke = 0;
       for (int64_t q = 0; q < s->nb; q++)
         if (s->broken_at[q] == s->step + 1) { s->alive[q] = 1; s->broken_at[q] = -1; unbroke = 1; }
       s->released = save_released;
-      s->heat = save_heat; /* (the per-particle heat and the friction history are not put back) */
+      s->heat = save_heat; /* heat_p is untouched (this step wrote heat_n); the contact history is not
+                            * put back, so the engine refuses to go on (s->failed) */
       if (unbroke) { FN(lsm_rebuild_bonds)(s); s->cand_dirty = 1; }
       if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
       s->failed = 1;
@@ -594,6 +598,7 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
       break;
     }
     s->cur = t;
+    lsm_commit_heat(s);
   }
   s->pend = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
   s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
