@@ -399,13 +399,6 @@ static double natural_residual(const lprob_t *P, const double *f, double *u) {
   return r;
 }
 
-/* u = W f + u0 over the whole system, rows in parallel (each row is summed alone: the same bits
- * for any thread count) */
-static void matvec_par(const lsm *s, const lprob_t *P, const double *f, double *u) {
-#pragma omp parallel for num_threads(s->threads) if(P->m >= FR_PAR_MIN) schedule(static)
-  for (int c = 0; c < P->m; c++) matvec_row(P, c, f, u);
-}
-
 /* u_c = (W f + u0)_c and the natural residual of contact c */
 static double row_residual(const lprob_t *P, int c, const double *f, double *u) {
   matvec_row(P, c, f, u);
@@ -946,204 +939,268 @@ static void lcache_u0(const sys_t *y, const int32_t *E, int m, const double *f, 
 }
 
 
-/* restricted additive Schwarz on the bounds y->bound from the warm start y->f; returns outer
- * iterations (>= 0), or -1 out of memory; *ok: converged */
-static int schwarz(lsm *s, sys_t *y, const blocks_t *B, int *ok, int64_t *local_unconv, int64_t *newton,
-                   int32_t *ocache, uint8_t *oknown, fcache_t *fcache, lcache_t *lcache) {
-  const int64_t C = y->C;
-  double bmax = 1e-300;
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : bmax)
-  for (int64_t c = 0; c < C; c++) {
-    project(y->f + c * K, y->bound[c]);
-    if (y->bound[c] > bmax) bmax = y->bound[c];
-  }
-  y->W.u0 = y->ufree;
-  y->W.bound = y->bound;
-  const double threshold = s->fr_tol * bmax;
+/* ------------------------------------------------------------------ the solve's thread team */
+/* The hysteresis passes and, inside each, the Schwarz outer iterations run in ONE parallel region:
+ * with the library's passive OpenMP wait policy every parallel region (and every OpenMP barrier)
+ * wakes the sleeping threads through the kernel, ~70 us each on the VMs measured, and a step of
+ * the solve had ~27 of them: 1.9 ms a step of 10,000 grains at 2 threads, that did not shrink with
+ * threads.  Phases are separated by the spin-then-yield barrier (barrier.h).  Contact loops work on
+ * static slices (every contact's result depends on it alone); the reductions are maxima and ORs
+ * (exact in any order); every thread takes the same decisions from the same shared values. */
+typedef struct {
+  lsm *s;
+  sys_t *y;
+  const blocks_t *B;
+  uint8_t *raised, *was, *drop, *rise, *sliding, *stuck, *stopping; /* the hysteresis state per contact */
+  double *s0n;                                                      /* |slip of the last step| */
+  /* per block, for the step: elimination order, factorised free block, local matrix */
+  int32_t *ocache;
+  uint8_t *oknown;
+  fcache_t *fcache;
+  lcache_t *lcache;
+  /* per thread: local-solver workspace, the block's iterate / u0 / bounds, contact -> local index */
+  lws_t *ws;
+  double **gs, **u0s, **bds;
+  int32_t *locs;
+  double *part;       /* per thread, 8 slots a cache line apart: 0 umax, 1 bmax, 2 residual, 3 any */
+  atomic_int *rnext;  /* per run of blocks (one run per thread), the next block to hand out; 16 apart */
+  double *fn;         /* the iterate being built (thread 0 swaps it with y->f) */
+  lsm_barrier bar;
+  atomic_int failed;  /* out of memory in a local solve */
+  int done, ok;       /* thread 0's decisions at the end of an outer iteration */
+} team_t;
+
+/* One hysteresis pass's convex solve: restricted additive Schwarz on the bounds y->bound from the
+ * warm start y->f, run by every thread of the team (th of T).  Returns the outer iterations (the
+ * same on every thread); leaves y->u = W y->f + u_free when it made at least one; tm->ok:
+ * converged. */
+static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int *sense, double threshold, int64_t *unconv, int64_t *nits) {
+  lsm *s = tm->s;
+  sys_t *y = tm->y;
+  const blocks_t *B = tm->B;
+  const int64_t C = y->C, c0 = C * th / T, c1 = C * (th + 1) / T;
   const double sigma = B->nblk > 1 ? DAMPING : 0.0;
+  int32_t *loc = tm->locs + (int64_t)th * (C + 1);
+  lws_t *const wp = &tm->ws[th];
+  double *const g = tm->gs[th];
+  int outer = 0;
   /* at least one outer iteration, even from a warm start within the tolerance: a stuck contact's
    * slip must be driven to zero at every step, or the residual slips the tolerance leaves
    * accumulate in the velocities step after step until the contact counts as sliding */
-  *ok = 0;
-  double *fn = malloc(sizeof(double) * (size_t)(C + 1) * K);
-  int32_t *locs = malloc(sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads);
-  if (!fn || !locs) { free(fn); free(locs); return -1; }
-  memset(locs, 0xff, sizeof(int32_t) * (size_t)(C + 1) * (size_t)s->threads); /* -1 */
-  int outer = 0, fail = 0;
-  const int mmax = B->mmax;
-  /* one workspace per thread for the whole solve, sized for the largest block (iterate g, u0 and
-   * bounds of the block in hand, the local solver's arrays): no allocation inside the iterations */
-  const int nth = s->threads;
-  lws_t *ws = calloc((size_t)nth, sizeof(lws_t));
-  double **gs = calloc((size_t)nth, sizeof(double *)), **u0s = calloc((size_t)nth, sizeof(double *)),
-         **bds = calloc((size_t)nth, sizeof(double *));
-  double *resv = calloc((size_t)nth * 8, sizeof(double)); /* each thread's residual, a cache line apart */
-  int ready = ws && gs && u0s && bds && resv;
-  for (int th = 0; ready && th < nth; th++) {
-    gs[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
-    u0s[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
-    bds[th] = malloc(sizeof(double) * (size_t)(mmax + 1));
-    ready = gs[th] && u0s[th] && bds[th] && lws_alloc(&ws[th], mmax, s->fr_maxit) == 0;
+  for (;;) {
+    double *const fn = tm->fn; /* (thread 0 swaps the iterates only between the barriers below) */
+    const double *const f = y->f;
+    /* (1) the blocks: thread th first solves its own run (the same every iteration, so their
+     * matrices and factors stay in its caches: handing every block out dynamically made the block
+     * solves 11 % slower at 2 threads), then what is left of the others' runs; a ticket counter per
+     * run hands each block out once.  Each block reads y->f and writes only its own contacts of fn. */
+    for (int rr = 0; rr < T; rr++) {
+      const int run = (th + rr) % T, rb1 = (int)((int64_t)B->nblk * (run + 1) / T);
+      for (int b; (b = atomic_fetch_add(&tm->rnext[run * 16], 1)) < rb1;) {
+        const int32_t *E = B->ext + B->eoff[b];
+        const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
+        /* the block's matrix part once a step (lcache), u0 and the bounds every time */
+        lcache_t *L = tm->lcache + b;
+        if (!L->valid && lcache_build(y, E, m, sigma, loc, L) != 0) {
+          atomic_store(&tm->failed, 1); /* out of memory: the solve stops after this iteration */
+          continue;
+        }
+        lprob_t Pv = L->P;
+        Pv.u0 = tm->u0s[th];
+        Pv.bound = tm->bds[th];
+        lcache_u0(y, E, m, f, sigma, L, Pv.u0, Pv.bound);
+        for (int r = 0; r < m; r++)
+          for (int k = 0; k < K; k++) g[r * K + k] = f[(int64_t)E[r] * K + k];
+        int its, conv = local_bounded(&Pv, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, tm->ocache + B->eoff[b],
+                                      tm->oknown + b, tm->fcache + b);
+        if (conv < 0) atomic_store(&tm->failed, 1);
+        *unconv += conv == 0;
+        *nits += its;
+        /* the owners' values (owned and extended lists are both ascending) */
+        int r = 0;
+        for (int64_t o = B->ooff[b]; o < B->ooff[b + 1]; o++) {
+          const int32_t c = B->own[o];
+          while (E[r] != c) r++;
+          for (int k = 0; k < K; k++) fn[(int64_t)c * K + k] = g[r * K + k];
+        }
+      }
+    }
+    lsm_barrier_wait(&tm->bar, sense); /* fn is complete */
+    /* (2) u = W fn + u_free and the natural residual, on this thread's slice */
+    double res = 0.0;
+    for (int64_t c = c0; c < c1; c++) {
+      double v = row_residual(&y->W, (int)c, fn, y->u);
+      if (v > res) res = v;
+    }
+    tm->part[8 * th + 2] = res;
+    lsm_barrier_wait(&tm->bar, sense); /* every slice's residual is in */
+    /* (3) thread 0 takes the new iterate and decides */
+    outer++;
+    if (th == 0) {
+      double rmax = 0.0;
+      for (int k = 0; k < T; k++)
+        if (tm->part[8 * k + 2] > rmax) rmax = tm->part[8 * k + 2];
+      { double *tmp = y->f; y->f = tm->fn; tm->fn = tmp; } /* the new iterate (no copy) */
+      tm->ok = rmax <= threshold;
+      tm->done = atomic_load(&tm->failed) || tm->ok || outer >= s->fr_maxit;
+      for (int k = 0; k < T; k++) atomic_store(&tm->rnext[k * 16], (int)((int64_t)B->nblk * k / T));
+    }
+    lsm_barrier_wait(&tm->bar, sense); /* the decision and the iterate are visible */
+    if (tm->done) return outer;
   }
-  if (!ready) fail = 1;
-  /* the outer iterations, all inside one parallel region: (1) the blocks (handed out one at a
-   * time: each reads the iterate y->f and writes only the contacts it owns into fn), (2) u =
-   * W fn + u_free and the natural residual (static slices), (3) thread 0 takes the new iterate
-   * and decides; a spin-then-yield barrier between the phases (barrier.h) */
-  if (!fail && s->fr_maxit > 0) {
-    lsm_barrier bar;
-    atomic_int next, failed;
-    atomic_store(&next, 0);
-    atomic_store(&failed, 0);
-    int done = 0;
-    int64_t unconv = 0, nits = 0;
+}
+
+/* the static/dynamic hysteresis loop (reference solve_coulomb), every thread of the team; returns
+ * the outer iterations summed over the passes; leaves y->u = W y->f + u_free */
+static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unconv, int64_t *nits) {
+  lsm *s = tm->s;
+  sys_t *y = tm->y;
+  const int64_t C = y->C, c0 = C * th / T, c1 = C * (th + 1) / T;
+  const double mu_s = s->mu_s, mu_d = s->mu_d;
+  int sense = 0;
+  double um = 0.0;
+  for (int64_t c = c0; c < c1; c++) {
+    tm->was[c] = y->stop0[c];
+    tm->raised[c] = tm->was[c];
+    if (tm->raised[c]) y->mu[c] = mu_s;
+    tm->s0n[c] = vnorm(y->slip0 + c * K);
+    for (int k = 0; k < K; k++) if (fabs(y->ufree[c * K + k]) > um) um = fabs(y->ufree[c * K + k]);
+  }
+  tm->part[8 * th] = um;
+  lsm_barrier_wait(&tm->bar, &sense);
+  double umax = 0.0;
+  for (int k = 0; k < T; k++) if (tm->part[8 * k] > umax) umax = tm->part[8 * k];
+  const double u_tol = s->fr_tol * (umax > 1e-300 ? umax : 1e-300);
+  int64_t total = 0;
+  *ok_all = 1;
+  int u_current = 0; /* y->u = W y->f + u_free */
+  for (int64_t pass = 0; pass < 2 * C + 1; pass++) {
+    double bm = 1e-300;
+    for (int64_t c = c0; c < c1; c++) {
+      y->bound[c] = y->mu[c] * y->N[c];
+      project(y->f + c * K, y->bound[c]);
+      if (y->bound[c] > bm) bm = y->bound[c];
+    }
+    tm->part[8 * th + 1] = bm;
+    lsm_barrier_wait(&tm->bar, &sense); /* the bounds and the projected warm start are in */
+    double bmax = 1e-300;
+    for (int k = 0; k < T; k++) if (tm->part[8 * k + 1] > bmax) bmax = tm->part[8 * k + 1];
+    int its = 0;
+    if (th == 0) tm->ok = 0; /* (thread 0 alone writes and reads ok) */
+    if (s->fr_maxit > 0) its = team_schwarz(tm, th, T, &sense, s->fr_tol * bmax, unconv, nits);
+    if (atomic_load(&tm->failed)) return -1; /* (every thread sees it after the last barrier) */
+    total += its;
+    if (th == 0) *ok_all = *ok_all && tm->ok;
+    if (its == 0) { /* no iteration made u: u = W f + u_free */
+      for (int64_t c = c0; c < c1; c++) matvec_row(&y->W, (int)c, y->f, y->u);
+      lsm_barrier_wait(&tm->bar, &sense);
+    }
+    u_current = 1;
+    int any = 0;
+    for (int64_t c = c0; c < c1; c++) {
+      const double *uc = y->u + c * K;
+      const double un = vnorm(uc);
+      tm->sliding[c] = un > u_tol;
+      const int protect = tm->raised[c] && !(tm->was[c] && un >= tm->s0n[c]);
+      tm->drop[c] = tm->sliding[c] && y->mu[c] > mu_d && !protect;
+      double us = 0.0;
+      for (int k = 0; k < K; k++) us += uc[k] * y->slip0[c * K + k];
+      tm->rise[c] = mu_s > mu_d && y->sl0[c] && !tm->raised[c] && !tm->was[c] && tm->sliding[c] && us < 0.0;
+      any |= tm->drop[c] | tm->rise[c];
+    }
+    tm->part[8 * th + 3] = any;
+    lsm_barrier_wait(&tm->bar, &sense); /* every slice's verdict is in */
+    for (int k = 0; k < T; k++) any |= tm->part[8 * k + 3] != 0.0;
+    if (!any) break;
+    for (int64_t c = c0; c < c1; c++) { /* (the next pass's barrier orders these before any read) */
+      if (tm->drop[c]) y->mu[c] = mu_d;
+      if (tm->rise[c]) y->mu[c] = mu_s;
+      tm->raised[c] = (tm->raised[c] && !tm->drop[c]) || tm->rise[c];
+      if (tm->drop[c]) {
+        tm->was[c] = 0;
+        project(y->f + c * K, y->mu[c] * y->N[c]);
+      }
+    }
+    u_current = 0;
+  }
+  if (!u_current) { /* the pass cap ended the loop after an update */
+    lsm_barrier_wait(&tm->bar, &sense);
+    for (int64_t c = c0; c < c1; c++) matvec_row(&y->W, (int)c, y->f, y->u);
+  }
+  for (int64_t c = c0; c < c1; c++) {
+    tm->stopping[c] = tm->raised[c] && tm->sliding[c];
+    tm->stuck[c] = !tm->sliding[c] || tm->stopping[c];
+  }
+  return total;
+}
+
+/* The solve: allocates the team's state, runs team_coulomb on s->threads threads, frees.  Returns
+ * the outer iterations (-1: out of memory); y->u = W y->f + u_free on return. */
+static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_t *stopping, int *ok_all,
+                            int64_t *local_unconv, int64_t *newton) {
+  const int64_t C = y->C;
+  const int nth = s->threads, mmax = B->mmax;
+  team_t tm;
+  memset(&tm, 0, sizeof tm);
+  tm.s = s, tm.y = y, tm.B = B, tm.stuck = stuck, tm.stopping = stopping;
+  tm.raised = malloc((size_t)C + 1), tm.was = malloc((size_t)C + 1), tm.drop = malloc((size_t)C + 1);
+  tm.rise = malloc((size_t)C + 1), tm.sliding = malloc((size_t)C + 1);
+  tm.s0n = malloc(sizeof(double) * (size_t)(C + 1));
+  tm.ocache = malloc(sizeof(int32_t) * (size_t)(B->eoff[B->nblk] + 1));
+  tm.oknown = calloc((size_t)B->nblk + 1, 1);
+  tm.fcache = calloc((size_t)B->nblk + 1, sizeof(fcache_t));
+  tm.lcache = calloc((size_t)B->nblk + 1, sizeof(lcache_t));
+  tm.fn = malloc(sizeof(double) * (size_t)(C + 1) * K);
+  tm.locs = malloc(sizeof(int32_t) * (size_t)(C + 1) * (size_t)nth);
+  tm.ws = calloc((size_t)nth, sizeof(lws_t));
+  tm.gs = calloc((size_t)nth, sizeof(double *)), tm.u0s = calloc((size_t)nth, sizeof(double *));
+  tm.bds = calloc((size_t)nth, sizeof(double *));
+  tm.part = calloc((size_t)nth * 8, sizeof(double));
+  tm.rnext = malloc(sizeof(atomic_int) * 16 * (size_t)nth);
+  int ready = tm.raised && tm.was && tm.drop && tm.rise && tm.sliding && tm.s0n && tm.ocache && tm.oknown &&
+              tm.fcache && tm.lcache && tm.fn && tm.locs && tm.ws && tm.gs && tm.u0s && tm.bds && tm.part && tm.rnext;
+  for (int th = 0; ready && th < nth; th++) {
+    tm.gs[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
+    tm.u0s[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
+    tm.bds[th] = malloc(sizeof(double) * (size_t)(mmax + 1));
+    ready = tm.gs[th] && tm.u0s[th] && tm.bds[th] && lws_alloc(&tm.ws[th], mmax, s->fr_maxit) == 0;
+  }
+  int64_t total = -1;
+  if (ready) {
+    memset(tm.locs, 0xff, sizeof(int32_t) * (size_t)(C + 1) * (size_t)nth); /* -1 */
+    for (int k = 0; k < nth; k++) atomic_init(&tm.rnext[k * 16], (int)((int64_t)B->nblk * k / nth));
+    atomic_init(&tm.failed, 0);
+    y->W.u0 = y->ufree;
+    y->W.bound = y->bound;
+    int64_t unconv = 0, nits = 0, tot = 0;
+    int ok = 1;
     const int par = B->nblk >= 2 || C >= FR_PAR_MIN;
 #pragma omp parallel num_threads(nth) if(par) reduction(+ : unconv, nits)
     {
       const int th = omp_get_thread_num(), T = omp_get_num_threads();
 #pragma omp single
-      lsm_barrier_init(&bar, T); /* (implicit barrier after single) */
-      int32_t *loc = locs + (int64_t)th * (C + 1);
-      lws_t *const wp = &ws[th];
-      double *const g = gs[th];
-      const int64_t c0 = C * th / T, c1 = C * (th + 1) / T;
-      int sense = 0;
-      for (;;) {
-        for (int b; (b = atomic_fetch_add(&next, 1)) < B->nblk;) {
-          const int32_t *E = B->ext + B->eoff[b];
-          const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
-          /* the block's matrix part once a step (lcache), u0 and the bounds every time */
-          lcache_t *L = lcache + b;
-          if (!L->valid && lcache_build(y, E, m, sigma, loc, L) != 0) {
-            atomic_store(&failed, 1); /* out of memory: the solve stops after this iteration */
-            continue;
-          }
-          lprob_t Pv = L->P;
-          Pv.u0 = u0s[th];
-          Pv.bound = bds[th];
-          lcache_u0(y, E, m, y->f, sigma, L, Pv.u0, Pv.bound);
-          for (int r = 0; r < m; r++)
-            for (int k = 0; k < K; k++) g[r * K + k] = y->f[(int64_t)E[r] * K + k];
-          int its, conv = local_bounded(&Pv, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, ocache + B->eoff[b],
-                                        oknown + b, fcache + b);
-          if (conv < 0) atomic_store(&failed, 1);
-          unconv += conv == 0;
-          nits += its;
-          /* the owners' values (owned and extended lists are both ascending) */
-          int r = 0;
-          for (int64_t o = B->ooff[b]; o < B->ooff[b + 1]; o++) {
-            const int32_t c = B->own[o];
-            while (E[r] != c) r++;
-            for (int k = 0; k < K; k++) fn[(int64_t)c * K + k] = g[r * K + k];
-          }
-        }
-        lsm_barrier_wait(&bar, &sense); /* fn is complete */
-        double res = 0.0;
-        for (int64_t c = c0; c < c1; c++) {
-          double v = row_residual(&y->W, (int)c, fn, y->u);
-          if (v > res) res = v;
-        }
-        resv[8 * th] = res;
-        lsm_barrier_wait(&bar, &sense); /* every slice's residual is in */
-        if (th == 0) {
-          double rmax = 0.0;
-          for (int k = 0; k < T; k++)
-            if (resv[8 * k] > rmax) rmax = resv[8 * k];
-          outer++;
-          { double *tmp = y->f; y->f = fn; fn = tmp; } /* the new iterate (no copy) */
-          *ok = rmax <= threshold;
-          fail = atomic_load(&failed);
-          done = fail || *ok || outer >= s->fr_maxit;
-          atomic_store(&next, 0);
-        }
-        lsm_barrier_wait(&bar, &sense); /* the decision and the iterate are visible */
-        if (done) break;
-      }
+      lsm_barrier_init(&tm.bar, T); /* (the implicit barrier after single) */
+      int okt;
+      int64_t t = team_coulomb(&tm, th, T, &okt, &unconv, &nits);
+      if (th == 0) tot = t, ok = okt;
     }
     *local_unconv += unconv;
     *newton += nits;
+    *ok_all = ok;
+    total = tot;
   }
   for (int th = 0; th < nth; th++) {
-    if (ws) lws_free(&ws[th]);
-    if (gs) free(gs[th]);
-    if (u0s) free(u0s[th]);
-    if (bds) free(bds[th]);
+    if (tm.ws) lws_free(&tm.ws[th]);
+    if (tm.gs) free(tm.gs[th]);
+    if (tm.u0s) free(tm.u0s[th]);
+    if (tm.bds) free(tm.bds[th]);
   }
-  free(ws); free(gs); free(u0s); free(bds); free(resv);
-  free(fn);
-  free(locs);
-  return fail ? -1 : outer;
-}
-
-/* the static/dynamic hysteresis loop (reference solve_coulomb); returns iterations or -1 */
-static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_t *stopping, int *ok_all,
-                            int64_t *local_unconv, int64_t *newton) {
-  const int64_t C = y->C;
-  uint8_t *raised = malloc((size_t)C + 1), *was = malloc((size_t)C + 1), *drop = malloc((size_t)C + 1),
-          *rise = malloc((size_t)C + 1), *sliding = malloc((size_t)C + 1);
-  double *s0n = malloc(sizeof(double) * (size_t)(C + 1));
-  /* each block's elimination order, computed by its first local solve of the step (the blocks'
-   * graphs, from W, are the same in every pass and outer iteration) */
-  int32_t *ocache = malloc(sizeof(int32_t) * (size_t)(B->eoff[B->nblk] + 1));
-  uint8_t *oknown = calloc((size_t)B->nblk + 1, 1);
-  fcache_t *fcache = calloc((size_t)B->nblk + 1, sizeof(fcache_t)); /* and its factors */
-  lcache_t *lcache = calloc((size_t)B->nblk + 1, sizeof(lcache_t)); /* and its matrix */
-  if (!raised || !was || !drop || !rise || !sliding || !s0n || !ocache || !oknown || !fcache || !lcache) return -1;
-  double mu_s = s->mu_s, mu_d = s->mu_d, umax = 0.0;
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(max : umax)
-  for (int64_t c = 0; c < C; c++) {
-    was[c] = y->stop0[c];
-    raised[c] = was[c];
-    if (raised[c]) y->mu[c] = mu_s;
-    s0n[c] = vnorm(y->slip0 + c * K);
-    for (int k = 0; k < K; k++) if (fabs(y->ufree[c * K + k]) > umax) umax = fabs(y->ufree[c * K + k]);
-  }
-  const double u_tol = s->fr_tol * (umax > 1e-300 ? umax : 1e-300);
-  int64_t total = 0;
-  *ok_all = 1;
-  for (int64_t pass = 0; pass < 2 * C + 1; pass++) {
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
-    for (int64_t c = 0; c < C; c++) y->bound[c] = y->mu[c] * y->N[c];
-    int ok;
-    int its = schwarz(s, y, B, &ok, local_unconv, newton, ocache, oknown, fcache, lcache);
-    if (its < 0) return -1;
-    total += its;
-    *ok_all = *ok_all && ok;
-    matvec_par(s, &y->W, y->f, y->u);
-    int any = 0;
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static) reduction(| : any)
-    for (int64_t c = 0; c < C; c++) {
-      const double *uc = y->u + c * K;
-      const double un = vnorm(uc);
-      sliding[c] = un > u_tol;
-      const int protect = raised[c] && !(was[c] && un >= s0n[c]);
-      drop[c] = sliding[c] && y->mu[c] > mu_d && !protect;
-      double us = 0.0;
-      for (int k = 0; k < K; k++) us += uc[k] * y->slip0[c * K + k];
-      rise[c] = mu_s > mu_d && y->sl0[c] && !raised[c] && !was[c] && sliding[c] && us < 0.0;
-      any |= drop[c] | rise[c];
-    }
-    if (!any) break;
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
-    for (int64_t c = 0; c < C; c++) {
-      if (drop[c]) y->mu[c] = mu_d;
-      if (rise[c]) y->mu[c] = mu_s;
-      raised[c] = (raised[c] && !drop[c]) || rise[c];
-      if (drop[c]) {
-        was[c] = 0;
-        project(y->f + c * K, y->mu[c] * y->N[c]);
-      }
-    }
-  }
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
-  for (int64_t c = 0; c < C; c++) {
-    stopping[c] = raised[c] && sliding[c];
-    stuck[c] = !sliding[c] || stopping[c];
-  }
-  free(raised); free(was); free(drop); free(rise); free(sliding); free(s0n); free(ocache); free(oknown);
-  for (int b = 0; b < B->nblk; b++) { fcache_free(&fcache[b]); lcache_free(&lcache[b]); }
-  free(fcache);
-  free(lcache);
+  free(tm.ws); free(tm.gs); free(tm.u0s); free(tm.bds); free(tm.part); free(tm.rnext); free(tm.fn); free(tm.locs);
+  free(tm.raised); free(tm.was); free(tm.drop); free(tm.rise); free(tm.sliding); free(tm.s0n);
+  free(tm.ocache); free(tm.oknown);
+  for (int b = 0; tm.fcache && tm.lcache && b < B->nblk; b++) { fcache_free(&tm.fcache[b]); lcache_free(&tm.lcache[b]); }
+  free(tm.fcache);
+  free(tm.lcache);
   return total;
 }
 
@@ -1397,7 +1454,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
     iters = coulomb_loop(s, &y, &B, stuck, stopping, &ok, &lu, &newton);
     if (iters < 0) { rc = lsm_fail(-2, "out of memory (implicit friction solve)"); goto done; }
     if (B.nblk <= 1) iters = newton; /* one block: count Newton iterations, as the reference's global solve */
-    matvec_par(s, &y.W, y.f, y.u); /* u_end */
+    /* (coulomb_loop leaves y.u = W f + u_free: the end-of-step slips) */
   }
   /* 6. forces, heat, history */
   TRY(heat_c = malloc(sizeof(double) * (size_t)(C + 1)));
