@@ -1204,6 +1204,181 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   return total;
 }
 
+/* ------------------------------------------------------------------ the pass's set-up, per item */
+/* the contacts of candidate block blk (touching pairs, not both in plates), from offset c */
+static void fill_pairs(const lsm *s, sys_t *y, int64_t blk, int64_t c) {
+  const int64_t q1 = (blk + 1) * LSM_BLK < s->C ? (blk + 1) * LSM_BLK : s->C;
+  for (int64_t q = blk * LSM_BLK; q < q1; q++) {
+    const int32_t p = s->cand[q];
+    if (!s->ctouch[q] || (s->has_plates && s->plate[s->ti[p]] >= 0 && s->plate[s->tj[p]] >= 0)) continue;
+    const int flip = s->tflip[p];
+    y->a[c] = flip ? s->tj[p] : s->ti[p];
+    y->b[c] = flip ? s->ti[p] : s->tj[p];
+    y->hist[c] = p;
+    y->q[c] = (int32_t)q;
+    y->N[c] = s->cN[q] > 0.0 ? s->cN[q] : 0.0;
+    c++;
+  }
+}
+
+/* the touching walls, particle by particle, from offset c */
+static void fill_walls(const lsm *s, sys_t *y, int64_t c) {
+  const int n = s->n, nw = s->nw;
+  for (int i = 0; i < n && nw; i++)
+    for (int w = 0; w < nw; w++) {
+      const int64_t hw = (int64_t)i * nw + w;
+      if (!s->wtouch[hw]) continue;
+      y->a[c] = -1;
+      y->b[c] = i;
+      y->hist[c] = -(1 + hw);
+      y->q[c] = -1;
+      y->N[c] = s->wN[hw] > 0.0 ? s->wN[hw] : 0.0;
+      c++;
+    }
+}
+
+/* particle i's free velocity and the solve's inverse mass (plates: 0 on driven axes, 1/M on forced) */
+static void free_velocity(const lsm *s, int t, double h, int i, double *vfree, double *im) {
+  const int pl = s->has_plates ? s->plate[i] : -1;
+  for (int a = 0; a < DIM; a++) {
+    vfree[(int64_t)i * DIM + a] = pl >= 0 ? s->pl_Vnew[pl * 3 + a] : s->v[t][a][i] + h * s->F[t][a][i] / s->m[i];
+    im[(int64_t)i * DIM + a] = pl >= 0 ? (s->pl_vel[pl * 3 + a] ? 0.0 : 1.0 / s->pl_M[pl]) : 1.0 / s->m[i];
+  }
+}
+
+/* contact c's geometry (normal, tangent basis, centre), warm start, last slip, free and drift slips */
+static void contact_geometry(const lsm *s, sys_t *y, int t, const double *vfree, int64_t c) {
+  const int nw = s->nw;
+  const int32_t ia = y->a[c], ib = y->b[c];
+  double nrm[DIM], g[DIM], sl[DIM];
+  if (ia >= 0) {
+    double dx[DIM];
+    for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][ib] - s->x[t][a][ia];
+    min_image(s, dx);
+    double r = sqrt(dot(dx, dx));
+    for (int a = 0; a < DIM; a++) {
+      nrm[a] = dx[a] / r;
+      double cen = s->x[t][a][ia] + 0.5 * dx[a];
+      if (s->periodic[a]) cen = s->lower[a] + fmod(fmod(cen - s->lower[a], s->length[a]) + s->length[a], s->length[a]);
+      y->centre[c * DIM + a] = cen;
+    }
+    const int32_t p = (int32_t)y->hist[c];
+    for (int a = 0; a < DIM; a++) { g[a] = s->ft[a][p]; sl[a] = s->tsp[a][p]; }
+    y->sl0[c] = s->tsl[p];
+    y->stop0[c] = s->tstop[p];
+  } else {
+    const int64_t hw = -y->hist[c] - 1;
+    const int w = (int)(hw % nw);
+    for (int a = 0; a < DIM; a++) {
+      nrm[a] = s->wn[w][a];
+      y->centre[c * DIM + a] = s->x[t][a][ib];
+      g[a] = s->wft[a][hw];
+      sl[a] = s->wsp[a][hw];
+    }
+    y->sl0[c] = s->wsl[hw];
+    y->stop0[c] = s->wstop[hw];
+  }
+  double *T = y->T + c * DIM * K;
+  tangent_basis(nrm, T);
+  for (int k = 0; k < K; k++) {
+    double f0 = 0.0, s0 = 0.0, uf = 0.0, ud = 0.0;
+    for (int a = 0; a < DIM; a++) {
+      f0 += T[a * K + k] * g[a];
+      s0 += T[a * K + k] * sl[a];
+      double vb = vfree[(int64_t)ib * DIM + a], va = ia >= 0 ? vfree[(int64_t)ia * DIM + a] : 0.0;
+      uf += T[a * K + k] * (vb - va);
+      double wb = s->v[t][a][ib], wa = ia >= 0 ? s->v[t][a][ia] : 0.0;
+      ud += T[a * K + k] * (wb - wa);
+    }
+    y->f[c * K + k] = f0;
+    y->slip0[c * K + k] = s0;
+    y->ufree[c * K + k] = uf;
+    y->udrift[c * K + k] = ud;
+  }
+  y->mu[c] = y->sl0[c] ? s->mu_d : s->mu_s;
+}
+
+/* particle incidence (CSR, each particle's contacts ascending) and W's row offsets and storage */
+static int incidence(sys_t *y, int n) {
+  const int64_t C = y->C;
+  for (int64_t c = 0; c < C; c++) {
+    if (y->a[c] >= 0) y->ioff[y->a[c] + 1]++;
+    y->ioff[y->b[c] + 1]++;
+  }
+  for (int i = 0; i < n; i++) y->ioff[i + 1] += y->ioff[i];
+  int64_t *fill = malloc(sizeof(int64_t) * (size_t)(n + 1));
+  if (!fill) return -1;
+  memcpy(fill, y->ioff, sizeof(int64_t) * (size_t)(n + 1));
+  for (int64_t c = 0; c < C; c++) {
+    if (y->a[c] >= 0) y->ic[fill[y->a[c]]++] = (int32_t)c;
+    y->ic[fill[y->b[c]]++] = (int32_t)c;
+  }
+  free(fill);
+  int64_t tot = 0;
+  for (int64_t c = 0; c < C; c++) {
+    y->W.off[c] = tot;
+    tot += (y->a[c] >= 0 ? y->ioff[y->a[c] + 1] - y->ioff[y->a[c]] : 0) + y->ioff[y->b[c] + 1] - y->ioff[y->b[c]];
+  }
+  y->W.col = malloc(sizeof(int32_t) * (size_t)(tot + 1));
+  y->W.val = malloc(sizeof(double) * (size_t)(tot + 1) * KK);
+  return y->W.col && y->W.val ? 0 : -1;
+}
+
+/* row c of W = (dt/2) J M^-1 J^T: h = dt/2, im the solve's inverse masses */
+static void w_row(sys_t *y, const double *im, double h, int64_t c) {
+  /* neighbours: the contacts at a_c, then at b_c (each list ascending); merge, summing c itself */
+  int64_t at = y->W.off[c];
+  const double *Tc = y->T + c * DIM * K;
+  for (int side = 0; side < 2; side++) {
+    const int32_t p = side ? y->b[c] : y->a[c];
+    if (p < 0) continue;
+    const double sp = side ? 1.0 : -1.0;
+    for (int64_t e = y->ioff[p]; e < y->ioff[p + 1]; e++) {
+      const int32_t c2 = y->ic[e];
+      const double sq = (y->b[c2] == p) ? 1.0 : -1.0;
+      const double *T2 = y->T + (int64_t)c2 * DIM * K;
+      double blk[KK];
+      int nz = 0;
+      for (int k = 0; k < K; k++)
+        for (int k2 = 0; k2 < K; k2++) {
+          double v = 0.0;
+          for (int a = 0; a < DIM; a++) v = v + Tc[a * K + k] * im[(int64_t)p * DIM + a] * T2[a * K + k2];
+          blk[k * K + k2] = h * (sp * sq) * v;
+          nz |= blk[k * K + k2] != 0.0;
+        }
+      if (!nz && c2 != c) continue; /* no coupling through a velocity-driven plate particle */
+      int64_t pos = -1;
+      for (int64_t e2 = y->W.off[c]; e2 < at; e2++)
+        if (y->W.col[e2] == c2) pos = e2;
+      if (pos < 0) {
+        pos = at++;
+        y->W.col[pos] = c2;
+        for (int k = 0; k < KK; k++) y->W.val[pos * KK + k] = blk[k];
+      } else {
+        for (int k = 0; k < KK; k++) y->W.val[pos * KK + k] = y->W.val[pos * KK + k] + blk[k];
+      }
+    }
+  }
+  y->W.len[c] = (int32_t)(at - y->W.off[c]);
+  /* ascending columns (insertion sort of a short row) */
+  for (int64_t e = y->W.off[c] + 1; e < at; e++) {
+    int32_t cv = y->W.col[e];
+    double bv[KK];
+    memcpy(bv, y->W.val + e * KK, sizeof bv);
+    int64_t j = e - 1;
+    while (j >= y->W.off[c] && y->W.col[j] > cv) {
+      y->W.col[j + 1] = y->W.col[j];
+      memcpy(y->W.val + (j + 1) * KK, y->W.val + j * KK, sizeof bv);
+      j--;
+    }
+    y->W.col[j + 1] = cv;
+    memcpy(y->W.val + (j + 1) * KK, bv, sizeof bv);
+  }
+  y->W.dia[c] = -1;
+  for (int64_t e = y->W.off[c]; e < at; e++)
+    if (y->W.col[e] == c) y->W.dia[c] = e;
+}
+
 /* ------------------------------------------------------------------------------ the pass */
 static void reset_pair_history(lsm *s, int32_t p) {
   for (int a = 0; a < DIM; a++) { s->ft[a][p] = 0.0; s->tsp[a][p] = 0.0; }
@@ -1267,183 +1442,39 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   TRY(y.f = malloc(sizeof(double) * (size_t)(C + 1) * K));
   TRY(y.slip0 = malloc(sizeof(double) * (size_t)(C + 1) * K));
   TRY(y.u = malloc(sizeof(double) * (size_t)(C + 1) * K));
-#pragma omp parallel for num_threads(s->threads) if(s->C >= FR_PAR_MIN) schedule(static)
-  for (int64_t blk = 0; blk < nqb; blk++) {
-    const int64_t q1 = (blk + 1) * LSM_BLK < s->C ? (blk + 1) * LSM_BLK : s->C;
-    int64_t c = qoff[blk];
-    for (int64_t q = blk * LSM_BLK; q < q1; q++) {
-      const int32_t p = s->cand[q];
-      if (!s->ctouch[q] || (s->has_plates && s->plate[s->ti[p]] >= 0 && s->plate[s->tj[p]] >= 0)) continue;
-      const int flip = s->tflip[p];
-      y.a[c] = flip ? s->tj[p] : s->ti[p];
-      y.b[c] = flip ? s->ti[p] : s->tj[p];
-      y.hist[c] = p;
-      y.q[c] = (int32_t)q;
-      y.N[c] = s->cN[q] > 0.0 ? s->cN[q] : 0.0;
-      c++;
-    }
-  }
-  {
-    int64_t c = qoff[nqb];
-    for (int i = 0; i < n && nw; i++)
-      for (int w = 0; w < nw; w++) {
-        const int64_t hw = (int64_t)i * nw + w;
-        if (!s->wtouch[hw]) continue;
-        y.a[c] = -1;
-        y.b[c] = i;
-        y.hist[c] = -(1 + hw);
-        y.q[c] = -1;
-        y.N[c] = s->wN[hw] > 0.0 ? s->wN[hw] : 0.0;
-        c++;
-      }
-  }
-  /* 2. free velocities and the solve's inverse masses (plates: 0 on driven axes, 1/M on forced) */
   TRY(vfree = malloc(sizeof(double) * (size_t)n * DIM));
   TRY(im = malloc(sizeof(double) * (size_t)n * DIM));
-#pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) schedule(static)
-  for (int i = 0; i < n; i++) {
-    const int pl = s->has_plates ? s->plate[i] : -1;
-    for (int a = 0; a < DIM; a++) {
-      vfree[(int64_t)i * DIM + a] = pl >= 0 ? s->pl_Vnew[pl * 3 + a] : s->v[t][a][i] + h * s->F[t][a][i] / s->m[i];
-      im[(int64_t)i * DIM + a] = pl >= 0 ? (s->pl_vel[pl * 3 + a] ? 0.0 : 1.0 / s->pl_M[pl]) : 1.0 / s->m[i];
-    }
-  }
-  /* 3. geometry, warm start and history of each contact */
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
-  for (int64_t c = 0; c < C; c++) {
-    const int32_t ia = y.a[c], ib = y.b[c];
-    double nrm[DIM], g[DIM], sl[DIM];
-    if (ia >= 0) {
-      double dx[DIM];
-      for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][ib] - s->x[t][a][ia];
-      min_image(s, dx);
-      double r = sqrt(dot(dx, dx));
-      for (int a = 0; a < DIM; a++) {
-        nrm[a] = dx[a] / r;
-        double cen = s->x[t][a][ia] + 0.5 * dx[a];
-        if (s->periodic[a]) cen = s->lower[a] + fmod(fmod(cen - s->lower[a], s->length[a]) + s->length[a], s->length[a]);
-        y.centre[c * DIM + a] = cen;
-      }
-      const int32_t p = (int32_t)y.hist[c];
-      for (int a = 0; a < DIM; a++) { g[a] = s->ft[a][p]; sl[a] = s->tsp[a][p]; }
-      y.sl0[c] = s->tsl[p];
-      y.stop0[c] = s->tstop[p];
-    } else {
-      const int64_t hw = -y.hist[c] - 1;
-      const int w = (int)(hw % nw);
-      for (int a = 0; a < DIM; a++) {
-        nrm[a] = s->wn[w][a];
-        y.centre[c * DIM + a] = s->x[t][a][ib];
-        g[a] = s->wft[a][hw];
-        sl[a] = s->wsp[a][hw];
-      }
-      y.sl0[c] = s->wsl[hw];
-      y.stop0[c] = s->wstop[hw];
-    }
-    double *T = y.T + c * DIM * K;
-    tangent_basis(nrm, T);
-    for (int k = 0; k < K; k++) {
-      double f0 = 0.0, s0 = 0.0, uf = 0.0, ud = 0.0;
-      for (int a = 0; a < DIM; a++) {
-        f0 += T[a * K + k] * g[a];
-        s0 += T[a * K + k] * sl[a];
-        double vb = vfree[(int64_t)ib * DIM + a], va = ia >= 0 ? vfree[(int64_t)ia * DIM + a] : 0.0;
-        uf += T[a * K + k] * (vb - va);
-        double wb = s->v[t][a][ib], wa = ia >= 0 ? s->v[t][a][ia] : 0.0;
-        ud += T[a * K + k] * (wb - wa);
-      }
-      y.f[c * K + k] = f0;
-      y.slip0[c * K + k] = s0;
-      y.ufree[c * K + k] = uf;
-      y.udrift[c * K + k] = ud;
-    }
-    y.mu[c] = y.sl0[c] ? s->mu_d : s->mu_s;
-  }
-  /* 4. particle incidence and W = (dt/2) J M^-1 J^T, block rows */
   TRY(y.ioff = calloc((size_t)n + 1, sizeof(int64_t)));
   TRY(y.ic = malloc(sizeof(int32_t) * (size_t)(2 * C + 1)));
-  for (int64_t c = 0; c < C; c++) {
-    if (y.a[c] >= 0) y.ioff[y.a[c] + 1]++;
-    y.ioff[y.b[c] + 1]++;
-  }
-  for (int i = 0; i < n; i++) y.ioff[i + 1] += y.ioff[i];
-  {
-    int64_t *fill = malloc(sizeof(int64_t) * (size_t)(n + 1));
-    TRY(fill);
-    memcpy(fill, y.ioff, sizeof(int64_t) * (size_t)(n + 1));
-    for (int64_t c = 0; c < C; c++) {
-      if (y.a[c] >= 0) y.ic[fill[y.a[c]]++] = (int32_t)c;
-      y.ic[fill[y.b[c]]++] = (int32_t)c;
-    }
-    free(fill);
-  }
   TRY(y.W.off = malloc(sizeof(int64_t) * (size_t)(C + 1)));
   TRY(y.W.len = malloc(sizeof(int32_t) * (size_t)(C + 1)));
   TRY(y.W.dia = malloc(sizeof(int64_t) * (size_t)(C + 1)));
   y.W.m = (int)C;
+  /* 2.-4. one parallel region, phases between spin barriers (see the thread team's comment):
+   * the contacts (pairs from each candidate block's offset; walls) and free velocities; each
+   * contact's geometry, warm start and history; (thread 0) the particle incidence and W's row
+   * offsets; W's block rows */
+  int wfail = 0;
   {
-    int64_t tot = 0;
-    for (int64_t c = 0; c < C; c++) {
-      y.W.off[c] = tot;
-      tot += (y.a[c] >= 0 ? y.ioff[y.a[c] + 1] - y.ioff[y.a[c]] : 0) + y.ioff[y.b[c] + 1] - y.ioff[y.b[c]];
+    lsm_barrier bar;
+#pragma omp parallel num_threads(s->threads) if(s->C >= FR_PAR_MIN || n >= LSM_PAR_MIN)
+    {
+      const int th = omp_get_thread_num(), T = omp_get_num_threads();
+#pragma omp single
+      lsm_barrier_init(&bar, T); /* (the implicit barrier after single) */
+      int sense = 0;
+      for (int64_t blk = nqb * th / T; blk < nqb * (th + 1) / T; blk++) fill_pairs(s, &y, blk, qoff[blk]);
+      if (th == T - 1 && nw) fill_walls(s, &y, qoff[nqb]);
+      for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++) free_velocity(s, t, h, i, vfree, im);
+      lsm_barrier_wait(&bar, &sense);
+      for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) contact_geometry(s, &y, t, vfree, c);
+      if (th == 0) wfail = incidence(&y, n); /* (needs the contacts only) */
+      lsm_barrier_wait(&bar, &sense);
+      if (!wfail)
+        for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) w_row(&y, im, h, c);
     }
-    TRY(y.W.col = malloc(sizeof(int32_t) * (size_t)(tot + 1)));
-    TRY(y.W.val = malloc(sizeof(double) * (size_t)(tot + 1) * KK));
   }
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
-  for (int64_t c = 0; c < C; c++) {
-    /* neighbours: the contacts at a_c, then at b_c (each list ascending); merge, summing c itself */
-    int64_t at = y.W.off[c];
-    const double *Tc = y.T + c * DIM * K;
-    for (int side = 0; side < 2; side++) {
-      const int32_t p = side ? y.b[c] : y.a[c];
-      if (p < 0) continue;
-      const double sp = side ? 1.0 : -1.0;
-      for (int64_t e = y.ioff[p]; e < y.ioff[p + 1]; e++) {
-        const int32_t c2 = y.ic[e];
-        const double sq = (y.b[c2] == p) ? 1.0 : -1.0;
-        const double *T2 = y.T + (int64_t)c2 * DIM * K;
-        double blk[KK];
-        int nz = 0;
-        for (int k = 0; k < K; k++)
-          for (int k2 = 0; k2 < K; k2++) {
-            double v = 0.0;
-            for (int a = 0; a < DIM; a++) v = v + Tc[a * K + k] * im[(int64_t)p * DIM + a] * T2[a * K + k2];
-            blk[k * K + k2] = h * (sp * sq) * v;
-            nz |= blk[k * K + k2] != 0.0;
-          }
-        if (!nz && c2 != c) continue; /* no coupling through a velocity-driven plate particle */
-        int64_t pos = -1;
-        for (int64_t e2 = y.W.off[c]; e2 < at; e2++)
-          if (y.W.col[e2] == c2) pos = e2;
-        if (pos < 0) {
-          pos = at++;
-          y.W.col[pos] = c2;
-          for (int k = 0; k < KK; k++) y.W.val[pos * KK + k] = blk[k];
-        } else {
-          for (int k = 0; k < KK; k++) y.W.val[pos * KK + k] = y.W.val[pos * KK + k] + blk[k];
-        }
-      }
-    }
-    y.W.len[c] = (int32_t)(at - y.W.off[c]);
-    /* ascending columns (insertion sort of a short row) */
-    for (int64_t e = y.W.off[c] + 1; e < at; e++) {
-      int32_t cv = y.W.col[e];
-      double bv[KK];
-      memcpy(bv, y.W.val + e * KK, sizeof bv);
-      int64_t j = e - 1;
-      while (j >= y.W.off[c] && y.W.col[j] > cv) {
-        y.W.col[j + 1] = y.W.col[j];
-        memcpy(y.W.val + (j + 1) * KK, y.W.val + j * KK, sizeof bv);
-        j--;
-      }
-      y.W.col[j + 1] = cv;
-      memcpy(y.W.val + (j + 1) * KK, bv, sizeof bv);
-    }
-    y.W.dia[c] = -1;
-    for (int64_t e = y.W.off[c]; e < at; e++)
-      if (y.W.col[e] == c) y.W.dia[c] = e;
-  }
+  TRY(!wfail);
   /* 5. the solve */
   TRY(stuck = malloc((size_t)C + 1));
   TRY(stopping = malloc((size_t)C + 1));
