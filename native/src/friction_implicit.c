@@ -733,18 +733,19 @@ static int same_cell(const cellkey_t *p, const cellkey_t *q) {
 }
 
 /* the fixed partition (by contact centre) and its extension by `width` layers of the graph of W */
-static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
+/* contact c's block: the cell of edge fr_block holding its centre (every contact in cell 0 when
+ * fr_block = 0) */
+static void block_key(const lsm *s, const sys_t *y, int64_t c, cellkey_t *key) {
+  for (int d = 0; d < 3; d++) key->cell[d] = 0;
+  if (s->fr_block > 0.0)
+    for (int d = 0; d < DIM; d++) key->cell[d] = (int64_t)floor((y->centre[c * DIM + d] - s->lower[d]) / s->fr_block);
+  key->c = (int32_t)c;
+}
+
+/* the blocks from each contact's key (block_key; keys: C entries, reordered here) */
+static int make_blocks(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B) {
   const int64_t C = y->C;
   memset(B, 0, sizeof *B);
-  cellkey_t *keys = malloc(sizeof(cellkey_t) * (size_t)(C + 1));
-  if (!keys) return -1;
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
-  for (int64_t c = 0; c < C; c++) {
-    for (int d = 0; d < 3; d++) keys[c].cell[d] = 0;
-    if (s->fr_block > 0.0)
-      for (int d = 0; d < DIM; d++) keys[c].cell[d] = (int64_t)floor((y->centre[c * DIM + d] - s->lower[d]) / s->fr_block);
-    keys[c].c = (int32_t)c;
-  }
   /* sort by (cell, contact): a counting sort over the occupied range of cells (stable, so the
    * contacts stay ascending within a cell) when that range is small, else qsort */
   int64_t lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0}, span = 1;
@@ -780,14 +781,13 @@ static int make_blocks(const lsm *s, const sys_t *y, blocks_t *B) {
   B->nblk = nblk;
   B->ooff = malloc(sizeof(int64_t) * (size_t)(nblk + 1));
   B->own = malloc(sizeof(int32_t) * (size_t)(C + 1));
-  if (!B->ooff || !B->own) { free(keys); return -1; }
+  if (!B->ooff || !B->own) return -1;
   int k = -1;
   for (int64_t r = 0; r < C; r++) {
     if (!(r > 0 && same_cell(&keys[r], &keys[r - 1]))) B->ooff[++k] = r;
     B->own[r] = keys[r].c;
   }
   B->ooff[nblk] = C;
-  free(keys);
   /* extension: breadth-first over `width` layers, each block on its own (in parallel: every block's
    * list depends on the graph only), then sorted ascending and concatenated in block order */
   int32_t **lists = calloc((size_t)nblk + 1, sizeof(int32_t *));
@@ -963,18 +963,20 @@ typedef struct {
   double **gs, **u0s, **bds;
   int32_t *locs;
   double *part;       /* per thread, 8 slots a cache line apart: 0 umax, 1 bmax, 2 residual, 3 any */
-  atomic_int *rnext;  /* per run of blocks (one run per thread), the next block to hand out; 16 apart */
+  atomic_int *rnext;  /* per run of blocks (one run per thread), the next block to hand out, 16 apart;
+                       * two sets, for even and odd outer iterations */
   double *fn;         /* the iterate being built (thread 0 swaps it with y->f) */
   lsm_barrier bar;
   atomic_int failed;  /* out of memory in a local solve */
-  int done, ok;       /* thread 0's decisions at the end of an outer iteration */
+  int ok;            /* the last convex solve converged (written by thread 0) */
 } team_t;
 
 /* One hysteresis pass's convex solve: restricted additive Schwarz on the bounds y->bound from the
  * warm start y->f, run by every thread of the team (th of T).  Returns the outer iterations (the
  * same on every thread); leaves y->u = W y->f + u_free when it made at least one; tm->ok:
  * converged. */
-static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int *sense, double threshold, int64_t *unconv, int64_t *nits) {
+static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int *sense, int *gen, double threshold,
+                                                  int64_t *unconv, int64_t *nits) {
   lsm *s = tm->s;
   sys_t *y = tm->y;
   const blocks_t *B = tm->B;
@@ -984,19 +986,20 @@ static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int
   lws_t *const wp = &tm->ws[th];
   double *const g = tm->gs[th];
   int outer = 0;
+  double *f = y->f, *fn = tm->fn; /* this iterate, the next (every thread swaps its copies alike) */
   /* at least one outer iteration, even from a warm start within the tolerance: a stuck contact's
    * slip must be driven to zero at every step, or the residual slips the tolerance leaves
    * accumulate in the velocities step after step until the contact counts as sliding */
   for (;;) {
-    double *const fn = tm->fn; /* (thread 0 swaps the iterates only between the barriers below) */
-    const double *const f = y->f;
+    /* iteration number *gen (over the whole solve) uses the counters of parity *gen & 1 */
+    atomic_int *rnext = tm->rnext + 16 * T * (*gen & 1), *rlater = tm->rnext + 16 * T * (~*gen & 1);
     /* (1) the blocks: thread th first solves its own run (the same every iteration, so their
      * matrices and factors stay in its caches: handing every block out dynamically made the block
      * solves 11 % slower at 2 threads), then what is left of the others' runs; a ticket counter per
      * run hands each block out once.  Each block reads y->f and writes only its own contacts of fn. */
     for (int rr = 0; rr < T; rr++) {
       const int run = (th + rr) % T, rb1 = (int)((int64_t)B->nblk * (run + 1) / T);
-      for (int b; (b = atomic_fetch_add(&tm->rnext[run * 16], 1)) < rb1;) {
+      for (int b; (b = atomic_fetch_add(&rnext[run * 16], 1)) < rb1;) {
         const int32_t *E = B->ext + B->eoff[b];
         const int m = (int)(B->eoff[b + 1] - B->eoff[b]);
         /* the block's matrix part once a step (lcache), u0 and the bounds every time */
@@ -1026,6 +1029,8 @@ static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int
       }
     }
     lsm_barrier_wait(&tm->bar, sense); /* fn is complete */
+    if (th == 0) /* the next iteration's counters (their last use ended before the barrier above) */
+      for (int k = 0; k < T; k++) atomic_store(&rlater[k * 16], (int)((int64_t)B->nblk * k / T));
     /* (2) u = W fn + u_free and the natural residual, on this thread's slice */
     double res = 0.0;
     for (int64_t c = c0; c < c1; c++) {
@@ -1034,19 +1039,23 @@ static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int
     }
     tm->part[8 * th + 2] = res;
     lsm_barrier_wait(&tm->bar, sense); /* every slice's residual is in */
-    /* (3) thread 0 takes the new iterate and decides */
+    /* (3) every thread takes the new iterate and the same decision from the same values (no third
+     * barrier: a partial is rewritten only after the next iteration's first barrier) */
     outer++;
-    if (th == 0) {
-      double rmax = 0.0;
-      for (int k = 0; k < T; k++)
-        if (tm->part[8 * k + 2] > rmax) rmax = tm->part[8 * k + 2];
-      { double *tmp = y->f; y->f = tm->fn; tm->fn = tmp; } /* the new iterate (no copy) */
-      tm->ok = rmax <= threshold;
-      tm->done = atomic_load(&tm->failed) || tm->ok || outer >= s->fr_maxit;
-      for (int k = 0; k < T; k++) atomic_store(&tm->rnext[k * 16], (int)((int64_t)B->nblk * k / T));
+    *gen += 1;
+    double rmax = 0.0;
+    for (int k = 0; k < T; k++)
+      if (tm->part[8 * k + 2] > rmax) rmax = tm->part[8 * k + 2];
+    { double *tmp = f; f = fn; fn = tmp; } /* the new iterate (no copy) */
+    const int ok = rmax <= threshold;
+    if (atomic_load(&tm->failed) || ok || outer >= s->fr_maxit) {
+      if (th == 0) { /* (read by the others only after the caller's next barrier) */
+        y->f = f;
+        tm->fn = fn;
+        tm->ok = ok;
+      }
+      return outer;
     }
-    lsm_barrier_wait(&tm->bar, sense); /* the decision and the iterate are visible */
-    if (tm->done) return outer;
   }
 }
 
@@ -1057,7 +1066,7 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
   sys_t *y = tm->y;
   const int64_t C = y->C, c0 = C * th / T, c1 = C * (th + 1) / T;
   const double mu_s = s->mu_s, mu_d = s->mu_d;
-  int sense = 0;
+  int sense = 0, gen = 0;
   double um = 0.0;
   for (int64_t c = c0; c < c1; c++) {
     tm->was[c] = y->stop0[c];
@@ -1067,6 +1076,8 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
     for (int k = 0; k < K; k++) if (fabs(y->ufree[c * K + k]) > um) um = fabs(y->ufree[c * K + k]);
   }
   tm->part[8 * th] = um;
+  if (th == 0) /* the first outer iteration's block counters */
+    for (int k = 0; k < T; k++) atomic_store(&tm->rnext[k * 16], (int)((int64_t)tm->B->nblk * k / T));
   lsm_barrier_wait(&tm->bar, &sense);
   double umax = 0.0;
   for (int k = 0; k < T; k++) if (tm->part[8 * k] > umax) umax = tm->part[8 * k];
@@ -1087,7 +1098,7 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
     for (int k = 0; k < T; k++) if (tm->part[8 * k + 1] > bmax) bmax = tm->part[8 * k + 1];
     int its = 0;
     if (th == 0) tm->ok = 0; /* (thread 0 alone writes and reads ok) */
-    if (s->fr_maxit > 0) its = team_schwarz(tm, th, T, &sense, s->fr_tol * bmax, unconv, nits);
+    if (s->fr_maxit > 0) its = team_schwarz(tm, th, T, &sense, &gen, s->fr_tol * bmax, unconv, nits);
     if (atomic_load(&tm->failed)) return -1; /* (every thread sees it after the last barrier) */
     total += its;
     if (th == 0) *ok_all = *ok_all && tm->ok;
@@ -1156,7 +1167,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   tm.gs = calloc((size_t)nth, sizeof(double *)), tm.u0s = calloc((size_t)nth, sizeof(double *));
   tm.bds = calloc((size_t)nth, sizeof(double *));
   tm.part = calloc((size_t)nth * 8, sizeof(double));
-  tm.rnext = malloc(sizeof(atomic_int) * 16 * (size_t)nth);
+  tm.rnext = malloc(sizeof(atomic_int) * 32 * (size_t)nth); /* two sets: even and odd iterations */
   int ready = tm.raised && tm.was && tm.drop && tm.rise && tm.sliding && tm.s0n && tm.ocache && tm.oknown &&
               tm.fcache && tm.lcache && tm.fn && tm.locs && tm.ws && tm.gs && tm.u0s && tm.bds && tm.part && tm.rnext;
   for (int th = 0; ready && th < nth; th++) {
@@ -1168,7 +1179,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   int64_t total = -1;
   if (ready) {
     memset(tm.locs, 0xff, sizeof(int32_t) * (size_t)(C + 1) * (size_t)nth); /* -1 */
-    for (int k = 0; k < nth; k++) atomic_init(&tm.rnext[k * 16], (int)((int64_t)B->nblk * k / nth));
+    for (int k = 0; k < 2 * nth; k++) atomic_init(&tm.rnext[k * 16], 0); /* (set by team_coulomb) */
     atomic_init(&tm.failed, 0);
     y->W.u0 = y->ufree;
     y->W.bound = y->bound;
@@ -1379,6 +1390,64 @@ static void w_row(sys_t *y, const double *im, double h, int64_t c) {
     if (y->W.col[e] == c) y->W.dia[c] = e;
 }
 
+/* contact block blk's forces (global frame, on b), heat and history; its sums into pp:
+ * heat, sliding pairs, sliding wall contacts, wall contacts */
+static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8_t *stopping, double dt, double *force,
+                       double *heat_c, int64_t blk, double *pp) {
+  const int64_t C = y->C;
+  const int64_t c1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;
+  double heat = 0.0, nsl = 0.0, wsl = 0.0, wcn = 0.0;
+  for (int64_t c = blk * LSM_BLK; c < c1; c++) {
+    const double *T = y->T + c * DIM * K;
+    double fg[DIM], sg[DIM];
+    for (int a = 0; a < DIM; a++) {
+      double v = 0.0, w = 0.0;
+      for (int k = 0; k < K; k++) { v += T[a * K + k] * y->f[c * K + k]; w += T[a * K + k] * y->u[c * K + k]; }
+      fg[a] = v;
+      sg[a] = w;
+      force[c * DIM + a] = v;
+    }
+    double hc = 0.0;
+    if (!s->still_initial && (!stuck[c] || stopping[c]))
+      hc = (stopping[c] ? s->mu_s : s->mu_d) * y->N[c] * vnorm(y->udrift + c * K) * dt;
+    heat_c[c] = hc;
+    heat += hc;
+    if (y->a[c] >= 0) {
+      const int32_t p = (int32_t)y->hist[c], q = y->q[c];
+      for (int a = 0; a < DIM; a++) {
+        s->ft[a][p] = fg[a];
+        s->tsp[a][p] = sg[a];
+        s->ffr[a][q] = s->ti[p] == y->b[c] ? fg[a] : -fg[a]; /* on the internal first particle */
+      }
+      s->tsl[p] = !stuck[c];
+      s->tstop[p] = stopping[c];
+      s->thad[p] = 1;
+      nsl += !stuck[c];
+    } else {
+      const int64_t hw = -y->hist[c] - 1;
+      for (int a = 0; a < DIM; a++) { s->wft[a][hw] = fg[a]; s->wsp[a][hw] = sg[a]; }
+      s->wsl[hw] = !stuck[c];
+      s->wstop[hw] = stopping[c];
+      wsl += !stuck[c];
+      wcn++;
+    }
+  }
+  pp[0] = heat, pp[1] = nsl, pp[2] = wsl, pp[3] = wcn;
+}
+
+/* particle i: F += sum over its contacts as b of the force - as a; its share of the heat */
+static void apply_friction(lsm *s, const sys_t *y, int t, const double *force, const double *heat_c, int i) {
+  double A[DIM] = {0}, Bs[DIM] = {0}, hp = 0.0;
+  for (int64_t e = y->ioff[i]; e < y->ioff[i + 1]; e++) {
+    const int32_t c = y->ic[e];
+    if (y->b[c] == i) for (int a = 0; a < DIM; a++) A[a] += force[c * DIM + a];
+    else for (int a = 0; a < DIM; a++) Bs[a] += force[c * DIM + a];
+    hp += y->a[c] >= 0 ? 0.5 * heat_c[c] : heat_c[c];
+  }
+  for (int a = 0; a < DIM; a++) s->F[t][a][i] = s->F[t][a][i] + (A[a] - Bs[a]);
+  s->heat_n[i] = s->heat_p[i] + hp;
+}
+
 /* ------------------------------------------------------------------------------ the pass */
 static void reset_pair_history(lsm *s, int32_t p) {
   for (int a = 0; a < DIM; a++) { s->ft[a][p] = 0.0; s->tsp[a][p] = 0.0; }
@@ -1402,6 +1471,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   double *vfree = NULL, *im = NULL, *heat_c = NULL, *force = NULL;
   int64_t *qoff = NULL;
   uint8_t *stuck = NULL, *stopping = NULL;
+  cellkey_t *keys = NULL;
   /* 1. the contacts: touching pairs (not both in plates) in candidate order, then touching walls;
    * counted per fixed block of candidates, then filled from each block's offset (in parallel) */
   const int64_t nqb = lsm_nblocks(s->C);
@@ -1449,6 +1519,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   TRY(y.W.off = malloc(sizeof(int64_t) * (size_t)(C + 1)));
   TRY(y.W.len = malloc(sizeof(int32_t) * (size_t)(C + 1)));
   TRY(y.W.dia = malloc(sizeof(int64_t) * (size_t)(C + 1)));
+  TRY(keys = malloc(sizeof(cellkey_t) * (size_t)(C + 1)));
   y.W.m = (int)C;
   /* 2.-4. one parallel region, phases between spin barriers (see the thread team's comment):
    * the contacts (pairs from each candidate block's offset; walls) and free velocities; each
@@ -1467,7 +1538,10 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
       if (th == T - 1 && nw) fill_walls(s, &y, qoff[nqb]);
       for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++) free_velocity(s, t, h, i, vfree, im);
       lsm_barrier_wait(&bar, &sense);
-      for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) contact_geometry(s, &y, t, vfree, c);
+      for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) {
+        contact_geometry(s, &y, t, vfree, c);
+        block_key(s, &y, c, &keys[c]);
+      }
       if (th == 0) wfail = incidence(&y, n); /* (needs the contacts only) */
       lsm_barrier_wait(&bar, &sense);
       if (!wfail)
@@ -1481,7 +1555,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   int ok = 1;
   int64_t iters = 0, lu = 0, newton = 0;
   if (C > 0) {
-    if (make_blocks(s, &y, &B) != 0) { rc = lsm_fail(-2, "out of memory (implicit friction blocks)"); goto done; }
+    if (make_blocks(s, &y, keys, &B) != 0) { rc = lsm_fail(-2, "out of memory (implicit friction blocks)"); goto done; }
     iters = coulomb_loop(s, &y, &B, stuck, stopping, &ok, &lu, &newton);
     if (iters < 0) { rc = lsm_fail(-2, "out of memory (implicit friction solve)"); goto done; }
     if (B.nblk <= 1) iters = newton; /* one block: count Newton iterations, as the reference's global solve */
@@ -1490,50 +1564,24 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   /* 6. forces, heat, history */
   TRY(heat_c = malloc(sizeof(double) * (size_t)(C + 1)));
   TRY(force = malloc(sizeof(double) * (size_t)(C + 1) * DIM));
-  /* per fixed block of contacts (in parallel), the block sums added in block order */
+  /* per fixed block of contacts, the block sums added in block order; then per particle; one
+   * parallel region */
   const int64_t ncb = lsm_nblocks(C);
   double *part = lsm_partials(s, ncb);
-#pragma omp parallel for num_threads(s->threads) if(C >= FR_PAR_MIN) schedule(static)
-  for (int64_t blk = 0; blk < ncb; blk++) {
-  const int64_t c1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;
-  double heat = 0.0, nsl = 0.0, wsl = 0.0, wcn = 0.0;
-  for (int64_t c = blk * LSM_BLK; c < c1; c++) {
-    const double *T = y.T + c * DIM * K;
-    double fg[DIM], sg[DIM];
-    for (int a = 0; a < DIM; a++) {
-      double v = 0.0, w = 0.0;
-      for (int k = 0; k < K; k++) { v += T[a * K + k] * y.f[c * K + k]; w += T[a * K + k] * y.u[c * K + k]; }
-      fg[a] = v;
-      sg[a] = w;
-      force[c * DIM + a] = v;
+  {
+    lsm_barrier bar;
+#pragma omp parallel num_threads(s->threads) if(C >= FR_PAR_MIN || n >= LSM_PAR_MIN)
+    {
+      const int th = omp_get_thread_num(), T = omp_get_num_threads();
+#pragma omp single
+      lsm_barrier_init(&bar, T); /* (the implicit barrier after single) */
+      int sense = 0;
+      for (int64_t blk = ncb * th / T; blk < ncb * (th + 1) / T; blk++)
+        write_back(s, &y, stuck, stopping, dt, force, heat_c, blk, part + blk * LSM_NPART);
+      lsm_barrier_wait(&bar, &sense); /* every force is in */
+      for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++)
+        apply_friction(s, &y, t, force, heat_c, i);
     }
-    double hc = 0.0;
-    if (!s->still_initial && (!stuck[c] || stopping[c]))
-      hc = (stopping[c] ? s->mu_s : s->mu_d) * y.N[c] * vnorm(y.udrift + c * K) * dt;
-    heat_c[c] = hc;
-    heat += hc;
-    if (y.a[c] >= 0) {
-      const int32_t p = (int32_t)y.hist[c], q = y.q[c];
-      for (int a = 0; a < DIM; a++) {
-        s->ft[a][p] = fg[a];
-        s->tsp[a][p] = sg[a];
-        s->ffr[a][q] = s->ti[p] == y.b[c] ? fg[a] : -fg[a]; /* on the internal first particle */
-      }
-      s->tsl[p] = !stuck[c];
-      s->tstop[p] = stopping[c];
-      s->thad[p] = 1;
-      nsl += !stuck[c];
-    } else {
-      const int64_t hw = -y.hist[c] - 1;
-      for (int a = 0; a < DIM; a++) { s->wft[a][hw] = fg[a]; s->wsp[a][hw] = sg[a]; }
-      s->wsl[hw] = !stuck[c];
-      s->wstop[hw] = stopping[c];
-      wsl += !stuck[c];
-      wcn++;
-    }
-  }
-  double *pp = part + blk * LSM_NPART;
-  pp[0] = heat, pp[1] = nsl, pp[2] = wsl, pp[3] = wcn;
   }
   double heat = 0.0;
   int64_t nsl = 0, wsl = 0, wcn = 0;
@@ -1547,19 +1595,6 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   s->wall_sliding = wsl;
   s->wall_contacts = wcn;
   s->e_fric = 0.0;
-  /* per particle, over its incidence list in contact order: F += sum_b force - sum_a force */
-#pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) schedule(static)
-  for (int i = 0; i < n; i++) {
-    double A[DIM] = {0}, Bs[DIM] = {0}, hp = 0.0;
-    for (int64_t e = y.ioff[i]; e < y.ioff[i + 1]; e++) {
-      const int32_t c = y.ic[e];
-      if (y.b[c] == i) for (int a = 0; a < DIM; a++) A[a] += force[c * DIM + a];
-      else for (int a = 0; a < DIM; a++) Bs[a] += force[c * DIM + a];
-      hp += y.a[c] >= 0 ? 0.5 * heat_c[c] : heat_c[c];
-    }
-    for (int a = 0; a < DIM; a++) s->F[t][a][i] = s->F[t][a][i] + (A[a] - Bs[a]);
-    s->heat_n[i] = s->heat_p[i] + hp;
-  }
   s->fr_solves += 1;
   s->fr_iterations += iters;
   if (iters > s->fr_max_iterations) s->fr_max_iterations = iters;
@@ -1569,6 +1604,6 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
 done:
   sys_free(&y);
   blocks_free(&B);
-  free(vfree); free(im); free(heat_c); free(force); free(stuck); free(stopping); free(qoff);
+  free(vfree); free(im); free(heat_c); free(force); free(stuck); free(stopping); free(qoff); free(keys);
   return rc;
 }
