@@ -1099,7 +1099,7 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
     int its = 0;
     if (th == 0) tm->ok = 0; /* (thread 0 alone writes and reads ok) */
     if (s->fr_maxit > 0) its = team_schwarz(tm, th, T, &sense, &gen, s->fr_tol * bmax, unconv, nits);
-    if (atomic_load(&tm->failed)) return -1; /* (every thread sees it after the last barrier) */
+    if (atomic_load(&tm->failed)) { total = -1; break; } /* (every thread sees it after the last barrier) */
     total += its;
     if (th == 0) *ok_all = *ok_all && tm->ok;
     if (its == 0) { /* no iteration made u: u = W f + u_free */
@@ -1134,13 +1134,18 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
     }
     u_current = 0;
   }
-  if (!u_current) { /* the pass cap ended the loop after an update */
+  if (total >= 0 && !u_current) { /* the pass cap ended the loop after an update */
     lsm_barrier_wait(&tm->bar, &sense);
     for (int64_t c = c0; c < c1; c++) matvec_row(&y->W, (int)c, y->f, y->u);
   }
-  for (int64_t c = c0; c < c1; c++) {
+  for (int64_t c = c0; total >= 0 && c < c1; c++) {
     tm->stopping[c] = tm->raised[c] && tm->sliding[c];
     tm->stuck[c] = !tm->sliding[c] || tm->stopping[c];
+  }
+  /* the blocks' caches of the step, freed by the thread that (mostly) made them: its own run */
+  for (int b = (int)((int64_t)tm->B->nblk * th / T); b < (int)((int64_t)tm->B->nblk * (th + 1) / T); b++) {
+    fcache_free(&tm->fcache[b]);
+    lcache_free(&tm->lcache[b]);
   }
   return total;
 }
@@ -1176,7 +1181,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
     tm.bds[th] = malloc(sizeof(double) * (size_t)(mmax + 1));
     ready = tm.gs[th] && tm.u0s[th] && tm.bds[th] && lws_alloc(&tm.ws[th], mmax, s->fr_maxit) == 0;
   }
-  int64_t total = -1;
+  int64_t total = -1, ran = 0;
   if (ready) {
     memset(tm.locs, 0xff, sizeof(int32_t) * (size_t)(C + 1) * (size_t)nth); /* -1 */
     for (int k = 0; k < 2 * nth; k++) atomic_init(&tm.rnext[k * 16], 0); /* (set by team_coulomb) */
@@ -1199,6 +1204,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
     *newton += nits;
     *ok_all = ok;
     total = tot;
+    ran = 1; /* (team_coulomb freed the blocks' caches) */
   }
   for (int th = 0; th < nth; th++) {
     if (tm.ws) lws_free(&tm.ws[th]);
@@ -1209,7 +1215,7 @@ static int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   free(tm.ws); free(tm.gs); free(tm.u0s); free(tm.bds); free(tm.part); free(tm.rnext); free(tm.fn); free(tm.locs);
   free(tm.raised); free(tm.was); free(tm.drop); free(tm.rise); free(tm.sliding); free(tm.s0n);
   free(tm.ocache); free(tm.oknown);
-  for (int b = 0; tm.fcache && tm.lcache && b < B->nblk; b++) { fcache_free(&tm.fcache[b]); lcache_free(&tm.lcache[b]); }
+  for (int b = 0; !ran && tm.fcache && tm.lcache && b < B->nblk; b++) { fcache_free(&tm.fcache[b]); lcache_free(&tm.lcache[b]); }
   free(tm.fcache);
   free(tm.lcache);
   return total;
