@@ -361,7 +361,9 @@ def test_force_stage_blow_up_keeps_friction_read_outs(friction):
             sim.engine.advance(400)
         errors.append(info.value)
         engines.append(sim.engine)
-    assert str(errors[0]) == str(errors[1]) and errors[1].quantity in ("force", "velocity")
+    assert errors[1].quantity in ("force", "velocity") and errors[0].step == errors[1].step
+    if friction == "spring":  # (the implicit solve of a system with W ~ 1e318 turns every force into NaN
+        assert str(errors[0]) == str(errors[1])  # at once: which particle is reported first is arbitrary)
     ref, nat = engines
     assert ref.friction.heat_particle.sum() > 0
     np.testing.assert_allclose(nat.friction.heat_particle, ref.friction.heat_particle, rtol=1e-10, atol=1e-16)

@@ -522,7 +522,7 @@ static int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int
       w->nd[c] = w->st[c] == ST_FREE ? K : 0;
       nfree += w->st[c] == ST_FREE;
     }
-    if (nfree) { /* the free block, exactly: (W_FF + eps) d = -u_F */
+    if (nfree) { /* the free block, exactly (with the compliance eps) */
       matvec(P, f, w->u);
       number_dofs(P, w);
       sky_t *S = &w->S;
@@ -553,7 +553,12 @@ static int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int
         }
       }
       for (int c = 0; c < m; c++)
-        if (w->nd[c]) for (int k = 0; k < K; k++) w->rhs[w->start[c] + k] = -w->u[c * K + k];
+        if (w->nd[c]) /* the step d of f_F: (W_FF + eps) (f_F + d) = -(u0_F + W_FS f_S), the reference's
+                       * equation for the forces themselves (the compliance acts on f, not on the
+                       * step: a step form, (W_FF + eps) d = -u_F, leaves a slip of eps / W times the
+                       * warm start's, which can exceed the stick test's tol max|u_free| when a
+                       * sliding contact stops) */
+          for (int k = 0; k < K; k++) w->rhs[w->start[c] + k] = -w->u[c * K + k] - eps * f[c * K + k];
       sky_solve(S, w->rhs);
       double alpha = 1.0, best = INFINITY;
       int blocking = -1, nout = 0;
