@@ -643,10 +643,7 @@ class NativeEngine:
 
     def stress(self) -> np.ndarray:
         """Pair (virial) stress tensor, as the reference's (tension > 0)."""
-        vir = self.core.virial()
-        x = self.x
-        ext = np.where(self.space.periodic, self.space.lengths, np.ptp(x, axis=0) + 2 * self.radius.max())
-        return vir / float(np.prod(ext))
+        return self.core.virial() / float(np.prod(self.space.extent(self.x, self.radius)))
 
     def plate_forces(self) -> dict:
         return {} if self._plateset is None else self._plateset.forces_on(self.F)

@@ -222,8 +222,7 @@ class ReferenceEngine:
             a, b = last["a"][pair], last["b"][pair]
             dx = self.space.displacement(self.x[a], self.x[b])
             ctx.virial -= np.einsum("pa,pb->ab", dx, last["force"][pair])
-        ext = np.where(self.space.periodic, self.space.lengths, np.ptp(self.x, axis=0) + 2 * self.radius.max())
-        return ctx.virial / float(np.prod(ext))
+        return ctx.virial / float(np.prod(self.space.extent(self.x, self.radius)))
 
     def plate_forces(self) -> dict:
         return {} if self.plates is None else self.plates.forces_on(self.F)

@@ -41,6 +41,12 @@ class Space:
         """x_j - x_i under the minimum-image convention."""
         return self.wrap_vectors(xj - xi)
 
+    def extent(self, x: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """The box edge per axis: its length where periodic, else the particles' span plus one
+        diameter of the largest (the volume the pair stress is averaged over)."""
+        span = np.array([np.ptp(x[:, a]) for a in range(x.shape[1])])  # (column by column: numpy's
+        return np.where(self.periodic, self.lengths, span + 2 * radius.max())  # axis=0 is 30x slower here)
+
     def wrap_positions(self, x: np.ndarray) -> None:
         """Bring positions back into [lower, lower + L) along periodic axes (in place).  (np.mod
         of a tiny negative offset rounds to L, so lower + L itself can occur; the cell list clips
