@@ -29,7 +29,7 @@ void *lsm_alloc(size_t bytes) { return calloc(1, bytes ? bytes : 1); }
   } while (0)
 #define REALLOC(ptr, count)                                                      \
   do {                                                                           \
-    void *np_ = realloc((ptr), sizeof(*(ptr)) * (size_t)((count) ? (count) : 1)); \
+    void *np_ = realloc((ptr), sizeof(*(ptr)) * (size_t)((count) > 0 ? (count) : 1)); \
     if (!np_) return lsm_fail(-2, "out of memory");                              \
     (ptr) = np_;                                                                 \
   } while (0)
@@ -433,8 +433,7 @@ double lsm_kinetic(lsm *s) {
 
 int lsm_virial(lsm *s, double *out) {
   if (!s || !s->initialised || !out) return lsm_fail(-1, "not initialised");
-  if (s->dim == 2) lsm_virial_d2(s, out); else lsm_virial_d3(s, out);
-  return 0;
+  return s->dim == 2 ? lsm_virial_d2(s, out) : lsm_virial_d3(s, out);
 }
 
 int lsm_timers(lsm *s, double *out) {

@@ -158,7 +158,7 @@ static inline double lsm_rint(double y) {
   int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to); \
   int lsm_advance_d##D(lsm *s, int64_t nsteps, int64_t *info, double *value); \
   double lsm_kinetic_d##D(lsm *s);                                      \
-  void lsm_virial_d##D(lsm *s, double *out);                            \
+  int lsm_virial_d##D(lsm *s, double *out);                              \
   double lsm_vmax2_d##D(lsm *s, int t);
 LSM_DECLARE(2)
 LSM_DECLARE(3)

@@ -623,44 +623,61 @@ double FN(lsm_kinetic)(lsm *s) {
   return 0.5 * e;
 }
 
-/* sum over bonds and touching contacts of (tension / r) dx dx^T  (reference add_virial), and the
- * friction forces of touching particle pairs */
-void FN(lsm_virial)(lsm *s, double *out) {
+/* The pair stress's virial (reference engine.stress, add_virial): over bonds and compressed
+ * contacts (tension / r) dx dx^T, plus the friction forces of touching particle pairs. */
+/* the virial of items [q0, q1) of one kind into vir (row-major DIM x DIM):
+ * kind 0 live bonds, 1 compressed candidate pairs (repulsion), 2 touching candidates' friction */
+static void virial_items(const lsm *s, int kind, int64_t q0, int64_t q1, double *vir) {
   const int c = s->cur;
-  double vir[DIM][DIM] = {{0}};
-  for (int64_t q = 0; q < s->nlive; q++) {
-    const int i = s->bi[q], j = s->bj[q];
-    double dx[DIM];
-    for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][j] - s->x[c][a][i];
-    min_image(s, dx);
-    double r = sqrt(dot(dx, dx));
-    double w = s->k_bond * (r - s->br0[q]) / (r > 0 ? r : 1.0);
-    for (int a = 0; a < DIM; a++)
-      for (int b = 0; b < DIM; b++) vir[a][b] += w * dx[a] * dx[b];
-  }
-  for (int64_t q = 0; q < s->C; q++) {
-    const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
-    double dx[DIM];
-    for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][j] - s->x[c][a][i];
-    min_image(s, dx);
-    double r = sqrt(dot(dx, dx)), r0 = s->tr0[p];
-    if (!(r < r0)) continue;
-    double w = -s->k_contact * (r0 - r) / (r > 0 ? r : 1.0);
-    for (int a = 0; a < DIM; a++)
-      for (int b = 0; b < DIM; b++) vir[a][b] += w * dx[a] * dx[b];
-  }
-  /* tangential friction forces of particle pairs (reference engine.stress): -sum (x_b - x_a) (x) f_b,
-   * = + dx (x) ffr with dx = x_j - x_i and ffr the force on the internal first particle i */
-  if (s->has_friction)
-    for (int64_t q = 0; q < s->C; q++) {
-      if (!s->ctouch[q]) continue;
-      const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
-      double dx[DIM];
-      for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][j] - s->x[c][a][i];
-      min_image(s, dx);
-      for (int a = 0; a < DIM; a++)
-        for (int b = 0; b < DIM; b++) vir[a][b] += dx[a] * s->ffr[b][q];
+  for (int64_t q = q0; q < q1; q++) {
+    int i, j;
+    int32_t p = -1;
+    if (kind == 0) {
+      i = s->bi[q], j = s->bj[q];
+    } else {
+      if (kind == 2 && !s->ctouch[q]) continue;
+      p = s->cand[q], i = s->ti[p], j = s->tj[p];
     }
-  for (int a = 0; a < DIM; a++)
-    for (int b = 0; b < DIM; b++) out[a * DIM + b] = vir[a][b];
+    double dx[DIM];
+    for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][j] - s->x[c][a][i];
+    min_image(s, dx);
+    if (kind == 2) { /* tangential friction of pairs (reference engine.stress): -sum (x_b - x_a) (x) f_b,
+                      * = + dx (x) ffr with dx = x_j - x_i and ffr the force on the internal first particle */
+      for (int a = 0; a < DIM; a++)
+        for (int b = 0; b < DIM; b++) vir[a * DIM + b] += dx[a] * s->ffr[b][q];
+      continue;
+    }
+    const double r = sqrt(dot(dx, dx));
+    double w;
+    if (kind == 0) {
+      w = s->k_bond * (r - s->br0[q]) / (r > 0 ? r : 1.0);
+    } else {
+      const double r0 = s->tr0[p];
+      if (!(r < r0)) continue;
+      w = -s->k_contact * (r0 - r) / (r > 0 ? r : 1.0);
+    }
+    for (int a = 0; a < DIM; a++)
+      for (int b = 0; b < DIM; b++) vir[a * DIM + b] += w * dx[a] * dx[b];
+  }
+}
+
+/* the pair (virial) stress numerator: fixed blocks of LSM_BLK items summed in parallel, the block
+ * sums added in block order (the same bits for any thread count) */
+int FN(lsm_virial)(lsm *s, double *out) {
+  const int64_t n0 = s->nlive, n1 = s->C, n2 = s->has_friction ? s->C : 0;
+  const int64_t b0 = lsm_nblocks(n0), b1 = lsm_nblocks(n1), nblk = b0 + b1 + lsm_nblocks(n2);
+  for (int k = 0; k < DIM * DIM; k++) out[k] = 0.0;
+  double *part = lsm_partials(s, nblk);
+  if (!part) return lsm_fail(-2, "out of memory");
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    double vir[DIM * DIM] = {0};
+    const int kind = blk < b0 ? 0 : blk < b0 + b1 ? 1 : 2;
+    const int64_t k = blk - (kind == 0 ? 0 : kind == 1 ? b0 : b0 + b1), n = kind == 0 ? n0 : kind == 1 ? n1 : n2;
+    virial_items(s, kind, k * LSM_BLK, (k + 1) * LSM_BLK < n ? (k + 1) * LSM_BLK : n, vir);
+    memcpy(part + blk * LSM_NPART, vir, sizeof vir);
+  }
+  for (int64_t blk = 0; blk < nblk; blk++)
+    for (int k = 0; k < DIM * DIM; k++) out[k] += part[blk * LSM_NPART + k];
+  return 0;
 }
