@@ -180,7 +180,7 @@ def test_random_scenes_agree_step_by_step(scene):
 # ----------------------------------------------------------------------------- determinism
 def _state_bytes(e):
     en = e.energy()
-    return (e.x.tobytes(), e.v.tobytes(), e.F.tobytes(), e.bonds_alive().tobytes(),
+    return (e.x.tobytes(), e.v.tobytes(), e.F.tobytes(), e.bonds_alive().tobytes(), e.stress().tobytes(),
             np.array([en[k] for k in sorted(en)]).tobytes(), e.table.builds, e.contact_count())
 
 
