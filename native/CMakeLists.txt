@@ -6,6 +6,8 @@ set(LSM_DIM_SOURCES
   src/neighbours.c
   src/bonds.c
   src/contacts.c
+  src/friction_local.c
+  src/friction_schwarz.c
   src/friction_implicit.c
   src/integrate.c)
 

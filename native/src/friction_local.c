@@ -1,0 +1,564 @@
+/* The local convex problem of one block of the implicit friction solve (reference/friction.py
+ * solve_bounded): min f.W f/2 + u0.f over |f_c| <= bound_c by a primal active-set Newton method,
+ * the free block solved exactly by an envelope LDL^T in reverse Cuthill-McKee order, in 3D the
+ * slip directions turned by a Newton step on the circles; projected Gauss-Seidel at the cap.
+ * (friction_implicit.c states the whole problem.) */
+#include <omp.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "barrier.h"
+#include "friction_solve.h"
+
+/* -------------------------------------------------------------------------- the local problem */
+
+/* u = W f + u0 */
+static void matvec(const lprob_t *P, const double *f, double *u) {
+  for (int c = 0; c < P->m; c++) matvec_row(P, c, f, u);
+}
+
+static const double *diag_block(const lprob_t *P, int c) {
+  if (P->dia) return P->dia[c] >= 0 ? P->val + P->dia[c] * KK : NULL;
+  for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++)
+    if (P->col[e] == c) return P->val + e * KK;
+  return NULL;
+}
+
+/* reverse Cuthill-McKee order of the contact graph (rank -> contact); mark, queue: m + 1 ints */
+static void rcm(const lprob_t *P, int *order, int *mark, int *queue) {
+  const int m = P->m;
+  /* the contacts by degree, ties by index (a stable counting sort, in `order`, which is written
+   * only at the end): each component starts at the first unvisited contact of this list, the one
+   * a scan for the least degree would pick, but in O(m) for all components together (a sparse
+   * contact graph has hundreds of components in a block) */
+  int *byd = order;
+  for (int d = 0; d <= m; d++) mark[d] = 0;
+  for (int c = 0; c < m; c++) mark[P->len[c] < m ? P->len[c] : m]++;
+  for (int d = 0, acc = 0; d <= m; d++) {
+    const int k = mark[d];
+    mark[d] = acc;
+    acc += k;
+  }
+  for (int c = 0; c < m; c++) byd[mark[P->len[c] < m ? P->len[c] : m]++] = c;
+  for (int c = 0; c < m; c++) mark[c] = 0;
+  int head = 0, tail = 0, next = 0;
+  while (tail < m) {
+    while (mark[byd[next]]) next++;
+    const int start = byd[next]; /* an unvisited contact of least degree */
+    mark[start] = 1;
+    queue[tail++] = start;
+    while (head < tail) {
+      const int c = queue[head++];
+      const int first = tail;
+      for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
+        const int c2 = P->col[e];
+        if (!mark[c2]) { mark[c2] = 1; queue[tail++] = c2; }
+      }
+      for (int i = first + 1; i < tail; i++) { /* the new ones by degree (stable) */
+        int v = queue[i], j = i - 1;
+        while (j >= first && P->len[queue[j]] > P->len[v]) { queue[j + 1] = queue[j]; j--; }
+        queue[j + 1] = v;
+      }
+    }
+  }
+  for (int r = 0; r < m; r++) order[r] = queue[m - 1 - r];
+}
+
+/* ------------------------------------------------------------ envelope LDL^T of the reduced system */
+
+void fcache_free(fcache_t *c) {
+  free(c->nd); free(c->S.first); free(c->S.row); free(c->S.D); free(c->S.val);
+}
+
+/* column k of Z_c: a free contact (nd = K) has the unit vectors, a turning one (3D, nd = 1) its
+ * circle's tangent tdir */
+static const double unit_z[2] = {1.0, 0.0}; /* (unused stand-in when no contact turns) */
+
+static void basis_vector(int nd, int k, const double *tdir, double z[K]) {
+  for (int a = 0; a < K; a++) z[a] = nd == K ? (double)(a == k) : tdir[a];
+}
+
+/* Build the reduced Hessian H = Z^T (W + diag) Z over the contacts with nd[c] > 0 dofs: ST_FREE
+ * contacts K dofs (the tangent coordinates), 3D turning contacts 1 dof along tdir[c].  Dofs are
+ * numbered in RCM order (start[c]).  addF / addS: diagonal added to free dofs / per-contact to
+ * turning dofs. */
+static int sky_build(sky_t *S, const lprob_t *P, const int *order, const int *nd, const int *start,
+                     const double *tdir, double addF, const double *addS) {
+  const int m = P->m;
+  int n = 0;
+  for (int r = 0; r < m; r++) n += nd[order[r]];
+  S->n = n;
+  int64_t total = 0;
+  for (int r = 0; r < m; r++) {
+    const int c = order[r];
+    if (!nd[c]) continue;
+    int fc = start[c];
+    for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
+      const int c2 = P->col[e];
+      if (nd[c2] && start[c2] < fc) fc = start[c2];
+    }
+    for (int k = 0; k < nd[c]; k++) {
+      const int R = start[c] + k;
+      S->first[R] = fc;
+      S->row[R] = total;
+      total += R - fc + 1;
+    }
+  }
+  if (total > S->cap) {
+    double *nv = realloc(S->val, sizeof(double) * (size_t)total);
+    if (!nv) return -1;
+    S->val = nv;
+    S->cap = total;
+  }
+  memset(S->val, 0, sizeof(double) * (size_t)total);
+  for (int c = 0; c < m; c++) {
+    if (!nd[c]) continue;
+    for (int k = 0; k < nd[c]; k++) {
+      const int R = start[c] + k;
+      double z1[K];
+      basis_vector(nd[c], k, tdir ? tdir + c * K : unit_z, z1);
+      for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
+        const int c2 = P->col[e];
+        if (!nd[c2]) continue;
+        const double *B = P->val + e * KK;
+        for (int k2 = 0; k2 < nd[c2]; k2++) {
+          const int Cc = start[c2] + k2;
+          if (Cc > R) continue;
+          double z2[K];
+          basis_vector(nd[c2], k2, tdir ? tdir + c2 * K : unit_z, z2);
+          double v = 0.0;
+          for (int a = 0; a < K; a++) {
+            double w = 0.0;
+            for (int b = 0; b < K; b++) w = w + B[a * K + b] * z2[b];
+            v = v + z1[a] * w;
+          }
+          S->val[S->row[R] + (Cc - S->first[R])] += v;
+        }
+      }
+      S->val[S->row[R] + (R - S->first[R])] += nd[c] == K ? addF : addS[c];
+    }
+  }
+  return 0;
+}
+
+/* in place: L (unit lower, strictly below the diagonal) and D; a pivot <= pivmin makes its dof
+ * inert (D = inf: it solves to 0) */
+static void sky_factor(sky_t *S, double pivmin) {
+  for (int R = 0; R < S->n; R++) {
+    const int fR = S->first[R];
+    double *LR = S->val + S->row[R] - fR; /* LR[j] = entry (R, j) */
+    for (int j = fR; j < R; j++) {
+      const int fj = S->first[j];
+      const double *Lj = S->val + S->row[j] - fj;
+      double t = LR[j];
+      for (int k = fR > fj ? fR : fj; k < j; k++) t = t - LR[k] * S->D[k] * Lj[k];
+      LR[j] = isinf(S->D[j]) ? 0.0 : t / S->D[j];
+    }
+    double d = LR[R];
+    for (int k = fR; k < R; k++) d = d - LR[k] * LR[k] * S->D[k];
+    S->D[R] = d > pivmin ? d : INFINITY;
+  }
+}
+
+static void sky_solve(const sky_t *S, double *x) {
+  for (int R = 0; R < S->n; R++) {
+    const double *LR = S->val + S->row[R] - S->first[R];
+    double t = x[R];
+    for (int k = S->first[R]; k < R; k++) t = t - LR[k] * x[k];
+    x[R] = t;
+  }
+  for (int R = 0; R < S->n; R++) x[R] = x[R] / S->D[R];
+  for (int R = S->n - 1; R >= 0; R--) {
+    const double *LR = S->val + S->row[R] - S->first[R];
+    const double xr = x[R];
+    for (int k = S->first[R]; k < R; k++) x[k] = x[k] - LR[k] * xr;
+  }
+}
+
+/* ---------------------------------------------------------------- the local convex solve */
+
+int lws_alloc(lws_t *w, int m, int maxit) {
+  memset(w, 0, sizeof *w);
+  const size_t mi = (size_t)(m + 1), mk = (size_t)(m + 1) * K;
+  w->order = malloc(sizeof(int) * mi); w->mark = malloc(sizeof(int) * mi); w->queue = malloc(sizeof(int) * mi);
+  w->nd = malloc(sizeof(int) * mi); w->start = malloc(sizeof(int) * mi); w->st = malloc(sizeof(int) * mi);
+  w->e = malloc(sizeof(double) * mk); w->u = malloc(sizeof(double) * mk); w->tgt = malloc(sizeof(double) * mk);
+  w->d = malloc(sizeof(double) * mk); w->rhs = malloc(sizeof(double) * mk); w->tdir = malloc(sizeof(double) * mk);
+  w->addS = malloc(sizeof(double) * mi); w->ftrial = malloc(sizeof(double) * mk); w->res = malloc(sizeof(double) * mk);
+  w->seen = malloc(sizeof(uint64_t) * (size_t)(maxit + 1));
+  w->S.first = malloc(sizeof(int) * mk); w->S.row = malloc(sizeof(int64_t) * mk); w->S.D = malloc(sizeof(double) * mk);
+  return (w->order && w->mark && w->queue && w->nd && w->start && w->st && w->e && w->u && w->tgt && w->d &&
+          w->rhs && w->tdir && w->addS && w->ftrial && w->res && w->seen && w->S.first && w->S.row && w->S.D) ? 0 : -1;
+}
+
+void lws_free(lws_t *w) {
+  free(w->order); free(w->mark); free(w->queue); free(w->nd); free(w->start); free(w->st);
+  free(w->e); free(w->u); free(w->tgt); free(w->d); free(w->rhs); free(w->tdir); free(w->addS);
+  free(w->ftrial); free(w->res); free(w->seen); free(w->S.first); free(w->S.row); free(w->S.D); free(w->S.val);
+}
+
+/* number the dofs of the contacts with nd > 0 in RCM order */
+static void number_dofs(const lprob_t *P, lws_t *w) {
+  int next = 0;
+  for (int r = 0; r < P->m; r++) {
+    const int c = w->order[r];
+    w->start[c] = next;
+    next += w->nd[c];
+  }
+}
+
+/* the reference's residual of the direction Newton step: slide (|u| > 0): f + b u/|u|; zero: f;
+ * otherwise u; returns its 2-norm */
+static double turn_residual(const lprob_t *P, const double *f, lws_t *w, double *u) {
+  matvec(P, f, u);
+  double r2 = 0.0;
+  for (int c = 0; c < P->m; c++) {
+    const double *uc = u + c * K, *fc = f + c * K;
+    double un = vnorm(uc);
+    for (int k = 0; k < K; k++) {
+      double v;
+      if (w->st[c] == ST_SLIDE && w->nd[c] == 1) v = fc[k] + P->bound[c] * uc[k] / (un > 0 ? un : 1.0);
+      else if (w->st[c] == ST_ZERO) v = fc[k];
+      else v = uc[k];
+      r2 += v * v;
+    }
+  }
+  return sqrt(r2);
+}
+
+/* 3D: one damped Newton step turning the slip directions (and re-solving the free block) */
+static int turn_directions(const lprob_t *P, double *f, lws_t *w, double eps) {
+  const int m = P->m;
+  matvec(P, f, w->u);
+  for (int c = 0; c < m; c++) {
+    w->nd[c] = 0;
+    if (w->st[c] == ST_FREE) w->nd[c] = K;
+    if (w->st[c] == ST_SLIDE) {
+      const double *uc = w->u + c * K, *fc = f + c * K;
+      double un = vnorm(uc);
+      if (un > 0.0) {
+        double fn = vnorm(fc);
+        w->nd[c] = 1;
+        w->tdir[c * K] = -fc[1] / fn;
+        w->tdir[c * K + 1] = fc[0] / fn;
+        double lam = -(uc[0] * fc[0] + uc[1] * fc[1]) / fn;
+        w->addS[c] = (lam > 0.0 ? lam : 0.0) / P->bound[c] + eps;
+      }
+    }
+  }
+  number_dofs(P, w);
+  if (sky_build(&w->S, P, w->order, w->nd, w->start, w->tdir, eps, w->addS) != 0) return -1;
+  double maxd = 0.0;
+  for (int R = 0; R < w->S.n; R++) {
+    double v = w->S.val[w->S.row[R] + (R - w->S.first[R])];
+    if (v > maxd) maxd = v;
+  }
+  sky_factor(&w->S, 1e-15 * maxd);
+  for (int c = 0; c < m; c++) {
+    const double *uc = w->u + c * K;
+    if (w->nd[c] == K)
+      for (int k = 0; k < K; k++) w->rhs[w->start[c] + k] = -uc[k];
+    else if (w->nd[c] == 1)
+      w->rhs[w->start[c]] = -(w->tdir[c * K] * uc[0] + w->tdir[c * K + 1] * uc[1]);
+  }
+  sky_solve(&w->S, w->rhs);
+  const double r0 = turn_residual(P, f, w, w->res);
+  double alpha = 1.0;
+  for (;;) {
+    for (int c = 0; c < m; c++) {
+      double *ft = w->ftrial + c * K;
+      const double *fc = f + c * K;
+      for (int k = 0; k < K; k++) ft[k] = fc[k];
+      if (w->nd[c] == K) {
+        for (int k = 0; k < K; k++) ft[k] = fc[k] + alpha * w->rhs[w->start[c] + k];
+      } else if (w->nd[c] == 1) {
+        const double dl = alpha * w->rhs[w->start[c]];
+        for (int k = 0; k < K; k++) ft[k] = fc[k] + dl * w->tdir[c * K + k];
+        double fn = vnorm(ft);
+        for (int k = 0; k < K; k++) ft[k] = ft[k] * (P->bound[c] / (fn > 0 ? fn : 1.0));
+      }
+    }
+    if (!(alpha > 1e-3) || turn_residual(P, w->ftrial, w, w->res) < r0) break;
+    alpha *= 0.5;
+  }
+  memcpy(f, w->ftrial, sizeof(double) * (size_t)m * K);
+  return 0;
+}
+
+/* the residual of one contact (u_c given) */
+static double contact_residual(const lprob_t *P, int c, const double *f, const double *u);
+
+static double natural_residual(const lprob_t *P, const double *f, double *u) {
+  matvec(P, f, u);
+  double r = 0.0;
+  for (int c = 0; c < P->m; c++) {
+    double v = contact_residual(P, c, f, u);
+    if (v > r) r = v;
+  }
+  return r;
+}
+
+/* u_c = (W f + u0)_c and the natural residual of contact c */
+double row_residual(const lprob_t *P, int c, const double *f, double *u) {
+  matvec_row(P, c, f, u);
+  return contact_residual(P, c, f, u);
+}
+
+static double contact_residual(const lprob_t *P, int c, const double *f, const double *u) {
+  double r = 0.0;
+  {
+    const double *B = diag_block(P, c);
+    double dm = 0.0;
+    for (int k = 0; k < K; k++) {
+      double v = B ? B[k * K + k] : 0.0;
+      v = v > 0.0 ? v : 1.0;
+      if (v > dm) dm = v;
+    }
+    const double rho = 1.0 / dm;
+    double t[K];
+    for (int k = 0; k < K; k++) t[k] = f[c * K + k] - rho * u[c * K + k];
+    project(t, P->bound[c]);
+    for (int k = 0; k < K; k++) {
+      double v = fabs(f[c * K + k] - t[k]);
+      if (v > r) r = v;
+    }
+  }
+  return r;
+}
+
+/* projected Gauss-Seidel (the fallback at the iteration cap); returns sweeps */
+static int pgs(const lprob_t *P, double *f, double tol, int sweeps) {
+  double bmax = 1.0;
+  for (int c = 0; c < P->m; c++) if (P->bound[c] > bmax) bmax = P->bound[c];
+  for (int sw = 1; sw <= sweeps; sw++) {
+    double change = 0.0;
+    for (int c = 0; c < P->m; c++) {
+      const double *B = diag_block(P, c);
+      if (!B) continue;
+      double u[K];
+      for (int k = 0; k < K; k++) {
+        double acc = P->u0[c * K + k];
+        for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++)
+          for (int k2 = 0; k2 < K; k2++) acc = acc + P->val[e * KK + k * K + k2] * f[(int64_t)P->col[e] * K + k2];
+        u[k] = acc;
+      }
+      double trial[K];
+      if (K == 1) {
+        if (!(B[0] != 0.0)) continue;
+        trial[0] = f[c * K] - u[0] / B[0];
+      } else {
+        double det = B[0] * B[3] - B[1] * B[2];
+        if (!(det != 0.0)) continue;
+        trial[0] = f[c * K] - (B[3] * u[0] - B[1] * u[1]) / det;
+        trial[K - 1] = f[c * K + K - 1] - (-B[2] * u[0] + B[0] * u[1]) / det;
+      }
+      project(trial, P->bound[c]);
+      for (int k = 0; k < K; k++) {
+        double ch = fabs(trial[k] - f[c * K + k]);
+        if (ch > change) change = ch;
+        f[c * K + k] = trial[k];
+      }
+    }
+    if (change <= tol * bmax) return sw;
+  }
+  return sweeps;
+}
+
+static uint64_t hash_set(const int *st, int m) {
+  uint64_t h = 1469598103934665603ULL;
+  for (int c = 0; c < m; c++) {
+    h ^= (uint64_t)(st[c] == ST_SLIDE) + 1ULL + ((uint64_t)c << 2);
+    h *= 1099511628211ULL;
+  }
+  return h;
+}
+
+/* minimise f.W f/2 + u0.f over |f_c| <= bound_c from the warm start f (m*K, in/out).
+ * Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters: iterations. */
+int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
+                         int32_t *order_cache, uint8_t *order_known, fcache_t *fc) {
+  const int m = P->m;
+  *iters = 0;
+  if (m == 0) return 1;
+  double dsum = 0.0, u_scale = 0.0;
+  for (int c = 0; c < m; c++) {
+    const double *B = diag_block(P, c);
+    for (int k = 0; k < K; k++) dsum += B ? B[k * K + k] : 0.0;
+    for (int k = 0; k < K; k++) if (fabs(P->u0[c * K + k]) > u_scale) u_scale = fabs(P->u0[c * K + k]);
+  }
+  const double eps = 1e-12 * dsum / (double)(m * K);
+  if (!(u_scale > 1e-300)) u_scale = 1e-300;
+  /* the elimination order depends on the block's graph only, the same in every outer iteration
+   * of a solve: computed once per block (order_cache, when given), then copied */
+  if (order_cache && *order_known) {
+    for (int r = 0; r < m; r++) w->order[r] = order_cache[r];
+  } else {
+    rcm(P, w->order, w->mark, w->queue);
+    if (order_cache) {
+      for (int r = 0; r < m; r++) order_cache[r] = w->order[r];
+      *order_known = 1;
+    }
+  }
+  for (int c = 0; c < m; c++) {
+    double *fc = f + c * K;
+    const double b = P->bound[c];
+    project(fc, b);
+    const double fn = vnorm(fc);
+    w->st[c] = b <= 0.0 ? ST_ZERO : (fn >= b * (1.0 - 1e-9) ? ST_SLIDE : ST_FREE);
+    for (int k = 0; k < K; k++) w->e[c * K + k] = fn > 0 ? fc[k] / fn : 0.0;
+  }
+  int aggressive = maxit, nseen = 0;
+  for (int it = 1; it <= maxit; it++) {
+    *iters = it;
+    const uint64_t h = hash_set(w->st, m);
+    for (int q = 0; q < nseen; q++)
+      if (w->seen[q] == h && aggressive >= it) aggressive = it - 1; /* a cycle: one change at a time */
+    w->seen[nseen++] = h;
+    int nfree = 0;
+    for (int c = 0; c < m; c++) {
+      if (w->st[c] != ST_FREE)
+        for (int k = 0; k < K; k++) f[c * K + k] = P->bound[c] > 0.0 ? P->bound[c] * w->e[c * K + k] : 0.0;
+      w->nd[c] = w->st[c] == ST_FREE ? K : 0;
+      nfree += w->st[c] == ST_FREE;
+    }
+    if (nfree) { /* the free block, exactly (with the compliance eps) */
+      matvec(P, f, w->u);
+      number_dofs(P, w);
+      sky_t *S = &w->S;
+      int known = 0;
+      if (fc) { /* this block's factors, kept while its free set stays */
+        S = &fc->S;
+        known = fc->valid && fc->m == m;
+        for (int c = 0; known && c < m; c++) known = fc->nd[c] == w->nd[c];
+        if (!known && !fc->nd) {
+          const size_t mk = (size_t)(m + 1) * K;
+          fc->nd = malloc((size_t)m + 1);
+          S->first = malloc(sizeof(int) * mk); S->row = malloc(sizeof(int64_t) * mk); S->D = malloc(sizeof(double) * mk);
+          if (!fc->nd || !S->first || !S->row || !S->D) return -1;
+        }
+      }
+      if (!known) {
+        if (sky_build(S, P, w->order, w->nd, w->start, NULL, eps, NULL) != 0) return -1;
+        double maxd = 0.0;
+        for (int R = 0; R < S->n; R++) {
+          double v = S->val[S->row[R] + (R - S->first[R])];
+          if (v > maxd) maxd = v;
+        }
+        sky_factor(S, 1e-15 * maxd);
+        if (fc) {
+          fc->m = m;
+          for (int c = 0; c < m; c++) fc->nd[c] = (uint8_t)w->nd[c];
+          fc->valid = 1;
+        }
+      }
+      for (int c = 0; c < m; c++)
+        if (w->nd[c]) /* the step d of f_F: (W_FF + eps) (f_F + d) = -(u0_F + W_FS f_S), the reference's
+                       * equation for the forces themselves (the compliance acts on f, not on the
+                       * step: a step form, (W_FF + eps) d = -u_F, leaves a slip of eps / W times the
+                       * warm start's, which can exceed the stick test's tol max|u_free| when a
+                       * sliding contact stops) */
+          for (int k = 0; k < K; k++) w->rhs[w->start[c] + k] = -w->u[c * K + k] - eps * f[c * K + k];
+      sky_solve(S, w->rhs);
+      double alpha = 1.0, best = INFINITY;
+      int blocking = -1, nout = 0;
+      for (int c = 0; c < m; c++) {
+        if (w->st[c] != ST_FREE) continue;
+        double *tc = w->tgt + c * K, *dc = w->d + c * K;
+        const double *fc = f + c * K;
+        for (int k = 0; k < K; k++) {
+          dc[k] = w->rhs[w->start[c] + k];
+          tc[k] = fc[k] + dc[k];
+        }
+        const double b = P->bound[c];
+        if (vnorm(tc) > b * (1.0 + 1e-12)) { /* ratio test: where the step meets the circle */
+          nout++;
+          double A = 0, Bq = 0, Cq = -b * b;
+          for (int k = 0; k < K; k++) { A += dc[k] * dc[k]; Bq += fc[k] * dc[k]; Cq += fc[k] * fc[k]; }
+          double disc = Bq * Bq - A * Cq;
+          double root = (-Bq + sqrt(disc > 0 ? disc : 0.0)) / (A > 0 ? A : 1.0);
+          if (root < best) { best = root; blocking = c; }
+        }
+      }
+      if (blocking >= 0) alpha = best < 0.0 ? 0.0 : (best > 1.0 ? 1.0 : best);
+      if (blocking >= 0 && it <= aggressive) { /* every contact the step pushes out starts sliding */
+        for (int c = 0; c < m; c++) {
+          if (w->st[c] != ST_FREE) continue;
+          double *tc = w->tgt + c * K;
+          double tn = vnorm(tc);
+          if (tn > P->bound[c] * (1.0 + 1e-12)) {
+            for (int k = 0; k < K; k++) w->e[c * K + k] = tc[k] / tn;
+            w->st[c] = ST_SLIDE;
+          }
+          for (int k = 0; k < K; k++) f[c * K + k] = tc[k];
+        }
+        continue;
+      }
+      for (int c = 0; c < m; c++)
+        if (w->st[c] == ST_FREE)
+          for (int k = 0; k < K; k++) f[c * K + k] = f[c * K + k] + alpha * w->d[c * K + k];
+      if (blocking >= 0) {
+        double *fb = f + blocking * K;
+        double nb = vnorm(fb);
+        for (int k = 0; k < K; k++) w->e[blocking * K + k] = nb > 0 ? fb[k] / nb : 0.0;
+        if (!(nb > 0)) {
+          double un = vnorm(P->u0 + blocking * K);
+          for (int k = 0; k < K; k++) w->e[blocking * K + k] = -P->u0[blocking * K + k] / (un > 1e-300 ? un : 1e-300);
+        }
+        w->st[blocking] = ST_SLIDE;
+        continue;
+      }
+    }
+    matvec(P, f, w->u);
+    int nrel = 0, worst = -1;
+    double lw = INFINITY;
+    for (int c = 0; c < m; c++) {
+      if (w->st[c] != ST_SLIDE) continue;
+      double lam = 0.0;
+      for (int k = 0; k < K; k++) lam -= w->u[c * K + k] * w->e[c * K + k];
+      if (lam < -tol * u_scale) {
+        nrel++;
+        if (lam < lw) { lw = lam; worst = c; }
+      }
+    }
+    if (nrel) {
+      if (it <= aggressive) {
+        for (int c = 0; c < m; c++) {
+          if (w->st[c] != ST_SLIDE) continue;
+          double lam = 0.0;
+          for (int k = 0; k < K; k++) lam -= w->u[c * K + k] * w->e[c * K + k];
+          if (lam < -tol * u_scale) w->st[c] = ST_FREE;
+        }
+      } else {
+        w->st[worst] = ST_FREE;
+      }
+      continue;
+    }
+    if (K > 1) { /* 3D: turn the slip directions to oppose the slip velocity */
+      int turn = 0;
+      for (int c = 0; c < m && !turn; c++) {
+        if (w->st[c] != ST_SLIDE) continue;
+        const double *uc = w->u + c * K;
+        double un = vnorm(uc);
+        if (!(un > tol * u_scale)) continue;
+        double dd = 0.0;
+        for (int k = 0; k < K; k++) { double t = -uc[k] / un - w->e[c * K + k]; dd += t * t; }
+        if (sqrt(dd) > 10.0 * tol) turn = 1;
+      }
+      if (turn) {
+        if (turn_directions(P, f, w, eps) != 0) return -1;
+        for (int c = 0; c < m; c++)
+          if (w->st[c] == ST_SLIDE) {
+            double fn = vnorm(f + c * K);
+            for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / (fn > 0 ? fn : 1.0);
+          }
+        continue;
+      }
+    }
+    return 1;
+  }
+  int sweeps = pgs(P, f, tol, 2000);
+  *iters = maxit + sweeps;
+  double bmax = 1e-300;
+  for (int c = 0; c < m; c++) if (P->bound[c] > bmax) bmax = P->bound[c];
+  return natural_residual(P, f, w->u) <= tol * bmax;
+}

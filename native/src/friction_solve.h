@@ -1,0 +1,144 @@
+/* The implicit friction solve's shared pieces, private to its three files (each compiled for 2D
+ * and 3D, like every kernel):
+ *
+ *   friction_local.c     the local convex problem of one block: the primal active-set Newton
+ *                        method on its envelope LDL^T (reference/friction.py solve_bounded)
+ *   friction_schwarz.c   the subdomain blocks, their per-step caches, and the thread team that
+ *                        runs the hysteresis passes and the Schwarz outer iterations
+ *                        (reference/friction_schwarz.py, friction.py solve_coulomb)
+ *   friction_implicit.c  the force pass: the contacts, W, the solve, forces, heat and history
+ *                        (reference/friction.py ImplicitFriction)
+ *
+ * The functions the files share carry the dimension in their symbol (the FN names below). */
+#ifndef LSM_FRICTION_SOLVE_H
+#define LSM_FRICTION_SOLVE_H
+#include <math.h>
+#include <stdint.h>
+
+#include "core.h"
+
+#define K (DIM - 1)
+#define KK (K * K)
+#define LOCAL_TOL 0.1 /* the local solves' tolerance relative to the outer one (friction_schwarz.py) */
+#define DAMPING 1e-3 /* sigma of the proximal term with more than one block (friction_schwarz.py) */
+/* contact loops of at least this many run in parallel (a contact costs far more than a particle
+ * does in the force passes; the results do not depend on it) */
+#define FR_PAR_MIN 512
+
+enum { ST_FREE = 0, ST_SLIDE = 1, ST_ZERO = 2 };
+
+/* ---------------------------------------------------------------- the local problem */
+/* m contacts; row c of W: entries off[c] .. off[c] + len[c] (column col[e], block val[e*KK..],
+ * row-major); u0 (m*K); bound (m) */
+typedef struct {
+  int m;
+  int64_t *off, *dia; /* dia[c]: the entry of c's own block in its row (-1: none), NULL: search */
+  int32_t *len, *col;
+  double *val, *u0, *bound;
+} lprob_t;
+
+static inline double vnorm(const double *a) {
+  if (K == 1) return fabs(a[0]); /* = sqrt(a^2) exactly in binary floating point, unless a^2 underflows */
+  double r = a[0] * a[0];
+  for (int k = 1; k < K; k++) r = r + a[k] * a[k];
+  return sqrt(r);
+}
+
+/* row c of u = W f + u0 */
+static inline void matvec_row(const lprob_t *P, int c, const double *f, double *u) {
+  for (int k = 0; k < K; k++) {
+    double acc = P->u0[c * K + k];
+    for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
+      const double *B = P->val + e * KK + k * K;
+      const double *fc = f + (int64_t)P->col[e] * K;
+      for (int k2 = 0; k2 < K; k2++) acc = acc + B[k2] * fc[k2];
+    }
+    u[c * K + k] = acc;
+  }
+}
+
+static inline void project(double *fc, double b) {
+  double fn = vnorm(fc);
+  if (fn > b) {
+    double sc = b / (fn > 0 ? fn : 1.0);
+    for (int k = 0; k < K; k++) fc[k] = fc[k] * sc;
+  }
+}
+
+/* envelope LDL^T of a block's reduced system */
+typedef struct {
+  int n;               /* dofs */
+  int *first;          /* first column of each row */
+  int64_t *row;        /* row r holds columns first[r] .. r at val[row[r] ..] */
+  double *val, *D;
+  int64_t cap;
+} sky_t;
+
+/* a block's factorised free block, kept for the step: the block's matrix is the same in every
+ * Coulomb pass and outer iteration, so while its free set is too the factors are (reused as they
+ * are: the same bits as refactorising) */
+typedef struct {
+  int valid, m;
+  uint8_t *nd; /* the free set the factors belong to (dofs per contact) */
+  sky_t S;
+} fcache_t;
+
+/* a thread's local-solver workspace */
+typedef struct {
+  int *order, *mark, *queue, *nd, *start, *st;
+  double *e, *u, *tgt, *d, *rhs, *tdir, *addS, *ftrial, *res;
+  uint64_t *seen;
+  sky_t S;
+} lws_t;
+
+/* ---------------------------------------------------------------- the global system */
+typedef struct {
+  int64_t C;
+  int32_t *a, *b;    /* internal particles; a = -1: a wall */
+  int64_t *hist;     /* >= 0: table pair; < 0: -(1 + wall contact index i * nw + w) */
+  int32_t *q;        /* candidate index of a pair contact, -1 for a wall contact */
+  double *T;         /* C * DIM * K: T[c][d][k] */
+  double *N, *ufree, *udrift, *f, *mu, *slip0, *bound, *u;
+  uint8_t *sl0, *stop0;
+  lprob_t W;         /* the whole system (m = C) */
+  int64_t *ioff;     /* particle incidence (CSR over internal particles) */
+  int32_t *ic;
+  double *centre;    /* C * DIM */
+} sys_t;
+
+/* ---------------------------------------------------------------- the subdomain blocks */
+typedef struct {
+  int nblk, mmax;  /* blocks; contacts of the largest extended block (the size of each thread's workspace) */
+  int64_t *ooff, *eoff; /* owned / extended contacts of block k: own[ooff[k] ..), ext[eoff[k] ..) */
+  int32_t *own, *ext;
+} blocks_t;
+
+typedef struct { int64_t cell[3]; int32_t c; } cellkey_t;
+
+#define local_bounded FN(lsm_fr_local_bounded)
+#define lws_alloc FN(lsm_fr_lws_alloc)
+#define lws_free FN(lsm_fr_lws_free)
+#define fcache_free FN(lsm_fr_fcache_free)
+#define row_residual FN(lsm_fr_row_residual)
+#define block_key FN(lsm_fr_block_key)
+#define make_blocks FN(lsm_fr_make_blocks)
+#define blocks_free FN(lsm_fr_blocks_free)
+#define coulomb_loop FN(lsm_fr_coulomb_loop)
+
+/* friction_local.c: the local solve of block problem P from f (in place; 1 converged, 0 not, -1
+ * out of memory), its workspace, a block's cached factors, u_c = (W f + u0)_c and contact c's
+ * natural residual */
+int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w, int32_t *order_cache,
+                  uint8_t *order_known, fcache_t *fc);
+int lws_alloc(lws_t *w, int m, int maxit);
+void lws_free(lws_t *w);
+void fcache_free(fcache_t *c);
+double row_residual(const lprob_t *P, int c, const double *f, double *u);
+/* friction_schwarz.c: contact c's block key, the blocks from the keys, the whole solve (every
+ * hysteresis pass; returns the outer iterations, -1 out of memory; leaves y->u = W f + u_free) */
+void block_key(const lsm *s, const sys_t *y, int64_t c, cellkey_t *key);
+int make_blocks(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B);
+void blocks_free(blocks_t *B);
+int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_t *stopping, int *ok_all,
+                     int64_t *local_unconv, int64_t *newton);
+#endif
