@@ -20,7 +20,10 @@
 #include <stdint.h>
 #include "lsm.h"
 
+#ifndef LSM_BLK /* items per fixed block (overridable for experiments: the results depend on it only
+                   through the order in which block sums are added) */
 #define LSM_BLK 2048
+#endif
 #define LSM_PAR_MIN 4096 /* loops over fewer items run on one thread (the results do not depend on it) */
 #define LSM_MAXW 32
 #define LSM_NPART 24 /* partial sums per block */
