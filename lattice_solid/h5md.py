@@ -34,6 +34,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .reference.space import Space
+
 FIELDS = ("position", "velocity", "force", "heat")
 H5MD_VERSION = (1, 1)
 
@@ -181,13 +183,7 @@ class H5MDWriter:
         periodic = np.asarray(scene.periodic(), bool)
         box.attrs["dimension"] = np.int32(d)
         box.attrs["boundary"] = np.array([b"periodic" if p else b"none" for p in periodic], dtype="S8")
-        if scene.box is not None:
-            lengths = np.asarray(scene.box.lengths, float)
-        else:
-            lengths = np.zeros(d)
-        x = e.x
-        extent = np.array([np.ptp(x[:, a]) for a in range(d)]) + 2.0 * float(np.max(e.radius))
-        edges = np.where(periodic, lengths, extent)
+        edges = Space.of(scene).extent(e.x, np.asarray(e.radius, float))  # (the stress's volume too)
         box.create_dataset("edges", data=edges.astype(float))
         pg.create_dataset("mass", data=np.asarray(e.m, float))
         pg.create_dataset("radius", data=np.asarray(e.radius, float))

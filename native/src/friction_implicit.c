@@ -428,7 +428,8 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   /* per fixed block of contacts, the block sums added in block order; then per particle; one
    * parallel region */
   const int64_t ncb = lsm_nblocks(C);
-  double *part = lsm_partials(s, ncb);
+  double *part;
+  TRY(part = lsm_partials(s, ncb));
   {
     lsm_barrier bar;
 #pragma omp parallel num_threads(s->threads) if(C >= FR_PAR_MIN || n >= LSM_PAR_MIN)

@@ -262,7 +262,8 @@ typedef struct {
   double *part;       /* per thread, 8 slots a cache line apart: 0 umax, 1 bmax, 2 residual, 3 any */
   atomic_int *rnext;  /* per run of blocks (one run per thread), the next block to hand out, 16 apart;
                        * two sets, for even and odd outer iterations */
-  double *fn;         /* the iterate being built (thread 0 swaps it with y->f) */
+  double *fn;         /* the other iterate buffer (each thread swaps its own copies of the two
+                       * pointers every outer iteration; thread 0 stores the last swap) */
   lsm_barrier bar;
   atomic_int failed;  /* out of memory in a local solve */
   int ok;            /* the last convex solve converged (written by thread 0) */
@@ -271,7 +272,7 @@ typedef struct {
 /* One hysteresis pass's convex solve: restricted additive Schwarz on the bounds y->bound from the
  * warm start y->f, run by every thread of the team (th of T).  Returns the outer iterations (the
  * same on every thread); leaves y->u = W y->f + u_free when it made at least one; tm->ok:
- * converged. */
+ * converged.  (Not inlined: inlined into the team region it made the 1-thread solve 4 % slower.) */
 static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int *sense, int *gen, double threshold,
                                                   int64_t *unconv, int64_t *nits) {
   lsm *s = tm->s;

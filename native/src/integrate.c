@@ -623,10 +623,9 @@ double FN(lsm_kinetic)(lsm *s) {
   return 0.5 * e;
 }
 
-/* The pair stress's virial (reference engine.stress, add_virial): over bonds and compressed
- * contacts (tension / r) dx dx^T, plus the friction forces of touching particle pairs. */
-/* the virial of items [q0, q1) of one kind into vir (row-major DIM x DIM):
- * kind 0 live bonds, 1 compressed candidate pairs (repulsion), 2 touching candidates' friction */
+/* The pair stress's virial (reference engine.stress, add_virial) of items [q0, q1) of one kind
+ * into vir (row-major DIM x DIM): kind 0 live bonds and 1 compressed candidate pairs, (tension /
+ * r) dx dx^T; kind 2 the friction forces of touching candidate pairs, dx (x) f. */
 static void virial_items(const lsm *s, int kind, int64_t q0, int64_t q1, double *vir) {
   const int c = s->cur;
   for (int64_t q = q0; q < q1; q++) {
