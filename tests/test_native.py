@@ -224,6 +224,25 @@ def test_fused_kick_drift_same_bits(kind):
     assert fused.table.builds > 1 or (~fused.bonds_alive()).sum() > 0
 
 
+def test_fused_bond_pass_over_several_blocks_matches_reference():
+    """The bond pass runs fused with the gather, block by block; a block whose bonds (or whose
+    earlier neighbours' bonds) break waits until the breaks are booked, and so do blocks that
+    read bond forces another thread computes.  A fracturing lattice of 3 blocks of 2048
+    particles, at 1 and 3 threads (3: every block but the first waits), stays with the
+    reference step by step through its first breaks, byte-identical across thread counts."""
+    scene = triangular_lattice(72, 60, periodic=(True, True), random_velocity=0.2, seed=7,
+                               params=Params(break_strain=0.02, dt=0.05))
+    ref = Simulation(scene, backend="reference").engine
+    one, three = NativeEngine(scene, threads=1), NativeEngine(scene, threads=3)
+    for k in range(4):
+        for e in (ref, one, three):
+            e.advance(25)
+        assert_same(ref, one, f"1 thread, step {ref.step}")
+        assert _state_bytes(one) == _state_bytes(three)
+    broken = ~ref.bonds_alive()
+    assert broken.sum() > 20 and len(np.unique(ref.bonds.broken_at[broken])) > 3  # breaks on several steps
+
+
 def test_threads_setter_keeps_results():
     scene = triangular_lattice(70, 70, periodic=(True, True), random_velocity=0.03, seed=4, params=Params(dt=0.05))
     a, b = NativeEngine(scene, threads=1), NativeEngine(scene, threads=2)

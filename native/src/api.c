@@ -168,14 +168,14 @@ void lsm_free(lsm *s) {
   for (int b = 0; b < 3; b++)
     for (int a = 0; a < 3; a++) { free(s->x[b][a]); free(s->v[b][a]); free(s->F[b][a]); free(s->Fd[b][a]); }
   for (int a = 0; a < 3; a++) {
-    free(s->disp[a]); free(s->wft[a]); free(s->wsp[a]); free(s->tsp[a]); free(s->fb[a]); free(s->ft[a]);
+    free(s->disp[a]); free(s->wft[a]); free(s->wsp[a]); free(s->tsp[a]); free(s->ft[a]);
     free(s->fc[a]); free(s->fdp[a]); free(s->ffr[a]);
   }
   free(s->m); free(s->rad); free(s->heat_p); free(s->heat_n); free(s->perm); free(s->iperm); free(s->plate); free(s->scratch);
   free(s->wsl); free(s->wstop); free(s->wN); free(s->wtouch); free(s->tstop); free(s->pl_off); free(s->pl_mem); free(s->pl_umem); free(s->pl_vel); free(s->pl_val);
   free(s->pl_M); free(s->pl_V); free(s->pl_Vsave); free(s->pl_Vnew);
   free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
-  free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
+  free(s->fbv); free(s->bdep); free(s->bdone); free(s->bblk_over); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
@@ -217,7 +217,7 @@ int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, co
   ALLOC(s->bi, nb); ALLOC(s->bj, nb); ALLOC(s->bid, nb); ALLOC(s->br0, nb); ALLOC(s->brb, nb);
   ALLOC(s->ub, nb); ALLOC(s->bover, nb); ALLOC(s->b_idx2, nb);
   ALLOC(s->b_off1, n + 1); ALLOC(s->b_off2, n + 1);
-  for (int a = 0; a < s->dim; a++) ALLOC(s->fb[a], nb);
+  ALLOC(s->fbv, nb * s->dim);
   for (int64_t b = 0; b < nb; b++) {
     int64_t i = pairs[2 * b], j = pairs[2 * b + 1];
     if (i < 0 || i >= n || j < 0 || j >= n || i == j)

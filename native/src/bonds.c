@@ -13,6 +13,37 @@
 
 #include "bonds.h"
 
+/* What the fused bond pass + gather (integrate.c) needs of the slots: for each particle block b,
+ * bdep[b], the first block holding a bond whose second particle is in b (the gather of b reads
+ * the forces of blocks bdep[b] .. b); and bonds_apart: every bond's r_break >= R_i + R_j, so that
+ * a bond breaking leaves its two particles apart (r > r_break: not touching), i.e. a break never
+ * adds a contact force to the evaluation in which it happens. */
+static int bond_blocks(lsm *s) {
+  const int n = s->n;
+  const int64_t nblk = lsm_nblocks(n);
+  if (!s->bdep) {
+    s->bdep = lsm_alloc(sizeof(int32_t) * (size_t)nblk);
+    s->bdone = lsm_alloc((size_t)nblk);
+    s->bblk_over = lsm_alloc((size_t)nblk);
+    if (!s->bdep || !s->bdone || !s->bblk_over) return lsm_fail(-2, "out of memory (bond blocks)");
+  }
+  for (int64_t b = 0; b < nblk; b++) {
+    int64_t d = b;
+    const int i1 = (int)((b + 1) * LSM_BLK < n ? (b + 1) * LSM_BLK : n);
+    for (int i = (int)(b * LSM_BLK); i < i1; i++)
+      for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++) {
+        const int64_t db = s->bi[s->b_idx2[e]] / LSM_BLK;
+        if (db < d) d = db;
+      }
+    s->bdep[b] = (int32_t)d;
+  }
+  int apart = 1;
+  for (int q = 0; q < s->nlive && apart; q++)
+    if (s->breakable && !(s->brb[q] >= s->rad[s->bi[q]] + s->rad[s->bj[q]])) apart = 0;
+  s->bonds_apart = apart;
+  return 0;
+}
+
 /* live bonds as slots sorted by internal first index, with their incidence lists */
 int FN(lsm_rebuild_bonds)(lsm *s) {
   const int n = s->n;
@@ -49,7 +80,7 @@ int FN(lsm_rebuild_bonds)(lsm *s) {
   memcpy(fill, s->b_off2, sizeof(int32_t) * (size_t)(n + 1));
   for (int q = 0; q < nl; q++) s->b_idx2[fill[s->bj[q]]++] = q;
   free(fill);
-  return 0;
+  return bond_blocks(s);
 }
 
 /* acceleration of particle k's first half kick along a: 0 on a velocity-driven plate axis,
@@ -108,11 +139,11 @@ static inline __attribute__((always_inline)) double bond_slot(lsm *s, int t, int
   if (s->breakable && r > (uni ? s->bonds_rb : s->brb[q])) {
     s->bover[q] = 1;
     *any = 1;
-    for (int a = 0; a < DIM; a++) s->fb[a][q] = 0.0;
+    for (int a = 0; a < DIM; a++) s->fbv[q * DIM + a] = 0.0;
     return 0.0;
   }
   double u = bond_force(dx, r, uni ? s->bonds_r0 : s->br0[q], s->k_bond, f);
-  for (int a = 0; a < DIM; a++) s->fb[a][q] = f[a];
+  for (int a = 0; a < DIM; a++) s->fbv[q * DIM + a] = f[a];
   return u;
 }
 
@@ -142,7 +173,17 @@ static inline __attribute__((always_inline)) int bond_pair_sse2(lsm *s, int t, i
   const __m128d k = _mm_set1_pd(s->k_bond);
   __m128d stretch = _mm_sub_pd(r, uni ? _mm_set1_pd(s->bonds_r0) : _mm_loadu_pd(s->br0 + q));
   __m128d sc = _mm_div_pd(_mm_mul_pd(k, stretch), r); /* k stretch / r */
-  for (int a = 0; a < DIM; a++) _mm_storeu_pd(s->fb[a] + q, _mm_mul_pd(sc, dx[a]));
+  __m128d f[DIM];
+  for (int a = 0; a < DIM; a++) f[a] = _mm_mul_pd(sc, dx[a]); /* lane 0: slot q, lane 1: slot q + 1 */
+#if DIM == 2
+  _mm_storeu_pd(s->fbv + q * 2, _mm_unpacklo_pd(f[0], f[1]));
+  _mm_storeu_pd(s->fbv + q * 2 + 2, _mm_unpackhi_pd(f[0], f[1]));
+#else
+  for (int a = 0; a < DIM; a++) {
+    _mm_storel_pd(s->fbv + q * DIM + a, f[a]);
+    _mm_storeh_pd(s->fbv + (q + 1) * DIM + a, f[a]);
+  }
+#endif
   __m128d u = _mm_mul_pd(_mm_mul_pd(_mm_mul_pd(_mm_set1_pd(0.5), k), stretch), stretch); /* 0.5 k st st */
   double uu[2];
   _mm_storeu_pd(uu, u);
@@ -169,7 +210,13 @@ static inline __attribute__((always_inline)) double bond_block(lsm *s, int t, in
   return e;
 }
 
-/* force fb (on bi) and energy of every intact bond; marks (bover) the overstretched ones */
+/* forces (fbv) and energy of the intact bonds in slots [q0, q1), in slot order; *over is set
+ * when one of them is overstretched (marked in bover, its force 0) */
+double FN(lsm_bond_range)(lsm *s, int t, int64_t q0, int64_t q1, int *over) {
+  return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1) : bond_block(s, t, q0, q1, over, 0);
+}
+
+/* force fbv (on bi) and energy of every intact bond; marks (bover) the overstretched ones */
 static int bond_forces(lsm *s, int t) {
   const int64_t nl = s->nlive, nblk = lsm_nblocks(nl);
   double *part = lsm_partials(s, nblk);
@@ -178,7 +225,7 @@ static int bond_forces(lsm *s, int t) {
   for (int64_t blk = 0; blk < nblk; blk++) {
     int over = 0;
     const int64_t q0 = blk * LSM_BLK, q1 = (blk + 1) * LSM_BLK < nl ? (blk + 1) * LSM_BLK : nl;
-    double e = s->bonds_uniform ? bond_block(s, t, q0, q1, &over, 1) : bond_block(s, t, q0, q1, &over, 0);
+    double e = FN(lsm_bond_range)(s, t, q0, q1, &over);
     any |= over;
     part[blk * LSM_NPART] = e;
   }
@@ -188,11 +235,9 @@ static int bond_forces(lsm *s, int t) {
   return any;
 }
 
-
-/* Break overstretched bonds (booking their energy as released), then the forces of the intact
- * ones.  Returns the number of bonds broken, or < 0 on error. */
-int FN(lsm_bond_pass)(lsm *s, int t, int with_prev) {
-  if (!bond_forces(s, t)) return 0;
+/* Break the bonds marked overstretched: each is booked as released and retired (alive, broken_at);
+ * the slots are not renumbered (the caller rebuilds them).  Returns the number broken. */
+int FN(lsm_break_marked)(lsm *s, int t, int with_prev) {
   double rel = 0.0;
   int m = 0;
   for (int64_t q = 0; q < s->nlive; q++)
@@ -204,6 +249,14 @@ int FN(lsm_bond_pass)(lsm *s, int t, int with_prev) {
       m++;
     }
   s->released += rel;
+  return m;
+}
+
+/* Break overstretched bonds (booking their energy as released), then the forces of the intact
+ * ones.  Returns the number of bonds broken, or < 0 on error. */
+int FN(lsm_bond_pass)(lsm *s, int t, int with_prev) {
+  if (!bond_forces(s, t)) return 0;
+  int m = FN(lsm_break_marked)(s, t, with_prev);
   if (FN(lsm_rebuild_bonds)(s) != 0) return -1;
   s->cand_dirty = 1;
   bond_forces(s, t); /* the survivors, in the new slots (none is over r_break) */

@@ -83,8 +83,13 @@ struct lsm {
   int bonds_uniform; /* every bond has r0 = bonds_r0 and r_break = bonds_rb */
   double bonds_r0, bonds_rb;
   int32_t *bi, *bj, *bid;
-  double *br0, *brb, *fb[3], *ub;
+  double *br0, *brb, *ub;
+  double *fbv; /* (nlive * dim) force of slot q on bi, interleaved: fbv[q * dim + a] (one cache line per
+                 bond for the gather's scattered second side) */
   uint8_t *bover;
+  int32_t *bdep;      /* per particle block: the first block with a bond ending in it (bonds.c bond_blocks) */
+  uint8_t *bdone, *bblk_over; /* fused pass: per particle block, gathered in the first phase; had a bond over r_break */
+  int bonds_apart;    /* every bond's r_break >= R_i + R_j (a breaking bond's particles do not touch) */
   int32_t *b_off1, *b_off2, *b_idx2; /* incidence: slots [b_off1[i], b_off1[i+1]) have bi = i;
                                         b_idx2[b_off2[i] .. b_off2[i+1]) list slots with bj = i */
   /* neighbour table: pairs i < j (internal), sorted by (i, j) */
@@ -155,6 +160,8 @@ static inline double lsm_rint(double y) {
   int lsm_candidates_d##D(lsm *s);                                      \
   int lsm_needs_rebuild_d##D(lsm *s, double top1, double top2);        \
   int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \
+  double lsm_bond_range_d##D(lsm *s, int t, int64_t q0, int64_t q1, int *over); \
+  int lsm_break_marked_d##D(lsm *s, int t, int with_prev);              \
   void lsm_pair_pass_d##D(lsm *s, int t, double dt);                    \
   int lsm_implicit_pass_d##D(lsm *s, int t, double dt);                 \
   int lsm_gather_d##D(lsm *s, int t, double dt, int fuse, int drift_to); \

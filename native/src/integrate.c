@@ -165,132 +165,149 @@ static int kick2(lsm *s, int t, double dt) {
 static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, double dt, double *acc);
 static int kick_drift_totals(const double *part, int64_t nblk, int off, double *tot);
 
-/* Sum every force per particle into F[t] (and Fd[t]); fuse: kick 2 too; drift_to >= 0 (with
- * fuse): then also the next step's kick 1 and drift of each block, from buffer t into buffer
- * drift_to, while the block is in cache (s->pend, s->pend_tot: booked by the next step). */
-int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
+/* what the gather of one evaluation does (fixed for all its blocks) */
+typedef struct {
+  int bonds, pairs, dashpot, fric, impl, diss_on, grav, damp, plain, fuse, drift_to;
+  double kc, c2z, gamma, dt;
+} gather_cfg;
+
+static gather_cfg gather_setup(const lsm *s, double dt, int fuse, int drift_to) {
+  gather_cfg g;
+  /* fric: the spring law, evaluated in the pair pass; impl: the implicit solve, after the gather
+   * (walls: only their normal forces are recorded here) */
+  g.bonds = s->has_bonds && s->nlive > 0, g.pairs = s->C > 0, g.dashpot = s->has_dashpot;
+  g.fric = s->has_friction && !s->implicit, g.impl = s->implicit, g.diss_on = s->has_diss;
+  g.grav = s->has_gravity, g.damp = s->has_damping;
+  g.plain = !(s->has_diss | s->has_gravity | s->has_plates); /* kick 2 of the block after its forces */
+  g.fuse = fuse, g.drift_to = drift_to;
+  g.kc = s->k_contact, g.c2z = 2.0 * s->zeta, g.gamma = s->gamma, g.dt = dt;
+  return g;
+}
+
+/* The gather of particle block blk: every force per particle into F[t] (and Fd[t]); with
+ * g->fuse kick 2 too; with g->drift_to >= 0 also the next step's kick 1 and drift of the block,
+ * from buffer t into buffer drift_to, while the block is in cache.  Partials into part. */
+static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk, double *part) {
   const int n = s->n, nw = s->nw;
-  const int64_t nblk = lsm_nblocks(n);
-  /* fric: the spring law, evaluated here; impl: the implicit solve, after the gather (walls: only
-   * their normal forces are recorded here) */
-  const int bonds = s->has_bonds && s->nlive > 0, pairs = s->C > 0, dashpot = s->has_dashpot,
-            fric = s->has_friction && !s->implicit, impl = s->implicit, diss_on = s->has_diss,
-            grav = s->has_gravity, damp = s->has_damping;
-  const double kc = s->k_contact, c2z = 2.0 * s->zeta, gamma = s->gamma;
-  const int plain = !(s->has_diss | s->has_gravity | s->has_plates); /* kick 2 of the block after its forces */
-  double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
-  for (int64_t blk = 0; blk < nblk; blk++) {
-    double ew = 0.0, wheat = 0.0, wpot = 0.0, wsl = 0.0, wcn = 0.0, kacc[8] = {0};
-    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-    for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
-      double cons[DIM], diss[DIM], fr[DIM], hp = fric ? s->heat_p[i] : 0.0; /* heat: pairs, then walls */
-      for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
-      if (bonds) { /* cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
-        double A[DIM] = {0}, B[DIM] = {0};
-        for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
-          for (int a = 0; a < DIM; a++) A[a] += s->fb[a][q];
-        for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++) {
-          const int32_t q = s->b_idx2[e];
-          for (int a = 0; a < DIM; a++) B[a] += s->fb[a][q];
-        }
-        for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
+  const int bonds = g->bonds, pairs = g->pairs, dashpot = g->dashpot, fric = g->fric, impl = g->impl,
+            diss_on = g->diss_on, grav = g->grav, damp = g->damp, plain = g->plain, fuse = g->fuse,
+            drift_to = g->drift_to;
+  const double kc = g->kc, c2z = g->c2z, gamma = g->gamma, dt = g->dt;
+  double ew = 0.0, wheat = 0.0, wpot = 0.0, wsl = 0.0, wcn = 0.0, kacc[8] = {0};
+  const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+  for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
+    double cons[DIM], diss[DIM], fr[DIM], hp = fric ? s->heat_p[i] : 0.0; /* heat: pairs, then walls */
+    for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
+    if (bonds) { /* cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
+      double A[DIM] = {0}, B[DIM] = {0};
+      for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
+        for (int a = 0; a < DIM; a++) A[a] += s->fbv[(int64_t)q * DIM + a];
+      for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++) {
+        const int32_t q = s->b_idx2[e];
+        for (int a = 0; a < DIM; a++) B[a] += s->fbv[(int64_t)q * DIM + a];
       }
-      if (pairs) {
-        double A[DIM] = {0};
-        for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
-          const int32_t c = s->c_inc[e], q = c >> 1;
-          if (!s->ctouch[q]) continue; /* only touching pairs act (touching_pairs) */
-          const double sg = (c & 1) ? -1.0 : 1.0; /* exact: f or -f */
-          for (int a = 0; a < DIM; a++) A[a] += sg * s->fc[a][q];
-          if (dashpot)
-            for (int a = 0; a < DIM; a++) diss[a] += sg * s->fdp[a][q];
-          if (fric) {
-            for (int a = 0; a < DIM; a++) fr[a] += sg * s->ffr[a][q];
-            hp += 0.5 * s->cheat[q];
-          }
+      for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
+    }
+    if (pairs) {
+      double A[DIM] = {0};
+      for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
+        const int32_t c = s->c_inc[e], q = c >> 1;
+        if (!s->ctouch[q]) continue; /* only touching pairs act (touching_pairs) */
+        const double sg = (c & 1) ? -1.0 : 1.0; /* exact: f or -f */
+        for (int a = 0; a < DIM; a++) A[a] += sg * s->fc[a][q];
+        if (dashpot)
+          for (int a = 0; a < DIM; a++) diss[a] += sg * s->fdp[a][q];
+        if (fric) {
+          for (int a = 0; a < DIM; a++) fr[a] += sg * s->ffr[a][q];
+          hp += 0.5 * s->cheat[q];
         }
-        for (int a = 0; a < DIM; a++) cons[a] = cons[a] + A[a];
       }
-      double xi[DIM], vi[DIM];
-      for (int a = 0; a < DIM; a++) {
-        xi[a] = s->x[t][a][i];
-        vi[a] = s->v[t][a][i];
-      }
-      const double mi = s->m[i];
-      for (int w = 0; w < nw; w++) { /* walls, each in turn (WallTerm) */
-        double d = wall_distance(s, w, xi);
-        const int64_t hw = (int64_t)i * nw + w;
-        if (!(d < s->rad[i])) {
-          if (fric | impl) { /* open: the history is dropped */
-            for (int a = 0; a < DIM; a++) s->wft[a][hw] = 0.0;
-            s->wsl[hw] = 0;
-          }
-          if (impl) {
-            for (int a = 0; a < DIM; a++) s->wsp[a][hw] = 0.0;
-            s->wstop[hw] = 0;
-            s->wtouch[hw] = 0;
-          }
-          continue;
-        }
-        double fw[DIM];
-        ew += wall_force(s, w, s->rad[i], d, fw);
-        for (int a = 0; a < DIM; a++) cons[a] += fw[a];
-        double normal = dot(fw, s->wn[w]);
-        if (dashpot) {
-          double c = c2z * sqrt(mi * kc);
-          double fd = -c * dot(vi, s->wn[w]);
-          for (int a = 0; a < DIM; a++) diss[a] += fd * s->wn[w][a];
-          normal = normal + fd;
+      for (int a = 0; a < DIM; a++) cons[a] = cons[a] + A[a];
+    }
+    double xi[DIM], vi[DIM];
+    for (int a = 0; a < DIM; a++) {
+      xi[a] = s->x[t][a][i];
+      vi[a] = s->v[t][a][i];
+    }
+    const double mi = s->m[i];
+    for (int w = 0; w < nw; w++) { /* walls, each in turn (WallTerm) */
+      double d = wall_distance(s, w, xi);
+      const int64_t hw = (int64_t)i * nw + w;
+      if (!(d < s->rad[i])) {
+        if (fric | impl) { /* open: the history is dropped */
+          for (int a = 0; a < DIM; a++) s->wft[a][hw] = 0.0;
+          s->wsl[hw] = 0;
         }
         if (impl) {
-          s->wN[hw] = normal;
-          s->wtouch[hw] = 1;
+          for (int a = 0; a < DIM; a++) s->wsp[a][hw] = 0.0;
+          s->wstop[hw] = 0;
+          s->wtouch[hw] = 0;
         }
-        if (fric) {
-          double ft[DIM];
-          for (int a = 0; a < DIM; a++) ft[a] = s->wft[a][hw];
-          uint8_t sl = s->wsl[hw];
-          double h = spring_law(s, ft, &sl, s->wn[w], vi, normal > 0.0 ? normal : 0.0, dt);
-          for (int a = 0; a < DIM; a++) {
-            s->wft[a][hw] = ft[a];
-            fr[a] += ft[a];
-          }
-          s->wsl[hw] = sl;
-          wsl += sl;
-          wcn += 1.0;
-          wheat += h;
-          hp += h;
-          wpot += dot(ft, ft);
-        }
+        continue;
       }
-      if (fric) s->heat_n[i] = hp;
-      if (damp) /* f = -gamma m v  (DampingTerm) */
-        for (int a = 0; a < DIM; a++) diss[a] = diss[a] - (gamma * mi) * vi[a];
-      for (int a = 0; a < DIM; a++) {
-        double f = cons[a];
-        if (diss_on) {
-          f = f + diss[a];
-          s->Fd[t][a][i] = diss[a];
-        }
-        if (grav) f = f + mi * s->g[a]; /* f = m g  (GravityTerm) */
-        if (fric) f = f + fr[a];
-        s->F[t][a][i] = f;
+      double fw[DIM];
+      ew += wall_force(s, w, s->rad[i], d, fw);
+      for (int a = 0; a < DIM; a++) cons[a] += fw[a];
+      double normal = dot(fw, s->wn[w]);
+      if (dashpot) {
+        double c = c2z * sqrt(mi * kc);
+        double fd = -c * dot(vi, s->wn[w]);
+        for (int a = 0; a < DIM; a++) diss[a] += fd * s->wn[w][a];
+        normal = normal + fd;
       }
-      if (fuse && !plain) kick2_particle(s, t, i, 0.5 * dt, kacc); /* the second kick, fused */
+      if (impl) {
+        s->wN[hw] = normal;
+        s->wtouch[hw] = 1;
+      }
+      if (fric) {
+        double ft[DIM];
+        for (int a = 0; a < DIM; a++) ft[a] = s->wft[a][hw];
+        uint8_t sl = s->wsl[hw];
+        double h = spring_law(s, ft, &sl, s->wn[w], vi, normal > 0.0 ? normal : 0.0, dt);
+        for (int a = 0; a < DIM; a++) {
+          s->wft[a][hw] = ft[a];
+          fr[a] += ft[a];
+        }
+        s->wsl[hw] = sl;
+        wsl += sl;
+        wcn += 1.0;
+        wheat += h;
+        hp += h;
+        wpot += dot(ft, ft);
+      }
     }
-    if (fuse && plain) kick2_block_plain(s, t, (int)(blk * LSM_BLK), i1, 0.5 * dt, kacc);
-    memcpy(part + blk * LSM_NPART + 4, kacc, sizeof kacc);
-    if (drift_to >= 0) {
-      double dacc[8] = {0};
-      kick_drift_block(s, t, drift_to, (int)(blk * LSM_BLK), i1, dt, dacc);
-      memcpy(part + blk * LSM_NPART + 12, dacc, sizeof dacc);
+    if (fric) s->heat_n[i] = hp;
+    if (damp) /* f = -gamma m v  (DampingTerm) */
+      for (int a = 0; a < DIM; a++) diss[a] = diss[a] - (gamma * mi) * vi[a];
+    for (int a = 0; a < DIM; a++) {
+      double f = cons[a];
+      if (diss_on) {
+        f = f + diss[a];
+        s->Fd[t][a][i] = diss[a];
+      }
+      if (grav) f = f + mi * s->g[a]; /* f = m g  (GravityTerm) */
+      if (fric) f = f + fr[a];
+      s->F[t][a][i] = f;
     }
-    part[blk * LSM_NPART] = ew;
-    part[blk * LSM_NPART + 1] = wheat;
-    part[blk * LSM_NPART + 2] = wpot;
-    part[blk * LSM_NPART + 3] = wsl + 1048576.0 * wcn; /* sliding + 2^20 x wall contacts (each <= 2048 x 32 < 2^20: exact) */
+    if (fuse && !plain) kick2_particle(s, t, i, 0.5 * dt, kacc); /* the second kick, fused */
   }
+  if (fuse && plain) kick2_block_plain(s, t, (int)(blk * LSM_BLK), i1, 0.5 * dt, kacc);
+  memcpy(part + blk * LSM_NPART + 4, kacc, sizeof kacc);
+  if (drift_to >= 0) {
+    double dacc[8] = {0};
+    kick_drift_block(s, t, drift_to, (int)(blk * LSM_BLK), i1, dt, dacc);
+    memcpy(part + blk * LSM_NPART + 12, dacc, sizeof dacc);
+  }
+  part[blk * LSM_NPART] = ew;
+  part[blk * LSM_NPART + 1] = wheat;
+  part[blk * LSM_NPART + 2] = wpot;
+  part[blk * LSM_NPART + 3] = wsl + 1048576.0 * wcn; /* sliding + 2^20 x wall contacts (each <= 2048 x 32 < 2^20: exact) */
+}
+
+/* the blocks' gather partials: walls' energy, heat and counts; the fused kicks' ledgers */
+static int gather_totals(lsm *s, const gather_cfg *g, const double *part, int64_t nblk) {
+  const int fric = g->fric, fuse = g->fuse, drift_to = g->drift_to;
+  const double dt = g->dt;
   double ew = 0.0, wheat = 0.0, wpot = 0.0;
   int64_t wsl = 0, wcn = 0;
   for (int64_t blk = 0; blk < nblk; blk++) {
@@ -315,13 +332,84 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
   return fuse ? kick2_totals(s, part, nblk, 4, 0.5 * dt) : 0;
 }
 
+/* Sum every force per particle into F[t] (and Fd[t]); fuse: kick 2 too; drift_to >= 0 (with
+ * fuse): then also the next step's kick 1 and drift of each block, from buffer t into buffer
+ * drift_to, while the block is in cache (s->pend, s->pend_tot: booked by the next step). */
+int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
+  const int64_t nblk = lsm_nblocks(s->n);
+  const gather_cfg g = gather_setup(s, dt, fuse, drift_to);
+  double *part = lsm_partials(s, nblk);
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) gather_block(s, t, &g, blk, part);
+  return gather_totals(s, &g, part, nblk);
+}
+
+/* The bond pass fused with the gather (fuse, bonds_apart; the pair pass done before): each
+ * thread takes a run of particle blocks and, block by block, computes the forces of the bonds
+ * whose first particle is in the block, then gathers the block at once while those forces are
+ * in cache, when every bond force it reads (blocks bdep[b] .. b) was computed by this thread and
+ * none of those blocks holds a bond over r_break.  The other blocks wait for the second phase,
+ * after the breaks are booked.  An overstretched bond's force is 0 (bond_slot), and adding +0.0
+ * to a sum never changes it, so a block gathered over the old slots gets the very bits the
+ * renumbered slots would give; a broken bond's particles are apart (bonds_apart), so no contact
+ * appears in this evaluation (the candidates are rebuilt at the next).  Which blocks go first
+ * depends on the thread count; what each block computes does not. */
+static int bonds_gather(lsm *s, int t, double dt, int with_prev, int drift_to) {
+  const int n = s->n;
+  const int64_t nblk = lsm_nblocks(n);
+  const gather_cfg g = gather_setup(s, dt, 1, drift_to);
+  double *part = lsm_partials(s, nblk);
+  int broke = 0;
+#pragma omp parallel num_threads(s->threads) if(nblk >= 2)
+  {
+    const int64_t T = omp_get_num_threads(), id = omp_get_thread_num();
+    const int64_t lo = nblk * id / T, hi = nblk * (id + 1) / T;
+    int64_t last_over = lo - 1;
+    for (int64_t blk = lo; blk < hi; blk++) {
+      const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+      int over = 0;
+      part[blk * LSM_NPART + 20] = FN(lsm_bond_range)(s, t, s->b_off1[i0], s->b_off1[i1], &over);
+      s->bblk_over[blk] = (uint8_t)over;
+      if (over) last_over = blk;
+      s->bdone[blk] = s->bdep[blk] >= lo && last_over < s->bdep[blk];
+      if (s->bdone[blk]) gather_block(s, t, &g, blk, part);
+    }
+#pragma omp barrier
+#pragma omp single
+    {
+      int any = 0;
+      for (int64_t blk = 0; blk < nblk; blk++) any |= s->bblk_over[blk];
+      if (any) broke = FN(lsm_break_marked)(s, t, with_prev) > 0; /* v[t] of their particles is untouched yet */
+    }
+#pragma omp for schedule(static)
+    for (int64_t blk = 0; blk < nblk; blk++)
+      if (!s->bdone[blk]) gather_block(s, t, &g, blk, part);
+  }
+  double e = 0.0;
+  for (int64_t blk = 0; blk < nblk; blk++) e += part[blk * LSM_NPART + 20];
+  s->e_bond = e;
+  if (broke) {
+    if (FN(lsm_rebuild_bonds)(s) != 0) return -2;
+    s->cand_dirty = 1;
+  }
+  return gather_totals(s, &g, part, nblk);
+}
+
 /* every force of one evaluation at (x[t], v[t]) into F[t] (and Fd[t]) */
 int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to) {
   double t0 = omp_get_wtime();
-  if (s->has_bonds && FN(lsm_bond_pass)(s, t, with_prev) < 0) return -2;
-  if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
-  FN(lsm_pair_pass)(s, t, dt); /* with friction = "spring", the friction law too */
-  int bad = FN(lsm_gather)(s, t, dt, fuse && !s->implicit, fuse && !s->implicit ? drift_to : -1);
+  int bad;
+  if (fuse && !s->implicit && s->has_bonds && s->nlive > 0 && s->bonds_apart) {
+    if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
+    FN(lsm_pair_pass)(s, t, dt);
+    bad = bonds_gather(s, t, dt, with_prev, drift_to);
+    if (bad < 0) return -2;
+  } else {
+    if (s->has_bonds && FN(lsm_bond_pass)(s, t, with_prev) < 0) return -2;
+    if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
+    FN(lsm_pair_pass)(s, t, dt); /* with friction = "spring", the friction law too */
+    bad = FN(lsm_gather)(s, t, dt, fuse && !s->implicit, fuse && !s->implicit ? drift_to : -1);
+  }
   double t3 = omp_get_wtime();
   if (s->implicit) { /* F[t] holds every other force: the plates' free velocities, then the solve */
     if (s->has_plates) plate_targets(s, t, 0.5 * dt);
