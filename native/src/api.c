@@ -159,6 +159,7 @@ static int alloc_particles(lsm *s) {
   ALLOC(s->perm, n); ALLOC(s->iperm, n); ALLOC(s->plate, n);
   ALLOC(s->c_off1, n + 1); ALLOC(s->c_ioff, n + 1);
   if (s->has_friction) { ALLOC(s->heat_p, n); ALLOC(s->heat_n, n); }
+  ALLOC(s->bdone, lsm_nblocks(n)); ALLOC(s->bblk_over, lsm_nblocks(n)); ALLOC(s->fpart, 8 * lsm_nblocks(n));
   for (int k = 0; k < n; k++) { s->perm[k] = k; s->iperm[k] = k; s->plate[k] = -1; }
   return 0;
 }
@@ -175,11 +176,11 @@ void lsm_free(lsm *s) {
   free(s->wsl); free(s->wstop); free(s->wN); free(s->wtouch); free(s->tstop); free(s->pl_off); free(s->pl_mem); free(s->pl_umem); free(s->pl_vel); free(s->pl_val);
   free(s->pl_M); free(s->pl_V); free(s->pl_Vsave); free(s->pl_Vnew);
   free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
-  free(s->fbv); free(s->bdep); free(s->bdone); free(s->bblk_over); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
+  free(s->fbv); free(s->bdep); free(s->bdone); free(s->bblk_over); free(s->fpart); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
-  free(s->c_off1); free(s->c_ioff); free(s->c_inc);
+  free(s->c_off1); free(s->c_ioff); free(s->c_inc); free(s->cdep);
   free(s->build_steps); free(s->part);
   free(s);
 }

@@ -21,12 +21,7 @@
 static int bond_blocks(lsm *s) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n);
-  if (!s->bdep) {
-    s->bdep = lsm_alloc(sizeof(int32_t) * (size_t)nblk);
-    s->bdone = lsm_alloc((size_t)nblk);
-    s->bblk_over = lsm_alloc((size_t)nblk);
-    if (!s->bdep || !s->bdone || !s->bblk_over) return lsm_fail(-2, "out of memory (bond blocks)");
-  }
+  if (!s->bdep && !(s->bdep = lsm_alloc(sizeof(int32_t) * (size_t)nblk))) return lsm_fail(-2, "out of memory (bond blocks)");
   for (int64_t b = 0; b < nblk; b++) {
     int64_t d = b;
     const int i1 = (int)((b + 1) * LSM_BLK < n ? (b + 1) * LSM_BLK : n);
@@ -212,7 +207,7 @@ static inline __attribute__((always_inline)) double bond_block(lsm *s, int t, in
 
 /* forces (fbv) and energy of the intact bonds in slots [q0, q1), in slot order; *over is set
  * when one of them is overstretched (marked in bover, its force 0) */
-double FN(lsm_bond_range)(lsm *s, int t, int64_t q0, int64_t q1, int *over) {
+LSM_HOT double FN(lsm_bond_range)(lsm *s, int t, int64_t q0, int64_t q1, int *over) {
   return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1) : bond_block(s, t, q0, q1, over, 0);
 }
 

@@ -9,63 +9,74 @@
 #include "contacts.h"
 #include "friction.h"
 
-void FN(lsm_pair_pass)(lsm *s, int t, double dt) {
-  const int64_t C = s->C, nblk = lsm_nblocks(C);
+/* candidates [q0, q1): forces, the spring law's history; acc[0..4] += energy, touching count,
+ * heat, sum |f_t|^2, sliding count, in candidate order */
+LSM_HOT void FN(lsm_pair_range)(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc) {
   const double k = s->k_contact;
   const int dashpot = s->has_dashpot, fric = s->has_friction, spring = s->has_friction && !s->implicit;
   const double c2z = 2.0 * s->zeta;
-  double *part = lsm_partials(s, nblk);
-#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
-  for (int64_t blk = 0; blk < nblk; blk++) {
-    double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
-    const int64_t k1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;
-    for (int64_t q = blk * LSM_BLK; q < k1; q++) {
-      const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
-      double dx[DIM], f[DIM];
-      for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
-      min_image(s, dx);
-      const double r2 = dot(dx, dx), r0 = s->tr0[p];
-      /* most candidates are open: r^2 well above r0^2 decides it without the square root
-       * (sqrt is correctly rounded and monotone, so this never disagrees with r < r0) */
-      const double r = r2 > (r0 * r0) * (1.0 + 1e-9) ? INFINITY : sqrt(r2);
-      if (!(r < r0)) { /* not touching: the gather skips it (its force slots are left stale) */
-        s->ctouch[q] = 0;
-        if (spring) spring_open(s, p);
-        continue;
-      }
-      s->ctouch[q] = 1;
-      cnt += 1.0;
-      e += repulsion_force(dx, r, r0, k, f);
-      for (int a = 0; a < DIM; a++) s->fc[a][q] = f[a];
-      double normal = k * (r0 - r);
-      if (dashpot) {
-        double mi = s->m[i], mj = s->m[j];
-        double m_eff = mi * mj / (mi + mj);
-        double c = c2z * sqrt(m_eff * k);
-        double dv[DIM], fd[DIM];
-        for (int a = 0; a < DIM; a++) dv[a] = s->v[t][a][j] - s->v[t][a][i];
-        dashpot_force(dx, r, dv, c, fd);
-        for (int a = 0; a < DIM; a++) s->fdp[a][q] = fd[a];
-        normal = normal - dot(fd, dx) / r;
-      }
-      if (spring)
-        spring_pair(s, t, q, p, dx, r, normal, dt, &heat, &pot, &nsl);
-      else if (fric)
-        s->cN[q] = normal; /* the implicit solve's normal force */
+  double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
+  for (int64_t q = q0; q < q1; q++) {
+    const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
+    double dx[DIM], f[DIM];
+    for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
+    min_image(s, dx);
+    const double r2 = dot(dx, dx), r0 = s->tr0[p];
+    /* most candidates are open: r^2 well above r0^2 decides it without the square root
+     * (sqrt is correctly rounded and monotone, so this never disagrees with r < r0) */
+    const double r = r2 > (r0 * r0) * (1.0 + 1e-9) ? INFINITY : sqrt(r2);
+    if (!(r < r0)) { /* not touching: the gather skips it (its force slots are left stale) */
+      s->ctouch[q] = 0;
+      if (spring) spring_open(s, p);
+      continue;
     }
-    double *pp = part + blk * LSM_NPART;
-    pp[0] = e, pp[1] = cnt, pp[2] = heat, pp[3] = pot, pp[4] = nsl;
+    s->ctouch[q] = 1;
+    cnt += 1.0;
+    e += repulsion_force(dx, r, r0, k, f);
+    for (int a = 0; a < DIM; a++) s->fc[a][q] = f[a];
+    double normal = k * (r0 - r);
+    if (dashpot) {
+      double mi = s->m[i], mj = s->m[j];
+      double m_eff = mi * mj / (mi + mj);
+      double c = c2z * sqrt(m_eff * k);
+      double dv[DIM], fd[DIM];
+      for (int a = 0; a < DIM; a++) dv[a] = s->v[t][a][j] - s->v[t][a][i];
+      dashpot_force(dx, r, dv, c, fd);
+      for (int a = 0; a < DIM; a++) s->fdp[a][q] = fd[a];
+      normal = normal - dot(fd, dx) / r;
+    }
+    if (spring)
+      spring_pair(s, t, q, p, dx, r, normal, dt, &heat, &pot, &nsl);
+    else if (fric)
+      s->cN[q] = normal; /* the implicit solve's normal force */
   }
+  acc[0] += e, acc[1] += cnt, acc[2] += heat, acc[3] += pot, acc[4] += nsl;
+}
+
+/* the pass's totals from its blocks' partials (5 at offset off of each, blocks stride apart) */
+void FN(lsm_pair_totals)(lsm *s, const double *part, int64_t nblk, int off, int stride) {
   double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
   for (int64_t blk = 0; blk < nblk; blk++) {
-    const double *pp = part + blk * LSM_NPART;
+    const double *pp = part + blk * stride + off;
     e += pp[0], cnt += pp[1], heat += pp[2], pot += pp[3], nsl += pp[4];
   }
   s->e_contact = e;
   s->contacts = (int64_t)cnt;
-  if (spring) {
+  if (s->has_friction && !s->implicit) {
     s->sliding = (int64_t)nsl;
     s->heat += heat;
     s->e_fric = pot; /* sum |f_t|^2 of the pairs; the walls' are added by the gather, then / (2 k_t) */
   }
+}
+
+void FN(lsm_pair_pass)(lsm *s, int t, double dt) {
+  const int64_t C = s->C, nblk = lsm_nblocks(C);
+  double *part = lsm_partials(s, nblk);
+#pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    double *pp = part + blk * LSM_NPART;
+    for (int k = 0; k < 5; k++) pp[k] = 0.0;
+    FN(lsm_pair_range)(s, t, dt, blk * LSM_BLK, (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C, pp);
+  }
+  FN(lsm_pair_totals)(s, part, nblk, 0, LSM_NPART);
 }

@@ -26,6 +26,10 @@
 #endif
 #define LSM_PAR_MIN 4096 /* loops over fewer items run on one thread (the results do not depend on it) */
 #define LSM_MAXW 32
+/* the hot loops' functions start on a 64-byte boundary: on this Zen 1 VM the same code ran 3-5 %
+ * slower or faster depending on where unrelated changes had moved it (A/B of identical kernels);
+ * aligned, a kernel's speed no longer depends on the code around it */
+#define LSM_HOT __attribute__((aligned(64)))
 #define LSM_NPART 24 /* partial sums per block */
 
 struct lsm {
@@ -89,6 +93,7 @@ struct lsm {
   uint8_t *bover;
   int32_t *bdep;      /* per particle block: the first block with a bond ending in it (bonds.c bond_blocks) */
   uint8_t *bdone, *bblk_over; /* fused pass: per particle block, gathered in the first phase; had a bond over r_break */
+  double *fpart;      /* fused pass: per particle block, 8 partials (bond energy; the pair pass's 5) */
   int bonds_apart;    /* every bond's r_break >= R_i + R_j (a breaking bond's particles do not touch) */
   int32_t *b_off1, *b_off2, *b_idx2; /* incidence: slots [b_off1[i], b_off1[i+1]) have bi = i;
                                         b_idx2[b_off2[i] .. b_off2[i+1]) list slots with bj = i */
@@ -109,6 +114,7 @@ struct lsm {
   int32_t *c_off1, *c_ioff, *c_inc; /* candidates [c_off1[i], c_off1[i+1]) have ti = i; incidence as
                                        b_inc: c_inc[c_ioff[i] .. c_ioff[i+1]) = (q << 1) | (i == tj) */
   int cand_dirty;
+  int32_t *cdep; /* per particle block: the first block with a candidate ending in it (lsm_candidates) */
   /* scalars */
   int64_t step;
   double time, dt_lo, dt_hi, vmax2;
@@ -163,6 +169,8 @@ static inline double lsm_rint(double y) {
   double lsm_bond_range_d##D(lsm *s, int t, int64_t q0, int64_t q1, int *over); \
   int lsm_break_marked_d##D(lsm *s, int t, int with_prev);              \
   void lsm_pair_pass_d##D(lsm *s, int t, double dt);                    \
+  void lsm_pair_range_d##D(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc); \
+  void lsm_pair_totals_d##D(lsm *s, const double *part, int64_t nblk, int off, int stride); \
   int lsm_implicit_pass_d##D(lsm *s, int t, double dt);                 \
   int lsm_gather_d##D(lsm *s, int t, double dt, int fuse, int drift_to); \
   int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to); \

@@ -187,7 +187,7 @@ static gather_cfg gather_setup(const lsm *s, double dt, int fuse, int drift_to) 
 /* The gather of particle block blk: every force per particle into F[t] (and Fd[t]); with
  * g->fuse kick 2 too; with g->drift_to >= 0 also the next step's kick 1 and drift of the block,
  * from buffer t into buffer drift_to, while the block is in cache.  Partials into part. */
-static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk, double *part) {
+LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk, double *part) {
   const int n = s->n, nw = s->nw;
   const int bonds = g->bonds, pairs = g->pairs, dashpot = g->dashpot, fric = g->fric, impl = g->impl,
             diss_on = g->diss_on, grav = g->grav, damp = g->damp, plain = g->plain, fuse = g->fuse,
@@ -344,20 +344,22 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
   return gather_totals(s, &g, part, nblk);
 }
 
-/* The bond pass fused with the gather (fuse, bonds_apart; the pair pass done before): each
- * thread takes a run of particle blocks and, block by block, computes the forces of the bonds
- * whose first particle is in the block, then gathers the block at once while those forces are
- * in cache, when every bond force it reads (blocks bdep[b] .. b) was computed by this thread and
- * none of those blocks holds a bond over r_break.  The other blocks wait for the second phase,
- * after the breaks are booked.  An overstretched bond's force is 0 (bond_slot), and adding +0.0
- * to a sum never changes it, so a block gathered over the old slots gets the very bits the
- * renumbered slots would give; a broken bond's particles are apart (bonds_apart), so no contact
- * appears in this evaluation (the candidates are rebuilt at the next).  Which blocks go first
- * depends on the thread count; what each block computes does not. */
-static int bonds_gather(lsm *s, int t, double dt, int with_prev, int drift_to) {
+/* The bond and candidate-pair passes fused with the gather (kick 2 fused, no implicit solve; with
+ * bonds: bonds_apart).  Each thread takes a run of particle blocks and, block by block, computes
+ * the bonds and candidate pairs whose first particle is in the block, then gathers the block at
+ * once while those forces are in cache, when every pair force it reads (blocks bdep[b] / cdep[b]
+ * .. b) was computed by this thread and none of those blocks holds a bond over r_break.  The
+ * other blocks wait for the second phase, after the breaks are booked.  An overstretched bond's
+ * force is 0 (bond_slot), and adding +0.0 to a sum never changes it, so a block gathered over
+ * the old slots gets the very bits the renumbered slots would give; a broken bond's particles
+ * are apart (bonds_apart), so no contact appears in this evaluation (the candidates, computed
+ * over the list from before the breaks, are rebuilt at the next).  Which blocks go first depends
+ * on the thread count; what each block computes does not. */
+static int forces_gather(lsm *s, int t, double dt, int with_prev, int drift_to) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n);
   const gather_cfg g = gather_setup(s, dt, 1, drift_to);
+  const int bonds = g.bonds, pairs = g.pairs;
   double *part = lsm_partials(s, nblk);
   int broke = 0;
 #pragma omp parallel num_threads(s->threads) if(nblk >= 2)
@@ -367,27 +369,46 @@ static int bonds_gather(lsm *s, int t, double dt, int with_prev, int drift_to) {
     int64_t last_over = lo - 1;
     for (int64_t blk = lo; blk < hi; blk++) {
       const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+      double *pp = s->fpart + blk * 8;
       int over = 0;
-      part[blk * LSM_NPART + 20] = FN(lsm_bond_range)(s, t, s->b_off1[i0], s->b_off1[i1], &over);
+      int64_t dep = blk;
+      if (bonds) {
+        pp[0] = FN(lsm_bond_range)(s, t, s->b_off1[i0], s->b_off1[i1], &over);
+        if (s->bdep[blk] < dep) dep = s->bdep[blk];
+      }
+      if (pairs) {
+        for (int k = 1; k < 6; k++) pp[k] = 0.0;
+        FN(lsm_pair_range)(s, t, dt, s->c_off1[i0], s->c_off1[i1], pp + 1);
+        if (s->cdep[blk] < dep) dep = s->cdep[blk];
+      }
       s->bblk_over[blk] = (uint8_t)over;
       if (over) last_over = blk;
-      s->bdone[blk] = s->bdep[blk] >= lo && last_over < s->bdep[blk];
+      s->bdone[blk] = dep >= lo && last_over < dep;
       if (s->bdone[blk]) gather_block(s, t, &g, blk, part);
     }
 #pragma omp barrier
 #pragma omp single
     {
       int any = 0;
-      for (int64_t blk = 0; blk < nblk; blk++) any |= s->bblk_over[blk];
+      for (int64_t blk = 0; blk < nblk && bonds; blk++) any |= s->bblk_over[blk];
       if (any) broke = FN(lsm_break_marked)(s, t, with_prev) > 0; /* v[t] of their particles is untouched yet */
     }
 #pragma omp for schedule(static)
     for (int64_t blk = 0; blk < nblk; blk++)
       if (!s->bdone[blk]) gather_block(s, t, &g, blk, part);
   }
-  double e = 0.0;
-  for (int64_t blk = 0; blk < nblk; blk++) e += part[blk * LSM_NPART + 20];
-  s->e_bond = e;
+  if (bonds) {
+    double e = 0.0;
+    for (int64_t blk = 0; blk < nblk; blk++) e += s->fpart[blk * 8];
+    s->e_bond = e;
+  }
+  if (pairs) {
+    FN(lsm_pair_totals)(s, s->fpart, nblk, 1, 8);
+  } else { /* lsm_pair_pass's totals of no candidates */
+    s->e_contact = 0.0;
+    s->contacts = 0;
+    if (s->has_friction && !s->implicit) s->sliding = 0, s->e_fric = 0.0;
+  }
   if (broke) {
     if (FN(lsm_rebuild_bonds)(s) != 0) return -2;
     s->cand_dirty = 1;
@@ -399,10 +420,9 @@ static int bonds_gather(lsm *s, int t, double dt, int with_prev, int drift_to) {
 int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to) {
   double t0 = omp_get_wtime();
   int bad;
-  if (fuse && !s->implicit && s->has_bonds && s->nlive > 0 && s->bonds_apart) {
+  if (fuse && !s->implicit && (s->has_bonds && s->nlive > 0 ? s->bonds_apart : 1)) {
     if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
-    FN(lsm_pair_pass)(s, t, dt);
-    bad = bonds_gather(s, t, dt, with_prev, drift_to);
+    bad = forces_gather(s, t, dt, with_prev, drift_to);
     if (bad < 0) return -2;
   } else {
     if (s->has_bonds && FN(lsm_bond_pass)(s, t, with_prev) < 0) return -2;
@@ -477,7 +497,7 @@ static inline void kick_drift_pair(lsm *s, int c, int t, int i, double h, double
 
 /* kick 1 (buffer c -> t) fused with the drift of particles [i0, i1): the ledger partials, the
  * too-far flag (a particle moving > skin / 2) and the two largest squared displacements into acc */
-static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, double dt, double *acc) {
+LSM_HOT static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, double dt, double *acc) {
   const double h = 0.5 * dt, lim = 0.5 * s->skin, lim2 = lim * lim;
   const int plates = s->has_plates, diss = s->has_diss, grav = s->has_gravity, per = s->any_periodic;
 #if defined(__SSE2__)
