@@ -39,6 +39,7 @@ int lsm_grow_pairs(lsm *s, int64_t P) {
   int64_t cap = P + P / 4 + 16;
   REALLOC(s->ti, cap); REALLOC(s->tj, cap); REALLOC(s->tbond, cap); REALLOC(s->tr0, cap);
   REALLOC(s->tflip, cap);
+  if (s->has_dashpot) REALLOC(s->tcd, cap);
   if (s->has_friction) {
     for (int a = 0; a < s->dim; a++) REALLOC(s->ft[a], cap);
     REALLOC(s->tsl, cap); REALLOC(s->thad, cap);
@@ -178,7 +179,7 @@ void lsm_free(lsm *s) {
   free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
   free(s->fbv); free(s->bdep); free(s->bdone); free(s->bblk_over); free(s->fpart); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
-  free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tflip); free(s->tsl); free(s->thad);
+  free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tcd); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
   free(s->c_off1); free(s->c_ioff); free(s->c_inc); free(s->cdep);
   free(s->build_steps); free(s->part);

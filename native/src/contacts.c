@@ -14,7 +14,6 @@
 LSM_HOT void FN(lsm_pair_range)(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc) {
   const double k = s->k_contact;
   const int dashpot = s->has_dashpot, fric = s->has_friction, spring = s->has_friction && !s->implicit;
-  const double c2z = 2.0 * s->zeta;
   double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
   for (int64_t q = q0; q < q1; q++) {
     const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
@@ -36,9 +35,7 @@ LSM_HOT void FN(lsm_pair_range)(lsm *s, int t, double dt, int64_t q0, int64_t q1
     for (int a = 0; a < DIM; a++) s->fc[a][q] = f[a];
     double normal = k * (r0 - r);
     if (dashpot) {
-      double mi = s->m[i], mj = s->m[j];
-      double m_eff = mi * mj / (mi + mj);
-      double c = c2z * sqrt(m_eff * k);
+      const double c = s->tcd[p]; /* c2z sqrt(m_eff k), m_eff = m_i m_j / (m_i + m_j): at the build */
       double dv[DIM], fd[DIM];
       for (int a = 0; a < DIM; a++) dv[a] = s->v[t][a][j] - s->v[t][a][i];
       dashpot_force(dx, r, dv, c, fd);

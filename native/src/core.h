@@ -101,6 +101,7 @@ struct lsm {
   int64_t P, Pcap;
   int32_t *ti, *tj, *tbond; /* tbond: user bond id of the pair, or -1 */
   double *tr0;
+  double *tcd;              /* dashpot: the pair's damping coefficient c = 2 zeta sqrt(m_eff k) (masses are fixed) */
   uint8_t *tflip;           /* 1 when perm[i] > perm[j]: the reference's (a, b) is (j, i) */
   double *ft[3];            /* friction history per pair: tangential force on b (reference orientation) */
   uint8_t *tsl, *thad;      /* sliding flag; 1 when the pair was a contact at the last evaluation */

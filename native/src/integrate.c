@@ -100,21 +100,25 @@ static inline void kick2_particle(lsm *s, int t, int i, double h, double *acc) {
   if (v2 > acc[A_VMAX2]) acc[A_VMAX2] = v2;
 }
 
-/* kick 2 of particles [i0, i1) without dissipation, gravity or plates (F of all of them final):
- * two particles at a time with SSE2, lane by lane the operations of kick2_particle (so the same
- * velocities); the non-finite flag and the largest v^2 do not depend on the order */
+/* kick 2 of particles [i0, i1) without gravity or plates (F, Fd of all of them final): two
+ * particles at a time with SSE2, lane by lane the operations of kick2_particle (so the same
+ * velocities); the non-finite flag and the largest v^2 do not depend on the order; the
+ * dissipation ledger's partial is summed per lane (even / odd particles), then lane 0 + lane 1 */
 static void kick2_block_plain(lsm *s, int t, int i0, int i1, double h, double *acc) {
   int i = i0;
 #if defined(__SSE2__)
-  const __m128d hv = _mm_set1_pd(h), z = _mm_setzero_pd();
-  __m128d vmax = _mm_setzero_pd(), bad = _mm_setzero_pd();
+  const int diss = s->has_diss;
+  const __m128d hv = _mm_set1_pd(h), z = _mm_setzero_pd(), half = _mm_set1_pd(0.5);
+  __m128d vmax = _mm_setzero_pd(), bad = _mm_setzero_pd(), dsum = _mm_setzero_pd();
   for (; i + 1 < i1; i += 2) {
     const __m128d mi = _mm_loadu_pd(s->m + i);
     __m128d ff = _mm_setzero_pd(), v2 = _mm_setzero_pd();
     for (int a = 0; a < DIM; a++) {
-      const __m128d f = _mm_loadu_pd(s->F[t][a] + i);
-      const __m128d v1 = _mm_add_pd(_mm_loadu_pd(s->v[t][a] + i), _mm_div_pd(_mm_mul_pd(hv, f), mi));
+      const __m128d f = _mm_loadu_pd(s->F[t][a] + i), v0 = _mm_loadu_pd(s->v[t][a] + i);
+      const __m128d v1 = _mm_add_pd(v0, _mm_div_pd(_mm_mul_pd(hv, f), mi));
       _mm_storeu_pd(s->v[t][a] + i, v1);
+      if (diss) /* Fd . vavg, vavg = (v0 + v1) / 2 */
+        dsum = _mm_add_pd(dsum, _mm_mul_pd(_mm_loadu_pd(s->Fd[t][a] + i), _mm_mul_pd(half, _mm_add_pd(v0, v1))));
       ff = _mm_add_pd(ff, _mm_add_pd(_mm_mul_pd(f, z), _mm_mul_pd(v1, z))); /* NaN/inf propagate */
       v2 = a == 0 ? _mm_mul_pd(v1, v1) : _mm_add_pd(v2, _mm_mul_pd(v1, v1));
     }
@@ -122,10 +126,13 @@ static void kick2_block_plain(lsm *s, int t, int i0, int i1, double h, double *a
     vmax = _mm_max_pd(v2, vmax);                /* a NaN v2 is skipped, as by v2 > max */
   }
   if (_mm_movemask_pd(bad)) acc[A_BAD] = 1.0;
-  double vm[2];
+  double vm[2], ds[2];
   _mm_storeu_pd(vm, vmax);
   for (int k = 0; k < 2; k++)
     if (vm[k] > acc[A_VMAX2]) acc[A_VMAX2] = vm[k];
+  _mm_storeu_pd(ds, dsum);
+  acc[A_DISS] += ds[0];
+  acc[A_DISS] += ds[1];
 #endif
   for (; i < i1; i++) kick2_particle(s, t, i, h, acc);
 }
@@ -178,7 +185,7 @@ static gather_cfg gather_setup(const lsm *s, double dt, int fuse, int drift_to) 
   g.bonds = s->has_bonds && s->nlive > 0, g.pairs = s->C > 0, g.dashpot = s->has_dashpot;
   g.fric = s->has_friction && !s->implicit, g.impl = s->implicit, g.diss_on = s->has_diss;
   g.grav = s->has_gravity, g.damp = s->has_damping;
-  g.plain = !(s->has_diss | s->has_gravity | s->has_plates); /* kick 2 of the block after its forces */
+  g.plain = !(s->has_gravity | s->has_plates); /* kick 2 of the block after its forces (kick2_block_plain) */
   g.fuse = fuse, g.drift_to = drift_to;
   g.kc = s->k_contact, g.c2z = 2.0 * s->zeta, g.gamma = s->gamma, g.dt = dt;
   return g;
@@ -456,13 +463,16 @@ static inline void top2_update(double d2, double *top1, double *top2) {
 /* kick 1 + drift of particles i0, i0 + 1 without dissipation, gravity or plates: lane by lane
  * the operations of the scalar loop of kick_drift (bit-identical), with its wrap fast path */
 static inline void kick_drift_pair(lsm *s, int c, int t, int i, double h, double dt, double lim2, int per,
-                                   double *acc, double *top1, double *top2) {
+                                   int diss, __m128d *dsum, double *acc, double *top1, double *top2) {
   const __m128d mi = _mm_loadu_pd(s->m + i), hv = _mm_set1_pd(h), dtv = _mm_set1_pd(dt);
   __m128d dx[DIM], dd[DIM];
   for (int a = 0; a < DIM; a++) {
-    const __m128d v1 = _mm_add_pd(_mm_loadu_pd(s->v[c][a] + i), _mm_div_pd(_mm_mul_pd(hv, _mm_loadu_pd(s->F[c][a] + i)), mi));
+    const __m128d v0 = _mm_loadu_pd(s->v[c][a] + i);
+    const __m128d v1 = _mm_add_pd(v0, _mm_div_pd(_mm_mul_pd(hv, _mm_loadu_pd(s->F[c][a] + i)), mi));
     _mm_storeu_pd(s->v[t][a] + i, v1);
     dx[a] = _mm_mul_pd(dtv, v1);
+    if (diss) /* the ledger's Fd . vavg, per lane */
+      *dsum = _mm_add_pd(*dsum, _mm_mul_pd(_mm_loadu_pd(s->Fd[c][a] + i), _mm_mul_pd(_mm_set1_pd(0.5), _mm_add_pd(v0, v1))));
   }
   __m128d move = _mm_mul_pd(dx[0], dx[0]);
   for (int a = 1; a < DIM; a++) move = _mm_add_pd(move, _mm_mul_pd(dx[a], dx[a]));
@@ -501,11 +511,15 @@ LSM_HOT static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, doubl
   const double h = 0.5 * dt, lim = 0.5 * s->skin, lim2 = lim * lim;
   const int plates = s->has_plates, diss = s->has_diss, grav = s->has_gravity, per = s->any_periodic;
 #if defined(__SSE2__)
-  if (!(diss | grav | plates)) {
-    double top1 = 0.0, top2 = 0.0;
-    for (; i0 + 1 < i1; i0 += 2) kick_drift_pair(s, c, t, i0, h, dt, lim2, per, acc, &top1, &top2);
+  if (!(grav | plates)) { /* two particles at a time; the dissipation partial per lane, then lane 0 + 1 */
+    double top1 = 0.0, top2 = 0.0, ds[2];
+    __m128d dsum = _mm_setzero_pd();
+    for (; i0 + 1 < i1; i0 += 2) kick_drift_pair(s, c, t, i0, h, dt, lim2, per, diss, &dsum, acc, &top1, &top2);
     acc[A_TOP1] = top1;
     acc[A_TOP2] = top2;
+    _mm_storeu_pd(ds, dsum);
+    acc[A_DISS] += ds[0];
+    acc[A_DISS] += ds[1];
   }
 #endif
   for (int i = i0; i < i1; i++) {

@@ -329,6 +329,10 @@ int FN(lsm_build)(lsm *s, int initial) {
   for (int64_t p = 0; p < P; p++) {
     int32_t i = s->ti[p], j = s->tj[p];
     s->tr0[p] = s->rad[i] + s->rad[j];
+    if (s->has_dashpot) { /* the pair pass's expression, once per build instead of every step */
+      const double mi = s->m[i], mj = s->m[j], m_eff = mi * mj / (mi + mj);
+      s->tcd[p] = (2.0 * s->zeta) * sqrt(m_eff * s->k_contact);
+    }
     s->tflip[p] = s->perm[i] > s->perm[j];
     int32_t b = -1;
     if (s->has_bonds)
