@@ -34,6 +34,40 @@ void *lsm_alloc(size_t bytes) { return calloc(1, bytes ? bytes : 1); }
     (ptr) = np_;                                                                 \
   } while (0)
 
+/* The source blocks of each particle block for the fused force pass (integrate.c forces_gather):
+ * for block b, the distinct blocks of first[e] over its particles i and e in [off[i], off[i+1])
+ * (the first particles of the pairs whose second particle is i), in order of appearance.  CSR
+ * into *src_off (nblk + 1) and *src (grown as needed, capacity *cap). */
+int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
+                      int64_t *cap) {
+  const int64_t nblk = lsm_nblocks(n);
+  if (!*src_off && !(*src_off = lsm_alloc(sizeof(int32_t) * (size_t)(nblk + 1)))) return lsm_fail(-2, "out of memory");
+  int32_t *mark = lsm_alloc(sizeof(int32_t) * (size_t)(nblk > 0 ? nblk : 1));
+  if (!mark) return lsm_fail(-2, "out of memory");
+  int64_t m = 0;
+  (*src_off)[0] = 0;
+  for (int64_t b = 0; b < nblk; b++) {
+    const int i1 = (int)((b + 1) * LSM_BLK < n ? (b + 1) * LSM_BLK : n);
+    for (int i = (int)(b * LSM_BLK); i < i1; i++)
+      for (int32_t e = off[i]; e < off[i + 1]; e++) {
+        const int32_t sb = (int32_t)(first[e] / LSM_BLK);
+        if (mark[sb] == b + 1) continue;
+        mark[sb] = (int32_t)(b + 1);
+        if (m == *cap) {
+          int64_t nc = *cap ? 2 * *cap : 256;
+          int32_t *ns = realloc(*src, sizeof(int32_t) * (size_t)nc);
+          if (!ns) { free(mark); return lsm_fail(-2, "out of memory"); }
+          *src = ns;
+          *cap = nc;
+        }
+        (*src)[m++] = sb;
+      }
+    (*src_off)[b + 1] = (int32_t)m;
+  }
+  free(mark);
+  return 0;
+}
+
 int lsm_grow_pairs(lsm *s, int64_t P) {
   if (P <= s->Pcap) return 0;
   int64_t cap = P + P / 4 + 16;
@@ -161,6 +195,9 @@ static int alloc_particles(lsm *s) {
   ALLOC(s->c_off1, n + 1); ALLOC(s->c_ioff, n + 1);
   if (s->has_friction) { ALLOC(s->heat_p, n); ALLOC(s->heat_n, n); }
   ALLOC(s->bdone, lsm_nblocks(n)); ALLOC(s->bblk_over, lsm_nblocks(n)); ALLOC(s->fpart, 8 * lsm_nblocks(n));
+  ALLOC(s->bready, lsm_nblocks(n));
+  ALLOC(s->bexport, lsm_nblocks(n));
+  for (int64_t b = 0; b < lsm_nblocks(n); b++) atomic_init(&s->bready[b], 0);
   for (int k = 0; k < n; k++) { s->perm[k] = k; s->iperm[k] = k; s->plate[k] = -1; }
   return 0;
 }
@@ -177,11 +214,11 @@ void lsm_free(lsm *s) {
   free(s->wsl); free(s->wstop); free(s->wN); free(s->wtouch); free(s->tstop); free(s->pl_off); free(s->pl_mem); free(s->pl_umem); free(s->pl_vel); free(s->pl_val);
   free(s->pl_M); free(s->pl_V); free(s->pl_Vsave); free(s->pl_Vnew);
   free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
-  free(s->fbv); free(s->bdep); free(s->bdone); free(s->bblk_over); free(s->fpart); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
+  free(s->fbv); free(s->bsrc_off); free(s->bsrc); free(s->bexport); free(s->bdone); free(s->bblk_over); free((void *)s->bready); free(s->fpart); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tcd); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
-  free(s->c_off1); free(s->c_ioff); free(s->c_inc); free(s->cdep);
+  free(s->c_off1); free(s->c_ioff); free(s->c_inc); free(s->csrc_off); free(s->csrc);
   free(s->build_steps); free(s->part);
   free(s);
 }

@@ -13,25 +13,18 @@
 
 #include "bonds.h"
 
-/* What the fused bond pass + gather (integrate.c) needs of the slots: for each particle block b,
- * bdep[b], the first block holding a bond whose second particle is in b (the gather of b reads
- * the forces of blocks bdep[b] .. b); and bonds_apart: every bond's r_break >= R_i + R_j, so that
- * a bond breaking leaves its two particles apart (r > r_break: not touching), i.e. a break never
- * adds a contact force to the evaluation in which it happens. */
+/* What the fused force pass (integrate.c forces_gather) needs of the slots: each particle block's
+ * source blocks (those holding the first particle of a bond whose second is in the block), and
+ * bonds_apart: every bond's r_break >= R_i + R_j, so that a bond breaking leaves its two
+ * particles apart (r > r_break: not touching), i.e. a break never adds a contact force to the
+ * evaluation in which it happens. */
 static int bond_blocks(lsm *s) {
-  const int n = s->n;
-  const int64_t nblk = lsm_nblocks(n);
-  if (!s->bdep && !(s->bdep = lsm_alloc(sizeof(int32_t) * (size_t)nblk))) return lsm_fail(-2, "out of memory (bond blocks)");
-  for (int64_t b = 0; b < nblk; b++) {
-    int64_t d = b;
-    const int i1 = (int)((b + 1) * LSM_BLK < n ? (b + 1) * LSM_BLK : n);
-    for (int i = (int)(b * LSM_BLK); i < i1; i++)
-      for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++) {
-        const int64_t db = s->bi[s->b_idx2[e]] / LSM_BLK;
-        if (db < d) d = db;
-      }
-    s->bdep[b] = (int32_t)d;
-  }
+  int32_t *first = lsm_alloc(sizeof(int32_t) * (size_t)(s->nlive > 0 ? s->nlive : 1));
+  if (!first) return lsm_fail(-2, "out of memory (bond blocks)");
+  for (int e = 0; e < s->nlive; e++) first[e] = s->bi[s->b_idx2[e]];
+  int rc = lsm_block_sources(s->n, s->b_off2, first, &s->bsrc_off, &s->bsrc, &s->bsrc_cap);
+  free(first);
+  if (rc) return rc;
   int apart = 1;
   for (int q = 0; q < s->nlive && apart; q++)
     if (s->breakable && !(s->brb[q] >= s->rad[s->bi[q]] + s->rad[s->bj[q]])) apart = 0;

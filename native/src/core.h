@@ -16,6 +16,7 @@
 #ifndef LSM_CORE_H
 #define LSM_CORE_H
 #include <math.h>
+#include <stdatomic.h>
 #include <stddef.h>
 #include <stdint.h>
 #include "lsm.h"
@@ -91,9 +92,14 @@ struct lsm {
   double *fbv; /* (nlive * dim) force of slot q on bi, interleaved: fbv[q * dim + a] (one cache line per
                  bond for the gather's scattered second side) */
   uint8_t *bover;
-  int32_t *bdep;      /* per particle block: the first block with a bond ending in it (bonds.c bond_blocks) */
+  int32_t *bsrc_off, *bsrc; /* per particle block, CSR: the blocks holding the first particle of a bond
+                                ending in it (bonds.c bond_blocks; lsm_block_sources) */
+  int64_t bsrc_cap;
   uint8_t *bdone, *bblk_over; /* fused pass: per particle block, gathered in the first phase; had a bond over r_break */
   double *fpart;      /* fused pass: per particle block, 8 partials (bond energy; the pair pass's 5) */
+  _Atomic int64_t *bready; /* fused pass: per particle block, the evaluation (fepoch) whose forces it holds */
+  int64_t fepoch;
+  int64_t *bexport;   /* fused pass: = fepoch when another thread's block reads this block's forces */
   int bonds_apart;    /* every bond's r_break >= R_i + R_j (a breaking bond's particles do not touch) */
   int32_t *b_off1, *b_off2, *b_idx2; /* incidence: slots [b_off1[i], b_off1[i+1]) have bi = i;
                                         b_idx2[b_off2[i] .. b_off2[i+1]) list slots with bj = i */
@@ -115,7 +121,9 @@ struct lsm {
   int32_t *c_off1, *c_ioff, *c_inc; /* candidates [c_off1[i], c_off1[i+1]) have ti = i; incidence as
                                        b_inc: c_inc[c_ioff[i] .. c_ioff[i+1]) = (q << 1) | (i == tj) */
   int cand_dirty;
-  int32_t *cdep; /* per particle block: the first block with a candidate ending in it (lsm_candidates) */
+  int32_t *csrc_off, *csrc; /* per particle block, CSR: the blocks holding the first particle of a
+                                candidate ending in it (lsm_candidates) */
+  int64_t csrc_cap;
   /* scalars */
   int64_t step;
   double time, dt_lo, dt_hi, vmax2;
@@ -137,6 +145,8 @@ void *lsm_alloc(size_t bytes);
 int lsm_grow_pairs(lsm *s, int64_t P);
 int lsm_grow_cands(lsm *s, int64_t C);
 double *lsm_partials(lsm *s, int64_t nblocks);
+int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
+                      int64_t *cap);
 
 /* the buffer after b (three rotate) */
 static inline int lsm_next(int b) { return b == 2 ? 0 : b + 1; }

@@ -21,6 +21,7 @@
 #include "contacts.h"
 #include "friction.h"
 #include "walls.h"
+#include "barrier.h" /* LSM_PAUSE, LSM_SPINS */
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
@@ -362,36 +363,105 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
  * are apart (bonds_apart), so no contact appears in this evaluation (the candidates, computed
  * over the list from before the breaks, are rebuilt at the next).  Which blocks go first depends
  * on the thread count; what each block computes does not. */
+/* the forces of the bonds and candidate pairs whose first particle is in block blk (partials
+ * into fpart, overstretch into bblk_over), then published: ready[blk] = epoch (release) */
+static void block_forces(lsm *s, int t, double dt, int64_t blk, const gather_cfg *g, int64_t epoch) {
+  const int n = s->n;
+  const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+  double *pp = s->fpart + blk * 8;
+  int over = 0;
+  if (g->bonds) pp[0] = FN(lsm_bond_range)(s, t, s->b_off1[i0], s->b_off1[i1], &over);
+  if (g->pairs) {
+    for (int k = 1; k < 6; k++) pp[k] = 0.0;
+    FN(lsm_pair_range)(s, t, dt, s->c_off1[i0], s->c_off1[i1], pp + 1);
+  }
+  s->bblk_over[blk] = (uint8_t)over;
+  atomic_store_explicit(&s->bready[blk], epoch, memory_order_release);
+}
+
+/* The sources of blk's gather (blk itself, and the source blocks of its bonds and candidates):
+ * wait = 0: returns 1 when all are this thread's (>= lo; they are <= blk, so computed already);
+ * wait = 1: waits until each is published.  *over |= a source holds a bond over r_break. */
+static int block_sources_state(const lsm *s, const gather_cfg *g, int64_t blk, int64_t lo, int64_t epoch,
+                               int wait, int *over) {
+  *over |= s->bblk_over[blk];
+  for (int list = 0; list < 2; list++) {
+    if (!(list == 0 ? g->bonds : g->pairs)) continue;
+    const int32_t *off = list == 0 ? s->bsrc_off : s->csrc_off, *src = list == 0 ? s->bsrc : s->csrc;
+    for (int32_t k = off[blk]; k < off[blk + 1]; k++) {
+      const int32_t b = src[k];
+      if (!wait && b < lo) return 0;
+      for (long w = 0; wait && atomic_load_explicit(&s->bready[b], memory_order_acquire) != epoch; w++) {
+        if (w < LSM_SPINS)
+          LSM_PAUSE();
+        else
+          sched_yield();
+      }
+      *over |= s->bblk_over[b];
+    }
+  }
+  return 1;
+}
+
+/* mark (bexport = epoch) the blocks of the run [lo, hi) whose forces a block outside it reads */
+static void mark_exports(lsm *s, const gather_cfg *g, int64_t nblk, int64_t lo, int64_t hi, int64_t epoch) {
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    if (blk >= lo && blk < hi) continue;
+    for (int list = 0; list < 2; list++) {
+      if (!(list == 0 ? g->bonds : g->pairs)) continue;
+      const int32_t *off = list == 0 ? s->bsrc_off : s->csrc_off, *src = list == 0 ? s->bsrc : s->csrc;
+      for (int32_t k = off[blk]; k < off[blk + 1]; k++)
+        if (src[k] >= lo && src[k] < hi) s->bexport[src[k]] = epoch;
+    }
+  }
+}
+
+/* The bond and candidate-pair passes fused with the gather (kick 2 fused, no implicit solve; with
+ * bonds: bonds_apart).  Each thread takes a run of particle blocks and, block by block, computes
+ * the bonds and candidate pairs whose first particle is in the block (block_forces), then gathers
+ * the block at once while those forces are in cache, when every block whose forces it reads (its
+ * sources) is its own and none of them holds a bond over r_break.  The blocks another thread's
+ * gather reads are computed first and published (bready); a block reading another thread's
+ * forces waits for them after the run, then is gathered, unless a bond it reads broke: those
+ * blocks are gathered after the breaks are booked.  An overstretched bond's force is 0
+ * (bond_slot), and adding +0.0 to a sum never changes it, so a block gathered over the old slots
+ * gets the very bits the renumbered slots would give; a broken bond's particles are apart
+ * (bonds_apart), so no contact appears in this evaluation (the candidates, computed over the
+ * list from before the breaks, are rebuilt at the next).  Which blocks wait depends on the
+ * thread count; what each block computes does not. */
 static int forces_gather(lsm *s, int t, double dt, int with_prev, int drift_to) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n);
   const gather_cfg g = gather_setup(s, dt, 1, drift_to);
   const int bonds = g.bonds, pairs = g.pairs;
+  const int64_t epoch = ++s->fepoch;
   double *part = lsm_partials(s, nblk);
   int broke = 0;
 #pragma omp parallel num_threads(s->threads) if(nblk >= 2)
   {
     const int64_t T = omp_get_num_threads(), id = omp_get_thread_num();
     const int64_t lo = nblk * id / T, hi = nblk * (id + 1) / T;
-    int64_t last_over = lo - 1;
+    if (T > 1) {
+      mark_exports(s, &g, nblk, lo, hi, epoch);
+      for (int64_t blk = lo; blk < hi; blk++)
+        if (s->bexport[blk] == epoch) block_forces(s, t, dt, blk, &g, epoch);
+    }
     for (int64_t blk = lo; blk < hi; blk++) {
-      const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-      double *pp = s->fpart + blk * 8;
+      if (atomic_load_explicit(&s->bready[blk], memory_order_relaxed) != epoch) block_forces(s, t, dt, blk, &g, epoch);
       int over = 0;
-      int64_t dep = blk;
-      if (bonds) {
-        pp[0] = FN(lsm_bond_range)(s, t, s->b_off1[i0], s->b_off1[i1], &over);
-        if (s->bdep[blk] < dep) dep = s->bdep[blk];
-      }
-      if (pairs) {
-        for (int k = 1; k < 6; k++) pp[k] = 0.0;
-        FN(lsm_pair_range)(s, t, dt, s->c_off1[i0], s->c_off1[i1], pp + 1);
-        if (s->cdep[blk] < dep) dep = s->cdep[blk];
-      }
-      s->bblk_over[blk] = (uint8_t)over;
-      if (over) last_over = blk;
-      s->bdone[blk] = dep >= lo && last_over < dep;
+      s->bdone[blk] = block_sources_state(s, &g, blk, lo, epoch, 0, &over) && !over;
       if (s->bdone[blk]) gather_block(s, t, &g, blk, part);
+    }
+    /* the run's waiting blocks: every thread computes all of its blocks' forces before it waits
+     * here, so every wait ends */
+    for (int64_t blk = lo; blk < hi; blk++) {
+      if (s->bdone[blk]) continue;
+      int over = 0;
+      block_sources_state(s, &g, blk, lo, epoch, 1, &over);
+      if (!over) {
+        gather_block(s, t, &g, blk, part);
+        s->bdone[blk] = 1;
+      }
     }
 #pragma omp barrier
 #pragma omp single

@@ -399,21 +399,21 @@ int FN(lsm_candidates)(lsm *s) {
   for (int64_t k = 0; k < C; k++) s->c_inc[fill[s->ti[s->cand[k]]]++] = (int32_t)(k << 1);
   for (int64_t k = 0; k < C; k++) s->c_inc[fill[s->tj[s->cand[k]]]++] = (int32_t)((k << 1) | 1);
   free(fill);
-  /* cdep[b]: the first particle block holding the first particle of a candidate whose second is
-   * in block b (the fused gather of b reads the pair forces of blocks cdep[b] .. b) */
-  const int64_t nblk = lsm_nblocks(n);
-  if (!s->cdep && !(s->cdep = lsm_alloc(sizeof(int32_t) * (size_t)nblk))) return lsm_fail(-2, "out of memory");
-  for (int64_t b = 0; b < nblk; b++) {
-    int64_t d = b;
-    const int i1 = (int)((b + 1) * LSM_BLK < n ? (b + 1) * LSM_BLK : n);
-    for (int i = (int)(b * LSM_BLK); i < i1; i++)
-      for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
-        const int32_t c = s->c_inc[e];
-        if (!(c & 1)) continue;
-        const int64_t db = s->ti[s->cand[c >> 1]] / LSM_BLK;
-        if (db < d) d = db;
-      }
-    s->cdep[b] = (int32_t)d;
+  /* each particle block's source blocks (those holding the first particle of a candidate whose
+   * second is in the block: the fused force pass, integrate.c forces_gather); a particle's
+   * second-side candidates follow its first-side ones in c_inc */
+  {
+    int32_t *joff = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1)), *first = lsm_alloc(sizeof(int32_t) * (size_t)(C > 0 ? C : 1));
+    if (!joff || !first) return lsm_fail(-2, "out of memory");
+    for (int i = 0; i <= n; i++) joff[i] = s->c_ioff[i] - s->c_off1[i]; /* second-side entries before i */
+    for (int i = 0; i < n; i++) {
+      const int32_t e0 = s->c_ioff[i] + (s->c_off1[i + 1] - s->c_off1[i]);
+      for (int32_t e = e0; e < s->c_ioff[i + 1]; e++) first[joff[i] + (e - e0)] = s->ti[s->cand[s->c_inc[e] >> 1]];
+    }
+    int rc = lsm_block_sources(n, joff, first, &s->csrc_off, &s->csrc, &s->csrc_cap);
+    free(joff);
+    free(first);
+    if (rc) return rc;
   }
   s->cand_dirty = 0;
   return 0;
