@@ -224,14 +224,19 @@ def test_fused_kick_drift_same_bits(kind):
     assert fused.table.builds > 1 or (~fused.bonds_alive()).sum() > 0
 
 
-def test_fused_bond_pass_over_several_blocks_matches_reference():
-    """The bond pass runs fused with the gather, block by block; a block whose bonds (or whose
-    earlier neighbours' bonds) break waits until the breaks are booked, and so do blocks that
-    read bond forces another thread computes.  A fracturing lattice of 3 blocks of 2048
-    particles, at 1 and 3 threads (3: every block but the first waits), stays with the
-    reference step by step through its first breaks, byte-identical across thread counts."""
-    scene = triangular_lattice(72, 60, periodic=(True, True), random_velocity=0.2, seed=7,
-                               params=Params(break_strain=0.02, dt=0.05))
+@pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring"])
+def test_fused_force_pass_over_several_blocks_matches_reference(kind):
+    """The bond and pair passes run fused with the gather, block by block; a block whose bonds
+    (or whose earlier neighbours' bonds) break waits until the breaks are booked, and blocks
+    that read forces another thread computes wait for them.  A fracturing lattice and a
+    periodic frictional gas of 3 blocks of 2048 particles, at 1 and 3 threads (3: each thread's
+    first block and the blocks reading block 0 across the periodic boundary wait), stay with the
+    reference step by step (through the lattice's first breaks), byte-identical across threads."""
+    if kind == "lattice_fracture":
+        scene = triangular_lattice(72, 60, periodic=(True, True), random_velocity=0.2, seed=7,
+                                   params=Params(break_strain=0.02, dt=0.05))
+    else:
+        scene = gas(2, n=4500, periodic=True, seed=5, speed=0.2)
     ref = Simulation(scene, backend="reference").engine
     one, three = NativeEngine(scene, threads=1), NativeEngine(scene, threads=3)
     for k in range(4):
@@ -239,8 +244,11 @@ def test_fused_bond_pass_over_several_blocks_matches_reference():
             e.advance(25)
         assert_same(ref, one, f"1 thread, step {ref.step}")
         assert _state_bytes(one) == _state_bytes(three)
-    broken = ~ref.bonds_alive()
-    assert broken.sum() > 20 and len(np.unique(ref.bonds.broken_at[broken])) > 3  # breaks on several steps
+    if kind == "lattice_fracture":
+        broken = ~ref.bonds_alive()
+        assert broken.sum() > 20 and len(np.unique(ref.bonds.broken_at[broken])) > 3  # breaks on several steps
+    else:
+        assert ref.contact_count() > 100  # the gather sums many contacts across block boundaries
 
 
 def test_threads_setter_keeps_results():

@@ -190,7 +190,6 @@ int FN(lsm_build)(lsm *s, int initial) {
     free(tsl);
   }
   /* sorted cell id of each new internal particle */
-  for (int k = 0; k < n; k++) ord[k] = 0; /* reuse as nothing; cells recomputed below */
   free(ord);
   {
     int64_t *c2 = lsm_alloc(sizeof(int64_t) * (size_t)n);
