@@ -32,6 +32,14 @@ static inline void lsm_barrier_init(lsm_barrier *b, int n) {
   b->n = n;
 }
 
+/* the k-th turn of a wait loop: spin briefly, then give the core away */
+static inline void lsm_backoff(long k) {
+  if (k < LSM_SPINS)
+    LSM_PAUSE();
+  else
+    sched_yield();
+}
+
 /* sense-reversing barrier; *local: the thread's own sense, 0 before the first call */
 static inline void lsm_barrier_wait(lsm_barrier *b, int *local) {
   const int s = !*local;
@@ -41,11 +49,6 @@ static inline void lsm_barrier_wait(lsm_barrier *b, int *local) {
     atomic_store(&b->sense, s); /* releases the others (seq_cst: every write before is visible) */
     return;
   }
-  for (long k = 0; atomic_load(&b->sense) != s; k++) {
-    if (k < LSM_SPINS)
-      LSM_PAUSE();
-    else
-      sched_yield();
-  }
+  for (long k = 0; atomic_load(&b->sense) != s; k++) lsm_backoff(k);
 }
 #endif

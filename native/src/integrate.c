@@ -21,7 +21,7 @@
 #include "contacts.h"
 #include "friction.h"
 #include "walls.h"
-#include "barrier.h" /* LSM_PAUSE, LSM_SPINS */
+#include "barrier.h" /* lsm_backoff */
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
@@ -379,6 +379,13 @@ static void block_forces(lsm *s, int t, double dt, int64_t blk, const gather_cfg
   atomic_store_explicit(&s->bready[blk], epoch, memory_order_release);
 }
 
+/* list 0: the bond source blocks, 1: the candidate ones (CSR by block); 0 when the pass has none */
+static inline int source_list(const lsm *s, const gather_cfg *g, int list, const int32_t **off, const int32_t **src) {
+  *off = list == 0 ? s->bsrc_off : s->csrc_off;
+  *src = list == 0 ? s->bsrc : s->csrc;
+  return list == 0 ? g->bonds : g->pairs;
+}
+
 /* The sources of blk's gather (blk itself, and the source blocks of its bonds and candidates):
  * wait = 0: returns 1 when all are this thread's (>= lo; they are <= blk, so computed already);
  * wait = 1: waits until each is published.  *over |= a source holds a bond over r_break. */
@@ -386,17 +393,13 @@ static int block_sources_state(const lsm *s, const gather_cfg *g, int64_t blk, i
                                int wait, int *over) {
   *over |= s->bblk_over[blk];
   for (int list = 0; list < 2; list++) {
-    if (!(list == 0 ? g->bonds : g->pairs)) continue;
-    const int32_t *off = list == 0 ? s->bsrc_off : s->csrc_off, *src = list == 0 ? s->bsrc : s->csrc;
+    const int32_t *off, *src;
+    if (!source_list(s, g, list, &off, &src)) continue;
     for (int32_t k = off[blk]; k < off[blk + 1]; k++) {
       const int32_t b = src[k];
       if (!wait && b < lo) return 0;
-      for (long w = 0; wait && atomic_load_explicit(&s->bready[b], memory_order_acquire) != epoch; w++) {
-        if (w < LSM_SPINS)
-          LSM_PAUSE();
-        else
-          sched_yield();
-      }
+      for (long w = 0; wait && atomic_load_explicit(&s->bready[b], memory_order_acquire) != epoch; w++)
+        lsm_backoff(w);
       *over |= s->bblk_over[b];
     }
   }
@@ -408,8 +411,8 @@ static void mark_exports(lsm *s, const gather_cfg *g, int64_t nblk, int64_t lo, 
   for (int64_t blk = 0; blk < nblk; blk++) {
     if (blk >= lo && blk < hi) continue;
     for (int list = 0; list < 2; list++) {
-      if (!(list == 0 ? g->bonds : g->pairs)) continue;
-      const int32_t *off = list == 0 ? s->bsrc_off : s->csrc_off, *src = list == 0 ? s->bsrc : s->csrc;
+      const int32_t *off, *src;
+      if (!source_list(s, g, list, &off, &src)) continue;
       for (int32_t k = off[blk]; k < off[blk + 1]; k++)
         if (src[k] >= lo && src[k] < hi) s->bexport[src[k]] = epoch;
     }

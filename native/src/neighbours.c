@@ -403,7 +403,11 @@ int FN(lsm_candidates)(lsm *s) {
    * second-side candidates follow its first-side ones in c_inc */
   {
     int32_t *joff = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1)), *first = lsm_alloc(sizeof(int32_t) * (size_t)(C > 0 ? C : 1));
-    if (!joff || !first) return lsm_fail(-2, "out of memory");
+    if (!joff || !first) {
+      free(joff);
+      free(first);
+      return lsm_fail(-2, "out of memory");
+    }
     for (int i = 0; i <= n; i++) joff[i] = s->c_ioff[i] - s->c_off1[i]; /* second-side entries before i */
     for (int i = 0; i < n; i++) {
       const int32_t e0 = s->c_ioff[i] + (s->c_off1[i + 1] - s->c_off1[i]);
