@@ -1,7 +1,7 @@
 """The cell list against the O(N^2) oracle, the rebuild criterion's guarantee, and the table's bond ids."""
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from lattice_solid import Simulation, triangular_lattice
@@ -189,3 +189,27 @@ def test_bonded_lattice_pairs_cover_all_bonds(dim):
     i, j, _ = build_pairs(s.position, s.radius, 0.3, Space.of(s))
     pairs = set(zip(i.tolist(), j.tolist()))
     assert all(tuple(b) in pairs for b in s.bonds.tolist())
+
+
+# ----------------------------------------------------------------------------- the native table
+@SETTINGS
+@given(clouds())
+def test_native_table_matches_brute_force(cloud):
+    """The native core's cell list (native/src/neighbours.c: one neighbour stencil per cell, cells
+    before the particle's skipped, far pairs decided on r^2) finds exactly the O(N^2) oracle's
+    pairs, in (i, j) order, on the same clouds as the reference's cell list."""
+    native = pytest.importorskip("lattice_solid.native_engine")
+    if not native.available():  # pragma: no cover - CI builds it
+        pytest.skip("native library not built")
+    from lattice_solid import Box, Params, Scene
+
+    x, radius, alpha, space = cloud
+    assume(alpha > 0)  # the scene API requires a skin
+    dim = x.shape[1]
+    box = Box(space.lower, space.lower + space.lengths, space.periodic) if space.any_periodic else None
+    scene = Scene(dim=dim, position=x, radius=radius, mass=radius ** dim, velocity=np.zeros_like(x),
+                  params=Params(alpha=alpha, overlap_tolerance=1.0, check_stability=False), box=box)
+    table = native.NativeEngine(scene).table
+    bi, bj, _ = brute_force_pairs(x, radius, alpha, space)
+    assert np.array_equal(table.i, bi) and np.array_equal(table.j, bj), (
+        f"native table {len(table.i)} pairs, brute force {len(bi)}")

@@ -77,21 +77,84 @@ static void permute_double(lsm *s, double **arr, const int32_t *ord) {
   *arr = dst;
 }
 
-/* friction history carried over a rebuild: (user pair key, force on b, sliding) */
+/* friction history carried over a rebuild: the pair (user indices u, w) and its history */
 typedef struct {
-  int64_t key;
-  double f[3], sp[3]; /* sp, stop: the implicit law's slip and stopping flag */
+  int32_t u, w;
+  double f[3], sp[3]; /* force on b; sp, stop: the implicit law's slip and stopping flag */
   uint8_t sl, stop;
 } carry_t;
 
-static int cmp_carry(const void *a, const void *b) {
-  int64_t x = ((const carry_t *)a)->key, y = ((const carry_t *)b)->key;
-  return (x > y) - (x < y);
+/* The carried contacts by new internal first particle, CSR: row i (off[i] .. off[i + 1]) lists
+ * the carry entries idx[k] of the pairs (i, hi[k]), i < hi[k], in the new numbering (a row holds
+ * a particle's few contacts: a linear scan finds a pair).  Returns 0, or -2 out of memory. */
+static int carry_index(const lsm *s, const carry_t *carry, int64_t ncarry, int64_t **off, int64_t **idx,
+                       int32_t **hi) {
+  const int n = s->n;
+  *off = lsm_alloc(sizeof(int64_t) * (size_t)(n + 1));
+  *idx = lsm_alloc(sizeof(int64_t) * (size_t)(ncarry + 1));
+  *hi = lsm_alloc(sizeof(int32_t) * (size_t)(ncarry + 1));
+  if (!*off || !*idx || !*hi) return -2;
+  int64_t *o = *off;
+  memset(o, 0, sizeof(int64_t) * (size_t)(n + 1));
+  for (int64_t k = 0; k < ncarry; k++) {
+    const int32_t a = s->iperm[carry[k].u], b = s->iperm[carry[k].w];
+    o[(a < b ? a : b) + 1]++;
+  }
+  for (int i = 0; i < n; i++) o[i + 1] += o[i];
+  int64_t *fill = lsm_alloc(sizeof(int64_t) * (size_t)(n + 1));
+  if (!fill) return -2;
+  memcpy(fill, o, sizeof(int64_t) * (size_t)(n + 1));
+  for (int64_t k = 0; k < ncarry; k++) {
+    const int32_t a = s->iperm[carry[k].u], b = s->iperm[carry[k].w];
+    const int64_t e = fill[a < b ? a : b]++;
+    (*idx)[e] = k;
+    (*hi)[e] = a < b ? b : a;
+  }
+  free(fill);
+  return 0;
 }
 
-static inline int64_t pair_key(const lsm *s, int32_t i, int32_t j) {
-  int64_t u = s->perm[i], w = s->perm[j];
-  return u < w ? u * (int64_t)s->n + w : w * (int64_t)s->n + u;
+/* The cells whose particles can pair with a particle of cell c and come after it in the
+ * internal order (cell order): the 3^DIM neighbours of c, periodic images wrapped, duplicates
+ * (an axis of fewer than 3 cells) and cells before c dropped, in increasing id.  Returns how many. */
+static int cell_stencil(const grid_t *g, const int *periodic, int64_t c, int64_t nbr[27]) {
+  int64_t coord[3], rest = c;
+  for (int a = DIM - 1; a >= 0; a--) {
+    coord[a] = rest % g->count[a];
+    rest /= g->count[a];
+  }
+  int nn = 0;
+  for (int o = 0; o < (DIM == 2 ? 9 : 27); o++) {
+    int oo = o, ok = 1;
+    int64_t id = 0;
+    for (int a = 0; a < DIM; a++) {
+      int64_t q = coord[a] + (oo % 3 - 1);
+      oo /= 3;
+      if (q < 0 || q >= g->count[a]) {
+        if (!periodic[a]) {
+          ok = 0;
+          break;
+        }
+        q = q < 0 ? q + g->count[a] : q - g->count[a];
+      }
+      id = id * g->count[a] + q;
+    }
+    if (!ok || id < c) continue; /* a cell before c holds only particles before c's */
+    int dup = 0;
+    for (int e = 0; e < nn; e++) dup |= nbr[e] == id;
+    if (!dup) nbr[nn++] = id;
+  }
+  /* insertion sort by id */
+  for (int a = 1; a < nn; a++) {
+    int64_t key = nbr[a];
+    int b = a - 1;
+    while (b >= 0 && nbr[b] > key) {
+      nbr[b + 1] = nbr[b];
+      b--;
+    }
+    nbr[b + 1] = key;
+  }
+  return nn;
 }
 
 int FN(lsm_build)(lsm *s, int initial) {
@@ -108,14 +171,14 @@ int FN(lsm_build)(lsm *s, int initial) {
     int64_t k = 0;
     for (int64_t p = 0; p < s->P; p++)
       if (s->thad[p]) {
-        carry[k].key = pair_key(s, s->ti[p], s->tj[p]);
+        carry[k].u = s->perm[s->ti[p]];
+        carry[k].w = s->perm[s->tj[p]];
         for (int a = 0; a < DIM; a++) carry[k].f[a] = s->ft[a][p];
         carry[k].sl = s->tsl[p];
         for (int a = 0; a < DIM; a++) carry[k].sp[a] = s->implicit ? s->tsp[a][p] : 0.0;
         carry[k].stop = s->implicit ? s->tstop[p] : 0;
         k++;
       }
-    qsort(carry, (size_t)ncarry, sizeof(carry_t), cmp_carry);
   }
   /* 2. grid and cell of each particle */
   const double cutoff = (1.0 + s->alpha) * 2.0 * s->rmax;
@@ -229,69 +292,41 @@ int FN(lsm_build)(lsm *s, int initial) {
 #pragma omp atomic write
       err = 1;
     }
+    int64_t nbr[27], lastc = -1;
+    int nn = 0;
     for (int i = lo; i < hi && buf; i++) {
-      int64_t coord[3], c = cell[i];
-      for (int a = DIM - 1; a >= 0; a--) {
-        coord[a] = c % g.count[a];
-        c /= g.count[a];
-      }
-      int64_t nbr[27];
-      int nn = 0;
-      for (int o = 0; o < (DIM == 2 ? 9 : 27); o++) {
-        int oo = o, ok = 1;
-        int64_t id = 0;
-        for (int a = 0; a < DIM; a++) {
-          int off = oo % 3 - 1;
-          oo /= 3;
-          int64_t q = coord[a] + off;
-          if (s->periodic[a]) {
-            q = (q % g.count[a] + g.count[a]) % g.count[a];
-          } else if (q < 0 || q >= g.count[a]) {
-            ok = 0;
-          }
-          id = id * g.count[a] + q;
-        }
-        if (!ok) continue;
-        int dup = 0;
-        for (int e = 0; e < nn; e++) dup |= nbr[e] == id;
-        if (!dup) nbr[nn++] = id;
+      if (cell[i] != lastc) { /* particles come in cell order: one stencil per cell */
+        lastc = cell[i];
+        nn = cell_stencil(&g, s->periodic, lastc, nbr);
       }
       int64_t row0 = cnt;
       const double ri = s->rad[i];
-      for (int e = 0; e < nn; e++)
-        for (int64_t j = cstart[nbr[e]]; j < cstart[nbr[e] + 1]; j++) {
-          if (j <= i) continue;
+      double xi[DIM];
+      for (int a = 0; a < DIM; a++) xi[a] = s->x[t][a][i];
+      for (int e = 0; e < nn && buf; e++) /* cells in increasing id: the row comes out sorted by j */
+        for (int64_t j = cstart[nbr[e]] > i + 1 ? cstart[nbr[e]] : i + 1; j < cstart[nbr[e] + 1]; j++) {
           double d[DIM];
-          for (int a = 0; a < DIM; a++) d[a] = s->x[t][a][j] - s->x[t][a][i];
+          for (int a = 0; a < DIM; a++) d[a] = s->x[t][a][j] - xi[a];
           min_image(s, d);
-          double r = sqrt(dot(d, d));
-          if (r < (1.0 + s->alpha) * (ri + s->rad[j])) {
-            if (cnt == cap) {
-              cap *= 2;
-              int32_t *nb = realloc(buf, sizeof(int32_t) * (size_t)cap);
-              if (!nb) {
-                free(buf);
-                buf = NULL;
+          const double cut = (1.0 + s->alpha) * (ri + s->rad[j]), r2 = dot(d, d);
+          /* far pairs decided on r^2 (sqrt is correctly rounded and monotone: the margin keeps
+           * this from ever disagreeing with r < cut); close calls take the square root */
+          if (r2 > (cut * cut) * (1.0 + 1e-9) || !(sqrt(r2) < cut)) continue;
+          if (cnt == cap) {
+            cap *= 2;
+            int32_t *nb = realloc(buf, sizeof(int32_t) * (size_t)cap);
+            if (!nb) {
+              free(buf);
+              buf = NULL;
 #pragma omp atomic write
-                err = 1;
-                break;
-              }
-              buf = nb;
+              err = 1;
+              break;
             }
-            buf[cnt++] = (int32_t)j;
+            buf = nb;
           }
+          buf[cnt++] = (int32_t)j;
         }
       if (!buf) break;
-      /* insertion sort of the row by j */
-      for (int64_t a = row0 + 1; a < cnt; a++) {
-        int32_t key = buf[a];
-        int64_t b = a - 1;
-        while (b >= row0 && buf[b] > key) {
-          buf[b + 1] = buf[b];
-          b--;
-        }
-        buf[b + 1] = key;
-      }
       rowcnt[i] = (int32_t)(cnt - row0);
     }
     tcount[th + 1] = cnt;
@@ -324,6 +359,12 @@ int FN(lsm_build)(lsm *s, int initial) {
   free(rowcnt);
   /* 7. pair attributes: r0, orientation, bond id, friction history */
   const int64_t P = s->P;
+  int64_t *coff = NULL, *cidx = NULL;
+  int32_t *chi = NULL;
+  if (s->has_friction && carry_index(s, carry, ncarry, &coff, &cidx, &chi) != 0) {
+    free(coff), free(cidx), free(chi), free(carry);
+    return lsm_fail(-2, "out of memory (friction carry)");
+  }
 #pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
   for (int64_t p = 0; p < P; p++) {
     int32_t i = s->ti[p], j = s->tj[p];
@@ -339,12 +380,11 @@ int FN(lsm_build)(lsm *s, int initial) {
         if (s->bj[q] == j) b = s->bid[q];
     s->tbond[p] = b;
     if (s->has_friction) {
-      int64_t key = pair_key(s, i, j), lo = 0, hi = ncarry;
-      while (lo < hi) {
-        int64_t mid = (lo + hi) / 2;
-        if (carry[mid].key < key) lo = mid + 1; else hi = mid;
-      }
-      int hit = lo < ncarry && carry[lo].key == key;
+      int64_t lo = -1;
+      for (int64_t e = coff[i]; e < coff[i + 1]; e++)
+        if (chi[e] == j) lo = cidx[e];
+      const int hit = lo >= 0;
+      if (!hit) lo = 0;
       for (int a = 0; a < DIM; a++) s->ft[a][p] = hit ? carry[lo].f[a] : 0.0;
       s->tsl[p] = hit ? carry[lo].sl : 0;
       s->thad[p] = (uint8_t)hit;
@@ -354,7 +394,7 @@ int FN(lsm_build)(lsm *s, int initial) {
       }
     }
   }
-  free(carry);
+  free(carry), free(coff), free(cidx), free(chi);
   if (FN(lsm_candidates)(s) != 0) return -2;
   for (int a = 0; a < DIM; a++) memset(s->disp[a], 0, sizeof(double) * (size_t)n);
   if (s->builds == s->nbs_cap) {
