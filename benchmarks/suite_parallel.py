@@ -66,6 +66,12 @@ NAME = "parallel"
 TITLE = "parallel fraction: per-phase time at 1..T threads, Amdahl and Karp-Flatt, overall and per phase"
 
 FULL = {"lattice2d_bonded": 100_000, "granular2d_spring": 50_000, "fcc3d_bonded": 32_000, "granular2d_implicit": 10_000}
+# steps per timed round at the full sizes, fixed so that rounds of different runs (and sessions)
+# cover the same stretch of each scene's evolution: the implicit solve's cost per step drifts with
+# the state (about 9 -> 15 ms a step over its first 3000 steps here), so a step count taken from a
+# warm-up timing made its milliseconds per step incomparable between runs.  About 1-9 s a round on
+# one thread of the 2-core development VM; the quick sizes still size their rounds from a timing.
+FULL_STEPS = {"lattice2d_bonded": 250, "granular2d_spring": 360, "fcc3d_bonded": 350, "granular2d_implicit": 750}
 QUICK = {"lattice2d_bonded": 6_000, "granular2d_spring": 6_000, "fcc3d_bonded": 6_000, "granular2d_implicit": 1_500}
 PHASES = ("neighbours", "forces", "friction", "integration", "output", "total", "overall")
 PHASE_NAMES = {"lattice2d_bonded": {"forces": "bonded forces"}, "fcc3d_bonded": {"forces": "bonded forces"},
@@ -115,7 +121,8 @@ def measure(ctx, key, n, tmp: Path):
     for sim in sims.values():
         sim.engine.advance(3)  # warm-up: first builds
     w, _, _ = H.timed(lambda: sims[1].engine.advance(5))
-    steps = H.steps_for(w / 5, 0.15 if ctx.quick else 1.0, 10, 5000)
+    fixed = not ctx.quick and n == FULL.get(key)
+    steps = FULL_STEPS[key] if fixed else H.steps_for(w / 5, 0.15 if ctx.quick else 1.0, 10, 5000)
     every = max(1, steps // 4)
     writers = {p: TimedObserver(H5MDWriter(tmp / f"{key}_{p}.h5", every=every)) for p in counts}
 
@@ -162,7 +169,7 @@ def measure(ctx, key, n, tmp: Path):
             entry["karp_flatt_serial_fraction"] = {str(p): karp_flatt(p, S[p]["median"]) for p in S}
         phases[ph] = entry
     out = {"scene": key, "description": SCENES[key][1], "particles": scene.n, "steps_per_round": steps,
-           "output_every": every, "rounds": reps, "threads": counts, "phases": phases,
+           "steps_per_round_fixed": fixed, "output_every": every, "rounds": reps, "threads": counts, "phases": phases,
            "neighbour_rebuilds_per_round": sims[1].engine.table.builds / max(1, reps + 1),
            "python_seconds_per_step": {str(p): H.summarize([r["python"] for r in rounds[p]]) for p in counts}}
     del sims
