@@ -299,12 +299,12 @@ static double natural_residual(const lprob_t *P, const double *f, double *u) {
 }
 
 /* u_c = (W f + u0)_c and the natural residual of contact c */
-double row_residual(const lprob_t *P, int c, const double *f, double *u) {
+LSM_HOT double row_residual(const lprob_t *P, int c, const double *f, double *u) {
   matvec_row(P, c, f, u);
   return contact_residual(P, c, f, u);
 }
 
-static double contact_residual(const lprob_t *P, int c, const double *f, const double *u) {
+LSM_HOT static double contact_residual(const lprob_t *P, int c, const double *f, const double *u) {
   double r = 0.0;
   {
     const double *B = diag_block(P, c);
@@ -375,7 +375,7 @@ static uint64_t hash_set(const int *st, int m) {
 
 /* minimise f.W f/2 + u0.f over |f_c| <= bound_c from the warm start f (m*K, in/out).
  * Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters: iterations. */
-int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
+LSM_HOT int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
                          int32_t *order_cache, uint8_t *order_known, fcache_t *fc) {
   const int m = P->m;
   *iters = 0;

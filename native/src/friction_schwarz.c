@@ -273,7 +273,7 @@ typedef struct {
  * warm start y->f, run by every thread of the team (th of T).  Returns the outer iterations (the
  * same on every thread); leaves y->u = W y->f + u_free when it made at least one; tm->ok:
  * converged.  (Not inlined: inlined into the team region it made the 1-thread solve 4 % slower.) */
-static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int *sense, int *gen, double threshold,
+LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int *sense, int *gen, double threshold,
                                                   int64_t *unconv, int64_t *nits) {
   lsm *s = tm->s;
   sys_t *y = tm->y;
