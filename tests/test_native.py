@@ -186,7 +186,7 @@ def _state_bytes(e):
 
 @pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring"])
 def test_thread_count_independence(kind):
-    """threads = 1 and 2: byte-identical after a few thousand steps (several blocks of 2048)."""
+    """threads = 1 and 2: byte-identical after a few thousand steps (several blocks of 1024)."""
     if kind == "lattice_fracture":
         scene = triangular_lattice(72, 60, periodic=(True, True), random_velocity=0.15, seed=4,
                                    params=Params(break_strain=0.02, dt=0.05, damping=0.01))
@@ -228,8 +228,8 @@ def test_fused_kick_drift_same_bits(kind):
 def test_fused_force_pass_over_several_blocks_matches_reference(kind):
     """The bond and pair passes run fused with the gather, block by block; a block whose bonds
     (or whose earlier neighbours' bonds) break waits until the breaks are booked, and blocks
-    that read forces another thread computes wait for them.  A fracturing lattice and a
-    periodic frictional gas of 3 blocks of 2048 particles, at 1 and 3 threads (3: each thread's
+    that read forces another thread computes wait for them.  A fracturing lattice (4,320 particles)
+    and a periodic frictional gas (4,500), 5 blocks of 1024 each, at 1 and 3 threads (3: each thread's
     first block and the blocks reading block 0 across the periodic boundary wait), stay with the
     reference step by step (through the lattice's first breaks), byte-identical across threads."""
     if kind == "lattice_fracture":

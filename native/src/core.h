@@ -22,8 +22,11 @@
 #include "lsm.h"
 
 #ifndef LSM_BLK /* items per fixed block (overridable for experiments: the results depend on it only
-                   through the order in which block sums are added) */
-#define LSM_BLK 2048
+                   through the order in which block sums are added; x, v, F not at all).  1024, not
+                   2048: a 10,000-particle granular scene has 10 blocks, not 5, to share between
+                   threads (2 threads: 22.6 vs 20.5 M particle-steps/s; 1 thread and the large
+                   scenes within +-1 %) */
+#define LSM_BLK 1024
 #endif
 #define LSM_PAR_MIN 4096 /* loops over fewer items run on one thread (the results do not depend on it) */
 #define LSM_MAXW 32

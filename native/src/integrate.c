@@ -309,7 +309,7 @@ LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk
   part[blk * LSM_NPART] = ew;
   part[blk * LSM_NPART + 1] = wheat;
   part[blk * LSM_NPART + 2] = wpot;
-  part[blk * LSM_NPART + 3] = wsl + 1048576.0 * wcn; /* sliding + 2^20 x wall contacts (each <= 2048 x 32 < 2^20: exact) */
+  part[blk * LSM_NPART + 3] = wsl + 1048576.0 * wcn; /* sliding + 2^20 x wall contacts (each <= LSM_BLK x 32 < 2^20: exact) */
 }
 
 /* the blocks' gather partials: walls' energy, heat and counts; the fused kicks' ledgers */
