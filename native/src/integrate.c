@@ -436,7 +436,7 @@ static int forces_gather(lsm *s, int t, double dt, int with_prev, int drift_to) 
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n);
   const gather_cfg g = gather_setup(s, dt, 1, drift_to);
-  const int bonds = g.bonds, pairs = g.pairs;
+  const int bonds = g.bonds, pairs = g.pairs, may_break = bonds && s->breakable;
   const int64_t epoch = ++s->fepoch;
   double *part = lsm_partials(s, nblk);
   int broke = 0;
@@ -466,16 +466,18 @@ static int forces_gather(lsm *s, int t, double dt, int with_prev, int drift_to) 
         s->bdone[blk] = 1;
       }
     }
+    if (may_break) { /* (the same branch on every thread) without breakable bonds every block is done */
 #pragma omp barrier
 #pragma omp single
-    {
-      int any = 0;
-      for (int64_t blk = 0; blk < nblk && bonds; blk++) any |= s->bblk_over[blk];
-      if (any) broke = FN(lsm_break_marked)(s, t, with_prev) > 0; /* v[t] of their particles is untouched yet */
-    }
+      {
+        int any = 0;
+        for (int64_t blk = 0; blk < nblk; blk++) any |= s->bblk_over[blk];
+        if (any) broke = FN(lsm_break_marked)(s, t, with_prev) > 0; /* v[t] of their particles is untouched yet */
+      }
 #pragma omp for schedule(static)
-    for (int64_t blk = 0; blk < nblk; blk++)
-      if (!s->bdone[blk]) gather_block(s, t, &g, blk, part);
+      for (int64_t blk = 0; blk < nblk; blk++)
+        if (!s->bdone[blk]) gather_block(s, t, &g, blk, part);
+    }
   }
   if (bonds) {
     double e = 0.0;
