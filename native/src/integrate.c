@@ -352,17 +352,6 @@ int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
   return gather_totals(s, &g, part, nblk);
 }
 
-/* The bond and candidate-pair passes fused with the gather (kick 2 fused, no implicit solve; with
- * bonds: bonds_apart).  Each thread takes a run of particle blocks and, block by block, computes
- * the bonds and candidate pairs whose first particle is in the block, then gathers the block at
- * once while those forces are in cache, when every pair force it reads (blocks bdep[b] / cdep[b]
- * .. b) was computed by this thread and none of those blocks holds a bond over r_break.  The
- * other blocks wait for the second phase, after the breaks are booked.  An overstretched bond's
- * force is 0 (bond_slot), and adding +0.0 to a sum never changes it, so a block gathered over
- * the old slots gets the very bits the renumbered slots would give; a broken bond's particles
- * are apart (bonds_apart), so no contact appears in this evaluation (the candidates, computed
- * over the list from before the breaks, are rebuilt at the next).  Which blocks go first depends
- * on the thread count; what each block computes does not. */
 /* the forces of the bonds and candidate pairs whose first particle is in block blk (partials
  * into fpart, overstretch into bblk_over), then published: ready[blk] = epoch (release) */
 static void block_forces(lsm *s, int t, double dt, int64_t blk, const gather_cfg *g, int64_t epoch) {

@@ -94,8 +94,7 @@ static int carry_index(const lsm *s, const carry_t *carry, int64_t ncarry, int64
   *idx = lsm_alloc(sizeof(int64_t) * (size_t)(ncarry + 1));
   *hi = lsm_alloc(sizeof(int32_t) * (size_t)(ncarry + 1));
   if (!*off || !*idx || !*hi) return -2;
-  int64_t *o = *off;
-  memset(o, 0, sizeof(int64_t) * (size_t)(n + 1));
+  int64_t *o = *off; /* zeroed (lsm_alloc) */
   for (int64_t k = 0; k < ncarry; k++) {
     const int32_t a = s->iperm[carry[k].u], b = s->iperm[carry[k].w];
     o[(a < b ? a : b) + 1]++;
@@ -380,17 +379,15 @@ int FN(lsm_build)(lsm *s, int initial) {
         if (s->bj[q] == j) b = s->bid[q];
     s->tbond[p] = b;
     if (s->has_friction) {
-      int64_t lo = -1;
+      const carry_t *h = NULL; /* the pair's carried history, if it was a contact */
       for (int64_t e = coff[i]; e < coff[i + 1]; e++)
-        if (chi[e] == j) lo = cidx[e];
-      const int hit = lo >= 0;
-      if (!hit) lo = 0;
-      for (int a = 0; a < DIM; a++) s->ft[a][p] = hit ? carry[lo].f[a] : 0.0;
-      s->tsl[p] = hit ? carry[lo].sl : 0;
-      s->thad[p] = (uint8_t)hit;
+        if (chi[e] == j) h = &carry[cidx[e]];
+      for (int a = 0; a < DIM; a++) s->ft[a][p] = h ? h->f[a] : 0.0;
+      s->tsl[p] = h ? h->sl : 0;
+      s->thad[p] = h != NULL;
       if (s->implicit) {
-        for (int a = 0; a < DIM; a++) s->tsp[a][p] = hit ? carry[lo].sp[a] : 0.0;
-        s->tstop[p] = hit ? carry[lo].stop : 0;
+        for (int a = 0; a < DIM; a++) s->tsp[a][p] = h ? h->sp[a] : 0.0;
+        s->tstop[p] = h ? h->stop : 0;
       }
     }
   }
