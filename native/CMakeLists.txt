@@ -9,7 +9,8 @@ set(LSM_DIM_SOURCES
   src/friction_local.c
   src/friction_schwarz.c
   src/friction_implicit.c
-  src/integrate.c)
+  src/integrate.c
+  src/step.c)
 
 # -O3, no FMA contraction (results must not depend on whether the compiler fuses a*b+c, and
 # they match the NumPy reference more closely); -fno-math-errno only lets sqrt inline.

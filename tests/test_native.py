@@ -371,6 +371,39 @@ def test_blow_up_matches_reference():
         nat.advance(1)
 
 
+@pytest.mark.parametrize("kind", ["drift", "force"])
+def test_blow_up_inside_the_thread_team(kind):
+    """With 2+ threads the steps between rebuilds run in one parallel region whose thread 0 does
+    the bookkeeping; a blow-up found there must give the reference's error and leave the same
+    last good state as one thread.  drift: a light particle (1e-5) in a lattice of 1,600 (two
+    blocks of 1024) is kicked so hard that its next drift, done by the gather, is too far;
+    force: a 1e-318 particle in a granular gas of 1,600 gets an infinite velocity from the finite
+    force of its first contact, found after the gather."""
+    if kind == "drift":
+        scene = triangular_lattice(40, 40, periodic=(True, True), random_velocity=0.05, seed=6,
+                                   params=Params(dt=0.05, check_stability=False))
+    else:
+        scene = gas(2, n=1600, seed=3, speed=0.3)
+        scene.params.check_stability = False
+    mass = scene.mass.copy()
+    mass[800] = 1e-5 if kind == "drift" else 1e-318
+    scene = scene.replace(mass=mass).validate()
+    errors, engines = [], []
+    for backend, threads in (("reference", None), ("native", 1), ("native", 2)):
+        e = Simulation(scene, backend="reference").engine if threads is None else NativeEngine(scene, threads=threads)
+        with pytest.raises(BlowUpError) as info, np.errstate(all="ignore"):
+            e.advance(400)
+        errors.append(info.value)
+        engines.append(e)
+    assert errors[0].step > 1  # (not the first step, which begins outside the team)
+    assert len({str(err) for err in errors}) == 1
+    assert len({(err.step, err.particle, err.quantity) for err in errors}) == 1
+    ref, one, two = engines
+    assert _state_bytes(one) == _state_bytes(two)
+    assert one.step == ref.step and two.failed
+    np.testing.assert_allclose(one.x, ref.x, rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("friction", ["spring", "implicit"])
 def test_force_stage_blow_up_keeps_friction_read_outs(friction):
     """A blow-up found after the forces (a 1e-318 mass: finite drift, infinite velocity at its

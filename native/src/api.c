@@ -34,7 +34,7 @@ void *lsm_alloc(size_t bytes) { return calloc(1, bytes ? bytes : 1); }
     (ptr) = np_;                                                                 \
   } while (0)
 
-/* The source blocks of each particle block for the fused force pass (integrate.c forces_gather):
+/* The source blocks of each particle block for the fused force pass (integrate.c lsm_fused_run):
  * for block b, the distinct blocks of first[e] over its particles i and e in [off[i], off[i+1])
  * (the first particles of the pairs whose second particle is i), in order of appearance.  CSR
  * into *src_off (nblk + 1) and *src (grown as needed, capacity *cap). */

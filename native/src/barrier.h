@@ -19,7 +19,9 @@
 #define LSM_PAUSE() ((void)0)
 #endif
 
+#ifndef LSM_SPINS
 #define LSM_SPINS 2000 /* pauses before the first yield */
+#endif
 
 typedef struct {
   atomic_int count, sense;

@@ -13,7 +13,7 @@
 
 #include "bonds.h"
 
-/* What the fused force pass (integrate.c forces_gather) needs of the slots: each particle block's
+/* What the fused force pass (integrate.c lsm_fused_run) needs of the slots: each particle block's
  * source blocks (those holding the first particle of a bond whose second is in the block), and
  * bonds_apart: every bond's r_break >= R_i + R_j, so that a bond breaking leaves its two
  * particles apart (r > r_break: not touching), i.e. a break never adds a contact force to the

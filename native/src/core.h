@@ -164,6 +164,13 @@ static inline void lsm_commit_heat(lsm *s) {
 /* fixed-size blocks */
 static inline int64_t lsm_nblocks(int64_t n) { return (n + LSM_BLK - 1) / LSM_BLK; }
 
+/* the rebuild criterion's quick part (the two largest displacements since the build, top1 >=
+ * top2, squared): 0 when no two particles can have closed the skin, so no per-particle test is
+ * needed (neighbours.c lsm_needs_rebuild) */
+static inline int lsm_rebuild_possible(const lsm *s, double top1, double top2) {
+  return s->n >= 2 && !(sqrt(top2) + sqrt(top1) < s->alpha * 2.0 * s->rmin);
+}
+
 /* round half to even for |y| < 2^51 without libm (SSE2 has no roundsd): equals rint / np.round */
 static inline double lsm_rint(double y) {
   const double big = 6755399441055744.0; /* 1.5 * 2^52 */

@@ -1,13 +1,8 @@
-/* The step: velocity Verlet with the energy ledger (reference/engine.py), the per-particle
- * gather of all forces, walls, damping and gravity (reference/walls.py, reference/body.py),
- * plates (reference/plates.py) and the adaptive time step (reference/timestep.py).
+/* The integrator's pieces (the step loop that runs them is step.c): the kicks and drift of
+ * velocity Verlet with the energy ledger (reference/engine.py), the per-particle gather of all
+ * forces, walls, damping and gravity (reference/walls.py, reference/body.py), the fused force
+ * pass, plates (reference/plates.py) and the adaptive time step (reference/timestep.py).
  *
- * One step (dt fixed, or dt = clip(max_move r0_min / v_max, dt_min, min(dt_max, dt_stable))):
- *   1. kick   v <- v + (dt/2) F / m          (plates overwrite their particles' velocities)
- *   2. drift  x <- x + dt v                  (stop if a particle would move > skin / 2)
- *   3. wrap periodic axes; rebuild the table when the criterion demands it
- *   4. F <- forces at (x, v_half)            (bonds break first)
- *   5. kick   v <- v + (dt/2) F / m          (plates again); stop on a non-finite F or v
  * Ledger, per kick with vavg = (v + v')/2:
  *   dissipated   -= (dt/2) sum F_diss . vavg
  *   gravity_work += (dt/2) sum m g . vavg
@@ -21,7 +16,7 @@
 #include "contacts.h"
 #include "friction.h"
 #include "walls.h"
-#include "barrier.h" /* lsm_backoff */
+#include "integrate.h" /* (and barrier.h: lsm_backoff) */
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
@@ -42,7 +37,7 @@ static inline double py_mod(double a, double b) {
 /* ------------------------------------------------------------ integration */
 /* the driven velocity of each plate for this kick (PlateSet.constrain): velocity axes: value;
  * force axes: V + (dt/2) (sum_i F_ia + value_a) / M */
-static void plate_targets(lsm *s, int fb, double h) {
+void FN(lsm_plate_targets)(lsm *s, int fb, double h) {
   for (int p = 0; p < s->np; p++)
     for (int a = 0; a < DIM; a++) {
       const int k = p * 3 + a;
@@ -56,9 +51,7 @@ static void plate_targets(lsm *s, int fb, double h) {
     }
 }
 
-enum { A_DISS, A_GRAV, A_PKE, A_PFV, A_BAD, A_TOP1, A_TOP2, A_VMAX2 };
-
-static void book_ledger(lsm *s, const double *tot, double h) {
+void FN(lsm_book_ledger)(lsm *s, const double *tot, double h) {
   if (s->has_diss) s->dissipated -= h * tot[A_DISS];
   if (s->has_gravity) s->gravity_work += h * tot[A_GRAV];
   if (s->has_plates) s->plate_work += 0.5 * tot[A_PKE] - h * tot[A_PFV];
@@ -148,16 +141,16 @@ static int kick2_totals(lsm *s, const double *part, int64_t nblk, int off, doubl
     if (pp[A_VMAX2] > tot[A_VMAX2]) tot[A_VMAX2] = pp[A_VMAX2];
   }
   s->vmax2 = tot[A_VMAX2];
-  book_ledger(s, tot, h);
+  FN(lsm_book_ledger)(s, tot, h);
   return tot[A_BAD] != 0.0;
 }
 
 /* kick 2 in place on buffer t; returns 1 on a non-finite force or velocity */
-static int kick2(lsm *s, int t, double dt) {
+int FN(lsm_kick2)(lsm *s, int t, double dt) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n);
   const double h = 0.5 * dt;
-  if (s->has_plates) plate_targets(s, t, h);
+  if (s->has_plates) FN(lsm_plate_targets)(s, t, h);
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
@@ -173,11 +166,6 @@ static int kick2(lsm *s, int t, double dt) {
 static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, double dt, double *acc);
 static int kick_drift_totals(const double *part, int64_t nblk, int off, double *tot);
 
-/* what the gather of one evaluation does (fixed for all its blocks) */
-typedef struct {
-  int bonds, pairs, dashpot, fric, impl, diss_on, grav, damp, plain, fuse, drift_to;
-  double kc, c2z, gamma, dt;
-} gather_cfg;
 
 static gather_cfg gather_setup(const lsm *s, double dt, int fuse, int drift_to) {
   gather_cfg g;
@@ -421,79 +409,101 @@ static void mark_exports(lsm *s, const gather_cfg *g, int64_t nblk, int64_t lo, 
  * (bonds_apart), so no contact appears in this evaluation (the candidates, computed over the
  * list from before the breaks, are rebuilt at the next).  Which blocks wait depends on the
  * thread count; what each block computes does not. */
-static int forces_gather(lsm *s, int t, double dt, int with_prev, int drift_to) {
-  const int n = s->n;
-  const int64_t nblk = lsm_nblocks(n);
-  const gather_cfg g = gather_setup(s, dt, 1, drift_to);
-  const int bonds = g.bonds, pairs = g.pairs, may_break = bonds && s->breakable;
-  const int64_t epoch = ++s->fepoch;
-  double *part = lsm_partials(s, nblk);
-  int broke = 0;
-#pragma omp parallel num_threads(s->threads) if(nblk >= 2)
-  {
-    const int64_t T = omp_get_num_threads(), id = omp_get_thread_num();
-    const int64_t lo = nblk * id / T, hi = nblk * (id + 1) / T;
-    if (T > 1) {
-      mark_exports(s, &g, nblk, lo, hi, epoch);
-      for (int64_t blk = lo; blk < hi; blk++)
-        if (s->bexport[blk] == epoch) block_forces(s, t, dt, blk, &g, epoch);
-    }
-    for (int64_t blk = lo; blk < hi; blk++) {
-      if (atomic_load_explicit(&s->bready[blk], memory_order_relaxed) != epoch) block_forces(s, t, dt, blk, &g, epoch);
-      int over = 0;
-      s->bdone[blk] = block_sources_state(s, &g, blk, lo, epoch, 0, &over) && !over;
-      if (s->bdone[blk]) gather_block(s, t, &g, blk, part);
-    }
-    /* the run's waiting blocks: every thread computes all of its blocks' forces before it waits
-     * here, so every wait ends */
-    for (int64_t blk = lo; blk < hi; blk++) {
-      if (s->bdone[blk]) continue;
-      int over = 0;
-      block_sources_state(s, &g, blk, lo, epoch, 1, &over);
-      if (!over) {
-        gather_block(s, t, &g, blk, part);
-        s->bdone[blk] = 1;
-      }
-    }
-    if (may_break) { /* (the same branch on every thread) without breakable bonds every block is done */
+void FN(lsm_fused_begin)(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int drift_to) {
+  f->nblk = lsm_nblocks(s->n);
+  f->g = gather_setup(s, dt, 1, drift_to);
+  f->may_break = f->g.bonds && s->breakable;
+  f->epoch = ++s->fepoch;
+  f->part = lsm_partials(s, f->nblk);
+  f->dt = dt, f->t = t, f->with_prev = with_prev, f->broke = 0;
+}
+
+/* a team's barrier: the core's spin-then-yield one, or OpenMP's (bar == NULL) */
+static inline void team_sync(lsm_barrier *bar, int *sense) {
+  if (bar) {
+    lsm_barrier_wait(bar, sense);
+  } else {
 #pragma omp barrier
-#pragma omp single
-      {
-        int any = 0;
-        for (int64_t blk = 0; blk < nblk; blk++) any |= s->bblk_over[blk];
-        if (any) broke = FN(lsm_break_marked)(s, t, with_prev) > 0; /* v[t] of their particles is untouched yet */
-      }
-#pragma omp for schedule(static)
-      for (int64_t blk = 0; blk < nblk; blk++)
-        if (!s->bdone[blk]) gather_block(s, t, &g, blk, part);
+  }
+}
+
+/* thread id of nthreads: its run of blocks [nblk id / nthreads, nblk (id + 1) / nthreads) */
+void FN(lsm_fused_run)(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *bar, int *sense) {
+  const gather_cfg *g = &f->g;
+  const int t = f->t;
+  const double dt = f->dt;
+  const int64_t nblk = f->nblk, epoch = f->epoch, T = nthreads;
+  const int64_t lo = nblk * id / T, hi = nblk * (id + 1) / T;
+  double *part = f->part;
+  if (T > 1) {
+    mark_exports(s, g, nblk, lo, hi, epoch);
+    for (int64_t blk = lo; blk < hi; blk++)
+      if (s->bexport[blk] == epoch) block_forces(s, t, dt, blk, g, epoch);
+  }
+  for (int64_t blk = lo; blk < hi; blk++) {
+    if (atomic_load_explicit(&s->bready[blk], memory_order_relaxed) != epoch) block_forces(s, t, dt, blk, g, epoch);
+    int over = 0;
+    s->bdone[blk] = block_sources_state(s, g, blk, lo, epoch, 0, &over) && !over;
+    if (s->bdone[blk]) gather_block(s, t, g, blk, part);
+  }
+  /* the run's waiting blocks: every thread computes all of its blocks' forces before it waits
+   * here, so every wait ends */
+  for (int64_t blk = lo; blk < hi; blk++) {
+    if (s->bdone[blk]) continue;
+    int over = 0;
+    block_sources_state(s, g, blk, lo, epoch, 1, &over);
+    if (!over) {
+      gather_block(s, t, g, blk, part);
+      s->bdone[blk] = 1;
     }
   }
-  if (bonds) {
+  if (f->may_break) { /* (the same branch on every thread) without breakable bonds every block is done */
+    team_sync(bar, sense);
+    if (id == 0) {
+      int any = 0;
+      for (int64_t blk = 0; blk < nblk; blk++) any |= s->bblk_over[blk];
+      if (any) f->broke = FN(lsm_break_marked)(s, t, f->with_prev) > 0; /* v[t] of their particles is untouched yet */
+    }
+    team_sync(bar, sense);
+    for (int64_t blk = lo; blk < hi; blk++)
+      if (!s->bdone[blk]) gather_block(s, t, g, blk, part);
+  }
+}
+
+/* the evaluation's totals (energies, counts, ledgers); the slots renumbered after breaks;
+ * returns 1 on a non-finite force or velocity (fused kick 2), -2 on an error */
+int FN(lsm_fused_end)(lsm *s, lsm_fused *f) {
+  const int64_t nblk = f->nblk;
+  if (f->g.bonds) {
     double e = 0.0;
     for (int64_t blk = 0; blk < nblk; blk++) e += s->fpart[blk * 8];
     s->e_bond = e;
   }
-  if (pairs) {
+  if (f->g.pairs) {
     FN(lsm_pair_totals)(s, s->fpart, nblk, 1, 8);
   } else { /* lsm_pair_pass's totals of no candidates */
     s->e_contact = 0.0;
     s->contacts = 0;
     if (s->has_friction && !s->implicit) s->sliding = 0, s->e_fric = 0.0;
   }
-  if (broke) {
+  if (f->broke) {
     if (FN(lsm_rebuild_bonds)(s) != 0) return -2;
     s->cand_dirty = 1;
   }
-  return gather_totals(s, &g, part, nblk);
+  return gather_totals(s, &f->g, f->part, nblk);
 }
 
 /* every force of one evaluation at (x[t], v[t]) into F[t] (and Fd[t]) */
 int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to) {
   double t0 = omp_get_wtime();
   int bad;
-  if (fuse && !s->implicit && (s->has_bonds && s->nlive > 0 ? s->bonds_apart : 1)) {
+  if (fuse && lsm_fused_ok(s)) {
     if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
-    bad = forces_gather(s, t, dt, with_prev, drift_to);
+    lsm_fused f;
+    FN(lsm_fused_begin)(s, &f, t, dt, with_prev, drift_to);
+#pragma omp parallel num_threads(s->threads) if(f.nblk >= 2)
+    FN(lsm_fused_run)(s, &f, omp_get_thread_num(), omp_get_num_threads(), NULL, NULL);
+    bad = FN(lsm_fused_end)(s, &f);
     if (bad < 0) return -2;
   } else {
     if (s->has_bonds && FN(lsm_bond_pass)(s, t, with_prev) < 0) return -2;
@@ -503,7 +513,7 @@ int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse, int drift_
   }
   double t3 = omp_get_wtime();
   if (s->implicit) { /* F[t] holds every other force: the plates' free velocities, then the solve */
-    if (s->has_plates) plate_targets(s, t, 0.5 * dt);
+    if (s->has_plates) FN(lsm_plate_targets)(s, t, 0.5 * dt);
     if (FN(lsm_implicit_pass)(s, t, dt) != 0) return -2;
   }
   double t4 = omp_get_wtime();
@@ -630,10 +640,10 @@ static int kick_drift_totals(const double *part, int64_t nblk, int off, double *
 }
 
 /* kick 1 (buffer c -> t) fused with the drift; returns 1 when a particle moved > skin / 2 */
-static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top2) {
+int FN(lsm_kick_drift)(lsm *s, int c, int t, double dt, double *top1, double *top2) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n);
-  if (s->has_plates) plate_targets(s, c, 0.5 * dt);
+  if (s->has_plates) FN(lsm_plate_targets)(s, c, 0.5 * dt);
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
@@ -647,7 +657,7 @@ static int kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top
   *top1 = tot[A_TOP1];
   *top2 = tot[A_TOP2];
   if (bad) return 1;
-  book_ledger(s, tot, 0.5 * dt);
+  FN(lsm_book_ledger)(s, tot, 0.5 * dt);
   return 0;
 }
 
@@ -663,132 +673,13 @@ double FN(lsm_vmax2)(lsm *s, int t) {
 }
 
 /* reference/timestep.py adaptive_dt */
-static double adaptive_dt(const lsm *s) {
+double FN(lsm_adaptive_dt)(const lsm *s) {
   double vmax = s->n ? sqrt(s->vmax2) : 0.0;
   double upper = s->dt_stable < s->dt_max ? s->dt_stable : s->dt_max;
   if (vmax == 0.0) return upper;
   double d = s->max_move * s->r0_min / vmax;
   if (s->dt_min > d) d = s->dt_min;
   return upper < d ? upper : d;
-}
-
-static int isfinite_row(const lsm *s, double *const *arr, int i) {
-  for (int a = 0; a < DIM; a++)
-    if (!isfinite(arr[a][i])) return 0;
-  return 1;
-}
-
-int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
-  double t_start = omp_get_wtime();
-  int rc = 0;
-  for (int64_t it = 0; it < nsteps; it++) {
-    const int c = s->cur, t = lsm_next(c); /* (lsm_build reads buffer lsm_next(cur) too) */
-    if (s->adaptive) s->dt = adaptive_dt(s);
-    const double dt = s->dt;
-    /* what a failed step puts back (x, v, F of buffer c stay untouched) */
-    const double save_time = s->time, save_l[3] = {s->dissipated, s->gravity_work, s->plate_work};
-    const double save_e[4] = {s->e_bond, s->e_contact, s->e_wall, s->e_fric}, save_vmax2 = s->vmax2;
-    const int64_t save_contacts = s->contacts, save_counts[4] = {s->sliding, s->wall_sliding, s->wall_contacts,
-                                                                 s->fr_pairs};
-    const double save_released = s->released, save_heat = s->heat;
-    if (s->has_plates) memcpy(s->pl_Vsave, s->pl_V, sizeof(double) * 3 * (size_t)s->np);
-    double ti0 = omp_get_wtime(), top1, top2;
-    int bad;
-    if (s->pend) { /* the last step's gather did this kick and drift already (into buffer t) */
-      s->pend = 0;
-      top1 = s->pend_tot[A_TOP1];
-      top2 = s->pend_tot[A_TOP2];
-      bad = s->pend_tot[A_BAD] != 0.0;
-      if (!bad) book_ledger(s, s->pend_tot, 0.5 * dt);
-    } else {
-      bad = kick_drift(s, c, t, dt, &top1, &top2);
-    }
-    s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
-    if (bad) { /* reference: worst = argmax(move) in user order (the first NaN, else the first max) */
-      const double lim2 = (0.5 * s->skin) * (0.5 * s->skin);
-      int worst = -1;
-      double wm = -1.0;
-      for (int u = 0; u < s->n; u++) {
-        int k = s->iperm[u];
-        double dx[DIM];
-        for (int a = 0; a < DIM; a++) dx[a] = dt * s->v[t][a][k];
-        double mv = dot(dx, dx);
-        if (mv != mv) { worst = u; wm = mv; break; }
-        if (worst < 0 || mv > wm) { worst = u; wm = mv; }
-      }
-      (void)lim2;
-      info[0] = s->step + 1;
-      info[1] = worst;
-      info[2] = 0;
-      value[0] = isfinite(wm) ? sqrt(wm) : wm;
-      s->dissipated = save_l[0], s->gravity_work = save_l[1], s->plate_work = save_l[2];
-      if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
-      s->failed = 1;
-      rc = 1;
-      break;
-    }
-    if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
-    s->step += 1;
-    s->time += dt;
-    if (dt < s->dt_lo) s->dt_lo = dt;
-    if (dt > s->dt_hi) s->dt_hi = dt;
-    if (FN(lsm_needs_rebuild)(s, top1, top2)) {
-      if (FN(lsm_build)(s, 0) != 0) { rc = -2; break; }
-    }
-    /* kick 2 is fused into the gather unless a force-driven plate needs the summed forces first,
-     * or the implicit friction solve needs every other force first */
-    const int fuse = !s->has_force_plates && !s->implicit;
-    if (fuse && s->has_plates) plate_targets(s, t, 0.5 * dt); /* velocity drives only */
-    /* with a fixed dt and no plates the next step's kick 1 and drift go into the gather too */
-    const int drift_to = fuse && !s->adaptive && !s->has_plates && it + 1 < nsteps ? lsm_next(t) : -1;
-    bad = FN(lsm_forces)(s, t, dt, 1, fuse, drift_to);
-    if (bad < 0) { rc = -2; break; }
-    ti0 = omp_get_wtime();
-    if (!fuse) bad = kick2(s, t, dt);
-    if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
-    s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
-    if (bad) {
-      int who = 0, q = 1;
-      for (int u = 0; u < s->n; u++) {
-        int k = s->iperm[u];
-        int fok = isfinite_row(s, s->F[t], k), vok = isfinite_row(s, s->v[t], k);
-        if (!(fok && vok)) {
-          who = u;
-          q = fok ? 2 : 1;
-          for (int a = 0; a < DIM; a++) value[a] = q == 1 ? s->F[t][a][k] : s->v[t][a][k];
-          break;
-        }
-      }
-      info[0] = s->step;
-      info[1] = who;
-      info[2] = q;
-      s->step -= 1;
-      s->time = save_time;
-      s->dissipated = save_l[0], s->gravity_work = save_l[1], s->plate_work = save_l[2];
-      s->e_bond = save_e[0], s->e_contact = save_e[1], s->e_wall = save_e[2], s->e_fric = save_e[3];
-      s->vmax2 = save_vmax2;
-      s->contacts = save_contacts;
-      s->sliding = save_counts[0], s->wall_sliding = save_counts[1], s->wall_contacts = save_counts[2];
-      s->fr_pairs = save_counts[3];
-      /* bonds broken in the failed step are intact again (Engine._fail / BondSet.restore) */
-      int unbroke = 0;
-      for (int64_t q = 0; q < s->nb; q++)
-        if (s->broken_at[q] == s->step + 1) { s->alive[q] = 1; s->broken_at[q] = -1; unbroke = 1; }
-      s->released = save_released;
-      s->heat = save_heat; /* heat_p is untouched (this step wrote heat_n); the contact history is not
-                            * put back, so the engine refuses to go on (s->failed) */
-      if (unbroke) { FN(lsm_rebuild_bonds)(s); s->cand_dirty = 1; }
-      if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
-      s->failed = 1;
-      rc = 1;
-      break;
-    }
-    s->cur = t;
-    lsm_commit_heat(s);
-  }
-  s->pend = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
-  s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
-  return rc;
 }
 
 /* ------------------------------------------------------------ observables */

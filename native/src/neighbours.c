@@ -436,7 +436,7 @@ int FN(lsm_candidates)(lsm *s) {
   for (int64_t k = 0; k < C; k++) s->c_inc[fill[s->tj[s->cand[k]]]++] = (int32_t)((k << 1) | 1);
   free(fill);
   /* each particle block's source blocks (those holding the first particle of a candidate whose
-   * second is in the block: the fused force pass, integrate.c forces_gather); a particle's
+   * second is in the block: the fused force pass, integrate.c lsm_fused_run); a particle's
    * second-side candidates follow its first-side ones in c_inc */
   {
     int32_t *joff = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1)), *first = lsm_alloc(sizeof(int32_t) * (size_t)(C > 0 ? C : 1));
@@ -461,9 +461,7 @@ int FN(lsm_candidates)(lsm *s) {
 
 /* reference/neighbours.py rebuild_required, given the two largest squared displacements */
 int FN(lsm_needs_rebuild)(lsm *s, double top1, double top2) {
-  if (s->n < 2) return 0;
-  double two = sqrt(top2) + sqrt(top1);
-  if (two < s->alpha * 2.0 * s->rmin) return 0;
+  if (!lsm_rebuild_possible(s, top1, top2)) return 0;
   int any = 0;
   const int n = s->n;
 #pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) reduction(| : any) schedule(static)

@@ -1,0 +1,43 @@
+/* What the step loop (step.c) calls of the integrator and the force passes (integrate.c).
+ * Included only where LSM_DIM is defined: the names carry the dimension (FN). */
+#ifndef LSM_INTEGRATE_H
+#define LSM_INTEGRATE_H
+#include "barrier.h"
+#include "core.h"
+
+/* a kick's ledger partials (per block, then summed): dissipation, gravity, plate kinetic energy,
+ * plate force . velocity, non-finite flag, the two largest squared displacements, v_max^2 */
+enum { A_DISS, A_GRAV, A_PKE, A_PFV, A_BAD, A_TOP1, A_TOP2, A_VMAX2 };
+
+/* what the gather of one evaluation does (fixed for all its blocks) */
+typedef struct {
+  int bonds, pairs, dashpot, fric, impl, diss_on, grav, damp, plain, fuse, drift_to;
+  double kc, c2z, gamma, dt;
+} gather_cfg;
+
+/* one evaluation of the fused force pass (bonds + candidate pairs + gather + kick 2 [+ the next
+ * kick 1 and drift]): set up serially (lsm_fused_begin), run by every thread of a team
+ * (lsm_fused_run), booked serially (lsm_fused_end) */
+typedef struct {
+  gather_cfg g;
+  int64_t nblk, epoch;
+  double *part;
+  double dt;
+  int t, with_prev, may_break, broke;
+} lsm_fused;
+
+void FN(lsm_plate_targets)(lsm *s, int fb, double h);
+void FN(lsm_book_ledger)(lsm *s, const double *tot, double h);
+int FN(lsm_kick_drift)(lsm *s, int c, int t, double dt, double *top1, double *top2);
+int FN(lsm_kick2)(lsm *s, int t, double dt);
+double FN(lsm_adaptive_dt)(const lsm *s);
+
+/* 1 when the fused pass may run: kick 2 fused (no force-driven plate, no implicit solve) and,
+ * with bonds, every bond's particles apart once it breaks (bonds_apart) */
+static inline int lsm_fused_ok(const lsm *s) {
+  return !s->has_force_plates && !s->implicit && (s->has_bonds && s->nlive > 0 ? s->bonds_apart : 1);
+}
+void FN(lsm_fused_begin)(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int drift_to);
+void FN(lsm_fused_run)(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *bar, int *sense);
+int FN(lsm_fused_end)(lsm *s, lsm_fused *f);
+#endif

@@ -1,0 +1,225 @@
+/* The step loop (reference/engine.py Engine.advance): lsm_advance runs n steps of velocity Verlet
+ * in one C call.
+ *
+ * One step (dt fixed, or dt = clip(max_move r0_min / v_max, dt_min, min(dt_max, dt_stable))):
+ *   1. kick   v <- v + (dt/2) F / m          (plates overwrite their particles' velocities)
+ *   2. drift  x <- x + dt v                  (stop if a particle would move > skin / 2)
+ *   3. wrap periodic axes; rebuild the table when the criterion demands it
+ *   4. F <- forces at (x, v_half)            (bonds break first)
+ *   5. kick   v <- v + (dt/2) F / m          (plates again); stop on a non-finite F or v
+ * A failed step leaves the state of the step before it (buffer cur is untouched; the scalars
+ * are put back) and reports what failed in info / value.
+ *
+ * The team: with a fixed dt, no plates and the fused force pass, the steps between two table
+ * rebuilds run inside one OpenMP parallel region.  Thread 0 does each step's serial bookkeeping
+ * (steps 1-3 come from the last step's gather: only their totals are booked; step 5's totals),
+ * the team runs the fused pass (step 4, 5 and the next 1, 2), and the threads meet at the core's
+ * spin-then-yield barrier (barrier.h) twice a step instead of starting a parallel region each
+ * step: under OMP_WAIT_POLICY=PASSIVE (the binding's default) every region start is a kernel
+ * wake-up of the sleeping threads.  The region is left for a table rebuild (whose loops are
+ * parallel regions of their own), for new candidates after a break, and at the end of the call.
+ * Each block computes what it computes in the one-region-a-step path, so the bits are the same.
+ */
+#include <omp.h>
+#include <string.h>
+
+#include "integrate.h"
+
+static int isfinite_row(const lsm *s, double *const *arr, int i) {
+  for (int a = 0; a < DIM; a++)
+    if (!isfinite(arr[a][i])) return 0;
+  return 1;
+}
+
+/* one step: its buffers, dt, the first kick's two largest displacements, and what a failure puts
+ * back (x, v, F of buffer c stay untouched) */
+typedef struct {
+  int c, t;
+  double dt, top1, top2;
+  double time, ledger[3], energies[4], vmax2, released, heat;
+  int64_t contacts, counts[4];
+} step_ctx;
+
+/* steps 1-2 (or the booking of the last gather's, s->pend) and the clock; returns 1 when a
+ * particle moved too far (info, value: which and how far; the ledger put back) */
+static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
+  k->c = s->cur, k->t = lsm_next(k->c); /* (lsm_build reads buffer lsm_next(cur) too) */
+  if (s->adaptive) s->dt = FN(lsm_adaptive_dt)(s);
+  const double dt = k->dt = s->dt;
+  k->time = s->time, k->vmax2 = s->vmax2, k->released = s->released, k->heat = s->heat;
+  k->ledger[0] = s->dissipated, k->ledger[1] = s->gravity_work, k->ledger[2] = s->plate_work;
+  k->energies[0] = s->e_bond, k->energies[1] = s->e_contact, k->energies[2] = s->e_wall, k->energies[3] = s->e_fric;
+  k->contacts = s->contacts;
+  k->counts[0] = s->sliding, k->counts[1] = s->wall_sliding, k->counts[2] = s->wall_contacts, k->counts[3] = s->fr_pairs;
+  if (s->has_plates) memcpy(s->pl_Vsave, s->pl_V, sizeof(double) * 3 * (size_t)s->np);
+  const double ti0 = omp_get_wtime();
+  int bad;
+  if (s->pend) { /* the last step's gather did this kick and drift already (into buffer t) */
+    s->pend = 0;
+    k->top1 = s->pend_tot[A_TOP1];
+    k->top2 = s->pend_tot[A_TOP2];
+    bad = s->pend_tot[A_BAD] != 0.0;
+    if (!bad) FN(lsm_book_ledger)(s, s->pend_tot, 0.5 * dt);
+  } else {
+    bad = FN(lsm_kick_drift)(s, k->c, k->t, dt, &k->top1, &k->top2);
+  }
+  s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
+  if (bad) { /* reference: worst = argmax(move) in user order (the first NaN, else the first max) */
+    int worst = -1;
+    double wm = -1.0;
+    for (int u = 0; u < s->n; u++) {
+      int i = s->iperm[u];
+      double dx[DIM];
+      for (int a = 0; a < DIM; a++) dx[a] = dt * s->v[k->t][a][i];
+      double mv = dot(dx, dx);
+      if (mv != mv) { worst = u; wm = mv; break; }
+      if (worst < 0 || mv > wm) { worst = u; wm = mv; }
+    }
+    info[0] = s->step + 1;
+    info[1] = worst;
+    info[2] = 0;
+    value[0] = isfinite(wm) ? sqrt(wm) : wm;
+    s->dissipated = k->ledger[0], s->gravity_work = k->ledger[1], s->plate_work = k->ledger[2];
+    if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
+    s->failed = 1;
+    return 1;
+  }
+  if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
+  s->step += 1;
+  s->time += dt;
+  if (dt < s->dt_lo) s->dt_lo = dt;
+  if (dt > s->dt_hi) s->dt_hi = dt;
+  return 0;
+}
+
+/* step 5 after the forces (bad: the fused kick 2 met a non-finite force or velocity): kick 2
+ * unless fused, the plates; on a non-finite F or v the state before the step (info, value: whose
+ * and which); else the step's buffer becomes the state's */
+static int step_end(lsm *s, step_ctx *k, int fuse, int bad, int64_t *info, double *value) {
+  const int t = k->t;
+  const double ti0 = omp_get_wtime();
+  if (!fuse) bad = FN(lsm_kick2)(s, t, k->dt);
+  if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
+  s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
+  if (bad) {
+    int who = 0, q = 1;
+    for (int u = 0; u < s->n; u++) {
+      int i = s->iperm[u];
+      int fok = isfinite_row(s, s->F[t], i), vok = isfinite_row(s, s->v[t], i);
+      if (!(fok && vok)) {
+        who = u;
+        q = fok ? 2 : 1;
+        for (int a = 0; a < DIM; a++) value[a] = q == 1 ? s->F[t][a][i] : s->v[t][a][i];
+        break;
+      }
+    }
+    info[0] = s->step;
+    info[1] = who;
+    info[2] = q;
+    s->step -= 1;
+    s->time = k->time;
+    s->dissipated = k->ledger[0], s->gravity_work = k->ledger[1], s->plate_work = k->ledger[2];
+    s->e_bond = k->energies[0], s->e_contact = k->energies[1], s->e_wall = k->energies[2], s->e_fric = k->energies[3];
+    s->vmax2 = k->vmax2;
+    s->contacts = k->contacts;
+    s->sliding = k->counts[0], s->wall_sliding = k->counts[1], s->wall_contacts = k->counts[2];
+    s->fr_pairs = k->counts[3];
+    /* bonds broken in the failed step are intact again (Engine._fail / BondSet.restore) */
+    int unbroke = 0;
+    for (int64_t b = 0; b < s->nb; b++)
+      if (s->broken_at[b] == s->step + 1) { s->alive[b] = 1; s->broken_at[b] = -1; unbroke = 1; }
+    s->released = k->released;
+    s->heat = k->heat; /* heat_p is untouched (this step wrote heat_n); the contact history is not
+                        * put back, so the engine refuses to go on (s->failed) */
+    if (unbroke) { FN(lsm_rebuild_bonds)(s); s->cand_dirty = 1; }
+    if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
+    s->failed = 1;
+    return 1;
+  }
+  s->cur = t;
+  lsm_commit_heat(s);
+  return 0;
+}
+
+/* the team's path applies: more than one thread and block, the fused pass with the next step's
+ * kick and drift in it (fixed dt, no plates) */
+static int team_applies(const lsm *s, int drift_to) {
+  return s->threads > 1 && lsm_nblocks(s->n) >= 2 && drift_to >= 0 && lsm_fused_ok(s) && !s->adaptive &&
+         !s->has_plates;
+}
+
+/* thread 0 between two evaluations of the team: books evaluation *it (step 5), begins step
+ * *it + 1 (steps 1-2 were done by the gather), and sets up its evaluation; returns 1 to leave the
+ * team (*rc: 0, 1 or -2; *begun: step *it has begun and goes on outside) */
+static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t nsteps, int *begun, int *rc,
+                        int64_t *info, double *value, double *tf) {
+  int bad = FN(lsm_fused_end)(s, f);
+  double now = omp_get_wtime();
+  s->timer[LSM_T_FORCES] += now - *tf;
+  if (bad < 0) return *rc = -2, 1;
+  if ((*rc = step_end(s, k, 1, bad, info, value)) != 0) return 1;
+  if (++*it >= nsteps) return 1;
+  if ((*rc = step_begin(s, k, info, value)) != 0) return 1;
+  /* a rebuild (the criterion's exact test is a parallel loop), new candidates after a break: outside */
+  const int drift_to = *it + 1 < nsteps ? lsm_next(k->t) : -1;
+  if (lsm_rebuild_possible(s, k->top1, k->top2) || s->cand_dirty || !lsm_fused_ok(s)) return *begun = 1, 1;
+  *tf = omp_get_wtime();
+  FN(lsm_fused_begin)(s, f, k->t, k->dt, 1, drift_to);
+  return 0;
+}
+
+/* steps *it .. (steps 1-3 of step *it done) in one parallel region until team_between stops */
+static int team_steps(lsm *s, step_ctx *k, int64_t *it, int64_t nsteps, int drift_to, int *begun,
+                      int64_t *info, double *value) {
+  if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
+  double tf = omp_get_wtime();
+  lsm_fused f;
+  lsm_barrier bar;
+  int rc = 0, stop = 0;
+  FN(lsm_fused_begin)(s, &f, k->t, k->dt, 1, drift_to);
+#pragma omp parallel num_threads(s->threads)
+  {
+    const int id = omp_get_thread_num();
+#pragma omp single
+    lsm_barrier_init(&bar, omp_get_num_threads()); /* (the implicit barrier after single) */
+    int sense = 0;
+    while (1) {
+      FN(lsm_fused_run)(s, &f, id, bar.n, &bar, &sense);
+      lsm_barrier_wait(&bar, &sense);
+      if (id == 0) stop = team_between(s, &f, k, it, nsteps, begun, &rc, info, value, &tf);
+      lsm_barrier_wait(&bar, &sense); /* (publishes stop and the next evaluation's set-up) */
+      if (stop) break;
+    }
+  }
+  return rc;
+}
+
+int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
+  double t_start = omp_get_wtime();
+  int rc = 0, begun = 0;
+  step_ctx k;
+  for (int64_t it = 0; it < nsteps;) {
+    if (!begun && (rc = step_begin(s, &k, info, value)) != 0) break;
+    begun = 0;
+    if (FN(lsm_needs_rebuild)(s, k.top1, k.top2)) {
+      if (FN(lsm_build)(s, 0) != 0) { rc = -2; break; }
+    }
+    /* kick 2 is fused into the gather unless a force-driven plate needs the summed forces first,
+     * or the implicit friction solve needs every other force first */
+    const int fuse = !s->has_force_plates && !s->implicit;
+    if (fuse && s->has_plates) FN(lsm_plate_targets)(s, k.t, 0.5 * k.dt); /* velocity drives only */
+    /* with a fixed dt and no plates the next step's kick 1 and drift go into the gather too */
+    const int drift_to = fuse && !s->adaptive && !s->has_plates && it + 1 < nsteps ? lsm_next(k.t) : -1;
+    if (team_applies(s, drift_to)) {
+      if ((rc = team_steps(s, &k, &it, nsteps, drift_to, &begun, info, value)) != 0) break;
+      continue;
+    }
+    int bad = FN(lsm_forces)(s, k.t, k.dt, 1, fuse, drift_to);
+    if (bad < 0) { rc = -2; break; }
+    if ((rc = step_end(s, &k, fuse, bad, info, value)) != 0) break;
+    it++;
+  }
+  s->pend = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
+  s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
+  return rc;
+}
