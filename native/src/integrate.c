@@ -145,8 +145,13 @@ static int kick2_totals(lsm *s, const double *part, int64_t nblk, int off, doubl
   return tot[A_BAD] != 0.0;
 }
 
-/* kick 2 in place on buffer t; returns 1 on a non-finite force or velocity */
-int FN(lsm_kick2)(lsm *s, int t, double dt) {
+static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, double dt, double *acc);
+static int kick_drift_totals(const double *part, int64_t nblk, int off, double *tot);
+
+/* kick 2 in place on buffer t; returns 1 on a non-finite force or velocity.  drift_to >= 0 (fixed
+ * dt, no plates): each block then also takes the next step's kick 1 and drift from buffer t into
+ * buffer drift_to, in the same parallel loop (s->pend, s->pend_tot: booked by the next step) */
+int FN(lsm_kick2)(lsm *s, int t, double dt, int drift_to) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n);
   const double h = 0.5 * dt;
@@ -155,16 +160,23 @@ int FN(lsm_kick2)(lsm *s, int t, double dt) {
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
     double acc[8] = {0};
-    const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-    for (int i = (int)(blk * LSM_BLK); i < i1; i++) kick2_particle(s, t, i, h, acc);
+    const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+    for (int i = i0; i < i1; i++) kick2_particle(s, t, i, h, acc);
     memcpy(part + blk * LSM_NPART, acc, sizeof acc);
+    if (drift_to >= 0) {
+      double dacc[8] = {0};
+      kick_drift_block(s, t, drift_to, i0, i1, dt, dacc);
+      memcpy(part + blk * LSM_NPART + 12, dacc, sizeof dacc);
+    }
+  }
+  if (drift_to >= 0) {
+    kick_drift_totals(part, nblk, 12, s->pend_tot);
+    s->pend = 1;
   }
   return kick2_totals(s, part, nblk, 0, h);
 }
 
 /* ---------------------------------------------------------------- forces */
-static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, double dt, double *acc);
-static int kick_drift_totals(const double *part, int64_t nblk, int off, double *tot);
 
 
 static gather_cfg gather_setup(const lsm *s, double dt, int fuse, int drift_to) {
@@ -409,9 +421,9 @@ static void mark_exports(lsm *s, const gather_cfg *g, int64_t nblk, int64_t lo, 
  * (bonds_apart), so no contact appears in this evaluation (the candidates, computed over the
  * list from before the breaks, are rebuilt at the next).  Which blocks wait depends on the
  * thread count; what each block computes does not. */
-void FN(lsm_fused_begin)(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int drift_to) {
+void FN(lsm_fused_begin)(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int fuse, int drift_to) {
   f->nblk = lsm_nblocks(s->n);
-  f->g = gather_setup(s, dt, 1, drift_to);
+  f->g = gather_setup(s, dt, fuse, fuse ? drift_to : -1);
   f->may_break = f->g.bonds && s->breakable;
   f->epoch = ++s->fepoch;
   f->part = lsm_partials(s, f->nblk);
@@ -497,10 +509,10 @@ int FN(lsm_fused_end)(lsm *s, lsm_fused *f) {
 int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to) {
   double t0 = omp_get_wtime();
   int bad;
-  if (fuse && lsm_fused_ok(s)) {
+  if (lsm_bonds_fusable(s)) { /* (kick 2 too, unless an implicit solve or a force-driven plate comes first) */
     if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
     lsm_fused f;
-    FN(lsm_fused_begin)(s, &f, t, dt, with_prev, drift_to);
+    FN(lsm_fused_begin)(s, &f, t, dt, with_prev, fuse && !s->implicit, drift_to);
 #pragma omp parallel num_threads(s->threads) if(f.nblk >= 2)
     FN(lsm_fused_run)(s, &f, omp_get_thread_num(), omp_get_num_threads(), NULL, NULL);
     bad = FN(lsm_fused_end)(s, &f);

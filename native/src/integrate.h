@@ -29,15 +29,16 @@ typedef struct {
 void FN(lsm_plate_targets)(lsm *s, int fb, double h);
 void FN(lsm_book_ledger)(lsm *s, const double *tot, double h);
 int FN(lsm_kick_drift)(lsm *s, int c, int t, double dt, double *top1, double *top2);
-int FN(lsm_kick2)(lsm *s, int t, double dt);
+int FN(lsm_kick2)(lsm *s, int t, double dt, int drift_to);
 double FN(lsm_adaptive_dt)(const lsm *s);
 
-/* 1 when the fused pass may run: kick 2 fused (no force-driven plate, no implicit solve) and,
- * with bonds, every bond's particles apart once it breaks (bonds_apart) */
-static inline int lsm_fused_ok(const lsm *s) {
-  return !s->has_force_plates && !s->implicit && (s->has_bonds && s->nlive > 0 ? s->bonds_apart : 1);
-}
-void FN(lsm_fused_begin)(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int drift_to);
+/* 1 when the bond and pair passes may be fused with the gather: without bonds, or with every
+ * bond's particles apart once it breaks (bonds_apart) */
+static inline int lsm_bonds_fusable(const lsm *s) { return s->has_bonds && s->nlive > 0 ? s->bonds_apart : 1; }
+/* 1 when the fused pass may do kick 2 too: no force-driven plate, no implicit solve */
+static inline int lsm_fused_ok(const lsm *s) { return !s->has_force_plates && !s->implicit && lsm_bonds_fusable(s); }
+/* fuse: kick 2 in the gather (lsm_fused_ok); drift_to >= 0 (with fuse): the next kick 1 and drift */
+void FN(lsm_fused_begin)(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int fuse, int drift_to);
 void FN(lsm_fused_run)(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *bar, int *sense);
 int FN(lsm_fused_end)(lsm *s, lsm_fused *f);
 #endif

@@ -93,12 +93,13 @@ static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
 }
 
 /* step 5 after the forces (bad: the fused kick 2 met a non-finite force or velocity): kick 2
- * unless fused, the plates; on a non-finite F or v the state before the step (info, value: whose
- * and which); else the step's buffer becomes the state's */
-static int step_end(lsm *s, step_ctx *k, int fuse, int bad, int64_t *info, double *value) {
+ * unless fused (with drift_to >= 0 the next step's kick 1 and drift in the same loop), the plates;
+ * on a non-finite F or v the state before the step (info, value: whose and which); else the
+ * step's buffer becomes the state's */
+static int step_end(lsm *s, step_ctx *k, int fuse, int drift_to, int bad, int64_t *info, double *value) {
   const int t = k->t;
   const double ti0 = omp_get_wtime();
-  if (!fuse) bad = FN(lsm_kick2)(s, t, k->dt);
+  if (!fuse) bad = FN(lsm_kick2)(s, t, k->dt, drift_to);
   if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
   s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
   if (bad) {
@@ -157,14 +158,14 @@ static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t 
   double now = omp_get_wtime();
   s->timer[LSM_T_FORCES] += now - *tf;
   if (bad < 0) return *rc = -2, 1;
-  if ((*rc = step_end(s, k, 1, bad, info, value)) != 0) return 1;
+  if ((*rc = step_end(s, k, 1, -1, bad, info, value)) != 0) return 1;
   if (++*it >= nsteps) return 1;
   if ((*rc = step_begin(s, k, info, value)) != 0) return 1;
   /* a rebuild (the criterion's exact test is a parallel loop), new candidates after a break: outside */
   const int drift_to = *it + 1 < nsteps ? lsm_next(k->t) : -1;
   if (lsm_rebuild_possible(s, k->top1, k->top2) || s->cand_dirty || !lsm_fused_ok(s)) return *begun = 1, 1;
   *tf = omp_get_wtime();
-  FN(lsm_fused_begin)(s, f, k->t, k->dt, 1, drift_to);
+  FN(lsm_fused_begin)(s, f, k->t, k->dt, 1, 1, drift_to);
   return 0;
 }
 
@@ -176,7 +177,7 @@ static int team_steps(lsm *s, step_ctx *k, int64_t *it, int64_t nsteps, int drif
   lsm_fused f;
   lsm_barrier bar;
   int rc = 0, stop = 0;
-  FN(lsm_fused_begin)(s, &f, k->t, k->dt, 1, drift_to);
+  FN(lsm_fused_begin)(s, &f, k->t, k->dt, 1, 1, drift_to);
 #pragma omp parallel num_threads(s->threads)
   {
     const int id = omp_get_thread_num();
@@ -208,15 +209,16 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
      * or the implicit friction solve needs every other force first */
     const int fuse = !s->has_force_plates && !s->implicit;
     if (fuse && s->has_plates) FN(lsm_plate_targets)(s, k.t, 0.5 * k.dt); /* velocity drives only */
-    /* with a fixed dt and no plates the next step's kick 1 and drift go into the gather too */
-    const int drift_to = fuse && !s->adaptive && !s->has_plates && it + 1 < nsteps ? lsm_next(k.t) : -1;
-    if (team_applies(s, drift_to)) {
+    /* with a fixed dt and no plates the next step's kick 1 and drift go into the gather too (or
+     * into the loop of kick 2 when that is not fused) */
+    const int drift_to = !s->adaptive && !s->has_plates && it + 1 < nsteps ? lsm_next(k.t) : -1;
+    if (fuse && team_applies(s, drift_to)) {
       if ((rc = team_steps(s, &k, &it, nsteps, drift_to, &begun, info, value)) != 0) break;
       continue;
     }
-    int bad = FN(lsm_forces)(s, k.t, k.dt, 1, fuse, drift_to);
+    int bad = FN(lsm_forces)(s, k.t, k.dt, 1, fuse, fuse ? drift_to : -1);
     if (bad < 0) { rc = -2; break; }
-    if ((rc = step_end(s, &k, fuse, bad, info, value)) != 0) break;
+    if ((rc = step_end(s, &k, fuse, fuse ? -1 : drift_to, bad, info, value)) != 0) break;
     it++;
   }
   s->pend = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
