@@ -17,6 +17,10 @@ Layout written by :class:`H5MDWriter` (``<group>`` defaults to ``all``, ``d`` is
         bonds                    (B, 2) particle index pairs; attr particles_group (a reference)
         bonds_intact/            step (T,), time (T,), value (T, B) uint8 (1 = intact)
 
+Every element written from the file's first frame on has the same step and time: they are one
+pair of datasets, hard-linked into each element (a frame extends them once; an element that
+appears later, or a file written otherwise, keeps its own).
+
 A frame is written at every call (``Simulation.run`` calls at step 0, every ``every`` steps, at the
 end, and with the last good state after a blow-up), never twice for the same step, and the file is
 flushed after each frame, so a killed run leaves a readable file holding every finished frame.
@@ -96,6 +100,10 @@ class H5MDWriter:
         self._file = None
         self._sim = None
         self._ds = {}             # element path -> its (step, time, value) datasets, while the file is open
+        self._cols = {}           # dataset (hash of its id) -> _Column, while the file is open
+        self._written = set()     # datasets extended in the frame being written
+        self._clock = None        # (step, time) datasets shared by the elements that hold every frame
+        self._clock_frames = None  # frames written to the file since it was made (None: a reopened file)
 
     # ------------------------------------------------------------ observer API
     def attach(self, sim) -> None:
@@ -108,6 +116,7 @@ class H5MDWriter:
             self._reopen()
             return
         self._file = h5py.File(self.path, "w")
+        self._clock, self._clock_frames = None, 0
         try:
             self._create(sim)
         except BaseException:
@@ -138,6 +147,9 @@ class H5MDWriter:
                 self._file.close()
                 self._file = None
                 self._ds = {}
+                self._cols = {}
+                self._clock = None
+                self._clock_frames = None
 
     def __enter__(self):
         return self
@@ -200,12 +212,21 @@ class H5MDWriter:
         if len(bonds):
             self._create_series(conn, "bonds_intact", (len(bonds),), np.uint8, compression=self.compression)
 
-    @staticmethod
-    def _create_series(parent, name, frame_shape, dtype, compression=None):
+    def _create_series(self, parent, name, frame_shape, dtype, compression=None):
+        """A time-dependent element: a group with step, time and value datasets.  Elements that
+        hold every frame from the file's first one share one step and one time dataset (HDF5
+        hard links to the writer's clock, as H5MD allows for elements sampled together): a frame
+        then extends those two once instead of twice per element.  An element created after
+        frames were written gets its own step and time."""
         g = parent.create_group(name)
         frame_shape = tuple(int(s) for s in frame_shape)
-        g.create_dataset("step", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(1024,))
-        g.create_dataset("time", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(1024,))
+        if self._clock is not None and self._clock_frames == 0:
+            g["step"], g["time"] = self._clock
+        else:
+            g.create_dataset("step", shape=(0,), maxshape=(None,), dtype=np.int64, chunks=(1024,))
+            g.create_dataset("time", shape=(0,), maxshape=(None,), dtype=np.float64, chunks=(1024,))
+            if self._clock is None and self._clock_frames == 0:
+                self._clock = (g["step"], g["time"])
         chunks = (_chunk_frames(frame_shape),) + tuple(max(1, s) for s in frame_shape)
         g.create_dataset("value", shape=(0,) + frame_shape, maxshape=(None,) + frame_shape, dtype=dtype,
                          chunks=chunks if all(s > 0 for s in frame_shape) else None,
@@ -213,33 +234,45 @@ class H5MDWriter:
         return g
 
     def _series(self, path: str, create=None):
-        """The (step, time, value) datasets of the element at ``path``, looked up once while the
-        file is open (h5py's lookups by name were a third of a frame's cost); ``create(parent)``
-        makes a missing one, else None is returned for it."""
+        """The (step, time, value) datasets of the element at ``path`` as _Column records (h5py's
+        lookups by name were a third of a frame's cost, and so was asking a dataset its shape),
+        looked up once while the file is open; ``create()`` makes a missing one, else None is
+        returned for it."""
         if path not in self._ds:
             g = self._file.get(path)
             if g is None and create is not None:
                 g = create()
-            self._ds[path] = None if g is None else (g["step"], g["time"], g["value"])
+            self._ds[path] = None if g is None else tuple(self._column(g[k]) for k in ("step", "time", "value"))
         return self._ds[path]
 
-    @staticmethod
-    def _append(ds, step: int, time: float, value) -> None:
-        """One more frame of each of an element's (step, time, value) datasets, through h5py's
-        low-level calls (a frame of a scalar observable cost 0.22 ms through Dataset.__setitem__
-        and resize, 0.05 ms so; a frame has some 70 of them)."""
+    def _column(self, d) -> "_Column":
+        key = hash(d.id)  # the same for every hard link to the dataset
+        if key not in self._cols:
+            frame = tuple(d.shape[1:])
+            self._cols[key] = _Column(d, key, int(d.shape[0]), frame, h5s_simple((1,) + frame))
+        return self._cols[key]
+
+    def _append(self, cols, step: int, time: float, value) -> None:
+        """One more frame of an element's (step, time, value) datasets, through h5py's low-level
+        calls (a frame of a scalar observable cost 0.22 ms through Dataset.__setitem__ and resize,
+        ~0.07 ms so); a step or time dataset shared with elements written before in this frame
+        is not extended again."""
         from h5py import h5s
 
-        for d, val in zip(ds, (step, time, value)):
-            dims = d.id.shape  # (frames, *frame shape)
-            arr = np.ascontiguousarray(val, dtype=d.dtype).reshape((1,) + dims[1:])
-            d.id.set_extent((dims[0] + 1,) + dims[1:])
-            space = d.id.get_space()
-            space.select_hyperslab((dims[0],) + (0,) * (len(dims) - 1), arr.shape)
-            d.id.write(h5s.create_simple(arr.shape), space, arr)
+        for c, val in zip(cols, (step, time, value)):
+            if c.key in self._written:
+                continue
+            self._written.add(c.key)
+            arr = np.ascontiguousarray(val, dtype=c.ds.dtype).reshape((1,) + c.frame)
+            c.ds.id.set_extent((c.n + 1,) + c.frame)
+            space = c.ds.id.get_space()
+            space.select_hyperslab((c.n,) + (0,) * len(c.frame), arr.shape)
+            c.ds.id.write(c.mem, space, arr)
+            c.n += 1
 
     def _write_frame(self, sim, step: int, time: float) -> None:
         f = self._file
+        self._written = set()
         for name in self.fields:
             self._append(self._series(f"particles/{self.group}/{name}"), step, time, _engine_field(sim, name))
         for key, val in sim.observables().items():
@@ -251,6 +284,26 @@ class H5MDWriter:
         bonds = self._series("connectivity/bonds_intact")
         if bonds is not None:
             self._append(bonds, step, time, sim.engine.bonds_alive().astype(np.uint8))
+        if self._clock_frames is not None:
+            self._clock_frames += 1
+
+
+@dataclass
+class _Column:
+    """One dataset of a time-dependent element, as the writer appends to it: its frame count n,
+    frame shape and the memory space of one frame (made once)."""
+
+    ds: object
+    key: int
+    n: int
+    frame: tuple
+    mem: object
+
+
+def h5s_simple(shape):
+    from h5py import h5s
+
+    return h5s.create_simple(tuple(int(s) for s in shape))
 
 
 def _series_groups(f):
@@ -268,15 +321,21 @@ def _series_groups(f):
 
 def _trim_partial_frames(f) -> None:
     """A run killed inside a frame may leave step/time/value of one element at different lengths:
-    cut them back to the frames that are complete."""
-    for g in _series_groups(f):
-        ds = [g[k] for k in ("step", "time", "value")]
-        if any(d.shape == () for d in ds):
-            continue
-        n = min(d.shape[0] for d in ds)
-        for d in ds:
-            if d.shape[0] != n and d.maxshape[0] is None:
-                d.resize(n, axis=0)
+    cut them back to the frames that are complete.  Elements may share step and time (hard
+    links), so a cut can shorten another element's step: repeat until nothing changes."""
+    groups = _series_groups(f)
+    changed = True
+    while changed:
+        changed = False
+        for g in groups:
+            ds = [g[k] for k in ("step", "time", "value")]
+            if any(d.shape == () for d in ds):
+                continue
+            n = min(d.shape[0] for d in ds)
+            for d in ds:
+                if d.shape[0] != n and d.maxshape[0] is None:
+                    d.resize(n, axis=0)
+                    changed = True
 
 
 def _login_name() -> str:

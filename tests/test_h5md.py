@@ -234,3 +234,42 @@ def test_unwritable_path_raises_and_leaves_the_writer_unattached(tmp_path):
     with pytest.raises(OSError):
         sim.run(5, observers=[w])
     assert w._sim is None and not (tmp_path / "missing").exists()
+
+
+def test_elements_share_one_step_and_time(tmp_path):
+    """Every element that holds every frame shares the writer's step and time datasets (hard
+    links, one extension a frame); the values still line up frame by frame."""
+    path = tmp_path / "shared.h5"
+    sim = Simulation(tension_scene())
+    sim.run(30, observers=[H5MDWriter(path, every=10, fields=("position", "velocity"))])
+    with h5py.File(path, "r") as f:
+        step = f["particles/all/position/step"]
+        for name in ("particles/all/velocity", "observables/total", "observables/stress",
+                     "observables/plate_force/top", "connectivity/bonds_intact"):
+            assert f[name + "/step"] == step and f[name + "/time"] == f["particles/all/position/time"], name
+            assert f[name + "/value"].shape[0] == 4
+        assert step[()].tolist() == [0, 10, 20, 30]
+    d = read_h5md(path)
+    assert d.observables["step"].value.tolist() == [0, 10, 20, 30]
+    np.testing.assert_allclose(d.observables["time"].value, d.particles["all"]["position"].time)
+
+
+def test_append_to_a_file_whose_elements_have_their_own_step_and_time(tmp_path):
+    """A file whose elements each have their own step and time (as written before they were
+    shared, or by another program) is appended frame by frame, each element's own datasets."""
+    path = tmp_path / "own.h5"
+    sim = Simulation(tension_scene())
+    w = H5MDWriter(path, every=10)
+    sim.run(20, observers=[w])
+    with h5py.File(path, "a") as f:  # un-share: a copy of step and time in every element
+        for g in ls.h5md._series_groups(f):
+            for k in ("step", "time"):
+                data = g[k][()]
+                del g[k]
+                g.create_dataset(k, data=data, maxshape=(None,), chunks=(1024,))
+    sim.run(20, observers=[w])
+    d = read_h5md(path)
+    assert d.particles["all"]["position"].step.tolist() == [0, 10, 20, 30, 40]
+    assert d.observables["total"].step.tolist() == [0, 10, 20, 30, 40]
+    assert d.observables["total"].value.shape[0] == 5
+    assert d.bonds_intact.step.tolist() == [0, 10, 20, 30, 40]
