@@ -408,8 +408,9 @@ static void mark_exports(lsm *s, const gather_cfg *g, int64_t nblk, int64_t lo, 
   }
 }
 
-/* The bond and candidate-pair passes fused with the gather (kick 2 fused, no implicit solve; with
- * bonds: bonds_apart).  Each thread takes a run of particle blocks and, block by block, computes
+/* The bond and candidate-pair passes fused with the gather (with bonds: bonds_apart), with kick 2
+ * in the gather too when nothing must see the summed forces first (fuse: no implicit solve, no
+ * force-driven plate).  Each thread takes a run of particle blocks and, block by block, computes
  * the bonds and candidate pairs whose first particle is in the block (block_forces), then gathers
  * the block at once while those forces are in cache, when every block whose forces it reads (its
  * sources) is its own and none of them holds a bond over r_break.  The blocks another thread's
