@@ -172,8 +172,8 @@ static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t 
 /* steps *it .. (steps 1-3 of step *it done) in one parallel region until team_between stops */
 static int team_steps(lsm *s, step_ctx *k, int64_t *it, int64_t nsteps, int drift_to, int *begun,
                       int64_t *info, double *value) {
+  double tf = omp_get_wtime(); /* (the forces' timer: lsm_forces books the candidates there too) */
   if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
-  double tf = omp_get_wtime();
   lsm_fused f;
   lsm_barrier bar;
   int rc = 0, stop = 0;
