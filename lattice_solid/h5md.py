@@ -246,10 +246,12 @@ class H5MDWriter:
         return self._ds[path]
 
     def _column(self, d) -> "_Column":
+        from h5py import h5s
+
         key = hash(d.id)  # the same for every hard link to the dataset
         if key not in self._cols:
             frame = tuple(d.shape[1:])
-            self._cols[key] = _Column(d, key, int(d.shape[0]), frame, h5s_simple((1,) + frame))
+            self._cols[key] = _Column(d, key, int(d.shape[0]), frame, h5s.create_simple((1,) + frame))
         return self._cols[key]
 
     def _append(self, cols, step: int, time: float, value) -> None:
@@ -257,8 +259,6 @@ class H5MDWriter:
         calls (a frame of a scalar observable cost 0.22 ms through Dataset.__setitem__ and resize,
         ~0.07 ms so); a step or time dataset shared with elements written before in this frame
         is not extended again."""
-        from h5py import h5s
-
         for c, val in zip(cols, (step, time, value)):
             if c.key in self._written:
                 continue
@@ -298,12 +298,6 @@ class _Column:
     n: int
     frame: tuple
     mem: object
-
-
-def h5s_simple(shape):
-    from h5py import h5s
-
-    return h5s.create_simple(tuple(int(s) for s in shape))
 
 
 def _series_groups(f):

@@ -177,8 +177,6 @@ int FN(lsm_kick2)(lsm *s, int t, double dt, int drift_to) {
 }
 
 /* ---------------------------------------------------------------- forces */
-
-
 static gather_cfg gather_setup(const lsm *s, double dt, int fuse, int drift_to) {
   gather_cfg g;
   /* fric: the spring law, evaluated in the pair pass; impl: the implicit solve, after the gather

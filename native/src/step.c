@@ -142,11 +142,10 @@ static int step_end(lsm *s, step_ctx *k, int fuse, int drift_to, int bad, int64_
   return 0;
 }
 
-/* the team's path applies: more than one thread and block, the fused pass with the next step's
- * kick and drift in it (fixed dt, no plates) */
+/* the team's path applies: more than one thread and block, the fused pass with kick 2 and the
+ * next step's kick and drift in it (drift_to >= 0: fixed dt, no plates, not the call's last step) */
 static int team_applies(const lsm *s, int drift_to) {
-  return s->threads > 1 && lsm_nblocks(s->n) >= 2 && drift_to >= 0 && lsm_fused_ok(s) && !s->adaptive &&
-         !s->has_plates;
+  return s->threads > 1 && lsm_nblocks(s->n) >= 2 && drift_to >= 0 && lsm_fused_ok(s);
 }
 
 /* thread 0 between two evaluations of the team: books evaluation *it (step 5), begins step
@@ -212,7 +211,7 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     /* with a fixed dt and no plates the next step's kick 1 and drift go into the gather too (or
      * into the loop of kick 2 when that is not fused) */
     const int drift_to = !s->adaptive && !s->has_plates && it + 1 < nsteps ? lsm_next(k.t) : -1;
-    if (fuse && team_applies(s, drift_to)) {
+    if (team_applies(s, drift_to)) {
       if ((rc = team_steps(s, &k, &it, nsteps, drift_to, &begun, info, value)) != 0) break;
       continue;
     }
