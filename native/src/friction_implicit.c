@@ -385,8 +385,9 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   /* 2.-4. one parallel region, phases between spin barriers (see the thread team's comment):
    * the contacts (pairs from each candidate block's offset; walls) and free velocities; each
    * contact's geometry, warm start and history; (thread 0) the particle incidence and W's row
-   * offsets; W's block rows */
-  int wfail = 0;
+   * offsets, (the last thread) the solve's blocks (blocks_sort); W's block rows; the blocks'
+   * overlap layers (blocks_extend) */
+  int wfail = 0, bfail = 0;
   {
     lsm_barrier bar;
 #pragma omp parallel num_threads(s->threads) if(s->C >= FR_PAR_MIN || n >= LSM_PAR_MIN)
@@ -403,20 +404,28 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
         contact_geometry(s, &y, t, vfree, c);
         block_key(s, &y, c, &keys[c]);
       }
-      if (th == 0) wfail = incidence(&y, n); /* (needs the contacts only) */
+      lsm_barrier_wait(&bar, &sense); /* every key is in */
+      /* (with two threads or more these two run side by side) */
+      if (th == 0) wfail = incidence(&y, n);
+      if (th == T - 1 && C > 0 && blocks_sort(s, &y, keys, &B) != 0) bfail = 1;
       lsm_barrier_wait(&bar, &sense);
       if (!wfail)
         for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) w_row(&y, im, h, c);
+      if (!wfail && !bfail && C > 0) {
+        lsm_barrier_wait(&bar, &sense); /* W's graph is complete */
+        blocks_extend(s, &y, &B, &bfail); /* (ends with the worksharing loop's barrier) */
+      }
     }
   }
   TRY(!wfail);
+  if (!bfail && C > 0) bfail = blocks_join(&B) != 0;
+  if (bfail) { rc = lsm_fail(-2, "out of memory (implicit friction blocks)"); goto done; }
   /* 5. the solve */
   TRY(stuck = malloc((size_t)C + 1));
   TRY(stopping = malloc((size_t)C + 1));
   int ok = 1;
   int64_t iters = 0, lu = 0, newton = 0;
   if (C > 0) {
-    if (make_blocks(s, &y, keys, &B) != 0) { rc = lsm_fail(-2, "out of memory (implicit friction blocks)"); goto done; }
     iters = coulomb_loop(s, &y, &B, stuck, stopping, &ok, &lu, &newton);
     if (iters < 0) { rc = lsm_fail(-2, "out of memory (implicit friction solve)"); goto done; }
     if (B.nblk <= 1) iters = newton; /* one block: count Newton iterations, as the reference's global solve */

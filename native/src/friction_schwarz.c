@@ -40,12 +40,18 @@ void block_key(const lsm *s, const sys_t *y, int64_t c, cellkey_t *key) {
   key->c = (int32_t)c;
 }
 
-/* the blocks from each contact's key (block_key; keys: C entries, reordered here) */
-int make_blocks(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B) {
+/* The blocks from each contact's key (block_key), in three steps so that the set-up region
+ * (friction_implicit.c) can run them between its other phases: blocks_sort (one thread), then
+ * blocks_extend (every thread of the region, a worksharing loop), then blocks_join (after the
+ * region).  Each block's lists depend on the contacts and W's graph only, never on the threads. */
+
+/* the owned contacts by block: keys (C entries) sorted by (cell, contact) in place; B->ooff, own;
+ * the extension's per-block lists allocated (returns -1 out of memory) */
+int blocks_sort(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B) {
   const int64_t C = y->C;
   memset(B, 0, sizeof *B);
-  /* sort by (cell, contact): a counting sort over the occupied range of cells (stable, so the
-   * contacts stay ascending within a cell) when that range is small, else qsort */
+  /* a counting sort over the occupied range of cells (stable, so the contacts stay ascending
+   * within a cell) when that range is small, else qsort */
   int64_t lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0}, span = 1;
   for (int64_t c = 0; c < C; c++)
     for (int d = 0; d < DIM; d++) {
@@ -79,71 +85,90 @@ int make_blocks(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B) {
   B->nblk = nblk;
   B->ooff = malloc(sizeof(int64_t) * (size_t)(nblk + 1));
   B->own = malloc(sizeof(int32_t) * (size_t)(C + 1));
-  if (!B->ooff || !B->own) return -1;
+  B->eoff = malloc(sizeof(int64_t) * (size_t)(nblk + 1));
+  B->lists = calloc((size_t)nblk + 1, sizeof(int32_t *));
+  if (!B->ooff || !B->own || !B->eoff || !B->lists) return -1;
   int k = -1;
   for (int64_t r = 0; r < C; r++) {
     if (!(r > 0 && same_cell(&keys[r], &keys[r - 1]))) B->ooff[++k] = r;
     B->own[r] = keys[r].c;
   }
   B->ooff[nblk] = C;
-  /* extension: breadth-first over `width` layers, each block on its own (in parallel: every block's
-   * list depends on the graph only), then sorted ascending and concatenated in block order */
-  int32_t **lists = calloc((size_t)nblk + 1, sizeof(int32_t *));
-  int64_t *counts = calloc((size_t)nblk + 1, sizeof(int64_t));
-  B->eoff = malloc(sizeof(int64_t) * (size_t)(nblk + 1));
-  if (!lists || !counts || !B->eoff) { free(lists); free(counts); return -1; }
-  int fail = 0;
-#pragma omp parallel num_threads(s->threads) if(nblk >= 2) reduction(+ : fail)
-  {
-    uint8_t *member = calloc((size_t)(C + 1), 1);
-    int32_t *list = malloc(sizeof(int32_t) * (size_t)(C + 1));
-    if (!member || !list) fail += 1;
-#pragma omp for schedule(dynamic, 4)
-    for (int b = 0; b < nblk; b++) {
-      if (!member || !list) continue;
-      int64_t cnt = 0;
-      for (int64_t r = B->ooff[b]; r < B->ooff[b + 1]; r++) { member[B->own[r]] = 1; list[cnt++] = B->own[r]; }
-      int64_t lo = 0;
-      for (int l = 0; l < s->fr_width; l++) {
-        const int64_t hi = cnt;
-        for (int64_t r = lo; r < hi; r++) {
-          const int32_t c = list[r];
-          for (int64_t e = y->W.off[c]; e < y->W.off[c] + y->W.len[c]; e++) {
-            const int32_t c2 = y->W.col[e];
-            if (!member[c2]) { member[c2] = 1; list[cnt++] = c2; }
-          }
-        }
-        lo = hi;
-      }
-      for (int64_t r = 0; r < cnt; r++) member[list[r]] = 0;
-      qsort(list, (size_t)cnt, sizeof(int32_t), cmp_int32);
-      lists[b] = malloc(sizeof(int32_t) * (size_t)(cnt + 1));
-      if (!lists[b]) { fail += 1; continue; }
-      memcpy(lists[b], list, sizeof(int32_t) * (size_t)cnt);
-      counts[b] = cnt;
-    }
-    free(member);
-    free(list);
+  return 0;
+}
+
+/* the extension by `width` layers of the graph of W: breadth-first, each block on its own, its
+ * list sorted ascending (B->lists[b], its length in B->eoff[b] until blocks_join).  Called by every
+ * thread of a parallel region (an orphaned worksharing loop); *fail += 1 out of memory */
+void blocks_extend(const lsm *s, const sys_t *y, blocks_t *B, int *fail) {
+  const int64_t C = y->C;
+  const int nblk = B->nblk;
+  uint8_t *member = calloc((size_t)(C + 1), 1);
+  int32_t *list = malloc(sizeof(int32_t) * (size_t)(C + 1));
+  if (!member || !list) {
+#pragma omp atomic
+    *fail += 1;
   }
+#pragma omp for schedule(dynamic, 4)
+  for (int b = 0; b < nblk; b++) {
+    if (!member || !list) continue;
+    int64_t cnt = 0;
+    for (int64_t r = B->ooff[b]; r < B->ooff[b + 1]; r++) { member[B->own[r]] = 1; list[cnt++] = B->own[r]; }
+    int64_t lo = 0;
+    for (int l = 0; l < s->fr_width; l++) {
+      const int64_t hi = cnt;
+      for (int64_t r = lo; r < hi; r++) {
+        const int32_t c = list[r];
+        for (int64_t e = y->W.off[c]; e < y->W.off[c] + y->W.len[c]; e++) {
+          const int32_t c2 = y->W.col[e];
+          if (!member[c2]) { member[c2] = 1; list[cnt++] = c2; }
+        }
+      }
+      lo = hi;
+    }
+    for (int64_t r = 0; r < cnt; r++) member[list[r]] = 0;
+    qsort(list, (size_t)cnt, sizeof(int32_t), cmp_int32);
+    B->lists[b] = malloc(sizeof(int32_t) * (size_t)(cnt + 1));
+    if (!B->lists[b]) {
+#pragma omp atomic
+      *fail += 1;
+      continue;
+    }
+    memcpy(B->lists[b], list, sizeof(int32_t) * (size_t)cnt);
+    B->eoff[b] = cnt;
+  }
+  free(member);
+  free(list);
+}
+
+/* the extended lists concatenated in block order (B->ext, eoff, mmax); returns -1 out of memory */
+int blocks_join(blocks_t *B) {
+  const int nblk = B->nblk;
   int64_t used = 0;
   for (int b = 0; b < nblk; b++) {
+    const int64_t cnt = B->eoff[b];
     B->eoff[b] = used;
-    used += counts[b];
-    if (counts[b] > B->mmax) B->mmax = (int)counts[b];
+    used += cnt;
+    if (cnt > B->mmax) B->mmax = (int)cnt;
   }
   B->eoff[nblk] = used;
   B->ext = malloc(sizeof(int32_t) * (size_t)(used + 1));
-  if (!B->ext) fail += 1;
+  int fail = !B->ext;
   for (int b = 0; b < nblk; b++) {
-    if (!fail) memcpy(B->ext + B->eoff[b], lists[b], sizeof(int32_t) * (size_t)counts[b]);
-    free(lists[b]);
+    if (!fail) memcpy(B->ext + B->eoff[b], B->lists[b], sizeof(int32_t) * (size_t)(B->eoff[b + 1] - B->eoff[b]));
+    free(B->lists[b]);
   }
-  free(lists);
-  free(counts);
+  free(B->lists);
+  B->lists = NULL;
   return fail ? -1 : 0;
 }
 
-void blocks_free(blocks_t *B) { free(B->ooff); free(B->eoff); free(B->own); free(B->ext); }
+void blocks_free(blocks_t *B) {
+  if (B->lists) /* (left by a failed step before blocks_join) */
+    for (int b = 0; b < B->nblk; b++) free(B->lists[b]);
+  free(B->lists);
+  free(B->ooff); free(B->eoff); free(B->own); free(B->ext);
+}
 
 /* The local problem of extended block E: W restricted to the block, the own blocks damped by
  * sigma (the proximal term), and u0 = u_free + the outside held at the iterate f - the damping

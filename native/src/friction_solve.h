@@ -111,6 +111,7 @@ typedef struct {
   int nblk, mmax;  /* blocks; contacts of the largest extended block (the size of each thread's workspace) */
   int64_t *ooff, *eoff; /* owned / extended contacts of block k: own[ooff[k] ..), ext[eoff[k] ..) */
   int32_t *own, *ext;
+  int32_t **lists; /* (each block's extended list between blocks_extend and blocks_join) */
 } blocks_t;
 
 typedef struct { int64_t cell[3]; int32_t c; } cellkey_t;
@@ -121,7 +122,9 @@ typedef struct { int64_t cell[3]; int32_t c; } cellkey_t;
 #define fcache_free FN(lsm_fr_fcache_free)
 #define row_residual FN(lsm_fr_row_residual)
 #define block_key FN(lsm_fr_block_key)
-#define make_blocks FN(lsm_fr_make_blocks)
+#define blocks_sort FN(lsm_fr_blocks_sort)
+#define blocks_extend FN(lsm_fr_blocks_extend)
+#define blocks_join FN(lsm_fr_blocks_join)
 #define blocks_free FN(lsm_fr_blocks_free)
 #define coulomb_loop FN(lsm_fr_coulomb_loop)
 
@@ -137,7 +140,9 @@ double row_residual(const lprob_t *P, int c, const double *f, double *u);
 /* friction_schwarz.c: contact c's block key, the blocks from the keys, the whole solve (every
  * hysteresis pass; returns the outer iterations, -1 out of memory; leaves y->u = W f + u_free) */
 void block_key(const lsm *s, const sys_t *y, int64_t c, cellkey_t *key);
-int make_blocks(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B);
+int blocks_sort(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B);
+void blocks_extend(const lsm *s, const sys_t *y, blocks_t *B, int *fail);
+int blocks_join(blocks_t *B);
 void blocks_free(blocks_t *B);
 int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_t *stopping, int *ok_all,
                      int64_t *local_unconv, int64_t *newton);
