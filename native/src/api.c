@@ -38,34 +38,58 @@ void *lsm_alloc(size_t bytes) { return calloc(1, bytes ? bytes : 1); }
  * for block b, the distinct blocks of first[e] over its particles i and e in [off[i], off[i+1])
  * (the first particles of the pairs whose second particle is i), in order of appearance.  CSR
  * into *src_off (nblk + 1) and *src (grown as needed, capacity *cap). */
+/* the distinct blocks of first[off[i] ..) over the particles i of block b, in order of first
+ * appearance, into out (when given); returns their count.  mark: nblk stamps, b + 1 = seen */
+static int64_t sources_of(int n, int64_t b, const int32_t *off, const int32_t *first, int32_t *mark, int32_t *out) {
+  const int i1 = (int)((b + 1) * LSM_BLK < n ? (b + 1) * LSM_BLK : n);
+  int64_t m = 0;
+  for (int i = (int)(b * LSM_BLK); i < i1; i++)
+    for (int32_t e = off[i]; e < off[i + 1]; e++) {
+      const int32_t sb = (int32_t)(first[e] / LSM_BLK);
+      if (mark[sb] == b + 1) continue;
+      mark[sb] = (int32_t)(b + 1);
+      if (out) out[m] = sb;
+      m++;
+    }
+  return m;
+}
+
 int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
-                      int64_t *cap) {
+                      int64_t *cap, int threads) {
   const int64_t nblk = lsm_nblocks(n);
   if (!*src_off && !(*src_off = lsm_alloc(sizeof(int32_t) * (size_t)(nblk + 1)))) return lsm_fail(-2, "out of memory");
-  int32_t *mark = lsm_alloc(sizeof(int32_t) * (size_t)(nblk > 0 ? nblk : 1));
-  if (!mark) return lsm_fail(-2, "out of memory");
-  int64_t m = 0;
-  (*src_off)[0] = 0;
-  for (int64_t b = 0; b < nblk; b++) {
-    const int i1 = (int)((b + 1) * LSM_BLK < n ? (b + 1) * LSM_BLK : n);
-    for (int i = (int)(b * LSM_BLK); i < i1; i++)
-      for (int32_t e = off[i]; e < off[i + 1]; e++) {
-        const int32_t sb = (int32_t)(first[e] / LSM_BLK);
-        if (mark[sb] == b + 1) continue;
-        mark[sb] = (int32_t)(b + 1);
-        if (m == *cap) {
-          int64_t nc = *cap ? 2 * *cap : 256;
-          int32_t *ns = realloc(*src, sizeof(int32_t) * (size_t)nc);
-          if (!ns) { free(mark); return lsm_fail(-2, "out of memory"); }
-          *src = ns;
-          *cap = nc;
-        }
-        (*src)[m++] = sb;
+  int32_t *so = *src_off;
+  int err = 0;
+  /* per block (each on its own: any thread count gives the same lists): count, then fill */
+#pragma omp parallel num_threads(threads) if(n >= LSM_PAR_MIN && nblk >= 2)
+  {
+    int32_t *mark = calloc((size_t)(nblk > 0 ? nblk : 1), sizeof(int32_t));
+    if (!mark) {
+#pragma omp atomic write
+      err = 1;
+    }
+#pragma omp for schedule(static)
+    for (int64_t b = 0; b < nblk; b++)
+      if (mark) so[b + 1] = (int32_t)sources_of(n, b, off, first, mark, NULL);
+#pragma omp single
+    {
+      so[0] = 0;
+      for (int64_t b = 0; b < nblk; b++) so[b + 1] += so[b];
+      if (!err && so[nblk] > *cap) {
+        int64_t nc = so[nblk] + so[nblk] / 4 + 256;
+        int32_t *ns = realloc(*src, sizeof(int32_t) * (size_t)nc);
+        if (ns) *src = ns, *cap = nc;
+        else err = 1;
       }
-    (*src_off)[b + 1] = (int32_t)m;
+    }
+    if (mark && !err) {
+      for (int64_t b = 0; b < nblk; b++) mark[b] = 0;
+#pragma omp for schedule(static)
+      for (int64_t b = 0; b < nblk; b++) sources_of(n, b, off, first, mark, *src + so[b]);
+    }
+    free(mark);
   }
-  free(mark);
-  return 0;
+  return err ? lsm_fail(-2, "out of memory") : 0;
 }
 
 int lsm_grow_pairs(lsm *s, int64_t P) {
@@ -192,7 +216,7 @@ static int alloc_particles(lsm *s) {
   for (int a = 0; a < s->dim; a++) ALLOC(s->disp[a], n);
   ALLOC(s->m, n); ALLOC(s->rad, n); ALLOC(s->scratch, n);
   ALLOC(s->perm, n); ALLOC(s->iperm, n); ALLOC(s->plate, n);
-  ALLOC(s->c_off1, n + 1); ALLOC(s->c_ioff, n + 1);
+  ALLOC(s->c_off1, n + 1); ALLOC(s->c_ioff, n + 1); ALLOC(s->toff, n + 1);
   if (s->has_friction) { ALLOC(s->heat_p, n); ALLOC(s->heat_n, n); }
   ALLOC(s->bdone, lsm_nblocks(n)); ALLOC(s->bblk_over, lsm_nblocks(n)); ALLOC(s->fpart, 8 * lsm_nblocks(n));
   ALLOC(s->bready, lsm_nblocks(n));
@@ -218,7 +242,7 @@ void lsm_free(lsm *s) {
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tcd); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
-  free(s->c_off1); free(s->c_ioff); free(s->c_inc); free(s->csrc_off); free(s->csrc);
+  free(s->c_off1); free(s->c_ioff); free(s->toff); free(s->chist); free(s->c_inc); free(s->csrc_off); free(s->csrc);
   free(s->build_steps); free(s->part);
   free(s);
 }

@@ -22,7 +22,7 @@ static int bond_blocks(lsm *s) {
   int32_t *first = lsm_alloc(sizeof(int32_t) * (size_t)(s->nlive > 0 ? s->nlive : 1));
   if (!first) return lsm_fail(-2, "out of memory (bond blocks)");
   for (int e = 0; e < s->nlive; e++) first[e] = s->bi[s->b_idx2[e]];
-  int rc = lsm_block_sources(s->n, s->b_off2, first, &s->bsrc_off, &s->bsrc, &s->bsrc_cap);
+  int rc = lsm_block_sources(s->n, s->b_off2, first, &s->bsrc_off, &s->bsrc, &s->bsrc_cap, s->threads);
   free(first);
   if (rc) return rc;
   int apart = 1;

@@ -108,6 +108,7 @@ struct lsm {
                                         b_idx2[b_off2[i] .. b_off2[i+1]) list slots with bj = i */
   /* neighbour table: pairs i < j (internal), sorted by (i, j) */
   int64_t P, Pcap;
+  int64_t *toff;            /* row offsets: pairs [toff[i], toff[i+1]) have ti = i */
   int32_t *ti, *tj, *tbond; /* tbond: user bond id of the pair, or -1 */
   double *tr0;
   double *tcd;              /* dashpot: the pair's damping coefficient c = 2 zeta sqrt(m_eff k) (masses are fixed) */
@@ -127,6 +128,8 @@ struct lsm {
   int32_t *csrc_off, *csrc; /* per particle block, CSR: the blocks holding the first particle of a
                                 candidate ending in it (lsm_candidates) */
   int64_t csrc_cap;
+  int32_t *chist;           /* lsm_candidates: per thread, n + 1 counts (chist_T threads' worth) */
+  int chist_T;
   /* scalars */
   int64_t step;
   double time, dt_lo, dt_hi, vmax2;
@@ -149,7 +152,7 @@ int lsm_grow_pairs(lsm *s, int64_t P);
 int lsm_grow_cands(lsm *s, int64_t C);
 double *lsm_partials(lsm *s, int64_t nblocks);
 int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
-                      int64_t *cap);
+                      int64_t *cap, int threads);
 
 /* the buffer after b (three rotate) */
 static inline int lsm_next(int b) { return b == 2 ? 0 : b + 1; }

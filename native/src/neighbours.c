@@ -12,6 +12,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "barrier.h"
 #include "core.h"
 
 typedef struct {
@@ -68,13 +69,34 @@ static inline int64_t cell_coord(const grid_t *g, int a, double x) {
   return (int64_t)q;
 }
 
-static void permute_double(lsm *s, double **arr, const int32_t *ord) {
-  double *src = *arr, *dst = s->scratch;
+/* every array of arr[0 .. na) (n doubles each) permuted by ord (new k <- old ord[k]), in one
+ * parallel region: array q is written into the storage array q - 1 just left (the first into
+ * s->scratch; the last one's old storage becomes the scratch), so the team meets at a barrier
+ * between two arrays (barrier.h: cheaper than a region or an OpenMP barrier a time) */
+static void permute_all(lsm *s, double **arr[], int na, const int32_t *ord) {
   const int n = s->n;
-#pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) schedule(static)
-  for (int k = 0; k < n; k++) dst[k] = src[ord[k]];
-  s->scratch = src;
-  *arr = dst;
+  double *src[40], *dst[40];
+  for (int q = 0; q < na; q++) {
+    src[q] = *arr[q];
+    dst[q] = q == 0 ? s->scratch : src[q - 1];
+  }
+  lsm_barrier bar;
+#pragma omp parallel num_threads(s->threads) if(n >= LSM_PAR_MIN)
+  {
+    const int th = omp_get_thread_num(), T = omp_get_num_threads();
+#pragma omp single
+    lsm_barrier_init(&bar, T); /* (the implicit barrier after single) */
+    int sense = 0;
+    const int lo = (int)((int64_t)n * th / T), hi = (int)((int64_t)n * (th + 1) / T);
+    for (int q = 0; q < na; q++) {
+      if (q > 0) lsm_barrier_wait(&bar, &sense); /* array q - 1 is read: its storage is free */
+      const double *a = src[q];
+      double *b = dst[q];
+      for (int k = lo; k < hi; k++) b[k] = a[ord[k]];
+    }
+  }
+  for (int q = 0; q < na; q++) *arr[q] = dst[q];
+  s->scratch = src[na - 1];
 }
 
 /* friction history carried over a rebuild: the pair (user indices u, w) and its history */
@@ -163,21 +185,38 @@ int FN(lsm_build)(lsm *s, int initial) {
   /* 1. friction history of the current contacts, keyed by user pair */
   carry_t *carry = NULL;
   int64_t ncarry = 0;
-  if (s->has_friction && s->P > 0) {
-    for (int64_t p = 0; p < s->P; p++) ncarry += s->thad[p];
+  if (s->has_friction && s->P > 0) { /* counted per fixed block of pairs, then filled from each block's offset */
+    const int64_t P = s->P, npb = lsm_nblocks(P);
+    int64_t *boff = lsm_alloc(sizeof(int64_t) * (size_t)(npb + 1));
+    if (!boff) return lsm_fail(-2, "out of memory (friction carry)");
+#pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
+    for (int64_t blk = 0; blk < npb; blk++) {
+      int64_t c = 0;
+      for (int64_t p = blk * LSM_BLK; p < P && p < (blk + 1) * LSM_BLK; p++) c += s->thad[p];
+      boff[blk + 1] = c;
+    }
+    for (int64_t blk = 0; blk < npb; blk++) boff[blk + 1] += boff[blk];
+    ncarry = boff[npb];
     carry = lsm_alloc((size_t)(ncarry + 1) * sizeof(carry_t));
-    if (!carry) return lsm_fail(-2, "out of memory (friction carry)");
-    int64_t k = 0;
-    for (int64_t p = 0; p < s->P; p++)
-      if (s->thad[p]) {
-        carry[k].u = s->perm[s->ti[p]];
-        carry[k].w = s->perm[s->tj[p]];
-        for (int a = 0; a < DIM; a++) carry[k].f[a] = s->ft[a][p];
-        carry[k].sl = s->tsl[p];
-        for (int a = 0; a < DIM; a++) carry[k].sp[a] = s->implicit ? s->tsp[a][p] : 0.0;
-        carry[k].stop = s->implicit ? s->tstop[p] : 0;
-        k++;
-      }
+    if (!carry) {
+      free(boff);
+      return lsm_fail(-2, "out of memory (friction carry)");
+    }
+#pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
+    for (int64_t blk = 0; blk < npb; blk++) {
+      int64_t k = boff[blk];
+      for (int64_t p = blk * LSM_BLK; p < P && p < (blk + 1) * LSM_BLK; p++)
+        if (s->thad[p]) {
+          carry[k].u = s->perm[s->ti[p]];
+          carry[k].w = s->perm[s->tj[p]];
+          for (int a = 0; a < DIM; a++) carry[k].f[a] = s->ft[a][p];
+          carry[k].sl = s->tsl[p];
+          for (int a = 0; a < DIM; a++) carry[k].sp[a] = s->implicit ? s->tsp[a][p] : 0.0;
+          carry[k].stop = s->implicit ? s->tstop[p] : 0;
+          k++;
+        }
+    }
+    free(boff);
   }
   /* 2. grid and cell of each particle */
   const double cutoff = (1.0 + s->alpha) * 2.0 * s->rmax;
@@ -207,16 +246,21 @@ int FN(lsm_build)(lsm *s, int initial) {
     free(fill);
   }
   /* 4. permute every per-particle array (every buffer: a failed step restores buffer cur) */
-  for (int b = 0; b < 3; b++)
-    for (int a = 0; a < DIM; a++) {
-      permute_double(s, &s->x[b][a], ord);
-      permute_double(s, &s->v[b][a], ord);
-      permute_double(s, &s->F[b][a], ord);
-      if (s->has_diss) permute_double(s, &s->Fd[b][a], ord);
-    }
-  permute_double(s, &s->m, ord);
-  permute_double(s, &s->rad, ord);
-  if (s->has_friction) permute_double(s, &s->heat_p, ord);
+  {
+    double **arrs[40];
+    int na = 0;
+    for (int b = 0; b < 3; b++)
+      for (int a = 0; a < DIM; a++) {
+        arrs[na++] = &s->x[b][a];
+        arrs[na++] = &s->v[b][a];
+        arrs[na++] = &s->F[b][a];
+        if (s->has_diss) arrs[na++] = &s->Fd[b][a];
+      }
+    arrs[na++] = &s->m;
+    arrs[na++] = &s->rad;
+    if (s->has_friction) arrs[na++] = &s->heat_p;
+    permute_all(s, arrs, na, ord); /* (at most 3 x 3 x 4 + 3 = 39 arrays) */
+  }
   {
     int32_t *np_ = lsm_alloc(sizeof(int32_t) * (size_t)n);
     if (!np_) return lsm_fail(-2, "out of memory");
@@ -251,20 +295,16 @@ int FN(lsm_build)(lsm *s, int initial) {
     free(tmp);
     free(tsl);
   }
-  /* sorted cell id of each new internal particle */
-  free(ord);
+  /* sorted cell id of each new internal particle (its position moved with it: the same cell) */
   {
     int64_t *c2 = lsm_alloc(sizeof(int64_t) * (size_t)n);
     if (!c2) return lsm_fail(-2, "out of memory");
 #pragma omp parallel for num_threads(T) if(n >= LSM_PAR_MIN) schedule(static)
-    for (int i = 0; i < n; i++) {
-      int64_t c = 0;
-      for (int a = 0; a < DIM; a++) c = c * g.count[a] + cell_coord(&g, a, s->x[t][a][i]);
-      c2[i] = c;
-    }
+    for (int k = 0; k < n; k++) c2[k] = cell[ord[k]];
     free(cell);
     cell = c2;
   }
+  free(ord);
   /* 5. bonds and plates in the new numbering */
   if (s->has_bonds && FN(lsm_rebuild_bonds)(s) != 0) return -2;
   if (s->has_plates) {
@@ -348,14 +388,12 @@ int FN(lsm_build)(lsm *s, int initial) {
     free(carry);
     return lsm_fail(-2, "out of memory (pair list)");
   }
-  {
-    int64_t off = 0;
-    for (int i = 0; i < n; i++) {
-      for (int32_t k = 0; k < rowcnt[i]; k++) s->ti[off + k] = i;
-      off += rowcnt[i];
-    }
-  }
+  s->toff[0] = 0;
+  for (int i = 0; i < n; i++) s->toff[i + 1] = s->toff[i] + rowcnt[i];
   free(rowcnt);
+#pragma omp parallel for num_threads(T) if(n >= LSM_PAR_MIN) schedule(static)
+  for (int i = 0; i < n; i++)
+    for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) s->ti[p] = i;
   /* 7. pair attributes: r0, orientation, bond id, friction history */
   const int64_t P = s->P;
   int64_t *coff = NULL, *cidx = NULL;
@@ -408,53 +446,95 @@ int FN(lsm_build)(lsm *s, int initial) {
 
 /* The candidate list: tabled pairs not joined by an intact bond, with their incidence (c_off1: the
  * candidates by first particle; c_inc: every candidate of a particle, its first ones in order, then
- * its second ones, as for the bonds). */
+ * its second ones in candidate order, as for the bonds) and each particle block's source blocks.
+ * In parallel, each thread a contiguous range of table rows (so of candidates): it counts its
+ * candidates' second particles in its own histogram (chist), from which every thread's first slot
+ * in each particle's second-side list follows (threads in order, so the lists come out in
+ * candidate order); the same lists for any thread count. */
 int FN(lsm_candidates)(lsm *s) {
   const int n = s->n;
   if (lsm_grow_cands(s, s->P) != 0) return -2;
-  int64_t C = 0;
-  for (int64_t p = 0; p < s->P; p++) {
-    int32_t b = s->tbond[p];
-    if (b < 0 || !s->alive[b]) s->cand[C++] = (int32_t)p;
+  const int T = s->P >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
+  if (s->chist_T < T) {
+    free(s->chist);
+    s->chist = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1) * (size_t)T);
+    s->chist_T = s->chist ? T : 0;
+    if (!s->chist) return lsm_fail(-2, "out of memory (candidates)");
   }
-  s->C = C;
-  memset(s->c_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
-  memset(s->c_ioff, 0, sizeof(int32_t) * (size_t)(n + 1));
-  for (int64_t k = 0; k < C; k++) {
-    s->c_off1[s->ti[s->cand[k]] + 1]++;
-    s->c_ioff[s->ti[s->cand[k]] + 1]++;
-    s->c_ioff[s->tj[s->cand[k]] + 1]++;
+  int32_t *first = lsm_alloc(sizeof(int32_t) * (size_t)(s->P > 0 ? s->P : 1)); /* block sources' input */
+  int32_t *joff = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
+  if (!first || !joff) {
+    free(first), free(joff);
+    return lsm_fail(-2, "out of memory (candidates)");
   }
-  for (int i = 0; i < n; i++) {
-    s->c_off1[i + 1] += s->c_off1[i];
-    s->c_ioff[i + 1] += s->c_ioff[i];
-  }
-  int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
-  if (!fill) return lsm_fail(-2, "out of memory");
-  memcpy(fill, s->c_ioff, sizeof(int32_t) * (size_t)(n + 1));
-  for (int64_t k = 0; k < C; k++) s->c_inc[fill[s->ti[s->cand[k]]]++] = (int32_t)(k << 1);
-  for (int64_t k = 0; k < C; k++) s->c_inc[fill[s->tj[s->cand[k]]]++] = (int32_t)((k << 1) | 1);
-  free(fill);
-  /* each particle block's source blocks (those holding the first particle of a candidate whose
-   * second is in the block: the fused force pass, integrate.c lsm_fused_run); a particle's
-   * second-side candidates follow its first-side ones in c_inc */
+  const int bonds = s->has_bonds;
+#pragma omp parallel num_threads(T) if(T > 1)
   {
-    int32_t *joff = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1)), *first = lsm_alloc(sizeof(int32_t) * (size_t)(C > 0 ? C : 1));
-    if (!joff || !first) {
-      free(joff);
-      free(first);
-      return lsm_fail(-2, "out of memory");
+    const int th = omp_get_thread_num(), nth = omp_get_num_threads();
+    const int lo = (int)((int64_t)n * th / nth), hi = (int)((int64_t)n * (th + 1) / nth);
+    int32_t *h = s->chist + (size_t)(n + 1) * th;
+    memset(h, 0, sizeof(int32_t) * (size_t)(n + 1));
+    /* 1. per row: its candidates (c_off1[i + 1], a count for now); per thread: second particles */
+    for (int i = lo; i < hi; i++) {
+      int32_t c1 = 0;
+      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) {
+        const int32_t b = bonds ? s->tbond[p] : -1;
+        if (b >= 0 && s->alive[b]) continue;
+        c1++;
+        h[s->tj[p]]++;
+      }
+      s->c_off1[i + 1] = c1;
     }
-    for (int i = 0; i <= n; i++) joff[i] = s->c_ioff[i] - s->c_off1[i]; /* second-side entries before i */
-    for (int i = 0; i < n; i++) {
-      const int32_t e0 = s->c_ioff[i] + (s->c_off1[i + 1] - s->c_off1[i]);
-      for (int32_t e = e0; e < s->c_ioff[i + 1]; e++) first[joff[i] + (e - e0)] = s->ti[s->cand[s->c_inc[e] >> 1]];
+#pragma omp barrier
+    /* 2. per particle: its second-side count, then each thread's first slot in its list (after
+     *    the prefix sums, thread 0's step 2b) */
+#pragma omp for schedule(static)
+    for (int j = 0; j < n; j++) {
+      int32_t c2 = 0;
+      for (int k = 0; k < nth; k++) c2 += s->chist[(size_t)(n + 1) * k + j];
+      s->c_ioff[j + 1] = s->c_off1[j + 1] + c2;
     }
-    int rc = lsm_block_sources(n, joff, first, &s->csrc_off, &s->csrc, &s->csrc_cap);
-    free(joff);
-    free(first);
-    if (rc) return rc;
+#pragma omp single
+    {
+      s->c_off1[0] = s->c_ioff[0] = 0;
+      for (int i = 0; i < n; i++) {
+        s->c_off1[i + 1] += s->c_off1[i];
+        s->c_ioff[i + 1] += s->c_ioff[i];
+      }
+      s->C = s->c_off1[n];
+    }
+#pragma omp for schedule(static)
+    for (int j = 0; j < n; j++) {
+      int32_t at = s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j]); /* after j's first-side entries */
+      joff[j] = s->c_ioff[j] - s->c_off1[j];                          /* second-side entries before j */
+      for (int k = 0; k < nth; k++) {
+        int32_t *hk = s->chist + (size_t)(n + 1) * k + j, c = *hk;
+        *hk = at;
+        at += c;
+      }
+    }
+    if (th == 0) joff[n] = s->c_ioff[n] - s->c_off1[n];
+    /* 3. per row: the candidates, the first-side entries, this thread's second-side entries */
+    for (int i = lo; i < hi; i++) {
+      int32_t k = s->c_off1[i], e1 = s->c_ioff[i];
+      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) {
+        const int32_t b = bonds ? s->tbond[p] : -1;
+        if (b >= 0 && s->alive[b]) continue;
+        const int32_t j = s->tj[p], e2 = h[j]++;
+        s->cand[k] = (int32_t)p;
+        s->c_inc[e1++] = k << 1;
+        s->c_inc[e2] = (k << 1) | 1;
+        first[joff[j] + (e2 - (s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j])))] = i;
+        k++;
+      }
+    }
   }
+  /* each particle block's source blocks (those holding the first particle of a candidate whose
+   * second is in the block: the fused force pass, integrate.c lsm_fused_run) */
+  int rc = lsm_block_sources(n, joff, first, &s->csrc_off, &s->csrc, &s->csrc_cap, s->threads);
+  free(joff);
+  free(first);
+  if (rc) return rc;
   s->cand_dirty = 0;
   return 0;
 }
