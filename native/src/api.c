@@ -60,8 +60,24 @@ int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t *
   if (!*src_off && !(*src_off = lsm_alloc(sizeof(int32_t) * (size_t)(nblk + 1)))) return lsm_fail(-2, "out of memory");
   int32_t *so = *src_off;
   int err = 0;
+  so[0] = 0;
+  if (threads < 2 || n < LSM_PAR_MIN || nblk < 2) { /* one pass, the lists straight into place */
+    int32_t *mark = calloc((size_t)(nblk > 0 ? nblk : 1), sizeof(int32_t));
+    if (!mark) return lsm_fail(-2, "out of memory");
+    for (int64_t b = 0; b < nblk; b++) {
+      if (so[b] + nblk > *cap) { /* (a block has at most nblk sources) */
+        int64_t nc = 2 * (so[b] + nblk) + 256;
+        int32_t *ns = realloc(*src, sizeof(int32_t) * (size_t)nc);
+        if (!ns) { free(mark); return lsm_fail(-2, "out of memory"); }
+        *src = ns, *cap = nc;
+      }
+      so[b + 1] = so[b] + (int32_t)sources_of(n, b, off, first, mark, *src + so[b]);
+    }
+    free(mark);
+    return 0;
+  }
   /* per block (each on its own: any thread count gives the same lists): count, then fill */
-#pragma omp parallel num_threads(threads) if(n >= LSM_PAR_MIN && nblk >= 2)
+#pragma omp parallel num_threads(threads)
   {
     int32_t *mark = calloc((size_t)(nblk > 0 ? nblk : 1), sizeof(int32_t));
     if (!mark) {

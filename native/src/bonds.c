@@ -71,6 +71,40 @@ int FN(lsm_rebuild_bonds)(lsm *s) {
   return bond_blocks(s);
 }
 
+/* after breaks: the slots of the surviving bonds moved down in place, in order, which is the very
+ * slot list lsm_rebuild_bonds makes from them (sorted by internal first index, ties by user id)
+ * without its passes over every user bond; then the incidence and source blocks */
+int FN(lsm_compact_bonds)(lsm *s) {
+  const int n = s->n;
+  memset(s->b_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
+  memset(s->b_off2, 0, sizeof(int32_t) * (size_t)(n + 1));
+  int nl = 0;
+  for (int q = 0; q < s->nlive; q++) {
+    if (!s->alive[s->bid[q]]) continue;
+    if (nl != q) {
+      s->bi[nl] = s->bi[q];
+      s->bj[nl] = s->bj[q];
+      s->bid[nl] = s->bid[q];
+      s->br0[nl] = s->br0[q];
+      s->brb[nl] = s->brb[q];
+    }
+    s->b_off1[s->bi[nl] + 1]++;
+    s->b_off2[s->bj[nl] + 1]++;
+    nl++;
+  }
+  s->nlive = nl;
+  for (int i = 0; i < n; i++) {
+    s->b_off1[i + 1] += s->b_off1[i];
+    s->b_off2[i + 1] += s->b_off2[i];
+  }
+  int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
+  if (!fill) return lsm_fail(-2, "out of memory (bonds)");
+  memcpy(fill, s->b_off2, sizeof(int32_t) * (size_t)(n + 1));
+  for (int q = 0; q < nl; q++) s->b_idx2[fill[s->bj[q]]++] = q;
+  free(fill);
+  return bond_blocks(s);
+}
+
 /* acceleration of particle k's first half kick along a: 0 on a velocity-driven plate axis,
  * (sum_plate F_prev + value) / M on a force-driven one, else F/m (given) */
 static double plate_accel(const lsm *s, int c, int k, int a, double free_accel) {
@@ -245,7 +279,7 @@ int FN(lsm_break_marked)(lsm *s, int t, int with_prev) {
 int FN(lsm_bond_pass)(lsm *s, int t, int with_prev) {
   if (!bond_forces(s, t)) return 0;
   int m = FN(lsm_break_marked)(s, t, with_prev);
-  if (FN(lsm_rebuild_bonds)(s) != 0) return -1;
+  if (FN(lsm_compact_bonds)(s) != 0) return -1;
   s->cand_dirty = 1;
   bond_forces(s, t); /* the survivors, in the new slots (none is over r_break) */
   return m;

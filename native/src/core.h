@@ -187,6 +187,7 @@ static inline double lsm_rint(double y) {
 #define LSM_DECLARE(D)                                                  \
   int lsm_build_d##D(lsm *s, int initial);                              \
   int lsm_rebuild_bonds_d##D(lsm *s);                                   \
+  int lsm_compact_bonds_d##D(lsm *s);                                   \
   int lsm_candidates_d##D(lsm *s);                                      \
   int lsm_needs_rebuild_d##D(lsm *s, double top1, double top2);        \
   int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \
