@@ -32,28 +32,41 @@ static int bond_blocks(lsm *s) {
   return 0;
 }
 
-/* live bonds as slots sorted by internal first index, with their incidence lists */
-int FN(lsm_rebuild_bonds)(lsm *s) {
-  const int n = s->n;
+/* the incidence of slots [0, nlive) (sorted by bi): b_off1, b_off2, b_idx2; then the blocks */
+static int slot_incidence(lsm *s) {
+  const int n = s->n, nl = s->nlive;
   memset(s->b_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
   memset(s->b_off2, 0, sizeof(int32_t) * (size_t)(n + 1));
-  int nl = 0;
-  for (int b = 0; b < s->nb; b++) {
-    if (!s->alive[b]) continue;
-    int32_t i = s->iperm[s->bu_i[b]], j = s->iperm[s->bu_j[b]];
-    int32_t lo = i < j ? i : j, hi = i < j ? j : i;
-    s->b_off1[lo + 1]++;
-    s->b_off2[hi + 1]++;
-    nl++;
+  for (int q = 0; q < nl; q++) {
+    s->b_off1[s->bi[q] + 1]++;
+    s->b_off2[s->bj[q] + 1]++;
   }
-  s->nlive = nl;
   for (int i = 0; i < n; i++) {
     s->b_off1[i + 1] += s->b_off1[i];
     s->b_off2[i + 1] += s->b_off2[i];
   }
   int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
   if (!fill) return lsm_fail(-2, "out of memory (bonds)");
-  memcpy(fill, s->b_off1, sizeof(int32_t) * (size_t)(n + 1));
+  memcpy(fill, s->b_off2, sizeof(int32_t) * (size_t)(n + 1));
+  for (int q = 0; q < nl; q++) s->b_idx2[fill[s->bj[q]]++] = q;
+  free(fill);
+  return bond_blocks(s);
+}
+
+/* live bonds as slots sorted by internal first index (ties by user id), with their incidence */
+int FN(lsm_rebuild_bonds)(lsm *s) {
+  const int n = s->n;
+  int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1)); /* slots before first index i */
+  if (!fill) return lsm_fail(-2, "out of memory (bonds)");
+  int nl = 0;
+  for (int b = 0; b < s->nb; b++) {
+    if (!s->alive[b]) continue;
+    int32_t i = s->iperm[s->bu_i[b]], j = s->iperm[s->bu_j[b]];
+    fill[(i < j ? i : j) + 1]++;
+    nl++;
+  }
+  s->nlive = nl;
+  for (int i = 0; i < n; i++) fill[i + 1] += fill[i];
   for (int b = 0; b < s->nb; b++) {
     if (!s->alive[b]) continue;
     int32_t i = s->iperm[s->bu_i[b]], j = s->iperm[s->bu_j[b]];
@@ -65,19 +78,13 @@ int FN(lsm_rebuild_bonds)(lsm *s) {
     s->br0[q] = s->bu_r0[b];
     s->brb[q] = s->bu_rb[b];
   }
-  memcpy(fill, s->b_off2, sizeof(int32_t) * (size_t)(n + 1));
-  for (int q = 0; q < nl; q++) s->b_idx2[fill[s->bj[q]]++] = q;
   free(fill);
-  return bond_blocks(s);
+  return slot_incidence(s);
 }
 
 /* after breaks: the slots of the surviving bonds moved down in place, in order, which is the very
- * slot list lsm_rebuild_bonds makes from them (sorted by internal first index, ties by user id)
- * without its passes over every user bond; then the incidence and source blocks */
+ * slot list lsm_rebuild_bonds makes from them, without its passes over every user bond */
 int FN(lsm_compact_bonds)(lsm *s) {
-  const int n = s->n;
-  memset(s->b_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
-  memset(s->b_off2, 0, sizeof(int32_t) * (size_t)(n + 1));
   int nl = 0;
   for (int q = 0; q < s->nlive; q++) {
     if (!s->alive[s->bid[q]]) continue;
@@ -88,21 +95,10 @@ int FN(lsm_compact_bonds)(lsm *s) {
       s->br0[nl] = s->br0[q];
       s->brb[nl] = s->brb[q];
     }
-    s->b_off1[s->bi[nl] + 1]++;
-    s->b_off2[s->bj[nl] + 1]++;
     nl++;
   }
   s->nlive = nl;
-  for (int i = 0; i < n; i++) {
-    s->b_off1[i + 1] += s->b_off1[i];
-    s->b_off2[i + 1] += s->b_off2[i];
-  }
-  int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
-  if (!fill) return lsm_fail(-2, "out of memory (bonds)");
-  memcpy(fill, s->b_off2, sizeof(int32_t) * (size_t)(n + 1));
-  for (int q = 0; q < nl; q++) s->b_idx2[fill[s->bj[q]]++] = q;
-  free(fill);
-  return bond_blocks(s);
+  return slot_incidence(s);
 }
 
 /* acceleration of particle k's first half kick along a: 0 on a velocity-driven plate axis,
