@@ -125,6 +125,7 @@ def _declare(lib):
         "lsm_kinetic": (ctypes.c_double, [vp]),
         "lsm_virial": (ctypes.c_int, [vp, c_double_p]),
         "lsm_timers": (ctypes.c_int, [vp, c_double_p]),
+        "lsm_check_lists": (ctypes.c_int, [vp]),
         "lsm_permutation": (ctypes.c_int, [vp, c_int64_p]),
         "lsm_table": (ctypes.c_int64, [vp, c_int64_p, c_int64_p, c_int64_p, ctypes.c_int64]),
     }
@@ -277,6 +278,12 @@ class Core:
         out = np.zeros((self.dim, self.dim))
         self._call("lsm_virial", _ptr(out))
         return out
+
+    def check_lists(self) -> int:
+        """Test hook: 0 when the bond slots and candidate list kept up to date after bond breaks
+        equal the lists made from scratch (else a bit mask: 1 candidates, 2 bond slots, 4 a bond
+        source block missing); leaves the lists made from scratch in place."""
+        return self._call("lsm_check_lists")
 
     def timers(self) -> dict:
         out = np.zeros(len(T_NAMES))

@@ -78,6 +78,8 @@ int64_t lsm_build_steps(lsm *s, int64_t *out, int64_t cap);
 double lsm_kinetic(lsm *s);
 int lsm_virial(lsm *s, double *out);
 int lsm_timers(lsm *s, double *out);
+/* test hook: 0 when the lists kept up to date after bond breaks equal lists made from scratch */
+int lsm_check_lists(lsm *s);
 int lsm_permutation(lsm *s, int64_t *out);
 int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap);
 

@@ -258,7 +258,7 @@ void lsm_free(lsm *s) {
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tcd); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
-  free(s->c_off1); free(s->c_ioff); free(s->toff); free(s->chist); free(s->c_inc); free(s->csrc_off); free(s->csrc);
+  free(s->c_off1); free(s->c_ioff); free(s->toff); free(s->chist); free(s->cnew); free(s->c_inc); free(s->csrc_off); free(s->csrc);
   free(s->build_steps); free(s->part);
   free(s);
 }
@@ -513,6 +513,13 @@ double lsm_kinetic(lsm *s) {
 int lsm_virial(lsm *s, double *out) {
   if (!s || !s->initialised || !out) return lsm_fail(-1, "not initialised");
   return s->dim == 2 ? lsm_virial_d2(s, out) : lsm_virial_d3(s, out);
+}
+
+/* test hook: the lists kept up to date after bond breaks against lists made from scratch
+ * (neighbours.c lsm_check_lists: 0 the same, else a bit mask of what differs) */
+int lsm_check_lists(lsm *s) {
+  if (!s || !s->initialised) return lsm_fail(-1, "not initialised");
+  return s->dim == 2 ? lsm_check_lists_d2(s) : lsm_check_lists_d3(s);
 }
 
 int lsm_timers(lsm *s, double *out) {

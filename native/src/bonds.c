@@ -18,13 +18,16 @@
  * bonds_apart: every bond's r_break >= R_i + R_j, so that a bond breaking leaves its two
  * particles apart (r > r_break: not touching), i.e. a break never adds a contact force to the
  * evaluation in which it happens. */
-static int bond_blocks(lsm *s) {
-  int32_t *first = lsm_alloc(sizeof(int32_t) * (size_t)(s->nlive > 0 ? s->nlive : 1));
-  if (!first) return lsm_fail(-2, "out of memory (bond blocks)");
-  for (int e = 0; e < s->nlive; e++) first[e] = s->bi[s->b_idx2[e]];
-  int rc = lsm_block_sources(s->n, s->b_off2, first, &s->bsrc_off, &s->bsrc, &s->bsrc_cap, s->threads);
-  free(first);
-  if (rc) return rc;
+static int bond_blocks(lsm *s, int sources) {
+  if (sources) {
+    int32_t *first = lsm_alloc(sizeof(int32_t) * (size_t)(s->nlive > 0 ? s->nlive : 1));
+    if (!first) return lsm_fail(-2, "out of memory (bond blocks)");
+    for (int e = 0; e < s->nlive; e++) first[e] = s->bi[s->b_idx2[e]];
+    int rc = lsm_block_sources(s->n, s->b_off2, first, &s->bsrc_off, &s->bsrc, &s->bsrc_cap, s->threads);
+    free(first);
+    if (rc) return rc;
+  }
+  if (!sources && s->bonds_apart) return 0; /* (removing bonds cannot undo it) */
   int apart = 1;
   for (int q = 0; q < s->nlive && apart; q++)
     if (s->breakable && !(s->brb[q] >= s->rad[s->bi[q]] + s->rad[s->bj[q]])) apart = 0;
@@ -32,8 +35,11 @@ static int bond_blocks(lsm *s) {
   return 0;
 }
 
-/* the incidence of slots [0, nlive) (sorted by bi): b_off1, b_off2, b_idx2; then the blocks */
-static int slot_incidence(lsm *s) {
+/* the incidence of slots [0, nlive) (sorted by bi): b_off1, b_off2, b_idx2; then the blocks (with
+ * sources = 0 the source blocks are kept: after breaks they are a superset, which only makes a
+ * block of the fused pass wait for, or check the breaks of, a block it no longer reads: the same
+ * forces, bit for bit) */
+static int slot_incidence(lsm *s, int sources) {
   const int n = s->n, nl = s->nlive;
   memset(s->b_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
   memset(s->b_off2, 0, sizeof(int32_t) * (size_t)(n + 1));
@@ -50,7 +56,7 @@ static int slot_incidence(lsm *s) {
   memcpy(fill, s->b_off2, sizeof(int32_t) * (size_t)(n + 1));
   for (int q = 0; q < nl; q++) s->b_idx2[fill[s->bj[q]]++] = q;
   free(fill);
-  return bond_blocks(s);
+  return bond_blocks(s, sources);
 }
 
 /* live bonds as slots sorted by internal first index (ties by user id), with their incidence */
@@ -79,7 +85,7 @@ int FN(lsm_rebuild_bonds)(lsm *s) {
     s->brb[q] = s->bu_rb[b];
   }
   free(fill);
-  return slot_incidence(s);
+  return slot_incidence(s, 1);
 }
 
 /* after breaks: the slots of the surviving bonds moved down in place, in order, which is the very
@@ -98,7 +104,7 @@ int FN(lsm_compact_bonds)(lsm *s) {
     nl++;
   }
   s->nlive = nl;
-  return slot_incidence(s);
+  return slot_incidence(s, 0);
 }
 
 /* acceleration of particle k's first half kick along a: 0 on a velocity-driven plate axis,
@@ -253,6 +259,27 @@ static int bond_forces(lsm *s, int t) {
   return any;
 }
 
+/* slot q's bond breaks: its table pair (if tabled: row bi, column bj, joined by this very bond)
+ * becomes a candidate, noted in s->cnew for lsm_candidates; out of memory: the whole list is
+ * remade instead */
+static void freed_pair(lsm *s, int64_t q) {
+  const int32_t i = s->bi[q], j = s->bj[q], b = s->bid[q];
+  for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) {
+    if (s->tj[p] != j || s->tbond[p] != b) continue;
+    if (s->ncnew == s->cnew_cap) {
+      const int64_t cap = s->cnew_cap ? 2 * s->cnew_cap : 256;
+      int32_t *nc = realloc(s->cnew, sizeof(int32_t) * (size_t)cap);
+      if (!nc) {
+        s->cand_dirty = 1;
+        return;
+      }
+      s->cnew = nc, s->cnew_cap = cap;
+    }
+    s->cnew[s->ncnew++] = (int32_t)p;
+    return;
+  }
+}
+
 /* Break the bonds marked overstretched: each is booked as released and retired (alive, broken_at);
  * the slots are not renumbered (the caller rebuilds them).  Returns the number broken. */
 int FN(lsm_break_marked)(lsm *s, int t, int with_prev) {
@@ -264,9 +291,11 @@ int FN(lsm_break_marked)(lsm *s, int t, int with_prev) {
       rel += released_energy(s, (int)q, t, s->dt, with_prev);
       s->alive[s->bid[q]] = 0;
       s->broken_at[s->bid[q]] = s->step;
+      freed_pair(s, q);
       m++;
     }
   s->released += rel;
+  if (m && s->cand_dirty != 1) s->cand_dirty = 2; /* (the candidates take in the freed pairs) */
   return m;
 }
 
@@ -276,7 +305,6 @@ int FN(lsm_bond_pass)(lsm *s, int t, int with_prev) {
   if (!bond_forces(s, t)) return 0;
   int m = FN(lsm_break_marked)(s, t, with_prev);
   if (FN(lsm_compact_bonds)(s) != 0) return -1;
-  s->cand_dirty = 1;
   bond_forces(s, t); /* the survivors, in the new slots (none is over r_break) */
   return m;
 }

@@ -124,7 +124,9 @@ struct lsm {
   uint8_t *ctouch;
   int32_t *c_off1, *c_ioff, *c_inc; /* candidates [c_off1[i], c_off1[i+1]) have ti = i; incidence as
                                        b_inc: c_inc[c_ioff[i] .. c_ioff[i+1]) = (q << 1) | (i == tj) */
-  int cand_dirty;
+  int cand_dirty;            /* 1: make the list from the table; 2: merge the pairs freed by breaks */
+  int32_t *cnew;             /* the table pairs whose bond broke since the list was made */
+  int64_t ncnew, cnew_cap;
   int32_t *csrc_off, *csrc; /* per particle block, CSR: the blocks holding the first particle of a
                                 candidate ending in it (lsm_candidates) */
   int64_t csrc_cap;
@@ -188,6 +190,7 @@ static inline double lsm_rint(double y) {
   int lsm_build_d##D(lsm *s, int initial);                              \
   int lsm_rebuild_bonds_d##D(lsm *s);                                   \
   int lsm_compact_bonds_d##D(lsm *s);                                   \
+  int lsm_check_lists_d##D(lsm *s);                                     \
   int lsm_candidates_d##D(lsm *s);                                      \
   int lsm_needs_rebuild_d##D(lsm *s, double top1, double top2);        \
   int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \

@@ -498,8 +498,7 @@ int FN(lsm_fused_end)(lsm *s, lsm_fused *f) {
     if (s->has_friction && !s->implicit) s->sliding = 0, s->e_fric = 0.0;
   }
   if (f->broke) {
-    if (FN(lsm_compact_bonds)(s) != 0) return -2;
-    s->cand_dirty = 1;
+    if (FN(lsm_compact_bonds)(s) != 0) return -2; /* (lsm_break_marked set cand_dirty) */
   }
   return gather_totals(s, &f->g, f->part, nblk);
 }

@@ -430,6 +430,7 @@ int FN(lsm_build)(lsm *s, int initial) {
     }
   }
   free(carry), free(coff), free(cidx), free(chi);
+  s->cand_dirty = 1; /* (the whole list: the table is new) */
   if (FN(lsm_candidates)(s) != 0) return -2;
   for (int a = 0; a < DIM; a++) memset(s->disp[a], 0, sizeof(double) * (size_t)n);
   if (s->builds == s->nbs_cap) {
@@ -444,88 +445,115 @@ int FN(lsm_build)(lsm *s, int initial) {
   return 0;
 }
 
-/* The candidate list: tabled pairs not joined by an intact bond, with their incidence (c_off1: the
- * candidates by first particle; c_inc: every candidate of a particle, its first ones in order, then
- * its second ones in candidate order, as for the bonds) and each particle block's source blocks.
- * In parallel, each thread a contiguous range of table rows (so of candidates): it counts its
- * candidates' second particles in its own histogram (chist), from which every thread's first slot
- * in each particle's second-side list follows (threads in order, so the lists come out in
- * candidate order); the same lists for any thread count. */
-int FN(lsm_candidates)(lsm *s) {
-  const int n = s->n;
-  if (lsm_grow_cands(s, s->P) != 0) return -2;
-  const int T = s->P >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
-  if (s->chist_T < T) {
-    free(s->chist);
-    s->chist = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1) * (size_t)T);
-    s->chist_T = s->chist ? T : 0;
-    if (!s->chist) return lsm_fail(-2, "out of memory (candidates)");
+/* The candidate list: tabled pairs not joined by an intact bond (cand, sorted by pair; c_off1: the
+ * candidates by first particle), with their incidence (c_inc: every candidate of a particle, its
+ * first ones in order, then its second ones in candidate order, as for the bonds) and each
+ * particle block's source blocks.  After bond breaks the pairs they free (s->cnew, from
+ * lsm_break_marked) are merged into the list, O(C) instead of a pass over the whole table; either
+ * way the same list.  Everything else is made from the list in parallel (cand_incidence). */
+
+/* every row's candidates from the table (in parallel: each thread its rows, counted, then filled) */
+static void cand_select(lsm *s, int T) {
+  const int n = s->n, bonds = s->has_bonds;
+#pragma omp parallel num_threads(T) if(T > 1)
+  {
+    const int th = omp_get_thread_num(), nth = omp_get_num_threads();
+    const int lo = (int)((int64_t)n * th / nth), hi = (int)((int64_t)n * (th + 1) / nth);
+    for (int i = lo; i < hi; i++) {
+      int32_t c1 = 0;
+      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) {
+        const int32_t b = bonds ? s->tbond[p] : -1;
+        c1 += !(b >= 0 && s->alive[b]);
+      }
+      s->c_off1[i + 1] = c1;
+    }
+#pragma omp barrier
+#pragma omp single
+    {
+      s->c_off1[0] = 0;
+      for (int i = 0; i < n; i++) s->c_off1[i + 1] += s->c_off1[i];
+      s->C = s->c_off1[n];
+    }
+    for (int i = lo; i < hi; i++) {
+      int32_t k = s->c_off1[i];
+      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) {
+        const int32_t b = bonds ? s->tbond[p] : -1;
+        if (!(b >= 0 && s->alive[b])) s->cand[k++] = (int32_t)p;
+      }
+    }
   }
-  int32_t *first = lsm_alloc(sizeof(int32_t) * (size_t)(s->P > 0 ? s->P : 1)); /* block sources' input */
+}
+
+static int cmp_pair(const void *x, const void *y) {
+  const int32_t a = *(const int32_t *)x, b = *(const int32_t *)y;
+  return (a > b) - (a < b);
+}
+
+/* the freed pairs (none a candidate yet) merged into cand, from the back; then c_off1 */
+static void cand_merge(lsm *s) {
+  const int n = s->n;
+  const int64_t m = s->ncnew;
+  qsort(s->cnew, (size_t)m, sizeof(int32_t), cmp_pair);
+  int64_t k = s->C - 1, u = m - 1, w = s->C + m - 1;
+  while (u >= 0) s->cand[w--] = k >= 0 && s->cand[k] > s->cnew[u] ? s->cand[k--] : s->cnew[u--];
+  s->C += m;
+  memset(s->c_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
+  for (int64_t q = 0; q < s->C; q++) s->c_off1[s->ti[s->cand[q]] + 1]++;
+  for (int i = 0; i < n; i++) s->c_off1[i + 1] += s->c_off1[i];
+}
+
+/* c_ioff, c_inc and the block sources from cand and c_off1.  In parallel, each thread a contiguous
+ * range of rows (so of candidates): it counts its candidates' second particles in its own
+ * histogram (chist), from which every thread's first slot in each particle's second-side list
+ * follows (threads in order, so the lists come out in candidate order); the same lists for any
+ * thread count. */
+static int cand_incidence(lsm *s, int T) {
+  const int n = s->n;
+  int32_t *first = lsm_alloc(sizeof(int32_t) * (size_t)(s->C > 0 ? s->C : 1)); /* block sources' input */
   int32_t *joff = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
   if (!first || !joff) {
     free(first), free(joff);
     return lsm_fail(-2, "out of memory (candidates)");
   }
-  const int bonds = s->has_bonds;
 #pragma omp parallel num_threads(T) if(T > 1)
   {
     const int th = omp_get_thread_num(), nth = omp_get_num_threads();
     const int lo = (int)((int64_t)n * th / nth), hi = (int)((int64_t)n * (th + 1) / nth);
     int32_t *h = s->chist + (size_t)(n + 1) * th;
     memset(h, 0, sizeof(int32_t) * (size_t)(n + 1));
-    /* 1. per row: its candidates (c_off1[i + 1], a count for now); per thread: second particles */
-    for (int i = lo; i < hi; i++) {
-      int32_t c1 = 0;
-      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) {
-        const int32_t b = bonds ? s->tbond[p] : -1;
-        if (b >= 0 && s->alive[b]) continue;
-        c1++;
-        h[s->tj[p]]++;
-      }
-      s->c_off1[i + 1] = c1;
-    }
+    for (int32_t k = s->c_off1[lo]; k < s->c_off1[hi]; k++) h[s->tj[s->cand[k]]]++;
 #pragma omp barrier
-    /* 2. per particle: its second-side count, then each thread's first slot in its list (after
-     *    the prefix sums, thread 0's step 2b) */
+    /* per particle: its second-side count, then each thread's first slot in its list */
 #pragma omp for schedule(static)
     for (int j = 0; j < n; j++) {
       int32_t c2 = 0;
-      for (int k = 0; k < nth; k++) c2 += s->chist[(size_t)(n + 1) * k + j];
-      s->c_ioff[j + 1] = s->c_off1[j + 1] + c2;
+      for (int t = 0; t < nth; t++) c2 += s->chist[(size_t)(n + 1) * t + j];
+      s->c_ioff[j + 1] = s->c_off1[j + 1] - s->c_off1[j] + c2;
     }
 #pragma omp single
     {
-      s->c_off1[0] = s->c_ioff[0] = 0;
-      for (int i = 0; i < n; i++) {
-        s->c_off1[i + 1] += s->c_off1[i];
-        s->c_ioff[i + 1] += s->c_ioff[i];
-      }
-      s->C = s->c_off1[n];
+      s->c_ioff[0] = 0;
+      for (int i = 0; i < n; i++) s->c_ioff[i + 1] += s->c_ioff[i];
     }
 #pragma omp for schedule(static)
     for (int j = 0; j < n; j++) {
       int32_t at = s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j]); /* after j's first-side entries */
       joff[j] = s->c_ioff[j] - s->c_off1[j];                          /* second-side entries before j */
-      for (int k = 0; k < nth; k++) {
-        int32_t *hk = s->chist + (size_t)(n + 1) * k + j, c = *hk;
-        *hk = at;
+      for (int t = 0; t < nth; t++) {
+        int32_t *ht = s->chist + (size_t)(n + 1) * t + j, c = *ht;
+        *ht = at;
         at += c;
       }
     }
     if (th == 0) joff[n] = s->c_ioff[n] - s->c_off1[n];
-    /* 3. per row: the candidates, the first-side entries, this thread's second-side entries */
+    /* per row: the first-side entries, this thread's second-side entries */
     for (int i = lo; i < hi; i++) {
-      int32_t k = s->c_off1[i], e1 = s->c_ioff[i];
-      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) {
-        const int32_t b = bonds ? s->tbond[p] : -1;
-        if (b >= 0 && s->alive[b]) continue;
-        const int32_t j = s->tj[p], e2 = h[j]++;
-        s->cand[k] = (int32_t)p;
+      int32_t e1 = s->c_ioff[i];
+      for (int32_t k = s->c_off1[i]; k < s->c_off1[i + 1]; k++) {
+        const int32_t j = s->tj[s->cand[k]], e2 = h[j]++;
         s->c_inc[e1++] = k << 1;
         s->c_inc[e2] = (k << 1) | 1;
         first[joff[j] + (e2 - (s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j])))] = i;
-        k++;
       }
     }
   }
@@ -534,7 +562,26 @@ int FN(lsm_candidates)(lsm *s) {
   int rc = lsm_block_sources(n, joff, first, &s->csrc_off, &s->csrc, &s->csrc_cap, s->threads);
   free(joff);
   free(first);
-  if (rc) return rc;
+  return rc;
+}
+
+int FN(lsm_candidates)(lsm *s) {
+  const int n = s->n;
+  const int merge = s->cand_dirty == 2 && s->ncnew <= s->P / 8;
+  if (lsm_grow_cands(s, merge ? s->C + s->ncnew : s->P) != 0) return -2;
+  const int T = s->P >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
+  if (s->chist_T < T) {
+    free(s->chist);
+    s->chist = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1) * (size_t)T);
+    s->chist_T = s->chist ? T : 0;
+    if (!s->chist) return lsm_fail(-2, "out of memory (candidates)");
+  }
+  if (merge)
+    cand_merge(s);
+  else
+    cand_select(s, T);
+  s->ncnew = 0;
+  if (cand_incidence(s, T) != 0) return -2;
   s->cand_dirty = 0;
   return 0;
 }
@@ -552,4 +599,63 @@ int FN(lsm_needs_rebuild)(lsm *s, double top1, double top2) {
     any |= !(dist < s->alpha * s->rad[i]);
   }
   return any;
+}
+
+/* Test hook (lsm_check_lists): the incremental lists against lists made from scratch.  The slots
+ * compacted after breaks against lsm_rebuild_bonds, the candidates merged after breaks against
+ * the whole table; the kept bond source blocks must hold the exact ones.  Returns a bit mask: 1
+ * candidates differ, 2 bond slots differ, 4 a bond source is missing; -2 out of memory.  The
+ * state is left with the lists from scratch (the same lists when it returns 0). */
+static int differs(const void *a, const void *b, size_t bytes) { return bytes && memcmp(a, b, bytes) != 0; }
+
+static void *copy_of(const void *src, size_t bytes) {
+  void *d = malloc(bytes ? bytes : 1);
+  if (d && bytes) memcpy(d, src, bytes);
+  return d;
+}
+
+int FN(lsm_check_lists)(lsm *s) {
+  const int n = s->n;
+  const int64_t nblk = lsm_nblocks(n), nl = s->nlive;
+  const size_t in = sizeof(int32_t) * (size_t)(n + 1);
+  int bad = 0;
+  /* candidates: first the pending update (after breaks in the last evaluation, the next one merges) */
+  if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
+  const int64_t C = s->C;
+  int32_t *cand = copy_of(s->cand, sizeof(int32_t) * (size_t)C), *o1 = copy_of(s->c_off1, in),
+          *io = copy_of(s->c_ioff, in), *inc = copy_of(s->c_inc, sizeof(int32_t) * (size_t)(2 * C)),
+          *so = copy_of(s->csrc_off, sizeof(int32_t) * (size_t)(nblk + 1));
+  int32_t *src = so ? copy_of(s->csrc, sizeof(int32_t) * (size_t)so[nblk]) : NULL;
+  int rc = cand && o1 && io && inc && so && src ? 0 : -2;
+  if (!rc) {
+    s->cand_dirty = 1;
+    rc = FN(lsm_candidates)(s);
+  }
+  if (!rc && (s->C != C || differs(cand, s->cand, sizeof(int32_t) * (size_t)C) || differs(o1, s->c_off1, in) ||
+              differs(io, s->c_ioff, in) || differs(inc, s->c_inc, sizeof(int32_t) * (size_t)(2 * C)) ||
+              differs(so, s->csrc_off, sizeof(int32_t) * (size_t)(nblk + 1)) ||
+              differs(src, s->csrc, sizeof(int32_t) * (size_t)so[nblk])))
+    bad |= 1;
+  free(cand), free(o1), free(io), free(inc), free(so), free(src);
+  if (rc || !s->has_bonds) return rc ? rc : bad;
+  /* bond slots */
+  const size_t qi = sizeof(int32_t) * (size_t)nl, qd = sizeof(double) * (size_t)nl;
+  int32_t *bi = copy_of(s->bi, qi), *bj = copy_of(s->bj, qi), *bid = copy_of(s->bid, qi),
+          *b1 = copy_of(s->b_off1, in), *b2 = copy_of(s->b_off2, in), *bx = copy_of(s->b_idx2, qi),
+          *bo = copy_of(s->bsrc_off, sizeof(int32_t) * (size_t)(nblk + 1));
+  double *r0 = copy_of(s->br0, qd), *rb = copy_of(s->brb, qd);
+  int32_t *bs = bo ? copy_of(s->bsrc, sizeof(int32_t) * (size_t)bo[nblk]) : NULL;
+  rc = bi && bj && bid && b1 && b2 && bx && bo && r0 && rb && bs ? FN(lsm_rebuild_bonds)(s) : -2;
+  if (!rc && (s->nlive != nl || differs(bi, s->bi, qi) || differs(bj, s->bj, qi) || differs(bid, s->bid, qi) ||
+              differs(b1, s->b_off1, in) || differs(b2, s->b_off2, in) || differs(bx, s->b_idx2, qi) ||
+              differs(r0, s->br0, qd) || differs(rb, s->brb, qd)))
+    bad |= 2;
+  for (int64_t b = 0; !rc && b < nblk; b++) /* every exact source of block b among the kept ones */
+    for (int32_t e = s->bsrc_off[b]; e < s->bsrc_off[b + 1]; e++) {
+      int found = 0;
+      for (int32_t k = bo[b]; k < bo[b + 1] && !found; k++) found = bs[k] == s->bsrc[e];
+      if (!found) bad |= 4;
+    }
+  free(bi), free(bj), free(bid), free(b1), free(b2), free(bx), free(bo), free(r0), free(rb), free(bs);
+  return rc ? rc : bad;
 }
