@@ -19,6 +19,8 @@ from __future__ import annotations
 import gc
 import math
 
+import numpy as np
+
 from . import harness as H
 from .native_throughput import SCENES, _rate
 
@@ -208,6 +210,56 @@ def _linearity(rows, configs):
     return table, notes
 
 
+FRACTURE = {True: 4_000, False: 100_000}  # lattice size of the bond-breaking measurement
+
+
+def measure_fracture(ctx):
+    """What bond breaking costs (native): the 2D lattice of ``lattice2d`` with random velocities
+    that break bonds in a good share of the steps (break_strain 0.03), against the same lattice
+    with bonds that never break here (break_strain 0.1), at 1..T threads, in alternating rounds of
+    the same steps (every configuration follows the same trajectory).  Reported per round: rates,
+    bonds broken, and the ratio fracturing / intact (1 = a break costs nothing)."""
+    import dataclasses
+
+    from lattice_solid import Simulation
+    from .native_throughput import lattice2d
+    n = FRACTURE[ctx.quick]
+    base = lattice2d(n)
+    rng_scene = base.replace(velocity=np.random.default_rng(7).normal(0.0, 0.012, base.velocity.shape)).validate()
+    scenes = {"fracturing": rng_scene.replace(params=dataclasses.replace(rng_scene.params, break_strain=0.03)).validate(),
+              "intact": rng_scene}
+    sims = {f"{k}_native_{p}": Simulation(sc, backend="native", threads=p)
+            for k, sc in scenes.items() for p in ctx.thread_counts()}
+    steps = 20 if ctx.quick else 50
+    for sim in sims.values():
+        sim.engine.advance(5)
+
+    def runner(name):
+        sim = sims[name]
+
+        def go():
+            before = int((~sim.engine.bonds_alive()).sum())
+            w, c = _rate(sim, steps)
+            return {"rate": w, "cpu_rate": c, "broken": int((~sim.engine.bonds_alive()).sum()) - before}
+        return go
+
+    reps = ctx.reps(3, 6)
+    rounds = H.alternate({name: runner(name) for name in sims}, reps)
+    out = {"particles": rng_scene.n, "steps_per_round": steps, "rounds": reps, "configs": {}}
+    for p in ctx.thread_counts():
+        f, i = rounds[f"fracturing_native_{p}"], rounds[f"intact_native_{p}"]
+        key = "rate" if p > 1 else "cpu_rate"
+        out["configs"][f"native_{p}"] = {
+            "fracturing_particle_steps_per_second": H.summarize([r[key] for r in f]),
+            "intact_particle_steps_per_second": H.summarize([r[key] for r in i]),
+            "fracturing_over_intact": H.paired_ratio([r[key] for r in f], [r[key] for r in i]),
+            "bonds_broken_per_round": [r["broken"] for r in f],
+            "intact_bonds_broken": sum(r["broken"] for r in i)}
+    del sims
+    gc.collect()
+    return out
+
+
 def run(ctx) -> dict:
     sizes = QUICK_SIZES if ctx.quick else FULL_SIZES
     rows, notes = [], []
@@ -219,6 +271,12 @@ def run(ctx) -> dict:
             ctx.log(f"  {key:18s} N={r['particles']:8d}  " + "  ".join(
                 f"{k} {H.fmt(H.med(v))}" for k, v in ps.items()) + " particle-steps/s")
     configs = ["reference"] + [f"native_{p}" for p in ctx.thread_counts()] if H.native_available() else ["reference"]
+    fracture = measure_fracture(ctx) if H.native_available() else {"skipped": "native backend not built"}
+    for c, fr in fracture.get("configs", {}).items():
+        notes.append(f"bond breaking ({fracture['particles']} lattice, {c}): {H.fmt(H.med(fr['fracturing_particle_steps_per_second']))} "
+                     f"particle-steps/s with {sum(fr['bonds_broken_per_round'])} bonds breaking over "
+                     f"{fracture['rounds'] * fracture['steps_per_round']} steps vs {H.fmt(H.med(fr['intact_particle_steps_per_second']))} "
+                     f"intact: x{H.fmt(H.med(fr['fracturing_over_intact']))}")
     lin, lin_notes = _linearity(rows, configs)
     notes += lin_notes
     if not H.native_available():
@@ -300,5 +358,5 @@ def run(ctx) -> dict:
     notes.append("linearity notes use ns per particle-step per CPU second of the calling thread for the reference "
                  "and native_1 (immune to other processes), wall clock for more threads")
     return {"results": {"runs": rows, "ns_per_particle_step_vs_n": lin, "native_vs_reference": headline,
-                        "peers": peer_notes},
+                        "peers": peer_notes, "bond_breaking": fracture},
             "table": {"columns": cols, "rows": trows}, "plots": [plot], "notes": notes}
