@@ -16,7 +16,7 @@ from lattice_solid.benchmarks import SUITES
 
 # the keys of each suite's "results" that downstream readers (the README's figures) rely on
 RESULT_KEYS = {
-    "throughput": ("runs", "ns_per_particle_step_vs_n", "native_vs_reference", "peers"),
+    "throughput": ("runs", "ns_per_particle_step_vs_n", "native_vs_reference", "peers", "bond_breaking"),
     "parallel": ("runs", "parallel_fraction", "paper", "threads"),
     "work-precision": ("cases",),
     "stability": ("cases", "limits", "growth_factor"),
@@ -82,6 +82,9 @@ def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
     assert res["plots"] and all((out / p).is_file() and (out / p).stat().st_size > 0 for p in res["plots"])
     assert res["table"]["columns"][0] in printed  # the table is printed
     _check_peers(suite, res["results"])  # the peer parts: present where installed, else skipped with the reason
+    if suite == "throughput":  # the bond-breaking comparison: bonds break in one lattice, never in the other
+        for c, fr in res["results"]["bond_breaking"]["configs"].items():
+            assert sum(fr["bonds_broken_per_round"]) > 0 and fr["intact_bonds_broken"] == 0, (c, fr)
 
 
 def test_peer_hook_reports_refusals_and_missing_peers_as_skipped(monkeypatch):
