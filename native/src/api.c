@@ -108,6 +108,16 @@ int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t *
   return err ? lsm_fail(-2, "out of memory") : 0;
 }
 
+/* T per-thread histograms of n + 1 counts (s->chist, grown when more threads ask), or NULL */
+int32_t *lsm_histograms(lsm *s, int T) {
+  if (s->chist_T < T) {
+    free(s->chist);
+    s->chist = lsm_alloc(sizeof(int32_t) * (size_t)(s->n + 1) * (size_t)T);
+    s->chist_T = s->chist ? T : 0;
+  }
+  return s->chist;
+}
+
 int lsm_grow_pairs(lsm *s, int64_t P) {
   if (P <= s->Pcap) return 0;
   int64_t cap = P + P / 4 + 16;
@@ -258,7 +268,8 @@ void lsm_free(lsm *s) {
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tcd); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
-  free(s->c_off1); free(s->c_ioff); free(s->toff); free(s->chist); free(s->cnew); free(s->c_inc); free(s->csrc_off); free(s->csrc);
+  free(s->c_off1); free(s->c_ioff); free(s->toff); free(s->chist); free(s->cnew);
+  free(s->sp_bi); free(s->sp_bj); free(s->sp_bid); free(s->sp_br0); free(s->sp_brb); free(s->c_inc); free(s->csrc_off); free(s->csrc);
   free(s->build_steps); free(s->part);
   free(s);
 }

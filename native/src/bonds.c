@@ -38,24 +38,49 @@ static int bond_blocks(lsm *s, int sources) {
 /* the incidence of slots [0, nlive) (sorted by bi): b_off1, b_off2, b_idx2; then the blocks (with
  * sources = 0 the source blocks are kept: after breaks they are a superset, which only makes a
  * block of the fused pass wait for, or check the breaks of, a block it no longer reads: the same
- * forces, bit for bit) */
+ * forces, bit for bit).  In parallel, each thread a contiguous range of slots: b_off1 from the
+ * places where bi changes; the slots of each second particle counted in per-thread histograms,
+ * whose prefix sums give every thread its first place in each particle's b_idx2 list (threads in
+ * slot order, so each list is ascending): the same lists for any thread count. */
 static int slot_incidence(lsm *s, int sources) {
   const int n = s->n, nl = s->nlive;
-  memset(s->b_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
-  memset(s->b_off2, 0, sizeof(int32_t) * (size_t)(n + 1));
-  for (int q = 0; q < nl; q++) {
-    s->b_off1[s->bi[q] + 1]++;
-    s->b_off2[s->bj[q] + 1]++;
+  const int T = nl >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
+  if (!lsm_histograms(s, T)) return lsm_fail(-2, "out of memory (bonds)");
+#pragma omp parallel num_threads(T) if(T > 1)
+  {
+    const int th = omp_get_thread_num(), nth = omp_get_num_threads();
+    const int q0 = (int)((int64_t)nl * th / nth), q1 = (int)((int64_t)nl * (th + 1) / nth);
+    int32_t *h = s->chist + (size_t)(n + 1) * th;
+    memset(h, 0, sizeof(int32_t) * (size_t)(n + 1));
+    for (int q = q0; q < q1; q++) { /* b_off1[i] = the first slot with bi >= i */
+      for (int i = q == 0 ? 0 : s->bi[q - 1] + 1; i <= s->bi[q]; i++) s->b_off1[i] = q;
+      h[s->bj[q]]++;
+    }
+    if (th == nth - 1)
+      for (int i = nl == 0 ? 0 : s->bi[nl - 1] + 1; i <= n; i++) s->b_off1[i] = nl;
+#pragma omp barrier
+#pragma omp for schedule(static)
+    for (int j = 0; j < n; j++) {
+      int32_t c = 0;
+      for (int t = 0; t < nth; t++) c += s->chist[(size_t)(n + 1) * t + j];
+      s->b_off2[j + 1] = c;
+    }
+#pragma omp single
+    {
+      s->b_off2[0] = 0;
+      for (int j = 0; j < n; j++) s->b_off2[j + 1] += s->b_off2[j];
+    }
+#pragma omp for schedule(static)
+    for (int j = 0; j < n; j++) {
+      int32_t at = s->b_off2[j];
+      for (int t = 0; t < nth; t++) {
+        int32_t *ht = s->chist + (size_t)(n + 1) * t + j, c = *ht;
+        *ht = at;
+        at += c;
+      }
+    }
+    for (int q = q0; q < q1; q++) s->b_idx2[h[s->bj[q]]++] = q;
   }
-  for (int i = 0; i < n; i++) {
-    s->b_off1[i + 1] += s->b_off1[i];
-    s->b_off2[i + 1] += s->b_off2[i];
-  }
-  int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
-  if (!fill) return lsm_fail(-2, "out of memory (bonds)");
-  memcpy(fill, s->b_off2, sizeof(int32_t) * (size_t)(n + 1));
-  for (int q = 0; q < nl; q++) s->b_idx2[fill[s->bj[q]]++] = q;
-  free(fill);
   return bond_blocks(s, sources);
 }
 
@@ -88,22 +113,65 @@ int FN(lsm_rebuild_bonds)(lsm *s) {
   return slot_incidence(s, 1);
 }
 
-/* after breaks: the slots of the surviving bonds moved down in place, in order, which is the very
- * slot list lsm_rebuild_bonds makes from them, without its passes over every user bond */
+/* after breaks: the slots of the surviving bonds, in order, which is the very slot list
+ * lsm_rebuild_bonds makes from them, without its passes over every user bond.  One thread: moved
+ * down in place; more: each thread its range of slots, counted, then copied into the spare slot
+ * arrays from its offset (the sum of the counts before it), which then swap with the slots */
 int FN(lsm_compact_bonds)(lsm *s) {
-  int nl = 0;
-  for (int q = 0; q < s->nlive; q++) {
-    if (!s->alive[s->bid[q]]) continue;
-    if (nl != q) {
-      s->bi[nl] = s->bi[q];
-      s->bj[nl] = s->bj[q];
-      s->bid[nl] = s->bid[q];
-      s->br0[nl] = s->br0[q];
-      s->brb[nl] = s->brb[q];
-    }
-    nl++;
+  const int nl0 = s->nlive;
+  const int T = nl0 >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
+  if (T > 1 && !s->sp_bi) {
+    const size_t nb = (size_t)(s->nb > 0 ? s->nb : 1);
+    s->sp_bi = lsm_alloc(sizeof(int32_t) * nb), s->sp_bj = lsm_alloc(sizeof(int32_t) * nb);
+    s->sp_bid = lsm_alloc(sizeof(int32_t) * nb);
+    s->sp_br0 = lsm_alloc(sizeof(double) * nb), s->sp_brb = lsm_alloc(sizeof(double) * nb);
+    if (!s->sp_bi || !s->sp_bj || !s->sp_bid || !s->sp_br0 || !s->sp_brb) return lsm_fail(-2, "out of memory (bonds)");
   }
-  s->nlive = nl;
+  if (T == 1) {
+    int nl = 0;
+    for (int q = 0; q < nl0; q++) {
+      if (!s->alive[s->bid[q]]) continue;
+      if (nl != q) {
+        s->bi[nl] = s->bi[q];
+        s->bj[nl] = s->bj[q];
+        s->bid[nl] = s->bid[q];
+        s->br0[nl] = s->br0[q];
+        s->brb[nl] = s->brb[q];
+      }
+      nl++;
+    }
+    s->nlive = nl;
+    return slot_incidence(s, 0);
+  }
+  int *cnt = malloc(sizeof(int) * (size_t)T), total = 0;
+  if (!cnt) return lsm_fail(-2, "out of memory (bonds)");
+#pragma omp parallel num_threads(T)
+  {
+    const int th = omp_get_thread_num(), nth = omp_get_num_threads();
+    const int q0 = (int)((int64_t)nl0 * th / nth), q1 = (int)((int64_t)nl0 * (th + 1) / nth);
+    int c = 0;
+    for (int q = q0; q < q1; q++) c += s->alive[s->bid[q]] != 0;
+    cnt[th] = c;
+#pragma omp barrier
+    int w = 0;
+    for (int t = 0; t < th; t++) w += cnt[t];
+    if (th == nth - 1) total = w + c;
+    for (int q = q0; q < q1; q++) {
+      if (!s->alive[s->bid[q]]) continue;
+      s->sp_bi[w] = s->bi[q], s->sp_bj[w] = s->bj[q], s->sp_bid[w] = s->bid[q];
+      s->sp_br0[w] = s->br0[q], s->sp_brb[w] = s->brb[q];
+      w++;
+    }
+  }
+  int32_t *ti;
+  double *td;
+  ti = s->bi, s->bi = s->sp_bi, s->sp_bi = ti;
+  ti = s->bj, s->bj = s->sp_bj, s->sp_bj = ti;
+  ti = s->bid, s->bid = s->sp_bid, s->sp_bid = ti;
+  td = s->br0, s->br0 = s->sp_br0, s->sp_br0 = td;
+  td = s->brb, s->brb = s->sp_brb, s->sp_brb = td;
+  free(cnt);
+  s->nlive = total;
   return slot_incidence(s, 0);
 }
 

@@ -92,6 +92,8 @@ struct lsm {
   double bonds_r0, bonds_rb;
   int32_t *bi, *bj, *bid;
   double *br0, *brb, *ub;
+  int32_t *sp_bi, *sp_bj, *sp_bid; /* spare slot arrays (nb each, made at the first parallel */
+  double *sp_br0, *sp_brb;         /* compaction): the compacted slots go there, then swap */
   double *fbv; /* (nlive * dim) force of slot q on bi, interleaved: fbv[q * dim + a] (one cache line per
                  bond for the gather's scattered second side) */
   uint8_t *bover;
@@ -155,6 +157,7 @@ int lsm_grow_cands(lsm *s, int64_t C);
 double *lsm_partials(lsm *s, int64_t nblocks);
 int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
                       int64_t *cap, int threads);
+int32_t *lsm_histograms(lsm *s, int T);
 
 /* the buffer after b (three rotate) */
 static inline int lsm_next(int b) { return b == 2 ? 0 : b + 1; }

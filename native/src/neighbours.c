@@ -566,16 +566,10 @@ static int cand_incidence(lsm *s, int T) {
 }
 
 int FN(lsm_candidates)(lsm *s) {
-  const int n = s->n;
   const int merge = s->cand_dirty == 2 && s->ncnew <= s->P / 8;
   if (lsm_grow_cands(s, merge ? s->C + s->ncnew : s->P) != 0) return -2;
   const int T = s->P >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
-  if (s->chist_T < T) {
-    free(s->chist);
-    s->chist = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1) * (size_t)T);
-    s->chist_T = s->chist ? T : 0;
-    if (!s->chist) return lsm_fail(-2, "out of memory (candidates)");
-  }
+  if (!lsm_histograms(s, T)) return lsm_fail(-2, "out of memory (candidates)");
   if (merge)
     cand_merge(s);
   else
