@@ -92,7 +92,7 @@ int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t *
       so[0] = 0;
       for (int64_t b = 0; b < nblk; b++) so[b + 1] += so[b];
       if (!err && so[nblk] > *cap) {
-        int64_t nc = so[nblk] + so[nblk] / 4 + 256;
+        int64_t nc = (int64_t)so[nblk] + so[nblk] / 4 + 256;
         int32_t *ns = realloc(*src, sizeof(int32_t) * (size_t)nc);
         if (ns) *src = ns, *cap = nc;
         else err = 1;
@@ -444,6 +444,7 @@ int lsm_set_threads(lsm *s, int threads) {
 int lsm_advance(lsm *s, int64_t nsteps, int64_t *info, double *value) {
   if (!s || !s->initialised) return lsm_fail(-1, "not initialised");
   if (!info || !value) return lsm_fail(-1, "null argument");
+  if (s->failed == 2) return lsm_fail(-1, "this engine ran out of memory in a step; start a new simulation");
   if (s->failed) return lsm_fail(-1, "this engine stopped on a blow-up; start a new simulation");
   if (nsteps < 0) return lsm_fail(-1, "nsteps = %lld: must be >= 0", (long long)nsteps);
   return s->dim == 2 ? lsm_advance_d2(s, nsteps, info, value) : lsm_advance_d3(s, nsteps, info, value);

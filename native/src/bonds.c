@@ -87,6 +87,7 @@ static int slot_incidence(lsm *s, int sources) {
 /* live bonds as slots sorted by internal first index (ties by user id), with their incidence */
 int FN(lsm_rebuild_bonds)(lsm *s) {
   const int n = s->n;
+  s->bonds_dirty = 0;
   int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1)); /* slots before first index i */
   if (!fill) return lsm_fail(-2, "out of memory (bonds)");
   int nl = 0;
@@ -118,13 +119,16 @@ int FN(lsm_rebuild_bonds)(lsm *s) {
  * down in place; more: each thread its range of slots, counted, then copied into the spare slot
  * arrays from its offset (the sum of the counts before it), which then swap with the slots */
 int FN(lsm_compact_bonds)(lsm *s) {
+  s->bonds_dirty = 0;
   const int nl0 = s->nlive;
   const int T = nl0 >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
-  if (T > 1 && !s->sp_bi) {
+  if (T > 1) { /* (each made when missing: an earlier call may have run out of memory half way) */
     const size_t nb = (size_t)(s->nb > 0 ? s->nb : 1);
-    s->sp_bi = lsm_alloc(sizeof(int32_t) * nb), s->sp_bj = lsm_alloc(sizeof(int32_t) * nb);
-    s->sp_bid = lsm_alloc(sizeof(int32_t) * nb);
-    s->sp_br0 = lsm_alloc(sizeof(double) * nb), s->sp_brb = lsm_alloc(sizeof(double) * nb);
+    if (!s->sp_bi) s->sp_bi = lsm_alloc(sizeof(int32_t) * nb);
+    if (!s->sp_bj) s->sp_bj = lsm_alloc(sizeof(int32_t) * nb);
+    if (!s->sp_bid) s->sp_bid = lsm_alloc(sizeof(int32_t) * nb);
+    if (!s->sp_br0) s->sp_br0 = lsm_alloc(sizeof(double) * nb);
+    if (!s->sp_brb) s->sp_brb = lsm_alloc(sizeof(double) * nb);
     if (!s->sp_bi || !s->sp_bj || !s->sp_bid || !s->sp_br0 || !s->sp_brb) return lsm_fail(-2, "out of memory (bonds)");
   }
   if (T == 1) {
@@ -353,6 +357,7 @@ static void freed_pair(lsm *s, int64_t q) {
 int FN(lsm_break_marked)(lsm *s, int t, int with_prev) {
   double rel = 0.0;
   int m = 0;
+  const int64_t freed0 = s->ncnew;
   for (int64_t q = 0; q < s->nlive; q++)
     if (s->bover[q]) {
       s->bover[q] = 0;
@@ -363,7 +368,7 @@ int FN(lsm_break_marked)(lsm *s, int t, int with_prev) {
       m++;
     }
   s->released += rel;
-  if (m && s->cand_dirty != 1) s->cand_dirty = 2; /* (the candidates take in the freed pairs) */
+  if (s->ncnew > freed0 && s->cand_dirty != 1) s->cand_dirty = 2; /* (the candidates take in the freed pairs) */
   return m;
 }
 

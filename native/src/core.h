@@ -127,6 +127,8 @@ struct lsm {
   int32_t *c_off1, *c_ioff, *c_inc; /* candidates [c_off1[i], c_off1[i+1]) have ti = i; incidence as
                                        b_inc: c_inc[c_ioff[i] .. c_ioff[i+1]) = (q << 1) | (i == tj) */
   int cand_dirty;            /* 1: make the list from the table; 2: merge the pairs freed by breaks */
+  int bonds_dirty;           /* broken bonds still hold slots (a break inside the thread team: the
+                                slots are compacted after it, lsm_settle_bonds) */
   int32_t *cnew;             /* the table pairs whose bond broke since the list was made */
   int64_t ncnew, cnew_cap;
   int32_t *csrc_off, *csrc; /* per particle block, CSR: the blocks holding the first particle of a

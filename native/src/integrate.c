@@ -497,8 +497,11 @@ int FN(lsm_fused_end)(lsm *s, lsm_fused *f) {
     s->contacts = 0;
     if (s->has_friction && !s->implicit) s->sliding = 0, s->e_fric = 0.0;
   }
-  if (f->broke) {
-    if (FN(lsm_compact_bonds)(s) != 0) return -2; /* (lsm_break_marked set cand_dirty) */
+  if (f->broke) { /* (lsm_break_marked set cand_dirty when pairs were freed) */
+    if (omp_in_parallel())
+      s->bonds_dirty = 1; /* thread 0 of the thread team: compacted after it, where it runs in parallel */
+    else if (FN(lsm_compact_bonds)(s) != 0)
+      return -2;
   }
   return gather_totals(s, &f->g, f->part, nblk);
 }
@@ -507,6 +510,7 @@ int FN(lsm_fused_end)(lsm *s, lsm_fused *f) {
 int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to) {
   double t0 = omp_get_wtime();
   int bad;
+  if (s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) return -2;
   if (lsm_bonds_fusable(s)) { /* (kick 2 too, unless an implicit solve or a force-driven plate comes first) */
     if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
     lsm_fused f;

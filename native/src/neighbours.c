@@ -180,6 +180,8 @@ static int cell_stencil(const grid_t *g, const int *periodic, int64_t c, int64_t
 
 int FN(lsm_build)(lsm *s, int initial) {
   const int n = s->n, T = s->threads;
+  s->cand_dirty = 1; /* (the freed pairs index the old table: the list is remade, even after an error) */
+  s->ncnew = 0;
   const int t = initial ? s->cur : lsm_next(s->cur); /* buffer holding the positions of this build */
   double t0 = omp_get_wtime();
   /* 1. friction history of the current contacts, keyed by user pair */
@@ -613,6 +615,7 @@ int FN(lsm_check_lists)(lsm *s) {
   const int64_t nblk = lsm_nblocks(n), nl = s->nlive;
   const size_t in = sizeof(int32_t) * (size_t)(n + 1);
   int bad = 0;
+  if (s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) return -2;
   /* candidates: first the pending update (after breaks in the last evaluation, the next one merges) */
   if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
   const int64_t C = s->C;

@@ -162,7 +162,8 @@ static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t 
   if ((*rc = step_begin(s, k, info, value)) != 0) return 1;
   /* a rebuild (the criterion's exact test is a parallel loop), new candidates after a break: outside */
   const int drift_to = *it + 1 < nsteps ? lsm_next(k->t) : -1;
-  if (lsm_rebuild_possible(s, k->top1, k->top2) || s->cand_dirty || !lsm_fused_ok(s)) return *begun = 1, 1;
+  if (lsm_rebuild_possible(s, k->top1, k->top2) || s->cand_dirty || s->bonds_dirty || !lsm_fused_ok(s))
+    return *begun = 1, 1;
   *tf = omp_get_wtime();
   FN(lsm_fused_begin)(s, f, k->t, k->dt, 1, 1, drift_to);
   return 0;
@@ -172,6 +173,7 @@ static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t 
 static int team_steps(lsm *s, step_ctx *k, int64_t *it, int64_t nsteps, int drift_to, int *begun,
                       int64_t *info, double *value) {
   double tf = omp_get_wtime(); /* (the forces' timer: lsm_forces books the candidates there too) */
+  if (s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) return -2;
   if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
   lsm_fused f;
   lsm_barrier bar;
@@ -221,6 +223,8 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     it++;
   }
   s->pend = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
+  if (rc >= 0 && s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) rc = -2; /* (what Python reads: live slots) */
+  if (rc == -2) s->failed = 2; /* out of memory half way through a step: the state is not consistent */
   s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
   return rc;
 }
