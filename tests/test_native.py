@@ -205,8 +205,9 @@ def test_thread_count_independence(kind):
 def test_lists_kept_after_breaks_equal_lists_from_scratch(dim):
     """After bond breaks the core compacts the bond slots and merges the freed pairs into the
     candidate list instead of making both from scratch: after every few steps of a fracturing
-    run (thousands of breaks, a few to hundreds a step, on 2 threads) they must be exactly the
-    lists made from scratch, and the bond source blocks it keeps must hold the exact ones."""
+    run (hundreds to thousands of breaks, on 2 threads, through the thread team) they must be
+    exactly the lists made from scratch, and the bond source blocks it keeps must hold the exact
+    ones."""
     if dim == 2:
         scene = triangular_lattice(72, 60, periodic=(True, True), random_velocity=0.1, seed=4,
                                    params=Params(break_strain=0.02, dt=0.05))
@@ -214,14 +215,14 @@ def test_lists_kept_after_breaks_equal_lists_from_scratch(dim):
         scene = fcc_lattice(9, 9, 9, periodic=(True, True, True), random_velocity=0.06, seed=2,
                             params=Params(break_strain=0.05, dt=0.05))
     e = NativeEngine(scene, threads=2)
-    broken, steps_with_breaks = 0, 0
+    broken, calls_with_breaks = 0, 0
     for _ in range(60):
         e.advance(4)
         now = int((~e.bonds_alive()).sum())
-        steps_with_breaks += now > broken
+        calls_with_breaks += now > broken
         broken = now
         assert e.core.check_lists() == 0
-    assert broken > 500 and steps_with_breaks > 20
+    assert broken > 500 and calls_with_breaks > 20
 
 
 @pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring", "fcc_damped"])

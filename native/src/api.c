@@ -34,10 +34,6 @@ void *lsm_alloc(size_t bytes) { return calloc(1, bytes ? bytes : 1); }
     (ptr) = np_;                                                                 \
   } while (0)
 
-/* The source blocks of each particle block for the fused force pass (integrate.c lsm_fused_run):
- * for block b, the distinct blocks of first[e] over its particles i and e in [off[i], off[i+1])
- * (the first particles of the pairs whose second particle is i), in order of appearance.  CSR
- * into *src_off (nblk + 1) and *src (grown as needed, capacity *cap). */
 /* the distinct blocks of first[off[i] ..) over the particles i of block b, in order of first
  * appearance, into out (when given); returns their count.  mark: nblk stamps, b + 1 = seen */
 static int64_t sources_of(int n, int64_t b, const int32_t *off, const int32_t *first, int32_t *mark, int32_t *out) {
@@ -54,6 +50,11 @@ static int64_t sources_of(int n, int64_t b, const int32_t *off, const int32_t *f
   return m;
 }
 
+/* The source blocks of each particle block for the fused force pass (integrate.c lsm_fused_run):
+ * for block b, the distinct blocks of first[e] over its particles i and e in [off[i], off[i+1])
+ * (the first particles of the pairs whose second particle is i), in order of appearance.  CSR
+ * into *src_off (nblk + 1) and *src (grown as needed, capacity *cap); each block on its own, so the
+ * same lists for any thread count. */
 int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
                       int64_t *cap, int threads) {
   const int64_t nblk = lsm_nblocks(n);
@@ -76,7 +77,7 @@ int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t *
     free(mark);
     return 0;
   }
-  /* per block (each on its own: any thread count gives the same lists): count, then fill */
+  /* in parallel: every block's count, then every block's list from its offset */
 #pragma omp parallel num_threads(threads)
   {
     int32_t *mark = calloc((size_t)(nblk > 0 ? nblk : 1), sizeof(int32_t));
@@ -89,7 +90,6 @@ int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t *
       if (mark) so[b + 1] = (int32_t)sources_of(n, b, off, first, mark, NULL);
 #pragma omp single
     {
-      so[0] = 0;
       for (int64_t b = 0; b < nblk; b++) so[b + 1] += so[b];
       if (!err && so[nblk] > *cap) {
         int64_t nc = (int64_t)so[nblk] + so[nblk] / 4 + 256;

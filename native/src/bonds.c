@@ -60,25 +60,14 @@ static int slot_incidence(lsm *s, int sources) {
       for (int i = nl == 0 ? 0 : s->bi[nl - 1] + 1; i <= n; i++) s->b_off1[i] = nl;
 #pragma omp barrier
 #pragma omp for schedule(static)
-    for (int j = 0; j < n; j++) {
-      int32_t c = 0;
-      for (int t = 0; t < nth; t++) c += s->chist[(size_t)(n + 1) * t + j];
-      s->b_off2[j + 1] = c;
-    }
+    for (int j = 0; j < n; j++) s->b_off2[j + 1] = lsm_hist_total(s->chist, n, nth, j);
 #pragma omp single
     {
       s->b_off2[0] = 0;
       for (int j = 0; j < n; j++) s->b_off2[j + 1] += s->b_off2[j];
     }
 #pragma omp for schedule(static)
-    for (int j = 0; j < n; j++) {
-      int32_t at = s->b_off2[j];
-      for (int t = 0; t < nth; t++) {
-        int32_t *ht = s->chist + (size_t)(n + 1) * t + j, c = *ht;
-        *ht = at;
-        at += c;
-      }
-    }
+    for (int j = 0; j < n; j++) lsm_hist_places(s->chist, n, nth, j, s->b_off2[j]);
     for (int q = q0; q < q1; q++) s->b_idx2[h[s->bj[q]]++] = q;
   }
   return bond_blocks(s, sources);
@@ -352,8 +341,9 @@ static void freed_pair(lsm *s, int64_t q) {
   }
 }
 
-/* Break the bonds marked overstretched: each is booked as released and retired (alive, broken_at);
- * the slots are not renumbered (the caller rebuilds them).  Returns the number broken. */
+/* Break the bonds marked overstretched: each is booked as released and retired (alive, broken_at),
+ * the table pair it frees noted for the candidates; the slots are not renumbered (the caller
+ * compacts them, lsm_compact_bonds).  Returns the number broken. */
 int FN(lsm_break_marked)(lsm *s, int t, int with_prev) {
   double rel = 0.0;
   int m = 0;

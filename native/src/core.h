@@ -128,13 +128,14 @@ struct lsm {
                                        b_inc: c_inc[c_ioff[i] .. c_ioff[i+1]) = (q << 1) | (i == tj) */
   int cand_dirty;            /* 1: make the list from the table; 2: merge the pairs freed by breaks */
   int bonds_dirty;           /* broken bonds still hold slots (a break inside the thread team: the
-                                slots are compacted after it, lsm_settle_bonds) */
+                                slots are compacted after it, before the next evaluation) */
   int32_t *cnew;             /* the table pairs whose bond broke since the list was made */
   int64_t ncnew, cnew_cap;
   int32_t *csrc_off, *csrc; /* per particle block, CSR: the blocks holding the first particle of a
                                 candidate ending in it (lsm_candidates) */
   int64_t csrc_cap;
-  int32_t *chist;           /* lsm_candidates: per thread, n + 1 counts (chist_T threads' worth) */
+  int32_t *chist;           /* per-thread histograms of second particles (the candidates' and the
+                               bond slots' incidence): n + 1 counts each, chist_T threads' worth */
   int chist_T;
   /* scalars */
   int64_t step;
@@ -160,6 +161,22 @@ double *lsm_partials(lsm *s, int64_t nblocks);
 int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
                       int64_t *cap, int threads);
 int32_t *lsm_histograms(lsm *s, int T);
+
+/* the per-thread histograms h (nth of them, n + 1 counts each) of one particle j: their total;
+ * then their counts turned into each thread's first place in j's list, which starts at `at`
+ * (threads in order) */
+static inline int32_t lsm_hist_total(const int32_t *h, int n, int nth, int j) {
+  int32_t c = 0;
+  for (int t = 0; t < nth; t++) c += h[(size_t)(n + 1) * t + j];
+  return c;
+}
+static inline void lsm_hist_places(int32_t *h, int n, int nth, int j, int32_t at) {
+  for (int t = 0; t < nth; t++) {
+    int32_t *ht = h + (size_t)(n + 1) * t + j, c = *ht;
+    *ht = at;
+    at += c;
+  }
+}
 
 /* the buffer after b (three rotate) */
 static inline int lsm_next(int b) { return b == 2 ? 0 : b + 1; }

@@ -432,8 +432,7 @@ int FN(lsm_build)(lsm *s, int initial) {
     }
   }
   free(carry), free(coff), free(cidx), free(chi);
-  s->cand_dirty = 1; /* (the whole list: the table is new) */
-  if (FN(lsm_candidates)(s) != 0) return -2;
+  if (FN(lsm_candidates)(s) != 0) return -2; /* (the whole list: cand_dirty = 1 above) */
   for (int a = 0; a < DIM; a++) memset(s->disp[a], 0, sizeof(double) * (size_t)n);
   if (s->builds == s->nbs_cap) {
     int64_t cap = s->nbs_cap ? 2 * s->nbs_cap : 64;
@@ -454,6 +453,12 @@ int FN(lsm_build)(lsm *s, int initial) {
  * lsm_break_marked) are merged into the list, O(C) instead of a pass over the whole table; either
  * way the same list.  Everything else is made from the list in parallel (cand_incidence). */
 
+/* tabled pair p is a candidate: not joined by an intact bond */
+static inline int is_candidate(const lsm *s, int64_t p, int bonds) {
+  const int32_t b = bonds ? s->tbond[p] : -1;
+  return !(b >= 0 && s->alive[b]);
+}
+
 /* every row's candidates from the table (in parallel: each thread its rows, counted, then filled) */
 static void cand_select(lsm *s, int T) {
   const int n = s->n, bonds = s->has_bonds;
@@ -463,10 +468,7 @@ static void cand_select(lsm *s, int T) {
     const int lo = (int)((int64_t)n * th / nth), hi = (int)((int64_t)n * (th + 1) / nth);
     for (int i = lo; i < hi; i++) {
       int32_t c1 = 0;
-      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) {
-        const int32_t b = bonds ? s->tbond[p] : -1;
-        c1 += !(b >= 0 && s->alive[b]);
-      }
+      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) c1 += is_candidate(s, p, bonds);
       s->c_off1[i + 1] = c1;
     }
 #pragma omp barrier
@@ -478,10 +480,8 @@ static void cand_select(lsm *s, int T) {
     }
     for (int i = lo; i < hi; i++) {
       int32_t k = s->c_off1[i];
-      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) {
-        const int32_t b = bonds ? s->tbond[p] : -1;
-        if (!(b >= 0 && s->alive[b])) s->cand[k++] = (int32_t)p;
-      }
+      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++)
+        if (is_candidate(s, p, bonds)) s->cand[k++] = (int32_t)p;
     }
   }
 }
@@ -527,11 +527,7 @@ static int cand_incidence(lsm *s, int T) {
 #pragma omp barrier
     /* per particle: its second-side count, then each thread's first slot in its list */
 #pragma omp for schedule(static)
-    for (int j = 0; j < n; j++) {
-      int32_t c2 = 0;
-      for (int t = 0; t < nth; t++) c2 += s->chist[(size_t)(n + 1) * t + j];
-      s->c_ioff[j + 1] = s->c_off1[j + 1] - s->c_off1[j] + c2;
-    }
+    for (int j = 0; j < n; j++) s->c_ioff[j + 1] = s->c_off1[j + 1] - s->c_off1[j] + lsm_hist_total(s->chist, n, nth, j);
 #pragma omp single
     {
       s->c_ioff[0] = 0;
@@ -539,13 +535,8 @@ static int cand_incidence(lsm *s, int T) {
     }
 #pragma omp for schedule(static)
     for (int j = 0; j < n; j++) {
-      int32_t at = s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j]); /* after j's first-side entries */
-      joff[j] = s->c_ioff[j] - s->c_off1[j];                          /* second-side entries before j */
-      for (int t = 0; t < nth; t++) {
-        int32_t *ht = s->chist + (size_t)(n + 1) * t + j, c = *ht;
-        *ht = at;
-        at += c;
-      }
+      joff[j] = s->c_ioff[j] - s->c_off1[j]; /* second-side entries before j */
+      lsm_hist_places(s->chist, n, nth, j, s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j])); /* after its first side */
     }
     if (th == 0) joff[n] = s->c_ioff[n] - s->c_off1[n];
     /* per row: the first-side entries, this thread's second-side entries */
