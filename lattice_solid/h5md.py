@@ -104,6 +104,7 @@ class H5MDWriter:
         self._written = set()     # datasets extended in the frame being written
         self._clock = None        # (step, time) datasets shared by the elements that hold every frame
         self._clock_frames = None  # frames written to the file since it was made (None: a reopened file)
+        self._known = {}          # element path -> whether it exists, as the file was when last closed
 
     # ------------------------------------------------------------ observer API
     def attach(self, sim) -> None:
@@ -144,6 +145,7 @@ class H5MDWriter:
             try:
                 self._file.flush()
             finally:
+                self._known = {path: cols is not None for path, cols in self._ds.items()}
                 self._file.close()
                 self._file = None
                 self._ds = {}
@@ -168,12 +170,38 @@ class H5MDWriter:
         if self._file is not None:
             return
         self._file = h5py.File(self.path, "a")
-        _trim_partial_frames(self._file)
+        if not self._reopen_known():
+            self._ds, self._cols = {}, {}
+            _trim_partial_frames(self._file)
         steps = self._file.get(f"particles/{self.group}/{self.fields[0]}/step") if self.fields else None
         if steps is None:
             steps = self._file.get("observables/step/step")
         if steps is not None and len(steps):
             self.last_step = int(steps[-1])
+
+    def _reopen_known(self) -> bool:
+        """Reopening: the elements this writer wrote, looked up by path (h5py's low-level open, about
+        half the cost of the high-level lookup) and cut back to their complete frames, in place of
+        a search of the whole file (which cost ~5 frames' time on a 100k-particle lattice; every
+        Simulation.run closes and reopens the file).  False when the writer knows no element or
+        one of them is missing (the file was changed otherwise): the whole file is searched then."""
+        from h5py import h5d
+
+        if not self._known:
+            return False
+        fid = self._file.id
+        found = {}
+        try:
+            for path, exists in self._known.items():
+                found[path] = tuple(h5d.open(fid, f"{path}/{k}".encode()) for k in ("step", "time", "value")) \
+                    if exists else None
+        except (KeyError, ValueError, OSError):
+            return False
+        if any(self._file.get(path) is not None for path, v in found.items() if v is None):
+            return False  # an element this writer had not written appeared under its path
+        _trim_series([v for v in found.values() if v is not None])
+        self._ds = {path: None if v is None else tuple(self._column(d) for d in v) for path, v in found.items()}
+        return True
 
     def _create(self, sim) -> None:
         from . import __version__
@@ -246,12 +274,15 @@ class H5MDWriter:
         return self._ds[path]
 
     def _column(self, d) -> "_Column":
-        from h5py import h5s
+        """d: an h5py Dataset or its low-level DatasetID"""
+        from h5py import Dataset, h5s
 
-        key = hash(d.id)  # the same for every hard link to the dataset
+        did = d.id if isinstance(d, Dataset) else d
+        key = hash(did)  # the same for every hard link to the dataset
         if key not in self._cols:
-            frame = tuple(d.shape[1:])
-            self._cols[key] = _Column(d, key, int(d.shape[0]), frame, h5s.create_simple((1,) + frame))
+            shape = did.shape
+            frame = tuple(shape[1:])
+            self._cols[key] = _Column(did, key, int(shape[0]), frame, h5s.create_simple((1,) + frame), did.dtype)
         return self._cols[key]
 
     def _append(self, cols, step: int, time: float, value) -> None:
@@ -263,11 +294,11 @@ class H5MDWriter:
             if c.key in self._written:
                 continue
             self._written.add(c.key)
-            arr = np.ascontiguousarray(val, dtype=c.ds.dtype).reshape((1,) + c.frame)
-            c.ds.id.set_extent((c.n + 1,) + c.frame)
-            space = c.ds.id.get_space()
+            arr = np.ascontiguousarray(val, dtype=c.dtype).reshape((1,) + c.frame)
+            c.did.set_extent((c.n + 1,) + c.frame)
+            space = c.did.get_space()
             space.select_hyperslab((c.n,) + (0,) * len(c.frame), arr.shape)
-            c.ds.id.write(c.mem, space, arr)
+            c.did.write(c.mem, space, arr)
             c.n += 1
 
     def _write_frame(self, sim, step: int, time: float) -> None:
@@ -290,14 +321,16 @@ class H5MDWriter:
 
 @dataclass
 class _Column:
-    """One dataset of a time-dependent element, as the writer appends to it: its frame count n,
-    frame shape and the memory space of one frame (made once)."""
+    """One dataset of a time-dependent element, as the writer appends to it (h5py's low-level
+    dataset: its high-level wrapper costs more than the open itself): its frame count n, frame
+    shape, the memory space of one frame (made once) and its dtype."""
 
-    ds: object
+    did: object  # h5py.h5d.DatasetID
     key: int
     n: int
     frame: tuple
     mem: object
+    dtype: np.dtype
 
 
 def _series_groups(f):
@@ -317,18 +350,25 @@ def _trim_partial_frames(f) -> None:
     """A run killed inside a frame may leave step/time/value of one element at different lengths:
     cut them back to the frames that are complete.  Elements may share step and time (hard
     links), so a cut can shorten another element's step: repeat until nothing changes."""
-    groups = _series_groups(f)
+    _trim_series([[g[k].id for k in ("step", "time", "value")] for g in _series_groups(f)])
+
+
+def _trim_series(series) -> None:
+    """Cut each element's (step, time, value) datasets (low-level DatasetIDs) back to the length of
+    the shortest, until nothing changes (shared step and time link the elements)."""
+    from h5py import h5s
+
     changed = True
     while changed:
         changed = False
-        for g in groups:
-            ds = [g[k] for k in ("step", "time", "value")]
-            if any(d.shape == () for d in ds):
+        for ds in series:
+            shapes = [d.shape for d in ds]
+            if any(sh == () for sh in shapes):
                 continue
-            n = min(d.shape[0] for d in ds)
-            for d in ds:
-                if d.shape[0] != n and d.maxshape[0] is None:
-                    d.resize(n, axis=0)
+            n = min(sh[0] for sh in shapes)
+            for d, sh in zip(ds, shapes):
+                if sh[0] != n and d.get_space().get_simple_extent_dims(True)[0] == h5s.UNLIMITED:
+                    d.set_extent((n,) + tuple(sh[1:]))
                     changed = True
 
 

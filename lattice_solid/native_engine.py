@@ -259,11 +259,12 @@ class Core:
         self._call("lsm_scalars", _ptr(out))
         return dict(zip(S_NAMES, out.tolist()))
 
-    def bonds(self, nb):
-        alive = np.zeros(nb, np.uint8)
-        broken = np.zeros(nb, np.int64)
-        self._call("lsm_bonds", _ptr(alive, ctypes.c_uint8), _ptr(broken, ctypes.c_int64))
-        return alive.astype(bool), broken
+    def bonds(self, nb, broken_at=True):
+        """(alive (bool), broken_at (int64, -1 while intact) or None when not asked for)"""
+        alive = np.empty(nb, np.uint8)
+        broken = np.empty(nb, np.int64) if broken_at else None
+        self._call("lsm_bonds", _ptr(alive, ctypes.c_uint8), _ptr(broken, ctypes.c_int64) if broken_at else None)
+        return alive.view(bool), broken
 
     def build_steps(self):
         k = self.lib.lsm_build_steps(self.h, None, 0)
@@ -367,7 +368,7 @@ class _Bonds:
 
     @property
     def alive(self) -> np.ndarray:
-        return self._e._bond_state()[0]
+        return self._e._alive()
 
     @property
     def broken_at(self) -> np.ndarray:
@@ -553,9 +554,18 @@ class NativeEngine:
         return self._cache["scalars"]
 
     def _bond_state(self):
+        """(alive, broken_at) of the current step, fetched once (output reads alive only: the
+        broken_at copy, 8 bytes a bond, is fetched when asked for)"""
         if "bonds" not in self._cache:
             self._cache["bonds"] = self.core.bonds(self._nb)
         return self._cache["bonds"]
+
+    def _alive(self):
+        if "bonds" in self._cache:
+            return self._cache["bonds"][0]
+        if "alive" not in self._cache:
+            self._cache["alive"] = self.core.bonds(self._nb, broken_at=False)[0]
+        return self._cache["alive"]
 
     @property
     def x(self) -> np.ndarray:
@@ -659,7 +669,7 @@ class NativeEngine:
         return int(self._scalars()["contacts"])
 
     def bonds_alive(self) -> np.ndarray:
-        return np.zeros(0, bool) if self.bonds is None else self._bond_state()[0].copy()
+        return np.zeros(0, bool) if self.bonds is None else self._alive().copy()
 
     def timers(self) -> dict:
         """Seconds spent per phase in C since construction (omp_get_wtime)."""

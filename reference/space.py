@@ -44,8 +44,10 @@ class Space:
     def extent(self, x: np.ndarray, radius: np.ndarray) -> np.ndarray:
         """The box edge per axis: its length where periodic, else the particles' span plus one
         diameter of the largest (the volume the pair stress is averaged over)."""
-        span = np.array([np.ptp(x[:, a]) for a in range(x.shape[1])])  # (column by column: numpy's
-        return np.where(self.periodic, self.lengths, span + 2 * radius.max())  # axis=0 is 30x slower here)
+        if np.all(self.periodic):
+            return np.asarray(self.lengths, float).copy()
+        span = np.array([0.0 if p else np.ptp(x[:, a]) for a, p in enumerate(self.periodic)])  # (column by
+        return np.where(self.periodic, self.lengths, span + 2 * radius.max())  # column: axis=0 is 30x slower)
 
     def wrap_positions(self, x: np.ndarray) -> None:
         """Bring positions back into [lower, lower + L) along periodic axes (in place).  (np.mod

@@ -273,3 +273,45 @@ def test_append_to_a_file_whose_elements_have_their_own_step_and_time(tmp_path):
     assert d.observables["total"].step.tolist() == [0, 10, 20, 30, 40]
     assert d.observables["total"].value.shape[0] == 5
     assert d.bonds_intact.step.tolist() == [0, 10, 20, 30, 40]
+
+
+def test_reopen_looks_up_the_writers_own_elements_only(tmp_path, monkeypatch):
+    """Run after run, the writer reopens the file through the paths of the elements it wrote (a
+    search of the whole file cost about five frames on a 100k-particle lattice): no file search,
+    and the frames still line up, a frame cut short outside the writer still cut back."""
+    path = tmp_path / "again.h5"
+    sim = Simulation(tension_scene())
+    w = H5MDWriter(path, every=10)
+    sim.run(20, observers=[w])
+    searched = []
+    real = ls.h5md._series_groups
+    monkeypatch.setattr(ls.h5md, "_series_groups", lambda f: searched.append(1) or real(f))
+    sim.run(20, observers=[w])
+    with h5py.File(path, "a") as f:  # killed after the step of one more frame of the velocity
+        f["particles/all/velocity/step"].resize(6, axis=0)  # (shared: every element's step)
+        f["particles/all/velocity/step"][5] = 50
+    sim.run(10, observers=[w])
+    assert searched == []
+    d = read_h5md(path)
+    steps = [0, 10, 20, 30, 40, 50]
+    assert d.particles["all"]["position"].step.tolist() == steps
+    assert d.particles["all"]["velocity"].value.shape[0] == 6
+    assert d.observables["total"].step.tolist() == steps and d.observables["total"].value.shape[0] == 6
+    assert d.bonds_intact.value.shape[0] == 6
+    np.testing.assert_array_equal(d.particles["all"]["position"].value[-1], sim.state.position)
+
+
+def test_reopen_searches_the_file_when_an_element_went_missing(tmp_path):
+    """An element of the writer deleted by another program between runs: the writer falls back to
+    searching the whole file and writes that element anew (its own step and time)."""
+    path = tmp_path / "gone.h5"
+    sim = Simulation(tension_scene())
+    w = H5MDWriter(path, every=10)
+    sim.run(20, observers=[w])
+    with h5py.File(path, "a") as f:
+        del f["observables/kinetic"]
+    sim.run(20, observers=[w])
+    d = read_h5md(path)
+    assert d.particles["all"]["position"].step.tolist() == [0, 10, 20, 30, 40]
+    assert d.observables["kinetic"].step.tolist() == [30, 40]
+    assert d.observables["total"].step.tolist() == [0, 10, 20, 30, 40]
