@@ -146,6 +146,13 @@ from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E
 def random_scenes(draw):
     dim = draw(st.sampled_from([2, 3]))
     seed = draw(st.integers(0, 10_000))
+    if draw(st.integers(0, 3)) == 0:  # a lattice pulled apart by velocity-driven plates (kick 2 per particle)
+        p = Params(break_strain=draw(st.sampled_from([None, 0.02])), dt=0.05, damping=draw(st.sampled_from([0.0, 0.02])),
+                   restitution=draw(st.sampled_from([1.0, 0.6])), friction=draw(st.sampled_from(["none", "spring"])))
+        s = triangular_lattice(6, 6, plate_rows=1, random_velocity=0.05, seed=seed, params=p) if dim == 2 else \
+            fcc_lattice(2, 2, 3, plate_rows=1, random_velocity=0.05, seed=seed, params=p)
+        s.plates[1].value = np.array([draw(st.sampled_from([0.0, 0.02]))] + [0.0] * (dim - 2) + [0.05])
+        return s.validate()
     if draw(st.booleans()):  # bonded lattice, perhaps breaking, perhaps periodic, with a dashpot
         periodic = draw(st.booleans())
         p = Params(break_strain=draw(st.sampled_from([None, 0.01, 0.05])), dt=0.05,

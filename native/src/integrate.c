@@ -190,6 +190,104 @@ static gather_cfg gather_setup(const lsm *s, double dt, int fuse, int drift_to) 
   return g;
 }
 
+/* The gather of particles [i0, i1) of a scene whose only forces are bonds (no candidate pairs,
+ * walls, friction, dissipation, gravity or damping): F = sum_{i first} f - sum_{i second} f, the
+ * generic loop's sums in its order, with both components in one SSE2 register (lane a: axis a) */
+static inline void gather_bonds_only(lsm *s, int t, int i0, int i1) {
+#if defined(__SSE2__) && DIM == 2
+  for (int i = i0; i < i1; i++) {
+    __m128d A = _mm_setzero_pd(), B = _mm_setzero_pd();
+    for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++) A = _mm_add_pd(A, _mm_loadu_pd(s->fbv + (int64_t)q * 2));
+    for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++)
+      B = _mm_add_pd(B, _mm_loadu_pd(s->fbv + (int64_t)s->b_idx2[e] * 2));
+    const __m128d f = _mm_sub_pd(A, B);
+    _mm_storel_pd(s->F[t][0] + i, f);
+    _mm_storeh_pd(s->F[t][1] + i, f);
+  }
+#elif defined(__SSE2__) && DIM == 3
+  for (int i = i0; i < i1; i++) { /* x, y in one register, z in a second */
+    __m128d A = _mm_setzero_pd(), B = _mm_setzero_pd(), Az = _mm_setzero_pd(), Bz = _mm_setzero_pd();
+    for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++) {
+      const double *f = s->fbv + (int64_t)q * 3;
+      A = _mm_add_pd(A, _mm_loadu_pd(f));
+      Az = _mm_add_sd(Az, _mm_load_sd(f + 2));
+    }
+    for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++) {
+      const double *f = s->fbv + (int64_t)s->b_idx2[e] * 3;
+      B = _mm_add_pd(B, _mm_loadu_pd(f));
+      Bz = _mm_add_sd(Bz, _mm_load_sd(f + 2));
+    }
+    const __m128d fxy = _mm_sub_pd(A, B);
+    _mm_storel_pd(s->F[t][0] + i, fxy);
+    _mm_storeh_pd(s->F[t][1] + i, fxy);
+    _mm_store_sd(s->F[t][2] + i, _mm_sub_sd(Az, Bz));
+  }
+#else
+  for (int i = i0; i < i1; i++) {
+    double A[DIM] = {0}, B[DIM] = {0};
+    for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
+      for (int a = 0; a < DIM; a++) A[a] += s->fbv[(int64_t)q * DIM + a];
+    for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++)
+      for (int a = 0; a < DIM; a++) B[a] += s->fbv[(int64_t)s->b_idx2[e] * DIM + a];
+    for (int a = 0; a < DIM; a++) s->F[t][a][i] = A[a] - B[a];
+  }
+#endif
+}
+
+/* The gather of particles [i0, i1) without walls, gravity, damping or the implicit solve: the
+ * bonds (bonds), the touching candidate pairs with their dashpot (dashpot) and spring friction
+ * (fric); gather_block's loop and order with those features compiled in or out */
+static inline __attribute__((always_inline)) void gather_pairs_plain(lsm *s, int t, int i0, int i1, const int bonds,
+                                                                     const int dashpot, const int fric) {
+  for (int i = i0; i < i1; i++) {
+    double cons[DIM], diss[DIM], fr[DIM], A[DIM], hp = fric ? s->heat_p[i] : 0.0;
+    for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = A[a] = 0.0;
+    if (bonds) {
+      double B[DIM] = {0};
+      for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
+        for (int a = 0; a < DIM; a++) A[a] += s->fbv[(int64_t)q * DIM + a];
+      for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++)
+        for (int a = 0; a < DIM; a++) B[a] += s->fbv[(int64_t)s->b_idx2[e] * DIM + a];
+      for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a], A[a] = 0.0;
+    }
+    for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
+      const int32_t c = s->c_inc[e], q = c >> 1;
+      if (!s->ctouch[q]) continue;
+      const double sg = (c & 1) ? -1.0 : 1.0;
+      for (int a = 0; a < DIM; a++) A[a] += sg * s->fc[a][q];
+      if (dashpot)
+        for (int a = 0; a < DIM; a++) diss[a] += sg * s->fdp[a][q];
+      if (fric) {
+        for (int a = 0; a < DIM; a++) fr[a] += sg * s->ffr[a][q];
+        hp += 0.5 * s->cheat[q];
+      }
+    }
+    if (fric) s->heat_n[i] = hp;
+    for (int a = 0; a < DIM; a++) {
+      double f = cons[a] + A[a];
+      if (dashpot) {
+        f = f + diss[a];
+        s->Fd[t][a][i] = diss[a];
+      }
+      if (fric) f = f + fr[a];
+      s->F[t][a][i] = f;
+    }
+  }
+}
+
+static void gather_plain(lsm *s, int t, int i0, int i1, int bonds, int dashpot, int fric) {
+  switch (bonds * 4 + dashpot * 2 + fric) {
+    case 0: gather_pairs_plain(s, t, i0, i1, 0, 0, 0); break;
+    case 1: gather_pairs_plain(s, t, i0, i1, 0, 0, 1); break;
+    case 2: gather_pairs_plain(s, t, i0, i1, 0, 1, 0); break;
+    case 3: gather_pairs_plain(s, t, i0, i1, 0, 1, 1); break;
+    case 4: gather_pairs_plain(s, t, i0, i1, 1, 0, 0); break;
+    case 5: gather_pairs_plain(s, t, i0, i1, 1, 0, 1); break;
+    case 6: gather_pairs_plain(s, t, i0, i1, 1, 1, 0); break;
+    default: gather_pairs_plain(s, t, i0, i1, 1, 1, 1); break;
+  }
+}
+
 /* The gather of particle block blk: every force per particle into F[t] (and Fd[t]); with
  * g->fuse kick 2 too; with g->drift_to >= 0 also the next step's kick 1 and drift of the block,
  * from buffer t into buffer drift_to, while the block is in cache.  Partials into part. */
@@ -201,7 +299,18 @@ LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk
   const double kc = g->kc, c2z = g->c2z, gamma = g->gamma, dt = g->dt;
   double ew = 0.0, wheat = 0.0, wpot = 0.0, wsl = 0.0, wcn = 0.0, kacc[8] = {0};
   const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-  for (int i = (int)(blk * LSM_BLK); i < i1; i++) {
+  /* The commonest scenes gather without the general loop below, whose wall, gravity, damping and
+   * implicit branches it compiles in (with them, the bonded lattice ran 25.0 instead of 31.9 M
+   * particle-steps/s on one thread, the granular assembly 13.1 instead of 14.4 M): the same
+   * operations in the same order, so the same bits */
+  const int bonds_only = bonds && !pairs && nw == 0 && !fric && !impl && !diss_on && !grav && !damp;
+  const int pairs_plain = pairs && nw == 0 && !impl && !grav && !damp, special = bonds_only || pairs_plain;
+  if (bonds_only) gather_bonds_only(s, t, (int)(blk * LSM_BLK), i1);
+  else if (pairs_plain) gather_plain(s, t, (int)(blk * LSM_BLK), i1, bonds, dashpot, fric);
+  if (special && fuse && !plain) /* plates: kick 2 particle by particle, after the forces (a kick
+                                  * changes nothing that a later particle's gather reads) */
+    for (int i = (int)(blk * LSM_BLK); i < i1; i++) kick2_particle(s, t, i, 0.5 * dt, kacc);
+  for (int i = (int)(blk * LSM_BLK); i < i1 && !special; i++) { /* the general loop */
     double cons[DIM], diss[DIM], fr[DIM], hp = fric ? s->heat_p[i] : 0.0; /* heat: pairs, then walls */
     for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
     if (bonds) { /* cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
