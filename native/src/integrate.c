@@ -234,6 +234,36 @@ static inline void gather_bonds_only(lsm *s, int t, int i0, int i1) {
 #endif
 }
 
+/* particle i's bond force: cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
+static inline __attribute__((always_inline)) void bond_sums(const lsm *s, int i, double cons[DIM]) {
+  double A[DIM] = {0}, B[DIM] = {0};
+  for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
+    for (int a = 0; a < DIM; a++) A[a] += s->fbv[(int64_t)q * DIM + a];
+  for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++)
+    for (int a = 0; a < DIM; a++) B[a] += s->fbv[(int64_t)s->b_idx2[e] * DIM + a];
+  for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
+}
+
+/* particle i's touching candidate pairs (touching_pairs), in its incidence order: the repulsion
+ * into A, the dashpot into diss, the spring friction into fr and half of each pair's heat into
+ * *hp (each f or -f exactly) */
+static inline __attribute__((always_inline)) void pair_sums(const lsm *s, int i, double A[DIM], double diss[DIM],
+                                                            double fr[DIM], double *hp, const int dashpot,
+                                                            const int fric) {
+  for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
+    const int32_t c = s->c_inc[e], q = c >> 1;
+    if (!s->ctouch[q]) continue;
+    const double sg = (c & 1) ? -1.0 : 1.0;
+    for (int a = 0; a < DIM; a++) A[a] += sg * s->fc[a][q];
+    if (dashpot)
+      for (int a = 0; a < DIM; a++) diss[a] += sg * s->fdp[a][q];
+    if (fric) {
+      for (int a = 0; a < DIM; a++) fr[a] += sg * s->ffr[a][q];
+      *hp += 0.5 * s->cheat[q];
+    }
+  }
+}
+
 /* The gather of particles [i0, i1) without walls, gravity, damping or the implicit solve: the
  * bonds (bonds), the touching candidate pairs with their dashpot (dashpot) and spring friction
  * (fric); gather_block's loop and order with those features compiled in or out */
@@ -242,26 +272,8 @@ static inline __attribute__((always_inline)) void gather_pairs_plain(lsm *s, int
   for (int i = i0; i < i1; i++) {
     double cons[DIM], diss[DIM], fr[DIM], A[DIM], hp = fric ? s->heat_p[i] : 0.0;
     for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = A[a] = 0.0;
-    if (bonds) {
-      double B[DIM] = {0};
-      for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
-        for (int a = 0; a < DIM; a++) A[a] += s->fbv[(int64_t)q * DIM + a];
-      for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++)
-        for (int a = 0; a < DIM; a++) B[a] += s->fbv[(int64_t)s->b_idx2[e] * DIM + a];
-      for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a], A[a] = 0.0;
-    }
-    for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
-      const int32_t c = s->c_inc[e], q = c >> 1;
-      if (!s->ctouch[q]) continue;
-      const double sg = (c & 1) ? -1.0 : 1.0;
-      for (int a = 0; a < DIM; a++) A[a] += sg * s->fc[a][q];
-      if (dashpot)
-        for (int a = 0; a < DIM; a++) diss[a] += sg * s->fdp[a][q];
-      if (fric) {
-        for (int a = 0; a < DIM; a++) fr[a] += sg * s->ffr[a][q];
-        hp += 0.5 * s->cheat[q];
-      }
-    }
+    if (bonds) bond_sums(s, i, cons);
+    pair_sums(s, i, A, diss, fr, &hp, dashpot, fric);
     if (fric) s->heat_n[i] = hp;
     for (int a = 0; a < DIM; a++) {
       double f = cons[a] + A[a];
@@ -313,30 +325,10 @@ LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk
   for (int i = (int)(blk * LSM_BLK); i < i1 && !special; i++) { /* the general loop */
     double cons[DIM], diss[DIM], fr[DIM], hp = fric ? s->heat_p[i] : 0.0; /* heat: pairs, then walls */
     for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
-    if (bonds) { /* cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
-      double A[DIM] = {0}, B[DIM] = {0};
-      for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
-        for (int a = 0; a < DIM; a++) A[a] += s->fbv[(int64_t)q * DIM + a];
-      for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++) {
-        const int32_t q = s->b_idx2[e];
-        for (int a = 0; a < DIM; a++) B[a] += s->fbv[(int64_t)q * DIM + a];
-      }
-      for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
-    }
+    if (bonds) bond_sums(s, i, cons);
     if (pairs) {
       double A[DIM] = {0};
-      for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
-        const int32_t c = s->c_inc[e], q = c >> 1;
-        if (!s->ctouch[q]) continue; /* only touching pairs act (touching_pairs) */
-        const double sg = (c & 1) ? -1.0 : 1.0; /* exact: f or -f */
-        for (int a = 0; a < DIM; a++) A[a] += sg * s->fc[a][q];
-        if (dashpot)
-          for (int a = 0; a < DIM; a++) diss[a] += sg * s->fdp[a][q];
-        if (fric) {
-          for (int a = 0; a < DIM; a++) fr[a] += sg * s->ffr[a][q];
-          hp += 0.5 * s->cheat[q];
-        }
-      }
+      pair_sums(s, i, A, diss, fr, &hp, dashpot, fric);
       for (int a = 0; a < DIM; a++) cons[a] = cons[a] + A[a];
     }
     double xi[DIM], vi[DIM];
