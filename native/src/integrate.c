@@ -264,20 +264,30 @@ static inline __attribute__((always_inline)) void pair_sums(const lsm *s, int i,
   }
 }
 
-/* The gather of particles [i0, i1) without walls, gravity, damping or the implicit solve: the
- * bonds (bonds), the touching candidate pairs with their dashpot (dashpot) and spring friction
- * (fric); gather_block's loop and order with those features compiled in or out */
+/* The gather of particles [i0, i1) without walls, gravity or the implicit solve: the bonds
+ * (bonds), the touching candidate pairs (pairs) with their dashpot (dashpot) and spring friction
+ * (fric), damping (damp; diss: Fd is kept); gather_block's general loop and order with bonds,
+ * dashpot and fric compiled in or out */
 static inline __attribute__((always_inline)) void gather_pairs_plain(lsm *s, int t, int i0, int i1, const int bonds,
-                                                                     const int dashpot, const int fric) {
+                                                                     const int dashpot, const int fric, int pairs,
+                                                                     int diss_on, int damp, double gamma) {
   for (int i = i0; i < i1; i++) {
-    double cons[DIM], diss[DIM], fr[DIM], A[DIM], hp = fric ? s->heat_p[i] : 0.0;
-    for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = A[a] = 0.0;
+    double cons[DIM], diss[DIM], fr[DIM], hp = fric ? s->heat_p[i] : 0.0;
+    for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
     if (bonds) bond_sums(s, i, cons);
-    pair_sums(s, i, A, diss, fr, &hp, dashpot, fric);
+    if (pairs) {
+      double A[DIM] = {0};
+      pair_sums(s, i, A, diss, fr, &hp, dashpot, fric);
+      for (int a = 0; a < DIM; a++) cons[a] = cons[a] + A[a];
+    }
     if (fric) s->heat_n[i] = hp;
+    if (damp) { /* f = -gamma m v  (DampingTerm) */
+      const double mi = s->m[i];
+      for (int a = 0; a < DIM; a++) diss[a] = diss[a] - (gamma * mi) * s->v[t][a][i];
+    }
     for (int a = 0; a < DIM; a++) {
-      double f = cons[a] + A[a];
-      if (dashpot) {
+      double f = cons[a];
+      if (diss_on) {
         f = f + diss[a];
         s->Fd[t][a][i] = diss[a];
       }
@@ -287,16 +297,23 @@ static inline __attribute__((always_inline)) void gather_pairs_plain(lsm *s, int
   }
 }
 
-static void gather_plain(lsm *s, int t, int i0, int i1, int bonds, int dashpot, int fric) {
-  switch (bonds * 4 + dashpot * 2 + fric) {
-    case 0: gather_pairs_plain(s, t, i0, i1, 0, 0, 0); break;
-    case 1: gather_pairs_plain(s, t, i0, i1, 0, 0, 1); break;
-    case 2: gather_pairs_plain(s, t, i0, i1, 0, 1, 0); break;
-    case 3: gather_pairs_plain(s, t, i0, i1, 0, 1, 1); break;
-    case 4: gather_pairs_plain(s, t, i0, i1, 1, 0, 0); break;
-    case 5: gather_pairs_plain(s, t, i0, i1, 1, 0, 1); break;
-    case 6: gather_pairs_plain(s, t, i0, i1, 1, 1, 0); break;
-    default: gather_pairs_plain(s, t, i0, i1, 1, 1, 1); break;
+/* pair scenes without damping: each feature compiled in or out (the 10k granular assembly ran 3 %
+ * slower with pairs, dissipation and damping tested at run time); damped or pair-less scenes:
+ * every flag at run time */
+static void gather_plain(lsm *s, int t, int i0, int i1, const gather_cfg *g) {
+  if (!g->pairs || g->damp) {
+    gather_pairs_plain(s, t, i0, i1, g->bonds, g->pairs && g->dashpot, g->fric, g->pairs, g->diss_on, g->damp, g->gamma);
+    return;
+  }
+  switch (g->bonds * 4 + g->dashpot * 2 + g->fric) { /* (diss_on = dashpot without damping) */
+    case 0: gather_pairs_plain(s, t, i0, i1, 0, 0, 0, 1, 0, 0, 0.0); break;
+    case 1: gather_pairs_plain(s, t, i0, i1, 0, 0, 1, 1, 0, 0, 0.0); break;
+    case 2: gather_pairs_plain(s, t, i0, i1, 0, 1, 0, 1, 1, 0, 0.0); break;
+    case 3: gather_pairs_plain(s, t, i0, i1, 0, 1, 1, 1, 1, 0, 0.0); break;
+    case 4: gather_pairs_plain(s, t, i0, i1, 1, 0, 0, 1, 0, 0, 0.0); break;
+    case 5: gather_pairs_plain(s, t, i0, i1, 1, 0, 1, 1, 0, 0, 0.0); break;
+    case 6: gather_pairs_plain(s, t, i0, i1, 1, 1, 0, 1, 1, 0, 0.0); break;
+    default: gather_pairs_plain(s, t, i0, i1, 1, 1, 1, 1, 1, 0, 0.0); break;
   }
 }
 
@@ -311,14 +328,14 @@ LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk
   const double kc = g->kc, c2z = g->c2z, gamma = g->gamma, dt = g->dt;
   double ew = 0.0, wheat = 0.0, wpot = 0.0, wsl = 0.0, wcn = 0.0, kacc[8] = {0};
   const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-  /* The commonest scenes gather without the general loop below, whose wall, gravity, damping and
-   * implicit branches it compiles in (with them, the bonded lattice ran 25.0 instead of 31.9 M
-   * particle-steps/s on one thread, the granular assembly 13.1 instead of 14.4 M): the same
-   * operations in the same order, so the same bits */
-  const int bonds_only = bonds && !pairs && nw == 0 && !fric && !impl && !diss_on && !grav && !damp;
-  const int pairs_plain = pairs && nw == 0 && !impl && !grav && !damp, special = bonds_only || pairs_plain;
+  /* Scenes without walls, gravity or the implicit solve gather without the general loop below,
+   * whose wall loop and branches it compiles in (with them, the bonded lattice ran 25.0 instead
+   * of 31.9 M particle-steps/s on one thread, the granular assembly 13.1 instead of 14.4 M): the
+   * same operations in the same order, so the same bits */
+  const int bonds_only = bonds && !pairs && nw == 0 && !fric && !impl && !diss_on && !grav;
+  const int plain_loop = !bonds_only && nw == 0 && !impl && !grav, special = bonds_only || plain_loop;
   if (bonds_only) gather_bonds_only(s, t, (int)(blk * LSM_BLK), i1);
-  else if (pairs_plain) gather_plain(s, t, (int)(blk * LSM_BLK), i1, bonds, dashpot, fric);
+  else if (plain_loop) gather_plain(s, t, (int)(blk * LSM_BLK), i1, g);
   if (special && fuse && !plain) /* plates: kick 2 particle by particle, after the forces (a kick
                                   * changes nothing that a later particle's gather reads) */
     for (int i = (int)(blk * LSM_BLK); i < i1; i++) kick2_particle(s, t, i, 0.5 * dt, kacc);
