@@ -190,9 +190,19 @@ static gather_cfg gather_setup(const lsm *s, double dt, int fuse, int drift_to) 
   return g;
 }
 
+/* particle i's bond force: cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
+static inline __attribute__((always_inline)) void bond_sums(const lsm *s, int i, double cons[DIM]) {
+  double A[DIM] = {0}, B[DIM] = {0};
+  for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
+    for (int a = 0; a < DIM; a++) A[a] += s->fbv[(int64_t)q * DIM + a];
+  for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++)
+    for (int a = 0; a < DIM; a++) B[a] += s->fbv[(int64_t)s->b_idx2[e] * DIM + a];
+  for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
+}
+
 /* The gather of particles [i0, i1) of a scene whose only forces are bonds (no candidate pairs,
  * walls, friction, dissipation, gravity or damping): F = sum_{i first} f - sum_{i second} f, the
- * generic loop's sums in its order, with both components in one SSE2 register (lane a: axis a) */
+ * general loop's sums in its order, with both components in one SSE2 register (lane a: axis a) */
 static inline void gather_bonds_only(lsm *s, int t, int i0, int i1) {
 #if defined(__SSE2__) && DIM == 2
   for (int i = i0; i < i1; i++) {
@@ -224,24 +234,11 @@ static inline void gather_bonds_only(lsm *s, int t, int i0, int i1) {
   }
 #else
   for (int i = i0; i < i1; i++) {
-    double A[DIM] = {0}, B[DIM] = {0};
-    for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
-      for (int a = 0; a < DIM; a++) A[a] += s->fbv[(int64_t)q * DIM + a];
-    for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++)
-      for (int a = 0; a < DIM; a++) B[a] += s->fbv[(int64_t)s->b_idx2[e] * DIM + a];
-    for (int a = 0; a < DIM; a++) s->F[t][a][i] = A[a] - B[a];
+    double cons[DIM];
+    bond_sums(s, i, cons);
+    for (int a = 0; a < DIM; a++) s->F[t][a][i] = cons[a];
   }
 #endif
-}
-
-/* particle i's bond force: cons = sum_{i first} f - sum_{i second} f   (scatter_pair_forces) */
-static inline __attribute__((always_inline)) void bond_sums(const lsm *s, int i, double cons[DIM]) {
-  double A[DIM] = {0}, B[DIM] = {0};
-  for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
-    for (int a = 0; a < DIM; a++) A[a] += s->fbv[(int64_t)q * DIM + a];
-  for (int32_t e = s->b_off2[i]; e < s->b_off2[i + 1]; e++)
-    for (int a = 0; a < DIM; a++) B[a] += s->fbv[(int64_t)s->b_idx2[e] * DIM + a];
-  for (int a = 0; a < DIM; a++) cons[a] = A[a] - B[a];
 }
 
 /* particle i's touching candidate pairs (touching_pairs), in its incidence order: the repulsion
