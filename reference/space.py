@@ -44,8 +44,6 @@ class Space:
     def extent(self, x: np.ndarray, radius: np.ndarray) -> np.ndarray:
         """The box edge per axis: its length where periodic, else the particles' span plus one
         diameter of the largest (the volume the pair stress is averaged over)."""
-        if np.all(self.periodic):
-            return np.asarray(self.lengths, float).copy()
         span = np.array([0.0 if p else np.ptp(x[:, a]) for a, p in enumerate(self.periodic)])  # (column by
         return np.where(self.periodic, self.lengths, span + 2 * radius.max())  # column: axis=0 is 30x slower)
 

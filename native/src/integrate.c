@@ -261,6 +261,44 @@ static inline __attribute__((always_inline)) void pair_sums(const lsm *s, int i,
   }
 }
 
+/* particle i's sums before the walls: cons = its bond force (bonds) + its touching pairs'
+ * repulsion (pairs), with the pairs' dashpot into diss and spring friction into fr, half of
+ * each pair's heat added to *hp (which starts at heat_p[i] with fric) */
+static inline __attribute__((always_inline)) void particle_sums(const lsm *s, int i, double cons[DIM], double diss[DIM],
+                                                                double fr[DIM], double *hp, const int bonds,
+                                                                const int pairs, const int dashpot, const int fric) {
+  *hp = fric ? s->heat_p[i] : 0.0;
+  for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
+  if (bonds) bond_sums(s, i, cons);
+  if (pairs) {
+    double A[DIM] = {0};
+    pair_sums(s, i, A, diss, fr, hp, dashpot, fric);
+    for (int a = 0; a < DIM; a++) cons[a] = cons[a] + A[a];
+  }
+}
+
+/* particle i's force from its sums: the heat booked, damping f = -gamma m v (DampingTerm) into
+ * diss, F = cons + diss (Fd = diss when the scene keeps it) + m g (GravityTerm) + fr */
+static inline __attribute__((always_inline)) void particle_force(lsm *s, int t, int i, const double cons[DIM],
+                                                                 double diss[DIM], const double fr[DIM], double hp,
+                                                                 const int fric, int diss_on, int damp, int grav,
+                                                                 double gamma) {
+  const double mi = s->m[i];
+  if (fric) s->heat_n[i] = hp;
+  if (damp)
+    for (int a = 0; a < DIM; a++) diss[a] = diss[a] - (gamma * mi) * s->v[t][a][i];
+  for (int a = 0; a < DIM; a++) {
+    double f = cons[a];
+    if (diss_on) {
+      f = f + diss[a];
+      s->Fd[t][a][i] = diss[a];
+    }
+    if (grav) f = f + mi * s->g[a];
+    if (fric) f = f + fr[a];
+    s->F[t][a][i] = f;
+  }
+}
+
 /* The gather of particles [i0, i1) without walls, gravity or the implicit solve: the bonds
  * (bonds), the touching candidate pairs (pairs) with their dashpot (dashpot) and spring friction
  * (fric), damping (damp; diss: Fd is kept); gather_block's general loop and order with bonds,
@@ -269,28 +307,9 @@ static inline __attribute__((always_inline)) void gather_pairs_plain(lsm *s, int
                                                                      const int dashpot, const int fric, int pairs,
                                                                      int diss_on, int damp, double gamma) {
   for (int i = i0; i < i1; i++) {
-    double cons[DIM], diss[DIM], fr[DIM], hp = fric ? s->heat_p[i] : 0.0;
-    for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
-    if (bonds) bond_sums(s, i, cons);
-    if (pairs) {
-      double A[DIM] = {0};
-      pair_sums(s, i, A, diss, fr, &hp, dashpot, fric);
-      for (int a = 0; a < DIM; a++) cons[a] = cons[a] + A[a];
-    }
-    if (fric) s->heat_n[i] = hp;
-    if (damp) { /* f = -gamma m v  (DampingTerm) */
-      const double mi = s->m[i];
-      for (int a = 0; a < DIM; a++) diss[a] = diss[a] - (gamma * mi) * s->v[t][a][i];
-    }
-    for (int a = 0; a < DIM; a++) {
-      double f = cons[a];
-      if (diss_on) {
-        f = f + diss[a];
-        s->Fd[t][a][i] = diss[a];
-      }
-      if (fric) f = f + fr[a];
-      s->F[t][a][i] = f;
-    }
+    double cons[DIM], diss[DIM], fr[DIM], hp;
+    particle_sums(s, i, cons, diss, fr, &hp, bonds, pairs, dashpot, fric);
+    particle_force(s, t, i, cons, diss, fr, hp, fric, diss_on, damp, 0, gamma);
   }
 }
 
@@ -337,14 +356,8 @@ LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk
                                   * changes nothing that a later particle's gather reads) */
     for (int i = (int)(blk * LSM_BLK); i < i1; i++) kick2_particle(s, t, i, 0.5 * dt, kacc);
   for (int i = (int)(blk * LSM_BLK); i < i1 && !special; i++) { /* the general loop */
-    double cons[DIM], diss[DIM], fr[DIM], hp = fric ? s->heat_p[i] : 0.0; /* heat: pairs, then walls */
-    for (int a = 0; a < DIM; a++) cons[a] = diss[a] = fr[a] = 0.0;
-    if (bonds) bond_sums(s, i, cons);
-    if (pairs) {
-      double A[DIM] = {0};
-      pair_sums(s, i, A, diss, fr, &hp, dashpot, fric);
-      for (int a = 0; a < DIM; a++) cons[a] = cons[a] + A[a];
-    }
+    double cons[DIM], diss[DIM], fr[DIM], hp; /* heat: pairs, then walls */
+    particle_sums(s, i, cons, diss, fr, &hp, bonds, pairs, dashpot, fric);
     double xi[DIM], vi[DIM];
     for (int a = 0; a < DIM; a++) {
       xi[a] = s->x[t][a][i];
@@ -397,19 +410,7 @@ LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk
         wpot += dot(ft, ft);
       }
     }
-    if (fric) s->heat_n[i] = hp;
-    if (damp) /* f = -gamma m v  (DampingTerm) */
-      for (int a = 0; a < DIM; a++) diss[a] = diss[a] - (gamma * mi) * vi[a];
-    for (int a = 0; a < DIM; a++) {
-      double f = cons[a];
-      if (diss_on) {
-        f = f + diss[a];
-        s->Fd[t][a][i] = diss[a];
-      }
-      if (grav) f = f + mi * s->g[a]; /* f = m g  (GravityTerm) */
-      if (fric) f = f + fr[a];
-      s->F[t][a][i] = f;
-    }
+    particle_force(s, t, i, cons, diss, fr, hp, fric, diss_on, damp, grav, gamma);
     if (fuse && !plain) kick2_particle(s, t, i, 0.5 * dt, kacc); /* the second kick, fused */
   }
   if (fuse && plain) kick2_block_plain(s, t, (int)(blk * LSM_BLK), i1, 0.5 * dt, kacc);
