@@ -232,6 +232,22 @@ def test_lists_kept_after_breaks_equal_lists_from_scratch(dim):
     assert broken > 500 and calls_with_breaks > 20
 
 
+@pytest.mark.parametrize("dim,walls", [(2, True), (2, False), (3, False)])
+def test_gather_touching_flags_follow_the_pair_pass(dim, walls):
+    """The gather visits a particle's touching pairs through per-incidence flags that the pair
+    pass updates only when a contact is made or lost: through contacts made and lost and
+    neighbour rebuilds (2 threads; the general gather loop with walls and gravity, the plain one
+    without) they must equal the pair pass's flag of every candidate."""
+    scene = gas(dim, n=1500 if dim == 2 else 1200, periodic=True, seed=3, speed=0.3, walls=walls, gravity=walls)
+    e = NativeEngine(scene, threads=2)
+    seen = set()
+    for _ in range(40):
+        e.advance(15)
+        seen.add(e.contact_count())
+        assert e.core.check_lists() & 8 == 0
+    assert e.table.builds > 3 and len(seen) > 10 and max(seen) > 20
+
+
 @pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring", "fcc_damped"])
 def test_fused_kick_drift_same_bits(kind):
     """With a fixed dt the gather of a step also does the next step's first kick and drift (the

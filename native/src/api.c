@@ -137,15 +137,12 @@ int lsm_grow_pairs(lsm *s, int64_t P) {
 }
 
 int lsm_grow_cands(lsm *s, int64_t C) {
-  if (C <= s->Ccap) return 0;
+  if (C <= s->Ccap && s->Ccap > 0) return 0; /* (allocated once even for none: itouch's padding) */
   int64_t cap = C + C / 4 + 16;
   REALLOC(s->cand, cap); REALLOC(s->ctouch, cap); REALLOC(s->c_inc, 2 * cap);
-  for (int a = 0; a < s->dim; a++) {
-    REALLOC(s->fc[a], cap);
-    if (s->has_dashpot) REALLOC(s->fdp[a], cap);
-    if (s->has_friction) REALLOC(s->ffr[a], cap);
-  }
-  if (s->has_friction) { REALLOC(s->cN, cap); REALLOC(s->cheat, cap); }
+  REALLOC(s->itouch, 2 * cap + 16); REALLOC(s->cpos2, cap);
+  REALLOC(s->crec, cap * s->cs);
+  if (s->has_friction) REALLOC(s->cN, cap);
   s->Ccap = cap;
   return 0;
 }
@@ -227,6 +224,12 @@ lsm *lsm_new(const double *p, const int64_t *ip) {
   s->has_dashpot = s->zeta > 0.0;
   s->has_damping = s->gamma > 0.0;
   s->has_diss = s->has_dashpot || s->has_damping;
+  { /* the candidate record: repulsion, dashpot, friction, heat (only what the scene has), kept
+     * at an even length so that 2D records are whole 16-byte pairs */
+    const int d = s->dim, spring = s->has_friction && !s->implicit;
+    s->co_fdp = d, s->co_ffr = d * (1 + s->has_dashpot), s->co_heat = s->co_ffr + d * s->has_friction;
+    s->cs = (s->co_heat + spring + 1) & ~1;
+  }
   s->dt_lo = INFINITY;
   s->dt_hi = 0.0;
   return s;
@@ -258,7 +261,6 @@ void lsm_free(lsm *s) {
     for (int a = 0; a < 3; a++) { free(s->x[b][a]); free(s->v[b][a]); free(s->F[b][a]); free(s->Fd[b][a]); }
   for (int a = 0; a < 3; a++) {
     free(s->disp[a]); free(s->wft[a]); free(s->wsp[a]); free(s->tsp[a]); free(s->ft[a]);
-    free(s->fc[a]); free(s->fdp[a]); free(s->ffr[a]);
   }
   free(s->m); free(s->rad); free(s->heat_p); free(s->heat_n); free(s->perm); free(s->iperm); free(s->plate); free(s->scratch);
   free(s->wsl); free(s->wstop); free(s->wN); free(s->wtouch); free(s->tstop); free(s->pl_off); free(s->pl_mem); free(s->pl_umem); free(s->pl_vel); free(s->pl_val);
@@ -267,7 +269,7 @@ void lsm_free(lsm *s) {
   free(s->fbv); free(s->bsrc_off); free(s->bsrc); free(s->bexport); free(s->bdone); free(s->bblk_over); free((void *)s->bready); free(s->fpart); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tcd); free(s->tflip); free(s->tsl); free(s->thad);
-  free(s->cand); free(s->cN); free(s->cu); free(s->cheat); free(s->ctouch);
+  free(s->cand); free(s->itouch); free(s->cpos2); free(s->crec); free(s->cN); free(s->cu); free(s->ctouch);
   free(s->c_off1); free(s->c_ioff); free(s->toff); free(s->chist); free(s->cnew);
   free(s->sp_bi); free(s->sp_bj); free(s->sp_bid); free(s->sp_br0); free(s->sp_brb); free(s->c_inc); free(s->csrc_off); free(s->csrc);
   free(s->build_steps); free(s->part);

@@ -2,8 +2,8 @@
  * repulsion (conservative) and the normal dashpot (dissipative) of the touching ones
  * (reference/contacts.py ContactTerm), and with friction = "spring" the friction law of each
  * touching pair in the same loop (friction.h spring_pair: reference/friction.py SpringFriction).
- * Forces are stored per candidate, acting on the pair's internal first particle; the gather
- * (integrate.c) sums those of the touching pairs per particle. */
+ * Forces are stored per candidate (its record, crec), acting on the pair's internal first
+ * particle; the gather (integrate.c) sums them per particle. */
 #include <omp.h>
 
 #include "contacts.h"
@@ -14,6 +14,7 @@
 LSM_HOT void FN(lsm_pair_range)(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc) {
   const double k = s->k_contact;
   const int dashpot = s->has_dashpot, fric = s->has_friction, spring = s->has_friction && !s->implicit;
+  const int cs = s->cs;
   double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
   for (int64_t q = q0; q < q1; q++) {
     const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
@@ -24,26 +25,31 @@ LSM_HOT void FN(lsm_pair_range)(lsm *s, int t, double dt, int64_t q0, int64_t q1
     /* most candidates are open: r^2 well above r0^2 decides it without the square root
      * (sqrt is correctly rounded and monotone, so this never disagrees with r < r0) */
     const double r = r2 > (r0 * r0) * (1.0 + 1e-9) ? INFINITY : sqrt(r2);
-    if (!(r < r0)) { /* not touching: the gather skips it (its force slots are left stale) */
-      s->ctouch[q] = 0;
+    const int touch = r < r0;
+    if (touch != s->ctouch[q]) { /* contact made or lost: the flags of both incidences too */
+      s->ctouch[q] = (uint8_t)touch;
+      s->itouch[s->c_ioff[i] + (q - s->c_off1[i])] = (uint8_t)touch; /* (first side: in candidate order) */
+      s->itouch[s->cpos2[q]] = (uint8_t)touch;
+    }
+    if (!touch) { /* not touching: the gather skips it (its record is left stale) */
       if (spring) spring_open(s, p);
       continue;
     }
-    s->ctouch[q] = 1;
+    double *rec = s->crec + q * cs;
     cnt += 1.0;
     e += repulsion_force(dx, r, r0, k, f);
-    for (int a = 0; a < DIM; a++) s->fc[a][q] = f[a];
+    for (int a = 0; a < DIM; a++) rec[a] = f[a];
     double normal = k * (r0 - r);
     if (dashpot) {
       const double c = s->tcd[p]; /* c2z sqrt(m_eff k), m_eff = m_i m_j / (m_i + m_j): at the build */
       double dv[DIM], fd[DIM];
       for (int a = 0; a < DIM; a++) dv[a] = s->v[t][a][j] - s->v[t][a][i];
       dashpot_force(dx, r, dv, c, fd);
-      for (int a = 0; a < DIM; a++) s->fdp[a][q] = fd[a];
+      for (int a = 0; a < DIM; a++) rec[DIM + a] = fd[a];
       normal = normal - dot(fd, dx) / r;
     }
     if (spring)
-      spring_pair(s, t, q, p, dx, r, normal, dt, &heat, &pot, &nsl);
+      spring_pair(s, t, p, dx, r, normal, dt, rec, &heat, &pot, &nsl);
     else if (fric)
       s->cN[q] = normal; /* the implicit solve's normal force */
   }

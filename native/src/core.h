@@ -122,8 +122,17 @@ struct lsm {
   /* candidates: table pairs not joined by an intact bond (compact, sorted by pair index) */
   int64_t C, Ccap;
   int32_t *cand;
-  double *fc[3], *fdp[3], *ffr[3], *cN, *cu, *cheat;
-  uint8_t *ctouch;
+  /* each candidate's forces in one record of cs doubles (the pair pass writes them, the gather
+   * reads them: one cache line a pair instead of one an array): [0, DIM) repulsion on the
+   * internal first particle, [co_fdp, +DIM) its dashpot (has_dashpot), [co_ffr, +DIM) its
+   * friction (has_friction), [co_heat] the pair's heat (spring friction); stale while open */
+  double *crec;
+  int cs, co_fdp, co_ffr, co_heat;
+  double *cN, *cu;
+  uint8_t *ctouch;  /* 1: touching at the last pair pass */
+  uint8_t *itouch;  /* per incidence (c_inc slot), ctouch of its candidate: the gather reads a
+                       particle's touching pairs from it 16 slots at a time (16 bytes of padding) */
+  int32_t *cpos2;   /* per candidate, its second particle's c_inc slot */
   int32_t *c_off1, *c_ioff, *c_inc; /* candidates [c_off1[i], c_off1[i+1]) have ti = i; incidence as
                                        b_inc: c_inc[c_ioff[i] .. c_ioff[i+1]) = (q << 1) | (i == tj) */
   int cand_dirty;            /* 1: make the list from the table; 2: merge the pairs freed by breaks */

@@ -48,13 +48,13 @@ static inline double spring_law(const lsm *s, double ft[DIM], uint8_t *sliding, 
   return heat;
 }
 
-/* Spring friction of candidate q (table pair p, internal (i, j), dx = x_j - x_i, r = |dx|, normal
+/* Spring friction of a candidate (table pair p, internal (i, j), dx = x_j - x_i, r = |dx|, normal
  * force N) for the pair pass: the law in the reference's orientation (a, b) by user index, the
  * history updated, the force on the internal first particle stored for the gather.  dx and the
  * velocities are only negated for a flipped pair, which is exact: the same bits as recomputing
  * x_b - x_a.  Adds to the block's heat, sum |f_t|^2 and sliding count. */
-static inline void spring_pair(lsm *s, int t, int64_t q, int32_t p, const double dx[DIM], double r, double N,
-                               double dt, double *heat, double *pot, double *nsl) {
+static inline void spring_pair(lsm *s, int t, int32_t p, const double dx[DIM], double r, double N, double dt,
+                               double *rec, double *heat, double *pot, double *nsl) {
   const int flip = s->tflip[p];
   const int32_t ia = flip ? s->tj[p] : s->ti[p], ib = flip ? s->ti[p] : s->tj[p];
   double n[DIM], dv[DIM], ft[DIM];
@@ -67,11 +67,11 @@ static inline void spring_pair(lsm *s, int t, int64_t q, int32_t p, const double
   double h = spring_law(s, ft, &sl, n, dv, N > 0.0 ? N : 0.0, dt);
   for (int a = 0; a < DIM; a++) {
     s->ft[a][p] = ft[a];
-    s->ffr[a][q] = flip ? ft[a] : -ft[a]; /* on the internal first particle */
+    rec[s->co_ffr + a] = flip ? ft[a] : -ft[a]; /* on the internal first particle */
   }
   s->tsl[p] = sl;
   s->thad[p] = 1;
-  s->cheat[q] = h;
+  rec[s->co_heat] = h;
   *nsl += sl;
   *heat += h;
   *pot += dot(ft, ft);

@@ -278,7 +278,7 @@ static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8
       for (int a = 0; a < DIM; a++) {
         s->ft[a][p] = fg[a];
         s->tsp[a][p] = sg[a];
-        s->ffr[a][q] = s->ti[p] == y->b[c] ? fg[a] : -fg[a]; /* on the internal first particle */
+        s->crec[(int64_t)q * s->cs + s->co_ffr + a] = s->ti[p] == y->b[c] ? fg[a] : -fg[a]; /* on the internal first particle */
       }
       s->tsl[p] = !stuck[c];
       s->tstop[p] = stopping[c];
@@ -343,7 +343,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
     int64_t cnt = 0;
     for (int64_t q = blk * LSM_BLK; q < q1; q++) {
       const int32_t p = s->cand[q];
-      for (int a = 0; a < DIM; a++) s->ffr[a][q] = 0.0;
+      for (int a = 0; a < DIM; a++) s->crec[q * s->cs + s->co_ffr + a] = 0.0;
       if (!s->ctouch[q] || (s->has_plates && s->plate[s->ti[p]] >= 0 && s->plate[s->tj[p]] >= 0)) {
         if (s->thad[p]) reset_pair_history(s, p);
         continue;

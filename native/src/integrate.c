@@ -241,24 +241,57 @@ static inline void gather_bonds_only(lsm *s, int t, int i0, int i1) {
 #endif
 }
 
-/* particle i's touching candidate pairs (touching_pairs), in its incidence order: the repulsion
- * into A, the dashpot into diss, the spring friction into fr and half of each pair's heat into
- * *hp (each f or -f exactly) */
+/* touching candidate q, on its first (sg = 1) or second (sg = -1) particle: its repulsion into
+ * A, dashpot into diss, spring friction into fr (each f or -f exactly), half its heat into *hp */
+static inline __attribute__((always_inline)) void pair_add(const lsm *s, int64_t q, const double sg, double A[DIM],
+                                                           double diss[DIM], double fr[DIM], double *hp,
+                                                           const int dashpot, const int fric) {
+  const double *r = s->crec + q * s->cs;
+  for (int a = 0; a < DIM; a++) A[a] += sg * r[a];
+  if (dashpot)
+    for (int a = 0; a < DIM; a++) diss[a] += sg * r[DIM + a];
+  if (fric) {
+    const int off = DIM * (1 + dashpot); /* co_ffr (has_dashpot = dashpot) */
+    for (int a = 0; a < DIM; a++) fr[a] += sg * r[off + a];
+    *hp += 0.5 * r[off + DIM];
+  }
+}
+
+/* the touching pairs among incidences [e0, e1) of one side of particle i (first: the candidates
+ * q0.. in order, sg = 1; second: c_inc names them, sg = -1), in order.  Most candidates are
+ * open and which are is unpredictable: the touching flags of 16 incidences at a time become a
+ * bit mask, and only its set bits are visited (no branch per incidence) */
+static inline __attribute__((always_inline)) void side_sums(const lsm *s, int32_t e0, int32_t e1, int64_t q0,
+                                                            const int first, double A[DIM], double diss[DIM],
+                                                            double fr[DIM], double *hp, const int dashpot,
+                                                            const int fric) {
+#if defined(__SSE2__)
+  for (int32_t b = e0; b < e1; b += 16) {
+    /* (itouch is padded; the bytes past e1 belong to later particles, perhaps another thread's
+     * being written right now: masked out, and an x86 load never tears the bytes it skips) */
+    const __m128i f = _mm_loadu_si128((const __m128i *)(s->itouch + b));
+    unsigned m = (unsigned)_mm_movemask_epi8(_mm_cmpgt_epi8(f, _mm_setzero_si128()));
+    if (e1 - b < 16) m &= (1u << (e1 - b)) - 1u;
+    for (; m; m &= m - 1u) {
+      const int32_t e = b + __builtin_ctz(m);
+      pair_add(s, first ? q0 + (e - e0) : s->c_inc[e] >> 1, first ? 1.0 : -1.0, A, diss, fr, hp, dashpot, fric);
+    }
+  }
+#else
+  for (int32_t e = e0; e < e1; e++)
+    if (s->itouch[e])
+      pair_add(s, first ? q0 + (e - e0) : s->c_inc[e] >> 1, first ? 1.0 : -1.0, A, diss, fr, hp, dashpot, fric);
+#endif
+}
+
+/* particle i's touching candidate pairs (touching_pairs), in its incidence order: its first
+ * side (candidates c_off1[i].., f), then its second (-f) */
 static inline __attribute__((always_inline)) void pair_sums(const lsm *s, int i, double A[DIM], double diss[DIM],
                                                             double fr[DIM], double *hp, const int dashpot,
                                                             const int fric) {
-  for (int32_t e = s->c_ioff[i]; e < s->c_ioff[i + 1]; e++) {
-    const int32_t c = s->c_inc[e], q = c >> 1;
-    if (!s->ctouch[q]) continue;
-    const double sg = (c & 1) ? -1.0 : 1.0;
-    for (int a = 0; a < DIM; a++) A[a] += sg * s->fc[a][q];
-    if (dashpot)
-      for (int a = 0; a < DIM; a++) diss[a] += sg * s->fdp[a][q];
-    if (fric) {
-      for (int a = 0; a < DIM; a++) fr[a] += sg * s->ffr[a][q];
-      *hp += 0.5 * s->cheat[q];
-    }
-  }
+  const int32_t e0 = s->c_ioff[i], em = e0 + (s->c_off1[i + 1] - s->c_off1[i]), e1 = s->c_ioff[i + 1];
+  side_sums(s, e0, em, s->c_off1[i], 1, A, diss, fr, hp, dashpot, fric);
+  side_sums(s, em, e1, 0, 0, A, diss, fr, hp, dashpot, fric);
 }
 
 /* particle i's sums before the walls: cons = its bond force (bonds) + its touching pairs'
@@ -850,7 +883,7 @@ static void virial_items(const lsm *s, int kind, int64_t q0, int64_t q1, double 
     if (kind == 2) { /* tangential friction of pairs (reference engine.stress): -sum (x_b - x_a) (x) f_b,
                       * = + dx (x) ffr with dx = x_j - x_i and ffr the force on the internal first particle */
       for (int a = 0; a < DIM; a++)
-        for (int b = 0; b < DIM; b++) vir[a * DIM + b] += dx[a] * s->ffr[b][q];
+        for (int b = 0; b < DIM; b++) vir[a * DIM + b] += dx[a] * s->crec[q * s->cs + s->co_ffr + b];
       continue;
     }
     const double r = sqrt(dot(dx, dx));

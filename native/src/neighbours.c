@@ -546,10 +546,14 @@ static int cand_incidence(lsm *s, int T) {
         const int32_t j = s->tj[s->cand[k]], e2 = h[j]++;
         s->c_inc[e1++] = k << 1;
         s->c_inc[e2] = (k << 1) | 1;
+        s->cpos2[k] = e2;
         first[joff[j] + (e2 - (s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j])))] = i;
       }
     }
   }
+  /* the candidates renumbered: none touching (the pair pass marks them) */
+  memset(s->ctouch, 0, (size_t)s->C);
+  memset(s->itouch, 0, (size_t)(2 * s->C + 16));
   /* each particle block's source blocks (those holding the first particle of a candidate whose
    * second is in the block: the fused force pass, integrate.c lsm_fused_run) */
   int rc = lsm_block_sources(n, joff, first, &s->csrc_off, &s->csrc, &s->csrc_cap, s->threads);
@@ -591,7 +595,8 @@ int FN(lsm_needs_rebuild)(lsm *s, double top1, double top2) {
 /* Test hook (lsm_check_lists): the incremental lists against lists made from scratch.  The slots
  * compacted after breaks against lsm_rebuild_bonds, the candidates merged after breaks against
  * the whole table; the kept bond source blocks must hold the exact ones.  Returns a bit mask: 1
- * candidates differ, 2 bond slots differ, 4 a bond source is missing; -2 out of memory.  The
+ * candidates differ, 2 bond slots differ, 4 a bond source is missing, 8 a per-incidence touching
+ * flag disagrees with its candidate's (or a second slot is wrong); -2 out of memory.  The
  * state is left with the lists from scratch (the same lists when it returns 0). */
 static int differs(const void *a, const void *b, size_t bytes) { return bytes && memcmp(a, b, bytes) != 0; }
 
@@ -606,6 +611,12 @@ int FN(lsm_check_lists)(lsm *s) {
   const int64_t nblk = lsm_nblocks(n), nl = s->nlive;
   const size_t in = sizeof(int32_t) * (size_t)(n + 1);
   int bad = 0;
+  /* the touching flags the gather reads (per incidence) against the pair pass's (per candidate),
+   * and each candidate's second slot */
+  for (int64_t e = 0; !s->cand_dirty && e < 2 * s->C; e++)
+    if (s->itouch[e] != s->ctouch[s->c_inc[e] >> 1]) bad |= 8;
+  for (int64_t q = 0; !s->cand_dirty && q < s->C; q++)
+    if (s->c_inc[s->cpos2[q]] != (int32_t)((q << 1) | 1)) bad |= 8;
   if (s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) return -2;
   /* candidates: first the pending update (after breaks in the last evaluation, the next one merges) */
   if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
