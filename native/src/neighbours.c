@@ -539,6 +539,10 @@ static int cand_incidence(lsm *s, int T) {
       lsm_hist_places(s->chist, n, nth, j, s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j])); /* after its first side */
     }
     if (th == 0) joff[n] = s->c_ioff[n] - s->c_off1[n];
+    /* the candidates renumbered: none touching (the pair pass marks them), this thread's rows'
+     * candidates and incidences (the last thread also the padding) */
+    memset(s->ctouch + s->c_off1[lo], 0, (size_t)(s->c_off1[hi] - s->c_off1[lo]));
+    memset(s->itouch + s->c_ioff[lo], 0, (size_t)(s->c_ioff[hi] - s->c_ioff[lo]) + (th == nth - 1 ? 16 : 0));
     /* per row: the first-side entries, this thread's second-side entries */
     for (int i = lo; i < hi; i++) {
       int32_t e1 = s->c_ioff[i];
@@ -551,9 +555,6 @@ static int cand_incidence(lsm *s, int T) {
       }
     }
   }
-  /* the candidates renumbered: none touching (the pair pass marks them) */
-  memset(s->ctouch, 0, (size_t)s->C);
-  memset(s->itouch, 0, (size_t)(2 * s->C + 16));
   /* each particle block's source blocks (those holding the first particle of a candidate whose
    * second is in the block: the fused force pass, integrate.c lsm_fused_run) */
   int rc = lsm_block_sources(n, joff, first, &s->csrc_off, &s->csrc, &s->csrc_cap, s->threads);
