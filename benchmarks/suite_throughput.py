@@ -11,7 +11,8 @@ Rates are wall-clock particle-steps per second, plus per CPU second of the calli
 (immune to other processes when the work runs on that thread: reference, native at 1 thread).
 Speedups are medians of per-round ratios.  Peers (:func:`measure_peers`, at N = 1e4, quick 1e3):
 YADE and LIGGGHTS through ``lattice_solid.comparisons.throughput`` (one core, their own loop
-timers), alternating with ours on the same (peer-mappable) state.  Linearity: ns per particle-step against N; a change of
+timers), and LIGGGHTS again on T MPI ranks (``liggghts_T``: the same cores as native_T, so the
+T-thread ratio compares like with like), alternating with ours on the same (peer-mappable) state.  Linearity: ns per particle-step against N; a change of
 more than 25% between sizes is named (fixed per-step costs at small N, caches at large N).
 """
 from __future__ import annotations
@@ -105,6 +106,14 @@ def measure(ctx, key, n, with_reference=True):
     return out
 
 
+def _peer_names(ctx):
+    """The peer columns: each peer on one core, and LIGGGHTS on as many MPI ranks as native's
+    largest thread count (when that is more than one)."""
+    from lattice_solid.comparisons import PEERS
+    top = max(ctx.thread_counts()) if H.native_available() else 1
+    return list(PEERS) + ([f"liggghts_{top}"] if top > 1 else [])
+
+
 def measure_peers(ctx, scene, target, reps):
     """Ours (reference, native at 1..T threads) and each peer (one core) on the same scene, in
     alternating rounds: the scene made peer-mappable first (``comparisons.bench.mappable_variant``:
@@ -136,19 +145,19 @@ def measure_peers(ctx, scene, target, reps):
             return r["particle_steps_per_second"]
         return go
 
-    from lattice_solid.comparisons import PEERS
-    configs = {**{name: ours(name) for name in sims}, **{name: peer(name) for name in PEERS}}
+    names = _peer_names(ctx)
+    configs = {**{name: ours(name) for name in sims}, **{name: peer(name) for name in names}}
     rounds = H.alternate(configs, reps)
     del sims
     gc.collect()
     out = {"particles": variant.n, "scene_changes": changes, "steps_per_round": {**steps, "peers": peer_steps},
-           "rounds": reps, "ours": {name: H.summarize(rounds[name]) for name in configs if name not in PEERS}}
-    for name in PEERS:
+           "rounds": reps, "ours": {name: H.summarize(rounds[name]) for name in configs if name not in names}}
+    for name in names:
         if name in skipped:
             out[name] = skipped[name]
             continue
         ds = detail[name]
-        out[name] = {"particle_steps_per_second": H.summarize(rounds[name]),
+        out[name] = {"particle_steps_per_second": H.summarize(rounds[name]), "ranks": ds[0].get("ranks", 1),
                      "loop_seconds": H.summarize([d["loop_seconds"] for d in ds]),
                      "process_seconds": H.summarize([d["process_seconds"] for d in ds]),
                      "iterations_timed": ds[0]["iterations_timed"], "method": ds[0]["method"],
@@ -159,21 +168,28 @@ def measure_peers(ctx, scene, target, reps):
     return out
 
 
+def _peers_in(peers: dict) -> list:
+    """The peer columns of a measure_peers answer (the peers, then ranked ones such as liggghts_2)."""
+    from lattice_solid.comparisons import PEERS
+    return list(PEERS) + sorted(k for k in peers if k.startswith("liggghts_") and k[9:].isdigit())
+
+
 def _peer_lines(key, peers):
     """One note per scene: the ratios of ours over each peer, or why a peer was skipped."""
     if "skipped" in peers:
         return [f"peers ({key}): {peers['skipped']}"]
-    from lattice_solid.comparisons import PEERS
     out = []
     changed = f" (peer-mappable scene: {'; '.join(peers['scene_changes'])})" if peers.get("scene_changes") else ""
-    for name in PEERS:
+    for name in _peers_in(peers):
         r = peers.get(name, {})
         if "skipped" in r:
             out.append(f"peers ({key}, N={peers['particles']}): {name} skipped: {r['skipped'].splitlines()[0]}")
             continue
         ratios = ", ".join(f"{c} / {name} = {H.fmt(H.med(v))}" for c, v in r["ours_over_peer"].items())
+        cores = r.get("ranks", 1)
+        where = "one core" if cores == 1 else f"{cores} MPI ranks, one core each"
         out.append(f"peers ({key}, N={peers['particles']}){changed}: {name} {H.fmt(H.med(r['particle_steps_per_second']))} "
-                   f"particle-steps/s (one core, loop timer); {ratios} (paired rounds)")
+                   f"particle-steps/s ({where}, loop timer); {ratios} (paired rounds)")
         changed = ""
     return out
 
@@ -308,9 +324,9 @@ def run(ctx) -> dict:
         peers = r.get("peers", {})
         if "skipped" in peers or not peers:
             continue
-        from lattice_solid.comparisons import PEERS
         block = {**{f"{c} (with peers)": v for c, v in peers["ours"].items()},
-                 **{name: peers[name]["particle_steps_per_second"] for name in PEERS if "skipped" not in peers[name]}}
+                 **{name: peers[name]["particle_steps_per_second"] for name in _peers_in(peers)
+                    if "skipped" not in peers[name]}}
         for label, ps in block.items():
             c = label.split(" (")[0]
             trows.append([r["scene"], peers["particles"], label, ps["median"],

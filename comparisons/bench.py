@@ -1,5 +1,6 @@
 """What ``lsm bench`` asks of the peers: throughput, dt stability probes and timed runs of YADE and
-LIGGGHTS on our scenes, through the adapters (``yade.run`` / ``liggghts.run``), one core each.
+LIGGGHTS on our scenes, through the adapters (``yade.run`` / ``liggghts.run``), one core each
+(LIGGGHTS also on several MPI ranks when a column asks for it: ``liggghts_2``).
 
 Every function answers per peer; a peer that cannot run the scene comes back as
 ``{"skipped": reason, "status": ...}`` instead of raising:
@@ -59,9 +60,24 @@ def refusal(scene, peer: str) -> dict | None:
     return None
 
 
-def attempt(scene, peer: str, steps: int, record: Record, out: Path, timeout: float = 900.0):
-    """Run one peer: ``(Result, None)``, or ``(None, {"skipped", "status", ...})`` when it is refused,
-    not installed, or fails (the failure's message kept: at a dt over the limit it is the behaviour)."""
+# peers that run on several cores when asked: LIGGGHTS on MPI ranks (YADE's OpenMP is not used here)
+RANKED = ("liggghts",)
+
+
+def parse_peer(name: str) -> tuple[str, int]:
+    """A peer column's name: ``"liggghts"`` (one core) or ``"liggghts_2"`` (2 MPI ranks, one core each)."""
+    base, _, k = name.rpartition("_")
+    if base in RANKED and k.isdigit() and int(k) >= 1:
+        return base, int(k)
+    if name not in PEERS:
+        raise ValueError(f"peer {name!r}: must be one of {', '.join(PEERS)}, or <peer>_<ranks> for {', '.join(RANKED)}")
+    return name, 1
+
+
+def attempt(scene, peer: str, steps: int, record: Record, out: Path, timeout: float = 900.0, ranks: int = 1):
+    """Run one peer (on ``ranks`` MPI ranks: LIGGGHTS only): ``(Result, None)``, or ``(None,
+    {"skipped", "status", ...})`` when it is refused, not installed, or fails (the failure's message
+    kept: at a dt over the limit it is the behaviour)."""
     why = refusal(scene, peer)
     if why is not None:
         return None, why
@@ -69,6 +85,8 @@ def attempt(scene, peer: str, steps: int, record: Record, out: Path, timeout: fl
     if out.exists():
         shutil.rmtree(out)
     try:
+        if ranks != 1:
+            return adapter(peer).run(scene, steps, record, out, timeout=timeout, ranks=ranks), None
         return adapter(peer).run(scene, steps, record, out, timeout=timeout), None
     except PeerUnsupported as exc:  # a refusal found only while writing the deck
         return None, {"skipped": str(exc), "status": "unsupported", "feature": exc.feature}
@@ -91,7 +109,8 @@ def _iterations(res, steps: int) -> int:
 
 
 def throughput(scene, steps: int, peers=None, out=None, timeout: float = 900.0) -> dict:
-    """Particle-steps per second of each peer on ``scene`` for ``steps`` steps, one core each.
+    """Particle-steps per second of each peer on ``scene`` for ``steps`` steps, one core each
+    (``"liggghts_2"`` in ``peers``: LIGGGHTS on 2 MPI ranks, spatial decomposition, one core a rank).
 
     Returns ``{peer: {"particle_steps_per_second", "loop_seconds", "process_seconds", "particles",
     "steps", "iterations_timed", "method", "version", "deck"}}``, or ``{peer: {"skipped": reason,
@@ -101,13 +120,15 @@ def throughput(scene, steps: int, peers=None, out=None, timeout: float = 900.0) 
     steps = int(max(1, steps))
     res_all = {}
     for peer in (PEERS if peers is None else peers):
-        res, why = attempt(scene, peer, steps, Record(every=steps), deck_folder(out, "throughput", peer), timeout)
+        base, ranks = parse_peer(peer)
+        res, why = attempt(scene, base, steps, Record(every=steps), deck_folder(out, "throughput", peer), timeout,
+                           ranks=ranks)
         if why is not None:
             res_all[peer] = why
             continue
         its = _iterations(res, steps)
         rate = its * res.n / res.loop_seconds if res.loop_seconds > 0 else float("nan")
-        res_all[peer] = {"particle_steps_per_second": rate, "loop_seconds": res.loop_seconds,
+        res_all[peer] = {"particle_steps_per_second": rate, "loop_seconds": res.loop_seconds, "ranks": ranks,
                          "process_seconds": res.wall_seconds, "particles": res.n, "steps": steps,
                          "iterations_timed": its, "method": METHOD, "version": res.version, "deck": str(res.deck)}
     return res_all

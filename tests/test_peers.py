@@ -149,6 +149,49 @@ def test_contact_forces_are_read_back_in_our_convention(tmp_path):
         assert max(np.abs(theirs[k] - ours[k]).max() for k in ours) < 1e-12, name
 
 
+def test_ranked_peer_names_and_the_decomposed_deck(tmp_path):
+    """``liggghts_2`` names LIGGGHTS on 2 MPI ranks (the throughput suite's like-for-like column
+    for native on 2 threads): its deck lets LIGGGHTS decompose the plane (none along z in 2D);
+    a name that is no peer is refused with the rule."""
+    from lattice_solid.comparisons import liggghts
+    from lattice_solid.comparisons.bench import parse_peer
+
+    assert parse_peer("liggghts") == ("liggghts", 1) and parse_peer("liggghts_2") == ("liggghts", 2)
+    assert parse_peer("yade") == ("yade", 1)
+    for bad in ("yade_2", "lammps", "liggghts_x"):
+        with pytest.raises(ValueError, match="must be one of"):
+            parse_peer(bad)
+    scene = _pair(friction="spring", mu_static=0.5)
+    liggghts.write(scene, 10, Record(every=10), tmp_path / "one")
+    liggghts.write(scene, 10, Record(every=10), tmp_path / "two", ranks=2)
+    assert "processors 1 1 1" in (tmp_path / "one" / "liggghts.in").read_text()
+    deck = (tmp_path / "two" / "liggghts.in").read_text()
+    assert "processors * * 1" in deck and "mpirun -np 2" in deck
+    with pytest.raises(ValueError, match="ranks = 0"):
+        liggghts.launcher(0)
+
+
+@pytest.mark.peer
+@pytest.mark.skipif(not (HAVE["liggghts"] and shutil.which("mpirun")), reason="LIGGGHTS or mpirun not installed")
+def test_liggghts_on_two_ranks_runs_the_same_scene(tmp_path):
+    """The 2-rank LIGGGHTS column measures the scene the 1-rank one does: a dense frictional
+    periodic assembly split over 2 MPI ranks follows the 1-rank trajectory (only the order of
+    the force sums differs) and the log says it ran on 2 processes."""
+    from benchmarks.native_throughput import granular2d
+    from lattice_solid.comparisons import liggghts
+    from lattice_solid.comparisons.bench import mappable_variant
+
+    scene, _ = mappable_variant(granular2d(1600))
+    one = liggghts.run(scene, 200, Record(every=100), tmp_path / "one")
+    two = liggghts.run(scene, 200, Record(every=100), tmp_path / "two", ranks=2)
+    assert "on 2 procs" in (tmp_path / "two" / "liggghts.log").read_text()
+    assert np.array_equal(one.steps, two.steps)
+    changed = np.abs(one.velocity[-1] - one.velocity[0]).max()
+    assert changed > 1e-3  # contacts changed the velocities, so a wrong split would show
+    assert np.abs(two.position - one.position).max() < 1e-9
+    assert np.abs(two.velocity - one.velocity).max() < 1e-9
+
+
 # ============================================================================ lsm compare
 COMPARE_TOML = """
 dim = 2
