@@ -348,12 +348,13 @@ def run(ctx) -> dict:
             if cpu:
                 series[f"{c} per CPU s"] = {"x": [p[0] for p in cpu], "y": [1e9 / p[1]["median"] for p in cpu],
                                             "style": "x:"}
-        for r in rs:  # the peers (one core), measured in their own alternating rounds with ours
+        for r in rs:  # the peers (one core; liggghts_T on T ranks), measured in alternating rounds with ours
             peers = r.get("peers", {})
             for name, pr in peers.items() if "skipped" not in peers else ():
                 if isinstance(pr, dict) and pr.get("particle_steps_per_second", {}).get("median"):
                     ps = pr["particle_steps_per_second"]
-                    series[f"{name} (1 core)"] = {"x": [peers["particles"]], "y": [1e9 / ps["median"]],
+                    cores = pr.get("ranks", 1)
+                    series[f"{name} ({cores} core{'s' if cores > 1 else ''})"] = {"x": [peers["particles"]], "y": [1e9 / ps["median"]],
                                                   "lo": [1e9 / ps["max"]], "hi": [1e9 / ps["min"]], "style": "D"}
         panels.append({"title": f"{key}: cost per particle-step (flat = linear in N)", "xlabel": "particles N",
                        "ylabel": "ns per particle-step (median, min..max)", "series": series, "logx": True,

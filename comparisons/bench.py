@@ -81,6 +81,9 @@ def attempt(scene, peer: str, steps: int, record: Record, out: Path, timeout: fl
     why = refusal(scene, peer)
     if why is not None:
         return None, why
+    if ranks != 1 and peer not in RANKED:
+        return None, {"skipped": f"{peer} runs on one core here (ranks = {ranks}: only {', '.join(RANKED)} runs on MPI "
+                                 "ranks)", "status": "unsupported", "feature": "ranks"}
     out = Path(out)
     if out.exists():
         shutil.rmtree(out)

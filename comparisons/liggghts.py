@@ -253,20 +253,31 @@ def _read_thermo(log: str):
 
 def launcher(ranks: int) -> list:
     """The command prefix for `ranks` MPI ranks: none for one (LIGGGHTS runs as one rank without
-    mpirun), else Open MPI's mpirun (which refuses root unless told)."""
+    mpirun), else mpirun (Open MPI's refusal to run as root is lifted through its environment
+    variables, see run: MPICH ignores them)."""
     if ranks < 1:
         raise ValueError(f"ranks = {ranks}: must be >= 1")
     if ranks == 1:
         return []
-    import os
-    mpirun = require_executable("mpirun", f"LIGGGHTS on {ranks} MPI ranks (mpirun)")
-    return [mpirun, "-np", str(ranks)] + (["--allow-run-as-root"] if hasattr(os, "geteuid") and os.geteuid() == 0 else [])
+    from .common import PeerUnavailable, find_executable
+    mpirun = find_executable("mpirun")
+    if mpirun is None:
+        raise PeerUnavailable(f"LIGGGHTS on {ranks} MPI ranks needs mpirun, which is not on PATH (Debian: "
+                              "apt-get install -y openmpi-bin)")
+    return [mpirun, "-np", str(ranks)]
+
+
+# Open MPI refuses to start as root unless both are set (MPICH ignores them)
+MPI_ROOT_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1"}
 
 
 def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ranks: int = 1) -> Result:
     """Run the scene in LIGGGHTS for `steps` steps, on `ranks` MPI ranks (one core each)."""
     exe = require_executable(EXECUTABLE, "LIGGGHTS")
     prefix = launcher(ranks)
+    if ranks > 1 and record.contacts:  # (pair/gran/local would list a pair crossing ranks on both)
+        raise PeerUnsupported(NAME, f"contact forces recorded on {ranks} MPI ranks",
+                              "a pair crossing two ranks would be listed by both: record contacts on one rank")
     out = Path(out)
     for stale in ("liggghts_dump.txt", "liggghts_contacts.txt", "liggghts.log"):
         (out / stale).unlink(missing_ok=True)
@@ -275,7 +286,8 @@ def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ra
     n = len(ps.x)
     try:
         wall = run_process(prefix + [exe, "-in", "liggghts.in", "-echo", "none", "-log", "liggghts.log", "-screen",
-                                     "liggghts.screen", "-nocite"], cwd=out, log=out / "liggghts.stdout", timeout=timeout)
+                                     "liggghts.screen", "-nocite"], cwd=out, log=out / "liggghts.stdout", timeout=timeout,
+                           env_extra=MPI_ROOT_ENV if ranks > 1 else None)
     except PeerRunError as exc:
         errors = [ln for name in ("liggghts.screen", "liggghts.log", "liggghts.stdout") if (out / name).exists()
                   for ln in (out / name).read_text(errors="replace").splitlines() if "ERROR" in ln]

@@ -284,7 +284,8 @@ class Core:
         """Test hook: 0 when the bond slots and candidate list kept up to date after bond breaks
         equal the lists made from scratch (else a bit mask: 1 candidates, 2 bond slots, 4 a bond
         source block missing, 8 the gather's per-incidence touching flags disagree with the pair
-        pass's); leaves the lists made from scratch in place."""
+        pass's); leaves the lists made from scratch in place (with the touching flags kept when
+        the list is the same)."""
         return self._call("lsm_check_lists")
 
     def timers(self) -> dict:

@@ -188,8 +188,10 @@ def test_liggghts_on_two_ranks_runs_the_same_scene(tmp_path):
     assert np.array_equal(one.steps, two.steps)
     changed = np.abs(one.velocity[-1] - one.velocity[0]).max()
     assert changed > 1e-3  # contacts changed the velocities, so a wrong split would show
-    assert np.abs(two.position - one.position).max() < 1e-9
-    assert np.abs(two.velocity - one.velocity).max() < 1e-9
+    # (the same bits here; a tolerance for a decomposition that sums forces in another order, far
+    # below what a particle lost or a contact missed at a rank boundary would give)
+    assert np.abs(two.position - one.position).max() < 1e-7
+    assert np.abs(two.velocity - one.velocity).max() < 1e-7
 
 
 # ============================================================================ lsm compare

@@ -141,7 +141,14 @@ int lsm_grow_cands(lsm *s, int64_t C) {
   int64_t cap = C + C / 4 + 16;
   REALLOC(s->cand, cap); REALLOC(s->ctouch, cap); REALLOC(s->c_inc, 2 * cap);
   REALLOC(s->itouch, 2 * cap + 16); REALLOC(s->cpos2, cap);
-  REALLOC(s->crec, cap * s->cs);
+  { /* the records on 64-byte lines (a 2D record with dashpot and spring friction is one line);
+     * not copied: the candidates are renumbered after a growth, and the pair pass rewrites the
+     * record of every touching one (no other is read) */
+    const size_t bytes = ((sizeof(double) * (size_t)cap * (size_t)s->cs + 63) / 64) * 64;
+    free(s->crec);
+    s->crec = aligned_alloc(64, bytes);
+    if (!s->crec) return lsm_fail(-2, "out of memory");
+  }
   if (s->has_friction) REALLOC(s->cN, cap);
   s->Ccap = cap;
   return 0;

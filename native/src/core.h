@@ -123,7 +123,8 @@ struct lsm {
   int64_t C, Ccap;
   int32_t *cand;
   /* each candidate's forces in one record of cs doubles (the pair pass writes them, the gather
-   * reads them: one cache line a pair instead of one an array): [0, DIM) repulsion on the
+   * reads them: one 64-byte-aligned line a pair in 2D with dashpot and spring friction, instead
+   * of one an array): [0, DIM) repulsion on the
    * internal first particle, [co_fdp, +DIM) its dashpot (has_dashpot), [co_ffr, +DIM) its
    * friction (has_friction), [co_heat] the pair's heat (spring friction); stale while open */
   double *crec;

@@ -598,7 +598,8 @@ int FN(lsm_needs_rebuild)(lsm *s, double top1, double top2) {
  * the whole table; the kept bond source blocks must hold the exact ones.  Returns a bit mask: 1
  * candidates differ, 2 bond slots differ, 4 a bond source is missing, 8 a per-incidence touching
  * flag disagrees with its candidate's (or a second slot is wrong); -2 out of memory.  The
- * state is left with the lists from scratch (the same lists when it returns 0). */
+ * state is left with the lists from scratch (the same lists when it returns 0; the touching
+ * flags, which the remake zeroes, put back when the candidate list is the same). */
 static int differs(const void *a, const void *b, size_t bytes) { return bytes && memcmp(a, b, bytes) != 0; }
 
 static void *copy_of(const void *src, size_t bytes) {
@@ -626,7 +627,8 @@ int FN(lsm_check_lists)(lsm *s) {
           *io = copy_of(s->c_ioff, in), *inc = copy_of(s->c_inc, sizeof(int32_t) * (size_t)(2 * C)),
           *so = copy_of(s->csrc_off, sizeof(int32_t) * (size_t)(nblk + 1));
   int32_t *src = so ? copy_of(s->csrc, sizeof(int32_t) * (size_t)so[nblk]) : NULL;
-  int rc = cand && o1 && io && inc && so && src ? 0 : -2;
+  uint8_t *touch = copy_of(s->ctouch, (size_t)C);
+  int rc = cand && o1 && io && inc && so && src && touch ? 0 : -2;
   if (!rc) {
     s->cand_dirty = 1;
     rc = FN(lsm_candidates)(s);
@@ -636,7 +638,11 @@ int FN(lsm_check_lists)(lsm *s) {
               differs(so, s->csrc_off, sizeof(int32_t) * (size_t)(nblk + 1)) ||
               differs(src, s->csrc, sizeof(int32_t) * (size_t)so[nblk])))
     bad |= 1;
-  free(cand), free(o1), free(io), free(inc), free(so), free(src);
+  if (!rc && !(bad & 1)) { /* the same list: its touching flags (zeroed by the remake) stand */
+    memcpy(s->ctouch, touch, (size_t)C);
+    for (int64_t e = 0; e < 2 * C; e++) s->itouch[e] = s->ctouch[s->c_inc[e] >> 1];
+  }
+  free(cand), free(o1), free(io), free(inc), free(so), free(src), free(touch);
   if (rc || !s->has_bonds) return rc ? rc : bad;
   /* bond slots */
   const size_t qi = sizeof(int32_t) * (size_t)nl, qd = sizeof(double) * (size_t)nl;
