@@ -169,6 +169,9 @@ def test_ranked_peer_names_and_the_decomposed_deck(tmp_path):
     assert "processors * * 1" in deck and "mpirun -np 2" in deck
     with pytest.raises(ValueError, match="ranks = 0"):
         liggghts.launcher(0)
+    from lattice_solid.comparisons.bench import attempt
+    res, why = attempt(scene, "yade", 10, Record(every=10), tmp_path / "y", ranks=2)
+    assert res is None and why["status"] in ("unsupported", "unavailable")
 
 
 @pytest.mark.peer
@@ -185,6 +188,8 @@ def test_liggghts_on_two_ranks_runs_the_same_scene(tmp_path):
     one = liggghts.run(scene, 200, Record(every=100), tmp_path / "one")
     two = liggghts.run(scene, 200, Record(every=100), tmp_path / "two", ranks=2)
     assert "on 2 procs" in (tmp_path / "two" / "liggghts.log").read_text()
+    with pytest.raises(PeerUnsupported, match="2 MPI ranks"):  # a pair crossing ranks would be listed twice
+        liggghts.run(scene, 10, Record(every=10, contacts=True), tmp_path / "c", ranks=2)
     assert np.array_equal(one.steps, two.steps)
     changed = np.abs(one.velocity[-1] - one.velocity[0]).max()
     assert changed > 1e-3  # contacts changed the velocities, so a wrong split would show
