@@ -107,11 +107,12 @@ def measure(ctx, key, n, with_reference=True):
 
 
 def _peer_names(ctx):
-    """The peer columns: each peer on one core, and LIGGGHTS on as many MPI ranks as native's
-    largest thread count (when that is more than one)."""
+    """The peer columns: each peer on one core, and each peer that runs on MPI ranks (LIGGGHTS) on
+    as many as native's largest thread count (when that is more than one)."""
     from lattice_solid.comparisons import PEERS
+    from lattice_solid.comparisons.bench import RANKED
     top = max(ctx.thread_counts()) if H.native_available() else 1
-    return list(PEERS) + ([f"liggghts_{top}"] if top > 1 else [])
+    return list(PEERS) + ([f"{p}_{top}" for p in RANKED] if top > 1 else [])
 
 
 def measure_peers(ctx, scene, target, reps):
@@ -171,7 +172,14 @@ def measure_peers(ctx, scene, target, reps):
 def _peers_in(peers: dict) -> list:
     """The peer columns of a measure_peers answer (the peers, then ranked ones such as liggghts_2)."""
     from lattice_solid.comparisons import PEERS
-    return list(PEERS) + sorted(k for k in peers if k.startswith("liggghts_") and k[9:].isdigit())
+    from lattice_solid.comparisons.bench import parse_peer
+
+    def ranked(k):
+        try:
+            return k not in PEERS and parse_peer(k)[1] > 1
+        except ValueError:  # ("particles", "ours", ...: not a peer column)
+            return False
+    return list(PEERS) + sorted(k for k in peers if ranked(k))
 
 
 def _peer_lines(key, peers):

@@ -234,7 +234,7 @@ lsm *lsm_new(const double *p, const int64_t *ip) {
   { /* the candidate record: repulsion, dashpot, friction, heat (only what the scene has), kept
      * at an even length so that 2D records are whole 16-byte pairs */
     const int d = s->dim, spring = s->has_friction && !s->implicit;
-    s->co_fdp = d, s->co_ffr = d * (1 + s->has_dashpot), s->co_heat = s->co_ffr + d * s->has_friction;
+    s->co_ffr = lsm_rec_ffr(d, s->has_dashpot), s->co_heat = s->co_ffr + d * s->has_friction;
     s->cs = (s->co_heat + spring + 1) & ~1;
   }
   s->dt_lo = INFINITY;

@@ -124,11 +124,11 @@ struct lsm {
   int32_t *cand;
   /* each candidate's forces in one record of cs doubles (the pair pass writes them, the gather
    * reads them: one 64-byte-aligned line a pair in 2D with dashpot and spring friction, instead
-   * of one an array): [0, DIM) repulsion on the
-   * internal first particle, [co_fdp, +DIM) its dashpot (has_dashpot), [co_ffr, +DIM) its
-   * friction (has_friction), [co_heat] the pair's heat (spring friction); stale while open */
+   * of one an array): [0, DIM) repulsion on the internal first particle, [DIM, 2 DIM) its dashpot
+   * (has_dashpot), [co_ffr, +DIM) its friction (has_friction; co_ffr = lsm_rec_ffr), [co_heat =
+   * co_ffr + DIM] the pair's heat (spring friction); stale while open */
   double *crec;
-  int cs, co_fdp, co_ffr, co_heat;
+  int cs, co_ffr, co_heat;
   double *cN, *cu;
   uint8_t *ctouch;  /* 1: touching at the last pair pass */
   uint8_t *itouch;  /* per incidence (c_inc slot), ctouch of its candidate: the gather reads a
@@ -199,6 +199,9 @@ static inline void lsm_commit_heat(lsm *s) {
 }
 
 /* fixed-size blocks */
+/* where a candidate record's friction force starts (after the repulsion and, with a dashpot, its
+ * force): the one place the layout is derived, by lsm_new and by the gather's compiled variants */
+static inline int lsm_rec_ffr(int dim, int dashpot) { return dim * (1 + dashpot); }
 static inline int64_t lsm_nblocks(int64_t n) { return (n + LSM_BLK - 1) / LSM_BLK; }
 
 /* the rebuild criterion's quick part (the two largest displacements since the build, top1 >=

@@ -251,7 +251,7 @@ static inline __attribute__((always_inline)) void pair_add(const lsm *s, int64_t
   if (dashpot)
     for (int a = 0; a < DIM; a++) diss[a] += sg * r[DIM + a];
   if (fric) {
-    const int off = DIM * (1 + dashpot); /* co_ffr (has_dashpot = dashpot) */
+    const int off = lsm_rec_ffr(DIM, dashpot); /* = co_ffr (dashpot = has_dashpot), folded at compile time */
     for (int a = 0; a < DIM; a++) fr[a] += sg * r[off + a];
     *hp += 0.5 * r[off + DIM];
   }
