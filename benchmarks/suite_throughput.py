@@ -73,32 +73,73 @@ def _sized(sims, target):
     return steps
 
 
+BARE = {"bare_bonds": False, "bare_bonds_leapfrog": True}  # config -> with the leapfrog step
+BARE_SCENES = ("lattice2d_bonded",)
+
+
+def _bare(key, scene, target):
+    """The bare bond loop (benchmarks/bare.py: force alone, and with a leapfrog step) on the bonded
+    lattice, as configurations timed beside native_1: ({name: (loop, steps)}, why-not or None)."""
+    if key not in BARE_SCENES:
+        return {}, None
+    from .bare import BareBonds
+    try:
+        loops = {name: BareBonds(scene, integrate=leap) for name, leap in BARE.items()}
+    except (RuntimeError, ValueError) as exc:
+        return {}, str(exc)
+    out = {}
+    for name, loop in loops.items():
+        loop.advance(1)
+        per = loop.advance(5) / 5
+        out[name] = (loop, H.steps_for(per, target, 1, 2000))
+    return out, None
+
+
+def _bare_rate(loop, steps):
+    """(wall-clock rate, rate per CPU second of the calling thread), as _rate"""
+    import time
+    c0 = time.thread_time()
+    wall = loop.advance(steps)
+    work = steps * loop.n
+    return work / wall, work / max(time.thread_time() - c0, 1e-12)
+
+
 def measure(ctx, key, n, with_reference=True):
     build, text = SCENES[key]
     scene = prerun(ctx, build(n), PRERUN_STEPS[ctx.quick])
     sims = _configs(ctx, scene, with_reference)
     target = 0.06 if ctx.quick else (0.5 if n < 1_000_000 else 0.8)
     steps = _sized(sims, target)
+    bare, bare_why = _bare(key, scene, target)
+    steps.update({name: b[1] for name, b in bare.items()})
     reps = ctx.reps(2, 5 if n < 1_000_000 else 3)
 
     def runner(name):
+        if name in bare:
+            return lambda: _bare_rate(bare[name][0], steps[name])
         sim = sims[name]
         return lambda: _rate(sim, steps[name])
 
-    rounds = H.alternate({name: runner(name) for name in sims}, reps)
+    rounds = H.alternate({name: runner(name) for name in [*sims, *bare]}, reps)
     wall = {name: [r[0] for r in rs] for name, rs in rounds.items()}
     cpu = {name: [r[1] for r in rs] for name, rs in rounds.items()}
     out = {"scene": key, "description": text, "particles": scene.n, "bonds": int(len(scene.bonds)),
            "steps_per_round": steps, "rounds": reps,
            "particle_steps_per_second": {k: H.summarize(v) for k, v in wall.items()},
            "particle_steps_per_cpu_second_of_the_calling_thread": {
-               k: H.summarize(v) for k, v in cpu.items() if k in ("reference", "native_1")},
+               k: H.summarize(v) for k, v in cpu.items() if k in ("reference", "native_1", *BARE)},
            "ns_per_particle_step": {k: 1e9 / H.med(H.summarize(v)) for k, v in wall.items()}}
     if "reference" in wall:
         out["speedup_vs_reference"] = {k: H.paired_ratio(wall[k], wall["reference"]) for k in wall if k != "reference"}
     if "native_1" in wall:
         out["speedup_vs_native_1"] = {k: H.paired_ratio(wall[k], wall["native_1"])
                                       for k in wall if k.startswith("native_") and k != "native_1"}
+    if bare_why:
+        out["bare_bond_loop"] = {"skipped": bare_why}
+    elif bare and "native_1" in cpu:  # both on the calling thread: per CPU second, paired rounds
+        from .bare import load
+        out["bare_bond_loop"] = {"compiled_with": load().flags,
+                                 **{f"native_1_over_{k}": H.paired_ratio(cpu["native_1"], cpu[k]) for k in bare}}
     del sims
     gc.collect()
     if n == PEER_SIZE[ctx.quick] or (ctx.quick and n == QUICK_SIZES[0]):
@@ -202,6 +243,23 @@ def _peer_lines(key, peers):
     return out
 
 
+def _bare_lines(r):
+    """The lattice goal as a ratio: native_1 over the bare bond loop (the issue: 30 M where the bare
+    loop makes about 40 M, i.e. 0.75)."""
+    b = r.get("bare_bond_loop")
+    if not b:
+        return []
+    if "skipped" in b:
+        return [f"bare bond loop ({r['scene']}, N={r['particles']}): skipped: {b['skipped']}"]
+    cpu = r["particle_steps_per_cpu_second_of_the_calling_thread"]
+    return [f"bare bond loop ({r['scene']}, N={r['particles']}, {b['compiled_with']}): force alone "
+            f"{H.fmt(H.med(cpu['bare_bonds']))}, with a leapfrog step {H.fmt(H.med(cpu['bare_bonds_leapfrog']))} "
+            f"particle-steps/s per CPU s; native_1 {H.fmt(H.med(cpu['native_1']))} is "
+            f"x{H.fmt(H.med(b['native_1_over_bare_bonds']))} of the first, "
+            f"x{H.fmt(H.med(b['native_1_over_bare_bonds_leapfrog']))} of the second (the issue's goal: 30 M "
+            f"where the bare loop makes about 40 M, x0.75)"]
+
+
 def _ns(r, c):
     """ns per particle-step of configuration c: per CPU second of the calling thread where the work
     runs on it (reference, native_1: immune to other processes), else wall clock."""
@@ -295,6 +353,9 @@ def run(ctx) -> dict:
             ctx.log(f"  {key:18s} N={r['particles']:8d}  " + "  ".join(
                 f"{k} {H.fmt(H.med(v))}" for k, v in ps.items()) + " particle-steps/s")
     configs = ["reference"] + [f"native_{p}" for p in ctx.thread_counts()] if H.native_available() else ["reference"]
+    configs += [c for c in BARE if any(c in r["particle_steps_per_second"] for r in rows)]
+    for r in rows:
+        notes += _bare_lines(r)
     fracture = measure_fracture(ctx) if H.native_available() else {"skipped": "native backend not built"}
     for c, fr in fracture.get("configs", {}).items():
         notes.append(f"bond breaking ({fracture['particles']} lattice, {c}): {H.fmt(H.med(fr['fracturing_particle_steps_per_second']))} "

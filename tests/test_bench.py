@@ -123,3 +123,35 @@ def test_medians_carry_their_spread(tmp_path):
 def test_unknown_suite_is_an_input_error(tmp_path, capsys):
     assert cli.main(["bench", "nonsense", "--out", str(tmp_path)]) == 2
     assert "unknown suite" in capsys.readouterr().err
+
+
+def test_bare_bond_loop_computes_the_bond_spring():
+    """The yardstick of the lattice goal (benchmarks/bare_bonds.c) evaluates the model's bond force,
+    F_i = sum_j k (r - r0) / r (x_j - x_i), minimum image on periodic axes: checked against NumPy on
+    a strained, jittered periodic lattice (bonds across the boundary included)."""
+    import dataclasses
+
+    import numpy as np
+
+    from lattice_solid import Params, triangular_lattice
+    from lattice_solid.benchmarks import bare
+    if bare.compiler() is None:
+        pytest.skip("no C compiler on PATH")
+    sc = triangular_lattice(8, 8, periodic=(True, True), params=Params(k_bond=1.7))
+    rng = np.random.default_rng(5)
+    sc = sc.replace(position=sc.position * 1.01 + rng.normal(0.0, 0.005, sc.position.shape),
+                    box=dataclasses.replace(sc.box, upper=sc.box.lower + 1.01 * (sc.box.upper - sc.box.lower))).validate()
+    loop = bare.BareBonds(sc)
+    loop.advance(1)
+    L = sc.box.upper - sc.box.lower
+    i, j = sc.bonds[:, 0], sc.bonds[:, 1]
+    d = sc.position[j] - sc.position[i]
+    d -= L * np.round(d / L)
+    r = np.linalg.norm(d, axis=1)
+    f = (1.7 * (r - sc.bond_r0()) / r)[:, None] * d
+    F = np.zeros_like(sc.position)
+    np.add.at(F, i, f)
+    np.add.at(F, j, -f)
+    assert np.abs(d).max() < 0.5 * L.min() and (np.abs(sc.position[j] - sc.position[i]) > 0.5 * L).any()
+    np.testing.assert_allclose(np.column_stack([loop.fx, loop.fy]), F, rtol=1e-12, atol=1e-14)
+    assert np.linalg.norm(F) > 1e-3  # strained: the forces are not all zero
