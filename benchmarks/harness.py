@@ -106,10 +106,10 @@ def machine_facts() -> dict:
     facts["versions"] = versions
     native = {"available": False}
     try:
-        from lattice_solid.native_engine import load_library
+        from lattice_solid.native_engine import isa, load_library
         lib = load_library()
         native = {"available": True, "library": lib._name, "compiler": _compiler_of(lib._name),
-                  "flags": _native_flags(), "version": int(lib.lsm_version())}
+                  "flags": _native_flags(), "version": int(lib.lsm_version()), "isa": isa()}
     except Exception as exc:  # noqa: BLE001
         native["reason"] = str(exc)
     facts["native"] = native

@@ -76,6 +76,9 @@ def load_library():
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
     if _LIB_ERROR is not None:
         raise BackendError(_LIB_ERROR)
+    want = os.environ.get(ISA_ENV, "auto").strip().lower() or "auto"
+    if want not in ISAS:
+        raise BackendError(f"{ISA_ENV} = {want!r}: must be one of {', '.join(ISAS)}")
     tried = []
     for path in _candidates():
         if path.is_file():
@@ -84,6 +87,8 @@ def load_library():
             except OSError as exc:
                 tried.append(f"{path} ({exc})")
                 continue
+            if not os.environ.get("LSM_NATIVE_LIB"):  # (a library named by the user is used as it is)
+                lib = _isa_copy(lib, path, want)
             _declare(lib)
             _LIB = lib
             return lib
@@ -91,6 +96,38 @@ def load_library():
     _LIB_ERROR = ("backend 'native': the native library liblsm was not found (build it with "
                   "`pip install -e .`; looked in " + ", ".join(dict.fromkeys(tried)) + ")")
     raise BackendError(_LIB_ERROR)
+
+
+ISA_ENV = "LSM_NATIVE_ISA"
+ISAS = ("auto", "baseline", "x86-64-v3")
+V3_NAME = "liblsm_x86_64_v3"
+
+
+def _isa_copy(base, path: Path, want: str):
+    """The copy of liblsm to run: the x86-64-v3 build beside ``path`` (AVX2; the same bits, see
+    native/CMakeLists.txt) when the CPU has it, unless LSM_NATIVE_ISA = baseline; with
+    LSM_NATIVE_ISA = x86-64-v3 a BackendError says why it cannot be had."""
+    if want == "baseline":
+        return base
+    v3 = path.with_name(V3_NAME + path.suffix)
+    has = hasattr(base, "lsm_cpu_has_v3") and bool(base.lsm_cpu_has_v3())
+    if has and v3.is_file():
+        try:
+            return ctypes.CDLL(str(v3))
+        except OSError as exc:
+            if want == "x86-64-v3":
+                raise BackendError(f"{ISA_ENV} = 'x86-64-v3': {v3} does not load ({exc})") from None
+            return base
+    if want == "x86-64-v3":
+        why = "this CPU lacks it (AVX2, BMI2, FMA...)" if not has else f"{v3} was not built"
+        raise BackendError(f"{ISA_ENV} = 'x86-64-v3': {why}; unset it or use 'baseline'")
+    return base
+
+
+def isa() -> str:
+    """The instruction set of the loaded liblsm: "x86-64-v3" or "baseline"."""
+    lib = load_library()
+    return "x86-64-v3" if hasattr(lib, "lsm_isa") and int(lib.lsm_isa()) == 3 else "baseline"
 
 
 def available() -> bool:
@@ -109,6 +146,8 @@ def _declare(lib):
     sig = {
         "lsm_error": (ctypes.c_char_p, []),
         "lsm_version": (ctypes.c_int, []),
+        "lsm_isa": (ctypes.c_int, []),
+        "lsm_cpu_has_v3": (ctypes.c_int, []),
         "lsm_new": (vp, [c_double_p, c_int64_p]),
         "lsm_free": (None, [vp]),
         "lsm_set_particles": (ctypes.c_int, [vp, c_double_p, c_double_p, c_double_p, c_double_p]),

@@ -57,6 +57,8 @@ typedef struct lsm lsm;
 
 const char *lsm_error(void);
 int lsm_version(void);
+int lsm_isa(void);         /* 3: this copy is the x86-64-v3 build, 1: baseline */
+int lsm_cpu_has_v3(void);  /* 1: the CPU can run the x86-64-v3 copy */
 lsm *lsm_new(const double *params, const int64_t *iparams);
 void lsm_free(lsm *s);
 int lsm_set_particles(lsm *s, const double *x, const double *v, const double *mass, const double *radius);

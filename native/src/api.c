@@ -12,6 +12,27 @@ static _Thread_local char errbuf[512];
 const char *lsm_error(void) { return errbuf; }
 int lsm_version(void) { return 1; }
 
+/* The instruction set this copy of the library was compiled for: 3 for x86-64-v3 (AVX2, built
+ * as liblsm_x86_64_v3 beside the baseline), 1 for baseline x86-64 (SSE2) or another CPU family.
+ * Both copies compute the same bits: no FMA contraction, and vectorised loops never reorder a sum. */
+int lsm_isa(void) {
+#if defined(__AVX2__)
+  return 3;
+#else
+  return 1;
+#endif
+}
+
+/* 1 when this CPU (and the OS) can run the x86-64-v3 copy */
+int lsm_cpu_has_v3(void) {
+#if (defined(__x86_64__) || defined(__i386__)) && defined(__GNUC__) && (defined(__clang__) || __GNUC__ >= 12)
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("x86-64-v3") != 0;
+#else
+  return 0;
+#endif
+}
+
 int lsm_fail(int code, const char *fmt, ...) {
   va_list ap;
   va_start(ap, fmt);
