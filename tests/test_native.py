@@ -417,6 +417,9 @@ def test_blow_up_matches_reference():
     np.testing.assert_array_equal(ref.x, nat.x)
     np.testing.assert_allclose(ref.v, nat.v, rtol=1e-12)
     assert ref.step == nat.step and nat.failed
+    er, en = ref.energy(), nat.energy()  # (the last good state's: step 0 here)
+    for key in ("bond", "kinetic", "total"):
+        assert en[key] == pytest.approx(er[key], rel=1e-10, abs=1e-15), key
     with pytest.raises(RuntimeError, match="blow-up"):
         nat.advance(1)
 
@@ -452,6 +455,12 @@ def test_blow_up_inside_the_thread_team(kind):
     assert _state_bytes(one) == _state_bytes(two)
     assert one.step == ref.step and two.failed
     np.testing.assert_allclose(one.x, ref.x, rtol=1e-12, atol=1e-12)
+    # the last good state's energies: native evaluates the bond energy only where it is read (a
+    # call's last step), so the failed step's state gets it made again (lsm_bond_energy)
+    assert kind == "force" or ref.energy()["bond"] > 1e-6
+    for key in ("bond", "contact", "kinetic"):
+        for e in (one, two):
+            assert e.energy()[key] == pytest.approx(ref.energy()[key], rel=1e-9, abs=1e-12), key
 
 
 @pytest.mark.parametrize("friction", ["spring", "implicit"])

@@ -12,6 +12,7 @@
 #include <string.h>
 
 #include "bonds.h"
+#include "integrate.h"
 
 /* What the fused force pass (integrate.c lsm_fused_run) needs of the slots: each particle block's
  * source blocks (those holding the first particle of a bond whose second is in the block), and
@@ -214,8 +215,9 @@ static double released_energy(lsm *s, int q, int t, double dt, int with_prev) {
   return u - work;
 }
 
-/* one bond (scalar): force into fb, returns U (0 and marks bover when overstretched) */
-static inline __attribute__((always_inline)) double bond_slot(lsm *s, int t, int64_t q, int *any, const int uni) {
+/* one bond (scalar): force into fb, returns U (0 and marks bover when overstretched; 0 unless en) */
+static inline __attribute__((always_inline)) double bond_slot(lsm *s, int t, int64_t q, int *any, const int uni,
+                                                              const int en) {
   const int i = s->bi[q], j = s->bj[q];
   double dx[DIM], f[DIM];
   for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
@@ -229,7 +231,7 @@ static inline __attribute__((always_inline)) double bond_slot(lsm *s, int t, int
   }
   double u = bond_force(dx, r, uni ? s->bonds_r0 : s->br0[q], s->k_bond, f);
   for (int a = 0; a < DIM; a++) s->fbv[q * DIM + a] = f[a];
-  return u;
+  return en ? u : 0.0;
 }
 
 #if defined(__SSE2__)
@@ -238,7 +240,8 @@ static inline __attribute__((always_inline)) double bond_slot(lsm *s, int t, int
  * lane by lane, so the results are bit-identical to the scalar code.  Returns 0 when done (the
  * energies added to *e in slot order), 1 when the pair needs the scalar code (a bond crossing a
  * periodic boundary or overstretched); nothing is written then. */
-static inline __attribute__((always_inline)) int bond_pair_sse2(lsm *s, int t, int64_t q, double *e, const int uni) {
+static inline __attribute__((always_inline)) int bond_pair_sse2(lsm *s, int t, int64_t q, double *e, const int uni,
+                                                                const int en) {
   const int i0 = s->bi[q], j0 = s->bj[q], i1 = s->bi[q + 1], j1 = s->bj[q + 1];
   __m128d dx[DIM];
   int wrap = 0;
@@ -269,36 +272,71 @@ static inline __attribute__((always_inline)) int bond_pair_sse2(lsm *s, int t, i
     _mm_storeh_pd(s->fbv + (q + 1) * DIM + a, f[a]);
   }
 #endif
-  __m128d u = _mm_mul_pd(_mm_mul_pd(_mm_mul_pd(_mm_set1_pd(0.5), k), stretch), stretch); /* 0.5 k st st */
-  double uu[2];
-  _mm_storeu_pd(uu, u);
-  *e += uu[0];
-  *e += uu[1];
+  if (en) {
+    __m128d u = _mm_mul_pd(_mm_mul_pd(_mm_mul_pd(_mm_set1_pd(0.5), k), stretch), stretch); /* 0.5 k st st */
+    double uu[2];
+    _mm_storeu_pd(uu, u);
+    *e += uu[0];
+    *e += uu[1];
+  }
   return 0;
 }
 #endif
 
-/* slots [q0, q1): forces into fb, returns their energy (in slot order); uni: every bond has
- * r0 = bonds_r0 and r_break = bonds_rb (two loads per bond less: the pass is memory bound) */
+/* slots [q0, q1): forces into fb, returns their energy (in slot order; 0 unless en); uni: every
+ * bond has r0 = bonds_r0 and r_break = bonds_rb (two loads per bond less: the pass is memory bound) */
 static inline __attribute__((always_inline)) double bond_block(lsm *s, int t, int64_t q0, int64_t q1, int *over,
-                                                               const int uni) {
+                                                               const int uni, const int en) {
   double e = 0.0;
   int64_t q = q0;
 #if defined(__SSE2__)
   for (; q + 1 < q1; q += 2)
-    if (bond_pair_sse2(s, t, q, &e, uni)) {
-      e += bond_slot(s, t, q, over, uni);
-      e += bond_slot(s, t, q + 1, over, uni);
+    if (bond_pair_sse2(s, t, q, &e, uni, en)) {
+      e += bond_slot(s, t, q, over, uni, en);
+      e += bond_slot(s, t, q + 1, over, uni, en);
     }
 #endif
-  for (; q < q1; q++) e += bond_slot(s, t, q, over, uni);
+  for (; q < q1; q++) e += bond_slot(s, t, q, over, uni, en);
   return e;
 }
 
 /* forces (fbv) and energy of the intact bonds in slots [q0, q1), in slot order; *over is set
  * when one of them is overstretched (marked in bover, its force 0) */
 LSM_HOT double FN(lsm_bond_range)(lsm *s, int t, int64_t q0, int64_t q1, int *over) {
-  return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1) : bond_block(s, t, q0, q1, over, 0);
+  if (s->skip_energy) /* (the energy's 3 products and the serial sum are ~7 % of a lattice step) */
+    return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1, 0) : bond_block(s, t, q0, q1, over, 0, 0);
+  return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1, 1) : bond_block(s, t, q0, q1, over, 0, 1);
+}
+
+/* U of slot q at buffer t: bond_force's (and bond_pair_sse2's) operations, so the same bits */
+static inline double slot_energy(const lsm *s, int t, int64_t q) {
+  const int i = s->bi[q], j = s->bj[q];
+  double dx[DIM], f[DIM];
+  for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
+  min_image(s, dx);
+  return bond_force(dx, sqrt(dot(dx, dx)), s->bonds_uniform ? s->bonds_r0 : s->br0[q], s->k_bond, f);
+}
+
+/* e_bond of buffer cur made again, summed as the force pass sums it (particle blocks in the fused
+ * pass, blocks of LSM_BLK slots in lsm_bond_pass): for a failed step's state, whose evaluation
+ * may have skipped it.  No bond of that state is over r_break (it would have broken in it). */
+void FN(lsm_bond_energy)(lsm *s) {
+  const int n = s->n, c = s->cur, fused = lsm_bonds_fusable(s);
+  const int64_t nl = s->nlive, nblk = fused ? lsm_nblocks(n) : lsm_nblocks(nl);
+  double e = 0.0;
+  for (int64_t blk = 0; blk < nblk; blk++) {
+    int64_t q0, q1;
+    if (fused) {
+      const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+      q0 = s->b_off1[i0], q1 = s->b_off1[i1];
+    } else {
+      q0 = blk * LSM_BLK, q1 = (blk + 1) * LSM_BLK < nl ? (blk + 1) * LSM_BLK : nl;
+    }
+    double eb = 0.0;
+    for (int64_t q = q0; q < q1; q++) eb += slot_energy(s, c, q);
+    e += eb;
+  }
+  s->e_bond = e;
 }
 
 /* force fbv (on bi) and energy of every intact bond; marks (bover) the overstretched ones */

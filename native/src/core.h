@@ -89,6 +89,9 @@ struct lsm {
   /* live bond slots, sorted by internal first index bi < bj */
   int nlive;
   int bonds_uniform; /* every bond has r0 = bonds_r0 and r_break = bonds_rb */
+  int skip_energy;   /* 1: no one reads this evaluation's bond energy (lsm_advance, all steps of a
+                      * call but the last): the bond pass leaves it out (e_bond is then stale;
+                      * lsm_bond_energy makes it again for a failed step's state) */
   double bonds_r0, bonds_rb;
   int32_t *bi, *bj, *bid;
   double *br0, *brb, *ub;
@@ -230,6 +233,7 @@ static inline double lsm_rint(double y) {
   int lsm_needs_rebuild_d##D(lsm *s, double top1, double top2);        \
   int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \
   double lsm_bond_range_d##D(lsm *s, int t, int64_t q0, int64_t q1, int *over); \
+  void lsm_bond_energy_d##D(lsm *s);                                    \
   int lsm_break_marked_d##D(lsm *s, int t, int with_prev);              \
   void lsm_pair_pass_d##D(lsm *s, int t, double dt);                    \
   void lsm_pair_range_d##D(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc); \

@@ -162,6 +162,7 @@ static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t 
   if ((*rc = step_begin(s, k, info, value)) != 0) return 1;
   /* a rebuild (the criterion's exact test is a parallel loop), new candidates after a break: outside */
   const int drift_to = *it + 1 < nsteps ? lsm_next(k->t) : -1;
+  s->skip_energy = *it + 1 < nsteps;
   if (lsm_rebuild_possible(s, k->top1, k->top2) || s->cand_dirty || s->bonds_dirty || !lsm_fused_ok(s))
     return *begun = 1, 1;
   *tf = omp_get_wtime();
@@ -206,6 +207,7 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     if (FN(lsm_needs_rebuild)(s, k.top1, k.top2)) {
       if (FN(lsm_build)(s, 0) != 0) { rc = -2; break; }
     }
+    s->skip_energy = it + 1 < nsteps; /* the bond energy: only the call's last step is read */
     /* kick 2 is fused into the gather unless a force-driven plate needs the summed forces first,
      * or the implicit friction solve needs every other force first */
     const int fuse = !s->has_force_plates && !s->implicit;
@@ -223,7 +225,9 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     it++;
   }
   s->pend = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
+  s->skip_energy = 0;
   if (rc >= 0 && s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) rc = -2; /* (what Python reads: live slots) */
+  if (rc == 1 && s->has_bonds) FN(lsm_bond_energy)(s); /* the failed step's state: its evaluation may have skipped it */
   if (rc == -2) s->failed = 2; /* out of memory half way through a step: the state is not consistent */
   s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
   return rc;
