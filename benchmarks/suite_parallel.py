@@ -296,8 +296,31 @@ def run(ctx) -> dict:
                 bars[f"{r['scene'][:9]}{'/spin' if _spin(r) else ''}:{e['name']}"] = f
     plot = H.plot_series(ctx.out / "parallel.png", panels, title=TITLE, ncols=3)
     plot2 = _bar_plot(ctx.out / "parallel_fraction.png", bars)
-    return {"results": {"runs": rows, "parallel_fraction": headline, "paper": PAPER, "threads": ctx.thread_counts()},
+    goal = goals(rows)
+    for key, g in goal.items():
+        for label, e in g.items():
+            notes.append(f"goal {key} ({label}): {H.fmt(e['measured'])} ({'met' if e['met'] else 'not met'})")
+    return {"results": {"runs": rows, "parallel_fraction": headline, "paper": PAPER, "threads": ctx.thread_counts(),
+                        "goals": goal},
             "table": {"columns": cols, "rows": trows}, "plots": [plot] + ([plot2] if plot2 else []), "notes": notes}
+
+
+def goals(rows) -> dict:
+    """Issue 4's parallel goals read off this run (Amdahl f from 1 vs T threads, medians of the rounds):
+    overall >= 0.95 per scene and wait policy (``overall``: Simulation.run with output; the C step
+    loop alone is given beside it), and the friction solve >= 0.90 on the implicit scene."""
+    overall, fric = {}, {}
+    for r in rows:
+        ph = r["phases"]
+        f = H.med(ph.get("overall", {}).get("amdahl_parallel_fraction"))
+        if f is not None:
+            overall[_label(r)] = {"measured": f, "c_step_loop": H.med(ph.get("total", {}).get("amdahl_parallel_fraction")),
+                                  "met": f >= 0.95}
+        if r["scene"] == "granular2d_implicit" and "friction" in ph:
+            f = H.med(ph["friction"].get("amdahl_parallel_fraction"))
+            if f is not None:
+                fric[_label(r)] = {"measured": f, "met": f >= 0.90}
+    return {"overall_>=_0.95": overall, "friction_solve_>=_0.90": fric}
 
 
 def _spin(r) -> bool:

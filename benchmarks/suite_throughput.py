@@ -260,6 +260,59 @@ def _bare_lines(r):
             f"where the bare loop makes about 40 M, x0.75)"]
 
 
+def goals(rows, peers) -> dict:
+    """Issue 4's throughput goals read off this run: the 100k bonded lattice on one thread at >= 30 M
+    particle-steps/s (and as a ratio to the bare bond loop, the issue's 30 / 40 = 0.75), and >= 3x
+    LIGGGHTS on the frictional granular assembly (one core each; also T threads against T ranks).
+    At the quick sizes the lattice figure is from a smaller N (``particles`` says which)."""
+    out = {}
+    lat = [r for r in rows if r["scene"] == "lattice2d_bonded" and "native_1" in r["particle_steps_per_second"]]
+    if lat:
+        r = min(lat, key=lambda r: abs(math.log(r["particles"] / 1e5)))
+        rate = H.med(r["particle_steps_per_second"]["native_1"])
+        g = {"particles": r["particles"], "native_1": rate, "target": 3e7, "met": bool(rate and rate >= 3e7)}
+        b = r.get("bare_bond_loop", {})
+        if "native_1_over_bare_bonds" in b:
+            ratio = H.med(b["native_1_over_bare_bonds"])
+            g.update({"over_bare_bond_loop": ratio, "target_ratio": 0.75, "met_as_ratio": bool(ratio and ratio >= 0.75)})
+        out["lattice_1_thread_30M"] = g
+    gp = peers.get("granular2d_spring", {})
+    if gp and "skipped" not in gp:
+        g = {"particles": gp["particles"], "target": 3.0}
+        for name in _peers_in(gp):
+            if not name.startswith("liggghts") or "skipped" in gp.get(name, {"skipped": 1}):
+                continue
+            ranks = gp[name].get("ranks", 1)
+            ours = "native_1" if ranks == 1 else f"native_{ranks}"
+            ratio = H.med(gp[name]["ours_over_peer"].get(ours))
+            if ratio is not None:
+                g[f"{ours}_over_{name}"] = ratio
+        ones = g.get("native_1_over_liggghts")
+        g["met"] = bool(ones and ones >= 3.0) if ones is not None else None
+        out["granular_3x_liggghts"] = g
+    else:
+        out["granular_3x_liggghts"] = {"skipped": gp.get("skipped", "no peer run") if gp else "no peer run"}
+    return out
+
+
+def _goal_lines(g) -> list:
+    out = []
+    lat = g.get("lattice_1_thread_30M")
+    if lat:
+        extra = (f"; x{H.fmt(lat['over_bare_bond_loop'])} of the bare bond loop (goal x0.75: "
+                 f"{'met' if lat['met_as_ratio'] else 'not met'})") if "over_bare_bond_loop" in lat else ""
+        out.append(f"goal: bonded lattice on 1 thread >= 3e7 particle-steps/s: {H.fmt(lat['native_1'])} at "
+                   f"N={lat['particles']} ({'met' if lat['met'] else 'not met'}){extra}")
+    gr = g.get("granular_3x_liggghts", {})
+    if "skipped" in gr:
+        out.append(f"goal: granular >= 3x LIGGGHTS: not measured ({gr['skipped']})")
+    elif gr:
+        ratios = ", ".join(f"{k} x{H.fmt(v)}" for k, v in gr.items() if "_over_" in k)
+        out.append(f"goal: granular (N={gr['particles']}) >= 3x LIGGGHTS: {ratios} "
+                   f"({'met' if gr['met'] else 'not met'} on one core)")
+    return out
+
+
 def _ns(r, c):
     """ns per particle-step of configuration c: per CPU second of the calling thread where the work
     runs on it (reference, native_1: immune to other processes), else wall clock."""
@@ -372,6 +425,8 @@ def run(ctx) -> dict:
     peer_notes = {r["scene"]: r["peers"] for r in rows if "peers" in r}
     for key, peers in peer_notes.items():
         notes += _peer_lines(key, peers)
+    goal = goals(rows, peer_notes) if H.native_available() else {}
+    notes += _goal_lines(goal)
     # headline: native at T threads vs reference, at the largest size with both
     headline = {}
     for key in SCENES:
@@ -444,5 +499,5 @@ def run(ctx) -> dict:
     notes.append("linearity notes use ns per particle-step per CPU second of the calling thread for the reference "
                  "and native_1 (immune to other processes), wall clock for more threads")
     return {"results": {"runs": rows, "ns_per_particle_step_vs_n": lin, "native_vs_reference": headline,
-                        "peers": peer_notes, "bond_breaking": fracture},
+                        "peers": peer_notes, "bond_breaking": fracture, "goals": goal},
             "table": {"columns": cols, "rows": trows}, "plots": [plot], "notes": notes}

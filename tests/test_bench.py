@@ -16,8 +16,8 @@ from lattice_solid.benchmarks import SUITES
 
 # the keys of each suite's "results" that downstream readers (the README's figures) rely on
 RESULT_KEYS = {
-    "throughput": ("runs", "ns_per_particle_step_vs_n", "native_vs_reference", "peers", "bond_breaking"),
-    "parallel": ("runs", "parallel_fraction", "paper", "threads"),
+    "throughput": ("runs", "ns_per_particle_step_vs_n", "native_vs_reference", "peers", "bond_breaking", "goals"),
+    "parallel": ("runs", "parallel_fraction", "paper", "threads", "goals"),
     "work-precision": ("cases",),
     "stability": ("cases", "limits", "growth_factor"),
     "skip": ("runs", "ratios"),
@@ -85,6 +85,31 @@ def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
     if suite == "throughput":  # the bond-breaking comparison: bonds break in one lattice, never in the other
         for c, fr in res["results"]["bond_breaking"]["configs"].items():
             assert sum(fr["bonds_broken_per_round"]) > 0 and fr["intact_bonds_broken"] == 0, (c, fr)
+        _check_goals(suite, res)
+    if suite == "parallel":
+        _check_goals(suite, res)
+
+
+def _check_goals(suite, res):
+    """The issue's goals are read off the run (values, not verdicts, are what a test can check)."""
+    g = res["results"]["goals"]
+    notes = "\n".join(res["notes"])
+    if suite == "throughput":
+        lat = g["lattice_1_thread_30M"]
+        assert lat["native_1"] > 0 and isinstance(lat["met"], bool) and lat["met"] == (lat["native_1"] >= 3e7)
+        from lattice_solid.benchmarks import bare
+        if bare.compiler() is not None:
+            assert lat["over_bare_bond_loop"] > 0 and lat["met_as_ratio"] == (lat["over_bare_bond_loop"] >= 0.75)
+        gr = g["granular_3x_liggghts"]
+        if HAVE["liggghts"]:
+            assert gr["native_1_over_liggghts"] > 0 and gr["met"] == (gr["native_1_over_liggghts"] >= 3.0)
+        else:
+            assert "skipped" in gr or gr.get("met") is None
+        assert "goal: bonded lattice on 1 thread" in notes and "goal: granular" in notes
+    else:
+        over = g["overall_>=_0.95"]
+        assert over and all(isinstance(e["met"], bool) and e["met"] == (e["measured"] >= 0.95) for e in over.values())
+        assert "goal overall_>=_0.95" in notes
 
 
 def test_peer_hook_reports_refusals_and_missing_peers_as_skipped(monkeypatch):
