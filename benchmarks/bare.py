@@ -85,7 +85,3 @@ class BareBonds:
         t0 = time.perf_counter()
         self.check = self.lib.bare_bond_steps(self.n, len(self.bi), *a, self.k, self.dt, int(steps), self.integrate)
         return time.perf_counter() - t0
-
-    def rate(self, steps: int) -> float:
-        """particle-steps per second of ``steps`` steps"""
-        return steps * self.n / self.advance(steps)

@@ -308,37 +308,6 @@ LSM_HOT double FN(lsm_bond_range)(lsm *s, int t, int64_t q0, int64_t q1, int *ov
   return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1, 1) : bond_block(s, t, q0, q1, over, 0, 1);
 }
 
-/* U of slot q at buffer t: bond_force's (and bond_pair_sse2's) operations, so the same bits */
-static inline double slot_energy(const lsm *s, int t, int64_t q) {
-  const int i = s->bi[q], j = s->bj[q];
-  double dx[DIM], f[DIM];
-  for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
-  min_image(s, dx);
-  return bond_force(dx, sqrt(dot(dx, dx)), s->bonds_uniform ? s->bonds_r0 : s->br0[q], s->k_bond, f);
-}
-
-/* e_bond of buffer cur made again, summed as the force pass sums it (particle blocks in the fused
- * pass, blocks of LSM_BLK slots in lsm_bond_pass): for a failed step's state, whose evaluation
- * may have skipped it.  No bond of that state is over r_break (it would have broken in it). */
-void FN(lsm_bond_energy)(lsm *s) {
-  const int n = s->n, c = s->cur, fused = lsm_bonds_fusable(s);
-  const int64_t nl = s->nlive, nblk = fused ? lsm_nblocks(n) : lsm_nblocks(nl);
-  double e = 0.0;
-  for (int64_t blk = 0; blk < nblk; blk++) {
-    int64_t q0, q1;
-    if (fused) {
-      const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-      q0 = s->b_off1[i0], q1 = s->b_off1[i1];
-    } else {
-      q0 = blk * LSM_BLK, q1 = (blk + 1) * LSM_BLK < nl ? (blk + 1) * LSM_BLK : nl;
-    }
-    double eb = 0.0;
-    for (int64_t q = q0; q < q1; q++) eb += slot_energy(s, c, q);
-    e += eb;
-  }
-  s->e_bond = e;
-}
-
 /* force fbv (on bi) and energy of every intact bond; marks (bover) the overstretched ones */
 static int bond_forces(lsm *s, int t) {
   const int64_t nl = s->nlive, nblk = lsm_nblocks(nl);
@@ -356,6 +325,25 @@ static int bond_forces(lsm *s, int t) {
   for (int64_t blk = 0; blk < nblk; blk++) e += part[blk * LSM_NPART];
   s->e_bond = e;
   return any;
+}
+
+/* e_bond of buffer cur made again by the pass that made it (lsm_bond_range over particle blocks
+ * in the fused pass, bond_forces' blocks of slots otherwise), so the same bits: for a failed
+ * step's state, whose evaluation may have skipped it.  (Its forces are written again too, which
+ * nothing reads after a failure; no bond of that state is over r_break: it would have broken.) */
+void FN(lsm_bond_energy)(lsm *s) {
+  if (!lsm_bonds_fusable(s)) {
+    bond_forces(s, s->cur);
+    return;
+  }
+  const int n = s->n;
+  double e = 0.0;
+  int over = 0;
+  for (int64_t blk = 0; blk < lsm_nblocks(n); blk++) {
+    const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
+    e += FN(lsm_bond_range)(s, s->cur, s->b_off1[i0], s->b_off1[i1], &over);
+  }
+  s->e_bond = e;
 }
 
 /* slot q's bond breaks: its table pair (if tabled: row bi, column bj, joined by this very bond)
