@@ -35,7 +35,7 @@ FRICTION_CODES = {"none": 0, "spring": 1, "implicit": 2}
 S_NAMES = ("step", "time", "dt", "dt_lo", "dt_hi", "bond", "contact", "wall", "friction", "released", "heat",
            "dissipated", "gravity_work", "plate_work", "contacts", "builds", "failed", "pairs", "bonds_live",
            "sliding", "wall_sliding", "wall_contacts", "fr_solves", "fr_iterations", "fr_max_iterations",
-           "fr_unconverged", "fr_local_unconverged", "fr_newton_iterations", "fr_pairs")
+           "fr_unconverged", "fr_local_unconverged", "fr_newton_iterations", "fr_pairs", "near_refreshes", "near_uses")
 T_NAMES = ("neighbours", "forces", "friction", "integration", "total")
 F_X, F_V, F_F, F_HEAT = 0, 1, 2, 3
 QUANTITIES = ("displacement in one step", "force", "velocity")
@@ -323,7 +323,8 @@ class Core:
         """Test hook: 0 when the bond slots and candidate list kept up to date after bond breaks
         equal the lists made from scratch (else a bit mask: 1 candidates, 2 bond slots, 4 a bond
         source block missing, 8 the gather's per-incidence touching flags disagree with the pair
-        pass's); leaves the lists made from scratch in place (with the touching flags kept when
+        pass's, 16 a candidate outside the near list is closer than the bound the list keeps);
+        leaves the lists made from scratch in place (with the touching flags kept when
         the list is the same)."""
         return self._call("lsm_check_lists")
 

@@ -251,6 +251,31 @@ def test_gather_touching_flags_follow_the_pair_pass(dim, walls):
     assert e.table.builds > 3 and len(seen) > 10 and max(seen) > 20
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+def test_near_list_keeps_every_contact(dim):
+    """Between two refreshes the fused pair pass walks only the candidates that were closer than
+    r0 + near_h (near_h = skin / 10) at the refresh; it refreshes once twice the summed largest
+    drift of the steps since reaches near_h.  A hot elastic gas (no cooling: contacts made every
+    step, the fastest particles cross near_h in a few steps), 2 threads: the list is walked on
+    most steps, every candidate outside it stays at least r0 + near_h - 2 B apart (check_lists
+    bit 16), and the run stays with the reference step by step (a contact the list missed would
+    change the trajectory at once)."""
+    scene = gas(dim, n=600 if dim == 2 else 343, periodic=True, seed=11, speed=0.02, restitution=1.0,
+                damping=0.0, walls=False, gravity=False)
+    ref = Simulation(scene, backend="reference").engine
+    nat = NativeEngine(scene, threads=2)
+    made = set()
+    for k in range(30):
+        ref.advance(8)
+        nat.advance(8)
+        assert_same(ref, nat, f"step {ref.step}")
+        assert nat.core.check_lists() & 16 == 0, f"step {nat.step}: a candidate outside the near list is too close"
+        made.add(nat.contact_count())
+    s = nat.core.scalars()
+    assert s["near_uses"] > s["near_refreshes"] > nat.table.builds  # walked most steps, refreshed between builds
+    assert len(made) > 5 and max(made) > 5
+
+
 @pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring", "fcc_damped"])
 def test_fused_kick_drift_same_bits(kind):
     """With a fixed dt the gather of a step also does the next step's first kick and drift (the

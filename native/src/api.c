@@ -161,7 +161,7 @@ int lsm_grow_cands(lsm *s, int64_t C) {
   if (C <= s->Ccap && s->Ccap > 0) return 0; /* (allocated once even for none: itouch's padding) */
   int64_t cap = C + C / 4 + 16;
   REALLOC(s->cand, cap); REALLOC(s->ctouch, cap); REALLOC(s->c_inc, 2 * cap);
-  REALLOC(s->itouch, 2 * cap + 16); REALLOC(s->cpos2, cap);
+  REALLOC(s->itouch, 2 * cap + 16); REALLOC(s->cpos2, cap); REALLOC(s->nearq, cap);
   { /* the records on 64-byte lines (a 2D record with dashpot and spring friction is one line);
      * not copied: the candidates are renumbered after a growth, and the pair pass rewrites the
      * record of every touching one (no other is read) */
@@ -277,7 +277,7 @@ static int alloc_particles(lsm *s) {
   if (s->has_friction) { ALLOC(s->heat_p, n); ALLOC(s->heat_n, n); }
   ALLOC(s->bdone, lsm_nblocks(n)); ALLOC(s->bblk_over, lsm_nblocks(n)); ALLOC(s->fpart, 8 * lsm_nblocks(n));
   ALLOC(s->bready, lsm_nblocks(n));
-  ALLOC(s->bexport, lsm_nblocks(n));
+  ALLOC(s->bexport, lsm_nblocks(n)); ALLOC(s->ncount, lsm_nblocks(n));
   for (int64_t b = 0; b < lsm_nblocks(n); b++) atomic_init(&s->bready[b], 0);
   for (int k = 0; k < n; k++) { s->perm[k] = k; s->iperm[k] = k; s->plate[k] = -1; }
   return 0;
@@ -294,7 +294,7 @@ void lsm_free(lsm *s) {
   free(s->wsl); free(s->wstop); free(s->wN); free(s->wtouch); free(s->tstop); free(s->pl_off); free(s->pl_mem); free(s->pl_umem); free(s->pl_vel); free(s->pl_val);
   free(s->pl_M); free(s->pl_V); free(s->pl_Vsave); free(s->pl_Vnew);
   free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
-  free(s->fbv); free(s->bsrc_off); free(s->bsrc); free(s->bexport); free(s->bdone); free(s->bblk_over); free((void *)s->bready); free(s->fpart); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
+  free(s->fbv); free(s->bsrc_off); free(s->bsrc); free(s->bexport); free(s->bdone); free(s->bblk_over); free((void *)s->bready); free(s->fpart); free(s->nearq); free(s->ncount); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tcd); free(s->tflip); free(s->tsl); free(s->thad);
   free(s->cand); free(s->itouch); free(s->cpos2); free(s->crec); free(s->cN); free(s->cu); free(s->ctouch);
@@ -443,6 +443,7 @@ int lsm_init(lsm *s) {
   }
   s->r0_min = 2.0 * s->rmin;
   s->skin = s->alpha * s->r0_min;
+  s->near_h = LSM_NEAR * s->skin;
   for (int a = 0; a < s->dim; a++)
     if (s->periodic[a] && !(s->length[a] > 0.0)) return lsm_fail(-1, "periodic axis %d needs a box length > 0", a);
   if (!lsm_partials(s, lsm_nblocks((int64_t)n + 4 * (int64_t)s->nb + 64 * (int64_t)n))) return lsm_fail(-2, "out of memory");
@@ -530,6 +531,8 @@ int lsm_scalars(lsm *s, double *o) {
   o[LSM_S_FR_LOCAL_UNCONVERGED] = (double)s->fr_local_unconverged;
   o[LSM_S_FR_NEWTON_ITERATIONS] = (double)s->fr_newton_iterations;
   o[LSM_S_FR_PAIRS] = (double)s->fr_pairs;
+  o[LSM_S_NEAR_REFRESHES] = (double)s->near_refreshes;
+  o[LSM_S_NEAR_USES] = (double)s->near_uses;
   return 0;
 }
 

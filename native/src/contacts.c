@@ -9,19 +9,30 @@
 #include "contacts.h"
 #include "friction.h"
 
-/* candidates [q0, q1): forces, the spring law's history; acc[0..4] += energy, touching count,
- * heat, sum |f_t|^2, sliding count, in candidate order */
-LSM_HOT void FN(lsm_pair_range)(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc) {
-  const double k = s->k_contact;
+/* The pass over candidates in increasing order (mode 0: [q0, q1); mode 1: the same, also listing
+ * into near[] those with r^2 < (r0 + near_h)^2, the near list; mode 2: the near list qs[0 .. q1 -
+ * q0)): forces, the spring law's history; acc[0..4] += energy, touching count, heat, sum |f_t|^2,
+ * sliding count, in candidate order.  Returns the length of the list made (mode 1). */
+static inline __attribute__((always_inline)) int64_t pair_loop(lsm *s, int t, double dt, int64_t q0, int64_t q1,
+                                                               const int32_t *qs, int32_t *near, const int mode,
+                                                               double *acc) {
+  const double k = s->k_contact, h = s->near_h;
   const int dashpot = s->has_dashpot, fric = s->has_friction, spring = s->has_friction && !s->implicit;
   const int cs = s->cs;
   double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
-  for (int64_t q = q0; q < q1; q++) {
+  int64_t listed = 0;
+  for (int64_t c = q0; c < q1; c++) {
+    const int64_t q = mode == 2 ? qs[c - q0] : c;
     const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
     double dx[DIM], f[DIM];
     for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
     min_image(s, dx);
     const double r2 = dot(dx, dx), r0 = s->tr0[p];
+    if (mode == 1) { /* (no branch: the slot after the list is overwritten by the next one) */
+      const double rn = r0 + h;
+      near[listed] = (int32_t)q;
+      listed += r2 < rn * rn;
+    }
     /* most candidates are open: r^2 well above r0^2 decides it without the square root
      * (sqrt is correctly rounded and monotone, so this never disagrees with r < r0) */
     const double r = r2 > (r0 * r0) * (1.0 + 1e-9) ? INFINITY : sqrt(r2);
@@ -54,6 +65,22 @@ LSM_HOT void FN(lsm_pair_range)(lsm *s, int t, double dt, int64_t q0, int64_t q1
       s->cN[q] = normal; /* the implicit solve's normal force */
   }
   acc[0] += e, acc[1] += cnt, acc[2] += heat, acc[3] += pot, acc[4] += nsl;
+  return listed;
+}
+
+/* candidates [q0, q1) */
+LSM_HOT void FN(lsm_pair_range)(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc) {
+  pair_loop(s, t, dt, q0, q1, NULL, NULL, 0, acc);
+}
+
+/* candidates [q0, q1), listing the near ones into near (returns how many) */
+LSM_HOT int64_t FN(lsm_pair_range_near)(lsm *s, int t, double dt, int64_t q0, int64_t q1, int32_t *near, double *acc) {
+  return pair_loop(s, t, dt, q0, q1, NULL, near, 1, acc);
+}
+
+/* the candidates qs[0 .. count), increasing */
+LSM_HOT void FN(lsm_pair_list)(lsm *s, int t, double dt, const int32_t *qs, int64_t count, double *acc) {
+  pair_loop(s, t, dt, 0, count, qs, NULL, 2, acc);
 }
 
 /* the pass's totals from its blocks' partials (5 at offset off of each, blocks stride apart) */

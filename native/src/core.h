@@ -28,6 +28,9 @@
                    scenes within +-1 %) */
 #define LSM_BLK 1024
 #endif
+#ifndef LSM_NEAR /* the near list's margin near_h as a fraction of the skin (0: no near list) */
+#define LSM_NEAR 0.1
+#endif
 #define LSM_PAR_MIN 4096 /* loops over fewer items run on one thread (the results do not depend on it) */
 #define LSM_MAXW 32
 /* the hot loops' functions start on a 64-byte boundary: on this Zen 1 VM the same code ran 3-5 %
@@ -146,6 +149,17 @@ struct lsm {
   int64_t ncnew, cnew_cap;
   int32_t *csrc_off, *csrc; /* per particle block, CSR: the blocks holding the first particle of a
                                 candidate ending in it (lsm_candidates) */
+  /* near list (fused pass only): the candidates with r < r0 + near_h at the last refresh, per
+   * particle block from the block's first candidate (nearq[c_off1[i0] ..], ncount[blk] of them, in
+   * increasing order).  Between refreshes the pair pass walks only them: a candidate outside it
+   * cannot touch while no two particles have moved near_h together since the refresh, which
+   * 2 near_B < near_h guarantees (near_B: the sum over the steps since the refresh of the step's
+   * largest drift |dt v|).  Skipped candidates are open: at the refresh the full pass cleared
+   * their touching flags and friction history, so the forces and sums are the full pass's bits */
+  int32_t *nearq, *ncount;
+  int near_ok;    /* 1: nearq holds the candidates near at the last refresh (the list unchanged since) */
+  double near_h, near_B;
+  int64_t near_refreshes, near_uses; /* fused evaluations that refreshed / walked the near list */
   int64_t csrc_cap;
   int32_t *chist;           /* per-thread histograms of second particles (the candidates' and the
                                bond slots' incidence): n + 1 counts each, chist_T threads' worth */
@@ -237,6 +251,8 @@ static inline double lsm_rint(double y) {
   int lsm_break_marked_d##D(lsm *s, int t, int with_prev);              \
   void lsm_pair_pass_d##D(lsm *s, int t, double dt);                    \
   void lsm_pair_range_d##D(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc); \
+  int64_t lsm_pair_range_near_d##D(lsm *s, int t, double dt, int64_t q0, int64_t q1, int32_t *near, double *acc); \
+  void lsm_pair_list_d##D(lsm *s, int t, double dt, const int32_t *qs, int64_t count, double *acc); \
   void lsm_pair_totals_d##D(lsm *s, const double *part, int64_t nblk, int off, int stride); \
   int lsm_implicit_pass_d##D(lsm *s, int t, double dt);                 \
   int lsm_gather_d##D(lsm *s, int t, double dt, int fuse, int drift_to); \

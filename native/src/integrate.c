@@ -185,7 +185,7 @@ static gather_cfg gather_setup(const lsm *s, double dt, int fuse, int drift_to) 
   g.fric = s->has_friction && !s->implicit, g.impl = s->implicit, g.diss_on = s->has_diss;
   g.grav = s->has_gravity, g.damp = s->has_damping;
   g.plain = !(s->has_gravity | s->has_plates); /* kick 2 of the block after its forces (kick2_block_plain) */
-  g.fuse = fuse, g.drift_to = drift_to;
+  g.fuse = fuse, g.drift_to = drift_to, g.near = 0;
   g.kc = s->k_contact, g.c2z = 2.0 * s->zeta, g.gamma = s->gamma, g.dt = dt;
   return g;
 }
@@ -509,7 +509,13 @@ static void block_forces(lsm *s, int t, double dt, int64_t blk, const gather_cfg
   if (g->bonds) pp[0] = FN(lsm_bond_range)(s, t, s->b_off1[i0], s->b_off1[i1], &over);
   if (g->pairs) {
     for (int k = 1; k < 6; k++) pp[k] = 0.0;
-    FN(lsm_pair_range)(s, t, dt, s->c_off1[i0], s->c_off1[i1], pp + 1);
+    const int64_t c0 = s->c_off1[i0], c1 = s->c_off1[i1]; /* (the block's near list: nearq[c0 ..]) */
+    if (g->near == 2)
+      FN(lsm_pair_list)(s, t, dt, s->nearq + c0, s->ncount[blk], pp + 1);
+    else if (g->near == 1)
+      s->ncount[blk] = (int32_t)FN(lsm_pair_range_near)(s, t, dt, c0, c1, s->nearq + c0, pp + 1);
+    else
+      FN(lsm_pair_range)(s, t, dt, c0, c1, pp + 1);
   }
   s->bblk_over[blk] = (uint8_t)over;
   atomic_store_explicit(&s->bready[blk], epoch, memory_order_release);
@@ -573,6 +579,16 @@ void FN(lsm_fused_begin)(lsm *s, lsm_fused *f, int t, double dt, int with_prev, 
   f->nblk = lsm_nblocks(s->n);
   f->g = gather_setup(s, dt, fuse, fuse ? drift_to : -1);
   f->may_break = f->g.bonds && s->breakable;
+  if (f->g.pairs && s->near_h > 0.0) { /* the near list, or a refresh (0.999: a margin for round-off) */
+    if (s->near_ok && 2.0 * s->near_B < 0.999 * s->near_h) {
+      f->g.near = 2;
+      s->near_uses++;
+    } else {
+      f->g.near = 1;
+      s->near_ok = 1, s->near_B = 0.0;
+      s->near_refreshes++;
+    }
+  }
   f->epoch = ++s->fepoch;
   f->part = lsm_partials(s, f->nblk);
   f->dt = dt, f->t = t, f->with_prev = with_prev, f->broke = 0;
@@ -700,7 +716,7 @@ static inline void top2_update(double d2, double *top1, double *top2) {
 /* kick 1 + drift of particles i0, i0 + 1 without dissipation, gravity or plates: lane by lane
  * the operations of the scalar loop of kick_drift (bit-identical), with its wrap fast path */
 static inline void kick_drift_pair(lsm *s, int c, int t, int i, double h, double dt, double lim2, int per,
-                                   int diss, __m128d *dsum, double *acc, double *top1, double *top2) {
+                                   int diss, __m128d *dsum, __m128d *mmax, double *acc, double *top1, double *top2) {
   const __m128d mi = _mm_loadu_pd(s->m + i), hv = _mm_set1_pd(h), dtv = _mm_set1_pd(dt);
   __m128d dx[DIM], dd[DIM];
   for (int a = 0; a < DIM; a++) {
@@ -714,6 +730,7 @@ static inline void kick_drift_pair(lsm *s, int c, int t, int i, double h, double
   __m128d move = _mm_mul_pd(dx[0], dx[0]);
   for (int a = 1; a < DIM; a++) move = _mm_add_pd(move, _mm_mul_pd(dx[a], dx[a]));
   if (_mm_movemask_pd(_mm_cmpnle_pd(move, _mm_set1_pd(lim2)))) acc[A_BAD] = 1.0; /* !(move <= lim2) */
+  *mmax = _mm_max_pd(move, *mmax); /* (a NaN move fails the step above) */
   for (int a = 0; a < DIM; a++) {
     __m128d x1 = _mm_add_pd(_mm_loadu_pd(s->x[c][a] + i), dx[a]);
     dd[a] = _mm_add_pd(_mm_loadu_pd(s->disp[a] + i), dx[a]);
@@ -749,11 +766,13 @@ LSM_HOT static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, doubl
   const int plates = s->has_plates, diss = s->has_diss, grav = s->has_gravity, per = s->any_periodic;
 #if defined(__SSE2__)
   if (!(grav | plates)) { /* two particles at a time; the dissipation partial per lane, then lane 0 + 1 */
-    double top1 = 0.0, top2 = 0.0, ds[2];
-    __m128d dsum = _mm_setzero_pd();
-    for (; i0 + 1 < i1; i0 += 2) kick_drift_pair(s, c, t, i0, h, dt, lim2, per, diss, &dsum, acc, &top1, &top2);
+    double top1 = 0.0, top2 = 0.0, ds[2], mm[2];
+    __m128d dsum = _mm_setzero_pd(), mmax = _mm_setzero_pd();
+    for (; i0 + 1 < i1; i0 += 2) kick_drift_pair(s, c, t, i0, h, dt, lim2, per, diss, &dsum, &mmax, acc, &top1, &top2);
     acc[A_TOP1] = top1;
     acc[A_TOP2] = top2;
+    _mm_storeu_pd(mm, mmax);
+    acc[A_MOVE2] = mm[0] > mm[1] ? mm[0] : mm[1];
     _mm_storeu_pd(ds, dsum);
     acc[A_DISS] += ds[0];
     acc[A_DISS] += ds[1];
@@ -770,6 +789,7 @@ LSM_HOT static void kick_drift_block(lsm *s, int c, int t, int i0, int i1, doubl
     }
     double move = dot(dx, dx);
     if (!(move <= lim2)) acc[A_BAD] = 1.0;
+    if (move > acc[A_MOVE2]) acc[A_MOVE2] = move;
     for (int a = 0; a < DIM; a++) {
       double x1 = s->x[c][a][i] + dx[a];
       dd[a] = s->disp[a][i] + dx[a];
@@ -789,6 +809,7 @@ static int kick_drift_totals(const double *part, int64_t nblk, int off, double *
     const double *pp = part + blk * LSM_NPART + off;
     for (int k = 0; k < 4; k++) tot[k] += pp[k];
     if (pp[A_BAD] != 0.0) tot[A_BAD] = 1.0;
+    if (pp[A_MOVE2] > tot[A_MOVE2]) tot[A_MOVE2] = pp[A_MOVE2];
     for (int k = A_TOP1; k <= A_TOP2; k++) {
       double d2 = pp[k];
       if (d2 > tot[A_TOP1]) {
@@ -820,6 +841,7 @@ int FN(lsm_kick_drift)(lsm *s, int c, int t, double dt, double *top1, double *to
   *top1 = tot[A_TOP1];
   *top2 = tot[A_TOP2];
   if (bad) return 1;
+  s->near_B += sqrt(tot[A_MOVE2]); /* (the near list's bound) */
   FN(lsm_book_ledger)(s, tot, 0.5 * dt);
   return 0;
 }

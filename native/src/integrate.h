@@ -6,12 +6,14 @@
 #include "core.h"
 
 /* a kick's ledger partials (per block, then summed): dissipation, gravity, plate kinetic energy,
- * plate force . velocity, non-finite flag, the two largest squared displacements, v_max^2 */
-enum { A_DISS, A_GRAV, A_PKE, A_PFV, A_BAD, A_TOP1, A_TOP2, A_VMAX2 };
+ * plate force . velocity, non-finite flag, the two largest squared displacements, v_max^2 (kick 2)
+ * or, in the partials of kick 1 + drift, the largest squared drift |dt v|^2 of the step (A_MOVE2) */
+enum { A_DISS, A_GRAV, A_PKE, A_PFV, A_BAD, A_TOP1, A_TOP2, A_VMAX2, A_MOVE2 = A_VMAX2 };
 
 /* what the gather of one evaluation does (fixed for all its blocks) */
 typedef struct {
   int bonds, pairs, dashpot, fric, impl, diss_on, grav, damp, plain, fuse, drift_to;
+  int near; /* the fused pair pass: 0 every candidate, 1 every candidate making the near list, 2 the near list */
   double kc, c2z, gamma, dt;
 } gather_cfg;
 

@@ -575,6 +575,7 @@ int FN(lsm_candidates)(lsm *s) {
   s->ncnew = 0;
   if (cand_incidence(s, T) != 0) return -2;
   s->cand_dirty = 0;
+  s->near_ok = 0; /* (a new list: the near list is made again at the next fused pass) */
   return 0;
 }
 
@@ -597,7 +598,10 @@ int FN(lsm_needs_rebuild)(lsm *s, double top1, double top2) {
  * compacted after breaks against lsm_rebuild_bonds, the candidates merged after breaks against
  * the whole table; the kept bond source blocks must hold the exact ones.  Returns a bit mask: 1
  * candidates differ, 2 bond slots differ, 4 a bond source is missing, 8 a per-incidence touching
- * flag disagrees with its candidate's (or a second slot is wrong); -2 out of memory.  The
+ * flag disagrees with its candidate's (or a second slot is wrong), 16 the near list is not
+ * increasing within its blocks, or a candidate outside it is closer than the bound it keeps
+ * (r0 + near_h - 2 near_B at the current positions: the refresh left it at least r0 + near_h
+ * apart, and neither particle has moved more than near_B since); -2 out of memory.  The
  * state is left with the lists from scratch (the same lists when it returns 0; the touching
  * flags, which the remake zeroes, put back when the candidate list is the same). */
 static int differs(const void *a, const void *b, size_t bytes) { return bytes && memcmp(a, b, bytes) != 0; }
@@ -608,11 +612,41 @@ static void *copy_of(const void *src, size_t bytes) {
   return d;
 }
 
+/* lsm_check_lists' bit 16: the near list against the positions of the state */
+static int check_near(lsm *s) {
+  if (!s->near_ok || s->cand_dirty || !(s->near_h > 0.0) || s->C == 0) return 0;
+  uint8_t *listed = calloc((size_t)s->C, 1);
+  if (!listed) return lsm_fail(-2, "out of memory");
+  int bad = 0;
+  for (int64_t b = 0; b < lsm_nblocks(s->n); b++) {
+    const int i0 = (int)(b * LSM_BLK), i1 = (int)((b + 1) * LSM_BLK < s->n ? (b + 1) * LSM_BLK : s->n);
+    const int32_t c0 = s->c_off1[i0], c1 = s->c_off1[i1];
+    for (int32_t k = 0; k < s->ncount[b]; k++) {
+      const int32_t q = s->nearq[c0 + k];
+      if (q < c0 || q >= c1 || (k > 0 && q <= s->nearq[c0 + k - 1])) bad = 16;
+      else listed[q] = 1;
+    }
+  }
+  const int c = s->cur;
+  for (int64_t q = 0; q < s->C; q++) {
+    if (listed[q]) continue;
+    const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
+    double dx[DIM];
+    for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][j] - s->x[c][a][i];
+    min_image(s, dx);
+    const double bound = s->tr0[p] + s->near_h - 2.0 * s->near_B;
+    if (s->ctouch[q] || !(sqrt(dot(dx, dx)) >= bound * (1.0 - 1e-12))) bad = 16;
+  }
+  free(listed);
+  return bad;
+}
+
 int FN(lsm_check_lists)(lsm *s) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n), nl = s->nlive;
   const size_t in = sizeof(int32_t) * (size_t)(n + 1);
-  int bad = 0;
+  int bad = check_near(s);
+  if (bad < 0) return bad;
   /* the touching flags the gather reads (per incidence) against the pair pass's (per candidate),
    * and each candidate's second slot */
   for (int64_t e = 0; !s->cand_dirty && e < 2 * s->C; e++)

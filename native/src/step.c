@@ -59,7 +59,10 @@ static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
     k->top1 = s->pend_tot[A_TOP1];
     k->top2 = s->pend_tot[A_TOP2];
     bad = s->pend_tot[A_BAD] != 0.0;
-    if (!bad) FN(lsm_book_ledger)(s, s->pend_tot, 0.5 * dt);
+    if (!bad) {
+      FN(lsm_book_ledger)(s, s->pend_tot, 0.5 * dt);
+      s->near_B += sqrt(s->pend_tot[A_MOVE2]); /* (the near list's bound, as lsm_kick_drift) */
+    }
   } else {
     bad = FN(lsm_kick_drift)(s, k->c, k->t, dt, &k->top1, &k->top2);
   }
@@ -82,6 +85,7 @@ static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
     s->dissipated = k->ledger[0], s->gravity_work = k->ledger[1], s->plate_work = k->ledger[2];
     if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
     s->failed = 1;
+    s->near_ok = 0; /* (the state is put back: the near list would have to cover it) */
     return 1;
   }
   if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
@@ -135,6 +139,7 @@ static int step_end(lsm *s, step_ctx *k, int fuse, int drift_to, int bad, int64_
     if (unbroke) { FN(lsm_rebuild_bonds)(s); s->cand_dirty = 1; }
     if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
     s->failed = 1;
+    s->near_ok = 0; /* (the state is put back: the near list would have to cover it) */
     return 1;
   }
   s->cur = t;
