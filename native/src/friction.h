@@ -53,8 +53,11 @@ static inline double spring_law(const lsm *s, double ft[DIM], uint8_t *sliding, 
  * history updated, the force on the internal first particle stored for the gather.  dx and the
  * velocities are only negated for a flipped pair, which is exact: the same bits as recomputing
  * x_b - x_a.  Adds to the block's heat, sum |f_t|^2 and sliding count. */
-static inline void spring_pair(lsm *s, int t, int32_t p, const double dx[DIM], double r, double N, double dt,
-                               double *rec, double *heat, double *pot, double *nsl) {
+/* (always inlined: the pair pass's three compiled variants (contacts.c) left it a call, and the
+ * granular assembly ran 3-4 % slower) */
+static inline __attribute__((always_inline)) void spring_pair(lsm *s, int t, int32_t p, const double dx[DIM],
+                                                              double r, double N, double dt, double *rec,
+                                                              double *heat, double *pot, double *nsl) {
   const int flip = s->tflip[p];
   const int32_t ia = flip ? s->tj[p] : s->ti[p], ib = flip ? s->ti[p] : s->tj[p];
   double n[DIM], dv[DIM], ft[DIM];
