@@ -140,6 +140,9 @@ def measure(ctx, key, n, with_reference=True):
         from .bare import load
         out["bare_bond_loop"] = {"compiled_with": load().flags,
                                  **{f"native_1_over_{k}": H.paired_ratio(cpu["native_1"], cpu[k]) for k in bare}}
+    if "native_1" in sims:  # the fused pair pass's near list (native/README.md): refreshes, walks
+        sc = sims["native_1"].engine.core.scalars()
+        out["near_list_native_1"] = {"refreshes": int(sc["near_refreshes"]), "walks": int(sc["near_uses"])}
     del sims
     gc.collect()
     if n == PEER_SIZE[ctx.quick] or (ctx.quick and n == QUICK_SIZES[0]):
