@@ -175,7 +175,14 @@ def _cmd_verify(args) -> int:
         _error(exc)
         return EXIT_INPUT
     from .verification.report import run_and_write
-    _, all_passed = run_and_write(Path(args.out), backend=args.backend, names=names, progress=not args.no_progress)
+    results, all_passed = run_and_write(Path(args.out), backend=args.backend, names=names,
+                                        progress=not args.no_progress)
+    skipped = [n for n, o in results.items() if o.details.get("skipped")]
+    failed = [n for n, o in results.items() if not o.passed and n not in skipped]
+    print(f"verify ({args.backend}): {len(results) - len(skipped) - len(failed)} of {len(results) - len(skipped)} "
+          f"cases passed" + (f", failed: {', '.join(failed)}" if failed else "")
+          + (f"; {len(skipped)} skipped ({', '.join(skipped)})" if skipped else "")
+          + f"; report: {Path(args.out) / 'report.md'}")
     return EXIT_OK if all_passed else EXIT_FAILED
 
 

@@ -553,36 +553,40 @@ def test_timers_cover_the_phases():
 
 
 # ----------------------------------------------------------------------------- verification cases
-# The registry's cases that run on the native core.  Left out: the cases that examine the
-# reference's friction solver itself through its per-contact record (coulomb_limits,
-# newton_iterations, newton_vs_oracles, friction_schwarz_overlap: the native core's solve is
-# checked against the reference in tests/test_native_implicit.py instead), and the peer cases.
-NATIVE_CASES = {
-    "adaptive_dt_bounds", "angular_momentum_conservation", "bond_breaking_rule", "bond_release_exact",
-    "dimer_period", "energy_balance_closes", "energy_bound_3d", "energy_drift_order", "fault_cut",
-    "fcc_coordination", "force_is_gradient", "force_law_oracle", "gravity_free_fall", "momentum_conservation",
-    "neighbour_table_validity", "newton_third_law", "plate_work_integral", "restitution_dashpot",
-    "stability_bound", "tension_first_failure", "triangular_coordination", "triangular_uniaxial_modulus",
-    "virial_stress", "wall_restitution",
-    "friction_incline", "friction_incline_3d", "friction_slide_stop", "friction_hysteresis",
-    "friction_energy_heat", "frictionless_unchanged",
-}
-
-
+# Every registered case the registry says applies to the native backend (Case.backends: all but
+# the four that examine the reference's friction solver itself), the peer cases included (ours on
+# native against YADE / LIGGGHTS; skipped where a peer is not installed).
 def _registry():
-    try:
-        from lattice_solid.verification import load_all
-        return sorted(load_all())
-    except Exception:  # pragma: no cover - the cases module is being written concurrently
-        return []
+    from lattice_solid.verification import load_all
+    return sorted(load_all())
 
 
 @pytest.mark.parametrize("name", _registry())
 def test_verification_case_on_native(name):
     from lattice_solid.verification import CASES
 
-    if name not in NATIVE_CASES:
-        pytest.skip(f"{name}: not in NATIVE_CASES (a reference-solver or peer case, or not yet checked on native)")
     outcome = CASES[name].execute("native")
+    if outcome.details.get("skipped"):
+        assert "native" not in CASES[name].backends or "peer" in CASES[name].tags, outcome.message
+        pytest.skip(f"{name}: {outcome.details['skipped']}")
     assert outcome.passed, f"{name} on native: measured {outcome.measured!r}, expected {outcome.expected!r}, " \
                            f"error {outcome.error!r} vs {outcome.tolerance!r}; {outcome.message}"
+
+
+def test_reference_only_cases_are_reported_as_not_applicable(tmp_path):
+    """`lsm verify --backend native` skips the cases that examine the reference's solver (saying
+    why) instead of failing them: the report passes with them listed as skipped."""
+    import json
+
+    from lattice_solid.verification import CASES, load_all
+    from lattice_solid.verification.report import run_and_write
+
+    only = sorted(n for n, c in load_all().items() if "native" not in c.backends)
+    assert only == ["coulomb_limits", "friction_schwarz_overlap", "newton_iterations", "newton_vs_oracles"]
+    results, ok = run_and_write(tmp_path, backend="native", names=[*only, "fault_cut"], progress=False)
+    assert ok and results["fault_cut"].passed
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["skipped"] == len(only) and report["passed"] == 1
+    for n in only:
+        assert results[n].details["skipped"].startswith("not applicable on native: ") and CASES[n].only
+    assert "4 skipped" in (tmp_path / "report.md").read_text()

@@ -216,7 +216,9 @@ def _end_slip(sim, last):
                "contacts (u_end from the actual end-of-step velocities); stopping contacts carry mu_s N",
       expected="all <= 1e-8 (the solver tolerance is 1e-10 relative)",
       source="the contact conditions stated in reference/friction.py",
-      tolerance="1e-8: round-off and the solve tolerance (1e-10) with margin; a physics error shows at O(1)")
+      tolerance="1e-8: round-off and the solve tolerance (1e-10) with margin; a physics error shows at O(1)",
+      backends=("reference",),
+      only="it reads each contact of the last friction evaluation from the reference's record (friction.last), which the native core does not keep; native's spring law and implicit solve are held to the reference's step by step (tests/test_native.py, tests/test_native_implicit.py: the same stick / slip states)")
 def coulomb_limits(backend):
     from hypothesis import given, strategies as st
     stats = {"worst": 0.0, "contacts_checked": 0, "sliding_checked": 0}
@@ -326,7 +328,9 @@ def _enumerate_2d(W, u_free, N, mu_stick, mu_d):
                "and equals the PGS solution",
       source="independent solvers of the same conditions (friction-solve.md: PGS is the standard robust oracle)",
       tolerance="1e-7 relative: Newton converges to 1e-10, PGS to 1e-14 in its own fixed point; W's condition "
-                "number (up to ~1e4 here) amplifies the stopping tolerances")
+                "number (up to ~1e4 here) amplifies the stopping tolerances",
+      backends=("reference",),
+      only="it tests the reference's Newton solver on random contact networks directly (no simulation); the native solve is held to the reference's solutions in tests/test_native_implicit.py")
 def newton_vs_oracles(backend):
     from hypothesis import given, strategies as st
     from lattice_solid.reference.friction import solve_coulomb, solve_pgs
@@ -374,7 +378,9 @@ def newton_vs_oracles(backend):
                "the mean over the next 20 steps (warm start) in sheared 2D gouge layers of 60 .. 480 particles",
       expected="every solve converges; iterations grow slower than the number of contacts",
       source="active-set Newton: one linear solve per iteration; warm starts from the previous step's states",
-      tolerance="log-log slope of cold-start iterations against contacts < 1 (sub-linear growth)")
+      tolerance="log-log slope of cold-start iterations against contacts < 1 (sub-linear growth)",
+      backends=("reference",),
+      only="it counts the reference solver's Newton iterations from a cold start (its history and per-contact record); the native solve's iteration counts are its own (friction.stats) and its solutions are held to the reference's in tests/test_native_implicit.py")
 def newton_iterations(backend):
     from lattice_solid import granular_assembly
     cs, cold, warm = [], [], []

@@ -3,7 +3,9 @@
 
 A case is a scene plus a measured quantity plus the expected value with its source and a
 tolerance.  Its ``run(backend)`` returns an :class:`Outcome`; :func:`check` builds one from a
-measured and an expected number so that every case compares the same way.
+measured and an expected number so that every case compares the same way.  ``backends`` names
+the backends a case applies to (both, unless it examines one backend's internals: then ``only``
+says why); on another backend it is reported as skipped, not run.
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 CASES: dict[str, "Case"] = {}
+ALL_BACKENDS = ("reference", "native")
 
 
 @dataclass
@@ -46,11 +49,17 @@ class Case:
     source: str
     tolerance: str
     run: Callable[[str], Outcome]
-    backends: tuple = ("reference",)
+    backends: tuple = ALL_BACKENDS
     tags: tuple = ()
+    only: str = ""  # why the case applies to ``backends`` alone
 
     def execute(self, backend: str = "reference") -> Outcome:
-        """Run the case; an exception becomes a failed outcome carrying its message."""
+        """Run the case; an exception becomes a failed outcome carrying its message.  On a backend
+        the case does not apply to: a skipped outcome saying why (neither a pass nor a failure)."""
+        if backend not in self.backends:
+            reason = f"not applicable on {backend}: {self.only}"
+            return Outcome(measured="not applicable", expected=self.expected, error=math.nan, tolerance=math.nan,
+                           passed=False, relative=False, details={"skipped": reason}, message=reason)
         try:
             return self.run(backend)
         except Exception as exc:  # a failing case must be reported, not crash the report
@@ -58,13 +67,21 @@ class Case:
                            passed=False, message=f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}")
 
 
-def case(name: str, title: str, quantity: str, expected: str, source: str, tolerance: str, tags=()):
-    """Decorator registering ``fn(backend) -> Outcome`` as a verification case."""
+def case(name: str, title: str, quantity: str, expected: str, source: str, tolerance: str, tags=(),
+         backends=ALL_BACKENDS, only: str = ""):
+    """Decorator registering ``fn(backend) -> Outcome`` as a verification case (for ``backends``;
+    ``only``: why not for the others, required when that is not every backend)."""
 
     def register(fn):
         if name in CASES:
             raise ValueError(f"verification case {name!r} registered twice")
-        CASES[name] = Case(name, title, quantity, expected, source, tolerance, fn, tags=tuple(tags))
+        bad = [b for b in backends if b not in ALL_BACKENDS]
+        if bad or not backends:
+            raise ValueError(f"verification case {name!r}: backends {tuple(backends)!r} must be among {ALL_BACKENDS}")
+        if set(backends) != set(ALL_BACKENDS) and not only.strip():
+            raise ValueError(f"verification case {name!r}: say why it applies to {tuple(backends)!r} alone (only=)")
+        CASES[name] = Case(name, title, quantity, expected, source, tolerance, fn, backends=tuple(backends),
+                           tags=tuple(tags), only=only)
         return fn
 
     return register

@@ -155,7 +155,8 @@ def _markdown(facts: dict, rows: list[dict], all_passed: bool, total_wall: float
     skipped = [r for r in rows if r.get("skipped")]
     lines = [f"# lattice-solid verification report ({facts['backend']} backend)", "",
              f"**{passed} of {len(rows) - len(skipped)} cases passed** - {'ALL PASSED' if all_passed else 'FAILURES'}"
-             + (f", {len(skipped)} skipped ({'; '.join(sorted({str(r['skipped']) for r in skipped}))})" if skipped else "")
+             + (f", {len(skipped)} skipped ({', '.join(r['name'] for r in skipped)}: the reason under each)"
+                if skipped else "")
              + f"; {total_wall:.1f} s.", "",
              "| machine | |", "|---|---|"]
     for k in ("date", "platform", "python", "numpy", "scipy", "matplotlib", "hypothesis", "cpu_count",
@@ -172,7 +173,8 @@ def _markdown(facts: dict, rows: list[dict], all_passed: bool, total_wall: float
                      f"{'skipped' if r.get('skipped') else 'yes' if r['passed'] else '**NO**'} |")
     for r in rows:
         lines += ["", f"<a id=\"{r['name']}\"></a>", f"## {r['name']}: {r['title']}", "",
-                  f"- **result**: {'PASS' if r['passed'] else '**FAIL**'} ({r['wall_seconds']:.2f} s)",
+                  f"- **result**: {'skipped: ' + str(r['skipped']) if r.get('skipped') else 'PASS' if r['passed'] else '**FAIL**'}"
+                  f" ({r['wall_seconds']:.2f} s)",
                   f"- **quantity**: {r['quantity']}",
                   f"- **measured**: {_num(r['measured'])}",
                   f"- **expected**: {r['expected_text']} (compared with {_num(r['expected'])})",

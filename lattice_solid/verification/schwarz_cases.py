@@ -83,7 +83,9 @@ STEP = 290  # a step whose network is statically indeterminate and where the und
       tolerance="1e-8 on u relative to max |u_free|: the solve stops at a natural residual of 1e-10 max(bound); "
                 "f is compared through u because this network is statically indeterminate (W singular, rank 183 "
                 "of 192): the Schwarz f keeps the warm start's self-equilibrated component (W z = 0, it moves "
-                "nothing) and differs from the global solve's (chosen by its 1e-12 compliance) by ~0.09 max(bound)")
+                "nothing) and differs from the global solve's (chosen by its 1e-12 compliance) by ~0.09 max(bound)",
+      backends=("reference",),
+      only="it runs the reference's Schwarz solver on a recorded contact system directly; the native core's subdomain solve is held to the global solution in tests/test_native_implicit.py")
 def friction_schwarz_overlap(backend):
     from lattice_solid.reference.friction import solve_bounded
     from lattice_solid.reference.friction_schwarz import natural_residual, partition_contacts, solve_schwarz
