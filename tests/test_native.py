@@ -245,7 +245,7 @@ def test_gather_touching_flags_follow_the_pair_pass(dim, walls):
         e.advance(15)
         seen.add(e.contact_count())
         before = e.stress()
-        assert e.core.check_lists() & 8 == 0
+        assert e.core.check_lists() & (8 | 16) == 0  # (16: the near list's bound holds too)
         # the hook remade the list (the same one): the flags stand, so the friction virial too
         np.testing.assert_array_equal(e.stress(), before)
     assert e.table.builds > 3 and len(seen) > 10 and max(seen) > 20
