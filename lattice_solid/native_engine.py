@@ -167,6 +167,8 @@ def _declare(lib):
         "lsm_check_lists": (ctypes.c_int, [vp]),
         "lsm_permutation": (ctypes.c_int, [vp, c_int64_p]),
         "lsm_table": (ctypes.c_int64, [vp, c_int64_p, c_int64_p, c_int64_p, ctypes.c_int64]),
+        "lsm_contacts": (ctypes.c_int64, [vp, ctypes.c_int64, c_int64_p, c_int64_p, c_double_p, c_double_p,
+                                          c_double_p, c_uint8_p, c_uint8_p, c_double_p]),
     }
     for name, (res, args) in sig.items():
         fn = getattr(lib, name)
@@ -304,6 +306,26 @@ class Core:
         broken = np.empty(nb, np.int64) if broken_at else None
         self._call("lsm_bonds", _ptr(alive, ctypes.c_uint8), _ptr(broken, ctypes.c_int64) if broken_at else None)
         return alive.view(bool), broken
+
+    def contacts(self) -> dict:
+        """The frictional contacts of the last evaluation (lsm_contacts): a, b (user indices,
+        a < b; a = -1: a wall), normal (a to b), N (>= 0), force (tangential, on b), sliding,
+        stopping and slip (the implicit law's stopping flags and end-of-step slip velocity in
+        global coordinates; 0 with the spring law)."""
+        k = int(self.lib.lsm_contacts(self.h, 0, *([None] * 8)))
+        if k < 0:
+            self._call("lsm_contacts", 0, *([None] * 8))  # raises with the core's message
+        d = self.dim
+        a, b = np.zeros(k, np.int64), np.zeros(k, np.int64)
+        normal, force, slip = (np.zeros((k, d)) for _ in range(3))
+        N = np.zeros(k)
+        sliding, stopping = np.zeros(k, np.uint8), np.zeros(k, np.uint8)
+        if k:
+            self.lib.lsm_contacts(self.h, k, _ptr(a, ctypes.c_int64), _ptr(b, ctypes.c_int64), _ptr(normal), _ptr(N),
+                                  _ptr(force), _ptr(sliding, ctypes.c_uint8), _ptr(stopping, ctypes.c_uint8),
+                                  _ptr(slip))
+        return {"a": a, "b": b, "normal": normal, "N": N, "force": force, "sliding": sliding.view(bool),
+                "stopping": stopping.view(bool), "slip": slip}
 
     def build_steps(self):
         k = self.lib.lsm_build_steps(self.h, None, 0)
@@ -465,6 +487,17 @@ class _Friction:
     def heat_particle(self) -> np.ndarray:
         return self._e.core.get(F_HEAT)
 
+    @property
+    def last(self) -> dict:
+        """Per-contact record of the last evaluation, as the reference's ``last``: a, b (a = -1:
+        a wall), normal, N, force (the tangential force on b), stuck; the implicit law adds
+        stopping.  (The spring law's trial force is not kept by the core.)  The order differs
+        from the reference's: pairs by the core's candidate order, then walls by particle."""
+        c = self._e.core.contacts()
+        out = {k: c[k] for k in ("a", "b", "normal", "N", "force")}
+        out["stuck"] = ~c["sliding"]
+        return out
+
     def counts(self) -> dict:
         """Frictional contacts of the last evaluation: pair contacts, of which sliding; wall
         contacts, of which sliding (the reference's ``last["stuck"]`` summarised)."""
@@ -479,6 +512,15 @@ class _ImplicitFriction(_Friction):
     block: Newton iterations, as the reference's global solve), max_iterations (of one step), unconverged (steps), and
     local_unconverged (subdomain solves that hit their cap and finished with Gauss-Seidel),
     local_iterations (Newton iterations of the subdomain solves, summed)."""
+
+    @property
+    def last(self) -> dict:
+        """As the spring law's, with the stopping flags (the reference's u_end, in tangent-basis
+        coordinates, is not given: core.contacts()["slip"] is the same slip in global ones)."""
+        c = self._e.core.contacts()
+        out = {k: c[k] for k in ("a", "b", "normal", "N", "force", "stopping")}
+        out["stuck"] = ~c["sliding"]
+        return out
 
     @property
     def potential(self) -> float:

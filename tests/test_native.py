@@ -276,6 +276,34 @@ def test_near_list_keeps_every_contact(dim):
     assert len(made) > 5 and max(made) > 5
 
 
+@pytest.mark.parametrize("friction", ["spring", "implicit"])
+@pytest.mark.parametrize("dim", [2, 3])
+def test_friction_record_matches_reference(dim, friction):
+    """friction.last, the per-contact record of the last evaluation (the core's lsm_contacts:
+    touching pairs and wall contacts): the same contacts as the reference's record, with the same
+    normals, normal forces, tangential forces and stick / slip (and stopping) states, every 10
+    steps of a walled frictional gas (forces within 1e-10 of the largest N with the spring law,
+    1e-8 with the implicit solve, which both backends stop at 1e-10 of its bounds).  (The coulomb_limits case checks Coulomb's conditions on it.)"""
+    scene = gas(dim, n=40 if dim == 2 else 27, friction=friction)
+    ref = Simulation(scene, backend="reference").engine
+    nat = NativeEngine(scene)
+    walls = 0
+    for _ in range(6):
+        ref.advance(10)
+        nat.advance(10)
+        want, got = ref.friction.last, nat.friction.last
+        o1 = np.lexsort((want["normal"][:, 0], want["b"], want["a"]))
+        o2 = np.lexsort((got["normal"][:, 0], got["b"], got["a"]))
+        for key in ("a", "b", "stuck") + (("stopping",) if friction == "implicit" else ()):
+            np.testing.assert_array_equal(got[key][o2], want[key][o1], err_msg=f"{key} at step {ref.step}")
+        scale = max(float(np.abs(want["N"]).max()), 1e-300)
+        for key in ("normal", "N", "force"):  # (the implicit solve stops at 1e-10 of its bounds: 1e-8)
+            tol = 1e-10 if key == "normal" else (1e-10 if friction == "spring" else 1e-8) * scale
+            np.testing.assert_allclose(got[key][o2], want[key][o1], rtol=0, atol=tol, err_msg=f"{key} at step {ref.step}")
+        walls += int((got["a"] < 0).sum())
+    assert walls > 0 and len(o1) > 10 and (~want["stuck"]).any()
+
+
 @pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring", "fcc_damped"])
 def test_fused_kick_drift_same_bits(kind):
     """With a fixed dt the gather of a step also does the next step's first kick and drift (the
@@ -554,7 +582,7 @@ def test_timers_cover_the_phases():
 
 # ----------------------------------------------------------------------------- verification cases
 # Every registered case the registry says applies to the native backend (Case.backends: all but
-# the four that examine the reference's friction solver itself), the peer cases included (ours on
+# the three that examine the reference's friction solver itself), the peer cases included (ours on
 # native against YADE / LIGGGHTS; skipped where a peer is not installed).
 def _registry():
     from lattice_solid.verification import load_all
@@ -582,11 +610,11 @@ def test_reference_only_cases_are_reported_as_not_applicable(tmp_path):
     from lattice_solid.verification.report import run_and_write
 
     only = sorted(n for n, c in load_all().items() if "native" not in c.backends)
-    assert only == ["coulomb_limits", "friction_schwarz_overlap", "newton_iterations", "newton_vs_oracles"]
+    assert only == ["friction_schwarz_overlap", "newton_iterations", "newton_vs_oracles"]
     results, ok = run_and_write(tmp_path, backend="native", names=[*only, "fault_cut"], progress=False)
     assert ok and results["fault_cut"].passed
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["skipped"] == len(only) and report["passed"] == 1
     for n in only:
         assert results[n].details["skipped"].startswith("not applicable on native: ") and CASES[n].only
-    assert "4 skipped" in (tmp_path / "report.md").read_text()
+    assert "3 skipped" in (tmp_path / "report.md").read_text()

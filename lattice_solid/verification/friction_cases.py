@@ -216,9 +216,8 @@ def _end_slip(sim, last):
                "contacts (u_end from the actual end-of-step velocities); stopping contacts carry mu_s N",
       expected="all <= 1e-8 (the solver tolerance is 1e-10 relative)",
       source="the contact conditions stated in reference/friction.py",
-      tolerance="1e-8: round-off and the solve tolerance (1e-10) with margin; a physics error shows at O(1)",
-      backends=("reference",),
-      only="it reads each contact of the last friction evaluation from the reference's record (friction.last), which the native core does not keep; native's spring law and implicit solve are held to the reference's step by step (tests/test_native.py, tests/test_native_implicit.py: the same stick / slip states)")
+      tolerance="1e-8: round-off and the solve tolerance (1e-10) with margin; a physics error shows at O(1); "
+                "on native the spring law's direction test is left out (the core keeps no trial force)")
 def coulomb_limits(backend):
     from hypothesis import given, strategies as st
     stats = {"worst": 0.0, "contacts_checked": 0, "sliding_checked": 0}
@@ -247,7 +246,10 @@ def coulomb_limits(backend):
                 worst = max(worst, float(np.max(np.abs(fmag[slide] - mu_d * N[slide]) / (mu_d * N[slide]))))
                 # implicit: the force opposes the end-of-step slip; spring: the plastic slip lies
                 # along the trial force, so the capped force must point along -(-trial) = trial
-                u = _end_slip(sim, last)[ok][slide] if law == "implicit" else -last["trial"][ok][slide]
+                if law == "implicit":
+                    u = _end_slip(sim, last)[ok][slide]
+                else:  # (the native core keeps no trial force: its capped force is the trial scaled)
+                    u = -last["trial"][ok][slide] if "trial" in last else np.zeros((int(slide.sum()), dim))
                 f = last["force"][ok][slide]
                 un = np.linalg.norm(u, axis=1)
                 moving = un > 1e-12

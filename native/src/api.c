@@ -379,11 +379,11 @@ int lsm_set_walls(lsm *s, int64_t nw, const double *points, const double *normal
   if (s->has_friction && nw > 0) {
     for (int a = 0; a < s->dim; a++) ALLOC(s->wft[a], (int64_t)s->n * nw);
     ALLOC(s->wsl, (int64_t)s->n * nw);
+    ALLOC(s->wN, (int64_t)s->n * nw);     /* (both laws: the contact record, lsm_contacts) */
+    ALLOC(s->wtouch, (int64_t)s->n * nw);
     if (s->implicit) {
       for (int a = 0; a < s->dim; a++) ALLOC(s->wsp[a], (int64_t)s->n * nw);
       ALLOC(s->wstop, (int64_t)s->n * nw);
-      ALLOC(s->wN, (int64_t)s->n * nw);
-      ALLOC(s->wtouch, (int64_t)s->n * nw);
     }
   }
   return 0;
@@ -571,6 +571,15 @@ int lsm_timers(lsm *s, double *out) {
   if (!s || !out) return lsm_fail(-1, "null argument");
   memcpy(out, s->timer, sizeof s->timer);
   return 0;
+}
+
+int64_t lsm_contacts(lsm *s, int64_t cap, int64_t *a, int64_t *b, double *normal, double *N, double *force,
+                     uint8_t *sliding, uint8_t *stopping, double *u_end) {
+  if (!s || !s->initialised) return lsm_fail(-1, "not initialised");
+  if (cap > 0 && (!a || !b || !normal || !N || !force || !sliding || !stopping || !u_end))
+    return lsm_fail(-1, "null argument");
+  return s->dim == 2 ? lsm_contact_record_d2(s, cap, a, b, normal, N, force, sliding, stopping, u_end)
+                     : lsm_contact_record_d3(s, cap, a, b, normal, N, force, sliding, stopping, u_end);
 }
 
 int lsm_permutation(lsm *s, int64_t *out) {

@@ -59,10 +59,8 @@ static inline __attribute__((always_inline)) int64_t pair_loop(lsm *s, int t, do
       for (int a = 0; a < DIM; a++) rec[DIM + a] = fd[a];
       normal = normal - dot(fd, dx) / r;
     }
-    if (spring)
-      spring_pair(s, t, p, dx, r, normal, dt, rec, &heat, &pot, &nsl);
-    else if (fric)
-      s->cN[q] = normal; /* the implicit solve's normal force */
+    if (fric) s->cN[q] = normal; /* the implicit solve's normal force; both laws' contact record */
+    if (spring) spring_pair(s, t, p, dx, r, normal, dt, rec, &heat, &pot, &nsl);
   }
   acc[0] += e, acc[1] += cnt, acc[2] += heat, acc[3] += pot, acc[4] += nsl;
   return listed;
@@ -109,4 +107,57 @@ void FN(lsm_pair_pass)(lsm *s, int t, double dt) {
     FN(lsm_pair_range)(s, t, dt, blk * LSM_BLK, (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C, pp);
   }
   FN(lsm_pair_totals)(s, part, nblk, 0, LSM_NPART);
+}
+
+/* The frictional contacts of the last evaluation (at x[cur], which it evaluated), as the
+ * reference's friction record (reference/friction.py gather_contacts, its `last`): the touching
+ * candidate pairs in candidate order, then the touching wall contacts by particle and wall.  Per
+ * contact: a, b (user indices, a < b; a = -1 for a wall), the unit normal from a to b, N (the
+ * normal force the law saw, >= 0), the tangential force on b, sliding, and with the implicit law
+ * the stopping flag and the end-of-step slip velocity (0 otherwise).  Writes the first cap;
+ * returns how many there are. */
+int64_t FN(lsm_contact_record)(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, double *force,
+                               uint8_t *sliding, uint8_t *stopping, double *u_end) {
+  if (!s->has_friction) return 0;
+  const int c = s->cur, impl = s->implicit, nw = s->nw;
+  int64_t k = 0;
+  for (int64_t q = 0; q < s->C; q++) {
+    if (!s->ctouch[q]) continue;
+    if (k < cap) {
+      const int32_t p = s->cand[q], flip = s->tflip[p];
+      const int32_t ia = flip ? s->tj[p] : s->ti[p], ib = flip ? s->ti[p] : s->tj[p];
+      double dx[DIM];
+      for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][ib] - s->x[c][a][ia];
+      min_image(s, dx);
+      const double r = sqrt(dot(dx, dx));
+      A[k] = s->perm[ia], B[k] = s->perm[ib];
+      N[k] = s->cN[q] > 0.0 ? s->cN[q] : 0.0;
+      sliding[k] = s->tsl[p];
+      stopping[k] = impl ? s->tstop[p] : 0;
+      for (int a = 0; a < DIM; a++) {
+        nrm[k * DIM + a] = dx[a] / r;
+        force[k * DIM + a] = s->ft[a][p];
+        u_end[k * DIM + a] = impl ? s->tsp[a][p] : 0.0;
+      }
+    }
+    k++;
+  }
+  for (int i = 0; i < s->n; i++)
+    for (int w = 0; w < nw; w++) {
+      const int64_t hw = (int64_t)i * nw + w;
+      if (!s->wtouch[hw]) continue;
+      if (k < cap) {
+        A[k] = -1, B[k] = s->perm[i];
+        N[k] = s->wN[hw] > 0.0 ? s->wN[hw] : 0.0;
+        sliding[k] = s->wsl[hw];
+        stopping[k] = impl ? s->wstop[hw] : 0;
+        for (int a = 0; a < DIM; a++) {
+          nrm[k * DIM + a] = s->wn[w][a];
+          force[k * DIM + a] = s->wft[a][hw];
+          u_end[k * DIM + a] = impl ? s->wsp[a][hw] : 0.0;
+        }
+      }
+      k++;
+    }
+  return k;
 }

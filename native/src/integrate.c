@@ -404,11 +404,11 @@ LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk
         if (fric | impl) { /* open: the history is dropped */
           for (int a = 0; a < DIM; a++) s->wft[a][hw] = 0.0;
           s->wsl[hw] = 0;
+          s->wtouch[hw] = 0;
         }
         if (impl) {
           for (int a = 0; a < DIM; a++) s->wsp[a][hw] = 0.0;
           s->wstop[hw] = 0;
-          s->wtouch[hw] = 0;
         }
         continue;
       }
@@ -422,7 +422,7 @@ LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk
         for (int a = 0; a < DIM; a++) diss[a] += fd * s->wn[w][a];
         normal = normal + fd;
       }
-      if (impl) {
+      if (fric | impl) { /* the implicit solve's normal force; both laws' contact record */
         s->wN[hw] = normal;
         s->wtouch[hw] = 1;
       }
