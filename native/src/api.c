@@ -297,7 +297,7 @@ void lsm_free(lsm *s) {
   free(s->fbv); free(s->bsrc_off); free(s->bsrc); free(s->bexport); free(s->bdone); free(s->bblk_over); free((void *)s->bready); free(s->fpart); free(s->nearq); free(s->ncount); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
   free(s->b_off1); free(s->b_off2); free(s->b_idx2);
   free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tcd); free(s->tflip); free(s->tsl); free(s->thad);
-  free(s->cand); free(s->itouch); free(s->cpos2); free(s->crec); free(s->cN); free(s->cu); free(s->ctouch);
+  free(s->cand); free(s->itouch); free(s->cpos2); free(s->crec); free(s->cN); free(s->ctouch);
   free(s->c_off1); free(s->c_ioff); free(s->toff); free(s->chist); free(s->cnew);
   free(s->sp_bi); free(s->sp_bj); free(s->sp_bid); free(s->sp_br0); free(s->sp_brb); free(s->c_inc); free(s->csrc_off); free(s->csrc);
   free(s->build_steps); free(s->part);

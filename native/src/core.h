@@ -76,8 +76,9 @@ struct lsm {
   uint8_t *wsl;     /* (n * nw): sliding flag */
   double *wsp[3];   /* implicit: (n * nw) end-of-step slip velocity of the last evaluation */
   uint8_t *wstop;   /* implicit: (n * nw) stopping flag */
-  double *wN;       /* implicit: (n * nw) normal force of this evaluation (gather) */
-  uint8_t *wtouch;  /* implicit: (n * nw) 1 when touching at this evaluation */
+  double *wN;       /* friction: (n * nw) normal force of this evaluation (gather; the implicit solve's, and
+                       the contact record's, lsm_contacts) */
+  uint8_t *wtouch;  /* friction: (n * nw) 1 when touching at this evaluation */
   /* plates */
   int np;
   int32_t *pl_off, *pl_mem, *pl_umem; /* members (internal / user index), CSR by plate */
@@ -135,7 +136,8 @@ struct lsm {
    * co_ffr + DIM] the pair's heat (spring friction); stale while open */
   double *crec;
   int cs, co_ffr, co_heat;
-  double *cN, *cu;
+  double *cN;       /* friction: each touching candidate's normal force of the last pair pass (the implicit
+                       solve's, and the contact record's, lsm_contacts) */
   uint8_t *ctouch;  /* 1: touching at the last pair pass */
   uint8_t *itouch;  /* per incidence (c_inc slot), ctouch of its candidate: the gather reads a
                        particle's touching pairs from it 16 slots at a time (16 bytes of padding) */
