@@ -31,6 +31,7 @@ TITLE = "throughput: particle-steps/s, reference vs native at 1..T threads (vs p
 FULL_SIZES = (1_000, 10_000, 100_000, 1_000_000)
 QUICK_SIZES = (1_000, 4_000)
 PEER_SIZE = {True: 1_000, False: 10_000}  # where peer columns are asked for (one size per scene)
+RSS_SIZE = {True: 1_000, False: 100_000}  # where peak memory per particle is measured
 REFERENCE_MAX = {"fcc3d_bonded": 100_000}  # the reference at 1e6 FCC particles needs ~9.5 GB and a minute to build
 
 
@@ -398,6 +399,27 @@ def measure_fracture(ctx):
     return out
 
 
+def measure_memory(ctx) -> dict:
+    """Peak resident memory per particle, each scene at RSS_SIZE on each backend, in a fresh
+    process per measurement (native_throughput.peak_rss: the scene built, the simulation made and
+    stepped after the high-water mark was reset; (VmHWM - VmRSS before) / N): what a particle
+    costs in memory, the arrays of the model and its lists included, the interpreter not."""
+    from .native_throughput import peak_rss
+    backends = (["native"] if H.native_available() else []) + ["reference"]
+    n = RSS_SIZE[ctx.quick]
+    return {key: {b: peak_rss(key, n, b, 5 if b == "native" else 1) for b in backends} for key in SCENES}
+
+
+def _memory_lines(mem) -> list:
+    lines = []
+    for key, per in mem.items():
+        n = next((r["particles"] for r in per.values() if "particles" in r), "?")
+        parts = [f"{b} {r['bytes_per_particle']:.0f}" if "bytes_per_particle" in r else f"{b} failed ({r.get('error', '')[-120:]})"
+                 for b, r in per.items()]
+        lines.append(f"peak memory per particle ({key}, N={n}): " + ", ".join(parts) + " bytes (peak RSS)")
+    return lines
+
+
 def run(ctx) -> dict:
     sizes = QUICK_SIZES if ctx.quick else FULL_SIZES
     rows, notes = [], []
@@ -418,6 +440,8 @@ def run(ctx) -> dict:
                      f"particle-steps/s with {sum(fr['bonds_broken_per_round'])} bonds breaking over "
                      f"{fracture['rounds'] * fracture['steps_per_round']} steps vs {H.fmt(H.med(fr['intact_particle_steps_per_second']))} "
                      f"intact: x{H.fmt(H.med(fr['fracturing_over_intact']))}")
+    memory = measure_memory(ctx)
+    notes += _memory_lines(memory)
     lin, lin_notes = _linearity(rows, configs)
     notes += lin_notes
     if not H.native_available():
@@ -502,5 +526,5 @@ def run(ctx) -> dict:
     notes.append("linearity notes use ns per particle-step per CPU second of the calling thread for the reference "
                  "and native_1 (immune to other processes), wall clock for more threads")
     return {"results": {"runs": rows, "ns_per_particle_step_vs_n": lin, "native_vs_reference": headline,
-                        "peers": peer_notes, "bond_breaking": fracture, "goals": goal},
+                        "peers": peer_notes, "bond_breaking": fracture, "goals": goal, "peak_rss": memory},
             "table": {"columns": cols, "rows": trows}, "plots": [plot], "notes": notes}

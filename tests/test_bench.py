@@ -16,7 +16,8 @@ from lattice_solid.benchmarks import SUITES
 
 # the keys of each suite's "results" that downstream readers (the README's figures) rely on
 RESULT_KEYS = {
-    "throughput": ("runs", "ns_per_particle_step_vs_n", "native_vs_reference", "peers", "bond_breaking", "goals"),
+    "throughput": ("runs", "ns_per_particle_step_vs_n", "native_vs_reference", "peers", "bond_breaking", "goals",
+                   "peak_rss"),
     "parallel": ("runs", "parallel_fraction", "paper", "threads", "goals"),
     "work-precision": ("cases",),
     "stability": ("cases", "limits", "growth_factor"),
@@ -86,6 +87,8 @@ def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
         for c, fr in res["results"]["bond_breaking"]["configs"].items():
             assert sum(fr["bonds_broken_per_round"]) > 0 and fr["intact_bonds_broken"] == 0, (c, fr)
         _check_goals(suite, res)
+        for key, per in res["results"]["peak_rss"].items():  # memory per particle, both backends
+            assert set(per) == {"native", "reference"} and all(r["bytes_per_particle"] > 0 for r in per.values()), per
     if suite == "parallel":
         _check_goals(suite, res)
 
