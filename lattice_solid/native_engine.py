@@ -487,16 +487,18 @@ class _Friction:
     def heat_particle(self) -> np.ndarray:
         return self._e.core.get(F_HEAT)
 
+    _LAST = ("a", "b", "normal", "N", "force")  # (the implicit law adds its stopping flags)
+
     @property
     def last(self) -> dict:
         """Per-contact record of the last evaluation, as the reference's ``last``: a, b (a = -1:
         a wall), normal, N, force (the tangential force on b), stuck; the implicit law adds
-        stopping.  (The spring law's trial force is not kept by the core.)  The order differs
-        from the reference's: pairs by the core's candidate order, then walls by particle."""
+        stopping (the reference's u_end, in tangent-basis coordinates, is not given:
+        core.contacts()["slip"] is the same slip in global ones).  The spring law's trial force
+        is not kept by the core.  The order differs from the reference's: pairs in the core's
+        candidate order, then walls by particle."""
         c = self._e.core.contacts()
-        out = {k: c[k] for k in ("a", "b", "normal", "N", "force")}
-        out["stuck"] = ~c["sliding"]
-        return out
+        return {**{k: c[k] for k in self._LAST}, "stuck": ~c["sliding"]}
 
     def counts(self) -> dict:
         """Frictional contacts of the last evaluation: pair contacts, of which sliding; wall
@@ -513,14 +515,7 @@ class _ImplicitFriction(_Friction):
     local_unconverged (subdomain solves that hit their cap and finished with Gauss-Seidel),
     local_iterations (Newton iterations of the subdomain solves, summed)."""
 
-    @property
-    def last(self) -> dict:
-        """As the spring law's, with the stopping flags (the reference's u_end, in tangent-basis
-        coordinates, is not given: core.contacts()["slip"] is the same slip in global ones)."""
-        c = self._e.core.contacts()
-        out = {k: c[k] for k in ("a", "b", "normal", "N", "force", "stopping")}
-        out["stuck"] = ~c["sliding"]
-        return out
+    _LAST = _Friction._LAST + ("stopping",)
 
     @property
     def potential(self) -> float:

@@ -248,14 +248,17 @@ def coulomb_limits(backend):
                 # along the trial force, so the capped force must point along -(-trial) = trial
                 if law == "implicit":
                     u = _end_slip(sim, last)[ok][slide]
-                else:  # (the native core keeps no trial force: its capped force is the trial scaled)
-                    u = -last["trial"][ok][slide] if "trial" in last else np.zeros((int(slide.sum()), dim))
-                f = last["force"][ok][slide]
-                un = np.linalg.norm(u, axis=1)
-                moving = un > 1e-12
-                if moving.any():
-                    cos = np.einsum("cd,cd->c", f[moving], u[moving]) / (fmag[slide][moving] * un[moving])
-                    worst = max(worst, float(np.max(1.0 + cos)))
+                elif "trial" in last:
+                    u = -last["trial"][ok][slide]
+                else:  # the native core keeps no trial force: the spring law's direction is not tested there
+                    u = None
+                if u is not None:
+                    f = last["force"][ok][slide]
+                    un = np.linalg.norm(u, axis=1)
+                    moving = un > 1e-12
+                    if moving.any():
+                        cos = np.einsum("cd,cd->c", f[moving], u[moving]) / (fmag[slide][moving] * un[moving])
+                        worst = max(worst, float(np.max(1.0 + cos)))
                 stats["sliding_checked"] += int(slide.sum())
             stopping = last.get("stopping", np.zeros(len(last["a"]), bool))[ok]
             if stopping.any():  # stopped this step: exactly mu_s N against the leftover slip

@@ -85,11 +85,11 @@ int lsm_timers(lsm *s, double *out);
 int lsm_check_lists(lsm *s);
 int lsm_permutation(lsm *s, int64_t *out);
 /* the frictional contacts of the last evaluation (pairs a < b by user index, then walls with
- * a = -1): normal (C, d) from a to b, N >= 0, force (C, d) tangential on b, sliding, stopping and
- * u_end (C, d) of the implicit law (0 otherwise).  Writes the first cap; returns the count, or
+ * a = -1): normal (C, d) from a to b, N >= 0, force (C, d) tangential on b, sliding, and the
+ * implicit law's stopping flag and end-of-step slip velocity slip (C, d, global; 0 otherwise).  Writes the first cap; returns the count, or
  * -1 on a bad handle */
 int64_t lsm_contacts(lsm *s, int64_t cap, int64_t *a, int64_t *b, double *normal, double *N, double *force,
-                     uint8_t *sliding, uint8_t *stopping, double *u_end);
+                     uint8_t *sliding, uint8_t *stopping, double *slip);
 int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap);
 
 #ifdef __cplusplus

@@ -574,12 +574,12 @@ int lsm_timers(lsm *s, double *out) {
 }
 
 int64_t lsm_contacts(lsm *s, int64_t cap, int64_t *a, int64_t *b, double *normal, double *N, double *force,
-                     uint8_t *sliding, uint8_t *stopping, double *u_end) {
+                     uint8_t *sliding, uint8_t *stopping, double *slip) {
   if (!s || !s->initialised) return lsm_fail(-1, "not initialised");
-  if (cap > 0 && (!a || !b || !normal || !N || !force || !sliding || !stopping || !u_end))
+  if (cap > 0 && (!a || !b || !normal || !N || !force || !sliding || !stopping || !slip))
     return lsm_fail(-1, "null argument");
-  return s->dim == 2 ? lsm_contact_record_d2(s, cap, a, b, normal, N, force, sliding, stopping, u_end)
-                     : lsm_contact_record_d3(s, cap, a, b, normal, N, force, sliding, stopping, u_end);
+  return s->dim == 2 ? lsm_contact_record_d2(s, cap, a, b, normal, N, force, sliding, stopping, slip)
+                     : lsm_contact_record_d3(s, cap, a, b, normal, N, force, sliding, stopping, slip);
 }
 
 int lsm_permutation(lsm *s, int64_t *out) {

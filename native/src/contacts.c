@@ -117,7 +117,7 @@ void FN(lsm_pair_pass)(lsm *s, int t, double dt) {
  * the stopping flag and the end-of-step slip velocity (0 otherwise).  Writes the first cap;
  * returns how many there are. */
 int64_t FN(lsm_contact_record)(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, double *force,
-                               uint8_t *sliding, uint8_t *stopping, double *u_end) {
+                               uint8_t *sliding, uint8_t *stopping, double *slip) {
   if (!s->has_friction) return 0;
   const int c = s->cur, impl = s->implicit, nw = s->nw;
   int64_t k = 0;
@@ -137,7 +137,7 @@ int64_t FN(lsm_contact_record)(lsm *s, int64_t cap, int64_t *A, int64_t *B, doub
       for (int a = 0; a < DIM; a++) {
         nrm[k * DIM + a] = dx[a] / r;
         force[k * DIM + a] = s->ft[a][p];
-        u_end[k * DIM + a] = impl ? s->tsp[a][p] : 0.0;
+        slip[k * DIM + a] = impl ? s->tsp[a][p] : 0.0;
       }
     }
     k++;
@@ -154,7 +154,7 @@ int64_t FN(lsm_contact_record)(lsm *s, int64_t cap, int64_t *A, int64_t *B, doub
         for (int a = 0; a < DIM; a++) {
           nrm[k * DIM + a] = s->wn[w][a];
           force[k * DIM + a] = s->wft[a][hw];
-          u_end[k * DIM + a] = impl ? s->wsp[a][hw] : 0.0;
+          slip[k * DIM + a] = impl ? s->wsp[a][hw] : 0.0;
         }
       }
       k++;

@@ -256,7 +256,7 @@ static inline double lsm_rint(double y) {
   int64_t lsm_pair_range_near_d##D(lsm *s, int t, double dt, int64_t q0, int64_t q1, int32_t *near, double *acc); \
   void lsm_pair_list_d##D(lsm *s, int t, double dt, const int32_t *qs, int64_t count, double *acc); \
   int64_t lsm_contact_record_d##D(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, \
-                                  double *force, uint8_t *sliding, uint8_t *stopping, double *u_end); \
+                                  double *force, uint8_t *sliding, uint8_t *stopping, double *slip); \
   void lsm_pair_totals_d##D(lsm *s, const double *part, int64_t nblk, int off, int stride); \
   int lsm_implicit_pass_d##D(lsm *s, int t, double dt);                 \
   int lsm_gather_d##D(lsm *s, int t, double dt, int fuse, int drift_to); \

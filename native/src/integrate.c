@@ -51,6 +51,13 @@ void FN(lsm_plate_targets)(lsm *s, int fb, double h) {
     }
 }
 
+/* a kick 1 + drift's totals booked: its ledger, and its largest drift into the near list's bound
+ * (near_B, the sum of the steps' largest |dt v| since the refresh) */
+void FN(lsm_book_drift)(lsm *s, const double *tot, double h) {
+  FN(lsm_book_ledger)(s, tot, h);
+  s->near_B += sqrt(tot[A_MOVE2]);
+}
+
 void FN(lsm_book_ledger)(lsm *s, const double *tot, double h) {
   if (s->has_diss) s->dissipated -= h * tot[A_DISS];
   if (s->has_gravity) s->gravity_work += h * tot[A_GRAV];
@@ -841,8 +848,7 @@ int FN(lsm_kick_drift)(lsm *s, int c, int t, double dt, double *top1, double *to
   *top1 = tot[A_TOP1];
   *top2 = tot[A_TOP2];
   if (bad) return 1;
-  s->near_B += sqrt(tot[A_MOVE2]); /* (the near list's bound) */
-  FN(lsm_book_ledger)(s, tot, 0.5 * dt);
+  FN(lsm_book_drift)(s, tot, 0.5 * dt);
   return 0;
 }
 

@@ -30,6 +30,7 @@ typedef struct {
 
 void FN(lsm_plate_targets)(lsm *s, int fb, double h);
 void FN(lsm_book_ledger)(lsm *s, const double *tot, double h);
+void FN(lsm_book_drift)(lsm *s, const double *tot, double h);
 int FN(lsm_kick_drift)(lsm *s, int c, int t, double dt, double *top1, double *top2);
 int FN(lsm_kick2)(lsm *s, int t, double dt, int drift_to);
 double FN(lsm_adaptive_dt)(const lsm *s);

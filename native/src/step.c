@@ -59,10 +59,7 @@ static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
     k->top1 = s->pend_tot[A_TOP1];
     k->top2 = s->pend_tot[A_TOP2];
     bad = s->pend_tot[A_BAD] != 0.0;
-    if (!bad) {
-      FN(lsm_book_ledger)(s, s->pend_tot, 0.5 * dt);
-      s->near_B += sqrt(s->pend_tot[A_MOVE2]); /* (the near list's bound, as lsm_kick_drift) */
-    }
+    if (!bad) FN(lsm_book_drift)(s, s->pend_tot, 0.5 * dt);
   } else {
     bad = FN(lsm_kick_drift)(s, k->c, k->t, dt, &k->top1, &k->top2);
   }
