@@ -9,12 +9,19 @@ tangential force on b in tangent coordinates (-f_c acts on a).  Two laws:
 implicit (Place and Mora 1999; the precise formulation is this project's)
 ------------------------------------------------------------------------
 The tangential forces of all contacts are the unknowns of one coupled system solved at every
-force evaluation, so that the velocity at the end of the step satisfies Coulomb's law.  The
-velocity-Verlet second kick gives end-of-step velocities v' = v_free + (dt/2) M^-1 J^T f, with
-v_free the kick with all other forces (and the plates' constraints), so the end-of-step
-relative tangential velocities are affine in f:
+force evaluation.  Velocity Verlet has two velocities per step: the half-step v(n+1/2), which
+drifts the positions, and the reported v(n+1).  The force F(n+1) of an evaluation enters the
+second kick of its step and the first kick of the next, so v(n+3/2) = v(n+1/2) + h M^-1 F(n+1)
+with h = dt: the friction force is the impulse h f that takes the half-step velocity of the drift
+just made to the half-step velocity of the next drift, and Coulomb's law is imposed on the slips
+of that next drift (h = dt/2 at the initial evaluation, whose force enters one half kick only).
+A stuck contact's positions then do not move at all, and its force is the static force
+equilibrium needs, the same on every step (imposing stick on v(n+1) instead makes v(n+1/2)
+change sign every step: a period-2 oscillation that never decays and puts a parity into every
+force observable).  With v_free = v(n+1/2) + h M^-1 F0 (all other forces; the plates'
+constraints applied over h) the slips of the next drift are affine in f:
 
-    u = W f + u_free,    W = (dt/2) J M^-1 J^T,    u_free = J v_free
+    u = W f + u_free,    W = h J M^-1 J^T,    u_free = J v_free
 
 (J: one (d-1)-row block per contact, +T^T at b and -T^T at a; M^-1 is zero along a plate's
 velocity-driven axes and 1/M_plate along its force-driven axes; contacts between two plate
@@ -42,11 +49,16 @@ A tiny compliance eps I (eps = 1e-12 of the mean diagonal of W) keeps statically
 indeterminate stuck sets solvable.  Each solve is warm-started from the previous step's forces
 and states.  The hysteresis is an outer loop (``solve_coulomb``): a contact bounded by
 mu_static that ends up sliding gets mu_dynamic; a sliding contact whose slip would reverse has
-stopped and is re-tested against mu_static ("stopping" while the first half kick's overshoot
+stopped and is re-tested against mu_static ("stopping" while a reversed slip that mu_static cannot stop in one step
 dies out); each bound changes at most twice, so the loop ends.  An unconverged solve is
 counted (observable ``friction_unconverged``) and warned about once.
-Heat: a sliding contact dissipates mu_d N_c |u_c^drift| dt per step, its Coulomb force times the
-slip of the step's drift (v_half); >= 0, and stuck contacts make none.
+Heat: minus the work of the impulse on the kinetic energy, -(h/2) f_c . (u_c^before + u_c^after),
+the trapezoid of the two kicks it enters (u^before: the slip of the drift just made, u^after the
+slip of the next one), so the energy ledger closes exactly for a fixed dt; in steady sliding it
+is mu_d N_c |u_c| dt.  A contact stuck at both ends makes none, and a stop inside the step whose
+discrete work comes out negative is clipped at 0 (``impulse_heat``).  If an adaptive dt changes
+between the two kicks, the stick of a contact stopping in that step is off by the change (a
+contact that stays stuck is exact: its u^before is already zero).
 
 spring (Cundall-Strack, as in ESyS-Particle, YADE, LIGGGHTS)
 -------------------------------------------------------------
@@ -321,7 +333,7 @@ def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_it
     once and drops at most once, so this ends after at most 2 C + 1 passes (in practice one or
     two).  A contact is stuck when its end-of-step slip |u_c| <= tol * max|u_free| (else
     sliding, at mu_dynamic N_c).  A stopped contact that mu_static N_c cannot bring to rest in
-    this half step (the first half kick already carried it past zero slip) is "stopping": it
+    this step (possible where coupled contacts push it on) is "stopping": it
     carries exactly mu_static N_c against its small reversed slip and stays stopping (bound
     mu_static) over the next steps while that slip keeps shrinking, until it is at rest (it does
     not start sliding backwards at mu_dynamic: in continuous time it stopped within the step, and
@@ -397,6 +409,19 @@ def solve_pgs(W, u_free, bound, sweeps=20000, tol=1e-13, f0=None):
     return f, sweeps
 
 
+def impulse_heat(f, u_before, u_after, h, moving, moving0):
+    """Heat (C,) of the friction impulse h f: minus its work on the kinetic energy,
+
+        heat_c = -(h/2) f_c . (u_before_c + u_after_c),
+
+    the trapezoid the two kicks it enters book exactly (u_before: the slip of the drift just made,
+    u_after: the slip of the drift it acts on).  Zero for a contact stuck at both ends (no slip),
+    and clipped at 0 where a contact stops inside the step and its discrete work comes out
+    negative (then the O(dt^2) remainder stays in the energy residual)."""
+    work = -0.5 * h * np.einsum("ck,ck->c", f, u_before + u_after)
+    return np.where(moving | moving0, np.maximum(work, 0.0), 0.0)
+
+
 # ----------------------------------------------------------------- the terms
 class _FrictionBase:
     name, kind = "friction", "friction"
@@ -457,14 +482,16 @@ class ImplicitFriction(_FrictionBase):
         T = tangent_basis(n)
         F = ctx.forces
         F0 = sum(F[k] for k in F if k != self.kind)
-        half = 0.5 * ctx.dt
+        # the impulse interval: this force enters the second kick of this step and the first of
+        # the next (dt in all); at the initial evaluation only the first kick (dt/2)
+        h = ctx.dt if ctx.drifted else 0.5 * ctx.dt
         inv_m = np.repeat((1.0 / ctx.mass)[:, None], ctx.x.shape[1], axis=1)
-        v_free = ctx.v + half * F0 * inv_m
+        v_free = ctx.v + h * F0 * inv_m
         if ctx.plates is not None:
-            ctx.plates.constrain(v_free, ctx.v, F0, half)
+            ctx.plates.constrain(v_free, ctx.v, F0, h)
             inv_m = ctx.plates.inverse_mass(inv_m)
         J = contact_jacobian(a, b, T, len(ctx.x))
-        W = half * (J @ sp.diags(inv_m.ravel()) @ J.T)
+        W = h * (J @ sp.diags(inv_m.ravel()) @ J.T)
         u_free = (J @ v_free.ravel()).reshape(len(a), ctx.x.shape[1] - 1)
         sliding0 = self.history.lookup(key, "sliding", False)
         mu_stick = np.where(sliding0, self.mu_d, self.mu_s)
@@ -483,12 +510,8 @@ class ImplicitFriction(_FrictionBase):
         u_end = (W @ f.ravel()).reshape(f.shape) + u_free if len(a) else u_free
         force = np.einsum("cdk,ck->cd", T, f)
         self._apply(F[self.kind], a, b, force)
-        # heat: the sliding force times the slip of the drift just made (v_half)
         u_drift = (J @ ctx.v.ravel()).reshape(f.shape) if len(a) else u_free
-        heat_c = np.where(stuck, 0.0, self.mu_d * N * np.linalg.norm(u_drift, axis=1) * ctx.dt)
-        heat_c[stopping] = self.mu_s * N[stopping] * np.linalg.norm(u_drift[stopping], axis=1) * ctx.dt
-        if not ctx.drifted:  # the first evaluation, before any step: nothing has slid yet
-            heat_c[:] = 0.0
+        heat_c = impulse_heat(f, u_drift, u_end, h, moving=~stuck | stopping, moving0=sliding0 | stopping0)
         self._book_heat(a, b, heat_c)
         heat_hist = self.history.lookup(key, "heat", 0.0) + heat_c
         self.history.store(key, sliding=~stuck, stopping=stopping, heat=heat_hist, force=force,

@@ -7,7 +7,8 @@ stick bounds fixed, find
 
     f* = argmin q(f) = f.W f/2 + u_free.f   subject to |f_c| <= bound_c  for every contact c,
 
-W = (dt/2) J M^-1 J^T (sparse, symmetric positive semi-definite), u = W f + u_free.
+W = h J M^-1 J^T (sparse, symmetric positive semi-definite; h the impulse interval of
+friction.py), u = W f + u_free.
 
 Partition (fixed: it depends on the contacts' positions only, never on a thread count)
 --------------------------------------------------------------------------------------

@@ -201,8 +201,11 @@ def _granular_box(rng, dim, n, law, mu_s, mu_d, speed):
 
 
 def _end_slip(sim, last):
-    """Relative tangential velocities of last's contacts from the engine's actual end-of-step velocities."""
-    v = sim.engine.v
+    """Relative tangential velocities of last's contacts in the drift the last friction force acts
+    on: v(n+1/2) of the next step, v + (dt/2) F / m from the engine's actual velocities and forces
+    (the boxes have no plates)."""
+    e = sim.engine
+    v = e.v + 0.5 * e.dt * e.F / e.m[:, None]
     a, b, n = last["a"], last["b"], last["normal"]
     dv = v[b] - np.where((a >= 0)[:, None], v[np.maximum(a, 0)], 0.0)
     return dv - np.einsum("cd,cd->c", dv, n)[:, None] * n
@@ -212,8 +215,8 @@ def _end_slip(sim, last):
       title="Coulomb limits at every contact of every step, both laws, 2D and 3D (hypothesis)",
       quantity="worst over 12 drawn granular boxes x 40 steps of: (|f_t| - mu_s N)/(mu_s N) for all contacts; "
                "| |f_t| - mu_d N |/(mu_d N) and 1 + cos(f_t, slip) for sliding contacts (implicit: slip = the "
-               "end-of-step u; spring: the plastic slip, along -f_trial); |u_end|/max|v| for implicit sticking "
-               "contacts (u_end from the actual end-of-step velocities); stopping contacts carry mu_s N",
+               "slip of the next drift, which the impulse acts on; spring: the plastic slip, along -f_trial); |u_end|/max|v| for implicit sticking "
+               "contacts (u from the engine's velocities and forces: v + (dt/2) F / m); stopping contacts carry mu_s N",
       expected="all <= 1e-8 (the solver tolerance is 1e-10 relative)",
       source="the contact conditions stated in reference/friction.py",
       tolerance="1e-8: round-off and the solve tolerance (1e-10) with margin; a physics error shows at O(1); "
@@ -244,7 +247,7 @@ def coulomb_limits(backend):
             if slide.any():
                 mu_d = mu_s * ratio
                 worst = max(worst, float(np.max(np.abs(fmag[slide] - mu_d * N[slide]) / (mu_d * N[slide]))))
-                # implicit: the force opposes the end-of-step slip; spring: the plastic slip lies
+                # implicit: the force opposes the next drift's slip; spring: the plastic slip lies
                 # along the trial force, so the capped force must point along -(-trial) = trial
                 if law == "implicit":
                     u = _end_slip(sim, last)[ok][slide]

@@ -126,5 +126,6 @@ def load_all() -> dict[str, Case]:
     from . import cases  # noqa: F401  (registers on import)
     from . import friction_cases  # noqa: F401
     from . import schwarz_cases  # noqa: F401
+    from . import stick_slip_cases  # noqa: F401
     from . import peer_cases  # noqa: F401
     return CASES

@@ -294,4 +294,10 @@ static inline double dot(const double a[DIM], const double b[DIM]) {
 }
 #endif
 
+/* the interval h of the friction impulse h f (reference/friction.py ImplicitFriction): the force of
+ * an evaluation enters kick 2 of its step and kick 1 of the next, dt in all, so that the solve
+ * imposes Coulomb's law on the half-step velocity the next drift uses; the initial evaluation
+ * (lsm_init, before any drift) enters kick 1 only: dt/2 */
+static inline double lsm_impulse_interval(const lsm *s, double dt) { return s->initialised ? dt : 0.5 * dt; }
+
 #endif

@@ -3,12 +3,15 @@
  *
  * The problem (the reference's module docstrings state it in full).  Every frictional contact c
  * (a, b) with unit normal n_c (a -> b), tangent basis T_c (DIM x K, K = DIM - 1) and normal force
- * N_c >= 0 carries a tangential force f_c (tangent coordinates, on b; -f_c on a).  The second kick
- * gives end-of-step slip velocities affine in f:
+ * N_c >= 0 carries a tangential force f_c (tangent coordinates, on b; -f_c on a).  The force of
+ * an evaluation enters kick 2 of its step and kick 1 of the next, so it is the impulse h f over
+ * h = dt (dt/2 at the initial evaluation) that takes the half-step velocity of the drift just made
+ * to the one of the next drift; the slips of that next drift are affine in f:
  *
- *     u = W f + u_free,   W = (dt/2) J M^-1 J^T,   u_free = J v_free,
- *     v_free = v_half + (dt/2) F0 / m   (F0: every other force; plates constrain v_free),
+ *     u = W f + u_free,   W = h J M^-1 J^T,   u_free = J v_free,
+ *     v_free = v_half + h F0 / m   (F0: every other force; plates constrain v_free),
  *
+ * and Coulomb's law holds for them, so a stuck contact's positions do not move at all.
  * M^-1 zero along a plate's velocity-driven axes and 1/M_plate along its force-driven ones.  With
  * the stick bounds mu_c N_c fixed, f is the minimiser of q(f) = f.W f/2 + u_free.f over
  * |f_c| <= mu_c N_c; the static/dynamic hysteresis is an outer loop over the bounds
@@ -196,7 +199,7 @@ static int incidence(sys_t *y, int n) {
   return y->W.col && y->W.val ? 0 : -1;
 }
 
-/* row c of W = (dt/2) J M^-1 J^T: h = dt/2, im the solve's inverse masses */
+/* row c of W = h J M^-1 J^T (h: the impulse interval), im the solve's inverse masses */
 static void w_row(sys_t *y, const double *im, double h, int64_t c) {
   /* neighbours: the contacts at a_c, then at b_c (each list ascending); merge, summing c itself */
   int64_t at = y->W.off[c];
@@ -253,7 +256,7 @@ static void w_row(sys_t *y, const double *im, double h, int64_t c) {
 
 /* contact block blk's forces (global frame, on b), heat and history; its sums into pp:
  * heat, sliding pairs, sliding wall contacts, wall contacts */
-static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8_t *stopping, double dt, double *force,
+static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8_t *stopping, double h, double *force,
                        double *heat_c, int64_t blk, double *pp) {
   const int64_t C = y->C;
   const int64_t c1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;
@@ -268,9 +271,8 @@ static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8
       sg[a] = w;
       force[c * DIM + a] = v;
     }
-    double hc = 0.0;
-    if (!s->still_initial && (!stuck[c] || stopping[c]))
-      hc = (stopping[c] ? s->mu_s : s->mu_d) * y->N[c] * vnorm(y->udrift + c * K) * dt;
+    const double hc = impulse_heat(y->f + c * K, y->udrift + c * K, y->u + c * K, h, !stuck[c] || stopping[c],
+                                   y->sl0[c] || y->stop0[c]);
     heat_c[c] = hc;
     heat += hc;
     if (y->a[c] >= 0) {
@@ -323,7 +325,7 @@ static void reset_pair_history(lsm *s, int32_t p) {
  * friction forces to F[t], books heat, stores the contact history */
 int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   const int n = s->n, nw = s->nw;
-  const double h = 0.5 * dt;
+  const double h = lsm_impulse_interval(s, dt);
   int rc = 0;
   sys_t y;
   memset(&y, 0, sizeof y);
@@ -448,7 +450,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
       lsm_barrier_init(&bar, T); /* (the implicit barrier after single) */
       int sense = 0;
       for (int64_t blk = ncb * th / T; blk < ncb * (th + 1) / T; blk++)
-        write_back(s, &y, stuck, stopping, dt, force, heat_c, blk, part + blk * LSM_NPART);
+        write_back(s, &y, stuck, stopping, h, force, heat_c, blk, part + blk * LSM_NPART);
       lsm_barrier_wait(&bar, &sense); /* every force is in */
       for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++)
         apply_friction(s, &y, t, force, heat_c, i);

@@ -27,6 +27,18 @@
 
 enum { ST_FREE = 0, ST_SLIDE = 1, ST_ZERO = 2 };
 
+/* heat of contact c's impulse h f: minus its work on the kinetic energy, the trapezoid of the two
+ * kicks it enters, -(h/2) f . (u_before + u_after); 0 for a contact stuck at both ends, clipped at 0
+ * where a stop inside the step makes the discrete work negative (reference impulse_heat) */
+static inline double impulse_heat(const double *f, const double *u_before, const double *u_after, double h,
+                                  int moving, int moving0) {
+  if (!(moving | moving0)) return 0.0;
+  double w = 0.0;
+  for (int k = 0; k < K; k++) w = w + f[k] * (u_before[k] + u_after[k]);
+  w = -0.5 * h * w;
+  return w > 0.0 ? w : 0.0;
+}
+
 /* ---------------------------------------------------------------- the local problem */
 /* m contacts; row c of W: entries off[c] .. off[c] + len[c] (column col[e], block val[e*KK..],
  * row-major); u0 (m*K); bound (m) */

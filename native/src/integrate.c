@@ -698,8 +698,9 @@ int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse, int drift_
     bad = FN(lsm_gather)(s, t, dt, fuse && !s->implicit, fuse && !s->implicit ? drift_to : -1);
   }
   double t3 = omp_get_wtime();
-  if (s->implicit) { /* F[t] holds every other force: the plates' free velocities, then the solve */
-    if (s->has_plates) FN(lsm_plate_targets)(s, t, 0.5 * dt);
+  if (s->implicit) { /* F[t] holds every other force: the plates' free velocities over the
+                      * friction impulse's interval (lsm_impulse_interval), then the solve */
+    if (s->has_plates) FN(lsm_plate_targets)(s, t, lsm_impulse_interval(s, dt));
     if (FN(lsm_implicit_pass)(s, t, dt) != 0) return -2;
   }
   double t4 = omp_get_wtime();
