@@ -35,7 +35,8 @@ FRICTION_CODES = {"none": 0, "spring": 1, "implicit": 2}
 S_NAMES = ("step", "time", "dt", "dt_lo", "dt_hi", "bond", "contact", "wall", "friction", "released", "heat",
            "dissipated", "gravity_work", "plate_work", "contacts", "builds", "failed", "pairs", "bonds_live",
            "sliding", "wall_sliding", "wall_contacts", "fr_solves", "fr_iterations", "fr_max_iterations",
-           "fr_unconverged", "fr_local_unconverged", "fr_newton_iterations", "fr_pairs", "near_refreshes", "near_uses")
+           "fr_unconverged", "fr_local_unconverged", "fr_newton_iterations", "fr_pairs", "near_refreshes", "near_uses",
+           "fr_last_iterations", "fr_last_residual")
 T_NAMES = ("neighbours", "forces", "friction", "integration", "total")
 F_X, F_V, F_F, F_HEAT = 0, 1, 2, 3
 QUANTITIES = ("displacement in one step", "force", "velocity")
@@ -534,7 +535,8 @@ class _ImplicitFriction(_Friction):
         return {"solves": int(s["fr_solves"]), "iterations": int(s["fr_iterations"]),
                 "max_iterations": int(s["fr_max_iterations"]), "unconverged": int(s["fr_unconverged"]),
                 "local_unconverged": int(s["fr_local_unconverged"]),
-                "local_iterations": int(s["fr_newton_iterations"]), "seconds": self._e.timers()["friction"]}
+                "local_iterations": int(s["fr_newton_iterations"]), "seconds": self._e.timers()["friction"],
+                "last_iterations": int(s["fr_last_iterations"]), "last_residual": float(s["fr_last_residual"])}
 
 
 class NativeEngine:

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import time
+import warnings
+from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +36,8 @@ class RunSummary:
     neighbour_rebuilds: int
     wall_seconds: float
     particle_steps_per_second: float
+    friction: dict | None = None  # implicit law: solves, iterations median / max, unconverged, worst residual
+
 
     def lines(self) -> list[str]:
         return [
@@ -44,7 +48,10 @@ class RunSummary:
             f"neighbour rebuilds   {self.neighbour_rebuilds}",
             f"wall time            {self.wall_seconds:.2f} s",
             f"particle-steps/s     {self.particle_steps_per_second:.3e}",
-        ]
+        ] + ([] if not self.friction else [
+            f"friction solves      {self.friction['solves']}: iterations median {self.friction['iterations_median']:g}, "
+            f"max {self.friction['iterations_max']}; unconverged {self.friction['unconverged']}; "
+            f"worst final residual {self.friction['worst_residual']:.2e} of max bound"])
 
 
 class Simulation:
@@ -76,7 +83,7 @@ class Simulation:
         and contact counts, neighbour rebuilds, the pair stress tensor, the force on each plate,
         the macroscopic friction |F_x| / |F_normal| on the plate "top" when there is one, and with
         friction the sliding-contact count and the implicit solve's cumulative iteration and
-        unconverged counts."""
+        unconverged counts, and the last solve's iterations and final residual (over max bound)."""
         e = self.engine
         out = {"step": e.step, "time": e.time, "dt": e.dt}
         out.update(e.energy())
@@ -101,6 +108,8 @@ class Simulation:
             if stats is not None:
                 out["friction_iterations"] = stats["iterations"]
                 out["friction_unconverged"] = stats["unconverged"]
+                out["friction_solve_iterations"] = stats["last_iterations"]
+                out["friction_residual"] = stats["last_residual"]
         return out
 
     # -------------------------------------------------------------------- run
@@ -128,13 +137,14 @@ class Simulation:
         self._notify(observers, force=True)
         start_step, broken0 = e.step, int((~e.bonds_alive()).sum())
         bar = _progress(steps) if progress else None
+        log = _SolveLog(e)
         t0 = time.perf_counter()
         end = e.step + steps
         try:
             while e.step < end:
                 nxt = min([end] + [(e.step // o.every + 1) * o.every for o in observers])
                 chunk = min(nxt - e.step, max(1, steps // 100) if bar else nxt - e.step)
-                e.advance(chunk)
+                log.advance(chunk)
                 if bar is not None:
                     bar.update(chunk)
                 self._notify(observers)
@@ -155,7 +165,48 @@ class Simulation:
         done = e.step - start_step
         return RunSummary(done, e.dt_used[0] if done else e.dt, e.dt_used[1] if done else e.dt,
                           int((~e.bonds_alive()).sum()) - broken0, en["residual"], abs(en["residual"]) / scale,
-                          e.table.builds, wall, done * e.x.shape[0] / wall if wall > 0 else float("inf"))
+                          e.table.builds, wall, done * e.x.shape[0] / wall if wall > 0 else float("inf"),
+                          log.summary())
+
+
+class _SolveLog:
+    """Per-solve counters of the implicit friction law over one ``run``: the engine is advanced
+    one step at a time (its implicit solve is never fused across steps, so this costs a Python
+    call a step) and each solve's iterations and final residual are kept; an unconverged solve
+    is a RuntimeWarning naming the step and the residual (the reference warns from inside the
+    solve, the native core's is raised here)."""
+
+    def __init__(self, engine):
+        fr = getattr(engine, "friction", None)
+        stats = getattr(fr, "stats", None) if fr is not None else None
+        self.engine, self.on = engine, stats is not None and "last_iterations" in stats
+        self.iterations, self.residuals, self.unconverged = array("q"), array("d"), 0
+        self.warn = self.on and engine.name != "reference"
+
+    def advance(self, n: int) -> None:
+        if not self.on:
+            self.engine.advance(n)
+            return
+        fr = self.engine.friction
+        for _ in range(n):
+            before = fr.stats["unconverged"]
+            self.engine.advance(1)
+            st = fr.stats
+            self.iterations.append(st["last_iterations"])
+            self.residuals.append(st["last_residual"])
+            if st["unconverged"] > before:
+                self.unconverged += 1
+                if self.warn:
+                    warnings.warn(f"implicit friction: the solve did not converge at step {self.engine.step} "
+                                  f"({st['last_iterations']} iterations, final residual {st['last_residual']:.3g} "
+                                  f"of max bound)", RuntimeWarning, stacklevel=3)
+
+    def summary(self) -> dict | None:
+        if not self.on or not len(self.iterations):
+            return None
+        its = np.frombuffer(self.iterations, np.int64)
+        return {"solves": len(its), "iterations_median": float(np.median(its)), "iterations_max": int(its.max()),
+                "unconverged": self.unconverged, "worst_residual": float(np.max(np.frombuffer(self.residuals)))}
 
 
 def _progress(total):

@@ -201,7 +201,7 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
     C, k = u_free.shape
     W = sp.csr_matrix(W)
     diag = W.diagonal()
-    eps = 1e-12 * float(diag.mean()) if C else 0.0
+    eps = float(__import__("os").environ.get("LSM_EPS", "1e-12")) * float(diag.mean()) if C else 0.0
     f = project_discs(np.zeros((C, k)) if f0 is None else np.array(f0, float), bound)
     fn = np.linalg.norm(f, axis=1)
     sliding = (fn >= bound * (1.0 - 1e-9)) if sliding0 is None else np.asarray(sliding0, bool).copy()
@@ -317,6 +317,33 @@ def _newton_directions(W, u_free, f, u, S, zero, bound, eps):
     return on_circles(f + alpha * step)
 
 
+PROXIMAL = 1e-6  # sigma of the proximal point iteration (solve_proximal)
+
+
+def solve_proximal(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sliding0=None, sigma=PROXIMAL):
+    """The convex problem of ``solve_bounded`` by proximal point iterations: from f^0 = f0,
+
+        f^(n+1) = argmin q(f) + (f - f^n).D (f - f^n)/2  over |f_c| <= bound_c,   D = sigma diag(W),
+
+    each solved by ``solve_bounded`` warm-started from f^n, until the natural residual of the
+    undamped problem is <= tol max(bound) (at least one iteration; at most ``max_iterations``).
+    Why: a jammed packing's stuck network is statically indeterminate (W singular on it), and the
+    undamped active-set method, whose stuck block then has only its 1e-12 compliance, amplifies
+    round-off into self-stress forces that push contacts out of their discs; the working set then
+    cycles and its one-at-a-time fallback runs to the cap (2500 iterations, unconverged, on a step
+    of examples/gouge2d_shear.toml).  The damped problems are well conditioned (sigma = 1e-6: each
+    a few Newton iterations), self-stress modes stay at the warm start's, and the other modes
+    converge by a factor sigma / (lambda + sigma) per iteration: 1-3 iterations a step.  The fixed
+    point is the undamped solution.  It is the one-block, no-overlap case of
+    ``friction_schwarz.solve_schwarz`` (sigma there 1e-3, for the block iteration's sake); the
+    native one-block solve is this iteration too.  Returns f, Newton iterations, converged."""
+    from .friction_schwarz import solve_schwarz
+    C = len(u_free)
+    f, _, newton, ok = solve_schwarz(W, u_free, bound, [np.arange(C)], 0, tol, max_iterations, f0, 1, max_iterations,
+                                     sigma)
+    return f, newton, ok
+
+
 def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_iterations=500, sliding0=None,
                   mu_static=None, slip0=None, stopping0=None, inner=None):
     """The implicit static/dynamic friction conditions of the module docstring.
@@ -331,7 +358,7 @@ def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_it
         mu_static: its bound rises to mu_static (once, and it never drops again this step);
     and the problem is solved again from the last forces.  Each contact's bound rises at most
     once and drops at most once, so this ends after at most 2 C + 1 passes (in practice one or
-    two).  A contact is stuck when its end-of-step slip |u_c| <= tol * max|u_free| (else
+    two).  A contact is stuck when its slip |u_c| <= tol * max(max|u_free|, max_c mu_s N_c W_cc) (else
     sliding, at mu_dynamic N_c).  A stopped contact that mu_static N_c cannot bring to rest in
     this step (possible where coupled contacts push it on) is "stopping": it
     carries exactly mu_static N_c against its small reversed slip and stays stopping (bound
@@ -357,7 +384,11 @@ def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_it
     raised = was_stopping.copy()
     mu[raised] = mu_s
     slip0_norm = np.zeros(C) if slip0 is None else np.linalg.norm(slip0, axis=1)
-    u_tol = tol * max(float(np.abs(u_free).max()), 1e-300)
+    # the slip scale: max |u_free|, or the slip the largest Coulomb force makes in one impulse
+    # (mu_s N_c W_cc) if larger: a scene at rest has u_free ~ 0, where u_free alone would call
+    # round-off sliding
+    w_diag = W.diagonal().reshape(C, k)
+    u_tol = tol * max(float(np.abs(u_free).max()), float((mu_s * N[:, None] * w_diag).max()), 1e-300)
     f, total, ok, start = f0, 0, True, sliding0
     solve = solve_bounded if inner is None else inner
     for _ in range(2 * C + 1):
@@ -407,6 +438,21 @@ def solve_pgs(W, u_free, bound, sweeps=20000, tol=1e-13, f0=None):
         if change <= tol * max(1.0, float(bound.max())):
             return f, sweep
     return f, sweeps
+
+
+def final_residual(W, u_free, N, f, stuck, stopping, mu_s, mu_d) -> float:
+    """The natural residual max_c |f_c - P_c(f_c - rho_c u_c)| of a solution against the bounds of
+    its final states (mu_d N sliding, mu_s N stuck or stopping), rho_c = 1 / max diag W_cc, over
+    max bound: zero exactly when Coulomb's conditions hold."""
+    C, k = u_free.shape
+    if C == 0:
+        return 0.0
+    bound = np.where(~stuck & ~stopping, mu_d, mu_s) * N
+    u = (W @ f.ravel()).reshape(C, k) + u_free
+    diag = W.diagonal().reshape(C, k).max(axis=1)
+    rho = 1.0 / np.where(diag > 0, diag, 1.0)
+    r = np.linalg.norm(f - project_discs(f - rho[:, None] * u, bound), axis=1)
+    return float(r.max() / max(float(bound.max()), 1e-300))
 
 
 def impulse_heat(f, u_before, u_after, h, moving, moving0):
@@ -471,7 +517,8 @@ class ImplicitFriction(_FrictionBase):
         super().__init__(mu_static, mu_dynamic, n_particles)
         self.tol, self.max_iterations = tol, max_iterations
         self.subdomains, self.overlap_width = subdomains, overlap_width
-        self.stats = {"solves": 0, "iterations": 0, "max_iterations": 0, "unconverged": 0, "seconds": 0.0}
+        self.stats = {"solves": 0, "iterations": 0, "max_iterations": 0, "unconverged": 0, "seconds": 0.0,
+                      "last_iterations": 0, "last_residual": 0.0}
 
     def __call__(self, ctx: ForceContext) -> None:
         t0 = time.perf_counter()
@@ -498,9 +545,10 @@ class ImplicitFriction(_FrictionBase):
         f0 = np.einsum("cdk,cd->ck", T, self.history.lookup(key, "force", np.zeros(ctx.x.shape[1])))
         slip0 = np.einsum("cdk,cd->ck", T, self.history.lookup(key, "slip", np.zeros(ctx.x.shape[1])))
         stopping0 = self.history.lookup(key, "stopping", False)
-        if self.subdomains is None:
+        if self.subdomains is None:  # the coupled system at once, by proximal point iterations
             f, stuck, iters, ok, stopping = solve_coulomb(W, u_free, N, mu_stick, self.mu_d, f0, self.tol,
-                                                          self.max_iterations, sliding0, self.mu_s, slip0, stopping0)
+                                                          self.max_iterations, sliding0, self.mu_s, slip0, stopping0,
+                                                          inner=solve_proximal)
         else:  # the same problem, solved by overlapping spatial sub-systems (iterations: outer ones)
             from .friction_schwarz import contact_centres, partition_contacts, solve_coulomb_schwarz
             blocks = partition_contacts(contact_centres(ctx.x, a, b, ctx.space), self.subdomains, ctx.space.lower)
@@ -522,12 +570,13 @@ class ImplicitFriction(_FrictionBase):
         st["solves"] += 1
         st["iterations"] += iters
         st["max_iterations"] = max(st["max_iterations"], iters)
+        st["last_iterations"] = iters
+        st["last_residual"] = final_residual(W, u_free, N, f, stuck, stopping, self.mu_s, self.mu_d)
         if not ok:
             st["unconverged"] += 1
-        if not ok and st["unconverged"] == 1:  # warn once; the count is in stats and observables
-            warnings.warn(f"implicit friction: Newton solve did not converge in {iters} iterations "
-                          f"at step {ctx.step} ({len(a)} contacts); later failures are only counted "
-                          f"(observable friction_unconverged)", RuntimeWarning, stacklevel=2)
+            warnings.warn(f"implicit friction: the solve did not converge at step {ctx.step} ({len(a)} contacts, "
+                          f"{iters} iterations, final residual {st['last_residual']:.3g} of max bound)",
+                          RuntimeWarning, stacklevel=2)
         st["seconds"] += time.perf_counter() - t0
 
 

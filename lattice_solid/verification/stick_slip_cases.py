@@ -150,3 +150,35 @@ def stick_slip_spring_block(backend):
                          ("max |v| of the block while stuck / V", v_stuck / p["V"], "<= 1e-9", v_stuck <= 1e-9 * p["V"]),
                          ("max |F| on the block while stuck / (mu_s N)", f_stuck / (p["mu_s"] * N), "<= 1e-9",
                           f_stuck <= 1e-9 * p["mu_s"] * N)])
+
+
+@case("friction_no_parity",
+      title="Sheared gouge under the implicit law: the plate-force ratio has no even/odd-step parity",
+      quantity="mean |F_x| / |F_y| of the top plate over even steps minus over odd steps, steps 101-700 of shear of "
+               "a 120-grain 2D layer (mu_s = 0.5, mu_d = 0.4), against the spread of that difference over 10 "
+               "windows of 60 steps",
+      expected="0 within the run-to-run spread (the old end-of-step formulation split it into about 0.47 and 0.77)",
+      source="a stuck contact whose drift velocity is exactly zero has the same force on every step, so no "
+             "observable can depend on the step's parity",
+      tolerance="|mean difference| <= 3 standard errors of the window differences + 1e-3 (round-off in a "
+                "stationary ratio); successive steps may not differ more than steps two apart (lag-1 over lag-2 "
+                "mean change <= 1: 1 for noise, 0.5 for a smooth signal, > 1 for a period-2 oscillation); the "
+                "mean friction must be > 0.05 (the layer is sheared)")
+def friction_no_parity(backend):
+    from .friction_cases import _sheared_layer
+    _, rows = _sheared_layer("implicit", 700)
+    rows = rows[-600:]  # the plate has settled onto the layer
+    ratio = np.array([abs(r["plate_force/top"][0]) / max(abs(r["plate_force/top"][1]), 1e-300) for r in rows])
+    steps = np.array([r["step"] for r in rows])
+    even, odd = ratio[steps % 2 == 0], ratio[steps % 2 == 1]
+    windows = np.array([w[0::2].mean() - w[1::2].mean() for w in np.split(ratio, 10)])
+    diff = float(even.mean() - odd.mean())
+    bound = 3.0 * float(windows.std(ddof=1)) / math.sqrt(len(windows)) + 1e-3
+    out = check(diff, 0.0, abs=bound, series={"plate force ratio": (steps.astype(float), ratio)},
+                xlabel="step", ylabel="|F_x| / |F_y| (top plate)")
+    # a period-2 oscillation makes successive steps differ more than steps two apart
+    lag = float(np.abs(np.diff(ratio)).mean() / np.abs(ratio[2:] - ratio[:-2]).mean())
+    out.details.update({"even_mean": float(even.mean()), "odd_mean": float(odd.mean()), "window_differences": windows,
+                        "lag1_over_lag2": lag})
+    return require(out, [("mean plate-force ratio", float(ratio.mean()), "> 0.05", ratio.mean() > 0.05),
+                         ("mean |r(n+1) - r(n)| / mean |r(n+2) - r(n)|", lag, "<= 1", lag <= 1.0)])

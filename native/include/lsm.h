@@ -47,6 +47,8 @@ enum {
   LSM_S_FR_SOLVES, LSM_S_FR_ITERATIONS, LSM_S_FR_MAX_ITERATIONS, LSM_S_FR_UNCONVERGED, LSM_S_FR_LOCAL_UNCONVERGED,
   LSM_S_FR_NEWTON_ITERATIONS, LSM_S_FR_PAIRS /* implicit: pair contacts in the solve (not inside plates) */,
   LSM_S_NEAR_REFRESHES, LSM_S_NEAR_USES /* fused pair passes that refreshed / walked the near list */,
+  LSM_S_FR_LAST_ITERATIONS, LSM_S_FR_LAST_RESIDUAL /* implicit: the last solve's iterations and final
+                                                    * natural residual over max bound */,
   LSM_S_COUNT
 };
 /* phase timers (seconds, omp_get_wtime) returned by lsm_timers */

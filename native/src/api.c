@@ -533,6 +533,8 @@ int lsm_scalars(lsm *s, double *o) {
   o[LSM_S_FR_PAIRS] = (double)s->fr_pairs;
   o[LSM_S_NEAR_REFRESHES] = (double)s->near_refreshes;
   o[LSM_S_NEAR_USES] = (double)s->near_uses;
+  o[LSM_S_FR_LAST_ITERATIONS] = (double)s->fr_last_iterations;
+  o[LSM_S_FR_LAST_RESIDUAL] = s->fr_last_residual;
   return 0;
 }
 

@@ -174,6 +174,8 @@ struct lsm {
   int64_t builds, nbs_cap;
   int64_t fr_solves, fr_iterations, fr_max_iterations, fr_unconverged, fr_local_unconverged,
           fr_newton_iterations, fr_pairs;
+  int64_t fr_last_iterations; /* of the last solve */
+  double fr_last_residual;    /* the last solve's final natural residual over max bound */
   int64_t *build_steps;
   double timer[LSM_T_COUNT];
   /* block partial sums */

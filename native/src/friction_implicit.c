@@ -21,8 +21,8 @@
  * (cubes of edge `fr_block` by contact centre, a grid anchored at the box's lower corner; one
  * block holding every contact when fr_block = 0), each extended by `fr_width` layers of coupled
  * contacts; one outer iteration solves every extended block with the outside frozen at the
- * current iterate (plus the proximal damping sigma diag(W_EE), sigma = 1e-3, when there is more
- * than one block), in parallel, and each contact takes its owner's value (restricted additive
+ * current iterate (plus the proximal damping sigma diag(W_EE): sigma = 1e-3 with more than one
+ * block; 1e-6 with one, where the outer iteration is the reference's solve_proximal), in parallel, and each contact takes its owner's value (restricted additive
  * Schwarz).  Every block reads the same iterate and writes only its own contacts: the result is
  * the same bits for any thread count.  Converged when the natural residual
  * max_c |f_c - P_c(f_c - rho_c u_c)| <= tol max_c bound_c (rho_c = 1/max diag W_cc).
@@ -260,9 +260,22 @@ static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8
                        double *heat_c, int64_t blk, double *pp) {
   const int64_t C = y->C;
   const int64_t c1 = (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C;
-  double heat = 0.0, nsl = 0.0, wsl = 0.0, wcn = 0.0;
+  double heat = 0.0, nsl = 0.0, wsl = 0.0, wcn = 0.0, res = 0.0, bmax = 0.0;
   for (int64_t c = blk * LSM_BLK; c < c1; c++) {
     const double *T = y->T + c * DIM * K;
+    { /* the final natural residual |f_c - P_c(f_c - rho_c u_c)| against the final state's bound
+       * (mu_d N sliding, mu_s N stuck or stopping), rho_c = 1 / max diag W_cc */
+      const double b = (!stuck[c] && !stopping[c] ? s->mu_d : s->mu_s) * y->N[c];
+      double dmax = 0.0, g[K], r2 = 0.0;
+      if (y->W.dia[c] >= 0)
+        for (int k = 0; k < K; k++) if (y->W.val[y->W.dia[c] * KK + k * K + k] > dmax) dmax = y->W.val[y->W.dia[c] * KK + k * K + k];
+      const double rho = dmax > 0.0 ? 1.0 / dmax : 1.0;
+      for (int k = 0; k < K; k++) g[k] = y->f[c * K + k] - rho * y->u[c * K + k];
+      project(g, b);
+      for (int k = 0; k < K; k++) r2 += (y->f[c * K + k] - g[k]) * (y->f[c * K + k] - g[k]);
+      if (sqrt(r2) > res) res = sqrt(r2);
+      if (b > bmax) bmax = b;
+    }
     double fg[DIM], sg[DIM];
     for (int a = 0; a < DIM; a++) {
       double v = 0.0, w = 0.0;
@@ -295,7 +308,7 @@ static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8
       wcn++;
     }
   }
-  pp[0] = heat, pp[1] = nsl, pp[2] = wsl, pp[3] = wcn;
+  pp[0] = heat, pp[1] = nsl, pp[2] = wsl, pp[3] = wcn, pp[4] = res, pp[5] = bmax;
 }
 
 /* particle i: F += sum over its contacts as b of the force - as a; its share of the heat */
@@ -431,7 +444,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
     iters = coulomb_loop(s, &y, &B, stuck, stopping, &ok, &lu, &newton);
     if (iters < 0) { rc = lsm_fail(-2, "out of memory (implicit friction solve)"); goto done; }
     if (B.nblk <= 1) iters = newton; /* one block: count Newton iterations, as the reference's global solve */
-    /* (coulomb_loop leaves y.u = W f + u_free: the end-of-step slips) */
+    /* (coulomb_loop leaves y.u = W f + u_free: the slips of the next drift) */
   }
   /* 6. forces, heat, history */
   TRY(heat_c = malloc(sizeof(double) * (size_t)(C + 1)));
@@ -456,12 +469,16 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
         apply_friction(s, &y, t, force, heat_c, i);
     }
   }
-  double heat = 0.0;
+  double heat = 0.0, res = 0.0, bmax = 0.0;
   int64_t nsl = 0, wsl = 0, wcn = 0;
   for (int64_t blk = 0; blk < ncb; blk++) {
     const double *pp = part + blk * LSM_NPART;
     heat += pp[0], nsl += (int64_t)pp[1], wsl += (int64_t)pp[2], wcn += (int64_t)pp[3];
+    if (pp[4] > res) res = pp[4];
+    if (pp[5] > bmax) bmax = pp[5];
   }
+  s->fr_last_residual = bmax > 0.0 ? res / bmax : 0.0;
+  s->fr_last_iterations = iters;
   s->heat += heat;
   s->sliding = nsl;
   s->fr_pairs = C - wcn;

@@ -304,7 +304,7 @@ LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, in
   sys_t *y = tm->y;
   const blocks_t *B = tm->B;
   const int64_t C = y->C, c0 = C * th / T, c1 = C * (th + 1) / T;
-  const double sigma = B->nblk > 1 ? DAMPING : 0.0;
+  const double sigma = B->nblk > 1 ? DAMPING : PROXIMAL;
   int32_t *loc = tm->locs + (int64_t)th * (C + 1);
   lws_t *const wp = &tm->ws[th];
   double *const g = tm->gs[th];
@@ -397,6 +397,13 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
     if (tm->raised[c]) y->mu[c] = mu_s;
     tm->s0n[c] = vnorm(y->slip0 + c * K);
     for (int k = 0; k < K; k++) if (fabs(y->ufree[c * K + k]) > um) um = fabs(y->ufree[c * K + k]);
+    /* the slip scale is also the slip the largest Coulomb force makes in one impulse (a scene
+     * at rest has u_free ~ 0, and a scale of u_free alone would call round-off sliding) */
+    if (y->W.dia[c] >= 0)
+      for (int k = 0; k < K; k++) {
+        const double sw = mu_s * y->N[c] * y->W.val[y->W.dia[c] * KK + k * K + k];
+        if (sw > um) um = sw;
+      }
   }
   tm->part[8 * th] = um;
   if (th == 0) /* the first outer iteration's block counters */

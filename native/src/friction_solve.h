@@ -21,6 +21,7 @@
 #define KK (K * K)
 #define LOCAL_TOL 0.1 /* the local solves' tolerance relative to the outer one (friction_schwarz.py) */
 #define DAMPING 1e-3 /* sigma of the proximal term with more than one block (friction_schwarz.py) */
+#define PROXIMAL 1e-6 /* sigma of the proximal point iteration of the one-block solve (friction.py) */
 /* contact loops of at least this many run in parallel (a contact costs far more than a particle
  * does in the force passes; the results do not depend on it) */
 #define FR_PAR_MIN 512
