@@ -201,7 +201,7 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
     C, k = u_free.shape
     W = sp.csr_matrix(W)
     diag = W.diagonal()
-    eps = float(__import__("os").environ.get("LSM_EPS", "1e-12")) * float(diag.mean()) if C else 0.0
+    eps = 1e-12 * float(diag.mean()) if C else 0.0
     f = project_discs(np.zeros((C, k)) if f0 is None else np.array(f0, float), bound)
     fn = np.linalg.norm(f, axis=1)
     sliding = (fn >= bound * (1.0 - 1e-9)) if sliding0 is None else np.asarray(sliding0, bool).copy()
