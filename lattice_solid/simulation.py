@@ -38,7 +38,6 @@ class RunSummary:
     particle_steps_per_second: float
     friction: dict | None = None  # implicit law: solves, iterations median / max, unconverged, worst residual
 
-
     def lines(self) -> list[str]:
         return [
             f"steps                {self.steps}",
@@ -173,15 +172,13 @@ class _SolveLog:
     """Per-solve counters of the implicit friction law over one ``run``: the engine is advanced
     one step at a time (its implicit solve is never fused across steps, so this costs a Python
     call a step) and each solve's iterations and final residual are kept; an unconverged solve
-    is a RuntimeWarning naming the step and the residual (the reference warns from inside the
-    solve, the native core's is raised here)."""
+    is a RuntimeWarning naming the step and the residual (on every backend)."""
 
     def __init__(self, engine):
         fr = getattr(engine, "friction", None)
         stats = getattr(fr, "stats", None) if fr is not None else None
         self.engine, self.on = engine, stats is not None and "last_iterations" in stats
         self.iterations, self.residuals, self.unconverged = array("q"), array("d"), 0
-        self.warn = self.on and engine.name != "reference"
 
     def advance(self, n: int) -> None:
         if not self.on:
@@ -196,10 +193,9 @@ class _SolveLog:
             self.residuals.append(st["last_residual"])
             if st["unconverged"] > before:
                 self.unconverged += 1
-                if self.warn:
-                    warnings.warn(f"implicit friction: the solve did not converge at step {self.engine.step} "
-                                  f"({st['last_iterations']} iterations, final residual {st['last_residual']:.3g} "
-                                  f"of max bound)", RuntimeWarning, stacklevel=3)
+                warnings.warn(f"implicit friction: the solve did not converge at step {self.engine.step} "
+                              f"({st['last_iterations']} iterations, final residual {st['last_residual']:.3g} "
+                              f"of max bound)", RuntimeWarning, stacklevel=3)
 
     def summary(self) -> dict | None:
         if not self.on or not len(self.iterations):

@@ -51,7 +51,8 @@ and states.  The hysteresis is an outer loop (``solve_coulomb``): a contact boun
 mu_static that ends up sliding gets mu_dynamic; a sliding contact whose slip would reverse has
 stopped and is re-tested against mu_static ("stopping" while a reversed slip that mu_static cannot stop in one step
 dies out); each bound changes at most twice, so the loop ends.  An unconverged solve is
-counted (observable ``friction_unconverged``) and warned about once.
+counted (observable ``friction_unconverged``); ``Simulation.run`` warns of each with its step and
+final residual.
 Heat: minus the work of the impulse on the kinetic energy, -(h/2) f_c . (u_c^before + u_c^after),
 the trapezoid of the two kicks it enters (u^before: the slip of the drift just made, u^after the
 slip of the next one), so the energy ledger closes exactly for a fixed dt; in steady sliding it
@@ -83,7 +84,6 @@ contact's two particles; all of it to the particle at a wall).
 from __future__ import annotations
 
 import time
-import warnings
 
 import numpy as np
 import scipy.sparse as sp
@@ -440,19 +440,17 @@ def solve_pgs(W, u_free, bound, sweeps=20000, tol=1e-13, f0=None):
     return f, sweeps
 
 
-def final_residual(W, u_free, N, f, stuck, stopping, mu_s, mu_d) -> float:
-    """The natural residual max_c |f_c - P_c(f_c - rho_c u_c)| of a solution against the bounds of
-    its final states (mu_d N sliding, mu_s N stuck or stopping), rho_c = 1 / max diag W_cc, over
-    max bound: zero exactly when Coulomb's conditions hold."""
+def natural_residual(W, u_free, bound, f) -> float:
+    """max_c |f_c - P_c(f_c - rho_c u_c)|, rho_c = 1 / max(diag W_cc), P_c the radial projection
+    onto |f_c| <= bound_c: zero exactly at the optimality conditions (friction_schwarz.py, its
+    convergence criterion)."""
     C, k = u_free.shape
     if C == 0:
         return 0.0
-    bound = np.where(~stuck & ~stopping, mu_d, mu_s) * N
     u = (W @ f.ravel()).reshape(C, k) + u_free
-    diag = W.diagonal().reshape(C, k).max(axis=1)
-    rho = 1.0 / np.where(diag > 0, diag, 1.0)
-    r = np.linalg.norm(f - project_discs(f - rho[:, None] * u, bound), axis=1)
-    return float(r.max() / max(float(bound.max()), 1e-300))
+    diag = W.diagonal()
+    rho = 1.0 / np.where(diag > 0, diag, 1.0).reshape(C, k).max(axis=1)
+    return float(np.abs(f - project_discs(f - rho[:, None] * u, bound)).max())
 
 
 def impulse_heat(f, u_before, u_after, h, moving, moving0):
@@ -571,12 +569,12 @@ class ImplicitFriction(_FrictionBase):
         st["iterations"] += iters
         st["max_iterations"] = max(st["max_iterations"], iters)
         st["last_iterations"] = iters
-        st["last_residual"] = final_residual(W, u_free, N, f, stuck, stopping, self.mu_s, self.mu_d)
-        if not ok:
-            st["unconverged"] += 1
-            warnings.warn(f"implicit friction: the solve did not converge at step {ctx.step} ({len(a)} contacts, "
-                          f"{iters} iterations, final residual {st['last_residual']:.3g} of max bound)",
-                          RuntimeWarning, stacklevel=2)
+        # the final natural residual against the final states' bounds (mu_d N sliding, mu_s N
+        # stuck or stopping), over the largest (Simulation warns when a solve did not converge)
+        final_bound = np.where(~stuck & ~stopping, self.mu_d, self.mu_s) * N
+        scale = max(float(final_bound.max(initial=0.0)), 1e-300)
+        st["last_residual"] = natural_residual(W, u_free, final_bound, f) / scale
+        st["unconverged"] += not ok
         st["seconds"] += time.perf_counter() - t0
 
 

@@ -99,7 +99,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import scipy.sparse as sp
 
-from .friction import project_discs, solve_bounded, solve_coulomb
+from .friction import natural_residual, project_discs, solve_bounded, solve_coulomb
 
 DAMPING = 1e-3  # sigma of the proximal term (module docstring)
 LOCAL_TOL = 0.1  # the local solves' tolerance, relative to the outer one (module docstring)
@@ -159,17 +159,6 @@ def overlap(blocks, W, width: int, k: int | None = None) -> list[np.ndarray]:
 
 
 # ------------------------------------------------------------------ the solve
-def natural_residual(W, u_free, bound, f) -> float:
-    """max_c |f_c - P_c(f_c - rho_c u_c)|, rho_c = 1 / max(diag W_cc) (module docstring)."""
-    C, k = u_free.shape
-    if C == 0:
-        return 0.0
-    u = (W @ f.ravel()).reshape(C, k) + u_free
-    diag = W.diagonal()
-    rho = 1.0 / np.where(diag > 0, diag, 1.0).reshape(C, k).max(axis=1)
-    return float(np.abs(f - project_discs(f - rho[:, None] * u, bound)).max())
-
-
 class Subdomain:
     """One extended block E, the owned contacts O inside it, and the pieces of W it reads: the
     rows W_E: (for the exchange term W_ER f_R) and the damped local operator W_EE + D."""

@@ -22,8 +22,8 @@
  * block holding every contact when fr_block = 0), each extended by `fr_width` layers of coupled
  * contacts; one outer iteration solves every extended block with the outside frozen at the
  * current iterate (plus the proximal damping sigma diag(W_EE): sigma = 1e-3 with more than one
- * block; 1e-6 with one, where the outer iteration is the reference's solve_proximal), in parallel, and each contact takes its owner's value (restricted additive
- * Schwarz).  Every block reads the same iterate and writes only its own contacts: the result is
+ * block; 1e-6 with one, where the outer iteration is the reference's solve_proximal), in
+ * parallel, and each contact takes its owner's value (restricted additive Schwarz).  Every block reads the same iterate and writes only its own contacts: the result is
  * the same bits for any thread count.  Converged when the natural residual
  * max_c |f_c - P_c(f_c - rho_c u_c)| <= tol max_c bound_c (rho_c = 1/max diag W_cc).
  *
@@ -255,7 +255,7 @@ static void w_row(sys_t *y, const double *im, double h, int64_t c) {
 }
 
 /* contact block blk's forces (global frame, on b), heat and history; its sums into pp:
- * heat, sliding pairs, sliding wall contacts, wall contacts */
+ * heat, sliding pairs, sliding wall contacts, wall contacts, the largest natural residual and bound */
 static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8_t *stopping, double h, double *force,
                        double *heat_c, int64_t blk, double *pp) {
   const int64_t C = y->C;
@@ -263,17 +263,12 @@ static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8
   double heat = 0.0, nsl = 0.0, wsl = 0.0, wcn = 0.0, res = 0.0, bmax = 0.0;
   for (int64_t c = blk * LSM_BLK; c < c1; c++) {
     const double *T = y->T + c * DIM * K;
-    { /* the final natural residual |f_c - P_c(f_c - rho_c u_c)| against the final state's bound
-       * (mu_d N sliding, mu_s N stuck or stopping), rho_c = 1 / max diag W_cc */
+    { /* the final natural residual against the final state's bound (mu_d N sliding, mu_s N
+       * stuck or stopping) */
       const double b = (!stuck[c] && !stopping[c] ? s->mu_d : s->mu_s) * y->N[c];
-      double dmax = 0.0, g[K], r2 = 0.0;
-      if (y->W.dia[c] >= 0)
-        for (int k = 0; k < K; k++) if (y->W.val[y->W.dia[c] * KK + k * K + k] > dmax) dmax = y->W.val[y->W.dia[c] * KK + k * K + k];
-      const double rho = dmax > 0.0 ? 1.0 / dmax : 1.0;
-      for (int k = 0; k < K; k++) g[k] = y->f[c * K + k] - rho * y->u[c * K + k];
-      project(g, b);
-      for (int k = 0; k < K; k++) r2 += (y->f[c * K + k] - g[k]) * (y->f[c * K + k] - g[k]);
-      if (sqrt(r2) > res) res = sqrt(r2);
+      const double r = natural_residual_c(y->W.dia[c] >= 0 ? y->W.val + y->W.dia[c] * KK : NULL, y->f + c * K,
+                                          y->u + c * K, b);
+      if (r > res) res = r;
       if (b > bmax) bmax = b;
     }
     double fg[DIM], sg[DIM];

@@ -305,25 +305,7 @@ LSM_HOT double row_residual(const lprob_t *P, int c, const double *f, double *u)
 }
 
 LSM_HOT static double contact_residual(const lprob_t *P, int c, const double *f, const double *u) {
-  double r = 0.0;
-  {
-    const double *B = diag_block(P, c);
-    double dm = 0.0;
-    for (int k = 0; k < K; k++) {
-      double v = B ? B[k * K + k] : 0.0;
-      v = v > 0.0 ? v : 1.0;
-      if (v > dm) dm = v;
-    }
-    const double rho = 1.0 / dm;
-    double t[K];
-    for (int k = 0; k < K; k++) t[k] = f[c * K + k] - rho * u[c * K + k];
-    project(t, P->bound[c]);
-    for (int k = 0; k < K; k++) {
-      double v = fabs(f[c * K + k] - t[k]);
-      if (v > r) r = v;
-    }
-  }
-  return r;
+  return natural_residual_c(diag_block(P, c), f + c * K, u + c * K, P->bound[c]);
 }
 
 /* projected Gauss-Seidel (the fallback at the iteration cap); returns sweeps */

@@ -78,6 +78,26 @@ static inline void project(double *fc, double b) {
   }
 }
 
+/* one contact's natural residual max_k |f_k - P(f - rho u)_k|, rho = 1 / max diag W_cc (Wcc: the
+ * contact's diagonal block, NULL: none), P the radial projection onto |f| <= bound
+ * (reference/friction.py natural_residual) */
+static inline double natural_residual_c(const double *Wcc, const double *fc, const double *uc, double bound) {
+  double dm = 0.0, t[K], r = 0.0;
+  for (int k = 0; k < K; k++) {
+    double v = Wcc ? Wcc[k * K + k] : 0.0;
+    v = v > 0.0 ? v : 1.0;
+    if (v > dm) dm = v;
+  }
+  const double rho = 1.0 / dm;
+  for (int k = 0; k < K; k++) t[k] = fc[k] - rho * uc[k];
+  project(t, bound);
+  for (int k = 0; k < K; k++) {
+    double v = fabs(fc[k] - t[k]);
+    if (v > r) r = v;
+  }
+  return r;
+}
+
 /* envelope LDL^T of a block's reduced system */
 typedef struct {
   int n;               /* dofs */
