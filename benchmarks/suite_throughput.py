@@ -17,8 +17,10 @@ more than 25% between sizes is named (fixed per-step costs at small N, caches at
 """
 from __future__ import annotations
 
+import dataclasses
 import gc
 import math
+import time
 
 import numpy as np
 
@@ -50,8 +52,6 @@ def prerun(ctx, scene, steps):
     """The scene after ``steps`` steps (native when built), so every size is timed in a formed state:
     the granular assembly starts with no contact and builds its contact network over the first tens
     of steps, which would make the cost per particle-step depend on how many steps a size is run."""
-    import dataclasses
-
     from lattice_solid import Simulation
     backend = "native" if H.native_available() else "reference"
     sim = Simulation(scene, backend=backend, **({"threads": ctx.threads} if backend == "native" else {}))
@@ -358,8 +358,6 @@ def measure_fracture(ctx):
     with bonds that never break here (break_strain 0.1), at 1..T threads, in alternating rounds of
     the same steps (every configuration follows the same trajectory).  Reported per round: rates,
     bonds broken, and the ratio fracturing / intact (1 = a break costs nothing)."""
-    import dataclasses
-
     from lattice_solid import Simulation
     from .native_throughput import lattice2d
     n = FRACTURE[ctx.quick]
@@ -397,6 +395,59 @@ def measure_fracture(ctx):
     del sims
     gc.collect()
     return out
+
+
+def measure_friction_laws(ctx):
+    """What the implicit friction solve costs against the spring law (native, one thread): the
+    sheared gouge of ``examples/gouge2d_shear.toml`` (300 grains) under each law, after 300 steps
+    of shear (quick: 100), timed in alternating rounds of the same steps.  Reported: rates, the
+    paired ratio spring / implicit (= the cost of an implicit step in spring steps), and the
+    implicit solves' iterations (median, max), unconverged solves and worst final residual over
+    every timed step (``RunSummary.friction``)."""
+    from pathlib import Path
+
+    from lattice_solid import Simulation, load_scene
+    scene = load_scene(Path(__file__).resolve().parent.parent / "examples" / "gouge2d_shear.toml")
+    sims = {}
+    for law in ("spring", "implicit"):
+        sc = scene.replace(params=dataclasses.replace(scene.params, friction=law)).validate()
+        sims[law] = Simulation(sc, backend="native", threads=1)
+        sims[law].run(100 if ctx.quick else 300)
+    steps = 50 if ctx.quick else 200
+    logs = []
+
+    def runner(law):
+        sim = sims[law]
+
+        def go():
+            t = time.thread_time()
+            summary = sim.run(steps)
+            if summary.friction:
+                logs.append(summary.friction)
+            return {"cpu_rate": steps * sim.scene.n / max(time.thread_time() - t, 1e-12)}
+        return go
+
+    reps = ctx.reps(3, 6)
+    rounds = H.alternate({law: runner(law) for law in sims}, reps)
+    rate = {law: [r["cpu_rate"] for r in rounds[law]] for law in sims}
+    its_max = max(f["iterations_max"] for f in logs)
+    return {"scene": "examples/gouge2d_shear.toml", "particles": scene.n, "steps_per_round": steps, "rounds": reps,
+            "particle_steps_per_cpu_second": {law: H.summarize(v) for law, v in rate.items()},
+            "implicit_step_in_spring_steps": H.paired_ratio(rate["spring"], rate["implicit"]),
+            "implicit_solves": {"solves": sum(f["solves"] for f in logs),
+                                "iterations_median_of_rounds": [f["iterations_median"] for f in logs],
+                                "iterations_max": its_max, "unconverged": sum(f["unconverged"] for f in logs),
+                                "worst_final_residual": max(f["worst_residual"] for f in logs)}}
+
+
+def _friction_law_lines(fl) -> list:
+    if "skipped" in fl:
+        return [f"friction laws: {fl['skipped']}"]
+    s, ratio = fl["implicit_solves"], H.med(fl["implicit_step_in_spring_steps"])
+    return [f"friction laws ({fl['scene']}, native_1, per CPU second): an implicit step costs {H.fmt(ratio)} spring "
+            f"steps (goal <= 5, stretch 3: {'met' if ratio is not None and ratio <= 5 else 'not met'}); "
+            f"implicit solves: iterations median {s['iterations_median_of_rounds']} per round, max {s['iterations_max']}, "
+            f"unconverged {s['unconverged']}, worst final residual {s['worst_final_residual']:.2e} of max bound"]
 
 
 def measure_memory(ctx) -> dict:
@@ -440,6 +491,8 @@ def run(ctx) -> dict:
                      f"particle-steps/s with {sum(fr['bonds_broken_per_round'])} bonds breaking over "
                      f"{fracture['rounds'] * fracture['steps_per_round']} steps vs {H.fmt(H.med(fr['intact_particle_steps_per_second']))} "
                      f"intact: x{H.fmt(H.med(fr['fracturing_over_intact']))}")
+    friction_laws = measure_friction_laws(ctx) if H.native_available() else {"skipped": "native backend not built"}
+    notes += _friction_law_lines(friction_laws)
     memory = measure_memory(ctx)
     notes += _memory_lines(memory)
     lin, lin_notes = _linearity(rows, configs)
@@ -526,5 +579,6 @@ def run(ctx) -> dict:
     notes.append("linearity notes use ns per particle-step per CPU second of the calling thread for the reference "
                  "and native_1 (immune to other processes), wall clock for more threads")
     return {"results": {"runs": rows, "ns_per_particle_step_vs_n": lin, "native_vs_reference": headline,
-                        "peers": peer_notes, "bond_breaking": fracture, "goals": goal, "peak_rss": memory},
+                        "peers": peer_notes, "bond_breaking": fracture, "friction_laws": friction_laws, "goals": goal,
+                        "peak_rss": memory},
             "table": {"columns": cols, "rows": trows}, "plots": [plot], "notes": notes}

@@ -37,14 +37,14 @@ tested for sticking against mu_static again (see ``solve_coulomb``).
 
 With the stick bounds fixed these are the optimality conditions of a strictly convex problem,
 minimise f.W f/2 + u_free.f over |f_c| <= mu_c N_c (W is positive definite when every contact
-can move), solved by a primal active-set Newton method (``solve_bounded``): the sliding set is
-the working set, the stuck block is solved exactly each iteration (one sparse LU solve), a
-ratio test adds the contacts that would leave their Coulomb disc, contacts whose slip velocity
-no longer opposes their force (negative multipliers) are released, and in 3D a joint Newton
-step with the derivative of u/|u| turns the slip directions.  Many contacts change at once
-until a working set repeats; then one at a time (the classical rule, which cannot cycle).
-Converged when no contact changes state or direction (tolerance ``tol`` on velocities relative
-to max |u_free|); at the iteration cap, projected Gauss-Seidel finishes from the last iterate.
+can move), solved by proximal point iterations (``solve_proximal``), each a projected Newton
+method (``solve_bounded``): the sliding set is the working set, the stuck block is solved exactly
+each iteration (one sparse LU solve), a projected search on the objective adds every contact the
+step takes to its Coulomb circle, contacts whose slip velocity no longer opposes their force
+(negative multipliers) are released, and in 3D a joint Newton step with the derivative of u/|u|
+turns the slip directions.  Converged when no contact changes state or direction (tolerance
+``tol`` on velocities relative to max |u_free|); on a stall or at the iteration cap, projected
+Gauss-Seidel finishes from the last iterate.
 A tiny compliance eps I (eps = 1e-12 of the mean diagonal of W) keeps statically
 indeterminate stuck sets solvable.  Each solve is warm-started from the previous step's forces
 and states.  The hysteresis is an outer loop (``solve_coulomb``): a contact bounded by
@@ -176,108 +176,139 @@ def project_discs(f: np.ndarray, bound: np.ndarray) -> np.ndarray:
     return f * scale[:, None]
 
 
+STALL = 5  # iterations without a decrease of q beyond round-off before solve_bounded hands over to PGS
+
+
 def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sliding0=None):
-    """Primal active-set Newton method for the convex Coulomb problem with fixed bounds:
+    """Projected Newton method for the convex Coulomb problem with fixed bounds:
     minimise q(f) = f.W f/2 + u_free.f subject to |f_c| <= bound_c, whose optimality
     conditions are exactly: stick (u_c = (W f + u_free)_c = 0, |f_c| <= bound_c) or slip at the
     bound (f_c = bound_c e_c with u_c = -lambda_c e_c, lambda_c >= 0).
 
     The working set S holds the contacts taken to slide, each with its force fixed at
     bound_c e_c.  One iteration solves the stuck block exactly (Newton on the quadratic is one
-    linear solve):  (W_FF + eps I) f_F = -(u_free_F + W_FS f_S),  then
-      - if the step leaves a disc, it goes only as far as the first disc it meets (ratio test)
-        and that contact joins S (sliding in the direction of its force);
-      - else the slip velocities of S are checked: a contact whose u_c no longer opposes e_c
-        (lambda_c < 0) leaves S (it sticks); in 3D a sliding contact's direction e_c turns to
-        -u_c/|u_c| when they differ by more than the tolerance.
-    Iterations add every contact that leaves its disc and release every negative multiplier at
-    once (fast when many contacts change) until a working set repeats; from then on one contact
-    changes per iteration, the classical rule, whose objective decrease rules out cycling.
-    Converged when nothing changes: then the free block satisfies u = 0 (up to eps) and every
-    sliding contact has u opposite to its force.  Each blocked step makes q decrease; warm
-    started from the previous step's forces, a step needs a handful of iterations.
-    ``f0`` and ``sliding0`` warm-start the forces and the working set.
+    linear solve):  (W_FF + eps I) t_F = -(u_free_F + W_FS f_S),  then searches along the
+    projected path f(alpha) = P(f + alpha (t - f)) (P: each free contact radially onto its disc)
+    for the first alpha in 1, 1/2, 1/4, .. with the sufficient decrease
+    q(f(alpha)) <= q(f) + 1e-4 u.(f(alpha) - f) (Armijo; Bertsekas' projected Newton), so every
+    contact the path takes to its circle joins S at once (sliding along its force), and q falls at
+    every step: no working set can come back.  Then every sliding contact whose u_c no longer
+    opposes e_c (lambda_c < 0) leaves S, all at once; in 3D a sliding contact's direction e_c turns
+    to -u_c/|u_c| by a Newton step on the circles when they differ by more than the tolerance.
+    Converged after a full step (alpha = 1) that changes nothing: then the free block satisfies
+    u = 0 (up to eps) and every sliding contact has u opposite to its force.  (Replaced: the
+    ratio-test active set, which stopped each step at the first circle it met and moved the whole
+    overshoot into S at once: on shear events of examples/gouge2d_shear.toml it cycled and then
+    took 25-2500 iterations a solve where this takes 4-25.)  When q stops falling by more than
+    its round-off for ``STALL`` iterations (seen on 3D gouge, where the rest of the error lies
+    along directions q cannot resolve), or at the cap, projected Gauss-Seidel finishes.
+    The warm start's contacts on their circle with a non-negative multiplier start in S.
+    ``sliding0`` is accepted for the interface of the inner solves and not used.
     Returns f, iterations, converged."""
     C, k = u_free.shape
     W = sp.csr_matrix(W)
     diag = W.diagonal()
     eps = 1e-12 * float(diag.mean()) if C else 0.0
     f = project_discs(np.zeros((C, k)) if f0 is None else np.array(f0, float), bound)
-    fn = np.linalg.norm(f, axis=1)
-    sliding = (fn >= bound * (1.0 - 1e-9)) if sliding0 is None else np.asarray(sliding0, bool).copy()
-    sliding &= bound > 0
-    e = f / np.where(fn > 0, fn, 1.0)[:, None]
-    no_dir = sliding & (fn == 0)
-    e[no_dir] = -u_free[no_dir] / np.maximum(np.linalg.norm(u_free[no_dir], axis=1), 1e-300)[:, None]
     zero_bound = bound <= 0.0  # no normal force: the contact carries no friction
+    f[zero_bound] = 0.0
+    fn = np.linalg.norm(f, axis=1)
+    e = f / np.where(fn > 0, fn, 1.0)[:, None]
+    u = (W @ f.ravel()).reshape(C, k) + u_free
+    sliding = (fn >= bound * (1.0 - 1e-12)) & (fn > 0) & ~zero_bound & (np.einsum("ck,ck->c", u, e) <= 0.0)
     u_scale = max(float(np.abs(u_free).max()), 1e-300)
-    aggressive = max_iterations  # many contacts change at once until a working set repeats
-    seen: set[bytes] = set()
+    b_max = max(float(bound.max(initial=0.0)), 1e-300)
+
+    def q(ff):
+        return 0.5 * float(ff.ravel() @ (W @ ff.ravel())) + float(u_free.ravel() @ ff.ravel())
+
+    q_best, stalled = np.inf, 0
     for it in range(1, max_iterations + 1):
-        key = np.packbits(sliding).tobytes()
-        if key in seen and aggressive >= it:
-            aggressive = it - 1  # a cycle: from now on the classical one-at-a-time rules
-        seen.add(key)
+        # a stall: q no longer falls by more than its round-off (the rest of the error lies along
+        # directions where q is flat to 1e-14, e.g. damped self-stress): projected Gauss-Seidel,
+        # which needs no merit function, finishes (below)
+        q_now = q(f)
+        stalled = stalled + 1 if q_now > q_best - 1e-14 * abs(q_best) else 0
+        q_best = min(q_best, q_now)
+        if stalled > STALL:
+            break
         fixed = sliding | zero_bound
-        f[fixed] = bound[fixed, None] * e[fixed]
         free = np.repeat(~fixed, k)
+        changed = False
         if free.any():
             rhs = -(u_free.ravel() + W @ np.where(free, 0.0, f.ravel()))[free]
             Wff = (W[free][:, free] + eps * sp.eye(int(free.sum()))).tocsc()
             target = f.copy()
             target.reshape(-1)[free] = spla.spsolve(Wff, rhs)
             d = target - f
-            # ratio test: the largest alpha <= 1 keeping every free contact in its disc
-            alpha, blocking = 1.0, -1
-            tn = np.linalg.norm(target, axis=1)
-            out = np.flatnonzero(~fixed & (tn > bound * (1.0 + 1e-12)))
-            if len(out):
-                fc, dc, bc = f[out], d[out], bound[out]
-                A = np.einsum("ck,ck->c", dc, dc)
-                B = np.einsum("ck,ck->c", fc, dc)
-                Cq = np.einsum("ck,ck->c", fc, fc) - bc * bc
-                roots = (-B + np.sqrt(np.maximum(B * B - A * Cq, 0.0))) / np.where(A > 0, A, 1.0)
-                m = int(np.argmin(roots))
-                alpha, blocking = float(np.clip(roots[m], 0.0, 1.0)), int(out[m])
-            if blocking >= 0 and it <= aggressive:
-                # early iterations: every contact the full step would push out of its disc
-                # starts sliding at once, in the direction of its target force
-                tdir = target[out] / tn[out, None]
-                e[out], sliding[out] = tdir, True
-                f = np.where(free.reshape(C, k), target, f)
-                continue
-            f = f + alpha * d
-            if blocking >= 0:
-                nb = np.linalg.norm(f[blocking])
-                e[blocking] = f[blocking] / nb if nb > 0 else -u_free[blocking] / max(np.linalg.norm(u_free[blocking]), 1e-300)
-                sliding[blocking] = True
-                continue
+            g = u.ravel()  # the gradient of q at f
+            q0, alpha = q(f), 1.0
+            if not (np.isfinite(q0) and np.isfinite(d).all()):  # a blow-up under way: the engine's
+                return target, it, False  # finiteness check reports it
+            # at the free minimiser, or along a self-stress direction (W d ~ 0): the decrease is in
+            # q's round-off, so the full step is taken as it is
+            small = float(np.abs(d).max()) <= tol * b_max or abs(float(g @ d.ravel())) <= 1e-13 * abs(q0)
+            while True:  # the projected search
+                trial = f + alpha * d
+                trial[~fixed] = project_discs(trial[~fixed], bound[~fixed])
+                if small or q(trial) <= q0 + 1e-4 * float(g @ (trial - f).ravel()) or alpha < 1e-12:
+                    break
+                alpha *= 0.5
+            f = trial
+            changed = alpha < 1.0  # a partial step: not yet at the free block's minimiser
+            tn = np.linalg.norm(f, axis=1)
+            hit = ~fixed & ~zero_bound & (tn >= bound * (1.0 - 1e-12)) & (tn > 0)
+            if hit.any():
+                e[hit] = f[hit] / tn[hit, None]
+                sliding |= hit
+                changed = True
         u = (W @ f.ravel()).reshape(C, k) + u_free
         lam = -np.einsum("ck,ck->c", u, e)
         release = sliding & (lam < -tol * u_scale)
         if release.any():
-            if it <= aggressive:
-                sliding[release] = False
-            else:  # the classical rule: release the most negative multiplier only (no cycling)
-                sliding[int(np.argmin(np.where(release, lam, np.inf)))] = False
+            sliding[release] = False
             continue
-        if k > 1:  # 3D: turn slip directions to oppose the slip velocity
+        if changed:
+            continue
+        # 3D: turn slip directions to oppose the slip velocity, unless the natural residual says
+        # it is done (a contact sliding at a slip near the tolerance has a direction that round-off
+        # sets, which no turn can improve)
+        if k > 1 and natural_residual(W, u_free, bound, f) > tol * b_max:
             un = np.linalg.norm(u, axis=1)
             want = -u / np.where(un > 0, un, 1.0)[:, None]
             turn = sliding & (un > tol * u_scale) & (np.linalg.norm(want - e, axis=1) > 10.0 * tol)
             if turn.any():
-                f = _newton_directions(W, u_free, f, u, sliding & (un > 0), zero_bound, bound, eps)
-                fs = np.linalg.norm(f, axis=1)
-                e[sliding] = f[sliding] / np.where(fs[sliding] > 0, fs[sliding], 1.0)[:, None]
+                # the Newton turn, kept only as far as q still falls (a turn alone can raise q, and
+                # the working sets could then come back): searched along f + alpha (f_turn - f),
+                # free contacts projected onto their discs, sliding ones onto their circles; where
+                # no step lowers q the contacts to turn are released instead (the free solve and
+                # the projected search then put them back on their circles, pointing right)
+                delta = _newton_directions(W, u_free, f, u, sliding & (un > 0), zero_bound, bound, eps) - f
+                g, q0, alpha = u.ravel(), q(f), 1.0
+                # (near the solution a turn changes q by less than its round-off: then the Newton
+                # turn is taken as it is, where it converges quadratically)
+                small = abs(float(g @ delta.ravel())) <= 1e-13 * abs(q0)
+                while alpha >= 1e-12:
+                    trial = f + alpha * delta
+                    trial[~sliding] = project_discs(trial[~sliding], bound[~sliding])
+                    ts = np.linalg.norm(trial[sliding], axis=1)
+                    trial[sliding] *= (bound[sliding] / np.where(ts > 0, ts, 1.0))[:, None]
+                    if small or q(trial) <= q0 + 1e-4 * float(g @ (trial - f).ravel()):
+                        break
+                    alpha *= 0.5
+                if alpha >= 1e-12:
+                    f = trial
+                    fs = np.linalg.norm(f, axis=1)
+                    e[sliding] = f[sliding] / np.where(fs[sliding] > 0, fs[sliding], 1.0)[:, None]
+                else:
+                    sliding[turn] = False
+                u = (W @ f.ravel()).reshape(C, k) + u_free
                 continue
         return f, it, True
-    # no convergence within the cap: finish with projected Gauss-Seidel from here (slow but
-    # convergent for this convex problem), judged by the same natural residual
+    # a stall or the cap: finish with projected Gauss-Seidel from here (slow but convergent for
+    # this convex problem), judged by the same natural residual
     f, sweeps = solve_pgs(W, u_free, bound, sweeps=2000, tol=tol, f0=f)
-    u = (W @ f.ravel()).reshape(C, k) + u_free
-    rho = 1.0 / np.where(diag > 0, diag, 1.0).reshape(C, k).max(axis=1)
-    ok = float(np.abs(f - project_discs(f - rho[:, None] * u, bound)).max()) <= tol * max(float(bound.max()), 1e-300)
-    return f, max_iterations + sweeps, ok
+    return f, it + sweeps, natural_residual(W, u_free, bound, f) <= tol * b_max
 
 
 def _newton_directions(W, u_free, f, u, S, zero, bound, eps):
@@ -327,11 +358,10 @@ def solve_proximal(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sli
 
     each solved by ``solve_bounded`` warm-started from f^n, until the natural residual of the
     undamped problem is <= tol max(bound) (at least one iteration; at most ``max_iterations``).
-    Why: a jammed packing's stuck network is statically indeterminate (W singular on it), and the
-    undamped active-set method, whose stuck block then has only its 1e-12 compliance, amplifies
-    round-off into self-stress forces that push contacts out of their discs; the working set then
-    cycles and its one-at-a-time fallback runs to the cap (2500 iterations, unconverged, on a step
-    of examples/gouge2d_shear.toml).  The damped problems are well conditioned (sigma = 1e-6: each
+    Why: a jammed packing's stuck network is statically indeterminate (W singular on it), and an
+    undamped solve, whose stuck block then has only its 1e-12 compliance, amplifies round-off into
+    self-stress forces that push contacts out of their discs (with the earlier ratio-test active
+    set: 2500 iterations, unconverged, on a step of examples/gouge2d_shear.toml).  The damped problems are well conditioned (sigma = 1e-6: each
     a few Newton iterations), self-stress modes stay at the warm start's, and the other modes
     converge by a factor sigma / (lambda + sigma) per iteration: 1-3 iterations a step.  The fixed
     point is the undamped solution.  It is the one-block, no-overlap case of

@@ -27,14 +27,15 @@
  * the same bits for any thread count.  Converged when the natural residual
  * max_c |f_c - P_c(f_c - rho_c u_c)| <= tol max_c bound_c (rho_c = 1/max diag W_cc).
  *
- * The local solve (local_bounded) is a primal active-set Newton method, as the reference's
+ * The local solve (local_bounded) is a projected Newton method, as the reference's
  * solve_bounded: the working set S slides at its bound, the free block is solved exactly
- * (an envelope LDL^T factorisation in reverse Cuthill-McKee order), a ratio test adds contacts that
- * leave their disc (all at once until a working set repeats, then one at a time), negative
- * multipliers release contacts, and in 3D the slip directions are turned by a Newton step on the
- * circles (symmetric: the reduced Hessian Z^T (W + diag(mu_c)) Z, mu_c = -u_c.e_c / bound_c, with
- * Z the tangent of each sliding contact's circle; the reference uses the unsymmetric Jacobian of
- * the same conditions: same fixed point).  At the iteration cap projected Gauss-Seidel finishes.
+ * (an envelope LDL^T factorisation in reverse Cuthill-McKee order), a projected search on q along
+ * P(f + alpha d) puts every contact it takes to its circle into S, negative multipliers release
+ * contacts all at once, and in 3D the slip directions are turned by a Newton step on the circles
+ * (symmetric: the reduced Hessian Z^T (W + diag(mu_c)) Z, mu_c = -u_c.e_c / bound_c, with Z the
+ * tangent of each sliding contact's circle; the reference uses the unsymmetric Jacobian of the
+ * same conditions: same fixed point), kept as far as q falls.  On a stall of q, or at the
+ * iteration cap, projected Gauss-Seidel finishes.
  *
  * The solution u (hence every velocity) is unique; f is unique where the stuck network is not
  * statically indeterminate.  The contacts are ordered differently from the reference's, so the

@@ -182,19 +182,18 @@ int lws_alloc(lws_t *w, int m, int maxit) {
   const size_t mi = (size_t)(m + 1), mk = (size_t)(m + 1) * K;
   w->order = malloc(sizeof(int) * mi); w->mark = malloc(sizeof(int) * mi); w->queue = malloc(sizeof(int) * mi);
   w->nd = malloc(sizeof(int) * mi); w->start = malloc(sizeof(int) * mi); w->st = malloc(sizeof(int) * mi);
-  w->e = malloc(sizeof(double) * mk); w->u = malloc(sizeof(double) * mk); w->tgt = malloc(sizeof(double) * mk);
+  w->e = malloc(sizeof(double) * mk); w->u = malloc(sizeof(double) * mk);
   w->d = malloc(sizeof(double) * mk); w->rhs = malloc(sizeof(double) * mk); w->tdir = malloc(sizeof(double) * mk);
   w->addS = malloc(sizeof(double) * mi); w->ftrial = malloc(sizeof(double) * mk); w->res = malloc(sizeof(double) * mk);
-  w->seen = malloc(sizeof(uint64_t) * (size_t)(maxit + 1));
   w->S.first = malloc(sizeof(int) * mk); w->S.row = malloc(sizeof(int64_t) * mk); w->S.D = malloc(sizeof(double) * mk);
-  return (w->order && w->mark && w->queue && w->nd && w->start && w->st && w->e && w->u && w->tgt && w->d &&
-          w->rhs && w->tdir && w->addS && w->ftrial && w->res && w->seen && w->S.first && w->S.row && w->S.D) ? 0 : -1;
+  return (w->order && w->mark && w->queue && w->nd && w->start && w->st && w->e && w->u && w->d &&
+          w->rhs && w->tdir && w->addS && w->ftrial && w->res && w->S.first && w->S.row && w->S.D) ? 0 : -1;
 }
 
 void lws_free(lws_t *w) {
   free(w->order); free(w->mark); free(w->queue); free(w->nd); free(w->start); free(w->st);
-  free(w->e); free(w->u); free(w->tgt); free(w->d); free(w->rhs); free(w->tdir); free(w->addS);
-  free(w->ftrial); free(w->res); free(w->seen); free(w->S.first); free(w->S.row); free(w->S.D); free(w->S.val);
+  free(w->e); free(w->u); free(w->d); free(w->rhs); free(w->tdir); free(w->addS);
+  free(w->ftrial); free(w->res); free(w->S.first); free(w->S.row); free(w->S.D); free(w->S.val);
 }
 
 /* number the dofs of the contacts with nd > 0 in RCM order */
@@ -346,17 +345,30 @@ static int pgs(const lprob_t *P, double *f, double tol, int sweeps) {
   return sweeps;
 }
 
-static uint64_t hash_set(const int *st, int m) {
-  uint64_t h = 1469598103934665603ULL;
-  for (int c = 0; c < m; c++) {
-    h ^= (uint64_t)(st[c] == ST_SLIDE) + 1ULL + ((uint64_t)c << 2);
-    h *= 1099511628211ULL;
-  }
-  return h;
+/* a sliding contact whose slip (above the tolerance) no longer opposes its force direction */
+static int needs_turn(const lws_t *w, int c, double tol, double u_scale) {
+  if (w->st[c] != ST_SLIDE) return 0;
+  const double *uc = w->u + c * K;
+  const double un = vnorm(uc);
+  if (!(un > tol * u_scale)) return 0;
+  double dd = 0.0;
+  for (int k = 0; k < K; k++) { double t = -uc[k] / un - w->e[c * K + k]; dd += t * t; }
+  return sqrt(dd) > 10.0 * tol;
 }
 
-/* minimise f.W f/2 + u0.f over |f_c| <= bound_c from the warm start f (m*K, in/out).
- * Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters: iterations. */
+/* q(f) = f.W f/2 + u0.f from u = W f + u0 */
+static double objective(const lprob_t *P, const double *f, const double *u) {
+  double q = 0.0;
+  for (int i = 0; i < P->m * K; i++) q = q + f[i] * (u[i] + P->u0[i]);
+  return 0.5 * q;
+}
+
+/* minimise f.W f/2 + u0.f over |f_c| <= bound_c from the warm start f (m*K, in/out) by the
+ * projected Newton method of the reference's solve_bounded: the free block solved exactly, a
+ * projected search on q along P(f + alpha d) that puts every contact it takes to its circle into
+ * the sliding set, every negative multiplier released at once, 3D directions turned on the
+ * circles.  Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters:
+ * iterations. */
 LSM_HOT int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
                          int32_t *order_cache, uint8_t *order_known, fcache_t *fc) {
   const int m = P->m;
@@ -381,30 +393,38 @@ LSM_HOT int local_bounded(const lprob_t *P, double *f, double tol, int maxit, in
       *order_known = 1;
     }
   }
+  double b_max = 1e-300;
   for (int c = 0; c < m; c++) {
     double *fc = f + c * K;
     const double b = P->bound[c];
+    if (b > b_max) b_max = b;
     project(fc, b);
+    if (b <= 0.0) for (int k = 0; k < K; k++) fc[k] = 0.0;
     const double fn = vnorm(fc);
-    w->st[c] = b <= 0.0 ? ST_ZERO : (fn >= b * (1.0 - 1e-9) ? ST_SLIDE : ST_FREE);
     for (int k = 0; k < K; k++) w->e[c * K + k] = fn > 0 ? fc[k] / fn : 0.0;
   }
-  int aggressive = maxit, nseen = 0;
-  for (int it = 1; it <= maxit; it++) {
+  matvec(P, f, w->u);
+  for (int c = 0; c < m; c++) { /* the warm start's contacts on their circle with lambda >= 0 slide */
+    const double b = P->bound[c], fn = vnorm(f + c * K);
+    double ue = 0.0;
+    for (int k = 0; k < K; k++) ue += w->u[c * K + k] * w->e[c * K + k];
+    w->st[c] = b <= 0.0 ? ST_ZERO : (fn >= b * (1.0 - 1e-12) && fn > 0 && ue <= 0.0 ? ST_SLIDE : ST_FREE);
+  }
+  double q_best = INFINITY;
+  int stalled = 0, it = 1;
+  for (; it <= maxit; it++) {
     *iters = it;
-    const uint64_t h = hash_set(w->st, m);
-    for (int q = 0; q < nseen; q++)
-      if (w->seen[q] == h && aggressive >= it) aggressive = it - 1; /* a cycle: one change at a time */
-    w->seen[nseen++] = h;
-    int nfree = 0;
+    /* a stall: q no longer falls by more than its round-off; PGS finishes (reference solve_bounded) */
+    const double q_now = objective(P, f, w->u);
+    stalled = q_now > q_best - 1e-14 * fabs(q_best) ? stalled + 1 : 0;
+    if (q_now < q_best) q_best = q_now;
+    if (stalled > STALL) break;
+    int nfree = 0, changed = 0;
     for (int c = 0; c < m; c++) {
-      if (w->st[c] != ST_FREE)
-        for (int k = 0; k < K; k++) f[c * K + k] = P->bound[c] > 0.0 ? P->bound[c] * w->e[c * K + k] : 0.0;
       w->nd[c] = w->st[c] == ST_FREE ? K : 0;
       nfree += w->st[c] == ST_FREE;
     }
-    if (nfree) { /* the free block, exactly (with the compliance eps) */
-      matvec(P, f, w->u);
+    if (nfree) { /* the free block, exactly (with the compliance eps), from u = W f + u0 */
       number_dofs(P, w);
       sky_t *S = &w->S;
       int known = 0;
@@ -441,105 +461,124 @@ LSM_HOT int local_bounded(const lprob_t *P, double *f, double tol, int maxit, in
                        * sliding contact stops) */
           for (int k = 0; k < K; k++) w->rhs[w->start[c] + k] = -w->u[c * K + k] - eps * f[c * K + k];
       sky_solve(S, w->rhs);
-      double alpha = 1.0, best = INFINITY;
-      int blocking = -1, nout = 0;
+      /* the projected search along P(f + alpha d) (reference solve_bounded): the first alpha in
+       * 1, 1/2, .. with q(f(alpha)) <= q(f) + 1e-4 u.(f(alpha) - f); the full step where the
+       * decrease is in q's round-off (at the free minimiser, or along a self-stress direction) */
+      double dmax = 0.0, gd = 0.0;
       for (int c = 0; c < m; c++) {
         if (w->st[c] != ST_FREE) continue;
-        double *tc = w->tgt + c * K, *dc = w->d + c * K;
-        const double *fc = f + c * K;
         for (int k = 0; k < K; k++) {
-          dc[k] = w->rhs[w->start[c] + k];
-          tc[k] = fc[k] + dc[k];
-        }
-        const double b = P->bound[c];
-        if (vnorm(tc) > b * (1.0 + 1e-12)) { /* ratio test: where the step meets the circle */
-          nout++;
-          double A = 0, Bq = 0, Cq = -b * b;
-          for (int k = 0; k < K; k++) { A += dc[k] * dc[k]; Bq += fc[k] * dc[k]; Cq += fc[k] * fc[k]; }
-          double disc = Bq * Bq - A * Cq;
-          double root = (-Bq + sqrt(disc > 0 ? disc : 0.0)) / (A > 0 ? A : 1.0);
-          if (root < best) { best = root; blocking = c; }
+          const double dk = w->rhs[w->start[c] + k];
+          w->d[c * K + k] = dk;
+          if (fabs(dk) > dmax) dmax = fabs(dk);
+          gd = gd + w->u[c * K + k] * dk;
         }
       }
-      if (blocking >= 0) alpha = best < 0.0 ? 0.0 : (best > 1.0 ? 1.0 : best);
-      if (blocking >= 0 && it <= aggressive) { /* every contact the step pushes out starts sliding */
+      const double q0 = objective(P, f, w->u);
+      if (!isfinite(q0) || !isfinite(gd)) { /* a blow-up under way: the engine's finiteness check reports it */
+        for (int c = 0; c < m; c++)
+          if (w->st[c] == ST_FREE) for (int k = 0; k < K; k++) f[c * K + k] = f[c * K + k] + w->d[c * K + k];
+        return 0;
+      }
+      const int small = dmax <= tol * b_max || -gd <= 1e-13 * fabs(q0);
+      double alpha = 1.0;
+      for (;;) {
+        double gs = 0.0;
         for (int c = 0; c < m; c++) {
-          if (w->st[c] != ST_FREE) continue;
-          double *tc = w->tgt + c * K;
-          double tn = vnorm(tc);
-          if (tn > P->bound[c] * (1.0 + 1e-12)) {
-            for (int k = 0; k < K; k++) w->e[c * K + k] = tc[k] / tn;
-            w->st[c] = ST_SLIDE;
+          double *tc = w->ftrial + c * K;
+          const double *fc0 = f + c * K;
+          if (w->st[c] != ST_FREE) {
+            for (int k = 0; k < K; k++) tc[k] = fc0[k];
+            continue;
           }
-          for (int k = 0; k < K; k++) f[c * K + k] = tc[k];
+          for (int k = 0; k < K; k++) tc[k] = fc0[k] + alpha * w->d[c * K + k];
+          project(tc, P->bound[c]);
+          for (int k = 0; k < K; k++) gs = gs + w->u[c * K + k] * (tc[k] - fc0[k]);
         }
-        continue;
+        if (small || alpha < 1e-12) break;
+        matvec(P, w->ftrial, w->res);
+        if (objective(P, w->ftrial, w->res) <= q0 + 1e-4 * gs) break;
+        alpha *= 0.5;
       }
-      for (int c = 0; c < m; c++)
-        if (w->st[c] == ST_FREE)
-          for (int k = 0; k < K; k++) f[c * K + k] = f[c * K + k] + alpha * w->d[c * K + k];
-      if (blocking >= 0) {
-        double *fb = f + blocking * K;
-        double nb = vnorm(fb);
-        for (int k = 0; k < K; k++) w->e[blocking * K + k] = nb > 0 ? fb[k] / nb : 0.0;
-        if (!(nb > 0)) {
-          double un = vnorm(P->u0 + blocking * K);
-          for (int k = 0; k < K; k++) w->e[blocking * K + k] = -P->u0[blocking * K + k] / (un > 1e-300 ? un : 1e-300);
+      changed = alpha < 1.0; /* a partial step: not yet at the free block's minimiser */
+      for (int c = 0; c < m; c++) {
+        for (int k = 0; k < K; k++) f[c * K + k] = w->ftrial[c * K + k];
+        if (w->st[c] != ST_FREE) continue;
+        const double tn = vnorm(f + c * K);
+        if (tn >= P->bound[c] * (1.0 - 1e-12) && tn > 0) { /* the path took it to its circle: it slides */
+          for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / tn;
+          w->st[c] = ST_SLIDE;
+          changed = 1;
         }
-        w->st[blocking] = ST_SLIDE;
-        continue;
       }
     }
     matvec(P, f, w->u);
-    int nrel = 0, worst = -1;
-    double lw = INFINITY;
-    for (int c = 0; c < m; c++) {
+    int nrel = 0;
+    for (int c = 0; c < m; c++) { /* every negative multiplier released at once */
       if (w->st[c] != ST_SLIDE) continue;
       double lam = 0.0;
       for (int k = 0; k < K; k++) lam -= w->u[c * K + k] * w->e[c * K + k];
       if (lam < -tol * u_scale) {
+        w->st[c] = ST_FREE;
         nrel++;
-        if (lam < lw) { lw = lam; worst = c; }
       }
     }
-    if (nrel) {
-      if (it <= aggressive) {
-        for (int c = 0; c < m; c++) {
-          if (w->st[c] != ST_SLIDE) continue;
-          double lam = 0.0;
-          for (int k = 0; k < K; k++) lam -= w->u[c * K + k] * w->e[c * K + k];
-          if (lam < -tol * u_scale) w->st[c] = ST_FREE;
-        }
-      } else {
-        w->st[worst] = ST_FREE;
-      }
-      continue;
-    }
-    if (K > 1) { /* 3D: turn the slip directions to oppose the slip velocity */
+    if (nrel || changed) continue;
+    /* 3D: turn the slip directions to oppose the slip velocity, unless the natural residual says
+     * it is done (a direction that round-off sets, at a slip near the tolerance, no turn improves) */
+    if (K > 1 && natural_residual(P, f, w->u) > tol * b_max) {
       int turn = 0;
-      for (int c = 0; c < m && !turn; c++) {
-        if (w->st[c] != ST_SLIDE) continue;
-        const double *uc = w->u + c * K;
-        double un = vnorm(uc);
-        if (!(un > tol * u_scale)) continue;
-        double dd = 0.0;
-        for (int k = 0; k < K; k++) { double t = -uc[k] / un - w->e[c * K + k]; dd += t * t; }
-        if (sqrt(dd) > 10.0 * tol) turn = 1;
-      }
+      for (int c = 0; c < m && !turn; c++) turn = needs_turn(w, c, tol, u_scale);
       if (turn) {
+        /* the Newton turn, kept only as far as q still falls (reference solve_bounded): searched
+         * along f + alpha (f_turn - f), free contacts projected onto their discs, sliding ones onto
+         * their circles, the full turn where its change of q is in q's round-off; where no step
+         * lowers q the contacts to turn are released instead */
+        double *f_old = w->d;
+        memcpy(f_old, f, sizeof(double) * (size_t)m * K);
+        const double q0 = objective(P, f_old, w->u);
         if (turn_directions(P, f, w, eps) != 0) return -1;
-        for (int c = 0; c < m; c++)
-          if (w->st[c] == ST_SLIDE) {
-            double fn = vnorm(f + c * K);
-            for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / (fn > 0 ? fn : 1.0);
+        double gd = 0.0;
+        for (int i = 0; i < m * K; i++) gd = gd + w->u[i] * (f[i] - f_old[i]);
+        const int small = fabs(gd) <= 1e-13 * fabs(q0);
+        double alpha = 1.0;
+        for (; alpha >= 1e-12; alpha *= 0.5) {
+          double gs = 0.0;
+          for (int c = 0; c < m; c++) {
+            double *tc = w->ftrial + c * K;
+            for (int k = 0; k < K; k++) tc[k] = f_old[c * K + k] + alpha * (f[c * K + k] - f_old[c * K + k]);
+            if (w->st[c] == ST_SLIDE) {
+              const double tn = vnorm(tc);
+              for (int k = 0; k < K; k++) tc[k] = tc[k] * (P->bound[c] / (tn > 0 ? tn : 1.0));
+            } else {
+              project(tc, P->bound[c] > 0.0 ? P->bound[c] : 0.0);
+            }
+            for (int k = 0; k < K; k++) gs = gs + w->u[c * K + k] * (tc[k] - f_old[c * K + k]);
           }
+          if (small) break;
+          matvec(P, w->ftrial, w->res);
+          if (objective(P, w->ftrial, w->res) <= q0 + 1e-4 * gs) break;
+        }
+        if (alpha >= 1e-12) {
+          memcpy(f, w->ftrial, sizeof(double) * (size_t)m * K);
+          for (int c = 0; c < m; c++)
+            if (w->st[c] == ST_SLIDE) {
+              double fn = vnorm(f + c * K);
+              for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / (fn > 0 ? fn : 1.0);
+            }
+        } else {
+          memcpy(f, f_old, sizeof(double) * (size_t)m * K);
+          for (int c = 0; c < m; c++)
+            if (needs_turn(w, c, tol, u_scale)) w->st[c] = ST_FREE;
+        }
+        matvec(P, f, w->u);
         continue;
       }
     }
     return 1;
   }
   int sweeps = pgs(P, f, tol, 2000);
-  *iters = maxit + sweeps;
+  *iters = (it <= maxit ? it : maxit) + sweeps;
   double bmax = 1e-300;
   for (int c = 0; c < m; c++) if (P->bound[c] > bmax) bmax = P->bound[c];
   return natural_residual(P, f, w->u) <= tol * bmax;

@@ -22,6 +22,7 @@
 #define LOCAL_TOL 0.1 /* the local solves' tolerance relative to the outer one (friction_schwarz.py) */
 #define DAMPING 1e-3 /* sigma of the proximal term with more than one block (friction_schwarz.py) */
 #define PROXIMAL 1e-6 /* sigma of the proximal point iteration of the one-block solve (friction.py) */
+#define STALL 5 /* iterations without a decrease of q beyond round-off before the local solve hands over to PGS */
 /* contact loops of at least this many run in parallel (a contact costs far more than a particle
  * does in the force passes; the results do not depend on it) */
 #define FR_PAR_MIN 512
@@ -119,8 +120,7 @@ typedef struct {
 /* a thread's local-solver workspace */
 typedef struct {
   int *order, *mark, *queue, *nd, *start, *st;
-  double *e, *u, *tgt, *d, *rhs, *tdir, *addS, *ftrial, *res;
-  uint64_t *seen;
+  double *e, *u, *d, *rhs, *tdir, *addS, *ftrial, *res; /* ftrial, res: a trial f and its u (or residual) */
   sky_t S;
 } lws_t;
 
