@@ -194,7 +194,9 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
     contact the path takes to its circle joins S at once (sliding along its force), and q falls at
     every step: no working set can come back.  Then every sliding contact whose u_c no longer
     opposes e_c (lambda_c < 0) leaves S, all at once; in 3D a sliding contact's direction e_c turns
-    to -u_c/|u_c| by a Newton step on the circles when they differ by more than the tolerance.
+    to -u_c/|u_c| by a Newton step on the circles when they differ by more than the tolerance,
+    kept as far as q falls, and where no step of it lowers q, by moving each such contact in turn
+    to its best point on its circle (``turn_on_circles``).
     Converged after a full step (alpha = 1) that changes nothing: then the free block satisfies
     u = 0 (up to eps) and every sliding contact has u opposite to its force.  (Replaced: the
     ratio-test active set, which stopped each step at the first circle it met and moved the whole
@@ -298,10 +300,10 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
                     alpha *= 0.5
                 if alpha >= 1e-12:
                     f = trial
-                    fs = np.linalg.norm(f, axis=1)
-                    e[sliding] = f[sliding] / np.where(fs[sliding] > 0, fs[sliding], 1.0)[:, None]
-                else:
-                    sliding[turn] = False
+                else:  # each contact to turn, one after the other, to its best point on its circle
+                    f = turn_on_circles(W, u_free, f, np.flatnonzero(turn), bound)
+                fs = np.linalg.norm(f, axis=1)
+                e[sliding] = f[sliding] / np.where(fs[sliding] > 0, fs[sliding], 1.0)[:, None]
                 u = (W @ f.ravel()).reshape(C, k) + u_free
                 continue
         return f, it, True
@@ -309,6 +311,42 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
     # this convex problem), judged by the same natural residual
     f, sweeps = solve_pgs(W, u_free, bound, sweeps=2000, tol=tol, f0=f)
     return f, it + sweeps, natural_residual(W, u_free, bound, f) <= tol * b_max
+
+
+def circle_minimiser(A, r, b):
+    """argmin g.A g/2 + r.g over |g| = b for a symmetric positive definite 2x2 block A: the
+    trust-region boundary solution g = -(A + mu I)^-1 r with mu the root of
+    sum_i rho_i^2 / (a_i + mu)^2 = b^2 above -min(a) (A = Q diag(a) Q^T, rho = Q^T r), found by
+    bisection on 1/|g(mu)| - 1/b (monotone), 200 halvings at most."""
+    a, Q = np.linalg.eigh(A)
+    rho = Q.T @ r
+    if not np.any(rho) or b <= 0.0:
+        return np.zeros(2)
+    lo, hi = -a[0], float(np.linalg.norm(r)) / b + abs(a[0])  # |g(hi)| <= |r| / (a_min + hi) <= b
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        g_norm = np.linalg.norm(rho / np.maximum(a + mid, 1e-300))
+        lo, hi = (mid, hi) if g_norm > b else (lo, mid)
+    g = Q @ (-rho / np.maximum(a + hi, 1e-300))
+    return g * (b / np.linalg.norm(g))
+
+
+def turn_on_circles(W, u_free, f, contacts, bound):
+    """Block coordinate descent on the circles (3D): each contact c in turn, the others fixed, moves
+    to the minimiser of q over |f_c| = bound_c (``circle_minimiser`` with A = W_cc and r = u_c -
+    W_cc f_c, its slip without its own force), so q falls at every contact and u_c ends opposite
+    to f_c."""
+    f = f.copy()
+    k = f.shape[1]
+    W = sp.csr_matrix(W)
+    for c in contacts:
+        s = slice(c * k, (c + 1) * k)
+        A = W[s, s].toarray()
+        r = (W[s] @ f.ravel()) + u_free[c] - A @ f[c]
+        f[c] = circle_minimiser(A, r, bound[c])
+    return f
 
 
 def _newton_directions(W, u_free, f, u, S, zero, bound, eps):

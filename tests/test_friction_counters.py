@@ -42,3 +42,27 @@ def test_unconverged_solve_is_a_warning_with_step_and_residual(backend):  # Pyth
 def test_spring_law_has_no_solve_log():
     sim = Simulation(spring_block_scene(law="spring"), backend="reference")
     assert sim.run(5).friction is None
+
+
+def test_circle_minimiser_is_the_best_point_on_the_circle():
+    """The 3D turn's per-contact step: on |g| = b, below every sampled point of the circle, with
+    u = A g + r parallel to g, and opposite to it (the slip condition) when the free minimiser
+    -A^-1 r lies outside the circle, for random SPD blocks, loads and bounds."""
+    import numpy as np
+
+    from lattice_solid.reference.friction import circle_minimiser
+    rng = np.random.default_rng(4)
+    angles = np.linspace(0.0, 2.0 * np.pi, 20001)
+    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    for _ in range(200):
+        L = rng.normal(size=(2, 2))
+        A = L @ L.T + rng.uniform(1e-3, 1.0) * np.eye(2)
+        r, b = rng.normal(size=2), rng.uniform(0.01, 2.0)
+        g = circle_minimiser(A, r, b)
+        assert abs(np.linalg.norm(g) - b) <= 1e-12 * b
+        q = lambda x: 0.5 * np.einsum("ck,kl,cl->c", x, A, x) + x @ r  # noqa: E731
+        assert q(g[None])[0] <= q(b * ring).min() + 1e-12 * (1.0 + abs(q(g[None])[0]))
+        u = A @ g + r
+        assert abs(u[0] * g[1] - u[1] * g[0]) <= 1e-9 * np.linalg.norm(u) * b  # parallel ...
+        if np.linalg.norm(np.linalg.solve(A, r)) >= b:  # ... and opposite: it slides
+            assert u @ g <= 1e-12 * np.linalg.norm(u) * b

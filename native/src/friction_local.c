@@ -356,6 +356,69 @@ static int needs_turn(const lws_t *w, int c, double tol, double u_scale) {
   return sqrt(dd) > 10.0 * tol;
 }
 
+#if LSM_DIM == 3
+/* argmin g.A g/2 + r.g over |g| = b for a symmetric positive definite 2x2 block A (reference
+ * friction.circle_minimiser): g = -(A + mu I)^-1 r, mu found by bisection on |g(mu)| = b above
+ * -min(eig A), in A's eigenbasis */
+static void circle_minimiser(const double *A, const double *r, double b, double *g) {
+  const double p = A[0], q = 0.5 * (A[1] + A[2]), s = A[3];
+  const double m = 0.5 * (p + s), h = sqrt(0.25 * (p - s) * (p - s) + q * q);
+  const double a[2] = {m - h, m + h};
+  double Q[2][2]; /* columns: the eigenvectors of a[0], a[1] */
+  if (h == 0.0) {
+    Q[0][0] = 1.0, Q[1][0] = 0.0, Q[0][1] = 0.0, Q[1][1] = 1.0;
+  } else {
+    double x = a[0] - s, y = q; /* (A - a0 I) v = 0: v = (q, a0 - p) or (a0 - s, q) */
+    if (fabs(x) + fabs(y) == 0.0) x = q, y = a[0] - p;
+    const double n = sqrt(x * x + y * y);
+    Q[0][0] = x / n, Q[1][0] = y / n, Q[0][1] = -y / n, Q[1][1] = x / n;
+  }
+  const double rho[2] = {Q[0][0] * r[0] + Q[1][0] * r[1], Q[0][1] * r[0] + Q[1][1] * r[1]};
+  g[0] = g[1] = 0.0;
+  if ((rho[0] == 0.0 && rho[1] == 0.0) || !(b > 0.0)) return;
+  double lo = -a[0], hi = sqrt(r[0] * r[0] + r[1] * r[1]) / b + fabs(a[0]);
+  for (int i = 0; i < 200; i++) {
+    const double mid = 0.5 * (lo + hi);
+    if (mid <= lo || mid >= hi) break;
+    const double d0 = a[0] + mid > 1e-300 ? a[0] + mid : 1e-300, d1 = a[1] + mid > 1e-300 ? a[1] + mid : 1e-300;
+    const double gn = sqrt((rho[0] / d0) * (rho[0] / d0) + (rho[1] / d1) * (rho[1] / d1));
+    if (gn > b) lo = mid; else hi = mid;
+  }
+  const double d0 = a[0] + hi > 1e-300 ? a[0] + hi : 1e-300, d1 = a[1] + hi > 1e-300 ? a[1] + hi : 1e-300;
+  const double t0 = -rho[0] / d0, t1 = -rho[1] / d1;
+  g[0] = Q[0][0] * t0 + Q[0][1] * t1;
+  g[1] = Q[1][0] * t0 + Q[1][1] * t1;
+  const double gn = sqrt(g[0] * g[0] + g[1] * g[1]);
+  g[0] = g[0] * (b / gn), g[1] = g[1] * (b / gn);
+}
+#endif
+
+/* block coordinate descent on the circles (3D; reference friction.turn_on_circles): each contact
+ * that needs a turn, in order, the others fixed, moves to the minimiser of q over its circle,
+ * u kept equal to W f + u0 (W symmetric: column c is row c transposed) */
+static void turn_on_circles(const lprob_t *P, double *f, lws_t *w, double tol, double u_scale) {
+#if LSM_DIM == 3
+  int *todo = w->nd; /* (free here: the dofs are numbered again at the next iteration) */
+  for (int c = 0; c < P->m; c++) todo[c] = needs_turn(w, c, tol, u_scale); /* at the same f, as the reference */
+  for (int c = 0; c < P->m; c++) {
+    if (!todo[c]) continue;
+    const double *A = diag_block(P, c);
+    if (!A) continue;
+    double *fc = f + c * K, r[2], g[2], d[2];
+    for (int k = 0; k < 2; k++) r[k] = w->u[c * K + k] - (A[k * 2] * fc[0] + A[k * 2 + 1] * fc[1]);
+    circle_minimiser(A, r, P->bound[c], g);
+    for (int k = 0; k < 2; k++) { d[k] = g[k] - fc[k]; fc[k] = g[k]; }
+    for (int64_t e = P->off[c]; e < P->off[c] + P->len[c]; e++) {
+      const double *B = P->val + e * KK; /* W_cj; W_jc = W_cj^T */
+      double *uj = w->u + (int64_t)P->col[e] * K;
+      for (int k = 0; k < 2; k++) uj[k] = uj[k] + (B[k] * d[0] + B[2 + k] * d[1]);
+    }
+  }
+#else
+  (void)P, (void)f, (void)w, (void)tol, (void)u_scale;
+#endif
+}
+
 /* q(f) = f.W f/2 + u0.f from u = W f + u0 */
 static double objective(const lprob_t *P, const double *f, const double *u) {
   double q = 0.0;
@@ -533,7 +596,7 @@ LSM_HOT int local_bounded(const lprob_t *P, double *f, double tol, int maxit, in
         /* the Newton turn, kept only as far as q still falls (reference solve_bounded): searched
          * along f + alpha (f_turn - f), free contacts projected onto their discs, sliding ones onto
          * their circles, the full turn where its change of q is in q's round-off; where no step
-         * lowers q the contacts to turn are released instead */
+         * lowers q, each contact to turn moves to its best point on its circle */
         double *f_old = w->d;
         memcpy(f_old, f, sizeof(double) * (size_t)m * K);
         const double q0 = objective(P, f_old, w->u);
@@ -561,16 +624,15 @@ LSM_HOT int local_bounded(const lprob_t *P, double *f, double tol, int maxit, in
         }
         if (alpha >= 1e-12) {
           memcpy(f, w->ftrial, sizeof(double) * (size_t)m * K);
-          for (int c = 0; c < m; c++)
-            if (w->st[c] == ST_SLIDE) {
-              double fn = vnorm(f + c * K);
-              for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / (fn > 0 ? fn : 1.0);
-            }
-        } else {
-          memcpy(f, f_old, sizeof(double) * (size_t)m * K);
-          for (int c = 0; c < m; c++)
-            if (needs_turn(w, c, tol, u_scale)) w->st[c] = ST_FREE;
+        } else { /* each contact to turn, one after the other, to its best point on its circle */
+          memcpy(f, f_old, sizeof(double) * (size_t)m * K); /* (w->u is still W f_old + u0) */
+          turn_on_circles(P, f, w, tol, u_scale);
         }
+        for (int c = 0; c < m; c++)
+          if (w->st[c] == ST_SLIDE) {
+            double fn = vnorm(f + c * K);
+            for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / (fn > 0 ? fn : 1.0);
+          }
         matvec(P, f, w->u);
         continue;
       }
