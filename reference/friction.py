@@ -244,7 +244,7 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
             target.reshape(-1)[free] = spla.spsolve(Wff, rhs)
             d = target - f
             g = u.ravel()  # the gradient of q at f
-            q0, alpha = q(f), 1.0
+            q0, alpha = q_now, 1.0
             if not (np.isfinite(q0) and np.isfinite(d).all()):  # a blow-up under way: the engine's
                 return target, it, False  # finiteness check reports it
             # at the free minimiser, or along a self-stress direction (W d ~ 0): the decrease is in
@@ -283,8 +283,7 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
                 # the Newton turn, kept only as far as q still falls (a turn alone can raise q, and
                 # the working sets could then come back): searched along f + alpha (f_turn - f),
                 # free contacts projected onto their discs, sliding ones onto their circles; where
-                # no step lowers q the contacts to turn are released instead (the free solve and
-                # the projected search then put them back on their circles, pointing right)
+                # no step lowers q, each contact to turn moves to its best point on its circle
                 delta = _newton_directions(W, u_free, f, u, sliding & (un > 0), zero_bound, bound, eps) - f
                 g, q0, alpha = u.ravel(), q(f), 1.0
                 # (near the solution a turn changes q by less than its round-off: then the Newton
@@ -317,7 +316,7 @@ def circle_minimiser(A, r, b):
     """argmin g.A g/2 + r.g over |g| = b for a symmetric positive definite 2x2 block A: the
     trust-region boundary solution g = -(A + mu I)^-1 r with mu the root of
     sum_i rho_i^2 / (a_i + mu)^2 = b^2 above -min(a) (A = Q diag(a) Q^T, rho = Q^T r), found by
-    bisection on 1/|g(mu)| - 1/b (monotone), 200 halvings at most."""
+    bisection (|g(mu)| falls monotonically in mu), 200 halvings at most."""
     a, Q = np.linalg.eigh(A)
     rho = Q.T @ r
     if not np.any(rho) or b <= 0.0:

@@ -537,13 +537,13 @@ LSM_HOT int local_bounded(const lprob_t *P, double *f, double tol, int maxit, in
           gd = gd + w->u[c * K + k] * dk;
         }
       }
-      const double q0 = objective(P, f, w->u);
+      const double q0 = q_now; /* (f and u have not changed since) */
       if (!isfinite(q0) || !isfinite(gd)) { /* a blow-up under way: the engine's finiteness check reports it */
         for (int c = 0; c < m; c++)
           if (w->st[c] == ST_FREE) for (int k = 0; k < K; k++) f[c * K + k] = f[c * K + k] + w->d[c * K + k];
         return 0;
       }
-      const int small = dmax <= tol * b_max || -gd <= 1e-13 * fabs(q0);
+      const int small = dmax <= tol * b_max || fabs(gd) <= 1e-13 * fabs(q0);
       double alpha = 1.0;
       for (;;) {
         double gs = 0.0;
