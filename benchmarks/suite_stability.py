@@ -331,7 +331,7 @@ def _peer_behaviour(b) -> str:
 
 
 def run(ctx) -> dict:
-    from lattice_solid.reference.timestep import stable_dt
+    from lattice_solid.geometry.stability import stable_dt
     steps_at_limit = 150 if ctx.quick else 2000
     halvings = 2 if ctx.quick else 5
     native = H.native_available()

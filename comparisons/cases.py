@@ -282,7 +282,7 @@ def first_break(res: Result) -> int | None:
 
 def position_deviation(scene: Scene, a: Result, b: Result) -> np.ndarray:
     """max over particles of |x_a - x_b| per recorded frame (minimum image along periodic axes)."""
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.space import Space
 
     space = Space.of(scene)
     return np.array([float(np.max(np.linalg.norm(space.displacement(xb, xa), axis=1)))

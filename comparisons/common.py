@@ -354,17 +354,20 @@ def run_ours(scene, steps: int, record: Record, backend: str = "reference", **ba
 
 
 def our_contacts(sim) -> dict:
-    """Last-frame contact forces of our engine (touching unbonded pairs: normal + friction), force on j."""
+    """Last-frame contact forces of our engine (touching unbonded pairs: normal + friction), force on j.
+    The per-pair normal forces are the reference engine's force record (the engine interface has
+    only the friction contacts' normal magnitudes), so the peer cases that compare contact forces
+    run on the reference backend."""
     e = sim.engine
-    ctx = getattr(e, "ctx", None)
-    c = getattr(ctx, "contacts", None) if ctx is not None else None
+    if e.name != "reference":
+        raise BackendError(f"backend {e.name!r}: per-contact forces are recorded on the reference backend only")
+    c = e.ctx.contacts
     if c is None:
         return {"i": np.zeros(0, int), "j": np.zeros(0, int), "force": np.zeros((0, e.x.shape[1]))}
     i, j, dx, r, r0, normal = c
     f = (normal / r)[:, None] * dx
-    fr = getattr(e, "friction", None)
-    last = getattr(fr, "last", None) if fr is not None else None
-    if last and "force" in last:
+    last = e.friction_contacts()
+    if last:
         pair = last["a"] >= 0
         key = {(int(a), int(b)): k for k, (a, b) in enumerate(zip(last["a"][pair], last["b"][pair]))}
         ft = last["force"][pair]
@@ -383,8 +386,8 @@ def derived_series(scene, res: Result) -> dict:
     the scene; wall_contacts (T,); wall_force/<k> (T,): elastic normal force sum k (R - d)+ on wall k;
     overlap_energy (T,): k delta^2 / 2 over pairs and walls; height (T,): max over particles of the
     vertical coordinate plus radius (vertical: the last axis); mean_height (T,)."""
-    from lattice_solid.reference.neighbours import build_pairs
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.pairs import build_pairs
+    from lattice_solid.geometry.space import Space
 
     space = Space.of(scene)
     k = scene.params.k_contact
@@ -424,7 +427,7 @@ def derived_series(scene, res: Result) -> dict:
 
 def unwrap(scene, position: np.ndarray) -> np.ndarray:
     """Positions (T, N, d) made continuous in time along periodic axes (for displacements)."""
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.space import Space
 
     space = Space.of(scene)
     if not space.any_periodic:

@@ -38,7 +38,7 @@ def _series(scene, res) -> dict:
 
 
 def _trajectory_deviation(scene, a, b) -> float:
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.space import Space
 
     space = Space.of(scene)
     worst = 0.0
@@ -182,7 +182,7 @@ def _markdown(t: dict) -> str:
 def main_args(args) -> int:
     """The body of ``lsm compare`` (lattice_solid.cli parses the options)."""
     from lattice_solid.errors import SceneError
-    from lattice_solid.scene import load_scene
+    from lattice_solid.scene_file import load_scene
 
     peers = [p.strip() for p in args.peers.split(",") if p.strip()]
     unknown = [p for p in peers if p not in PEERS]

@@ -10,7 +10,8 @@ Public API::
 from .builders import cut_bonds, fcc_lattice, granular_assembly, mark_plates, triangular_lattice
 from .errors import BackendError, BlowUpError, SceneError
 from .observers import Callback, Recorder
-from .scene import Box, Params, Plate, Scene, Wall, load_scene, save_scene
+from .scene import Box, Params, Plate, Scene, Wall
+from .scene_file import load_scene, save_scene
 from .simulation import RunSummary, Simulation, State
 
 __version__ = "0.1.0"

@@ -15,14 +15,14 @@ from .scene import Box, Params, Plate, Scene, Wall
 
 
 def _bond_nearest(x, radius, box_space):
-    from .reference.neighbours import build_pairs
+    from .geometry.pairs import build_pairs
     i, j, r = build_pairs(x, radius, 1e-3, box_space)
     near = np.abs(r - (radius[i] + radius[j])) < 1e-6 * (radius[i] + radius[j])
     return np.stack([i[near], j[near]], axis=1)
 
 
 def _finish(dim, x, radius, mass, lengths, periodic, params, plate_rows, fault, random_velocity, seed):
-    from .reference.space import Space
+    from .geometry.space import Space
     n = len(x)
     radius_arr = np.full(n, float(radius))
     periodic = np.array(periodic, bool)
@@ -80,7 +80,7 @@ def fcc_lattice(nx: int, ny: int, nz: int, radius: float = 0.5, mass: float = 1.
 
 def cut_bonds(scene: Scene, point, normal) -> Scene:
     """Remove the bonds crossing the plane through ``point`` with ``normal`` (a fault)."""
-    from .reference.space import Space
+    from .geometry.space import Space
     b = scene.bonds
     if len(b) == 0:
         return scene
@@ -183,7 +183,7 @@ def _settle(scene: Scene, steps: int) -> Scene:
 
 
 def _stable(scene):
-    from .reference.timestep import stable_dt
+    from .geometry.stability import stable_dt
     return stable_dt(scene)
 
 

@@ -83,7 +83,7 @@ def _add_run(sub) -> None:
 def _cmd_run(args) -> int:
     from .errors import BackendError, BlowUpError, SceneError
     from .h5md import FIELDS, H5MDWriter
-    from .scene import load_scene
+    from .scene_file import load_scene
     from .simulation import Simulation
 
     fields = tuple(f.strip() for f in args.fields.split(",") if f.strip())
@@ -200,7 +200,7 @@ def describe_scene(scene) -> str:
     """A one-paragraph summary of a validated scene."""
     import numpy as np
 
-    from .reference.timestep import stable_dt
+    from .geometry.stability import stable_dt
 
     p = scene.params
     periodic = [("xyz"[a]) for a in np.flatnonzero(scene.periodic())]
@@ -236,7 +236,7 @@ def _cmd_scene(args) -> int:
     import textwrap
 
     from .errors import SceneError
-    from .scene import load_scene
+    from .scene_file import load_scene
 
     try:
         scene = load_scene(args.scene)

@@ -38,7 +38,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .reference.space import Space
+from .geometry.space import Space
 
 FIELDS = ("position", "velocity", "force", "heat")
 H5MD_VERSION = (1, 1)
@@ -53,8 +53,6 @@ def _engine_field(sim, name: str) -> np.ndarray:
     if name == "force":
         return e.F
     if name == "heat":  # frictional heat per particle (half of each contact's heat to each side)
-        if not hasattr(e, "particle_heat"):
-            raise ValueError(f"fields: 'heat' is not available on the {sim.backend} backend")
         return e.particle_heat()
     raise KeyError(name)
 
@@ -204,8 +202,9 @@ class H5MDWriter:
         return True
 
     def _create(self, sim) -> None:
-        from . import __version__
+        from importlib.metadata import version
 
+        __version__ = version("lattice-solid")
         f = self._file
         e = sim.engine
         scene = sim.scene

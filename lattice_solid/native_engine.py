@@ -1,5 +1,5 @@
 """The native backend: the C11 + OpenMP core (native/, built by CMake into
-``lattice_solid/_native/liblsm.so``) behind the interface of ``reference.ReferenceEngine``.
+``lattice_solid/_native/liblsm.so``) behind the engine interface (``lattice_solid.engine.Engine``).
 
     Simulation(scene, backend="native", threads=2)
 
@@ -9,13 +9,13 @@ Python reads ``x``, ``v`` or ``F`` after a change.  The arrays returned are read
 
 The equations are the reference's (reference/*.py); the C files name the module they mirror.
 What is computed in Python, once, at construction: the scene validation, the stability bound
-(``timestep.stable_dt``), the plates' initial velocities (``PlateSet.initialise``).
+(``geometry.stability.stable_dt``), the plates' initial velocities
+(``engine.initial_plate_velocities``).
 Scene features the core does not implement raise :class:`~lattice_solid.errors.BackendError`.
 """
 from __future__ import annotations
 
 import ctypes
-import math
 import os
 import sys
 import sysconfig
@@ -23,7 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import BackendError, BlowUpError
+from .engine import (FrictionSummary, displacement_blowup, first_dt, initial_plate_velocities, ledger,
+                     nonfinite_blowup, pair_stress, plate_forces)
+from .errors import BackendError
 
 # indices of lsm.h (kept in step with native/include/lsm.h)
 P_K_BOND, P_K_CONTACT, P_ZETA, P_ALPHA, P_DAMPING, P_GX = 0, 1, 2, 3, 4, 5
@@ -50,8 +52,7 @@ def _candidates():
     if env:
         yield Path(env)
     names = ("liblsm.so", "liblsm.dylib", "lsm.dll")
-    import lattice_solid
-    dirs = [Path(p) / "_native" for p in getattr(lattice_solid, "__path__", [])]
+    dirs = [Path(__file__).resolve().parent / "_native"]
     for key in ("platlib", "purelib"):
         try:
             dirs.append(Path(sysconfig.get_paths()[key]) / "lattice_solid" / "_native")
@@ -383,174 +384,16 @@ def _check_params(params):
 
 
 # --------------------------------------------------------------------------- the engine
-class _Table:
-    """The reference NeighbourTable's read-outs: builds, build_steps, and the pairs i, j (user
-    indices, i < j, sorted), their bond ids and r0 (copied out of C when read)."""
-
-    def __init__(self, engine):
-        self._e = engine
-
-    def _pairs(self):
-        c = self._e._cache
-        if "table" not in c:
-            c["table"] = self._e.core.table()
-        return c["table"]
-
-    @property
-    def i(self) -> np.ndarray:
-        return self._pairs()[0]
-
-    @property
-    def j(self) -> np.ndarray:
-        return self._pairs()[1]
-
-    @property
-    def bond(self) -> np.ndarray:
-        return self._pairs()[2]
-
-    @property
-    def r0(self) -> np.ndarray:
-        i, j, _ = self._pairs()
-        return self._e.radius[i] + self._e.radius[j]
-
-    @property
-    def builds(self) -> int:
-        return int(self._e._scalars()["builds"])
-
-    @property
-    def build_steps(self) -> list:
-        return self._e.core.build_steps()
-
-
-class _Bonds:
-    """The reference BondSet's read-outs: i, j, r0, r_break, k, alive, broken_at, released, count."""
-
-    def __init__(self, engine, scene):
-        self._e = engine
-        self.i, self.j = scene.bonds[:, 0].copy(), scene.bonds[:, 1].copy()
-        self.r0, self.r_break, self.k = scene.bond_r0(), scene.bond_r_break(), scene.params.k_bond
-        self.breakable = bool(np.isfinite(self.r_break).any())
-
-    @property
-    def alive(self) -> np.ndarray:
-        return self._e._alive()
-
-    @property
-    def broken_at(self) -> np.ndarray:
-        return self._e._bond_state()[1]
-
-    @property
-    def released(self) -> float:
-        return self._e._scalars()["released"]
-
-    @property
-    def count(self) -> int:
-        return int(self._e._scalars()["bonds_live"])
-
-    @property
-    def live(self) -> np.ndarray:
-        return np.flatnonzero(self.alive)
-
-    @property
-    def li(self) -> np.ndarray:
-        return self.i[self.alive]
-
-    @property
-    def lj(self) -> np.ndarray:
-        return self.j[self.alive]
-
-    @property
-    def lr0(self) -> np.ndarray:
-        return self.r0[self.alive]
-
-    @property
-    def lrb(self) -> np.ndarray:
-        return self.r_break[self.alive]
-
-
-class _Friction:
-    """The reference friction term's read-outs: heat, heat_particle, potential."""
-
-    name = kind = "friction"
-
-    def __init__(self, engine):
-        self._e = engine
-
-    @property
-    def heat(self) -> float:
-        return self._e._scalars()["heat"]
-
-    @property
-    def potential(self) -> float:
-        return self._e._scalars()["friction"]
-
-    @property
-    def heat_particle(self) -> np.ndarray:
-        return self._e.core.get(F_HEAT)
-
-    _LAST = ("a", "b", "normal", "N", "force")  # (the implicit law adds its stopping flags)
-
-    @property
-    def last(self) -> dict:
-        """Per-contact record of the last evaluation, as the reference's ``last``: a, b (a = -1:
-        a wall), normal, N, force (the tangential force on b), stuck; the implicit law adds
-        stopping (the reference's u_end, in tangent-basis coordinates, is not given:
-        core.contacts()["slip"] is the same slip in global ones).  The spring law's trial force
-        is not kept by the core.  The order differs from the reference's: pairs in the core's
-        candidate order, then walls by particle."""
-        c = self._e.core.contacts()
-        return {**{k: c[k] for k in self._LAST}, "stuck": ~c["sliding"]}
-
-    def counts(self) -> dict:
-        """Frictional contacts of the last evaluation: pair contacts, of which sliding; wall
-        contacts, of which sliding (the reference's ``last["stuck"]`` summarised)."""
-        s = self._e._scalars()
-        return {"pairs": int(s["contacts"]), "pairs_sliding": int(s["sliding"]),
-                "walls": int(s["wall_contacts"]), "walls_sliding": int(s["wall_sliding"])}
-
-
-class _ImplicitFriction(_Friction):
-    """The implicit law's read-outs, plus the solve's counters as the reference's ``stats``:
-    solves, iterations (outer Schwarz iterations summed over the hysteresis passes; with one
-    block: Newton iterations, as the reference's global solve), max_iterations (of one step), unconverged (steps), and
-    local_unconverged (subdomain solves that hit their cap and finished with Gauss-Seidel),
-    local_iterations (Newton iterations of the subdomain solves, summed)."""
-
-    _LAST = _Friction._LAST + ("stopping",)
-
-    @property
-    def potential(self) -> float:
-        return 0.0
-
-    def counts(self) -> dict:
-        """As the spring law's, but "pairs" counts the contacts in the solve: contacts between two
-        plate particles are left out (as in the reference), not the other touching pairs."""
-        c = super().counts()
-        c["pairs"] = int(self._e._scalars()["fr_pairs"])
-        return c
-
-    @property
-    def stats(self) -> dict:
-        s = self._e._scalars()
-        return {"solves": int(s["fr_solves"]), "iterations": int(s["fr_iterations"]),
-                "max_iterations": int(s["fr_max_iterations"]), "unconverged": int(s["fr_unconverged"]),
-                "local_unconverged": int(s["fr_local_unconverged"]),
-                "local_iterations": int(s["fr_newton_iterations"]), "seconds": self._e.timers()["friction"],
-                "last_iterations": int(s["fr_last_iterations"]), "last_residual": float(s["fr_last_residual"])}
-
-
 class NativeEngine:
-    """The native model.  Same interface as ``reference.ReferenceEngine``: attributes x, v, F, m,
-    step, time, dt, dt_used, table.builds, bonds, e0, failed; methods advance(n), energy(),
-    stress(), plate_forces(), contact_count(), kinetic_energy(), bonds_alive();
-    plus ``threads`` (settable) and ``timers()`` (seconds per phase, measured in C)."""
+    """The native model, an ``lattice_solid.engine.Engine``; besides the interface: ``threads``
+    (settable), ``timers()`` (seconds per phase, measured in C) and ``core`` (the C state, for
+    tests of the core itself)."""
 
     name = "native"
 
     def __init__(self, scene, threads: int = 1):
-        from .reference.plates import PlateSet
-        from .reference.space import Space
-        from .reference.timestep import stable_dt
+        from .geometry.space import Space
+        from .geometry.stability import stable_dt
 
         threads = check_threads(threads)
         scene.validate()
@@ -568,16 +411,15 @@ class NativeEngine:
         self.m.flags.writeable = False
         self.space = Space.of(scene)
         v0 = np.ascontiguousarray(scene.velocity, dtype=np.float64).copy()
-        self._plateset = PlateSet(scene.plates, self.m) if scene.plates else None
         plates = None
-        if self._plateset is not None:
-            self._plateset.initialise(v0, self.m)  # the reference's initial plate velocities
+        if scene.plates:
+            initial_plate_velocities(scene.plates, v0, self.m)
             plates = [(np.asarray(pl.particles, np.int64), [1 if m == "velocity" else 0 for m in pl.drive],
                        np.asarray(pl.value, float), v0[np.asarray(pl.particles)[0]].copy()) for pl in scene.plates]
         self.dt_stable = stable_dt(scene)
         self.r0_min = 2.0 * float(self.radius.min())
         self.skin = p.alpha * self.r0_min
-        dt = min(p.dt, self.dt_stable) if p.adaptive_dt else p.dt
+        dt = first_dt(p, self.dt_stable)
         g = scene.gravity()
         params = np.zeros(P_COUNT)
         params[P_K_BOND], params[P_K_CONTACT], params[P_ZETA] = p.k_bond, p.k_contact, p.damping_ratio()
@@ -596,11 +438,8 @@ class NativeEngine:
         ip[I_FR_MAXIT], ip[I_FR_WIDTH] = p.friction_max_iterations, p.friction_overlap
         ip[I_PERIODIC:I_PERIODIC + d] = self.space.periodic.astype(np.int64)
         ip[I_GRAVITY] = int(bool(np.any(g != 0.0)))
-        # The reference's spring friction sees no tangential displacement at the initial evaluation
-        # when its ForceContext has the ``drifted`` flag (added with the friction rework); follow
-        # whichever reference is installed.  (Drop the test once that change is committed.)
-        from .reference.forces import ForceContext
-        ip[I_INITIAL_NO_SLIP] = int("drifted" in getattr(ForceContext, "__dataclass_fields__", {}))
+        # the spring law sees no tangential displacement at the initial evaluation (no drift yet)
+        ip[I_INITIAL_NO_SLIP] = 1
         nb = len(scene.bonds)
         self._nb = nb
         self.core = Core(d, np.ascontiguousarray(scene.position, dtype=np.float64), v0, self.m.copy(),
@@ -610,13 +449,10 @@ class NativeEngine:
                          bond_r_break=np.ascontiguousarray(scene.bond_r_break(), dtype=np.float64) if nb else None,
                          walls=[(w.point, w.normal) for w in scene.walls], plates=plates)
         self._threads = threads
-        self.table = _Table(self)
-        self.bonds = _Bonds(self, scene) if nb else None
-        self.friction = {"spring": _Friction, "implicit": _ImplicitFriction}.get(p.friction, lambda e: None)(self)
-        self.plates = self._plateset
         self.failed = False
         self._cache = {}
-        self.e0 = self.energy()["total"]
+        self.energy_at_start = None
+        self.energy_at_start = self.energy()["total"]
 
     # ------------------------------------------------------------- state sync
     def _invalidate(self):
@@ -678,11 +514,6 @@ class NativeEngine:
         return [s["dt_lo"], s["dt_hi"]]
 
     @property
-    def ledger(self) -> dict:
-        s = self._scalars()
-        return {k: s[k] for k in ("dissipated", "gravity_work", "plate_work")}
-
-    @property
     def threads(self) -> int:
         return self._threads
 
@@ -708,14 +539,9 @@ class NativeEngine:
         if rc == 1:
             self.failed = True
             step, particle, q = int(info[0]), int(info[1]), int(info[2])
-            quantity = QUANTITIES[q]
             if q == 0:
-                val = float(value[0]) if math.isfinite(value[0]) else np.float64(value[0])
-                limit = f"limit: half the skin, {0.5 * self.skin:.4g}"
-            else:
-                val = value[: self.scene.dim].tolist()
-                limit = "must be finite"
-            raise BlowUpError(step, particle, quantity, val, limit)
+                raise displacement_blowup(step, particle, float(value[0]), self.skin)
+            raise nonfinite_blowup(step, particle, QUANTITIES[q], value[: self.scene.dim])
 
     # -------------------------------------------------------------- observables
     def kinetic_energy(self) -> float:
@@ -726,31 +552,69 @@ class NativeEngine:
     def energy(self) -> dict:
         """Energies (non-dimensional), the same keys as the reference's."""
         s = self._scalars()
-        e = {"kinetic": self.kinetic_energy()}
-        for name in ("bond", "contact", "wall", "friction"):
-            e[name] = float(s[name])
-        e["potential"] = e["bond"] + e["contact"] + e["wall"] + e["friction"]
-        for k in ("dissipated", "gravity_work", "plate_work"):
-            e[k] = s[k]
-        e["released"] = s["released"] if self.bonds is not None else 0.0
-        e["heat"] = s["heat"] if self.friction is not None else 0.0
-        e["total"] = (e["kinetic"] + e["potential"] + e["released"] + e["dissipated"] + e["heat"]
-                      - e["gravity_work"] - e["plate_work"])
-        e["residual"] = e["total"] - getattr(self, "e0", e["total"])
-        return e
+        friction = self.params.friction != "none"
+        return ledger(self.kinetic_energy(), {k: s[k] for k in ("bond", "contact", "wall", "friction")},
+                      s["released"] if self._nb else 0.0, s["dissipated"], s["heat"] if friction else 0.0,
+                      s["gravity_work"], s["plate_work"], self.energy_at_start)
 
     def stress(self) -> np.ndarray:
         """Pair (virial) stress tensor, as the reference's (tension > 0)."""
-        return self.core.virial() / float(np.prod(self.space.extent(self.x, self.radius)))
+        return pair_stress(self.core.virial(), self.space, self.x, self.radius)
 
     def plate_forces(self) -> dict:
-        return {} if self._plateset is None else self._plateset.forces_on(self.F)
+        return plate_forces(self.scene.plates, self.F)
 
     def contact_count(self) -> int:
         return int(self._scalars()["contacts"])
 
     def bonds_alive(self) -> np.ndarray:
-        return np.zeros(0, bool) if self.bonds is None else self._alive().copy()
+        return np.zeros(0, bool) if not self._nb else self._alive().copy()
+
+    def bonds_broken_at(self) -> np.ndarray:
+        return np.zeros(0, np.int64) if not self._nb else self._bond_state()[1].copy()
+
+    def particle_heat(self) -> np.ndarray:
+        return self.core.get(F_HEAT) if self.params.friction != "none" else np.zeros(self.scene.n)
+
+    def neighbour_builds(self) -> int:
+        return int(self._scalars()["builds"])
+
+    def neighbour_build_steps(self) -> list:
+        return self.core.build_steps()
+
+    def neighbour_pairs(self) -> tuple:
+        if "table" not in self._cache:
+            self._cache["table"] = self.core.table()
+        i, j, _ = self._cache["table"]
+        return i.copy(), j.copy()
+
+    def friction_contacts(self) -> dict | None:
+        """The core's record of the last evaluation (lsm_contacts): pairs in the core's candidate
+        order, then walls by particle; the implicit law adds its stopping flags (the slips, in
+        global coordinates, are in ``core.contacts()["slip"]``)."""
+        if self.params.friction == "none":
+            return None
+        c = self.core.contacts()
+        keys = ("a", "b", "normal", "N", "force") + (("stopping",) if self.params.friction == "implicit" else ())
+        return {**{k: c[k] for k in keys}, "stuck": ~c["sliding"]}
+
+    def friction_summary(self) -> FrictionSummary | None:
+        """The core's counters; under the implicit law the pair contacts are those in its solve
+        (contacts between two particles of one plate are left out, as in the reference)."""
+        law = self.params.friction
+        if law == "none":
+            return None
+        s = self._scalars()
+        counts = dict(law=law, pair_contacts=int(s["fr_pairs"] if law == "implicit" else s["contacts"]),
+                      pair_sliding=int(s["sliding"]), wall_contacts=int(s["wall_contacts"]),
+                      wall_sliding=int(s["wall_sliding"]))
+        if law != "implicit":
+            return FrictionSummary(**counts)
+        return FrictionSummary(**counts, solves=int(s["fr_solves"]), iterations=int(s["fr_iterations"]),
+                               max_iterations=int(s["fr_max_iterations"]), unconverged=int(s["fr_unconverged"]),
+                               last_iterations=int(s["fr_last_iterations"]), last_residual=float(s["fr_last_residual"]),
+                               local_iterations=int(s["fr_newton_iterations"]),
+                               local_unconverged=int(s["fr_local_unconverged"]), seconds=self.timers()["friction"])
 
     def timers(self) -> dict:
         """Seconds spent per phase in C since construction (omp_get_wtime)."""

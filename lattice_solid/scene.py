@@ -1,17 +1,16 @@
-"""The scene: particles, bonds, boundaries and parameters, as a Python object and as a TOML file.
+"""The scene: particles, bonds, boundaries and parameters (its TOML file: scene_file.py).
 
 Units are non-dimensional by default: lengths in r0 (the equilibrium separation of two
 unit-diameter particles), masses in m, stiffnesses in k, so time is in sqrt(m/k).
 
 Every field is validated by :meth:`Scene.validate` (called by the constructor helpers and by
-:func:`load_scene`); a broken rule raises :class:`~lattice_solid.errors.SceneError` naming the
+:func:`lattice_solid.scene_file.load_scene`); a broken rule raises :class:`~lattice_solid.errors.SceneError` naming the
 field, the value and the rule.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -320,7 +319,7 @@ def _validate_bonds(s: Scene) -> None:
         if np.any(p.r_break <= r0):
             k = int(np.argmax(p.r_break <= r0))
             raise SceneError("params.r_break", p.r_break, f"must exceed r0 = R_i + R_j = {r0[k]:.6g} of bond {k}")
-    from .reference.space import Space
+    from .geometry.space import Space
     dx = Space.of(s).displacement(s.position[b[:, 0]], s.position[b[:, 1]])
     r = np.linalg.norm(dx, axis=1)
     rb = s.bond_r_break()
@@ -370,8 +369,8 @@ def _validate_plates(s: Scene) -> None:
 
 
 def _validate_overlaps(s: Scene) -> None:
-    from .reference.neighbours import build_pairs
-    from .reference.space import Space
+    from .geometry.pairs import build_pairs
+    from .geometry.space import Space
     tol = s.params.overlap_tolerance
     i, j, r = build_pairs(s.position, s.radius, 0.0, Space.of(s))
     r0 = s.radius[i] + s.radius[j]
@@ -382,103 +381,7 @@ def _validate_overlaps(s: Scene) -> None:
                          f"overlaps particle {i[k]}: separation {r[k]:.6g} < (1 - overlap_tolerance) r0 = {(1 - tol) * r0[k]:.6g}")
     p = s.params
     if not p.adaptive_dt and p.check_stability:
-        from .reference.timestep import stable_dt
+        from .geometry.stability import stable_dt
         lim = stable_dt(s)
         if p.dt > lim:
             raise SceneError("params.dt", p.dt, f"exceeds the stability bound 2/omega_max = {lim:.4g} (set check_stability = false to override)")
-
-
-# ====================================================================== TOML
-_TOP_KEYS = {"dim", "particles", "bonds", "params", "box", "walls", "plates", "build"}
-_PARTICLE_KEYS = {"position", "velocity", "radius", "mass"}
-_PARAM_KEYS = {f.name for f in dataclasses.fields(Params)}
-
-
-def _check_keys(table, allowed, where):
-    if not isinstance(table, dict):
-        raise SceneError(where, table, "must be a table")
-    for key in table:
-        if key not in allowed:
-            raise SceneError(f"{where}.{key}" if where else key, table[key], f"unknown key (allowed: {', '.join(sorted(allowed))})")
-
-
-def scene_from_dict(data: dict) -> Scene:
-    """Build and validate a Scene from the TOML structure (see examples/)."""
-    _check_keys(data, _TOP_KEYS, "")
-    params_table = data.get("params", {})
-    _check_keys(params_table, _PARAM_KEYS, "params")
-    if "build" in data:
-        from .builders import build_from_table
-        if "particles" in data:
-            raise SceneError("particles", "...", "give either [build] or [particles], not both")
-        scene = build_from_table(data["build"], params_table)
-    else:
-        if "dim" not in data or "particles" not in data:
-            raise SceneError("dim" if "dim" not in data else "particles", None, "required (or give a [build] table)")
-        part = data["particles"]
-        _check_keys(part, _PARTICLE_KEYS, "particles")
-        for key in ("position", "radius", "mass"):
-            if key not in part:
-                raise SceneError(f"particles.{key}", None, "required")
-        bonds = data.get("bonds", {})
-        _check_keys(bonds, {"pairs"}, "bonds")
-        scene = Scene(dim=data["dim"], position=part["position"], velocity=part.get("velocity"),
-                      radius=part["radius"], mass=part["mass"], bonds=bonds.get("pairs"),
-                      params=Params(**params_table))
-    if "box" in data:
-        _check_keys(data["box"], {"lower", "upper", "periodic"}, "box")
-        bt = data["box"]
-        d = scene.dim
-        scene.box = Box(np.array(bt.get("lower", [0.0] * d), float), np.array(bt.get("upper", [1.0] * d), float),
-                        np.array(bt.get("periodic", [False] * d), bool))
-    for k, w in enumerate(data.get("walls", [])):
-        _check_keys(w, {"point", "normal"}, f"walls[{k}]")
-        scene.walls.append(Wall(w.get("point"), w.get("normal")))
-    for k, pt in enumerate(data.get("plates", [])):
-        _check_keys(pt, {"name", "particles", "drive", "value"}, f"plates[{k}]")
-        existing = [p for p in scene.plates if p.name == pt.get("name")]
-        if existing and "particles" not in pt:  # override a builder-made plate's drive
-            existing[0].drive = pt.get("drive", existing[0].drive)
-            existing[0].value = pt.get("value", existing[0].value)
-        else:
-            scene.plates.append(Plate(pt.get("name", f"plate{k}"), pt.get("particles", []),
-                                      pt.get("drive", "velocity"), pt.get("value", [0.0] * scene.dim)))
-    return scene.validate()
-
-
-def load_scene(path: str | Path) -> Scene:
-    """Read and validate a TOML scene file."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise SceneError("scene file", str(path), "does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError("scene file", str(path), f"is not valid TOML ({exc})") from None
-    return scene_from_dict(data)
-
-
-def scene_to_dict(s: Scene) -> dict:
-    """The TOML structure of a scene, with explicit arrays (inverse of scene_from_dict)."""
-    params = {k: v for k, v in dataclasses.asdict(s.params).items() if v is not None}
-    out = {"dim": s.dim,
-           "particles": {"position": s.position.tolist(), "velocity": s.velocity.tolist(),
-                         "radius": s.radius.tolist(), "mass": s.mass.tolist()},
-           "params": params}
-    if len(s.bonds):
-        out["bonds"] = {"pairs": s.bonds.tolist()}
-    if s.box is not None:
-        out["box"] = {"lower": s.box.lower.tolist(), "upper": s.box.upper.tolist(), "periodic": s.box.periodic.tolist()}
-    if s.walls:
-        out["walls"] = [{"point": w.point.tolist(), "normal": w.normal.tolist()} for w in s.walls]
-    if s.plates:
-        out["plates"] = [{"name": p.name, "particles": p.particles.tolist(), "drive": list(p.drive),
-                          "value": p.value.tolist()} for p in s.plates]
-    return out
-
-
-def save_scene(s: Scene, path: str | Path) -> None:
-    """Write the scene as TOML (explicit arrays)."""
-    import tomli_w
-    Path(path).write_bytes(tomli_w.dumps(scene_to_dict(s)).encode())

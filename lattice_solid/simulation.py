@@ -90,7 +90,7 @@ class Simulation:
         out["bonds_intact"] = int(alive.sum())
         out["bonds_broken"] = int(len(alive) - alive.sum())
         out["contacts"] = e.contact_count()
-        out["neighbour_rebuilds"] = e.table.builds
+        out["neighbour_rebuilds"] = e.neighbour_builds()
         out["stress"] = e.stress()
         forces = e.plate_forces()
         for name, f in forces.items():
@@ -98,17 +98,14 @@ class Simulation:
         if "top" in forces:  # shear over normal force on the top plate (shear along x)
             f = forces["top"]
             out["macroscopic_friction"] = abs(float(f[0])) / abs(float(f[-1])) if f[-1] != 0 else 0.0
-        fr = getattr(e, "friction", None)
+        fr = e.friction_summary()
         if fr is not None:
-            last = getattr(fr, "last", None) or {}  # the native engine's friction has counts() instead
-            out["sliding_contacts"] = int(np.sum(~last["stuck"])) if "stuck" in last else \
-                (sum(fr.counts()[k] for k in ("pairs_sliding", "walls_sliding")) if hasattr(fr, "counts") else 0)
-            stats = getattr(fr, "stats", None)
-            if stats is not None:
-                out["friction_iterations"] = stats["iterations"]
-                out["friction_unconverged"] = stats["unconverged"]
-                out["friction_solve_iterations"] = stats["last_iterations"]
-                out["friction_residual"] = stats["last_residual"]
+            out["sliding_contacts"] = fr.sliding
+            if fr.law == "implicit":
+                out["friction_iterations"] = fr.iterations
+                out["friction_unconverged"] = fr.unconverged
+                out["friction_solve_iterations"] = fr.last_iterations
+                out["friction_residual"] = fr.last_residual
         return out
 
     # -------------------------------------------------------------------- run
@@ -159,12 +156,12 @@ class Simulation:
                 obs.close(self)
         en = e.energy()
         # the energy scale: the largest entry of the ledger (what flowed through the system)
-        scale = max([abs(e.e0)] + [abs(en[k]) for k in ("kinetic", "potential", "released", "dissipated",
+        scale = max([abs(e.energy_at_start)] + [abs(en[k]) for k in ("kinetic", "potential", "released", "dissipated",
                                                           "heat", "gravity_work", "plate_work")] + [1e-300])
         done = e.step - start_step
         return RunSummary(done, e.dt_used[0] if done else e.dt, e.dt_used[1] if done else e.dt,
                           int((~e.bonds_alive()).sum()) - broken0, en["residual"], abs(en["residual"]) / scale,
-                          e.table.builds, wall, done * e.x.shape[0] / wall if wall > 0 else float("inf"),
+                          e.neighbour_builds(), wall, done * e.x.shape[0] / wall if wall > 0 else float("inf"),
                           log.summary())
 
 
@@ -175,26 +172,24 @@ class _SolveLog:
     is a RuntimeWarning naming the step and the residual (on every backend)."""
 
     def __init__(self, engine):
-        fr = getattr(engine, "friction", None)
-        stats = getattr(fr, "stats", None) if fr is not None else None
-        self.engine, self.on = engine, stats is not None and "last_iterations" in stats
+        fr = engine.friction_summary()
+        self.engine, self.on = engine, fr is not None and fr.law == "implicit"
         self.iterations, self.residuals, self.unconverged = array("q"), array("d"), 0
 
     def advance(self, n: int) -> None:
         if not self.on:
             self.engine.advance(n)
             return
-        fr = self.engine.friction
         for _ in range(n):
-            before = fr.stats["unconverged"]
+            before = self.engine.friction_summary().unconverged
             self.engine.advance(1)
-            st = fr.stats
-            self.iterations.append(st["last_iterations"])
-            self.residuals.append(st["last_residual"])
-            if st["unconverged"] > before:
+            st = self.engine.friction_summary()
+            self.iterations.append(st.last_iterations)
+            self.residuals.append(st.last_residual)
+            if st.unconverged > before:
                 self.unconverged += 1
                 warnings.warn(f"implicit friction: the solve did not converge at step {self.engine.step} "
-                              f"({st['last_iterations']} iterations, final residual {st['last_residual']:.3g} "
+                              f"({st.last_iterations} iterations, final residual {st.last_residual:.3g} "
                               f"of max bound)", RuntimeWarning, stacklevel=3)
 
     def summary(self) -> dict | None:

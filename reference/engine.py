@@ -25,7 +25,8 @@ import math
 
 import numpy as np
 
-from lattice_solid.errors import BlowUpError
+from lattice_solid.engine import (FrictionSummary, displacement_blowup, displacement_limit, first_dt,
+                                 initial_plate_velocities, ledger, nonfinite_blowup, pair_stress, plate_forces)
 
 from .body import DampingTerm, GravityTerm
 from .bonds import BondSet, BondTerm
@@ -34,8 +35,10 @@ from .forces import ForceContext
 from .friction import ImplicitFriction, SpringFriction
 from .neighbours import NeighbourTable
 from .plates import PlateSet
-from .space import Space
-from .timestep import adaptive_dt, stable_dt
+from lattice_solid.geometry.space import Space
+from lattice_solid.geometry.stability import stable_dt
+
+from .timestep import adaptive_dt
 from .walls import WallTerm
 
 
@@ -62,7 +65,9 @@ def build_terms(scene, bonds) -> list:
 
 
 class ReferenceEngine:
-    """The NumPy/SciPy model.  Holds the state; ``advance(n)`` runs n steps."""
+    """The NumPy/SciPy model, an ``lattice_solid.engine.Engine``.  Holds the state; ``advance(n)``
+    runs n steps.  Its parts are open to tests of the reference itself: ``table`` (the Verlet
+    table), ``bonds`` (BondSet), ``terms`` (the force terms), ``friction`` (the friction term)."""
 
     name = "reference"
 
@@ -85,18 +90,19 @@ class ReferenceEngine:
         self.friction = next((t for t in self.terms if t.kind == "friction"), None)
         self.plates = PlateSet(scene.plates, self.m) if scene.plates else None
         if self.plates is not None:
-            self.plates.initialise(self.v, self.m)
+            initial_plate_velocities(scene.plates, self.v, self.m)
         self.r0_min = 2.0 * float(self.radius.min())
         self.skin = p.alpha * self.r0_min
         self.dt_stable = stable_dt(scene)
         self.step, self.time = 0, 0.0
-        self.dt = min(p.dt, self.dt_stable) if p.adaptive_dt else p.dt
+        self.dt = first_dt(p, self.dt_stable)
         self.dt_used = [math.inf, 0.0]
         self.ledger = {"dissipated": 0.0, "gravity_work": 0.0, "plate_work": 0.0}
         self.failed = False
         self.table.build(self.x, 0)
         self._compute_forces()
-        self.e0 = self.energy()["total"]
+        self.energy_at_start = None
+        self.energy_at_start = self.energy()["total"]
 
     # ------------------------------------------------------------------ forces
     def _context(self, virial=False) -> ForceContext:
@@ -159,9 +165,8 @@ class ReferenceEngine:
         dx = dt * self.v
         move = np.einsum("ij,ij->i", dx, dx)
         worst = int(np.argmax(move))
-        if not move[worst] <= (0.5 * self.skin) ** 2:  # also catches NaN
-            self._fail(good, worst, "displacement in one step", math.sqrt(move[worst]) if np.isfinite(move[worst]) else move[worst],
-                       f"limit: half the skin, {0.5 * self.skin:.4g}")
+        if not move[worst] <= displacement_limit(self.skin) ** 2:  # also catches NaN
+            self._fail(good, displacement_blowup(self.step + 1, worst, math.sqrt(move[worst]), self.skin))
         self.x += dx
         self.table.disp += dx
         self.space.wrap_positions(self.x)
@@ -176,18 +181,20 @@ class ReferenceEngine:
             bad = ~(np.isfinite(self.F).all(axis=1) & np.isfinite(self.v).all(axis=1))
             i = int(np.argmax(bad))
             q = "force" if not np.isfinite(self.F[i]).all() else "velocity"
-            self._fail(good, i, q, (self.F if q == "force" else self.v)[i].tolist(), "must be finite")
+            self._fail(good, nonfinite_blowup(self.step, i, q, (self.F if q == "force" else self.v)[i]))
 
-    def _fail(self, good, particle, quantity, value, limit):
-        step = self.step + 1 if quantity == "displacement in one step" else self.step
+    def _fail(self, good, error):
+        """Put the last good state back (bonds broken and heat made in the failed step are undone
+        too) and raise ``error``, the step's BlowUpError."""
+        step = error.step
         self.x, self.v, self.F, self.ctx, self.time, self.ledger, bonds, friction = good
-        if bonds is not None:  # bonds broken and heat made in the failed step are undone too
+        if bonds is not None:
             self.bonds.restore(bonds, step)
         if friction is not None:
             self.friction.restore(friction)
         self.step = step - 1
         self.failed = True
-        raise BlowUpError(step, particle, quantity, value, limit)
+        raise error
 
     # -------------------------------------------------------------- observables
     def kinetic_energy(self) -> float:
@@ -195,17 +202,10 @@ class ReferenceEngine:
 
     def energy(self) -> dict:
         """Energies (non-dimensional): kinetic, each term's potential, the ledger, total, residual."""
-        e = {"kinetic": self.kinetic_energy()}
-        for name in ("bond", "contact", "wall", "friction"):
-            e[name] = float(self.ctx.potential.get(name, 0.0))
-        e["potential"] = e["bond"] + e["contact"] + e["wall"] + e["friction"]
-        e.update(self.ledger)
-        e["released"] = self.bonds.released if self.bonds is not None else 0.0
-        e["heat"] = self.friction.heat if self.friction is not None else 0.0
-        e["total"] = (e["kinetic"] + e["potential"] + e["released"] + e["dissipated"] + e["heat"]
-                      - e["gravity_work"] - e["plate_work"])
-        e["residual"] = e["total"] - getattr(self, "e0", e["total"])
-        return e
+        return ledger(self.kinetic_energy(), self.ctx.potential,
+                      self.bonds.released if self.bonds is not None else 0.0, self.ledger["dissipated"],
+                      self.friction.heat if self.friction is not None else 0.0, self.ledger["gravity_work"],
+                      self.ledger["plate_work"], self.energy_at_start)
 
     def stress(self) -> np.ndarray:
         """Pair (virial) stress tensor -sum_pairs (x_j - x_i) (x) f_j / V, tension > 0 (d, d): the
@@ -222,13 +222,13 @@ class ReferenceEngine:
             a, b = last["a"][pair], last["b"][pair]
             dx = self.space.displacement(self.x[a], self.x[b])
             ctx.virial -= np.einsum("pa,pb->ab", dx, last["force"][pair])
-        return ctx.virial / float(np.prod(self.space.extent(self.x, self.radius)))
+        return pair_stress(ctx.virial, self.space, self.x, self.radius)
 
     def plate_forces(self) -> dict:
-        return {} if self.plates is None else self.plates.forces_on(self.F)
+        return plate_forces(self.scene.plates, self.F)
 
     def contact_count(self) -> int:
-        c = getattr(self.ctx, "contacts", None)
+        c = self.ctx.contacts
         return 0 if c is None else len(c[0])
 
     def particle_heat(self) -> np.ndarray:
@@ -240,3 +240,39 @@ class ReferenceEngine:
 
     def bonds_alive(self) -> np.ndarray:
         return np.zeros(0, bool) if self.bonds is None else self.bonds.alive.copy()
+
+    def bonds_broken_at(self) -> np.ndarray:
+        return np.zeros(0, np.int64) if self.bonds is None else self.bonds.broken_at.copy()
+
+    def neighbour_builds(self) -> int:
+        return self.table.builds
+
+    def neighbour_build_steps(self) -> list:
+        return list(self.table.build_steps)
+
+    def neighbour_pairs(self) -> tuple:
+        return self.table.i.copy(), self.table.j.copy()
+
+    def friction_contacts(self) -> dict | None:
+        last = None if self.friction is None else self.friction.last
+        if last is None:
+            return None
+        keys = ("a", "b", "normal", "N", "force", "stuck") + (("stopping",) if "stopping" in last else ())
+        return {k: last[k].copy() for k in keys}
+
+    def friction_summary(self) -> FrictionSummary | None:
+        fr = self.friction
+        if fr is None:
+            return None
+        last = fr.last
+        pair = last["a"] >= 0 if last is not None else np.zeros(0, bool)
+        sliding = ~last["stuck"] if last is not None else np.zeros(0, bool)
+        counts = dict(law=self.params.friction, pair_contacts=int(pair.sum()), pair_sliding=int((sliding & pair).sum()),
+                      wall_contacts=int((~pair).sum()), wall_sliding=int((sliding & ~pair).sum()))
+        st = getattr(fr, "stats", None)
+        if st is None:
+            return FrictionSummary(**counts)
+        return FrictionSummary(**counts, solves=st["solves"], iterations=st["iterations"],
+                               max_iterations=st["max_iterations"], unconverged=st["unconverged"],
+                               last_iterations=st["last_iterations"], last_residual=st["last_residual"],
+                               seconds=st["seconds"])

@@ -27,7 +27,7 @@ class ForceContext:
     v: np.ndarray            # (N, d) velocities at which velocity-dependent forces are evaluated
     mass: np.ndarray         # (N,)
     radius: np.ndarray       # (N,)
-    space: object            # reference.space.Space
+    space: object            # lattice_solid.geometry.space.Space
     table: object            # reference.neighbours.NeighbourTable
     bonds: object            # reference.bonds.BondSet or None
     step: int = 0            # the step being computed (bonds record when they broke)
@@ -38,6 +38,9 @@ class ForceContext:
     forces: dict = field(default_factory=dict)     # kind -> (N, d) accumulator
     potential: dict = field(default_factory=dict)  # term name -> potential energy
     virial: np.ndarray | None = None               # (d, d) sum over pairs of r_ij (x) f_ij (tension > 0)
+    # written by the contact and wall terms for the friction term, which runs after them:
+    contacts: tuple | None = None  # touching pairs (i, j, dx, r, r0, normal force), contacts.ContactTerm
+    wall_contacts: list = field(default_factory=list)  # per wall (particles, normal, normal force), walls.WallTerm
 
 
 def scatter_pair_forces(F: np.ndarray, i: np.ndarray, j: np.ndarray, f: np.ndarray) -> None:

@@ -32,7 +32,7 @@ R = every other contact and the local damping D = sigma diag(W_EE):
 
 i.e. the global problem with the forces outside the extended block frozen at f^n (the exchange:
 u_free_E + W_ER f^n_R), plus the proximal term (g - f^n_E).D (g - f^n_E)/2, solved exactly by
-``friction.solve_bounded`` warm-started from f^n_E.  Then each contact takes the value computed
+``friction_solve.solve_bounded`` warm-started from f^n_E.  Then each contact takes the value computed
 by the block that owns it (the restricted update), not the copies its neighbours computed:
 
     f^(n+1)_c = g_b(c)_c,   b(c) = the owner of c.
@@ -88,7 +88,7 @@ released), runs to its iteration cap and finishes with projected Gauss-Seidel.  
 iteration still converges (it judges the global residual), only slower; such local solves are
 counted in ``stats["local_unconverged"]``.
 
-The static/dynamic hysteresis loop is ``friction.solve_coulomb``'s, unchanged:
+The static/dynamic hysteresis loop is ``friction_solve.solve_coulomb``'s, unchanged:
 ``solve_coulomb_schwarz`` hands it ``solve_schwarz`` as its inner convex solve.
 """
 from __future__ import annotations
@@ -99,7 +99,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import scipy.sparse as sp
 
-from .friction import natural_residual, project_discs, solve_bounded, solve_coulomb
+from .friction_solve import natural_residual, project_discs, solve_bounded, solve_coulomb
 
 DAMPING = 1e-3  # sigma of the proximal term (module docstring)
 LOCAL_TOL = 0.1  # the local solves' tolerance, relative to the outer one (module docstring)
@@ -250,7 +250,7 @@ def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f
 def solve_coulomb_schwarz(W, u_free, N, mu_stick, mu_dynamic, blocks, width=2, f0=None, tol=1e-10,
                           max_iterations=500, sliding0=None, mu_static=None, slip0=None, stopping0=None,
                           max_outer=200, workers=1, damping=DAMPING, stats=None):
-    """``friction.solve_coulomb`` (the static/dynamic hysteresis loop, unchanged) with
+    """``friction_solve.solve_coulomb`` (the static/dynamic hysteresis loop, unchanged) with
     ``solve_schwarz`` as its convex solve.  Same arguments and returns, plus the partition
     (``blocks``, ``width``) and the Schwarz options; its "iterations" are outer Schwarz
     iterations summed over the hysteresis passes.  ``sliding0`` still drives the hysteresis; as a
@@ -262,3 +262,28 @@ def solve_coulomb_schwarz(W, u_free, N, mu_stick, mu_dynamic, blocks, width=2, f
 
     return solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0, tol, max_iterations, sliding0, mu_static,
                          slip0, stopping0, inner=inner)
+
+
+PROXIMAL = 1e-6  # sigma of the proximal point iteration (solve_proximal)
+
+
+def solve_proximal(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sliding0=None, sigma=PROXIMAL):
+    """The convex problem of ``solve_bounded`` by proximal point iterations: from f^0 = f0,
+
+        f^(n+1) = argmin q(f) + (f - f^n).D (f - f^n)/2  over |f_c| <= bound_c,   D = sigma diag(W),
+
+    each solved by ``solve_bounded`` warm-started from f^n, until the natural residual of the
+    undamped problem is <= tol max(bound) (at least one iteration; at most ``max_iterations``).
+    Why: a jammed packing's stuck network is statically indeterminate (W singular on it), and an
+    undamped solve, whose stuck block then has only its 1e-12 compliance, amplifies round-off into
+    self-stress forces that push contacts out of their discs.  The damped problems are well
+    conditioned (sigma = 1e-6: each a few Newton iterations), self-stress modes stay at the warm
+    start's, and the other modes
+    converge by a factor sigma / (lambda + sigma) per iteration: 1-3 iterations a step.  The fixed
+    point is the undamped solution.  It is the one-block, no-overlap case of ``solve_schwarz``
+    (sigma there 1e-3, for the block iteration's sake); the
+    native one-block solve is this iteration too.  Returns f, Newton iterations, converged."""
+    C = len(u_free)
+    f, _, newton, ok = solve_schwarz(W, u_free, bound, [np.arange(C)], 0, tol, max_iterations, f0, 1, max_iterations,
+                                     sigma)
+    return f, newton, ok

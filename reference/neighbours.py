@@ -13,97 +13,10 @@ monodisperse form of the first test with d_(1) = d_(2)).
 """
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
-from .space import Space
-
-
-def brute_force_pairs(x, radius, alpha, space: Space):
-    """All pairs i < j with r_ij < (1 + alpha)(R_i + R_j), by the O(N^2) definition (test oracle)."""
-    i, j = np.triu_indices(len(x), k=1)
-    r = np.linalg.norm(space.displacement(x[i], x[j]), axis=1)
-    keep = r < (1.0 + alpha) * (radius[i] + radius[j])
-    return i[keep], j[keep], r[keep]
-
-
-def _grid(x, cutoff, space: Space):
-    """Cell origin, cell size and cell count per axis; cells are at least `cutoff` wide."""
-    d = x.shape[1]
-    lo, size, count = np.empty(d), np.empty(d), np.empty(d, dtype=np.int64)
-    for a in range(d):
-        if space.periodic[a]:
-            lo[a] = space.lower[a]
-            count[a] = max(1, int(space.lengths[a] // cutoff))
-            size[a] = space.lengths[a] / count[a]
-        else:
-            lo[a] = x[:, a].min()
-            span = x[:, a].max() - lo[a]
-            count[a] = int(span // cutoff) + 1
-            size[a] = cutoff
-    # A sparse cloud would make most cells empty: coarsen until cells are not wildly more than particles.
-    while np.prod(count) > max(8 * len(x), 64):
-        for a in range(d):
-            if count[a] > 1:
-                if space.periodic[a]:
-                    count[a] = max(1, count[a] // 2)
-                    size[a] = space.lengths[a] / count[a]
-                else:
-                    size[a] *= 2.0
-                    count[a] = int((x[:, a].max() - lo[a]) // size[a]) + 1
-    return lo, size, count
-
-
-def build_pairs(x, radius, alpha, space: Space):
-    """Pairs i < j with r_ij < (1 + alpha)(R_i + R_j), found in O(N) with a cell list.
-
-    Particles are binned into cells at least as wide as the largest cutoff, so every pair lies
-    in the same or an adjacent cell (3^d cells).  Cell contents are padded into a dense
-    (cells, max occupancy) table so each neighbour offset is one vectorised block.
-    Returns (i, j, r), sorted by (i, j)."""
-    n, d = x.shape
-    cutoff = (1.0 + alpha) * 2.0 * float(radius.max())
-    lo, size, count = _grid(x, cutoff, space)
-    coords = np.clip(((x - lo) // size).astype(np.int64), 0, count - 1)
-    cell = np.ravel_multi_index(coords.T, count)
-    order = np.argsort(cell, kind="stable")
-    occupancy = np.bincount(cell, minlength=int(np.prod(count)))
-    start = np.concatenate(([0], np.cumsum(occupancy)[:-1]))
-    sorted_cell = cell[order]
-    table = np.full((len(occupancy), int(occupancy.max())), -1, dtype=np.int64)
-    table[sorted_cell, np.arange(n) - start[sorted_cell]] = order
-
-    occupied = np.flatnonzero(occupancy)
-    occ_coords = np.stack(np.unravel_index(occupied, count), axis=1)
-    pi, pj = [], []
-    for offset in itertools.product((-1, 0, 1), repeat=d):
-        nc = occ_coords + np.array(offset)
-        valid = np.ones(len(nc), bool)
-        for a in range(d):
-            if space.periodic[a]:
-                nc[:, a] %= count[a]
-            else:
-                valid &= (nc[:, a] >= 0) & (nc[:, a] < count[a])
-        if not valid.any():
-            continue
-        a_cells = table[occupied[valid]]
-        b_cells = table[np.ravel_multi_index(nc[valid].T, count)]
-        ci = np.broadcast_to(a_cells[:, :, None], (len(a_cells), a_cells.shape[1], b_cells.shape[1]))
-        cj = np.broadcast_to(b_cells[:, None, :], ci.shape)
-        mask = (ci >= 0) & (cj >= 0) & (ci < cj)
-        pi.append(ci[mask])
-        pj.append(cj[mask])
-    i = np.concatenate(pi) if pi else np.zeros(0, np.int64)
-    j = np.concatenate(pj) if pj else np.zeros(0, np.int64)
-    if np.any(space.periodic & (count < 3)):  # two offsets can reach the same cell: drop repeats
-        key = np.unique(i * n + j)
-        i, j = key // n, key % n
-    r = np.linalg.norm(space.displacement(x[i], x[j]), axis=1)
-    keep = r < (1.0 + alpha) * (radius[i] + radius[j])
-    i, j, r = i[keep], j[keep], r[keep]
-    o = np.lexsort((j, i))
-    return i[o], j[o], r[o]
+from lattice_solid.geometry.pairs import build_pairs
+from lattice_solid.geometry.space import Space
 
 
 class NeighbourTable:

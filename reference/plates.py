@@ -7,6 +7,7 @@ For each plate and axis a:
 
 The plate's constraint forces do work; the engine books it as ``plate_work`` from the exact
 kinetic-energy change of the plate's particles minus the work of the model's own forces on them.
+The initial velocities and the plate forces are lattice_solid.engine's (the same for every backend).
 """
 from __future__ import annotations
 
@@ -23,13 +24,6 @@ class PlateSet:
         self.mask = np.zeros(len(mass), bool)
         for idx in self.index:
             self.mask[idx] = True
-
-    def initialise(self, v: np.ndarray, mass: np.ndarray) -> None:
-        """Impose the plate velocities on the initial state (force axes: the group's mean)."""
-        for idx, vel, val in zip(self.index, self.velocity_axes, self.value):
-            v[np.ix_(idx, np.flatnonzero(vel))] = val[vel]
-            for a in np.flatnonzero(~vel):
-                v[idx, a] = np.sum(mass[idx] * v[idx, a]) / mass[idx].sum()
 
     def constrain(self, v_new: np.ndarray, v_old: np.ndarray, F: np.ndarray, half_dt: float) -> None:
         """Overwrite the plate particles' kicked velocities with the driven ones (in place)."""
@@ -48,7 +42,3 @@ class PlateSet:
             for a in range(inv_m.shape[1]):
                 inv_m[idx, a] = 0.0 if vel[a] else 1.0 / M
         return inv_m
-
-    def forces_on(self, F: np.ndarray) -> dict:
-        """Total force of the model on each plate (excluding its drive), by plate name."""
-        return {name: F[idx].sum(axis=0) for name, idx in zip(self.names, self.index)}

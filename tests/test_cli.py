@@ -14,6 +14,7 @@ from lattice_solid import cli, read_h5md
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
+FIXTURES = ROOT / "tests" / "fixtures"
 
 BLOWUP_TOML = """
 dim = 2
@@ -68,7 +69,7 @@ def _one_error_line(err: str) -> str:
 
 def test_bad_scene_exits_2_names_the_field_and_creates_no_file(tmp_path, capsys):
     out = tmp_path / "bad.h5"
-    rc = cli.main(["run", str(EXAMPLES / "bad_scene.toml"), "--steps", "10", "--out", str(out), "--no-progress"])
+    rc = cli.main(["run", str(FIXTURES / "bad_scene.toml"), "--steps", "10", "--out", str(out), "--no-progress"])
     captured = capsys.readouterr()
     assert rc == 2
     line = _one_error_line(captured.err)
@@ -149,7 +150,7 @@ def test_scene_command(capsys):
     for part in ("2D scene", "384 particles", "bonds", "top (24 particles", "force -0.5", "periodic axes: x",
                  "dt = 0.05", "stability bound"):
         assert part in text, part
-    assert cli.main(["scene", str(EXAMPLES / "bad_scene.toml")]) == 2
+    assert cli.main(["scene", str(FIXTURES / "bad_scene.toml")]) == 2
     assert "params.k_bond" in _one_error_line(capsys.readouterr().err)
 
 
@@ -225,14 +226,14 @@ def test_python_dash_m(tmp_path):
                          timeout=60, cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert "--steps" in res.stdout
-    res = subprocess.run([sys.executable, "-m", "lattice_solid", "run", str(EXAMPLES / "bad_scene.toml"),
+    res = subprocess.run([sys.executable, "-m", "lattice_solid", "run", str(FIXTURES / "bad_scene.toml"),
                           "--steps", "5", "--out", str(tmp_path / "x.h5")], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2
     assert res.stderr.startswith("error: params.k_bond")
     assert not (tmp_path / "x.h5").exists()
 
 
-@pytest.mark.parametrize("example", sorted(p.name for p in EXAMPLES.glob("*.toml") if p.name != "bad_scene.toml"))
+@pytest.mark.parametrize("example", sorted(p.name for p in EXAMPLES.glob("*.toml")))
 def test_every_example_runs_on_native_like_the_reference(example, tmp_path, capsys):
     """`lsm run --backend native` works on every example, and its written frames agree with the
     reference's (short runs: 20 steps, positions to 1e-9 relative)."""

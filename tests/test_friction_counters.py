@@ -13,18 +13,17 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 @pytest.mark.parametrize("backend", ["reference", "native"])
 def test_summary_counts_every_solve(backend):
     sim = Simulation(load_scene(EXAMPLES / "gouge2d_shear.toml"), backend=backend)
-    fr = sim.engine.friction
-    before = fr.stats["iterations"]
+    before = sim.engine.friction_summary().iterations
     summary = sim.run(60)
-    f = summary.friction
+    f, fr = summary.friction, sim.engine.friction_summary()
     assert f["solves"] == 60 and f["unconverged"] == 0
-    assert 1 <= f["iterations_median"] <= f["iterations_max"] <= fr.stats["max_iterations"]
+    assert 1 <= f["iterations_median"] <= f["iterations_max"] <= fr.max_iterations
     # every solve makes at least one iteration, and the largest is among them
-    assert fr.stats["iterations"] - before >= f["iterations_max"] + 59
+    assert fr.iterations - before >= f["iterations_max"] + 59
     assert 0.0 <= f["worst_residual"] <= sim.scene.params.friction_tolerance
     assert any(line.startswith("friction solves") for line in summary.lines())
     obs = sim.observables()
-    assert obs["friction_solve_iterations"] == fr.stats["last_iterations"] >= 1
+    assert obs["friction_solve_iterations"] == fr.last_iterations >= 1
     assert 0.0 <= obs["friction_residual"] <= sim.scene.params.friction_tolerance
 
 
@@ -50,7 +49,7 @@ def test_circle_minimiser_is_the_best_point_on_the_circle():
     -A^-1 r lies outside the circle, for random SPD blocks, loads and bounds."""
     import numpy as np
 
-    from lattice_solid.reference.friction import circle_minimiser
+    from lattice_solid.reference.friction_solve import circle_minimiser
     rng = np.random.default_rng(4)
     angles = np.linspace(0.0, 2.0 * np.pi, 20001)
     ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)

@@ -17,9 +17,10 @@ from hypothesis import HealthCheck, assume, given, settings, strategies as st
 
 from lattice_solid import Params, Simulation
 from lattice_solid.errors import SceneError
-from lattice_solid.reference.friction import contact_jacobian, solve_bounded, solve_coulomb, tangent_basis
-from lattice_solid.reference.friction_schwarz import (contact_graph, natural_residual, overlap, partition_contacts,
-                                                      solve_coulomb_schwarz, solve_schwarz)
+from lattice_solid.reference.friction import contact_jacobian, tangent_basis
+from lattice_solid.reference.friction_schwarz import (contact_graph, overlap, partition_contacts, solve_coulomb_schwarz,
+                                                      solve_schwarz)
+from lattice_solid.reference.friction_solve import natural_residual, solve_bounded, solve_coulomb
 from lattice_solid.verification.schwarz_cases import end_slip, sheared_layer_problems, sheared_layer_scene
 
 TOL = 1e-10  # the Schwarz runs stop at a natural residual of 1e-10 max(bound), the default (the global

@@ -15,7 +15,7 @@ import pytest
 from lattice_solid import BlowUpError, Box, Params, Recorder, Scene, Simulation, Wall
 from lattice_solid import fcc_lattice, triangular_lattice
 from lattice_solid.backends import available, engine_class
-from lattice_solid.scene import load_scene
+from lattice_solid.scene_file import load_scene
 
 from pathlib import Path
 
@@ -87,15 +87,11 @@ def assert_same(ref, nat, where="", rel_F=REL, states=True):
     assert ref.step == nat.step and ref.time == pytest.approx(nat.time, rel=1e-14)
     assert np.array_equal(ref.bonds_alive(), nat.bonds_alive()), f"{where}: broken bonds differ"
     assert ref.contact_count() == nat.contact_count(), f"{where}: contact counts differ"
-    assert ref.table.builds == nat.table.builds, f"{where}: neighbour rebuilds differ"
-    if ref.bonds is not None:
-        assert np.array_equal(ref.bonds.broken_at, nat.bonds.broken_at), f"{where}: bonds broke at other steps"
-    if states and ref.friction is not None and ref.friction.last is not None:  # stick / slip states
-        last = ref.friction.last
-        wall = last["a"] < 0
-        got = nat.friction.counts()
-        want = {"pairs": int((~wall).sum()), "pairs_sliding": int((~last["stuck"] & ~wall).sum()),
-                "walls": int(wall.sum()), "walls_sliding": int((~last["stuck"] & wall).sum())}
+    assert ref.neighbour_builds() == nat.neighbour_builds(), f"{where}: neighbour rebuilds differ"
+    assert np.array_equal(ref.bonds_broken_at(), nat.bonds_broken_at()), f"{where}: bonds broke at other steps"
+    if states and ref.friction_contacts() is not None:  # stick / slip states
+        keys = ("pair_contacts", "pair_sliding", "wall_contacts", "wall_sliding")
+        want, got = ({k: getattr(e.friction_summary(), k) for k in keys} for e in (ref, nat))
         assert got == want, f"{where}: friction states {got} != {want}"
     ea, eb = ref.energy(), nat.energy()
     scale = max(abs(ea["total"]), abs(ea["kinetic"]), abs(ea["potential"]), 1e-300)
@@ -131,10 +127,9 @@ def test_spring_friction_heat_and_states():
         ref.advance(10)
         nat.advance(10)
         assert_same(ref, nat, f"friction step {ref.step}")
-    assert ref.friction.heat > 0
-    assert nat.friction.counts()["pairs_sliding"] + nat.friction.counts()["walls_sliding"] >= 0
-    assert nat.friction.heat == pytest.approx(ref.friction.heat, rel=1e-10)
-    np.testing.assert_allclose(nat.friction.heat_particle, ref.friction.heat_particle, rtol=1e-9, atol=1e-15)
+    assert ref.energy()["heat"] > 0
+    assert nat.energy()["heat"] == pytest.approx(ref.energy()["heat"], rel=1e-10)
+    np.testing.assert_allclose(nat.particle_heat(), ref.particle_heat(), rtol=1e-9, atol=1e-15)
 
 
 # ----------------------------------------------------------------------------- hypothesis
@@ -188,7 +183,7 @@ def test_random_scenes_agree_step_by_step(scene):
 def _state_bytes(e):
     en = e.energy()
     return (e.x.tobytes(), e.v.tobytes(), e.F.tobytes(), e.bonds_alive().tobytes(), e.stress().tobytes(),
-            np.array([en[k] for k in sorted(en)]).tobytes(), e.table.builds, e.contact_count())
+            np.array([en[k] for k in sorted(en)]).tobytes(), e.neighbour_builds(), e.contact_count())
 
 
 @pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring"])
@@ -205,7 +200,7 @@ def test_thread_count_independence(kind):
     one.advance(steps)
     two.advance(steps)
     assert _state_bytes(one) == _state_bytes(two)
-    assert one.table.builds > 1 or (~one.bonds_alive()).sum() > 0
+    assert one.neighbour_builds() > 1 or (~one.bonds_alive()).sum() > 0
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -248,7 +243,7 @@ def test_gather_touching_flags_follow_the_pair_pass(dim, walls):
         assert e.core.check_lists() & (8 | 16) == 0  # (16: the near list's bound holds too)
         # the hook remade the list (the same one): the flags stand, so the friction virial too
         np.testing.assert_array_equal(e.stress(), before)
-    assert e.table.builds > 3 and len(seen) > 10 and max(seen) > 20
+    assert e.neighbour_builds() > 3 and len(seen) > 10 and max(seen) > 20
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -272,7 +267,7 @@ def test_near_list_keeps_every_contact(dim):
         assert nat.core.check_lists() & 16 == 0, f"step {nat.step}: a candidate outside the near list is too close"
         made.add(nat.contact_count())
     s = nat.core.scalars()
-    assert s["near_uses"] > s["near_refreshes"] > nat.table.builds  # walked most steps, refreshed between builds
+    assert s["near_uses"] > s["near_refreshes"] > nat.neighbour_builds()  # walked most steps, refreshed between builds
     assert len(made) > 5 and max(made) > 5
 
 
@@ -291,7 +286,7 @@ def test_friction_record_matches_reference(dim, friction):
     for _ in range(6):
         ref.advance(10)
         nat.advance(10)
-        want, got = ref.friction.last, nat.friction.last
+        want, got = ref.friction_contacts(), nat.friction_contacts()
         o1 = np.lexsort((want["normal"][:, 0], want["b"], want["a"]))
         o2 = np.lexsort((got["normal"][:, 0], got["b"], got["a"]))
         for key in ("a", "b", "stuck") + (("stopping",) if friction == "implicit" else ()):
@@ -323,8 +318,8 @@ def test_fused_kick_drift_same_bits(kind):
     for _ in range(400):
         stepped.advance(1)
     assert _state_bytes(fused) == _state_bytes(stepped)
-    assert fused.ledger == stepped.ledger
-    assert fused.table.builds > 1 or (~fused.bonds_alive()).sum() > 0
+    assert fused.energy() == stepped.energy()
+    assert fused.neighbour_builds() > 1 or (~fused.bonds_alive()).sum() > 0
 
 
 @pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring"])
@@ -349,7 +344,7 @@ def test_fused_force_pass_over_several_blocks_matches_reference(kind):
         assert _state_bytes(one) == _state_bytes(three)
     if kind == "lattice_fracture":
         broken = ~ref.bonds_alive()
-        assert broken.sum() > 20 and len(np.unique(ref.bonds.broken_at[broken])) > 3  # breaks on several steps
+        assert broken.sum() > 20 and len(np.unique(ref.bonds_broken_at()[broken])) > 3  # breaks on several steps
     else:
         assert ref.contact_count() > 100  # the gather sums many contacts across block boundaries
 
@@ -537,9 +532,9 @@ def test_force_stage_blow_up_keeps_friction_read_outs(friction):
     if friction == "spring":  # (the implicit solve of a system with W ~ 1e318 turns every force into NaN
         assert str(errors[0]) == str(errors[1])  # at once: which particle is reported first is arbitrary)
     ref, nat = engines
-    assert ref.friction.heat_particle.sum() > 0
-    np.testing.assert_allclose(nat.friction.heat_particle, ref.friction.heat_particle, rtol=1e-10, atol=1e-16)
-    assert nat.friction.heat == pytest.approx(ref.friction.heat, rel=1e-12)
+    assert ref.particle_heat().sum() > 0
+    np.testing.assert_allclose(nat.particle_heat(), ref.particle_heat(), rtol=1e-10, atol=1e-16)
+    assert nat.energy()["heat"] == pytest.approx(ref.energy()["heat"], rel=1e-12)
     with np.errstate(all="ignore"):
         assert_same(ref, nat, "after the blow-up")
 

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from lattice_solid import Simulation
-from lattice_solid.scene import load_scene
+from lattice_solid.scene_file import load_scene
 from lattice_solid.errors import SceneError
 
 native = pytest.importorskip("lattice_solid.native_engine")
@@ -88,10 +88,9 @@ def test_implicit_native_matches_reference(name):
     def check(where):
         assert_same(ref, nat, where, rel_F(scene), states=exact)
         if not exact:
-            last, got = ref.friction.last, nat.friction.counts()
-            assert got["pairs"] == int((last["a"] >= 0).sum())
-            want = int((~last["stuck"] & (last["a"] >= 0)).sum())
-            assert abs(got["pairs_sliding"] - want) <= 0.02 * got["pairs"] + 1, (where, got, want)
+            want, got = ref.friction_summary(), nat.friction_summary()
+            assert got.pair_contacts == want.pair_contacts
+            assert abs(got.pair_sliding - want.pair_sliding) <= 0.02 * got.pair_contacts + 1, (where, got, want)
 
     check(f"{name} at start")
     sliding = 0
@@ -100,17 +99,17 @@ def test_implicit_native_matches_reference(name):
         ref.advance(10)
         nat.advance(10)
         check(f"{name} step {ref.step}")
-        sliding += int((~ref.friction.last["stuck"]).sum())
+        sliding += ref.friction_summary().sliding
     assert sliding > 0, "the case should have sliding contacts"
-    assert ref.friction.heat > 0 and nat.friction.heat == pytest.approx(ref.friction.heat, rel=1e-9)
-    np.testing.assert_allclose(nat.friction.heat_particle, ref.friction.heat_particle, rtol=1e-8, atol=1e-15)
+    assert ref.energy()["heat"] > 0 and nat.energy()["heat"] == pytest.approx(ref.energy()["heat"], rel=1e-9)
+    np.testing.assert_allclose(nat.particle_heat(), ref.particle_heat(), rtol=1e-8, atol=1e-15)
     np.testing.assert_allclose(nat.stress(), ref.stress(), rtol=1e-7, atol=1e-12)
     for k, f in ref.plate_forces().items():
         np.testing.assert_allclose(nat.plate_forces()[k], f, rtol=1e-8, atol=1e-12)
-    assert nat.friction.stats["unconverged"] == 0
+    assert nat.friction_summary().unconverged == 0
     if scene.params.friction_subdomains is not None:  # the same outer iteration: the same counts, up to
         # a solve that ends just either side of the tolerance
-        n_its, r_its = nat.friction.stats["iterations"], ref.friction.stats["iterations"]
+        n_its, r_its = nat.friction_summary().iterations, ref.friction_summary().iterations
         assert abs(n_its - r_its) <= max(2, 0.02 * r_its), (n_its, r_its)
 
 
@@ -141,9 +140,10 @@ def test_implicit_thread_count_independence():
     one.advance(300)
     two.advance(300)
     assert _state_bytes(one) == _state_bytes(two)
-    assert one.friction.stats == {**two.friction.stats, "seconds": one.friction.stats["seconds"]}
-    assert one.friction.heat > 0 and one.friction.counts()["pairs_sliding"] > 0  # friction is at work
-    assert one.friction.stats["iterations"] > one.friction.stats["solves"]  # several outer iterations
+    s1, s2 = one.friction_summary(), two.friction_summary()
+    assert s1 == dataclasses.replace(s2, seconds=s1.seconds)
+    assert one.energy()["heat"] > 0 and s1.pair_sliding > 0  # friction is at work
+    assert s1.iterations > s1.solves  # several outer iterations
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -161,7 +161,7 @@ def test_subdomain_solve_reaches_the_global_solution(dim):
     scale = float(np.abs(a.v).max())
     assert float(np.abs(a.v - b.v).max()) <= 1e-9 * scale
     assert float(np.abs(a.x - b.x).max()) <= 1e-9 * float(np.abs(a.x).max())
-    assert b.friction.stats["iterations"] > b.friction.stats["solves"]
+    assert b.friction_summary().iterations > b.friction_summary().solves
 
 
 def test_overlap_width_cuts_outer_iterations():
@@ -172,8 +172,8 @@ def test_overlap_width_cuts_outer_iterations():
     for width in (1, 2, 4):
         e = NativeEngine(with_params(scene, friction_overlap=width))
         e.advance(150)
-        assert width < 2 or e.friction.stats["unconverged"] == 0
-        its[width] = e.friction.stats["iterations"]
+        assert width < 2 or e.friction_summary().unconverged == 0
+        its[width] = e.friction_summary().iterations
     assert its[1] > its[2] > its[4], its
 
 

@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 
 from lattice_solid import Params, Simulation, triangular_lattice, fcc_lattice
-from lattice_solid.scene import Plate, load_scene
+from lattice_solid.scene import Plate
+from lattice_solid.scene_file import load_scene
 
 native = pytest.importorskip("lattice_solid.native_engine")
 if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
@@ -74,7 +75,7 @@ def test_long_run_fracture_stays_trajectory_equal(build, steps):
         scale = float(np.abs(ref.v).max())
         assert float(np.abs(ref.x - nat.x).max()) <= 1e-9, f"positions separated at step {ref.step}"
         assert float(np.abs(ref.v - nat.v).max()) <= 1e-8 * scale, f"velocities separated at step {ref.step}"
-        assert np.array_equal(ref.bonds.broken_at, nat.bonds.broken_at), f"bonds broke differently by {ref.step}"
+        assert np.array_equal(ref.bonds_broken_at(), nat.bonds_broken_at()), f"bonds broke differently by {ref.step}"
         assert ref.contact_count() == nat.contact_count(), f"contact counts differ at step {ref.step}"
         peak = [max(peak[0], abs(ref.plate_forces()["top"][-1])), max(peak[1], abs(nat.plate_forces()["top"][-1]))]
     broken = int((~ref.bonds_alive()).sum())
@@ -116,7 +117,7 @@ def macroscopic(scene, backend="native"):
     for _ in range(STEPS // EVERY):
         e.advance(EVERY)
         o = sim.observables()  # the quantities a user's writer records
-        rows.append([o["macroscopic_friction"], o["sliding_contacts"], o["contacts"], e.friction.heat,
+        rows.append([o["macroscopic_friction"], o["sliding_contacts"], o["contacts"], o["heat"],
                      float(e.x[top, 1].mean()), o["kinetic"]])
     rows = np.array(rows)
     w = WINDOW // EVERY

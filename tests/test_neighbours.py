@@ -5,8 +5,9 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from lattice_solid import Simulation, triangular_lattice
-from lattice_solid.reference.neighbours import NeighbourTable, brute_force_pairs, build_pairs, rebuild_required
-from lattice_solid.reference.space import Space
+from lattice_solid.geometry.pairs import brute_force_pairs, build_pairs
+from lattice_solid.reference.neighbours import NeighbourTable, rebuild_required
+from lattice_solid.geometry.space import Space
 
 SETTINGS = settings(max_examples=60, deadline=None, derandomize=True, database=None,
                     suppress_health_check=list(HealthCheck))
@@ -176,9 +177,10 @@ def test_engine_table_counts_rebuilds():
     s = triangular_lattice(6, 6, periodic=(True, True), random_velocity=0.2, seed=1)
     sim = Simulation(s)
     sim.run(100)
-    t = sim.engine.table
-    assert t.builds == len(t.build_steps) >= 2
-    assert t.build_steps == sorted(t.build_steps) and t.build_steps[0] == 0
+    e = sim.engine
+    steps = e.neighbour_build_steps()
+    assert e.neighbour_builds() == len(steps) >= 2
+    assert steps == sorted(steps) and steps[0] == 0
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -209,7 +211,7 @@ def test_native_table_matches_brute_force(cloud):
     box = Box(space.lower, space.lower + space.lengths, space.periodic) if space.any_periodic else None
     scene = Scene(dim=dim, position=x, radius=radius, mass=radius ** dim, velocity=np.zeros_like(x),
                   params=Params(alpha=alpha, overlap_tolerance=1.0, check_stability=False), box=box)
-    table = native.NativeEngine(scene).table
+    ti, tj = native.NativeEngine(scene).neighbour_pairs()
     bi, bj, _ = brute_force_pairs(x, radius, alpha, space)
-    assert np.array_equal(table.i, bi) and np.array_equal(table.j, bj), (
-        f"native table {len(table.i)} pairs, brute force {len(bi)}")
+    assert np.array_equal(ti, bi) and np.array_equal(tj, bj), (
+        f"native table {len(ti)} pairs, brute force {len(bi)}")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from lattice_solid import Box, Params, Plate, Scene, SceneError, Wall, load_scene, save_scene, triangular_lattice
-from lattice_solid.scene import scene_from_dict, scene_to_dict
+from lattice_solid.scene_file import scene_from_dict, scene_to_dict
 
 
 def dimer(**kw):
@@ -206,7 +206,5 @@ def test_toml_round_trip(tmp_path):
 def test_example_bad_scene_names_the_field():
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "examples" / "bad_scene.toml"
-    if not path.exists():
-        pytest.skip("examples/bad_scene.toml not present")
+    path = Path(__file__).resolve().parent / "fixtures" / "bad_scene.toml"
     expect(lambda: load_scene(path), "params.k_bond", "> 0")

@@ -235,7 +235,7 @@ def coulomb_limits(backend):
         worst = 0.0
         for _ in range(40):
             sim.run(1)
-            last = sim.engine.friction.last
+            last = sim.engine.friction_contacts()
             if last is None or len(last["a"]) == 0:
                 continue
             N, fmag = last["N"], np.linalg.norm(last["force"], axis=1)
@@ -341,7 +341,7 @@ def _enumerate_2d(W, u_free, N, mu_stick, mu_d):
       only="it tests the reference's Newton solver on random contact networks directly (no simulation); the native solve is held to the reference's solutions in tests/test_native_implicit.py")
 def newton_vs_oracles(backend):
     from hypothesis import given, strategies as st
-    from lattice_solid.reference.friction import solve_coulomb, solve_pgs
+    from lattice_solid.reference.friction_solve import solve_coulomb, solve_pgs
     stats = {"worst": 0.0, "networks": 0, "max_iterations": 0}
 
     @hypothesis_settings(25)

@@ -87,8 +87,8 @@ STEP = 290  # a step whose network is statically indeterminate and where the und
       backends=("reference",),
       only="it runs the reference's Schwarz solver on a recorded contact system directly; the native core's subdomain solve is held to the global solution in tests/test_native_implicit.py")
 def friction_schwarz_overlap(backend):
-    from lattice_solid.reference.friction import solve_bounded
-    from lattice_solid.reference.friction_schwarz import natural_residual, partition_contacts, solve_schwarz
+    from lattice_solid.reference.friction_schwarz import partition_contacts, solve_schwarz
+    from lattice_solid.reference.friction_solve import natural_residual, solve_bounded
 
     p = sheared_layer_problems(steps=STEP - 1, count=1)[0]
     W, u_free, bound, f0 = p["W"], p["u_free"], p["bound"], p["f0"]

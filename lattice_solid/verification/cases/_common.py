@@ -99,7 +99,7 @@ def crossings(t, y):
 # ============================================================================ physics oracles
 def bond_vectors(scene, x=None):
     """Unit vectors and lengths of the scene's bonds (minimum image)."""
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.space import Space
 
     x = scene.position if x is None else x
     b = scene.bonds
@@ -146,28 +146,38 @@ def shadow_bound(w_max: float, dt: float) -> float:
     return x / (1.0 - x)
 
 
+def _live_bonds(engine):
+    """(i, j, r0) of the intact bonds, from the scene and the engine's bonds_alive()."""
+    sc = engine.scene
+    if not len(sc.bonds):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    alive = engine.bonds_alive()
+    return sc.bonds[alive, 0], sc.bonds[alive, 1], sc.bond_r0()[alive]
+
+
 def pair_force_sum(engine) -> float:
-    """Sum over interacting pairs of |f_pair|_1: the scale of the round-off in the force sums."""
+    """Sum over interacting pairs of |f_pair|_1: the scale of the round-off in the force sums.
+    Pairs come from the scene and the state (the cell-list pair search), not from engine internals."""
+    from lattice_solid.geometry.pairs import build_pairs
+    from lattice_solid.geometry.space import Space
+
     total = 0.0
     x, v, m = engine.x, engine.v, engine.m
-    sp = engine.space
-    bs = engine.bonds
-    if bs is not None and bs.count:
-        dx = sp.displacement(x[bs.li], x[bs.lj])
+    sp = Space.of(engine.scene)
+    p = engine.scene.params
+    bi, bj, br0 = _live_bonds(engine)
+    if len(bi):
+        dx = sp.displacement(x[bi], x[bj])
         r = np.linalg.norm(dx, axis=1)
-        total += float(np.sum(bs.k * np.abs(r - bs.lr0) / r * np.abs(dx).sum(axis=1)))
-    t = engine.table
-    unb = t.bond < 0
-    if bs is not None and len(bs.alive):
-        unb |= ~bs.alive[np.maximum(t.bond, 0)]
-    i, j, r0 = t.i[unb], t.j[unb], t.r0[unb]
-    dx = sp.displacement(x[i], x[j])
-    r = np.linalg.norm(dx, axis=1)
-    c = r < r0
-    if c.any():
-        p = engine.params
+        total += float(np.sum(p.k_bond * np.abs(r - br0) / r * np.abs(dx).sum(axis=1)))
+    i, j, r = build_pairs(x, engine.radius, 0.0, sp)  # touching: r < R_i + R_j
+    n = len(x)
+    bonded = np.isin(i * n + j, np.minimum(bi, bj) * n + np.maximum(bi, bj))
+    i, j, r = i[~bonded], j[~bonded], r[~bonded]
+    if len(i):
         zeta = p.damping_ratio()
-        i, j, dx, r, r0 = i[c], j[c], dx[c], r[c], r0[c]
+        r0 = engine.radius[i] + engine.radius[j]
+        dx = sp.displacement(x[i], x[j])
         mag = p.k_contact * (r0 - r)
         if zeta > 0:
             meff = m[i] * m[j] / (m[i] + m[j])
@@ -177,10 +187,10 @@ def pair_force_sum(engine) -> float:
 
 
 def max_degree(engine) -> int:
-    bs = engine.bonds
-    deg = np.bincount(np.concatenate([engine.table.i, engine.table.j]), minlength=len(engine.x))
-    if bs is not None and bs.count:
-        deg = deg + np.bincount(np.concatenate([bs.li, bs.lj]), minlength=len(engine.x))
+    """The most pairs (tabled neighbours and intact bonds) a particle takes part in."""
+    i, j = engine.neighbour_pairs()
+    bi, bj, _ = _live_bonds(engine)
+    deg = np.bincount(np.concatenate([i, j, bi, bj]), minlength=len(engine.x))
     return int(deg.max()) if len(deg) else 0
 
 
@@ -188,7 +198,7 @@ def random_packing(rng, n, dim, radius_range, box_length, periodic, min_gap):
     """Random sequential placement of n discs/spheres in a cube of side box_length: each new
     centre is at least (1 - min_gap)(R_i + R_j) from the others (minimum image on periodic axes).
     Returns positions, radii (it places fewer than n when the box is full)."""
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.space import Space
 
     space = Space(np.zeros(dim), np.full(dim, float(box_length)), np.asarray(periodic, bool))
     radius = rng.uniform(radius_range[0], radius_range[1], n)

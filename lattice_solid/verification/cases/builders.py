@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from lattice_solid import fcc_lattice, triangular_lattice
-from lattice_solid.reference.space import Space
+from lattice_solid.geometry.space import Space
 
 from ..registry import check
 from ._common import case, require

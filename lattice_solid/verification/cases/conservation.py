@@ -58,7 +58,7 @@ def _track(scene, steps, angular=False):
     record(sim, steps, obs)
     st["broken"] = int((~e.bonds_alive()).sum())
     st["bonds"] = len(e.bonds_alive())
-    st["rebuilds"] = e.table.builds
+    st["rebuilds"] = e.neighbour_builds()
     return st
 
 
@@ -137,8 +137,8 @@ def _random_scene(seed, dim, n, periodic, spread, restitution, bond_fraction, wa
     L = max(2.0 * (2 * rmax * 1.3) + 0.1, (n * (2 * rmax) ** dim * 0.9) ** (1.0 / dim))  # > twice the cutoff
     x, radius = random_packing(rng, n, dim, (0.5 * (1 - spread), rmax), L, periodic if any(periodic) else [False] * dim, 0.3)
     n = len(x)
-    from lattice_solid.reference.neighbours import brute_force_pairs
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.pairs import brute_force_pairs
+    from lattice_solid.geometry.space import Space
 
     space = Space(np.zeros(dim), np.full(dim, L), np.asarray(periodic, bool))
     i, j, r = brute_force_pairs(x, radius, 0.25, space)
@@ -233,7 +233,7 @@ def newton_third_law(backend: str):
 # ============================================================================ force-law oracle
 def oracle_forces(scene, x, v, alive):
     """The documented force laws (README of each reference module), evaluated pair by pair."""
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.space import Space
 
     p = scene.params
     n, d = x.shape
@@ -329,7 +329,7 @@ def force_law_oracle(backend: str):
 def force_is_gradient(backend: str):
     from hypothesis import given, strategies as st
 
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.space import Space
 
     stats = {"worst_gradient_error": 0.0, "examples": 0}
     h = 1e-6

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from lattice_solid import Params, Wall, fcc_lattice, triangular_lattice
-from lattice_solid.reference.timestep import stable_dt
+from lattice_solid.geometry.stability import stable_dt
 
 from ..registry import check, check_at_most
 from ._common import case, loglog_slope, omega_max, record, require, shadow_bound, simulation, within
@@ -57,7 +57,7 @@ def energy_drift_order(backend: str):
     for dt in DRIFT_DTS:
         scene = _lattice_2d(dt)
         sim, t, res, _ = _residual_history(scene, int(round(DRIFT_T / dt)))
-        e0 = sim.engine.e0
+        e0 = sim.engine.energy_at_start
         errs.append(float(np.abs(res).max() / e0))
         bounds.append(shadow_bound(w, dt))
         q = len(res) // 4
@@ -94,9 +94,9 @@ def energy_bound_3d(backend: str):
     scene = fcc_lattice(3, 3, 3, random_velocity=0.03, seed=4, params=Params(dt=dt))
     w = omega_max(scene)
     sim, t, res, _ = _residual_history(scene, 600)
-    rel = float(np.abs(res).max() / sim.engine.e0)
+    rel = float(np.abs(res).max() / sim.engine.energy_at_start)
     bound = shadow_bound(w, dt)
-    return check_at_most(rel, bound, series={"(E_n - E_0) / E_0": (t.tolist(), (res / sim.engine.e0).tolist())},
+    return check_at_most(rel, bound, series={"(E_n - E_0) / E_0": (t.tolist(), (res / sim.engine.energy_at_start).tolist())},
                          xlabel="time", ylabel="relative energy residual",
                          details={"w_max": w, "dt": dt, "particles": scene.n, "bonds": len(scene.bonds)})
 
@@ -111,7 +111,7 @@ def energy_bound_3d(backend: str):
       expected="bounded by the shadow bound x/(1-x) at 0.95; exponential growth at 1.05; stable_dt <= 2/w_max",
       source="the Verlet map of a mode of frequency w has eigenvalues of modulus 1 iff w dt <= 2, and a "
              "growing eigenvalue |lambda| = (w dt)^2/2 - 1 + sqrt(((w dt)^2/2 - 1)^2 - 1) above; "
-             "reference.timestep.stable_dt claims a Gershgorin (Rayleigh quotient) bound on w_max",
+             "geometry.stability.stable_dt claims a Gershgorin (Rayleigh quotient) bound on w_max",
       tolerance="stable side: max|dE|/E0 <= x/(1-x) with x = (0.95)^2 (the per-mode invariant, "
                 "rigorous for the linear lattice; the velocities are small, 0.002, because so close to the "
                 "limit the top mode's amplitude is inflated by 1/sqrt(1-x) ~ 3 and at strains ~0.02 the "
@@ -131,7 +131,7 @@ def stability_bound(backend: str):
     scene = triangular_lattice(12, 12, periodic=(True, True), random_velocity=0.002, seed=3,
                                params=Params(dt=dt, check_stability=False, alpha=0.6))
     sim, t, res, _ = _residual_history(scene, 1500, every=5)
-    rel_stable = float(np.abs(res).max() / sim.engine.e0)
+    rel_stable = float(np.abs(res).max() / sim.engine.energy_at_start)
     x = (w * dt) ** 2 / 4
     bound = x / (1 - x)
     # unstable side
@@ -139,7 +139,7 @@ def stability_bound(backend: str):
     scene_u = triangular_lattice(12, 12, periodic=(True, True), random_velocity=0.002, seed=3,
                                  params=Params(dt=dt_u, check_stability=False, alpha=0.6))
     sim_u = simulation(scene_u)
-    e0 = sim_u.engine.e0
+    e0 = sim_u.engine.energy_at_start
     blew = False
     try:
         sim_u.run(600)
@@ -148,7 +148,7 @@ def stability_bound(backend: str):
     growth = math.inf if blew else abs(sim_u.energy()["total"]) / e0
     ratio = stable_dt(base) * w / 2.0
     worst_random = _stable_dt_over_random_scenes()
-    out = check_at_most(rel_stable, bound, series={"(E_n - E_0)/E_0 at 0.95 * 2/w_max": (t.tolist(), (res / sim.engine.e0).tolist())},
+    out = check_at_most(rel_stable, bound, series={"(E_n - E_0)/E_0 at 0.95 * 2/w_max": (t.tolist(), (res / sim.engine.energy_at_start).tolist())},
                         xlabel="time", ylabel="relative energy residual",
                         details={"w_max": w, "2/w_max": dt_lim, "stable_dt": stable_dt(base),
                                  "growth_at_1.05": growth if math.isfinite(growth) else "blow-up"})
@@ -162,8 +162,8 @@ def stability_bound(backend: str):
 def _stiffness_w_max(scene) -> float:
     """w_max of the scene's springs as they act now: intact bonds (k_bond), touching unbonded pairs
     (k_contact) and walls (k_contact, on the diagonal), all as axial linear springs."""
-    from lattice_solid.reference.neighbours import brute_force_pairs
-    from lattice_solid.reference.space import Space
+    from lattice_solid.geometry.pairs import brute_force_pairs
+    from lattice_solid.geometry.space import Space
 
     n, d = scene.position.shape
     sp = Space.of(scene)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from lattice_solid import Callback, Params, Plate, Scene, triangular_lattice
-from lattice_solid.reference.space import Space
+from lattice_solid.geometry.space import Space
 
 from ..registry import check, check_at_most
 from ._common import case, hypothesis_settings, record, require, run_property, simulation
@@ -89,8 +89,8 @@ def bond_breaking_rule(backend: str):
                     fail(f"bond {b} broke at step {s} with r = {r[s, b]!r} <= r_break = {rb[b]!r}")
                 if np.any(r[:s, b] > rb[b]):
                     fail(f"bond {b} exceeded r_break at step {int(np.argmax(r[:s, b] > rb[b]))} but broke only at {s}")
-        if not np.array_equal(sim.engine.bonds.broken_at, first):
-            fail("BondSet.broken_at disagrees with the recorded steps")
+        if not np.array_equal(sim.engine.bonds_broken_at(), first):
+            fail("the engine's bonds_broken_at disagrees with the recorded steps")
         nb = int((first >= 0).sum())
         stats["bonds_broken"] += nb
         stats["examples_with_breaks"] += int(nb > 0)
@@ -168,11 +168,11 @@ def _tension(bs, steps_to_failure, affine=True, damping=0.0, dt=0.05, every_forc
         return (e.x[top.particles, 1].mean() - e.x[bottom.particles, 1].mean() - H) / H
 
     def obs(sm):
-        if "first" not in res and not e.bonds.alive.all():
+        if "first" not in res and not e.bonds_alive().all():
             res["first"] = e.step
             res["eps"] = strain()
-            res["broken"] = np.flatnonzero(~e.bonds.alive)
-        if every_force and e.step % every_force == 0 and e.bonds.alive.all():
+            res["broken"] = np.flatnonzero(~e.bonds_alive())
+        if every_force and e.step % every_force == 0 and e.bonds_alive().all():
             res["strain"].append(strain())
             res["force"].append(float(e.plate_forces()["top"][1]))
 

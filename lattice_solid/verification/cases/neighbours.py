@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from lattice_solid import Box, Params, Scene, triangular_lattice
-from lattice_solid.reference.neighbours import brute_force_pairs, rebuild_required
-from lattice_solid.reference.space import Space
+from lattice_solid.geometry.pairs import brute_force_pairs
+from lattice_solid.reference.neighbours import rebuild_required
+from lattice_solid.geometry.space import Space
 
 from ._common import case, hypothesis_settings, random_packing, record, require, run_property, simulation
 
@@ -81,15 +82,16 @@ def neighbour_table_validity(backend: str):
 
         def obs(s):
             rec["x"].append(e.x.copy())
-            rec["keys"].append(e.table.i * n + e.table.j)
-            rec["builds"].append(e.table.builds)
+            i, j = e.neighbour_pairs()
+            rec["keys"].append(i * n + j)
+            rec["builds"].append(e.neighbour_builds())
 
         record(sim, 80, obs)
         stats["examples"] += 1
         xs = rec["x"]
         built = [0] + [t for t in range(1, len(xs)) if rec["builds"][t] != rec["builds"][t - 1]]
-        if built != list(e.table.build_steps):
-            fail(f"recorded build steps {built} != engine build_steps {e.table.build_steps}")
+        if built != e.neighbour_build_steps():
+            fail(f"recorded build steps {built} != engine build_steps {e.neighbour_build_steps()}")
         disp = np.zeros_like(xs[0])
         for t in range(len(xs)):
             if t > 0:

@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from lattice_solid import Params, Scene, triangular_lattice
-from lattice_solid.reference.timestep import stable_dt
+from lattice_solid.geometry.stability import stable_dt
 
 from ._common import case, hypothesis_settings, record, require, run_property, simulation
 

@@ -1,7 +1,7 @@
 """Run every peer verification case and record each measured deviation next to its tolerance, and
 the throughput of every code on the 2D settling case, in one JSON file.
 
-    python -m lattice_solid.comparisons.record [--out comparisons/results/peer_cases.json] [--backend reference]
+    python -m lattice_solid.verification.peer_record [--out comparisons/results/peer_cases.json] [--backend reference]
 
 The committed ``comparisons/results/peer_cases.json`` was written by this command; it also lists
 the machine, the peer versions and each case's wall time.  Decks of the run go to ``$LSM_PEER_OUT``.
@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "peer_cases.json"
+DEFAULT_OUT = Path("comparisons") / "results" / "peer_cases.json"  # relative to the checkout it runs in
 
 
 def record(out: Path, backend: str = "reference") -> dict:
@@ -63,7 +63,7 @@ def _peer_versions() -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m lattice_solid.comparisons.record", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m lattice_solid.verification.peer_record", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
     ap.add_argument("--backend", default="reference")
     args = ap.parse_args(argv)
