@@ -1,9 +1,10 @@
 """The bare bond loop (``bare_bonds.c``) as a benchmark configuration: compiled here with the
 native core's flags (``harness._native_flags``: -O3, no FMA contraction), loaded with ctypes, run
 on a scene's own bonds and positions (user order: the lattice builders' row order, already local
-in memory).  Timed beside ``native_1`` in the throughput suite, it turns the issue's lattice goal
-(30 M particle-steps/s on one thread where a bare loop makes about 40 M) into a ratio that can be
-read on any machine.
+in memory).  Timed beside ``native_1`` in the throughput suite, it gives the lattice's one-thread
+speed as a ratio to the least a bond step can cost on the same machine (goal ``lattice_vs_bare_loop``
+in goals.toml: 30 M particle-steps/s where the bare loop makes about 40 M, x0.75), which carries
+between machines where the absolute figure does not.
 """
 from __future__ import annotations
 

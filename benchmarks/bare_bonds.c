@@ -1,7 +1,7 @@
 /* The bare bond loop: the yardstick of the lattice throughput goal ("a bare C loop of the bond
  * force alone, with none of the model's bookkeeping").  Compiled by benchmarks/bare.py with the
  * native core's flags and timed beside it on the same lattice, so the goal can be read on any
- * machine as a ratio (the issue's figures, 30 M against a bare 40 M, are a ratio of 0.75).
+ * machine as a ratio (benchmarks/goals.toml, lattice_vs_bare_loop: 30 M against a bare 40 M, 0.75).
  *
  * One call runs `steps` evaluations of every bond's linear spring, f = k (r - r0) / r dx (dx =
  * x_j - x_i, minimum image on periodic axes), scattered into F (SoA, F zeroed first).  With

@@ -13,7 +13,11 @@ A suite is a module with ``NAME``, ``TITLE`` and ``run(ctx) -> dict``, where ``c
 :class:`Context` (output directory, quick flag, thread count, repeats, log) and the dict holds
 ``results`` (the figures), ``table`` ({"columns": [...], "rows": [[...], ...]}), ``plots``
 (file names in the output directory) and ``notes`` (list of strings).  :func:`run_suites`
-runs suites, adds machine facts and timings, writes ``DIR/bench.json`` and prints the tables.
+runs suites, adds machine facts and timings, writes one ``DIR/<suite>.json`` per suite (and,
+when recording a baseline, ``benchmarks/results/<suite>.json``) and prints the tables.
+
+Goals (``results.goals`` of the throughput and parallel suites) are figures held against the
+targets of ``goals.toml`` (:func:`load_goals`, :func:`goal`, :func:`goal_line`).
 """
 from __future__ import annotations
 
@@ -35,6 +39,9 @@ import numpy as np
 from . import SUITES
 
 SCHEMA = "lsm-bench/1"
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"  # the committed baselines: one <suite>.json per suite
+GOALS_FILE = HERE / "goals.toml"
 MODULES = {"throughput": "suite_throughput", "parallel": "suite_parallel",
            "work-precision": "suite_work_precision", "stability": "suite_stability", "skip": "suite_skip"}
 assert tuple(MODULES) == SUITES
@@ -53,7 +60,7 @@ def _compiler_of(lib_path: str) -> str:
 
 def _native_flags() -> str:
     """LSM_C_FLAGS of native/CMakeLists.txt (the flags liblsm is compiled with)."""
-    here = Path(__file__).resolve().parent.parent / "native" / "CMakeLists.txt"
+    here = HERE.parent / "native" / "CMakeLists.txt"
     try:
         m = re.search(r"set\(LSM_C_FLAGS\s+([^)]*)\)", here.read_text())
     except OSError:
@@ -76,24 +83,39 @@ def _caches() -> dict:
     return out
 
 
-def machine_facts() -> dict:
-    """``benchmarks/throughput.machine_facts()`` (CPU, cores, Python, NumPy, SciPy, git commit,
-    date) plus: cores this process may use, caches, load average, library versions, the native
-    library's path, compiler and flags, and the OpenMP environment."""
-    from .throughput import machine_facts as base
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return ""
 
-    facts = base()
+
+def _git(*args) -> str:
+    """Output of a git command in this checkout (empty when git or the checkout is not there)."""
+    import subprocess
+    try:
+        done = subprocess.run(["git", *args], capture_output=True, text=True, check=False, cwd=HERE)
+    except OSError:
+        return ""
+    return done.stdout if done.returncode == 0 else ""
+
+
+def machine_facts() -> dict:
+    """CPU, cores (and cores this process may use), caches, load average, platform, Python and
+    library versions, the git commit (and tracked files modified in the tree), the date, the native
+    library's path, compiler, flags and ISA, and the OpenMP environment."""
+    import scipy
+    facts = {"cpu": _cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+             "numpy": np.__version__, "scipy": scipy.__version__, "commit": _git("rev-parse", "HEAD").strip(),
+             "date": time.strftime("%Y-%m-%dT%H:%M:%S")}
     try:
         facts["cores_available"] = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         facts["cores_available"] = os.cpu_count()
-    try:  # tracked files with uncommitted changes when the figures were measured (a shared tree)
-        import subprocess
-        st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True,
-                            check=False, cwd=Path(__file__).resolve().parent)
-        facts["git_modified"] = [line[3:] for line in st.stdout.splitlines()] if st.returncode == 0 else None
-    except OSError:
-        facts["git_modified"] = None
+    # tracked files with uncommitted changes when the figures were measured
+    status = _git("status", "--porcelain", "--untracked-files=no")
+    facts["git_modified"] = [line[3:] for line in status.splitlines()] if facts["commit"] else None
     facts["caches"] = _caches()
     facts["load_average"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     facts["platform"] = platform.platform()
@@ -161,11 +183,56 @@ def timed(fn: Callable[[], object]) -> tuple:
     return time.perf_counter() - t0, time.thread_time() - c0, res
 
 
+def rate(sim, steps) -> tuple:
+    """(wall-clock particle-steps/s, particle-steps per CPU second of the calling thread) of
+    ``sim.engine.advance(steps)``.  On one thread the second is immune to other processes sharing
+    the machine (the thread is only charged while it runs)."""
+    t0, c0 = time.perf_counter(), time.thread_time()
+    sim.engine.advance(steps)
+    work = steps * sim.engine.x.shape[0]
+    return work / (time.perf_counter() - t0), work / max(time.thread_time() - c0, 1e-12)
+
+
 def steps_for(seconds_per_step: float, target: float, lo: int, hi: int) -> int:
     """How many steps take about ``target`` seconds (clipped to [lo, hi])."""
     if not seconds_per_step or seconds_per_step <= 0:
         return hi
     return int(max(lo, min(hi, round(target / seconds_per_step))))
+
+
+# =========================================================================== goals
+def load_goals() -> dict:
+    """The targets of ``goals.toml``: {key: {"target", "unit", "better" ("higher" or "lower"),
+    "description", optional "stretch"}}."""
+    import tomllib
+    with open(GOALS_FILE, "rb") as f:
+        goals = tomllib.load(f)
+    for g in goals.values():
+        g.setdefault("better", "higher")
+    return goals
+
+
+def goal(key: str, measured, **context) -> dict:
+    """A goal read off a run: the target and unit of ``key`` in goals.toml, the measured figure,
+    whether it meets the target (None when nothing was measured), and ``context`` (sizes, the
+    figures beside it)."""
+    g = load_goals()[key]
+    met = None
+    if measured is not None:
+        met = bool(measured >= g["target"] if g["better"] == "higher" else measured <= g["target"])
+    return {"target": g["target"], "unit": g["unit"], "measured": measured, "met": met, **context}
+
+
+def goal_line(key: str, entry: dict, where: str = "") -> str:
+    """One note: the goal's description, the measured figure, the target and the verdict."""
+    g = load_goals()[key]
+    head = f"goal {key}{f' ({where})' if where else ''}: {g['description']}"
+    if "skipped" in entry:
+        return f"{head}: not measured ({entry['skipped']})"
+    op = ">=" if g["better"] == "higher" else "<="
+    verdict = "-" if entry["met"] is None else ("met" if entry["met"] else "not met")
+    stretch = f", stretch {op} {fmt(g['stretch'])}" if "stretch" in g else ""
+    return f"{head}: {fmt(entry['measured'])} {g['unit']} (target {op} {fmt(g['target'])}{stretch}: {verdict})"
 
 
 # =========================================================================== peers (optional)
@@ -372,16 +439,18 @@ class Context:
 
 
 def run_suites(names, out: Path, quick: bool = False, threads: int = 0, repeats: int = 0,
-               log: Callable[[str], None] | None = None) -> dict:
-    """Run the named suites, write ``out/bench.json`` (machine facts, one entry per suite) and the
-    PNG plots, print each suite's table; return the JSON document."""
+               log: Callable[[str], None] | None = None, record: bool = False) -> dict:
+    """Run the named suites; write each one's document to ``out/<suite>.json`` (machine facts,
+    the suite's figures; overwritten) as soon as it is done, its PNG plots beside it, and print
+    its table.  ``record``: also write the document to ``benchmarks/results/<suite>.json``, the
+    suite's committed baseline.  Returns {suite: document}."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if record:
+        RESULTS.mkdir(parents=True, exist_ok=True)
     ctx = Context(out=out, quick=quick, threads=threads, repeats=repeats, **({"log": log} if log else {}))
-    doc = {"schema": SCHEMA, "command": " ".join(["lsm", "bench"] + list(names) + ["--out", str(out)]
-                                               + (["--quick"] if quick else [])),
-           "quick": quick, "threads": ctx.threads, "machine": machine_facts(), "suites": {}}
-    t_all = time.perf_counter()
+    machine = machine_facts()
+    docs = {}
     for name in names:
         mod = importlib.import_module(f".{MODULES[name]}", __package__)
         ctx.log(f"== {name}: {mod.TITLE}{' (quick)' if quick else ''}")
@@ -394,16 +463,22 @@ def run_suites(names, out: Path, quick: bool = False, threads: int = 0, repeats:
         res["load_average_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
         for key in ("results", "table", "plots", "notes"):
             res.setdefault(key, [] if key in ("plots", "notes") else {})
-        doc["suites"][name] = res
+        command = ["lsm", "bench", name] + (["--quick"] if quick else []) + (["--record"] if record else []) \
+            + ["--out", str(out)]
+        doc = {"schema": SCHEMA, "suite": name, "command": " ".join(command), "quick": quick,
+               "threads": ctx.threads, "machine": machine, "suites": {name: res}, "wall_seconds": res["seconds"]}
+        docs[name] = doc
         ctx.log(format_table(res["table"]))
         for note in res["notes"]:
             ctx.log(f"  note: {note}")
         ctx.log(f"  plots: {', '.join(res['plots']) or '-'}; {res['seconds']:.1f} s")
-        write_json(out / "bench.json", doc)  # after every suite, so a long run leaves its figures
-    doc["wall_seconds"] = time.perf_counter() - t_all
-    write_json(out / "bench.json", doc)
-    ctx.log(f"wrote {out / 'bench.json'} ({doc['wall_seconds']:.1f} s)")
-    return doc
+        write_json(out / f"{name}.json", doc)
+        written = [out / f"{name}.json"]
+        if record:
+            write_json(RESULTS / f"{name}.json", doc)
+            written.append(RESULTS / f"{name}.json")
+        ctx.log(f"wrote {', '.join(map(str, written))}")
+    return docs
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -33,7 +33,6 @@ process with GOMP_SPINCOUNT=300000 (``spin`` rows).
 """
 from __future__ import annotations
 
-import dataclasses
 import gc
 import json
 import math
@@ -46,31 +45,18 @@ import time
 from pathlib import Path
 
 from . import harness as H
-from .native_throughput import SCENES as _THROUGHPUT_SCENES, granular2d
-
-IMPLICIT_BLOCK = 8.0  # edge (r0 units) of the implicit friction solve's subdomains
-
-
-def granular2d_implicit(n: int):
-    """The granular assembly of the throughput suite with the implicit (Place-Mora) friction solve
-    by overlapping subdomains: blocks of edge IMPLICIT_BLOCK, 2 layers of overlap."""
-    scene = granular2d(n, friction="implicit")
-    return scene.replace(params=dataclasses.replace(scene.params, friction_subdomains=IMPLICIT_BLOCK))
-
-
-SCENES = {**_THROUGHPUT_SCENES, "granular2d_implicit": (
-    granular2d_implicit, f"2D dense polydisperse granular assembly, implicit friction by overlapping subdomains "
-                         f"(edge {IMPLICIT_BLOCK:g} r0, 2 layers), periodic")}
+from .scenes import IMPLICIT_BLOCK
+from .scenes import PARALLEL_SCENES as SCENES
 
 NAME = "parallel"
 TITLE = "parallel fraction: per-phase time at 1..T threads, Amdahl and Karp-Flatt, overall and per phase"
 
 FULL = {"lattice2d_bonded": 100_000, "granular2d_spring": 50_000, "fcc3d_bonded": 32_000, "granular2d_implicit": 10_000}
-# steps per timed round at the full sizes, fixed so that rounds of different runs (and sessions)
-# cover the same stretch of each scene's evolution: the implicit solve's cost per step drifts with
-# the state (about 9 -> 15 ms a step over its first 3000 steps here), so a step count taken from a
-# warm-up timing made its milliseconds per step incomparable between runs.  About 1-9 s a round on
-# one thread of the 2-core development VM; the quick sizes still size their rounds from a timing.
+# steps per timed round at the full sizes, fixed so that rounds of different runs cover the same
+# stretch of each scene's evolution: the implicit solve's cost per step drifts with the state
+# (about 9 -> 15 ms a step over its first 3000 steps), so a step count taken from a warm-up timing
+# would make its milliseconds per step incomparable between runs.  About 1-9 s a round on one
+# thread of a 2-core machine; the quick sizes size their rounds from a timing.
 FULL_STEPS = {"lattice2d_bonded": 250, "granular2d_spring": 360, "fcc3d_bonded": 350, "granular2d_implicit": 750}
 QUICK = {"lattice2d_bonded": 6_000, "granular2d_spring": 6_000, "fcc3d_bonded": 6_000, "granular2d_implicit": 1_500}
 PHASES = ("neighbours", "forces", "friction", "integration", "output", "total", "overall")
@@ -192,7 +178,7 @@ def measure_child(ctx, key, n, env: dict):
     by libgomp once, when it is loaded); None when the child fails."""
     child_env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     child_env.update(env)
-    cmd = [sys.executable, "-m", "benchmarks.suite_parallel", "--child", key, str(n), str(int(ctx.quick)),
+    cmd = [sys.executable, "-m", "lattice_solid.benchmarks.suite_parallel", "--child", key, str(n), str(int(ctx.quick)),
            str(ctx.threads), str(ctx.repeats)]
     try:
         done = subprocess.run(cmd, env=child_env, capture_output=True, text=True, timeout=3600)
@@ -298,29 +284,32 @@ def run(ctx) -> dict:
     plot2 = _bar_plot(ctx.out / "parallel_fraction.png", bars)
     goal = goals(rows)
     for key, g in goal.items():
-        for label, e in g.items():
-            notes.append(f"goal {key} ({label}): {H.fmt(e['measured'])} ({'met' if e['met'] else 'not met'})")
+        for label, e in g["by_scene"].items():
+            notes.append(H.goal_line(key, e, label))
     return {"results": {"runs": rows, "parallel_fraction": headline, "paper": PAPER, "threads": ctx.thread_counts(),
                         "goals": goal},
             "table": {"columns": cols, "rows": trows}, "plots": [plot] + ([plot2] if plot2 else []), "notes": notes}
 
 
 def goals(rows) -> dict:
-    """Issue 4's parallel goals read off this run (Amdahl f from 1 vs T threads, medians of the rounds):
-    overall >= 0.95 per scene and wait policy (``overall``: Simulation.run with output; the C step
-    loop alone is given beside it), and the friction solve >= 0.90 on the implicit scene."""
+    """The parallel goals of goals.toml read off this run (Amdahl f from 1 vs T threads, medians of
+    the rounds), per scene and wait policy: ``parallel_fraction_overall`` (Simulation.run with
+    output; the C step loop alone beside it) and ``parallel_fraction_friction_solve`` (the
+    implicit scene's friction phase)."""
     overall, fric = {}, {}
     for r in rows:
         ph = r["phases"]
         f = H.med(ph.get("overall", {}).get("amdahl_parallel_fraction"))
         if f is not None:
-            overall[_label(r)] = {"measured": f, "c_step_loop": H.med(ph.get("total", {}).get("amdahl_parallel_fraction")),
-                                  "met": f >= 0.95}
+            overall[_label(r)] = H.goal("parallel_fraction_overall", f,
+                                        c_step_loop=H.med(ph.get("total", {}).get("amdahl_parallel_fraction")))
         if r["scene"] == "granular2d_implicit" and "friction" in ph:
             f = H.med(ph["friction"].get("amdahl_parallel_fraction"))
             if f is not None:
-                fric[_label(r)] = {"measured": f, "met": f >= 0.90}
-    return {"overall_>=_0.95": overall, "friction_solve_>=_0.90": fric}
+                fric[_label(r)] = H.goal("parallel_fraction_friction_solve", f)
+    targets = H.load_goals()
+    return {key: {"target": targets[key]["target"], "unit": targets[key]["unit"], "by_scene": by}
+            for key, by in (("parallel_fraction_overall", overall), ("parallel_fraction_friction_solve", fric))}
 
 
 def _spin(r) -> bool:
@@ -368,4 +357,4 @@ if __name__ == "__main__":  # child process of measure_child: one scene, JSON on
         finally:
             shutil.rmtree(tmp_, ignore_errors=True)
     else:
-        sys.exit("internal: python -m benchmarks.suite_parallel --child KEY N QUICK THREADS REPEATS")
+        sys.exit("internal: python -m lattice_solid.benchmarks.suite_parallel --child KEY N QUICK THREADS REPEATS")

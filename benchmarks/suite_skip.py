@@ -3,7 +3,7 @@ nothing, as the ratio of run times (feature on but inert) / (feature off) on the
 measured in alternating rounds (median of per-round ratios).  A code that skips unused work has
 ratios ~1; a ratio well above 1 is work done for nothing.
 
-Scene: the dense frictional 2D granular assembly of ``benchmarks/native_throughput.py``
+Scene: the dense frictional 2D granular assembly of ``scenes.granular2d``
 (``granular2d``: polydisperse discs, random velocities, restitution 0.5), friction off, in a
 periodic box made taller by an empty band; in the band rest two touching discs (exactly r0 apart,
 so no force).  Features, each a variant of that scene:
@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from . import harness as H
-from .native_throughput import granular2d
+from .scenes import granular2d
 
 NAME = "skip"
 TITLE = "skip: cost of a feature switched on but inert, relative to the same scene without it"

@@ -87,7 +87,7 @@ def shatter_case(quick):
 
 
 def gouge_case(quick, friction):
-    from .native_throughput import granular2d
+    from .scenes import granular2d
     n = (36 if quick else 400) if friction == "spring" else (16 if quick else 100)
     return granular2d(n, friction=friction)
 

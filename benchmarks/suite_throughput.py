@@ -1,6 +1,6 @@
 """Suite 1, throughput: particle-steps per second and ns per particle-step, reference vs native at
 1..T threads (vs the peers when ``lattice_solid.comparisons`` provides a throughput function), on
-the three scenes of ``benchmarks/native_throughput.py`` (2D bonded lattice, 2D frictional
+the three scenes of ``scenes.SCENES`` (2D bonded lattice, 2D frictional
 granular assembly, 3D FCC block) at N = 1e3 .. 1e6 (quick: 1e3 and 4e3).
 
 At each (scene, N) the scene is first run 100 steps (native; quick: 20) so that the granular
@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import json
 import math
 import time
 
 import numpy as np
 
 from . import harness as H
-from .native_throughput import SCENES, _rate
+from .scenes import SCENES, lattice2d
 
 NAME = "throughput"
 TITLE = "throughput: particle-steps/s, reference vs native at 1..T threads (vs peers), N = 1e3 .. 1e6"
@@ -97,8 +98,7 @@ def _bare(key, scene, target):
 
 
 def _bare_rate(loop, steps):
-    """(wall-clock rate, rate per CPU second of the calling thread), as _rate"""
-    import time
+    """(wall-clock rate, rate per CPU second of the calling thread), as harness.rate"""
     c0 = time.thread_time()
     wall = loop.advance(steps)
     work = steps * loop.n
@@ -119,7 +119,7 @@ def measure(ctx, key, n, with_reference=True):
         if name in bare:
             return lambda: _bare_rate(bare[name][0], steps[name])
         sim = sims[name]
-        return lambda: _rate(sim, steps[name])
+        return lambda: H.rate(sim, steps[name])
 
     rounds = H.alternate({name: runner(name) for name in [*sims, *bare]}, reps)
     wall = {name: [r[0] for r in rs] for name, rs in rounds.items()}
@@ -176,7 +176,7 @@ def measure_peers(ctx, scene, target, reps):
     skipped, detail = {}, {}
 
     def ours(name):
-        return lambda: _rate(sims[name], steps[name])[0]
+        return lambda: H.rate(sims[name], steps[name])[0]
 
     def peer(name):
         def go():
@@ -248,8 +248,7 @@ def _peer_lines(key, peers):
 
 
 def _bare_lines(r):
-    """The lattice goal as a ratio: native_1 over the bare bond loop (the issue: 30 M where the bare
-    loop makes about 40 M, i.e. 0.75)."""
+    """One note: native_1 against the bare bond loop on the bonded lattice (goal lattice_vs_bare_loop)."""
     b = r.get("bare_bond_loop")
     if not b:
         return []
@@ -260,60 +259,59 @@ def _bare_lines(r):
             f"{H.fmt(H.med(cpu['bare_bonds']))}, with a leapfrog step {H.fmt(H.med(cpu['bare_bonds_leapfrog']))} "
             f"particle-steps/s per CPU s; native_1 {H.fmt(H.med(cpu['native_1']))} is "
             f"x{H.fmt(H.med(b['native_1_over_bare_bonds']))} of the first, "
-            f"x{H.fmt(H.med(b['native_1_over_bare_bonds_leapfrog']))} of the second (the issue's goal: 30 M "
-            f"where the bare loop makes about 40 M, x0.75)"]
+            f"x{H.fmt(H.med(b['native_1_over_bare_bonds_leapfrog']))} of the second"]
 
 
-def goals(rows, peers) -> dict:
-    """Issue 4's throughput goals read off this run: the 100k bonded lattice on one thread at >= 30 M
-    particle-steps/s (and as a ratio to the bare bond loop, the issue's 30 / 40 = 0.75), and >= 3x
-    LIGGGHTS on the frictional granular assembly (one core each; also T threads against T ranks).
-    At the quick sizes the lattice figure is from a smaller N (``particles`` says which)."""
+def goals(rows, peers, friction_laws) -> dict:
+    """The throughput goals of goals.toml read off this run: ``lattice_one_thread`` (native_1 on the
+    bonded lattice at the size nearest 1e5; at the quick sizes a smaller N, ``particles`` says
+    which), ``lattice_vs_bare_loop`` (native_1 over the bare bond loop, paired per CPU second),
+    ``granular_vs_liggghts`` (native_1 over LIGGGHTS on one core each; native_T over liggghts_T
+    beside it) and ``implicit_vs_spring_step`` (the friction laws' paired ratio)."""
     out = {}
     lat = [r for r in rows if r["scene"] == "lattice2d_bonded" and "native_1" in r["particle_steps_per_second"]]
     if lat:
         r = min(lat, key=lambda r: abs(math.log(r["particles"] / 1e5)))
-        rate = H.med(r["particle_steps_per_second"]["native_1"])
-        g = {"particles": r["particles"], "native_1": rate, "target": 3e7, "met": bool(rate and rate >= 3e7)}
+        out["lattice_one_thread"] = H.goal("lattice_one_thread", H.med(r["particle_steps_per_second"]["native_1"]),
+                                           particles=r["particles"])
         b = r.get("bare_bond_loop", {})
-        if "native_1_over_bare_bonds" in b:
-            ratio = H.med(b["native_1_over_bare_bonds"])
-            g.update({"over_bare_bond_loop": ratio, "target_ratio": 0.75, "met_as_ratio": bool(ratio and ratio >= 0.75)})
-        out["lattice_1_thread_30M"] = g
+        out["lattice_vs_bare_loop"] = (
+            H.goal("lattice_vs_bare_loop", H.med(b["native_1_over_bare_bonds"]), particles=r["particles"],
+                   with_leapfrog_step=H.med(b["native_1_over_bare_bonds_leapfrog"]))
+            if "native_1_over_bare_bonds" in b else {"skipped": b.get("skipped", "no bare bond loop run")})
     gp = peers.get("granular2d_spring", {})
-    if gp and "skipped" not in gp:
-        g = {"particles": gp["particles"], "target": 3.0}
-        for name in _peers_in(gp):
-            if not name.startswith("liggghts") or "skipped" in gp.get(name, {"skipped": 1}):
-                continue
-            ranks = gp[name].get("ranks", 1)
-            ours = "native_1" if ranks == 1 else f"native_{ranks}"
-            ratio = H.med(gp[name]["ours_over_peer"].get(ours))
-            if ratio is not None:
-                g[f"{ours}_over_{name}"] = ratio
-        ones = g.get("native_1_over_liggghts")
-        g["met"] = bool(ones and ones >= 3.0) if ones is not None else None
-        out["granular_3x_liggghts"] = g
+    ratios = {}
+    for name in _peers_in(gp) if gp and "skipped" not in gp else ():
+        if not name.startswith("liggghts") or "skipped" in gp.get(name, {"skipped": 1}):
+            continue
+        ranks = gp[name].get("ranks", 1)
+        ours = "native_1" if ranks == 1 else f"native_{ranks}"
+        ratio = H.med(gp[name]["ours_over_peer"].get(ours))
+        if ratio is not None:
+            ratios[f"{ours}_over_{name}"] = ratio
+    if "native_1_over_liggghts" in ratios:
+        out["granular_vs_liggghts"] = H.goal("granular_vs_liggghts", ratios["native_1_over_liggghts"],
+                                             particles=gp["particles"], **ratios)
     else:
-        out["granular_3x_liggghts"] = {"skipped": gp.get("skipped", "no peer run") if gp else "no peer run"}
+        why = (gp.get("skipped") or gp.get("liggghts", {}).get("skipped") or "no LIGGGHTS run") if gp else "no peer run"
+        out["granular_vs_liggghts"] = {"skipped": why}
+    if "skipped" in friction_laws:
+        out["implicit_vs_spring_step"] = {"skipped": friction_laws["skipped"]}
+    else:
+        out["implicit_vs_spring_step"] = H.goal("implicit_vs_spring_step",
+                                                H.med(friction_laws["implicit_step_in_spring_steps"]),
+                                                particles=friction_laws["particles"])
     return out
 
 
 def _goal_lines(g) -> list:
+    where = {"lattice_one_thread": "N={particles}", "lattice_vs_bare_loop": "N={particles}",
+             "granular_vs_liggghts": "N={particles}"}
     out = []
-    lat = g.get("lattice_1_thread_30M")
-    if lat:
-        extra = (f"; x{H.fmt(lat['over_bare_bond_loop'])} of the bare bond loop (goal x0.75: "
-                 f"{'met' if lat['met_as_ratio'] else 'not met'})") if "over_bare_bond_loop" in lat else ""
-        out.append(f"goal: bonded lattice on 1 thread >= 3e7 particle-steps/s: {H.fmt(lat['native_1'])} at "
-                   f"N={lat['particles']} ({'met' if lat['met'] else 'not met'}){extra}")
-    gr = g.get("granular_3x_liggghts", {})
-    if "skipped" in gr:
-        out.append(f"goal: granular >= 3x LIGGGHTS: not measured ({gr['skipped']})")
-    elif gr:
-        ratios = ", ".join(f"{k} x{H.fmt(v)}" for k, v in gr.items() if "_over_" in k)
-        out.append(f"goal: granular (N={gr['particles']}) >= 3x LIGGGHTS: {ratios} "
-                   f"({'met' if gr['met'] else 'not met'} on one core)")
+    for key, e in g.items():
+        out.append(H.goal_line(key, e, where.get(key, "").format(**e) if "skipped" not in e else ""))
+        if key == "granular_vs_liggghts" and "skipped" not in e:
+            out[-1] += "; " + ", ".join(f"{k} x{H.fmt(v)}" for k, v in e.items() if "_over_" in k)
     return out
 
 
@@ -359,7 +357,6 @@ def measure_fracture(ctx):
     the same steps (every configuration follows the same trajectory).  Reported per round: rates,
     bonds broken, and the ratio fracturing / intact (1 = a break costs nothing)."""
     from lattice_solid import Simulation
-    from .native_throughput import lattice2d
     n = FRACTURE[ctx.quick]
     base = lattice2d(n)
     rng_scene = base.replace(velocity=np.random.default_rng(7).normal(0.0, 0.012, base.velocity.shape)).validate()
@@ -376,7 +373,7 @@ def measure_fracture(ctx):
 
         def go():
             before = int((~sim.engine.bonds_alive()).sum())
-            w, c = _rate(sim, steps)
+            w, c = H.rate(sim, steps)
             return {"rate": w, "cpu_rate": c, "broken": int((~sim.engine.bonds_alive()).sum()) - before}
         return go
 
@@ -445,17 +442,54 @@ def _friction_law_lines(fl) -> list:
         return [f"friction laws: {fl['skipped']}"]
     s, ratio = fl["implicit_solves"], H.med(fl["implicit_step_in_spring_steps"])
     return [f"friction laws ({fl['scene']}, native_1, per CPU second): an implicit step costs {H.fmt(ratio)} spring "
-            f"steps (goal <= 5, stretch 3: {'met' if ratio is not None and ratio <= 5 else 'not met'}); "
+            f"steps; "
             f"implicit solves: iterations median {s['iterations_median_of_rounds']} per round, max {s['iterations_max']}, "
             f"unconverged {s['unconverged']}, worst final residual {s['worst_final_residual']:.2e} of max bound"]
 
 
+RSS_SCRIPT = r"""
+import gc, json, sys
+from lattice_solid import Simulation
+from lattice_solid.benchmarks.scenes import SCENES
+
+def status():
+    d = {}
+    for line in open("/proc/self/status"):
+        k, v = line.split(":", 1)
+        if k in ("VmRSS", "VmHWM"):
+            d[k] = int(v.split()[0]) * 1024
+    return d
+
+key, n, backend, steps = sys.argv[1], int(sys.argv[2]), sys.argv[3], int(sys.argv[4])
+scene = SCENES[key][0](n)
+gc.collect()
+before = status()["VmRSS"]
+open("/proc/self/clear_refs", "w").write("5")  # reset the high-water mark VmHWM
+sim = Simulation(scene, backend=backend)
+sim.engine.advance(steps)
+after = status()
+print(json.dumps({"particles": scene.n, "rss_before": before, "peak_rss": after["VmHWM"],
+                  "bytes_per_particle": (after["VmHWM"] - before) / scene.n}))
+"""
+
+
+def peak_rss(key, n, backend, steps) -> dict:
+    """Peak RSS of one scene on one backend, in a fresh process: the scene built, the high-water
+    mark reset, the simulation made and stepped; {"particles", "rss_before", "peak_rss",
+    "bytes_per_particle"} or {"error": the child's stderr}."""
+    import subprocess
+    import sys
+    res = subprocess.run([sys.executable, "-c", RSS_SCRIPT, key, str(n), backend, str(steps)],
+                         capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        return {"error": res.stderr[-500:]}
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
 def measure_memory(ctx) -> dict:
     """Peak resident memory per particle, each scene at RSS_SIZE on each backend, in a fresh
-    process per measurement (native_throughput.peak_rss: the scene built, the simulation made and
-    stepped after the high-water mark was reset; (VmHWM - VmRSS before) / N): what a particle
+    process per measurement (:func:`peak_rss`; (VmHWM - VmRSS before) / N): what a particle
     costs in memory, the arrays of the model and its lists included, the interpreter not."""
-    from .native_throughput import peak_rss
     backends = (["native"] if H.native_available() else []) + ["reference"]
     n = RSS_SIZE[ctx.quick]
     return {key: {b: peak_rss(key, n, b, 5 if b == "native" else 1) for b in backends} for key in SCENES}
@@ -505,7 +539,7 @@ def run(ctx) -> dict:
     peer_notes = {r["scene"]: r["peers"] for r in rows if "peers" in r}
     for key, peers in peer_notes.items():
         notes += _peer_lines(key, peers)
-    goal = goals(rows, peer_notes) if H.native_available() else {}
+    goal = goals(rows, peer_notes, friction_laws) if H.native_available() else {}
     notes += _goal_lines(goal)
     # headline: native at T threads vs reference, at the largest size with both
     headline = {}

@@ -1,4 +1,4 @@
-"""``lsm bench --quick``: each suite runs and writes bench.json with the expected keys and its plots.
+"""``lsm bench --quick``: each suite runs and writes <suite>.json with the expected keys and its plots.
 
 A smoke test only (CI runs the quick sizes): no figure, time or ratio is asserted.  The peer parts
 (YADE, LIGGGHTS) must be present when a peer is installed and skipped with the reason when not.
@@ -68,8 +68,8 @@ def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
     rc = cli.main(["bench", suite, "--quick", "--out", str(out)])
     printed = capsys.readouterr().out
     assert rc == 0
-    doc = json.loads((out / "bench.json").read_text())
-    assert doc["schema"] == "lsm-bench/1" and doc["quick"] is True
+    doc = json.loads((out / f"{suite}.json").read_text())
+    assert doc["schema"] == "lsm-bench/1" and doc["quick"] is True and doc["suite"] == suite
     for key in ("cpu", "cores", "cores_available", "commit", "versions", "native", "load_average"):
         assert key in doc["machine"], key
     assert list(doc["suites"]) == [suite]
@@ -94,25 +94,32 @@ def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
 
 
 def _check_goals(suite, res):
-    """The issue's goals are read off the run (values, not verdicts, are what a test can check)."""
+    """The goals of benchmarks/goals.toml are read off the run (values, not verdicts, are what a test can check)."""
+    from lattice_solid.benchmarks.harness import load_goals
+    targets = {k: g["target"] for k, g in load_goals().items()}
     g = res["results"]["goals"]
     notes = "\n".join(res["notes"])
+    assert set(g) <= set(targets), set(g) - set(targets)
     if suite == "throughput":
-        lat = g["lattice_1_thread_30M"]
-        assert lat["native_1"] > 0 and isinstance(lat["met"], bool) and lat["met"] == (lat["native_1"] >= 3e7)
+        lat = g["lattice_one_thread"]
+        assert lat["measured"] > 0 and lat["met"] == (lat["measured"] >= targets["lattice_one_thread"])
         from lattice_solid.benchmarks import bare
         if bare.compiler() is not None:
-            assert lat["over_bare_bond_loop"] > 0 and lat["met_as_ratio"] == (lat["over_bare_bond_loop"] >= 0.75)
-        gr = g["granular_3x_liggghts"]
+            b = g["lattice_vs_bare_loop"]
+            assert b["measured"] > 0 and b["met"] == (b["measured"] >= targets["lattice_vs_bare_loop"])
+        gr = g["granular_vs_liggghts"]
         if HAVE["liggghts"]:
-            assert gr["native_1_over_liggghts"] > 0 and gr["met"] == (gr["native_1_over_liggghts"] >= 3.0)
+            assert gr["measured"] > 0 and gr["met"] == (gr["measured"] >= targets["granular_vs_liggghts"])
         else:
-            assert "skipped" in gr or gr.get("met") is None
-        assert "goal: bonded lattice on 1 thread" in notes and "goal: granular" in notes
+            assert "skipped" in gr
+        imp = g["implicit_vs_spring_step"]
+        assert imp["measured"] > 0 and imp["met"] == (imp["measured"] <= targets["implicit_vs_spring_step"])
+        assert "goal lattice_one_thread" in notes and "goal granular_vs_liggghts" in notes
     else:
-        over = g["overall_>=_0.95"]
-        assert over and all(isinstance(e["met"], bool) and e["met"] == (e["measured"] >= 0.95) for e in over.values())
-        assert "goal overall_>=_0.95" in notes
+        over = g["parallel_fraction_overall"]["by_scene"]
+        assert over and all(isinstance(e["met"], bool) and e["met"] == (e["measured"] >= targets["parallel_fraction_overall"])
+                            for e in over.values())
+        assert "goal parallel_fraction_overall" in notes
 
 
 def test_peer_hook_reports_refusals_and_missing_peers_as_skipped(monkeypatch):
@@ -121,7 +128,7 @@ def test_peer_hook_reports_refusals_and_missing_peers_as_skipped(monkeypatch):
     import lattice_solid.comparisons.common as common
     from lattice_solid import Params, triangular_lattice
     from lattice_solid.benchmarks.harness import peer_throughput
-    from lattice_solid.benchmarks.native_throughput import granular2d
+    from lattice_solid.benchmarks.scenes import granular2d
     from lattice_solid.comparisons import throughput
     from lattice_solid.comparisons.bench import mappable_variant
 

@@ -180,7 +180,7 @@ def test_liggghts_on_two_ranks_runs_the_same_scene(tmp_path):
     """The 2-rank LIGGGHTS column measures the scene the 1-rank one does: a dense frictional
     periodic assembly split over 2 MPI ranks follows the 1-rank trajectory (only the order of
     the force sums differs) and the log says it ran on 2 processes."""
-    from benchmarks.native_throughput import granular2d
+    from lattice_solid.benchmarks.scenes import granular2d
     from lattice_solid.comparisons import liggghts
     from lattice_solid.comparisons.bench import mappable_variant
 
