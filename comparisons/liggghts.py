@@ -336,7 +336,7 @@ def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ra
 
 def _read_contacts(path: Path, ids, ps: PeerScene, step: int) -> dict:
     """Last-frame pair contacts: LIGGGHTS IDs back to our indices, force as written by
-    pair/gran/local (the force on the first atom of the pair); we report the force on j.
+    pair/gran/local (the force on the first atom of the pair); the adapter reports the force on j.
     pair/gran/local re-evaluates each contact at output time, with the end-of-step velocities, so
     its dashpot part differs from the force that acted (evaluated at the half-step velocity) by
     c (dt/2) dv'; without a dashpot it is the acting force exactly."""
