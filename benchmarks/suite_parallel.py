@@ -156,7 +156,7 @@ def measure(ctx, key, n, tmp: Path):
         phases[ph] = entry
     out = {"scene": key, "description": SCENES[key][1], "particles": scene.n, "steps_per_round": steps,
            "steps_per_round_fixed": fixed, "output_every": every, "rounds": reps, "threads": counts, "phases": phases,
-           "neighbour_rebuilds_per_round": sims[1].engine.table.builds / max(1, reps + 1),
+           "neighbour_rebuilds_per_round": sims[1].engine.neighbour_builds() / max(1, reps + 1),
            "python_seconds_per_step": {str(p): H.summarize([r["python"] for r in rounds[p]]) for p in counts}}
     del sims
     gc.collect()

@@ -19,8 +19,7 @@ HERE = Path(__file__).resolve().parent
 
 # one process: every scene's state hash after its steps, and the copy that ran
 SCRIPT = r"""
-import hashlib, json, sys
-sys.path.insert(0, sys.argv[1])
+import hashlib, json
 import numpy as np
 from lattice_solid import Params, fcc_lattice, native_engine, triangular_lattice
 from lattice_solid.native_engine import NativeEngine
@@ -62,8 +61,9 @@ def _v3_runs() -> str | None:
 def _hashes(isa: str) -> dict:
     env = {k: v for k, v in os.environ.items() if k != "LSM_NATIVE_LIB"}
     env[native_engine.ISA_ENV] = isa
-    done = subprocess.run([sys.executable, "-c", SCRIPT, str(HERE)], env=env, capture_output=True, text=True,
-                          timeout=900)
+    # (run in tests/: `python -c` puts the working directory first on the path, for test_native)
+    done = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=900,
+                          cwd=HERE)
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout.strip().splitlines()[-1])
 
