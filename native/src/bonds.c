@@ -75,7 +75,7 @@ static int slot_incidence(lsm *s, int sources) {
 }
 
 /* live bonds as slots sorted by internal first index (ties by user id), with their incidence */
-int FN(lsm_rebuild_bonds)(lsm *s) {
+int lsm_rebuild_bonds(lsm *s) {
   const int n = s->n;
   s->bonds_dirty = 0;
   int32_t *fill = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1)); /* slots before first index i */
@@ -108,7 +108,7 @@ int FN(lsm_rebuild_bonds)(lsm *s) {
  * lsm_rebuild_bonds makes from them, without its passes over every user bond.  One thread: moved
  * down in place; more: each thread its range of slots, counted, then copied into the spare slot
  * arrays from its offset (the sum of the counts before it), which then swap with the slots */
-int FN(lsm_compact_bonds)(lsm *s) {
+int lsm_compact_bonds(lsm *s) {
   s->bonds_dirty = 0;
   const int nl0 = s->nlive;
   const int T = nl0 >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
@@ -302,7 +302,7 @@ static inline __attribute__((always_inline)) double bond_block(lsm *s, int t, in
 
 /* forces (fbv) and energy of the intact bonds in slots [q0, q1), in slot order; *over is set
  * when one of them is overstretched (marked in bover, its force 0) */
-LSM_HOT double FN(lsm_bond_range)(lsm *s, int t, int64_t q0, int64_t q1, int *over) {
+LSM_HOT double lsm_bond_range(lsm *s, int t, int64_t q0, int64_t q1, int *over) {
   if (s->skip_energy) /* (the energy's 3 products and the serial sum are ~7 % of a lattice step) */
     return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1, 0) : bond_block(s, t, q0, q1, over, 0, 0);
   return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1, 1) : bond_block(s, t, q0, q1, over, 0, 1);
@@ -317,7 +317,7 @@ static int bond_forces(lsm *s, int t) {
   for (int64_t blk = 0; blk < nblk; blk++) {
     int over = 0;
     const int64_t q0 = blk * LSM_BLK, q1 = (blk + 1) * LSM_BLK < nl ? (blk + 1) * LSM_BLK : nl;
-    double e = FN(lsm_bond_range)(s, t, q0, q1, &over);
+    double e = lsm_bond_range(s, t, q0, q1, &over);
     any |= over;
     part[blk * LSM_NPART] = e;
   }
@@ -331,7 +331,7 @@ static int bond_forces(lsm *s, int t) {
  * in the fused pass, bond_forces' blocks of slots otherwise), so the same bits: for a failed
  * step's state, whose evaluation may have skipped it.  (Its forces are written again too, which
  * nothing reads after a failure; no bond of that state is over r_break: it would have broken.) */
-void FN(lsm_bond_energy)(lsm *s) {
+void lsm_bond_energy(lsm *s) {
   if (!lsm_bonds_fusable(s)) {
     bond_forces(s, s->cur);
     return;
@@ -341,7 +341,7 @@ void FN(lsm_bond_energy)(lsm *s) {
   int over = 0;
   for (int64_t blk = 0; blk < lsm_nblocks(n); blk++) {
     const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-    e += FN(lsm_bond_range)(s, s->cur, s->b_off1[i0], s->b_off1[i1], &over);
+    e += lsm_bond_range(s, s->cur, s->b_off1[i0], s->b_off1[i1], &over);
   }
   s->e_bond = e;
 }
@@ -370,7 +370,7 @@ static void freed_pair(lsm *s, int64_t q) {
 /* Break the bonds marked overstretched: each is booked as released and retired (alive, broken_at),
  * the table pair it frees noted for the candidates; the slots are not renumbered (the caller
  * compacts them, lsm_compact_bonds).  Returns the number broken. */
-int FN(lsm_break_marked)(lsm *s, int t, int with_prev) {
+int lsm_break_marked(lsm *s, int t, int with_prev) {
   double rel = 0.0;
   int m = 0;
   const int64_t freed0 = s->ncnew;
@@ -390,10 +390,10 @@ int FN(lsm_break_marked)(lsm *s, int t, int with_prev) {
 
 /* Break overstretched bonds (booking their energy as released), then the forces of the intact
  * ones.  Returns the number of bonds broken, or < 0 on error. */
-int FN(lsm_bond_pass)(lsm *s, int t, int with_prev) {
+int lsm_bond_pass(lsm *s, int t, int with_prev) {
   if (!bond_forces(s, t)) return 0;
-  int m = FN(lsm_break_marked)(s, t, with_prev);
-  if (FN(lsm_compact_bonds)(s) != 0) return -1;
+  int m = lsm_break_marked(s, t, with_prev);
+  if (lsm_compact_bonds(s) != 0) return -1;
   bond_forces(s, t); /* the survivors, in the new slots (none is over r_break) */
   return m;
 }

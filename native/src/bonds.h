@@ -7,7 +7,7 @@
  */
 #ifndef LSM_BONDS_H
 #define LSM_BONDS_H
-#include "core.h"
+#include "dim.h"
 
 static inline double bond_force(const double dx[DIM], double r, double r0, double k, double f[DIM]) {
   double stretch = r - r0;

@@ -67,22 +67,22 @@ static inline __attribute__((always_inline)) int64_t pair_loop(lsm *s, int t, do
 }
 
 /* candidates [q0, q1) */
-LSM_HOT void FN(lsm_pair_range)(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc) {
+LSM_HOT void lsm_pair_range(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc) {
   pair_loop(s, t, dt, q0, q1, NULL, NULL, 0, acc);
 }
 
 /* candidates [q0, q1), listing the near ones into near (returns how many) */
-LSM_HOT int64_t FN(lsm_pair_range_near)(lsm *s, int t, double dt, int64_t q0, int64_t q1, int32_t *near, double *acc) {
+LSM_HOT int64_t lsm_pair_range_near(lsm *s, int t, double dt, int64_t q0, int64_t q1, int32_t *near, double *acc) {
   return pair_loop(s, t, dt, q0, q1, NULL, near, 1, acc);
 }
 
 /* the candidates qs[0 .. count), increasing */
-LSM_HOT void FN(lsm_pair_list)(lsm *s, int t, double dt, const int32_t *qs, int64_t count, double *acc) {
+LSM_HOT void lsm_pair_list(lsm *s, int t, double dt, const int32_t *qs, int64_t count, double *acc) {
   pair_loop(s, t, dt, 0, count, qs, NULL, 2, acc);
 }
 
 /* the pass's totals from its blocks' partials (5 at offset off of each, blocks stride apart) */
-void FN(lsm_pair_totals)(lsm *s, const double *part, int64_t nblk, int off, int stride) {
+void lsm_pair_totals(lsm *s, const double *part, int64_t nblk, int off, int stride) {
   double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
   for (int64_t blk = 0; blk < nblk; blk++) {
     const double *pp = part + blk * stride + off;
@@ -97,16 +97,16 @@ void FN(lsm_pair_totals)(lsm *s, const double *part, int64_t nblk, int off, int 
   }
 }
 
-void FN(lsm_pair_pass)(lsm *s, int t, double dt) {
+void lsm_pair_pass(lsm *s, int t, double dt) {
   const int64_t C = s->C, nblk = lsm_nblocks(C);
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
     double *pp = part + blk * LSM_NPART;
     for (int k = 0; k < 5; k++) pp[k] = 0.0;
-    FN(lsm_pair_range)(s, t, dt, blk * LSM_BLK, (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C, pp);
+    lsm_pair_range(s, t, dt, blk * LSM_BLK, (blk + 1) * LSM_BLK < C ? (blk + 1) * LSM_BLK : C, pp);
   }
-  FN(lsm_pair_totals)(s, part, nblk, 0, LSM_NPART);
+  lsm_pair_totals(s, part, nblk, 0, LSM_NPART);
 }
 
 /* The frictional contacts of the last evaluation (at x[cur], which it evaluated), as the
@@ -116,7 +116,7 @@ void FN(lsm_pair_pass)(lsm *s, int t, double dt) {
  * normal force the law saw, >= 0), the tangential force on b, sliding, and with the implicit law
  * the stopping flag and the end-of-step slip velocity (0 otherwise).  Writes the first cap;
  * returns how many there are. */
-int64_t FN(lsm_contact_record)(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, double *force,
+int64_t lsm_contact_record(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, double *force,
                                uint8_t *sliding, uint8_t *stopping, double *slip) {
   if (!s->has_friction) return 0;
   const int c = s->cur, impl = s->implicit, nw = s->nw;

@@ -8,7 +8,7 @@
  */
 #ifndef LSM_CONTACTS_H
 #define LSM_CONTACTS_H
-#include "core.h"
+#include "dim.h"
 
 static inline double repulsion_force(const double dx[DIM], double r, double r0, double k, double f[DIM]) {
   double delta = r0 - r;

@@ -242,59 +242,28 @@ static inline double lsm_rint(double y) {
   return y;
 }
 
-#define LSM_DECLARE(D)                                                  \
-  int lsm_build_d##D(lsm *s, int initial);                              \
-  int lsm_rebuild_bonds_d##D(lsm *s);                                   \
-  int lsm_compact_bonds_d##D(lsm *s);                                   \
-  int lsm_check_lists_d##D(lsm *s);                                     \
-  int lsm_candidates_d##D(lsm *s);                                      \
-  int lsm_needs_rebuild_d##D(lsm *s, double top1, double top2);        \
-  int lsm_bond_pass_d##D(lsm *s, int t, int with_prev);                 \
-  double lsm_bond_range_d##D(lsm *s, int t, int64_t q0, int64_t q1, int *over); \
-  void lsm_bond_energy_d##D(lsm *s);                                    \
-  int lsm_break_marked_d##D(lsm *s, int t, int with_prev);              \
-  void lsm_pair_pass_d##D(lsm *s, int t, double dt);                    \
-  void lsm_pair_range_d##D(lsm *s, int t, double dt, int64_t q0, int64_t q1, double *acc); \
-  int64_t lsm_pair_range_near_d##D(lsm *s, int t, double dt, int64_t q0, int64_t q1, int32_t *near, double *acc); \
-  void lsm_pair_list_d##D(lsm *s, int t, double dt, const int32_t *qs, int64_t count, double *acc); \
-  int64_t lsm_contact_record_d##D(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, \
-                                  double *force, uint8_t *sliding, uint8_t *stopping, double *slip); \
-  void lsm_pair_totals_d##D(lsm *s, const double *part, int64_t nblk, int off, int stride); \
-  int lsm_implicit_pass_d##D(lsm *s, int t, double dt);                 \
-  int lsm_gather_d##D(lsm *s, int t, double dt, int fuse, int drift_to); \
-  int lsm_forces_d##D(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to); \
-  int lsm_advance_d##D(lsm *s, int64_t nsteps, int64_t *info, double *value); \
-  double lsm_kinetic_d##D(lsm *s);                                      \
-  int lsm_virial_d##D(lsm *s, double *out);                              \
-  double lsm_vmax2_d##D(lsm *s, int t);
-LSM_DECLARE(2)
-LSM_DECLARE(3)
-
-#ifdef LSM_DIM
-#define DIM LSM_DIM
-#define LSM_CAT2(a, b) a##_d##b
-#define LSM_CAT(a, b) LSM_CAT2(a, b)
-#define FN(name) LSM_CAT(name, LSM_DIM)
-
-/* x_j - x_i under the minimum image (reference/space.py Space.wrap_vectors):
- *   dx_a -= L_a round(dx_a / L_a)   along periodic axes, round half to even as np.round */
-static inline void min_image(const lsm *s, double d[DIM]) {
-  if (s->any_periodic)
-    for (int a = 0; a < DIM; a++)
-      /* |d| < L/2 gives round(d / L) = 0 exactly (also when d / L rounds up to 0.5: half to
-       * even), so the division is only needed across the boundary; the result is the same */
-      if (s->periodic[a] && !(fabs(d[a]) < s->half[a])) {
-        double L = s->length[a];
-        d[a] = d[a] - L * lsm_rint(d[a] / L);
-      }
-}
-
-static inline double dot(const double a[DIM], const double b[DIM]) {
-  double r = a[0] * b[0];
-  for (int k = 1; k < DIM; k++) r = r + a[k] * b[k];
-  return r;
-}
-#endif
+/* The kernels api.c calls, one copy per dimension (the kernel sources call them by their plain
+ * names, lsm_build etc.; dim.h maps each name to its symbol) */
+int lsm_rebuild_bonds_d2(lsm *s);
+int lsm_rebuild_bonds_d3(lsm *s);
+int lsm_build_d2(lsm *s, int initial);
+int lsm_build_d3(lsm *s, int initial);
+int lsm_forces_d2(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to);
+int lsm_forces_d3(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to);
+double lsm_vmax2_d2(lsm *s, int t);
+double lsm_vmax2_d3(lsm *s, int t);
+int lsm_advance_d2(lsm *s, int64_t nsteps, int64_t *info, double *value);
+int lsm_advance_d3(lsm *s, int64_t nsteps, int64_t *info, double *value);
+double lsm_kinetic_d2(lsm *s);
+double lsm_kinetic_d3(lsm *s);
+int lsm_virial_d2(lsm *s, double *out);
+int lsm_virial_d3(lsm *s, double *out);
+int lsm_check_lists_d2(lsm *s);
+int lsm_check_lists_d3(lsm *s);
+int64_t lsm_contact_record_d2(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, double *force,
+                              uint8_t *sliding, uint8_t *stopping, double *slip);
+int64_t lsm_contact_record_d3(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, double *force,
+                              uint8_t *sliding, uint8_t *stopping, double *slip);
 
 /* the interval h of the friction impulse h f (reference/friction.py ImplicitFriction): the force of
  * an evaluation enters kick 2 of its step and kick 1 of the next, dt in all, so that the solve

@@ -14,7 +14,7 @@
  */
 #ifndef LSM_FRICTION_H
 #define LSM_FRICTION_H
-#include "core.h"
+#include "dim.h"
 
 /* updates ft (force on b) and *sliding in place; returns the heat */
 static inline double spring_law(const lsm *s, double ft[DIM], uint8_t *sliding, const double n[DIM],

@@ -15,7 +15,7 @@
  * M^-1 zero along a plate's velocity-driven axes and 1/M_plate along its force-driven ones.  With
  * the stick bounds mu_c N_c fixed, f is the minimiser of q(f) = f.W f/2 + u_free.f over
  * |f_c| <= mu_c N_c; the static/dynamic hysteresis is an outer loop over the bounds
- * (coulomb_loop: the reference's solve_coulomb, the same rules).
+ * (lsm_fr_coulomb_loop: the reference's solve_coulomb, the same rules).
  *
  * The convex solve is the paper's parallel one: the contacts are split into fixed spatial blocks
  * (cubes of edge `fr_block` by contact centre, a grid anchored at the box's lower corner; one
@@ -27,7 +27,7 @@
  * the same bits for any thread count.  Converged when the natural residual
  * max_c |f_c - P_c(f_c - rho_c u_c)| <= tol max_c bound_c (rho_c = 1/max diag W_cc).
  *
- * The local solve (local_bounded) is a projected Newton method, as the reference's
+ * The local solve (lsm_fr_local_bounded) is a projected Newton method, as the reference's
  * solve_bounded: the working set S slides at its bound, the free block is solved exactly
  * (an envelope LDL^T factorisation in reverse Cuthill-McKee order), a projected search on q along
  * P(f + alpha d) puts every contact it takes to its circle into S, negative multipliers release
@@ -332,7 +332,7 @@ static void reset_pair_history(lsm *s, int32_t p) {
 
 /* F[t] holds every force but friction (and pl_Vnew the plates' free velocities); adds the
  * friction forces to F[t], books heat, stores the contact history */
-int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
+int lsm_implicit_pass(lsm *s, int t, double dt) {
   const int n = s->n, nw = s->nw;
   const double h = lsm_impulse_interval(s, dt);
   int rc = 0;
@@ -396,8 +396,8 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   /* 2.-4. one parallel region, phases between spin barriers (see the thread team's comment):
    * the contacts (pairs from each candidate block's offset; walls) and free velocities; each
    * contact's geometry, warm start and history; (thread 0) the particle incidence and W's row
-   * offsets, (the last thread) the solve's blocks (blocks_sort); W's block rows; the blocks'
-   * overlap layers (blocks_extend) */
+   * offsets, (the last thread) the solve's blocks (lsm_fr_blocks_sort); W's block rows; the blocks'
+   * overlap layers (lsm_fr_blocks_extend) */
   int wfail = 0, bfail = 0;
   {
     lsm_barrier bar;
@@ -413,23 +413,23 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
       lsm_barrier_wait(&bar, &sense);
       for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) {
         contact_geometry(s, &y, t, vfree, c);
-        block_key(s, &y, c, &keys[c]);
+        lsm_fr_block_key(s, &y, c, &keys[c]);
       }
       lsm_barrier_wait(&bar, &sense); /* every key is in */
       /* (with two threads or more these two run side by side) */
       if (th == 0) wfail = incidence(&y, n);
-      if (th == T - 1 && C > 0 && blocks_sort(s, &y, keys, &B) != 0) bfail = 1;
+      if (th == T - 1 && C > 0 && lsm_fr_blocks_sort(s, &y, keys, &B) != 0) bfail = 1;
       lsm_barrier_wait(&bar, &sense);
       if (!wfail)
         for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) w_row(&y, im, h, c);
       if (!wfail && !bfail && C > 0) {
         lsm_barrier_wait(&bar, &sense); /* W's graph is complete */
-        blocks_extend(s, &y, &B, &bfail); /* (ends with the worksharing loop's barrier) */
+        lsm_fr_blocks_extend(s, &y, &B, &bfail); /* (ends with the worksharing loop's barrier) */
       }
     }
   }
   TRY(!wfail);
-  if (!bfail && C > 0) bfail = blocks_join(&B) != 0;
+  if (!bfail && C > 0) bfail = lsm_fr_blocks_join(&B) != 0;
   if (bfail) { rc = lsm_fail(-2, "out of memory (implicit friction blocks)"); goto done; }
   /* 5. the solve */
   TRY(stuck = malloc((size_t)C + 1));
@@ -437,10 +437,10 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   int ok = 1;
   int64_t iters = 0, lu = 0, newton = 0;
   if (C > 0) {
-    iters = coulomb_loop(s, &y, &B, stuck, stopping, &ok, &lu, &newton);
+    iters = lsm_fr_coulomb_loop(s, &y, &B, stuck, stopping, &ok, &lu, &newton);
     if (iters < 0) { rc = lsm_fail(-2, "out of memory (implicit friction solve)"); goto done; }
     if (B.nblk <= 1) iters = newton; /* one block: count Newton iterations, as the reference's global solve */
-    /* (coulomb_loop leaves y.u = W f + u_free: the slips of the next drift) */
+    /* (lsm_fr_coulomb_loop leaves y.u = W f + u_free: the slips of the next drift) */
   }
   /* 6. forces, heat, history */
   TRY(heat_c = malloc(sizeof(double) * (size_t)(C + 1)));
@@ -489,7 +489,7 @@ int FN(lsm_implicit_pass)(lsm *s, int t, double dt) {
   s->fr_newton_iterations += newton;
 done:
   sys_free(&y);
-  blocks_free(&B);
+  lsm_fr_blocks_free(&B);
   free(vfree); free(im); free(heat_c); free(force); free(stuck); free(stopping); free(qoff); free(keys);
   return rc;
 }

@@ -66,7 +66,7 @@ static void rcm(const lprob_t *P, int *order, int *mark, int *queue) {
 
 /* ------------------------------------------------------------ envelope LDL^T of the reduced system */
 
-void fcache_free(fcache_t *c) {
+void lsm_fr_fcache_free(fcache_t *c) {
   free(c->nd); free(c->S.first); free(c->S.row); free(c->S.D); free(c->S.val);
 }
 
@@ -177,7 +177,7 @@ static void sky_solve(const sky_t *S, double *x) {
 
 /* ---------------------------------------------------------------- the local convex solve */
 
-int lws_alloc(lws_t *w, int m, int maxit) {
+int lsm_fr_lws_alloc(lws_t *w, int m, int maxit) {
   memset(w, 0, sizeof *w);
   const size_t mi = (size_t)(m + 1), mk = (size_t)(m + 1) * K;
   w->order = malloc(sizeof(int) * mi); w->mark = malloc(sizeof(int) * mi); w->queue = malloc(sizeof(int) * mi);
@@ -190,7 +190,7 @@ int lws_alloc(lws_t *w, int m, int maxit) {
           w->rhs && w->tdir && w->addS && w->ftrial && w->res && w->S.first && w->S.row && w->S.D) ? 0 : -1;
 }
 
-void lws_free(lws_t *w) {
+void lsm_fr_lws_free(lws_t *w) {
   free(w->order); free(w->mark); free(w->queue); free(w->nd); free(w->start); free(w->st);
   free(w->e); free(w->u); free(w->d); free(w->rhs); free(w->tdir); free(w->addS);
   free(w->ftrial); free(w->res); free(w->S.first); free(w->S.row); free(w->S.D); free(w->S.val);
@@ -298,7 +298,7 @@ static double natural_residual(const lprob_t *P, const double *f, double *u) {
 }
 
 /* u_c = (W f + u0)_c and the natural residual of contact c */
-LSM_HOT double row_residual(const lprob_t *P, int c, const double *f, double *u) {
+LSM_HOT double lsm_fr_row_residual(const lprob_t *P, int c, const double *f, double *u) {
   matvec_row(P, c, f, u);
   return contact_residual(P, c, f, u);
 }
@@ -432,7 +432,7 @@ static double objective(const lprob_t *P, const double *f, const double *u) {
  * the sliding set, every negative multiplier released at once, 3D directions turned on the
  * circles.  Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters:
  * iterations. */
-LSM_HOT int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
+LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
                          int32_t *order_cache, uint8_t *order_known, fcache_t *fc) {
   const int m = P->m;
   *iters = 0;

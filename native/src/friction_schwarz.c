@@ -33,21 +33,21 @@ static int same_cell(const cellkey_t *p, const cellkey_t *q) {
 /* the fixed partition (by contact centre) and its extension by `width` layers of the graph of W */
 /* contact c's block: the cell of edge fr_block holding its centre (every contact in cell 0 when
  * fr_block = 0) */
-void block_key(const lsm *s, const sys_t *y, int64_t c, cellkey_t *key) {
+void lsm_fr_block_key(const lsm *s, const sys_t *y, int64_t c, cellkey_t *key) {
   for (int d = 0; d < 3; d++) key->cell[d] = 0;
   if (s->fr_block > 0.0)
     for (int d = 0; d < DIM; d++) key->cell[d] = (int64_t)floor((y->centre[c * DIM + d] - s->lower[d]) / s->fr_block);
   key->c = (int32_t)c;
 }
 
-/* The blocks from each contact's key (block_key), in three steps so that the set-up region
- * (friction_implicit.c) can run them between its other phases: blocks_sort (one thread), then
- * blocks_extend (every thread of the region, a worksharing loop), then blocks_join (after the
+/* The blocks from each contact's key (lsm_fr_block_key), in three steps so that the set-up region
+ * (friction_implicit.c) can run them between its other phases: lsm_fr_blocks_sort (one thread), then
+ * lsm_fr_blocks_extend (every thread of the region, a worksharing loop), then lsm_fr_blocks_join (after the
  * region).  Each block's lists depend on the contacts and W's graph only, never on the threads. */
 
 /* the owned contacts by block: keys (C entries) sorted by (cell, contact) in place; B->ooff, own;
  * the extension's per-block lists allocated (returns -1 out of memory) */
-int blocks_sort(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B) {
+int lsm_fr_blocks_sort(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B) {
   const int64_t C = y->C;
   memset(B, 0, sizeof *B);
   /* a counting sort over the occupied range of cells (stable, so the contacts stay ascending
@@ -98,9 +98,9 @@ int blocks_sort(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B) {
 }
 
 /* the extension by `width` layers of the graph of W: breadth-first, each block on its own, its
- * list sorted ascending (B->lists[b], its length in B->eoff[b] until blocks_join).  Called by every
+ * list sorted ascending (B->lists[b], its length in B->eoff[b] until lsm_fr_blocks_join).  Called by every
  * thread of a parallel region (an orphaned worksharing loop); *fail += 1 out of memory */
-void blocks_extend(const lsm *s, const sys_t *y, blocks_t *B, int *fail) {
+void lsm_fr_blocks_extend(const lsm *s, const sys_t *y, blocks_t *B, int *fail) {
   const int64_t C = y->C;
   const int nblk = B->nblk;
   uint8_t *member = calloc((size_t)(C + 1), 1);
@@ -142,7 +142,7 @@ void blocks_extend(const lsm *s, const sys_t *y, blocks_t *B, int *fail) {
 }
 
 /* the extended lists concatenated in block order (B->ext, eoff, mmax); returns -1 out of memory */
-int blocks_join(blocks_t *B) {
+int lsm_fr_blocks_join(blocks_t *B) {
   const int nblk = B->nblk;
   int64_t used = 0;
   for (int b = 0; b < nblk; b++) {
@@ -163,8 +163,8 @@ int blocks_join(blocks_t *B) {
   return fail ? -1 : 0;
 }
 
-void blocks_free(blocks_t *B) {
-  if (B->lists) /* (left by a failed step before blocks_join) */
+void lsm_fr_blocks_free(blocks_t *B) {
+  if (B->lists) /* (left by a failed step before lsm_fr_blocks_join) */
     for (int b = 0; b < B->nblk; b++) free(B->lists[b]);
   free(B->lists);
   free(B->ooff); free(B->eoff); free(B->own); free(B->ext);
@@ -337,7 +337,7 @@ LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, in
         lcache_u0(y, E, m, f, sigma, L, Pv.u0, Pv.bound);
         for (int r = 0; r < m; r++)
           for (int k = 0; k < K; k++) g[r * K + k] = f[(int64_t)E[r] * K + k];
-        int its, conv = local_bounded(&Pv, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, tm->ocache + B->eoff[b],
+        int its, conv = lsm_fr_local_bounded(&Pv, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, tm->ocache + B->eoff[b],
                                       tm->oknown + b, tm->fcache + b);
         if (conv < 0) atomic_store(&tm->failed, 1);
         *unconv += conv == 0;
@@ -357,7 +357,7 @@ LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, in
     /* (2) u = W fn + u_free and the natural residual, on this thread's slice */
     double res = 0.0;
     for (int64_t c = c0; c < c1; c++) {
-      double v = row_residual(&y->W, (int)c, fn, y->u);
+      double v = lsm_fr_row_residual(&y->W, (int)c, fn, y->u);
       if (v > res) res = v;
     }
     tm->part[8 * th + 2] = res;
@@ -474,7 +474,7 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
   }
   /* the blocks' caches of the step, freed by the thread that (mostly) made them: its own run */
   for (int b = (int)((int64_t)tm->B->nblk * th / T); b < (int)((int64_t)tm->B->nblk * (th + 1) / T); b++) {
-    fcache_free(&tm->fcache[b]);
+    lsm_fr_fcache_free(&tm->fcache[b]);
     lcache_free(&tm->lcache[b]);
   }
   return total;
@@ -482,7 +482,7 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
 
 /* The solve: allocates the team's state, runs team_coulomb on s->threads threads, frees.  Returns
  * the outer iterations (-1: out of memory); y->u = W y->f + u_free on return. */
-int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_t *stopping, int *ok_all,
+int64_t lsm_fr_coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_t *stopping, int *ok_all,
                             int64_t *local_unconv, int64_t *newton) {
   const int64_t C = y->C;
   const int nth = s->threads, mmax = B->mmax;
@@ -509,7 +509,7 @@ int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_
     tm.gs[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
     tm.u0s[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
     tm.bds[th] = malloc(sizeof(double) * (size_t)(mmax + 1));
-    ready = tm.gs[th] && tm.u0s[th] && tm.bds[th] && lws_alloc(&tm.ws[th], mmax, s->fr_maxit) == 0;
+    ready = tm.gs[th] && tm.u0s[th] && tm.bds[th] && lsm_fr_lws_alloc(&tm.ws[th], mmax, s->fr_maxit) == 0;
   }
   int64_t total = -1, ran = 0;
   if (ready) {
@@ -537,7 +537,7 @@ int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_
     ran = 1; /* (team_coulomb freed the blocks' caches) */
   }
   for (int th = 0; th < nth; th++) {
-    if (tm.ws) lws_free(&tm.ws[th]);
+    if (tm.ws) lsm_fr_lws_free(&tm.ws[th]);
     if (tm.gs) free(tm.gs[th]);
     if (tm.u0s) free(tm.u0s[th]);
     if (tm.bds) free(tm.bds[th]);
@@ -545,7 +545,7 @@ int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_
   free(tm.ws); free(tm.gs); free(tm.u0s); free(tm.bds); free(tm.part); free(tm.rnext); free(tm.fn); free(tm.locs);
   free(tm.raised); free(tm.was); free(tm.drop); free(tm.rise); free(tm.sliding); free(tm.s0n);
   free(tm.ocache); free(tm.oknown);
-  for (int b = 0; !ran && tm.fcache && tm.lcache && b < B->nblk; b++) { fcache_free(&tm.fcache[b]); lcache_free(&tm.lcache[b]); }
+  for (int b = 0; !ran && tm.fcache && tm.lcache && b < B->nblk; b++) { lsm_fr_fcache_free(&tm.fcache[b]); lcache_free(&tm.lcache[b]); }
   free(tm.fcache);
   free(tm.lcache);
   return total;

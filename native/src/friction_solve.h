@@ -9,13 +9,14 @@
  *   friction_implicit.c  the force pass: the contacts, W, the solve, forces, heat and history
  *                        (reference/friction.py ImplicitFriction)
  *
- * The functions the files share carry the dimension in their symbol (the FN names below). */
+ * The functions the files share are kernels like the others: dim.h gives each its dimension's
+ * symbol. */
 #ifndef LSM_FRICTION_SOLVE_H
 #define LSM_FRICTION_SOLVE_H
 #include <math.h>
 #include <stdint.h>
 
-#include "core.h"
+#include "dim.h"
 
 #define K (DIM - 1)
 #define KK (K * K)
@@ -144,39 +145,28 @@ typedef struct {
   int nblk, mmax;  /* blocks; contacts of the largest extended block (the size of each thread's workspace) */
   int64_t *ooff, *eoff; /* owned / extended contacts of block k: own[ooff[k] ..), ext[eoff[k] ..) */
   int32_t *own, *ext;
-  int32_t **lists; /* (each block's extended list between blocks_extend and blocks_join) */
+  int32_t **lists; /* (each block's extended list between lsm_fr_blocks_extend and lsm_fr_blocks_join) */
 } blocks_t;
 
 typedef struct { int64_t cell[3]; int32_t c; } cellkey_t;
 
-#define local_bounded FN(lsm_fr_local_bounded)
-#define lws_alloc FN(lsm_fr_lws_alloc)
-#define lws_free FN(lsm_fr_lws_free)
-#define fcache_free FN(lsm_fr_fcache_free)
-#define row_residual FN(lsm_fr_row_residual)
-#define block_key FN(lsm_fr_block_key)
-#define blocks_sort FN(lsm_fr_blocks_sort)
-#define blocks_extend FN(lsm_fr_blocks_extend)
-#define blocks_join FN(lsm_fr_blocks_join)
-#define blocks_free FN(lsm_fr_blocks_free)
-#define coulomb_loop FN(lsm_fr_coulomb_loop)
 
 /* friction_local.c: the local solve of block problem P from f (in place; 1 converged, 0 not, -1
  * out of memory), its workspace, a block's cached factors, u_c = (W f + u0)_c and contact c's
  * natural residual */
-int local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w, int32_t *order_cache,
+int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w, int32_t *order_cache,
                   uint8_t *order_known, fcache_t *fc);
-int lws_alloc(lws_t *w, int m, int maxit);
-void lws_free(lws_t *w);
-void fcache_free(fcache_t *c);
-double row_residual(const lprob_t *P, int c, const double *f, double *u);
+int lsm_fr_lws_alloc(lws_t *w, int m, int maxit);
+void lsm_fr_lws_free(lws_t *w);
+void lsm_fr_fcache_free(fcache_t *c);
+double lsm_fr_row_residual(const lprob_t *P, int c, const double *f, double *u);
 /* friction_schwarz.c: contact c's block key, the blocks from the keys, the whole solve (every
  * hysteresis pass; returns the outer iterations, -1 out of memory; leaves y->u = W f + u_free) */
-void block_key(const lsm *s, const sys_t *y, int64_t c, cellkey_t *key);
-int blocks_sort(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B);
-void blocks_extend(const lsm *s, const sys_t *y, blocks_t *B, int *fail);
-int blocks_join(blocks_t *B);
-void blocks_free(blocks_t *B);
-int64_t coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_t *stopping, int *ok_all,
+void lsm_fr_block_key(const lsm *s, const sys_t *y, int64_t c, cellkey_t *key);
+int lsm_fr_blocks_sort(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *B);
+void lsm_fr_blocks_extend(const lsm *s, const sys_t *y, blocks_t *B, int *fail);
+int lsm_fr_blocks_join(blocks_t *B);
+void lsm_fr_blocks_free(blocks_t *B);
+int64_t lsm_fr_coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck, uint8_t *stopping, int *ok_all,
                      int64_t *local_unconv, int64_t *newton);
 #endif

@@ -37,7 +37,7 @@ static inline double py_mod(double a, double b) {
 /* ------------------------------------------------------------ integration */
 /* the driven velocity of each plate for this kick (PlateSet.constrain): velocity axes: value;
  * force axes: V + (dt/2) (sum_i F_ia + value_a) / M */
-void FN(lsm_plate_targets)(lsm *s, int fb, double h) {
+void lsm_plate_targets(lsm *s, int fb, double h) {
   for (int p = 0; p < s->np; p++)
     for (int a = 0; a < DIM; a++) {
       const int k = p * 3 + a;
@@ -53,12 +53,12 @@ void FN(lsm_plate_targets)(lsm *s, int fb, double h) {
 
 /* a kick 1 + drift's totals booked: its ledger, and its largest drift into the near list's bound
  * (near_B, the sum of the steps' largest |dt v| since the refresh) */
-void FN(lsm_book_drift)(lsm *s, const double *tot, double h) {
-  FN(lsm_book_ledger)(s, tot, h);
+void lsm_book_drift(lsm *s, const double *tot, double h) {
+  lsm_book_ledger(s, tot, h);
   s->near_B += sqrt(tot[A_MOVE2]);
 }
 
-void FN(lsm_book_ledger)(lsm *s, const double *tot, double h) {
+void lsm_book_ledger(lsm *s, const double *tot, double h) {
   if (s->has_diss) s->dissipated -= h * tot[A_DISS];
   if (s->has_gravity) s->gravity_work += h * tot[A_GRAV];
   if (s->has_plates) s->plate_work += 0.5 * tot[A_PKE] - h * tot[A_PFV];
@@ -148,7 +148,7 @@ static int kick2_totals(lsm *s, const double *part, int64_t nblk, int off, doubl
     if (pp[A_VMAX2] > tot[A_VMAX2]) tot[A_VMAX2] = pp[A_VMAX2];
   }
   s->vmax2 = tot[A_VMAX2];
-  FN(lsm_book_ledger)(s, tot, h);
+  lsm_book_ledger(s, tot, h);
   return tot[A_BAD] != 0.0;
 }
 
@@ -158,11 +158,11 @@ static int kick_drift_totals(const double *part, int64_t nblk, int off, double *
 /* kick 2 in place on buffer t; returns 1 on a non-finite force or velocity.  drift_to >= 0 (fixed
  * dt, no plates): each block then also takes the next step's kick 1 and drift from buffer t into
  * buffer drift_to, in the same parallel loop (s->pend, s->pend_tot: booked by the next step) */
-int FN(lsm_kick2)(lsm *s, int t, double dt, int drift_to) {
+int lsm_kick2(lsm *s, int t, double dt, int drift_to) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n);
   const double h = 0.5 * dt;
-  if (s->has_plates) FN(lsm_plate_targets)(s, t, h);
+  if (s->has_plates) lsm_plate_targets(s, t, h);
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
@@ -497,7 +497,7 @@ static int gather_totals(lsm *s, const gather_cfg *g, const double *part, int64_
 /* Sum every force per particle into F[t] (and Fd[t]); fuse: kick 2 too; drift_to >= 0 (with
  * fuse): then also the next step's kick 1 and drift of each block, from buffer t into buffer
  * drift_to, while the block is in cache (s->pend, s->pend_tot: booked by the next step). */
-int FN(lsm_gather)(lsm *s, int t, double dt, int fuse, int drift_to) {
+int lsm_gather(lsm *s, int t, double dt, int fuse, int drift_to) {
   const int64_t nblk = lsm_nblocks(s->n);
   const gather_cfg g = gather_setup(s, dt, fuse, drift_to);
   double *part = lsm_partials(s, nblk);
@@ -513,16 +513,16 @@ static void block_forces(lsm *s, int t, double dt, int64_t blk, const gather_cfg
   const int i0 = (int)(blk * LSM_BLK), i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
   double *pp = s->fpart + blk * 8;
   int over = 0;
-  if (g->bonds) pp[0] = FN(lsm_bond_range)(s, t, s->b_off1[i0], s->b_off1[i1], &over);
+  if (g->bonds) pp[0] = lsm_bond_range(s, t, s->b_off1[i0], s->b_off1[i1], &over);
   if (g->pairs) {
     for (int k = 1; k < 6; k++) pp[k] = 0.0;
     const int64_t c0 = s->c_off1[i0], c1 = s->c_off1[i1]; /* (the block's near list: nearq[c0 ..]) */
     if (g->near == 2)
-      FN(lsm_pair_list)(s, t, dt, s->nearq + c0, s->ncount[blk], pp + 1);
+      lsm_pair_list(s, t, dt, s->nearq + c0, s->ncount[blk], pp + 1);
     else if (g->near == 1)
-      s->ncount[blk] = (int32_t)FN(lsm_pair_range_near)(s, t, dt, c0, c1, s->nearq + c0, pp + 1);
+      s->ncount[blk] = (int32_t)lsm_pair_range_near(s, t, dt, c0, c1, s->nearq + c0, pp + 1);
     else
-      FN(lsm_pair_range)(s, t, dt, c0, c1, pp + 1);
+      lsm_pair_range(s, t, dt, c0, c1, pp + 1);
   }
   s->bblk_over[blk] = (uint8_t)over;
   atomic_store_explicit(&s->bready[blk], epoch, memory_order_release);
@@ -582,7 +582,7 @@ static void mark_exports(lsm *s, const gather_cfg *g, int64_t nblk, int64_t lo, 
  * (bonds_apart), so no contact appears in this evaluation (the candidates, computed over the
  * list from before the breaks, are rebuilt at the next).  Which blocks wait depends on the
  * thread count; what each block computes does not. */
-void FN(lsm_fused_begin)(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int fuse, int drift_to) {
+void lsm_fused_begin(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int fuse, int drift_to) {
   f->nblk = lsm_nblocks(s->n);
   f->g = gather_setup(s, dt, fuse, fuse ? drift_to : -1);
   f->may_break = f->g.bonds && s->breakable;
@@ -611,7 +611,7 @@ static inline void team_sync(lsm_barrier *bar, int *sense) {
 }
 
 /* thread id of nthreads: its run of blocks [nblk id / nthreads, nblk (id + 1) / nthreads) */
-void FN(lsm_fused_run)(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *bar, int *sense) {
+void lsm_fused_run(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *bar, int *sense) {
   const gather_cfg *g = &f->g;
   const int t = f->t;
   const double dt = f->dt;
@@ -645,7 +645,7 @@ void FN(lsm_fused_run)(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *
     if (id == 0) {
       int any = 0;
       for (int64_t blk = 0; blk < nblk; blk++) any |= s->bblk_over[blk];
-      if (any) f->broke = FN(lsm_break_marked)(s, t, f->with_prev) > 0; /* v[t] of their particles is untouched yet */
+      if (any) f->broke = lsm_break_marked(s, t, f->with_prev) > 0; /* v[t] of their particles is untouched yet */
     }
     team_sync(bar, sense);
     for (int64_t blk = lo; blk < hi; blk++)
@@ -655,7 +655,7 @@ void FN(lsm_fused_run)(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *
 
 /* the evaluation's totals (energies, counts, ledgers); the slots renumbered after breaks;
  * returns 1 on a non-finite force or velocity (fused kick 2), -2 on an error */
-int FN(lsm_fused_end)(lsm *s, lsm_fused *f) {
+int lsm_fused_end(lsm *s, lsm_fused *f) {
   const int64_t nblk = f->nblk;
   if (f->g.bonds) {
     double e = 0.0;
@@ -663,7 +663,7 @@ int FN(lsm_fused_end)(lsm *s, lsm_fused *f) {
     s->e_bond = e;
   }
   if (f->g.pairs) {
-    FN(lsm_pair_totals)(s, s->fpart, nblk, 1, 8);
+    lsm_pair_totals(s, s->fpart, nblk, 1, 8);
   } else { /* lsm_pair_pass's totals of no candidates */
     s->e_contact = 0.0;
     s->contacts = 0;
@@ -672,36 +672,36 @@ int FN(lsm_fused_end)(lsm *s, lsm_fused *f) {
   if (f->broke) { /* (lsm_break_marked set cand_dirty when pairs were freed) */
     if (omp_in_parallel())
       s->bonds_dirty = 1; /* thread 0 of the thread team: compacted after it, where it runs in parallel */
-    else if (FN(lsm_compact_bonds)(s) != 0)
+    else if (lsm_compact_bonds(s) != 0)
       return -2;
   }
   return gather_totals(s, &f->g, f->part, nblk);
 }
 
 /* every force of one evaluation at (x[t], v[t]) into F[t] (and Fd[t]) */
-int FN(lsm_forces)(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to) {
+int lsm_forces(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to) {
   double t0 = omp_get_wtime();
   int bad;
-  if (s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) return -2;
+  if (s->bonds_dirty && lsm_compact_bonds(s) != 0) return -2;
   if (lsm_bonds_fusable(s)) { /* (kick 2 too, unless an implicit solve or a force-driven plate comes first) */
-    if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
+    if (s->cand_dirty && lsm_candidates(s) != 0) return -2;
     lsm_fused f;
-    FN(lsm_fused_begin)(s, &f, t, dt, with_prev, fuse && !s->implicit, drift_to);
+    lsm_fused_begin(s, &f, t, dt, with_prev, fuse && !s->implicit, drift_to);
 #pragma omp parallel num_threads(s->threads) if(f.nblk >= 2)
-    FN(lsm_fused_run)(s, &f, omp_get_thread_num(), omp_get_num_threads(), NULL, NULL);
-    bad = FN(lsm_fused_end)(s, &f);
+    lsm_fused_run(s, &f, omp_get_thread_num(), omp_get_num_threads(), NULL, NULL);
+    bad = lsm_fused_end(s, &f);
     if (bad < 0) return -2;
   } else {
-    if (s->has_bonds && FN(lsm_bond_pass)(s, t, with_prev) < 0) return -2;
-    if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
-    FN(lsm_pair_pass)(s, t, dt); /* with friction = "spring", the friction law too */
-    bad = FN(lsm_gather)(s, t, dt, fuse && !s->implicit, fuse && !s->implicit ? drift_to : -1);
+    if (s->has_bonds && lsm_bond_pass(s, t, with_prev) < 0) return -2;
+    if (s->cand_dirty && lsm_candidates(s) != 0) return -2;
+    lsm_pair_pass(s, t, dt); /* with friction = "spring", the friction law too */
+    bad = lsm_gather(s, t, dt, fuse && !s->implicit, fuse && !s->implicit ? drift_to : -1);
   }
   double t3 = omp_get_wtime();
   if (s->implicit) { /* F[t] holds every other force: the plates' free velocities over the
                       * friction impulse's interval (lsm_impulse_interval), then the solve */
-    if (s->has_plates) FN(lsm_plate_targets)(s, t, lsm_impulse_interval(s, dt));
-    if (FN(lsm_implicit_pass)(s, t, dt) != 0) return -2;
+    if (s->has_plates) lsm_plate_targets(s, t, lsm_impulse_interval(s, dt));
+    if (lsm_implicit_pass(s, t, dt) != 0) return -2;
   }
   double t4 = omp_get_wtime();
   s->timer[LSM_T_FORCES] += t3 - t0; /* the spring friction law runs inside the pair pass */
@@ -832,10 +832,10 @@ static int kick_drift_totals(const double *part, int64_t nblk, int off, double *
 }
 
 /* kick 1 (buffer c -> t) fused with the drift; returns 1 when a particle moved > skin / 2 */
-int FN(lsm_kick_drift)(lsm *s, int c, int t, double dt, double *top1, double *top2) {
+int lsm_kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top2) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n);
-  if (s->has_plates) FN(lsm_plate_targets)(s, c, 0.5 * dt);
+  if (s->has_plates) lsm_plate_targets(s, c, 0.5 * dt);
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
@@ -849,11 +849,11 @@ int FN(lsm_kick_drift)(lsm *s, int c, int t, double dt, double *top1, double *to
   *top1 = tot[A_TOP1];
   *top2 = tot[A_TOP2];
   if (bad) return 1;
-  FN(lsm_book_drift)(s, tot, 0.5 * dt);
+  lsm_book_drift(s, tot, 0.5 * dt);
   return 0;
 }
 
-double FN(lsm_vmax2)(lsm *s, int t) {
+double lsm_vmax2(lsm *s, int t) {
   double m = 0.0;
   for (int i = 0; i < s->n; i++) {
     double vv[DIM];
@@ -865,7 +865,7 @@ double FN(lsm_vmax2)(lsm *s, int t) {
 }
 
 /* reference/timestep.py adaptive_dt */
-double FN(lsm_adaptive_dt)(const lsm *s) {
+double lsm_adaptive_dt(const lsm *s) {
   double vmax = s->n ? sqrt(s->vmax2) : 0.0;
   double upper = s->dt_stable < s->dt_max ? s->dt_stable : s->dt_max;
   if (vmax == 0.0) return upper;
@@ -875,7 +875,7 @@ double FN(lsm_adaptive_dt)(const lsm *s) {
 }
 
 /* ------------------------------------------------------------ observables */
-double FN(lsm_kinetic)(lsm *s) {
+double lsm_kinetic(lsm *s) {
   const int n = s->n, c = s->cur;
   const int64_t nblk = lsm_nblocks(n);
   double *part = lsm_partials(s, nblk);
@@ -931,7 +931,7 @@ static void virial_items(const lsm *s, int kind, int64_t q0, int64_t q1, double 
 
 /* the pair (virial) stress numerator: fixed blocks of LSM_BLK items summed in parallel, the block
  * sums added in block order (the same bits for any thread count) */
-int FN(lsm_virial)(lsm *s, double *out) {
+int lsm_virial(lsm *s, double *out) {
   const int64_t n0 = s->nlive, n1 = s->C, n2 = s->has_friction ? s->C : 0;
   const int64_t b0 = lsm_nblocks(n0), b1 = lsm_nblocks(n1), nblk = b0 + b1 + lsm_nblocks(n2);
   for (int k = 0; k < DIM * DIM; k++) out[k] = 0.0;

@@ -1,9 +1,9 @@
 /* What the step loop (step.c) calls of the integrator and the force passes (integrate.c).
- * Included only where LSM_DIM is defined: the names carry the dimension (FN). */
+ * A kernel header (dim.h: the names are given their dimension's symbols). */
 #ifndef LSM_INTEGRATE_H
 #define LSM_INTEGRATE_H
 #include "barrier.h"
-#include "core.h"
+#include "dim.h"
 
 /* a kick's ledger partials (per block, then summed): dissipation, gravity, plate kinetic energy,
  * plate force . velocity, non-finite flag, the two largest squared displacements, v_max^2 (kick 2)
@@ -28,12 +28,12 @@ typedef struct {
   int t, with_prev, may_break, broke;
 } lsm_fused;
 
-void FN(lsm_plate_targets)(lsm *s, int fb, double h);
-void FN(lsm_book_ledger)(lsm *s, const double *tot, double h);
-void FN(lsm_book_drift)(lsm *s, const double *tot, double h);
-int FN(lsm_kick_drift)(lsm *s, int c, int t, double dt, double *top1, double *top2);
-int FN(lsm_kick2)(lsm *s, int t, double dt, int drift_to);
-double FN(lsm_adaptive_dt)(const lsm *s);
+void lsm_plate_targets(lsm *s, int fb, double h);
+void lsm_book_ledger(lsm *s, const double *tot, double h);
+void lsm_book_drift(lsm *s, const double *tot, double h);
+int lsm_kick_drift(lsm *s, int c, int t, double dt, double *top1, double *top2);
+int lsm_kick2(lsm *s, int t, double dt, int drift_to);
+double lsm_adaptive_dt(const lsm *s);
 
 /* 1 when the bond and pair passes may be fused with the gather: without bonds, or with every
  * bond's particles apart once it breaks (bonds_apart) */
@@ -41,7 +41,7 @@ static inline int lsm_bonds_fusable(const lsm *s) { return s->has_bonds && s->nl
 /* 1 when the fused pass may do kick 2 too: no force-driven plate, no implicit solve */
 static inline int lsm_fused_ok(const lsm *s) { return !s->has_force_plates && !s->implicit && lsm_bonds_fusable(s); }
 /* fuse: kick 2 in the gather (lsm_fused_ok); drift_to >= 0 (with fuse): the next kick 1 and drift */
-void FN(lsm_fused_begin)(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int fuse, int drift_to);
-void FN(lsm_fused_run)(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *bar, int *sense);
-int FN(lsm_fused_end)(lsm *s, lsm_fused *f);
+void lsm_fused_begin(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int fuse, int drift_to);
+void lsm_fused_run(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *bar, int *sense);
+int lsm_fused_end(lsm *s, lsm_fused *f);
 #endif

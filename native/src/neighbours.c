@@ -13,7 +13,7 @@
 #include <string.h>
 
 #include "barrier.h"
-#include "core.h"
+#include "dim.h"
 
 typedef struct {
   double lo[3], size[3];
@@ -178,7 +178,7 @@ static int cell_stencil(const grid_t *g, const int *periodic, int64_t c, int64_t
   return nn;
 }
 
-int FN(lsm_build)(lsm *s, int initial) {
+int lsm_build(lsm *s, int initial) {
   const int n = s->n, T = s->threads;
   s->cand_dirty = 1; /* (the freed pairs index the old table: the list is remade, even after an error) */
   s->ncnew = 0;
@@ -308,7 +308,7 @@ int FN(lsm_build)(lsm *s, int initial) {
   }
   free(ord);
   /* 5. bonds and plates in the new numbering */
-  if (s->has_bonds && FN(lsm_rebuild_bonds)(s) != 0) return -2;
+  if (s->has_bonds && lsm_rebuild_bonds(s) != 0) return -2;
   if (s->has_plates) {
     for (int k = 0; k < n; k++) s->plate[k] = -1;
     for (int p = 0; p < s->np; p++)
@@ -432,7 +432,7 @@ int FN(lsm_build)(lsm *s, int initial) {
     }
   }
   free(carry), free(coff), free(cidx), free(chi);
-  if (FN(lsm_candidates)(s) != 0) return -2; /* (the whole list: cand_dirty = 1 above) */
+  if (lsm_candidates(s) != 0) return -2; /* (the whole list: cand_dirty = 1 above) */
   for (int a = 0; a < DIM; a++) memset(s->disp[a], 0, sizeof(double) * (size_t)n);
   if (s->builds == s->nbs_cap) {
     int64_t cap = s->nbs_cap ? 2 * s->nbs_cap : 64;
@@ -563,7 +563,7 @@ static int cand_incidence(lsm *s, int T) {
   return rc;
 }
 
-int FN(lsm_candidates)(lsm *s) {
+int lsm_candidates(lsm *s) {
   const int merge = s->cand_dirty == 2 && s->ncnew <= s->P / 8;
   if (lsm_grow_cands(s, merge ? s->C + s->ncnew : s->P) != 0) return -2;
   const int T = s->P >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
@@ -580,7 +580,7 @@ int FN(lsm_candidates)(lsm *s) {
 }
 
 /* reference/neighbours.py rebuild_required, given the two largest squared displacements */
-int FN(lsm_needs_rebuild)(lsm *s, double top1, double top2) {
+int lsm_needs_rebuild(lsm *s, double top1, double top2) {
   if (!lsm_rebuild_possible(s, top1, top2)) return 0;
   int any = 0;
   const int n = s->n;
@@ -641,7 +641,7 @@ static int check_near(lsm *s) {
   return bad;
 }
 
-int FN(lsm_check_lists)(lsm *s) {
+int lsm_check_lists(lsm *s) {
   const int n = s->n;
   const int64_t nblk = lsm_nblocks(n), nl = s->nlive;
   const size_t in = sizeof(int32_t) * (size_t)(n + 1);
@@ -653,9 +653,9 @@ int FN(lsm_check_lists)(lsm *s) {
     if (s->itouch[e] != s->ctouch[s->c_inc[e] >> 1]) bad |= 8;
   for (int64_t q = 0; !s->cand_dirty && q < s->C; q++)
     if (s->c_inc[s->cpos2[q]] != (int32_t)((q << 1) | 1)) bad |= 8;
-  if (s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) return -2;
+  if (s->bonds_dirty && lsm_compact_bonds(s) != 0) return -2;
   /* candidates: first the pending update (after breaks in the last evaluation, the next one merges) */
-  if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
+  if (s->cand_dirty && lsm_candidates(s) != 0) return -2;
   const int64_t C = s->C;
   int32_t *cand = copy_of(s->cand, sizeof(int32_t) * (size_t)C), *o1 = copy_of(s->c_off1, in),
           *io = copy_of(s->c_ioff, in), *inc = copy_of(s->c_inc, sizeof(int32_t) * (size_t)(2 * C)),
@@ -665,7 +665,7 @@ int FN(lsm_check_lists)(lsm *s) {
   int rc = cand && o1 && io && inc && so && src && touch ? 0 : -2;
   if (!rc) {
     s->cand_dirty = 1;
-    rc = FN(lsm_candidates)(s);
+    rc = lsm_candidates(s);
   }
   if (!rc && (s->C != C || differs(cand, s->cand, sizeof(int32_t) * (size_t)C) || differs(o1, s->c_off1, in) ||
               differs(io, s->c_ioff, in) || differs(inc, s->c_inc, sizeof(int32_t) * (size_t)(2 * C)) ||
@@ -685,7 +685,7 @@ int FN(lsm_check_lists)(lsm *s) {
           *bo = copy_of(s->bsrc_off, sizeof(int32_t) * (size_t)(nblk + 1));
   double *r0 = copy_of(s->br0, qd), *rb = copy_of(s->brb, qd);
   int32_t *bs = bo ? copy_of(s->bsrc, sizeof(int32_t) * (size_t)bo[nblk]) : NULL;
-  rc = bi && bj && bid && b1 && b2 && bx && bo && r0 && rb && bs ? FN(lsm_rebuild_bonds)(s) : -2;
+  rc = bi && bj && bid && b1 && b2 && bx && bo && r0 && rb && bs ? lsm_rebuild_bonds(s) : -2;
   if (!rc && (s->nlive != nl || differs(bi, s->bi, qi) || differs(bj, s->bj, qi) || differs(bid, s->bid, qi) ||
               differs(b1, s->b_off1, in) || differs(b2, s->b_off2, in) || differs(bx, s->b_idx2, qi) ||
               differs(r0, s->br0, qd) || differs(rb, s->brb, qd)))

@@ -44,7 +44,7 @@ typedef struct {
  * particle moved too far (info, value: which and how far; the ledger put back) */
 static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
   k->c = s->cur, k->t = lsm_next(k->c); /* (lsm_build reads buffer lsm_next(cur) too) */
-  if (s->adaptive) s->dt = FN(lsm_adaptive_dt)(s);
+  if (s->adaptive) s->dt = lsm_adaptive_dt(s);
   const double dt = k->dt = s->dt;
   k->time = s->time, k->vmax2 = s->vmax2, k->released = s->released, k->heat = s->heat;
   k->ledger[0] = s->dissipated, k->ledger[1] = s->gravity_work, k->ledger[2] = s->plate_work;
@@ -59,9 +59,9 @@ static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
     k->top1 = s->pend_tot[A_TOP1];
     k->top2 = s->pend_tot[A_TOP2];
     bad = s->pend_tot[A_BAD] != 0.0;
-    if (!bad) FN(lsm_book_drift)(s, s->pend_tot, 0.5 * dt);
+    if (!bad) lsm_book_drift(s, s->pend_tot, 0.5 * dt);
   } else {
-    bad = FN(lsm_kick_drift)(s, k->c, k->t, dt, &k->top1, &k->top2);
+    bad = lsm_kick_drift(s, k->c, k->t, dt, &k->top1, &k->top2);
   }
   s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
   if (bad) { /* reference: worst = argmax(move) in user order (the first NaN, else the first max) */
@@ -100,7 +100,7 @@ static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
 static int step_end(lsm *s, step_ctx *k, int fuse, int drift_to, int bad, int64_t *info, double *value) {
   const int t = k->t;
   const double ti0 = omp_get_wtime();
-  if (!fuse) bad = FN(lsm_kick2)(s, t, k->dt, drift_to);
+  if (!fuse) bad = lsm_kick2(s, t, k->dt, drift_to);
   if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
   s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
   if (bad) {
@@ -133,7 +133,7 @@ static int step_end(lsm *s, step_ctx *k, int fuse, int drift_to, int bad, int64_
     s->released = k->released;
     s->heat = k->heat; /* heat_p is untouched (this step wrote heat_n); the contact history is not
                         * put back, so the engine refuses to go on (s->failed) */
-    if (unbroke) { FN(lsm_rebuild_bonds)(s); s->cand_dirty = 1; }
+    if (unbroke) { lsm_rebuild_bonds(s); s->cand_dirty = 1; }
     if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
     s->failed = 1;
     s->near_ok = 0; /* (the state is put back: the near list would have to cover it) */
@@ -155,7 +155,7 @@ static int team_applies(const lsm *s, int drift_to) {
  * team (*rc: 0, 1 or -2; *begun: step *it has begun and goes on outside) */
 static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t nsteps, int *begun, int *rc,
                         int64_t *info, double *value, double *tf) {
-  int bad = FN(lsm_fused_end)(s, f);
+  int bad = lsm_fused_end(s, f);
   double now = omp_get_wtime();
   s->timer[LSM_T_FORCES] += now - *tf;
   if (bad < 0) return *rc = -2, 1;
@@ -168,7 +168,7 @@ static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t 
   if (lsm_rebuild_possible(s, k->top1, k->top2) || s->cand_dirty || s->bonds_dirty || !lsm_fused_ok(s))
     return *begun = 1, 1;
   *tf = omp_get_wtime();
-  FN(lsm_fused_begin)(s, f, k->t, k->dt, 1, 1, drift_to);
+  lsm_fused_begin(s, f, k->t, k->dt, 1, 1, drift_to);
   return 0;
 }
 
@@ -176,12 +176,12 @@ static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t 
 static int team_steps(lsm *s, step_ctx *k, int64_t *it, int64_t nsteps, int drift_to, int *begun,
                       int64_t *info, double *value) {
   double tf = omp_get_wtime(); /* (the forces' timer: lsm_forces books the candidates there too) */
-  if (s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) return -2;
-  if (s->cand_dirty && FN(lsm_candidates)(s) != 0) return -2;
+  if (s->bonds_dirty && lsm_compact_bonds(s) != 0) return -2;
+  if (s->cand_dirty && lsm_candidates(s) != 0) return -2;
   lsm_fused f;
   lsm_barrier bar;
   int rc = 0, stop = 0;
-  FN(lsm_fused_begin)(s, &f, k->t, k->dt, 1, 1, drift_to);
+  lsm_fused_begin(s, &f, k->t, k->dt, 1, 1, drift_to);
 #pragma omp parallel num_threads(s->threads)
   {
     const int id = omp_get_thread_num();
@@ -189,7 +189,7 @@ static int team_steps(lsm *s, step_ctx *k, int64_t *it, int64_t nsteps, int drif
     lsm_barrier_init(&bar, omp_get_num_threads()); /* (the implicit barrier after single) */
     int sense = 0;
     while (1) {
-      FN(lsm_fused_run)(s, &f, id, bar.n, &bar, &sense);
+      lsm_fused_run(s, &f, id, bar.n, &bar, &sense);
       lsm_barrier_wait(&bar, &sense);
       if (id == 0) stop = team_between(s, &f, k, it, nsteps, begun, &rc, info, value, &tf);
       lsm_barrier_wait(&bar, &sense); /* (publishes stop and the next evaluation's set-up) */
@@ -199,21 +199,21 @@ static int team_steps(lsm *s, step_ctx *k, int64_t *it, int64_t nsteps, int drif
   return rc;
 }
 
-int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
+int lsm_advance(lsm *s, int64_t nsteps, int64_t *info, double *value) {
   double t_start = omp_get_wtime();
   int rc = 0, begun = 0;
   step_ctx k;
   for (int64_t it = 0; it < nsteps;) {
     if (!begun && (rc = step_begin(s, &k, info, value)) != 0) break;
     begun = 0;
-    if (FN(lsm_needs_rebuild)(s, k.top1, k.top2)) {
-      if (FN(lsm_build)(s, 0) != 0) { rc = -2; break; }
+    if (lsm_needs_rebuild(s, k.top1, k.top2)) {
+      if (lsm_build(s, 0) != 0) { rc = -2; break; }
     }
     s->skip_energy = it + 1 < nsteps; /* the bond energy: only the call's last step is read */
     /* kick 2 is fused into the gather unless a force-driven plate needs the summed forces first,
      * or the implicit friction solve needs every other force first */
     const int fuse = !s->has_force_plates && !s->implicit;
-    if (fuse && s->has_plates) FN(lsm_plate_targets)(s, k.t, 0.5 * k.dt); /* velocity drives only */
+    if (fuse && s->has_plates) lsm_plate_targets(s, k.t, 0.5 * k.dt); /* velocity drives only */
     /* with a fixed dt and no plates the next step's kick 1 and drift go into the gather too (or
      * into the loop of kick 2 when that is not fused) */
     const int drift_to = !s->adaptive && !s->has_plates && it + 1 < nsteps ? lsm_next(k.t) : -1;
@@ -221,15 +221,15 @@ int FN(lsm_advance)(lsm *s, int64_t nsteps, int64_t *info, double *value) {
       if ((rc = team_steps(s, &k, &it, nsteps, drift_to, &begun, info, value)) != 0) break;
       continue;
     }
-    int bad = FN(lsm_forces)(s, k.t, k.dt, 1, fuse, fuse ? drift_to : -1);
+    int bad = lsm_forces(s, k.t, k.dt, 1, fuse, fuse ? drift_to : -1);
     if (bad < 0) { rc = -2; break; }
     if ((rc = step_end(s, &k, fuse, fuse ? -1 : drift_to, bad, info, value)) != 0) break;
     it++;
   }
   s->pend = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
   s->skip_energy = 0;
-  if (rc >= 0 && s->bonds_dirty && FN(lsm_compact_bonds)(s) != 0) rc = -2; /* (what Python reads: live slots) */
-  if (rc == 1 && s->has_bonds) FN(lsm_bond_energy)(s); /* the failed step's state: its evaluation may have skipped it */
+  if (rc >= 0 && s->bonds_dirty && lsm_compact_bonds(s) != 0) rc = -2; /* (what Python reads: live slots) */
+  if (rc == 1 && s->has_bonds) lsm_bond_energy(s); /* the failed step's state: its evaluation may have skipped it */
   if (rc == -2) s->failed = 2; /* out of memory half way through a step: the state is not consistent */
   s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
   return rc;

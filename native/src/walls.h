@@ -8,7 +8,7 @@
  */
 #ifndef LSM_WALLS_H
 #define LSM_WALLS_H
-#include "core.h"
+#include "dim.h"
 
 /* signed distance of x from wall w */
 static inline double wall_distance(const lsm *s, int w, const double x[DIM]) {
