@@ -3,9 +3,8 @@
  *
  * Why not OpenMP's barrier: lattice_solid runs libgomp with OMP_WAIT_POLICY=PASSIVE by default
  * (a spinning thread steals the core a competing process needs), and under that policy every
- * barrier puts the waiting threads to sleep and wakes them through the kernel, tens of
- * microseconds each on the VMs measured; that was most of the solve's parallel loss.  Here a
- * waiting thread spins briefly, then keeps calling sched_yield(): on an idle core it stays
+ * barrier puts the waiting threads to sleep and wakes them through the kernel, a system call
+ * and a reschedule each time, which a loop of short phases cannot amortise.  Here a waiting thread spins briefly, then keeps calling sched_yield(): on an idle core it stays
  * responsive, on a contended one it hands the core to whoever else is runnable.  The barrier
  * orders nothing numerically: results do not depend on it.  */
 #ifndef LSM_BARRIER_H

@@ -303,7 +303,7 @@ static inline __attribute__((always_inline)) double bond_block(lsm *s, int t, in
 /* forces (fbv) and energy of the intact bonds in slots [q0, q1), in slot order; *over is set
  * when one of them is overstretched (marked in bover, its force 0) */
 LSM_HOT double lsm_bond_range(lsm *s, int t, int64_t q0, int64_t q1, int *over) {
-  if (s->skip_energy) /* (the energy's 3 products and the serial sum are ~7 % of a lattice step) */
+  if (s->skip_energy) /* (the energy's products and its serial sum are a visible part of a lattice step) */
     return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1, 0) : bond_block(s, t, q0, q1, over, 0, 0);
   return s->bonds_uniform ? bond_block(s, t, q0, q1, over, 1, 1) : bond_block(s, t, q0, q1, over, 0, 1);
 }

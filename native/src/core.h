@@ -21,11 +21,10 @@
 #include <stdint.h>
 #include "lsm.h"
 
-#ifndef LSM_BLK /* items per fixed block (overridable for experiments: the results depend on it only
-                   through the order in which block sums are added; x, v, F not at all).  1024, not
-                   2048: a 10,000-particle granular scene has 10 blocks, not 5, to share between
-                   threads (2 threads: 22.6 vs 20.5 M particle-steps/s; 1 thread and the large
-                   scenes within +-1 %) */
+#ifndef LSM_BLK /* items per fixed block (overridable: the results depend on it only through the
+                   order in which block sums are added; x, v, F not at all).  Small enough that a
+                   scene of ten thousand particles has enough blocks to share between threads,
+                   large enough that a block's serial bookkeeping stays negligible */
 #define LSM_BLK 1024
 #endif
 #ifndef LSM_NEAR /* the near list's margin near_h as a fraction of the skin (0: no near list) */
@@ -33,9 +32,9 @@
 #endif
 #define LSM_PAR_MIN 4096 /* loops over fewer items run on one thread (the results do not depend on it) */
 #define LSM_MAXW 32
-/* the hot loops' functions start on a 64-byte boundary: on this Zen 1 VM the same code ran 3-5 %
- * slower or faster depending on where unrelated changes had moved it (A/B of identical kernels);
- * aligned, a kernel's speed no longer depends on the code around it */
+/* the hot loops' functions start on a 64-byte boundary: their loops then sit at the same offsets
+ * in the instruction fetch lines whatever code comes before them, so a kernel's speed does not
+ * depend on the code around it */
 #define LSM_HOT __attribute__((aligned(64)))
 #define LSM_NPART 24 /* partial sums per block */
 

@@ -53,8 +53,8 @@ static inline double spring_law(const lsm *s, double ft[DIM], uint8_t *sliding, 
  * history updated, the force on the internal first particle stored for the gather.  dx and the
  * velocities are only negated for a flipped pair, which is exact: the same bits as recomputing
  * x_b - x_a.  Adds to the block's heat, sum |f_t|^2 and sliding count. */
-/* (always inlined: the pair pass's three compiled variants (contacts.c) left it a call, and the
- * granular assembly ran 3-4 % slower) */
+/* (always inlined: each of the pair pass's compiled variants (contacts.c) gets its own copy, with
+ * the variant's flags folded, rather than a call per touching pair) */
 static inline __attribute__((always_inline)) void spring_pair(lsm *s, int t, int32_t p, const double dx[DIM],
                                                               double r, double N, double dt, double *rec,
                                                               double *heat, double *pot, double *nsl) {

@@ -264,9 +264,8 @@ static void lcache_u0(const sys_t *y, const int32_t *E, int m, const double *f, 
 /* ------------------------------------------------------------------ the solve's thread team */
 /* The hysteresis passes and, inside each, the Schwarz outer iterations run in ONE parallel region:
  * with the library's passive OpenMP wait policy every parallel region (and every OpenMP barrier)
- * wakes the sleeping threads through the kernel, ~70 us each on the VMs measured, and a step of
- * the solve had ~27 of them: 1.9 ms a step of 10,000 grains at 2 threads, that did not shrink with
- * threads.  Phases are separated by the spin-then-yield barrier (barrier.h).  Contact loops work on
+ * wakes the sleeping threads through the kernel, and a solve has a few dozen phases a step, a cost
+ * that does not shrink with more threads.  Phases are separated by the spin-then-yield barrier (barrier.h).  Contact loops work on
  * static slices (every contact's result depends on it alone); the reductions are maxima and ORs
  * (exact in any order); every thread takes the same decisions from the same shared values. */
 typedef struct {
@@ -297,7 +296,8 @@ typedef struct {
 /* One hysteresis pass's convex solve: restricted additive Schwarz on the bounds y->bound from the
  * warm start y->f, run by every thread of the team (th of T).  Returns the outer iterations (the
  * same on every thread); leaves y->u = W y->f + u_free when it made at least one; tm->ok:
- * converged.  (Not inlined: inlined into the team region it made the 1-thread solve 4 % slower.) */
+ * converged.  (Kept out of line: the team region's own code stays small, and this loop is
+ * compiled as a unit of its own.) */
 LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int *sense, int *gen, double threshold,
                                                   int64_t *unconv, int64_t *nits) {
   lsm *s = tm->s;
@@ -317,9 +317,9 @@ LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, in
     /* iteration number *gen (over the whole solve) uses the counters of parity *gen & 1 */
     atomic_int *rnext = tm->rnext + 16 * T * (*gen & 1), *rlater = tm->rnext + 16 * T * (~*gen & 1);
     /* (1) the blocks: thread th first solves its own run (the same every iteration, so their
-     * matrices and factors stay in its caches: handing every block out dynamically made the block
-     * solves 11 % slower at 2 threads), then what is left of the others' runs; a ticket counter per
-     * run hands each block out once.  Each block reads y->f and writes only its own contacts of fn. */
+     * matrices and factors stay in its caches, which handing every block out dynamically would
+     * not keep), then what is left of the others' runs; a ticket counter per run hands each block
+     * out once.  Each block reads y->f and writes only its own contacts of fn. */
     for (int rr = 0; rr < T; rr++) {
       const int run = (th + rr) % T, rb1 = (int)((int64_t)B->nblk * (run + 1) / T);
       for (int b; (b = atomic_fetch_add(&rnext[run * 16], 1)) < rb1;) {

@@ -353,9 +353,9 @@ static inline __attribute__((always_inline)) void gather_pairs_plain(lsm *s, int
   }
 }
 
-/* pair scenes without damping: each feature compiled in or out (the 10k granular assembly ran 3 %
- * slower with pairs, dissipation and damping tested at run time); damped or pair-less scenes:
- * every flag at run time */
+/* pair scenes without damping: each feature compiled in or out (no test of pairs, dissipation
+ * and damping per particle in the hottest loop); damped or pair-less scenes: every flag at run
+ * time */
 static void gather_plain(lsm *s, int t, int i0, int i1, const gather_cfg *g) {
   if (!g->pairs || g->damp) {
     gather_pairs_plain(s, t, i0, i1, g->bonds, g->pairs && g->dashpot, g->fric, g->pairs, g->diss_on, g->damp, g->gamma);
@@ -384,10 +384,9 @@ LSM_HOT static void gather_block(lsm *s, int t, const gather_cfg *g, int64_t blk
   const double kc = g->kc, c2z = g->c2z, gamma = g->gamma, dt = g->dt;
   double ew = 0.0, wheat = 0.0, wpot = 0.0, wsl = 0.0, wcn = 0.0, kacc[8] = {0};
   const int i1 = (int)((blk + 1) * LSM_BLK < n ? (blk + 1) * LSM_BLK : n);
-  /* Scenes without walls, gravity or the implicit solve gather without the general loop below,
-   * whose wall loop and branches it compiles in (with them, the bonded lattice ran 25.0 instead
-   * of 31.9 M particle-steps/s on one thread, the granular assembly 13.1 instead of 14.4 M): the
-   * same operations in the same order, so the same bits */
+  /* Scenes without walls, gravity or the implicit solve gather without the general loop below
+   * (its wall loop and branches cost the lattice and granular scenes, which have none of them,
+   * a good part of their gather): the same operations in the same order, so the same bits */
   const int bonds_only = bonds && !pairs && nw == 0 && !fric && !impl && !diss_on && !grav;
   const int plain_loop = !bonds_only && nw == 0 && !impl && !grav, special = bonds_only || plain_loop;
   if (bonds_only) gather_bonds_only(s, t, (int)(blk * LSM_BLK), i1);
