@@ -129,61 +129,61 @@ int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t *
   return err ? lsm_fail(-2, "out of memory") : 0;
 }
 
-/* T per-thread histograms of n + 1 counts (s->chist, grown when more threads ask), or NULL */
+/* T per-thread histograms of n + 1 counts (s->work.histograms, grown when more threads ask), or NULL */
 int32_t *lsm_histograms(lsm *s, int T) {
-  if (s->chist_T < T) {
-    free(s->chist);
-    s->chist = lsm_alloc(sizeof(int32_t) * (size_t)(s->n + 1) * (size_t)T);
-    s->chist_T = s->chist ? T : 0;
+  if (s->work.histogram_threads < T) {
+    free(s->work.histograms);
+    s->work.histograms = lsm_alloc(sizeof(int32_t) * (size_t)(s->n + 1) * (size_t)T);
+    s->work.histogram_threads = s->work.histograms ? T : 0;
   }
-  return s->chist;
+  return s->work.histograms;
 }
 
 int lsm_grow_pairs(lsm *s, int64_t P) {
-  if (P <= s->Pcap) return 0;
+  if (P <= s->table.cap) return 0;
   int64_t cap = P + P / 4 + 16;
-  REALLOC(s->ti, cap); REALLOC(s->tj, cap); REALLOC(s->tbond, cap); REALLOC(s->tr0, cap);
-  REALLOC(s->tflip, cap);
-  if (s->has_dashpot) REALLOC(s->tcd, cap);
-  if (s->has_friction) {
-    for (int a = 0; a < s->dim; a++) REALLOC(s->ft[a], cap);
-    REALLOC(s->tsl, cap); REALLOC(s->thad, cap);
-    if (s->implicit) {
-      for (int a = 0; a < s->dim; a++) REALLOC(s->tsp[a], cap);
-      REALLOC(s->tstop, cap);
+  REALLOC(s->table.i, cap); REALLOC(s->table.j, cap); REALLOC(s->table.bond, cap); REALLOC(s->table.r0, cap);
+  REALLOC(s->table.flipped, cap);
+  if (s->has.dashpot) REALLOC(s->table.dashpot_c, cap);
+  if (s->has.friction) {
+    for (int a = 0; a < s->dim; a++) REALLOC(s->table.history.force[a], cap);
+    REALLOC(s->table.history.sliding, cap); REALLOC(s->table.had_contact, cap);
+    if (s->has.implicit_friction) {
+      for (int a = 0; a < s->dim; a++) REALLOC(s->table.history.slip[a], cap);
+      REALLOC(s->table.history.stopping, cap);
     }
   }
-  s->Pcap = cap;
+  s->table.cap = cap;
   return 0;
 }
 
 int lsm_grow_cands(lsm *s, int64_t C) {
-  if (C <= s->Ccap && s->Ccap > 0) return 0; /* (allocated once even for none: itouch's padding) */
+  if (C <= s->cand.cap && s->cand.cap > 0) return 0; /* (allocated once even for none: incidence_touching's padding) */
   int64_t cap = C + C / 4 + 16;
-  REALLOC(s->cand, cap); REALLOC(s->ctouch, cap); REALLOC(s->c_inc, 2 * cap);
-  REALLOC(s->itouch, 2 * cap + 16); REALLOC(s->cpos2, cap); REALLOC(s->nearq, cap);
+  REALLOC(s->cand.pair, cap); REALLOC(s->cand.touching, cap); REALLOC(s->cand.incidence, 2 * cap);
+  REALLOC(s->cand.incidence_touching, 2 * cap + 16); REALLOC(s->cand.second_slot, cap); REALLOC(s->near.list, cap);
   { /* the records on 64-byte lines (a 2D record with dashpot and spring friction is one line);
      * not copied: the candidates are renumbered after a growth, and the pair pass rewrites the
      * record of every touching one (no other is read) */
-    const size_t bytes = ((sizeof(double) * (size_t)cap * (size_t)s->cs + 63) / 64) * 64;
-    free(s->crec);
-    s->crec = aligned_alloc(64, bytes);
-    if (!s->crec) return lsm_fail(-2, "out of memory");
+    const size_t bytes = ((sizeof(double) * (size_t)cap * (size_t)s->cand.record_size + 63) / 64) * 64;
+    free(s->cand.record);
+    s->cand.record = aligned_alloc(64, bytes);
+    if (!s->cand.record) return lsm_fail(-2, "out of memory");
   }
-  if (s->has_friction) REALLOC(s->cN, cap);
-  s->Ccap = cap;
+  if (s->has.friction) REALLOC(s->cand.normal_force, cap);
+  s->cand.cap = cap;
   return 0;
 }
 
 double *lsm_partials(lsm *s, int64_t nblocks) {
-  if (nblocks * LSM_NPART > s->part_cap) {
+  if (nblocks * LSM_NPART > s->work.partials_cap) {
     int64_t cap = nblocks * LSM_NPART + 64;
-    double *p = realloc(s->part, sizeof(double) * (size_t)cap);
+    double *p = realloc(s->work.partials, sizeof(double) * (size_t)cap);
     if (!p) return NULL; /* callers size this once at init (lsm_init reserves the largest) */
-    s->part = p;
-    s->part_cap = cap;
+    s->work.partials = p;
+    s->work.partials_cap = cap;
   }
-  return s->part;
+  return s->work.partials;
 }
 
 lsm *lsm_new(const double *p, const int64_t *ip) {
@@ -206,60 +206,62 @@ lsm *lsm_new(const double *p, const int64_t *ip) {
   s->dim = dim;
   s->n = (int)n;
   s->threads = (int)ip[LSM_I_THREADS];
-  s->k_bond = p[LSM_P_K_BOND];
-  s->k_contact = p[LSM_P_K_CONTACT];
-  s->zeta = p[LSM_P_ZETA];
-  s->alpha = p[LSM_P_ALPHA];
-  s->gamma = p[LSM_P_DAMPING];
+  s->params.k_bond = p[LSM_P_K_BOND];
+  s->params.k_contact = p[LSM_P_K_CONTACT];
+  s->params.zeta = p[LSM_P_ZETA];
+  s->params.alpha = p[LSM_P_ALPHA];
+  s->params.gamma = p[LSM_P_DAMPING];
   for (int a = 0; a < 3; a++) {
-    s->g[a] = p[LSM_P_GX + a];
-    s->lower[a] = p[LSM_P_LOWER_X + a];
-    s->length[a] = p[LSM_P_LENGTH_X + a];
-    s->half[a] = 0.5 * s->length[a];
-    s->periodic[a] = a < dim && ip[LSM_I_PERIODIC_X + a] != 0;
-    if (s->periodic[a]) s->any_periodic = 1;
+    s->params.gravity[a] = p[LSM_P_GX + a];
+    s->box.lower[a] = p[LSM_P_LOWER_X + a];
+    s->box.length[a] = p[LSM_P_LENGTH_X + a];
+    s->box.half_length[a] = 0.5 * s->box.length[a];
+    s->box.periodic[a] = a < dim && ip[LSM_I_PERIODIC_X + a] != 0;
+    if (s->box.periodic[a]) s->has.periodic_axis = 1;
   }
-  s->dt = p[LSM_P_DT];
-  s->dt_stable = p[LSM_P_DT_STABLE];
-  s->dt_min = p[LSM_P_DT_MIN];
-  s->dt_max = p[LSM_P_DT_MAX];
-  s->max_move = p[LSM_P_MAX_MOVE];
-  s->mu_s = p[LSM_P_MU_S];
-  s->mu_d = p[LSM_P_MU_D];
-  s->k_t = p[LSM_P_K_T];
-  s->adaptive = ip[LSM_I_ADAPTIVE] != 0;
+  s->clock.dt = p[LSM_P_DT];
+  s->params.dt_stable = p[LSM_P_DT_STABLE];
+  s->params.dt_min = p[LSM_P_DT_MIN];
+  s->params.dt_max = p[LSM_P_DT_MAX];
+  s->params.max_move = p[LSM_P_MAX_MOVE];
+  s->params.mu_s = p[LSM_P_MU_S];
+  s->params.mu_d = p[LSM_P_MU_D];
+  s->params.k_t = p[LSM_P_K_T];
+  s->has.adaptive_dt = ip[LSM_I_ADAPTIVE] != 0;
   if (ip[LSM_I_FRICTION] < 0 || ip[LSM_I_FRICTION] > 2) {
     lsm_fail(-1, "friction = %lld: must be 0 (none), 1 (spring) or 2 (implicit)", (long long)ip[LSM_I_FRICTION]);
     free(s);
     return NULL;
   }
-  if (ip[LSM_I_FRICTION] == 2 && (!(p[LSM_P_FR_TOL] > 0.0) || !(p[LSM_P_FR_BLOCK] >= 0.0) || ip[LSM_I_FR_MAXIT] < 1 ||
-                                  ip[LSM_I_FR_MAXIT] > 100000000 || ip[LSM_I_FR_WIDTH] < 0 || ip[LSM_I_FR_WIDTH] > 1000)) {
+  if (ip[LSM_I_FRICTION] == 2 &&
+      (!(p[LSM_P_FR_TOL] > 0.0) || !(p[LSM_P_FR_BLOCK] >= 0.0) || ip[LSM_I_FR_MAXIT] < 1 ||
+       ip[LSM_I_FR_MAXIT] > 100000000 || ip[LSM_I_FR_WIDTH] < 0 || ip[LSM_I_FR_WIDTH] > 1000)) {
     lsm_fail(-1, "implicit friction: tolerance %g must be > 0, block edge %g >= 0, iteration cap %lld >= 1, "
              "overlap width %lld in 0..1000", p[LSM_P_FR_TOL], p[LSM_P_FR_BLOCK], (long long)ip[LSM_I_FR_MAXIT],
              (long long)ip[LSM_I_FR_WIDTH]);
     free(s);
     return NULL;
   }
-  s->has_friction = ip[LSM_I_FRICTION] >= 1;
-  s->implicit = ip[LSM_I_FRICTION] == 2;
-  s->fr_tol = p[LSM_P_FR_TOL];
-  s->fr_block = p[LSM_P_FR_BLOCK];
-  s->fr_maxit = (int)ip[LSM_I_FR_MAXIT];
-  s->fr_width = (int)ip[LSM_I_FR_WIDTH];
-  s->has_gravity = ip[LSM_I_GRAVITY] != 0;
-  s->initial_no_slip = ip[LSM_I_INITIAL_NO_SLIP] != 0;
-  s->has_dashpot = s->zeta > 0.0;
-  s->has_damping = s->gamma > 0.0;
-  s->has_diss = s->has_dashpot || s->has_damping;
+  s->has.friction = ip[LSM_I_FRICTION] >= 1;
+  s->has.implicit_friction = ip[LSM_I_FRICTION] == 2;
+  s->solver.tolerance = p[LSM_P_FR_TOL];
+  s->solver.block_edge = p[LSM_P_FR_BLOCK];
+  s->solver.max_iterations = (int)ip[LSM_I_FR_MAXIT];
+  s->solver.overlap_layers = (int)ip[LSM_I_FR_WIDTH];
+  s->has.gravity = ip[LSM_I_GRAVITY] != 0;
+  s->params.initial_no_slip = ip[LSM_I_INITIAL_NO_SLIP] != 0;
+  s->has.dashpot = s->params.zeta > 0.0;
+  s->has.damping = s->params.gamma > 0.0;
+  s->has.dissipation = s->has.dashpot || s->has.damping;
   { /* the candidate record: repulsion, dashpot, friction, heat (only what the scene has), kept
      * at an even length so that 2D records are whole 16-byte pairs */
-    const int d = s->dim, spring = s->has_friction && !s->implicit;
-    s->co_ffr = lsm_rec_ffr(d, s->has_dashpot), s->co_heat = s->co_ffr + d * s->has_friction;
-    s->cs = (s->co_heat + spring + 1) & ~1;
+    const int d = s->dim, spring = s->has.friction && !s->has.implicit_friction;
+    s->cand.record_friction = lsm_rec_ffr(d, s->has.dashpot);
+    s->cand.record_heat = s->cand.record_friction + d * s->has.friction;
+    s->cand.record_size = (s->cand.record_heat + spring + 1) & ~1;
   }
-  s->dt_lo = INFINITY;
-  s->dt_hi = 0.0;
+  s->clock.dt_lo = INFINITY;
+  s->clock.dt_hi = 0.0;
   return s;
 }
 
@@ -267,123 +269,152 @@ static int alloc_particles(lsm *s) {
   const int n = s->n;
   for (int b = 0; b < 3; b++)
     for (int a = 0; a < s->dim; a++) {
-      ALLOC(s->x[b][a], n); ALLOC(s->v[b][a], n); ALLOC(s->F[b][a], n);
-      if (s->has_diss) ALLOC(s->Fd[b][a], n);
+      ALLOC(s->particles.x[b][a], n); ALLOC(s->particles.v[b][a], n); ALLOC(s->particles.F[b][a], n);
+      if (s->has.dissipation) ALLOC(s->particles.F_diss[b][a], n);
     }
-  for (int a = 0; a < s->dim; a++) ALLOC(s->disp[a], n);
-  ALLOC(s->m, n); ALLOC(s->rad, n); ALLOC(s->scratch, n);
-  ALLOC(s->perm, n); ALLOC(s->iperm, n); ALLOC(s->plate, n);
-  ALLOC(s->c_off1, n + 1); ALLOC(s->c_ioff, n + 1); ALLOC(s->toff, n + 1);
-  if (s->has_friction) { ALLOC(s->heat_p, n); ALLOC(s->heat_n, n); }
-  ALLOC(s->bdone, lsm_nblocks(n)); ALLOC(s->bblk_over, lsm_nblocks(n)); ALLOC(s->fpart, 8 * lsm_nblocks(n));
-  ALLOC(s->bready, lsm_nblocks(n));
-  ALLOC(s->bexport, lsm_nblocks(n)); ALLOC(s->ncount, lsm_nblocks(n));
-  for (int64_t b = 0; b < lsm_nblocks(n); b++) atomic_init(&s->bready[b], 0);
-  for (int k = 0; k < n; k++) { s->perm[k] = k; s->iperm[k] = k; s->plate[k] = -1; }
+  for (int a = 0; a < s->dim; a++) ALLOC(s->particles.displacement[a], n);
+  ALLOC(s->particles.m, n); ALLOC(s->particles.radius, n); ALLOC(s->work.particle_buffer, n);
+  ALLOC(s->particles.user_index, n); ALLOC(s->particles.internal_index, n); ALLOC(s->particles.plate, n);
+  ALLOC(s->cand.first_offset, n + 1); ALLOC(s->cand.incidence_offset, n + 1); ALLOC(s->table.row_offset, n + 1);
+  if (s->has.friction) { ALLOC(s->particles.heat, n); ALLOC(s->particles.heat_next, n); }
+  ALLOC(s->fused.gathered, lsm_nblocks(n));
+  ALLOC(s->fused.overstretched, lsm_nblocks(n));
+  ALLOC(s->fused.partials, 8 * lsm_nblocks(n));
+  ALLOC(s->fused.ready, lsm_nblocks(n));
+  ALLOC(s->fused.exported, lsm_nblocks(n)); ALLOC(s->near.count, lsm_nblocks(n));
+  for (int64_t b = 0; b < lsm_nblocks(n); b++) atomic_init(&s->fused.ready[b], 0);
+  for (int k = 0; k < n; k++) {
+    s->particles.user_index[k] = k;
+    s->particles.internal_index[k] = k;
+    s->particles.plate[k] = -1;
+  }
   return 0;
 }
 
 void lsm_free(lsm *s) {
   if (!s) return;
+  struct lsm_particles *pt = &s->particles;
   for (int b = 0; b < 3; b++)
-    for (int a = 0; a < 3; a++) { free(s->x[b][a]); free(s->v[b][a]); free(s->F[b][a]); free(s->Fd[b][a]); }
+    for (int a = 0; a < 3; a++) { free(pt->x[b][a]); free(pt->v[b][a]); free(pt->F[b][a]); free(pt->F_diss[b][a]); }
   for (int a = 0; a < 3; a++) {
-    free(s->disp[a]); free(s->wft[a]); free(s->wsp[a]); free(s->tsp[a]); free(s->ft[a]);
+    free(pt->displacement[a]);
+    free(s->walls.history.force[a]), free(s->walls.history.slip[a]);
+    free(s->table.history.force[a]), free(s->table.history.slip[a]);
   }
-  free(s->m); free(s->rad); free(s->heat_p); free(s->heat_n); free(s->perm); free(s->iperm); free(s->plate); free(s->scratch);
-  free(s->wsl); free(s->wstop); free(s->wN); free(s->wtouch); free(s->tstop); free(s->pl_off); free(s->pl_mem); free(s->pl_umem); free(s->pl_vel); free(s->pl_val);
-  free(s->pl_M); free(s->pl_V); free(s->pl_Vsave); free(s->pl_Vnew);
-  free(s->bu_i); free(s->bu_j); free(s->bu_r0); free(s->bu_rb); free(s->alive); free(s->broken_at);
-  free(s->fbv); free(s->bsrc_off); free(s->bsrc); free(s->bexport); free(s->bdone); free(s->bblk_over); free((void *)s->bready); free(s->fpart); free(s->nearq); free(s->ncount); free(s->bi); free(s->bj); free(s->bid); free(s->br0); free(s->brb); free(s->ub); free(s->bover);
-  free(s->b_off1); free(s->b_off2); free(s->b_idx2);
-  free(s->ti); free(s->tj); free(s->tbond); free(s->tr0); free(s->tcd); free(s->tflip); free(s->tsl); free(s->thad);
-  free(s->cand); free(s->itouch); free(s->cpos2); free(s->crec); free(s->cN); free(s->ctouch);
-  free(s->c_off1); free(s->c_ioff); free(s->toff); free(s->chist); free(s->cnew);
-  free(s->sp_bi); free(s->sp_bj); free(s->sp_bid); free(s->sp_br0); free(s->sp_brb); free(s->c_inc); free(s->csrc_off); free(s->csrc);
-  free(s->build_steps); free(s->part);
+  free(pt->m), free(pt->radius), free(pt->heat), free(pt->heat_next);
+  free(pt->user_index), free(pt->internal_index), free(pt->plate);
+  free(s->walls.history.sliding), free(s->walls.history.stopping), free(s->walls.normal_force), free(s->walls.touching);
+  struct lsm_plates *pl = &s->plates;
+  free(pl->offset), free(pl->member), free(pl->member_user), free(pl->velocity_driven), free(pl->drive);
+  free(pl->mass), free(pl->velocity), free(pl->velocity_saved), free(pl->velocity_kick);
+  struct lsm_bonds *bo = &s->bonds;
+  free(bo->user_i), free(bo->user_j), free(bo->r0), free(bo->r_break), free(bo->alive), free(bo->broken_at);
+  struct lsm_bond_slots *sl = &s->slots;
+  free(sl->i), free(sl->j), free(sl->id), free(sl->r0), free(sl->r_break), free(sl->force), free(sl->overstretched);
+  free(sl->spare_i), free(sl->spare_j), free(sl->spare_id), free(sl->spare_r0), free(sl->spare_r_break);
+  free(sl->first_offset), free(sl->second_offset), free(sl->second_slot), free(sl->source_offset), free(sl->source_block);
+  free(s->fused.gathered), free(s->fused.overstretched), free(s->fused.partials), free((void *)s->fused.ready);
+  free(s->fused.exported);
+  struct lsm_table *tb = &s->table;
+  free(tb->row_offset), free(tb->i), free(tb->j), free(tb->bond), free(tb->r0), free(tb->dashpot_c), free(tb->flipped);
+  free(tb->history.sliding), free(tb->history.stopping), free(tb->had_contact);
+  struct lsm_candidates *ca = &s->cand;
+  free(ca->pair), free(ca->record), free(ca->normal_force), free(ca->touching), free(ca->incidence_touching);
+  free(ca->second_slot), free(ca->first_offset), free(ca->incidence_offset), free(ca->incidence), free(ca->freed);
+  free(ca->source_offset), free(ca->source_block);
+  free(s->near.list), free(s->near.count);
+  free(s->work.particle_buffer), free(s->work.histograms), free(s->work.partials);
+  free(s->builds.steps);
   free(s);
 }
 
 int lsm_set_particles(lsm *s, const double *x, const double *v, const double *mass, const double *radius) {
   if (!s || !x || !v || !mass || !radius) return lsm_fail(-1, "null argument");
   if (s->initialised) return lsm_fail(-1, "particles are set before lsm_init");
-  if (!s->m && alloc_particles(s) != 0) return -2;
+  if (!s->particles.m && alloc_particles(s) != 0) return -2;
   const int n = s->n, d = s->dim;
   for (int i = 0; i < n; i++) {
-    if (!(mass[i] > 0.0) || !isfinite(mass[i])) return lsm_fail(-1, "mass[%d] = %g: must be finite and > 0", i, mass[i]);
-    if (!(radius[i] > 0.0) || !isfinite(radius[i])) return lsm_fail(-1, "radius[%d] = %g: must be finite and > 0", i, radius[i]);
+    if (!(mass[i] > 0.0) || !isfinite(mass[i]))
+      return lsm_fail(-1, "mass[%d] = %g: must be finite and > 0", i, mass[i]);
+    if (!(radius[i] > 0.0) || !isfinite(radius[i]))
+      return lsm_fail(-1, "radius[%d] = %g: must be finite and > 0", i, radius[i]);
     for (int a = 0; a < d; a++) {
       if (!isfinite(x[(int64_t)i * d + a])) return lsm_fail(-1, "position[%d] is not finite", i);
       if (!isfinite(v[(int64_t)i * d + a])) return lsm_fail(-1, "velocity[%d] is not finite", i);
-      s->x[0][a][i] = s->x[1][a][i] = s->x[2][a][i] = x[(int64_t)i * d + a];
-      s->v[0][a][i] = s->v[1][a][i] = s->v[2][a][i] = v[(int64_t)i * d + a];
+      s->particles.x[0][a][i] = s->particles.x[1][a][i] = s->particles.x[2][a][i] = x[(int64_t)i * d + a];
+      s->particles.v[0][a][i] = s->particles.v[1][a][i] = s->particles.v[2][a][i] = v[(int64_t)i * d + a];
     }
-    s->m[i] = mass[i];
-    s->rad[i] = radius[i];
+    s->particles.m[i] = mass[i];
+    s->particles.radius[i] = radius[i];
   }
   return 0;
 }
 
 int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, const double *rb) {
   if (!s || s->initialised) return lsm_fail(-1, "bonds are set before lsm_init");
-  if (!s->m) return lsm_fail(-1, "set the particles first");
+  if (!s->particles.m) return lsm_fail(-1, "set the particles first");
   if (nb < 0 || nb > 2000000000LL) return lsm_fail(-1, "bond count %lld out of range", (long long)nb);
   if (nb > 0 && (!pairs || !r0 || !rb)) return lsm_fail(-1, "null argument");
   const int n = s->n;
-  s->nb = (int)nb;
-  s->has_bonds = nb > 0;
-  ALLOC(s->bu_i, nb); ALLOC(s->bu_j, nb); ALLOC(s->bu_r0, nb); ALLOC(s->bu_rb, nb);
-  ALLOC(s->alive, nb); ALLOC(s->broken_at, nb);
-  ALLOC(s->bi, nb); ALLOC(s->bj, nb); ALLOC(s->bid, nb); ALLOC(s->br0, nb); ALLOC(s->brb, nb);
-  ALLOC(s->ub, nb); ALLOC(s->bover, nb); ALLOC(s->b_idx2, nb);
-  ALLOC(s->b_off1, n + 1); ALLOC(s->b_off2, n + 1);
-  ALLOC(s->fbv, nb * s->dim);
+  s->bonds.count = (int)nb;
+  s->has.bonds = nb > 0;
+  ALLOC(s->bonds.user_i, nb); ALLOC(s->bonds.user_j, nb); ALLOC(s->bonds.r0, nb); ALLOC(s->bonds.r_break, nb);
+  ALLOC(s->bonds.alive, nb); ALLOC(s->bonds.broken_at, nb);
+  ALLOC(s->slots.i, nb);
+  ALLOC(s->slots.j, nb);
+  ALLOC(s->slots.id, nb);
+  ALLOC(s->slots.r0, nb);
+  ALLOC(s->slots.r_break, nb);
+  ALLOC(s->slots.overstretched, nb); ALLOC(s->slots.second_slot, nb);
+  ALLOC(s->slots.first_offset, n + 1); ALLOC(s->slots.second_offset, n + 1);
+  ALLOC(s->slots.force, nb * s->dim);
   for (int64_t b = 0; b < nb; b++) {
     int64_t i = pairs[2 * b], j = pairs[2 * b + 1];
     if (i < 0 || i >= n || j < 0 || j >= n || i == j)
       return lsm_fail(-1, "bond %lld = (%lld, %lld): indices must be distinct and in 0..%d", (long long)b,
                       (long long)i, (long long)j, n - 1);
-    if (!(r0[b] > 0.0) || !isfinite(r0[b])) return lsm_fail(-1, "bond %lld: r0 = %g must be finite and > 0", (long long)b, r0[b]);
+    if (!(r0[b] > 0.0) || !isfinite(r0[b]))
+      return lsm_fail(-1, "bond %lld: r0 = %g must be finite and > 0", (long long)b, r0[b]);
     if (rb[b] != rb[b]) return lsm_fail(-1, "bond %lld: r_break is NaN", (long long)b);
-    s->bu_i[b] = (int32_t)i;
-    s->bu_j[b] = (int32_t)j;
-    s->bu_r0[b] = r0[b];
-    s->bu_rb[b] = rb[b];
-    s->alive[b] = 1;
-    s->broken_at[b] = -1;
-    if (isfinite(rb[b])) s->breakable = 1;
+    s->bonds.user_i[b] = (int32_t)i;
+    s->bonds.user_j[b] = (int32_t)j;
+    s->bonds.r0[b] = r0[b];
+    s->bonds.r_break[b] = rb[b];
+    s->bonds.alive[b] = 1;
+    s->bonds.broken_at[b] = -1;
+    if (isfinite(rb[b])) s->has.breakable_bonds = 1;
   }
-  s->bonds_uniform = nb > 0;
+  s->bonds.uniform = nb > 0;
   for (int64_t b = 0; b < nb; b++)
-    if (r0[b] != r0[0] || !(rb[b] == rb[0])) s->bonds_uniform = 0;
+    if (r0[b] != r0[0] || !(rb[b] == rb[0])) s->bonds.uniform = 0;
   if (nb > 0) {
-    s->bonds_r0 = r0[0];
-    s->bonds_rb = rb[0];
+    s->bonds.uniform_r0 = r0[0];
+    s->bonds.uniform_r_break = rb[0];
   }
   return 0;
 }
 
 int lsm_set_walls(lsm *s, int64_t nw, const double *points, const double *normals) {
   if (!s || s->initialised) return lsm_fail(-1, "walls are set before lsm_init");
-  if (!s->m) return lsm_fail(-1, "set the particles first");
+  if (!s->particles.m) return lsm_fail(-1, "set the particles first");
   if (nw < 0 || nw > LSM_MAXW) return lsm_fail(-1, "wall count %lld: at most %d walls", (long long)nw, LSM_MAXW);
   if (nw > 0 && (!points || !normals)) return lsm_fail(-1, "null argument");
-  s->nw = (int)nw;
-  s->has_walls = nw > 0;
+  s->walls.count = (int)nw;
   for (int w = 0; w < nw; w++)
     for (int a = 0; a < s->dim; a++) {
-      s->wp[w][a] = points[w * s->dim + a];
-      s->wn[w][a] = normals[w * s->dim + a];
-      if (!isfinite(s->wp[w][a]) || !isfinite(s->wn[w][a])) return lsm_fail(-1, "wall %d is not finite", w);
+      s->walls.point[w][a] = points[w * s->dim + a];
+      s->walls.normal[w][a] = normals[w * s->dim + a];
+      if (!isfinite(s->walls.point[w][a]) || !isfinite(s->walls.normal[w][a]))
+        return lsm_fail(-1, "wall %d is not finite", w);
     }
-  if (s->has_friction && nw > 0) {
-    for (int a = 0; a < s->dim; a++) ALLOC(s->wft[a], (int64_t)s->n * nw);
-    ALLOC(s->wsl, (int64_t)s->n * nw);
-    ALLOC(s->wN, (int64_t)s->n * nw);     /* (both laws: the contact record, lsm_contacts) */
-    ALLOC(s->wtouch, (int64_t)s->n * nw);
-    if (s->implicit) {
-      for (int a = 0; a < s->dim; a++) ALLOC(s->wsp[a], (int64_t)s->n * nw);
-      ALLOC(s->wstop, (int64_t)s->n * nw);
+  if (s->has.friction && nw > 0) {
+    for (int a = 0; a < s->dim; a++) ALLOC(s->walls.history.force[a], (int64_t)s->n * nw);
+    ALLOC(s->walls.history.sliding, (int64_t)s->n * nw);
+    ALLOC(s->walls.normal_force, (int64_t)s->n * nw);     /* (both laws: the contact record, lsm_contacts) */
+    ALLOC(s->walls.touching, (int64_t)s->n * nw);
+    if (s->has.implicit_friction) {
+      for (int a = 0; a < s->dim; a++) ALLOC(s->walls.history.slip[a], (int64_t)s->n * nw);
+      ALLOC(s->walls.history.stopping, (int64_t)s->n * nw);
     }
   }
   return 0;
@@ -392,7 +423,7 @@ int lsm_set_walls(lsm *s, int64_t nw, const double *points, const double *normal
 int lsm_set_plates(lsm *s, int64_t np, const int64_t *off, const int64_t *mem, const int64_t *drive,
                    const double *value, const double *velocity) {
   if (!s || s->initialised) return lsm_fail(-1, "plates are set before lsm_init");
-  if (!s->m) return lsm_fail(-1, "set the particles first");
+  if (!s->particles.m) return lsm_fail(-1, "set the particles first");
   if (np < 0 || np > 1000000) return lsm_fail(-1, "plate count out of range");
   if (np == 0) return 0;
   if (!off || !mem || !drive || !value || !velocity) return lsm_fail(-1, "null argument");
@@ -401,65 +432,70 @@ int lsm_set_plates(lsm *s, int64_t np, const int64_t *off, const int64_t *mem, c
   for (int64_t p = 0; p < np; p++)
     if (off[p + 1] <= off[p] || off[p + 1] > n) return lsm_fail(-1, "plate %lld: bad member offsets", (long long)p);
   int64_t total = off[np];
-  s->np = (int)np;
-  s->has_plates = 1;
-  ALLOC(s->pl_off, np + 1); ALLOC(s->pl_mem, total); ALLOC(s->pl_umem, total);
-  ALLOC(s->pl_vel, np * 3); ALLOC(s->pl_val, np * 3); ALLOC(s->pl_M, np);
-  ALLOC(s->pl_V, np * 3); ALLOC(s->pl_Vsave, np * 3); ALLOC(s->pl_Vnew, np * 3);
-  for (int i = 0; i < n; i++) s->plate[i] = -1;
-  for (int64_t p = 0; p <= np; p++) s->pl_off[p] = (int32_t)off[p];
+  s->plates.count = (int)np;
+  s->has.plates = 1;
+  ALLOC(s->plates.offset, np + 1); ALLOC(s->plates.member, total); ALLOC(s->plates.member_user, total);
+  ALLOC(s->plates.velocity_driven, np * 3); ALLOC(s->plates.drive, np * 3); ALLOC(s->plates.mass, np);
+  ALLOC(s->plates.velocity, np * 3); ALLOC(s->plates.velocity_saved, np * 3); ALLOC(s->plates.velocity_kick, np * 3);
+  for (int i = 0; i < n; i++) s->particles.plate[i] = -1;
+  for (int64_t p = 0; p <= np; p++) s->plates.offset[p] = (int32_t)off[p];
   for (int64_t p = 0; p < np; p++) {
     double M = 0.0;
     for (int64_t e = off[p]; e < off[p + 1]; e++) {
       int64_t u = mem[e];
       if (u < 0 || u >= n) return lsm_fail(-1, "plate %lld: member %lld out of range", (long long)p, (long long)u);
-      if (s->plate[u] >= 0) return lsm_fail(-1, "particle %lld is in two plates", (long long)u);
-      s->plate[u] = (int32_t)p;
-      s->pl_umem[e] = (int32_t)u;
-      s->pl_mem[e] = (int32_t)u;
-      M += s->m[u];
+      if (s->particles.plate[u] >= 0) return lsm_fail(-1, "particle %lld is in two plates", (long long)u);
+      s->particles.plate[u] = (int32_t)p;
+      s->plates.member_user[e] = (int32_t)u;
+      s->plates.member[e] = (int32_t)u;
+      M += s->particles.m[u];
     }
-    s->pl_M[p] = M;
+    s->plates.mass[p] = M;
     for (int a = 0; a < d; a++) {
-      s->pl_vel[p * 3 + a] = drive[p * d + a] != 0;
-      s->pl_val[p * 3 + a] = value[p * d + a];
-      s->pl_V[p * 3 + a] = velocity[p * d + a];
-      if (!s->pl_vel[p * 3 + a]) s->has_force_plates = 1;
-      if (!isfinite(value[p * d + a]) || !isfinite(velocity[p * d + a])) return lsm_fail(-1, "plate %lld: not finite", (long long)p);
+      s->plates.velocity_driven[p * 3 + a] = drive[p * d + a] != 0;
+      s->plates.drive[p * 3 + a] = value[p * d + a];
+      s->plates.velocity[p * 3 + a] = velocity[p * d + a];
+      if (!s->plates.velocity_driven[p * 3 + a]) s->has.force_plates = 1;
+      if (!isfinite(value[p * d + a]) || !isfinite(velocity[p * d + a]))
+        return lsm_fail(-1, "plate %lld: not finite", (long long)p);
     }
   }
   return 0;
 }
 
 int lsm_init(lsm *s) {
-  if (!s || !s->m) return lsm_fail(-1, "set the particles first");
+  if (!s || !s->particles.m) return lsm_fail(-1, "set the particles first");
   if (s->initialised) return lsm_fail(-1, "already initialised");
   const int n = s->n;
-  s->rmin = INFINITY;
-  s->rmax = 0.0;
+  s->params.min_radius = INFINITY;
+  s->params.max_radius = 0.0;
   for (int i = 0; i < n; i++) {
-    if (s->rad[i] < s->rmin) s->rmin = s->rad[i];
-    if (s->rad[i] > s->rmax) s->rmax = s->rad[i];
+    if (s->particles.radius[i] < s->params.min_radius) s->params.min_radius = s->particles.radius[i];
+    if (s->particles.radius[i] > s->params.max_radius) s->params.max_radius = s->particles.radius[i];
   }
-  s->r0_min = 2.0 * s->rmin;
-  s->skin = s->alpha * s->r0_min;
-  s->near_h = LSM_NEAR * s->skin;
+  s->params.r0_min = 2.0 * s->params.min_radius;
+  s->params.skin = s->params.alpha * s->params.r0_min;
+  s->near.margin = LSM_NEAR * s->params.skin;
   for (int a = 0; a < s->dim; a++)
-    if (s->periodic[a] && !(s->length[a] > 0.0)) return lsm_fail(-1, "periodic axis %d needs a box length > 0", a);
-  if (!lsm_partials(s, lsm_nblocks((int64_t)n + 4 * (int64_t)s->nb + 64 * (int64_t)n))) return lsm_fail(-2, "out of memory");
-  if (s->has_bonds) {
+    if (s->box.periodic[a] && !(s->box.length[a] > 0.0))
+      return lsm_fail(-1, "periodic axis %d needs a box length > 0", a);
+  if (!lsm_partials(s, lsm_nblocks((int64_t)n + 4 * (int64_t)s->bonds.count + 64 * (int64_t)n)))
+    return lsm_fail(-2, "out of memory");
+  if (s->has.bonds) {
     int rc = s->dim == 2 ? lsm_rebuild_bonds_d2(s) : lsm_rebuild_bonds_d3(s);
     if (rc) return rc;
   }
-  s->cur = 0;
+  s->particles.current = 0;
   int rc = s->dim == 2 ? lsm_build_d2(s, 1) : lsm_build_d3(s, 1);
   if (rc) return rc;
-  s->still_initial = s->initial_no_slip;
-  rc = s->dim == 2 ? lsm_forces_d2(s, s->cur, s->dt, 0, 0, -1) : lsm_forces_d3(s, s->cur, s->dt, 0, 0, -1);
-  s->still_initial = 0;
+  s->in_initial_evaluation = s->params.initial_no_slip;
+  rc = s->dim == 2 ? lsm_forces_d2(s, s->particles.current, s->clock.dt, 0, 0, -1)
+                   : lsm_forces_d3(s, s->particles.current, s->clock.dt, 0, 0, -1);
+  s->in_initial_evaluation = 0;
   if (rc) return rc;
   lsm_commit_heat(s);
-  s->vmax2 = s->dim == 2 ? lsm_vmax2_d2(s, s->cur) : lsm_vmax2_d3(s, s->cur);
+  s->clock.max_speed_squared =
+      s->dim == 2 ? lsm_vmax2_d2(s, s->particles.current) : lsm_vmax2_d3(s, s->particles.current);
   memset(s->timer, 0, sizeof s->timer);
   s->initialised = 1;
   return 0;
@@ -483,73 +519,73 @@ int lsm_advance(lsm *s, int64_t nsteps, int64_t *info, double *value) {
 
 int lsm_get(lsm *s, int field, double *out) {
   if (!s || !s->initialised || !out) return lsm_fail(-1, "not initialised");
-  const int n = s->n, d = s->dim, c = s->cur;
+  const int n = s->n, d = s->dim, c = s->particles.current;
   double **arr;
   switch (field) {
-    case LSM_F_X: arr = s->x[c]; break;
-    case LSM_F_V: arr = s->v[c]; break;
-    case LSM_F_F: arr = s->F[c]; break;
+    case LSM_F_X: arr = s->particles.x[c]; break;
+    case LSM_F_V: arr = s->particles.v[c]; break;
+    case LSM_F_F: arr = s->particles.F[c]; break;
     case LSM_F_HEAT:
-      for (int k = 0; k < n; k++) out[s->perm[k]] = s->has_friction ? s->heat_p[k] : 0.0;
+      for (int k = 0; k < n; k++) out[s->particles.user_index[k]] = s->has.friction ? s->particles.heat[k] : 0.0;
       return 0;
     default: return lsm_fail(-1, "unknown field %d", field);
   }
 #pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) schedule(static)
   for (int k = 0; k < n; k++)
-    for (int a = 0; a < d; a++) out[(int64_t)s->perm[k] * d + a] = arr[a][k];
+    for (int a = 0; a < d; a++) out[(int64_t)s->particles.user_index[k] * d + a] = arr[a][k];
   return 0;
 }
 
 int lsm_scalars(lsm *s, double *o) {
   if (!s || !o) return lsm_fail(-1, "null argument");
-  o[LSM_S_STEP] = (double)s->step;
-  o[LSM_S_TIME] = s->time;
-  o[LSM_S_DT] = s->dt;
-  o[LSM_S_DT_LO] = s->dt_lo;
-  o[LSM_S_DT_HI] = s->dt_hi;
-  o[LSM_S_E_BOND] = s->e_bond;
-  o[LSM_S_E_CONTACT] = s->e_contact;
-  o[LSM_S_E_WALL] = s->e_wall;
-  o[LSM_S_E_FRICTION] = s->has_friction ? s->e_fric : 0.0;
-  o[LSM_S_RELEASED] = s->released;
-  o[LSM_S_HEAT] = s->heat;
-  o[LSM_S_DISSIPATED] = s->dissipated;
-  o[LSM_S_GRAVITY_WORK] = s->gravity_work;
-  o[LSM_S_PLATE_WORK] = s->plate_work;
-  o[LSM_S_CONTACTS] = (double)s->contacts;
-  o[LSM_S_BUILDS] = (double)s->builds;
+  o[LSM_S_STEP] = (double)s->clock.step;
+  o[LSM_S_TIME] = s->clock.time;
+  o[LSM_S_DT] = s->clock.dt;
+  o[LSM_S_DT_LO] = s->clock.dt_lo;
+  o[LSM_S_DT_HI] = s->clock.dt_hi;
+  o[LSM_S_E_BOND] = s->energy.bond;
+  o[LSM_S_E_CONTACT] = s->energy.contact;
+  o[LSM_S_E_WALL] = s->energy.wall;
+  o[LSM_S_E_FRICTION] = s->has.friction ? s->energy.friction : 0.0;
+  o[LSM_S_RELEASED] = s->ledger.released;
+  o[LSM_S_HEAT] = s->ledger.heat;
+  o[LSM_S_DISSIPATED] = s->ledger.dissipated;
+  o[LSM_S_GRAVITY_WORK] = s->ledger.gravity_work;
+  o[LSM_S_PLATE_WORK] = s->ledger.plate_work;
+  o[LSM_S_CONTACTS] = (double)s->counts.contacts;
+  o[LSM_S_BUILDS] = (double)s->builds.count;
   o[LSM_S_FAILED] = s->failed;
-  o[LSM_S_PAIRS] = (double)s->P;
-  o[LSM_S_BONDS_LIVE] = s->nlive;
-  o[LSM_S_SLIDING] = (double)s->sliding;
-  o[LSM_S_WALL_SLIDING] = (double)s->wall_sliding;
-  o[LSM_S_WALL_CONTACTS] = (double)s->wall_contacts;
-  o[LSM_S_FR_SOLVES] = (double)s->fr_solves;
-  o[LSM_S_FR_ITERATIONS] = (double)s->fr_iterations;
-  o[LSM_S_FR_MAX_ITERATIONS] = (double)s->fr_max_iterations;
-  o[LSM_S_FR_UNCONVERGED] = (double)s->fr_unconverged;
-  o[LSM_S_FR_LOCAL_UNCONVERGED] = (double)s->fr_local_unconverged;
-  o[LSM_S_FR_NEWTON_ITERATIONS] = (double)s->fr_newton_iterations;
-  o[LSM_S_FR_PAIRS] = (double)s->fr_pairs;
-  o[LSM_S_NEAR_REFRESHES] = (double)s->near_refreshes;
-  o[LSM_S_NEAR_USES] = (double)s->near_uses;
-  o[LSM_S_FR_LAST_ITERATIONS] = (double)s->fr_last_iterations;
-  o[LSM_S_FR_LAST_RESIDUAL] = s->fr_last_residual;
+  o[LSM_S_PAIRS] = (double)s->table.count;
+  o[LSM_S_BONDS_LIVE] = s->slots.count;
+  o[LSM_S_SLIDING] = (double)s->counts.sliding;
+  o[LSM_S_WALL_SLIDING] = (double)s->counts.wall_sliding;
+  o[LSM_S_WALL_CONTACTS] = (double)s->counts.wall_contacts;
+  o[LSM_S_FR_SOLVES] = (double)s->solver_stats.solves;
+  o[LSM_S_FR_ITERATIONS] = (double)s->solver_stats.iterations;
+  o[LSM_S_FR_MAX_ITERATIONS] = (double)s->solver_stats.max_iterations;
+  o[LSM_S_FR_UNCONVERGED] = (double)s->solver_stats.unconverged;
+  o[LSM_S_FR_LOCAL_UNCONVERGED] = (double)s->solver_stats.local_unconverged;
+  o[LSM_S_FR_NEWTON_ITERATIONS] = (double)s->solver_stats.newton_iterations;
+  o[LSM_S_FR_PAIRS] = (double)s->solver_stats.pair_contacts;
+  o[LSM_S_NEAR_REFRESHES] = (double)s->near.refreshes;
+  o[LSM_S_NEAR_USES] = (double)s->near.uses;
+  o[LSM_S_FR_LAST_ITERATIONS] = (double)s->solver_stats.last_iterations;
+  o[LSM_S_FR_LAST_RESIDUAL] = s->solver_stats.last_residual;
   return 0;
 }
 
 int lsm_bonds(lsm *s, uint8_t *alive, int64_t *broken_at) {
   if (!s) return lsm_fail(-1, "null handle");
-  if (s->nb && alive) memcpy(alive, s->alive, (size_t)s->nb);
-  if (s->nb && broken_at) memcpy(broken_at, s->broken_at, sizeof(int64_t) * (size_t)s->nb);
+  if (s->bonds.count && alive) memcpy(alive, s->bonds.alive, (size_t)s->bonds.count);
+  if (s->bonds.count && broken_at) memcpy(broken_at, s->bonds.broken_at, sizeof(int64_t) * (size_t)s->bonds.count);
   return 0;
 }
 
 int64_t lsm_build_steps(lsm *s, int64_t *out, int64_t cap) {
   if (!s) return -1;
-  int64_t k = s->builds < cap ? s->builds : cap;
-  if (out && k > 0) memcpy(out, s->build_steps, sizeof(int64_t) * (size_t)k);
-  return s->builds;
+  int64_t k = s->builds.count < cap ? s->builds.count : cap;
+  if (out && k > 0) memcpy(out, s->builds.steps, sizeof(int64_t) * (size_t)k);
+  return s->builds.count;
 }
 
 double lsm_kinetic(lsm *s) {
@@ -586,19 +622,19 @@ int64_t lsm_contacts(lsm *s, int64_t cap, int64_t *a, int64_t *b, double *normal
 
 int lsm_permutation(lsm *s, int64_t *out) {
   if (!s || !out) return lsm_fail(-1, "null argument");
-  for (int k = 0; k < s->n; k++) out[k] = s->perm[k];
+  for (int k = 0; k < s->n; k++) out[k] = s->particles.user_index[k];
   return 0;
 }
 
 /* the neighbour table in user indices (i < j by user index) with the user bond id of each pair */
 int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap) {
   if (!s) return -1;
-  int64_t k = s->P < cap ? s->P : cap;
+  int64_t k = s->table.count < cap ? s->table.count : cap;
   for (int64_t p = 0; p < k; p++) {
-    int64_t u = s->perm[s->ti[p]], w = s->perm[s->tj[p]];
+    int64_t u = s->particles.user_index[s->table.i[p]], w = s->particles.user_index[s->table.j[p]];
     i[p] = u < w ? u : w;
     j[p] = u < w ? w : u;
-    bond[p] = s->tbond[p];
+    bond[p] = s->table.bond[p];
   }
-  return s->P;
+  return s->table.count;
 }

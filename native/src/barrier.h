@@ -1,12 +1,13 @@
 /* A spin-then-yield barrier for a loop that synchronises many times a step (the implicit friction
  * solve's outer iterations: two or three barriers each, dozens of iterations a step).
  *
- * Why not OpenMP's barrier: lattice_solid runs libgomp with OMP_WAIT_POLICY=PASSIVE by default
- * (a spinning thread steals the core a competing process needs), and under that policy every
- * barrier puts the waiting threads to sleep and wakes them through the kernel, a system call
- * and a reschedule each time, which a loop of short phases cannot amortise.  Here a waiting thread spins briefly, then keeps calling sched_yield(): on an idle core it stays
- * responsive, on a contended one it hands the core to whoever else is runnable.  The barrier
- * orders nothing numerically: results do not depend on it.  */
+ * Why not OpenMP's barrier: lattice_solid runs libgomp with OMP_WAIT_POLICY=PASSIVE by default (a
+ * spinning thread steals the core a competing process needs), and under that policy every barrier
+ * puts the waiting threads to sleep and wakes them through the kernel, a system call and a reschedule
+ * each time, which a loop of short phases cannot amortise.  Here a waiting thread spins briefly, then
+ * keeps calling sched_yield(): on an idle core it stays responsive, on a contended one it hands the
+ * core to whoever else is runnable.  The barrier orders nothing numerically: results do not depend on
+ * it. */
 #ifndef LSM_BARRIER_H
 #define LSM_BARRIER_H
 #include <sched.h>

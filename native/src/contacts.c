@@ -2,7 +2,7 @@
  * repulsion (conservative) and the normal dashpot (dissipative) of the touching ones
  * (reference/contacts.py ContactTerm), and with friction = "spring" the friction law of each
  * touching pair in the same loop (friction.h spring_pair: reference/friction.py SpringFriction).
- * Forces are stored per candidate (its record, crec), acting on the pair's internal first
+ * Forces are stored per candidate (its record, cand.record), acting on the pair's internal first
  * particle; the gather (integrate.c) sums them per particle. */
 #include <omp.h>
 
@@ -10,24 +10,24 @@
 #include "friction.h"
 
 /* The pass over candidates in increasing order (mode 0: [q0, q1); mode 1: the same, also listing
- * into near[] those with r^2 < (r0 + near_h)^2, the near list; mode 2: the near list qs[0 .. q1 -
+ * into near[] those with r^2 < (r0 + near.margin)^2, the near list; mode 2: the near list qs[0 .. q1 -
  * q0)): forces, the spring law's history; acc[0..4] += energy, touching count, heat, sum |f_t|^2,
  * sliding count, in candidate order.  Returns the length of the list made (mode 1). */
 static inline __attribute__((always_inline)) int64_t pair_loop(lsm *s, int t, double dt, int64_t q0, int64_t q1,
                                                                const int32_t *qs, int32_t *near, const int mode,
                                                                double *acc) {
-  const double k = s->k_contact, h = s->near_h;
-  const int dashpot = s->has_dashpot, fric = s->has_friction, spring = s->has_friction && !s->implicit;
-  const int cs = s->cs;
+  const double k = s->params.k_contact, h = s->near.margin;
+  const int dashpot = s->has.dashpot, fric = s->has.friction, spring = s->has.friction && !s->has.implicit_friction;
+  const int cs = s->cand.record_size;
   double e = 0.0, cnt = 0.0, heat = 0.0, pot = 0.0, nsl = 0.0;
   int64_t listed = 0;
   for (int64_t c = q0; c < q1; c++) {
     const int64_t q = mode == 2 ? qs[c - q0] : c;
-    const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
+    const int32_t p = s->cand.pair[q], i = s->table.i[p], j = s->table.j[p];
     double dx[DIM], f[DIM];
-    for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][j] - s->x[t][a][i];
+    for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[t][a][j] - s->particles.x[t][a][i];
     min_image(s, dx);
-    const double r2 = dot(dx, dx), r0 = s->tr0[p];
+    const double r2 = dot(dx, dx), r0 = s->table.r0[p];
     if (mode == 1) { /* (no branch: the slot after the list is overwritten by the next one) */
       const double rn = r0 + h;
       near[listed] = (int32_t)q;
@@ -37,29 +37,30 @@ static inline __attribute__((always_inline)) int64_t pair_loop(lsm *s, int t, do
      * (sqrt is correctly rounded and monotone, so this never disagrees with r < r0) */
     const double r = r2 > (r0 * r0) * (1.0 + 1e-9) ? INFINITY : sqrt(r2);
     const int touch = r < r0;
-    if (touch != s->ctouch[q]) { /* contact made or lost: the flags of both incidences too */
-      s->ctouch[q] = (uint8_t)touch;
-      s->itouch[s->c_ioff[i] + (q - s->c_off1[i])] = (uint8_t)touch; /* (first side: in candidate order) */
-      s->itouch[s->cpos2[q]] = (uint8_t)touch;
+    if (touch != s->cand.touching[q]) { /* contact made or lost: the flags of both incidences too */
+      s->cand.touching[q] = (uint8_t)touch;
+      s->cand.incidence_touching[s->cand.incidence_offset[i] + (q - s->cand.first_offset[i])] =
+          (uint8_t)touch; /* (first side: in candidate order) */
+      s->cand.incidence_touching[s->cand.second_slot[q]] = (uint8_t)touch;
     }
     if (!touch) { /* not touching: the gather skips it (its record is left stale) */
       if (spring) spring_open(s, p);
       continue;
     }
-    double *rec = s->crec + q * cs;
+    double *rec = s->cand.record + q * cs;
     cnt += 1.0;
     e += repulsion_force(dx, r, r0, k, f);
     for (int a = 0; a < DIM; a++) rec[a] = f[a];
     double normal = k * (r0 - r);
     if (dashpot) {
-      const double c = s->tcd[p]; /* c2z sqrt(m_eff k), m_eff = m_i m_j / (m_i + m_j): at the build */
+      const double c = s->table.dashpot_c[p]; /* c2z sqrt(m_eff k), m_eff = m_i m_j / (m_i + m_j): at the build */
       double dv[DIM], fd[DIM];
-      for (int a = 0; a < DIM; a++) dv[a] = s->v[t][a][j] - s->v[t][a][i];
+      for (int a = 0; a < DIM; a++) dv[a] = s->particles.v[t][a][j] - s->particles.v[t][a][i];
       dashpot_force(dx, r, dv, c, fd);
       for (int a = 0; a < DIM; a++) rec[DIM + a] = fd[a];
       normal = normal - dot(fd, dx) / r;
     }
-    if (fric) s->cN[q] = normal; /* the implicit solve's normal force; both laws' contact record */
+    if (fric) s->cand.normal_force[q] = normal; /* the implicit solve's normal force; both laws' contact record */
     if (spring) spring_pair(s, t, p, dx, r, normal, dt, rec, &heat, &pot, &nsl);
   }
   acc[0] += e, acc[1] += cnt, acc[2] += heat, acc[3] += pot, acc[4] += nsl;
@@ -88,17 +89,17 @@ void lsm_pair_totals(lsm *s, const double *part, int64_t nblk, int off, int stri
     const double *pp = part + blk * stride + off;
     e += pp[0], cnt += pp[1], heat += pp[2], pot += pp[3], nsl += pp[4];
   }
-  s->e_contact = e;
-  s->contacts = (int64_t)cnt;
-  if (s->has_friction && !s->implicit) {
-    s->sliding = (int64_t)nsl;
-    s->heat += heat;
-    s->e_fric = pot; /* sum |f_t|^2 of the pairs; the walls' are added by the gather, then / (2 k_t) */
+  s->energy.contact = e;
+  s->counts.contacts = (int64_t)cnt;
+  if (s->has.friction && !s->has.implicit_friction) {
+    s->counts.sliding = (int64_t)nsl;
+    s->ledger.heat += heat;
+    s->energy.friction = pot; /* sum |f_t|^2 of the pairs; the walls' are added by the gather, then / (2 k_t) */
   }
 }
 
 void lsm_pair_pass(lsm *s, int t, double dt) {
-  const int64_t C = s->C, nblk = lsm_nblocks(C);
+  const int64_t C = s->cand.count, nblk = lsm_nblocks(C);
   double *part = lsm_partials(s, nblk);
 #pragma omp parallel for num_threads(s->threads) if(nblk >= 2) schedule(static)
   for (int64_t blk = 0; blk < nblk; blk++) {
@@ -109,7 +110,7 @@ void lsm_pair_pass(lsm *s, int t, double dt) {
   lsm_pair_totals(s, part, nblk, 0, LSM_NPART);
 }
 
-/* The frictional contacts of the last evaluation (at x[cur], which it evaluated), as the
+/* The frictional contacts of the last evaluation (at the current buffer, which it evaluated), as the
  * reference's friction record (reference/friction.py gather_contacts, its `last`): the touching
  * candidate pairs in candidate order, then the touching wall contacts by particle and wall.  Per
  * contact: a, b (user indices, a < b; a = -1 for a wall), the unit normal from a to b, N (the
@@ -118,26 +119,26 @@ void lsm_pair_pass(lsm *s, int t, double dt) {
  * returns how many there are. */
 int64_t lsm_contact_record(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, double *force,
                                uint8_t *sliding, uint8_t *stopping, double *slip) {
-  if (!s->has_friction) return 0;
-  const int c = s->cur, impl = s->implicit, nw = s->nw;
+  if (!s->has.friction) return 0;
+  const int c = s->particles.current, impl = s->has.implicit_friction, nw = s->walls.count;
   int64_t k = 0;
-  for (int64_t q = 0; q < s->C; q++) {
-    if (!s->ctouch[q]) continue;
+  for (int64_t q = 0; q < s->cand.count; q++) {
+    if (!s->cand.touching[q]) continue;
     if (k < cap) {
-      const int32_t p = s->cand[q], flip = s->tflip[p];
-      const int32_t ia = flip ? s->tj[p] : s->ti[p], ib = flip ? s->ti[p] : s->tj[p];
+      const int32_t p = s->cand.pair[q], flip = s->table.flipped[p];
+      const int32_t ia = flip ? s->table.j[p] : s->table.i[p], ib = flip ? s->table.i[p] : s->table.j[p];
       double dx[DIM];
-      for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][ib] - s->x[c][a][ia];
+      for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[c][a][ib] - s->particles.x[c][a][ia];
       min_image(s, dx);
       const double r = sqrt(dot(dx, dx));
-      A[k] = s->perm[ia], B[k] = s->perm[ib];
-      N[k] = s->cN[q] > 0.0 ? s->cN[q] : 0.0;
-      sliding[k] = s->tsl[p];
-      stopping[k] = impl ? s->tstop[p] : 0;
+      A[k] = s->particles.user_index[ia], B[k] = s->particles.user_index[ib];
+      N[k] = s->cand.normal_force[q] > 0.0 ? s->cand.normal_force[q] : 0.0;
+      sliding[k] = s->table.history.sliding[p];
+      stopping[k] = impl ? s->table.history.stopping[p] : 0;
       for (int a = 0; a < DIM; a++) {
         nrm[k * DIM + a] = dx[a] / r;
-        force[k * DIM + a] = s->ft[a][p];
-        slip[k * DIM + a] = impl ? s->tsp[a][p] : 0.0;
+        force[k * DIM + a] = s->table.history.force[a][p];
+        slip[k * DIM + a] = impl ? s->table.history.slip[a][p] : 0.0;
       }
     }
     k++;
@@ -145,16 +146,16 @@ int64_t lsm_contact_record(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *
   for (int i = 0; i < s->n; i++)
     for (int w = 0; w < nw; w++) {
       const int64_t hw = (int64_t)i * nw + w;
-      if (!s->wtouch[hw]) continue;
+      if (!s->walls.touching[hw]) continue;
       if (k < cap) {
-        A[k] = -1, B[k] = s->perm[i];
-        N[k] = s->wN[hw] > 0.0 ? s->wN[hw] : 0.0;
-        sliding[k] = s->wsl[hw];
-        stopping[k] = impl ? s->wstop[hw] : 0;
+        A[k] = -1, B[k] = s->particles.user_index[i];
+        N[k] = s->walls.normal_force[hw] > 0.0 ? s->walls.normal_force[hw] : 0.0;
+        sliding[k] = s->walls.history.sliding[hw];
+        stopping[k] = impl ? s->walls.history.stopping[hw] : 0;
         for (int a = 0; a < DIM; a++) {
-          nrm[k * DIM + a] = s->wn[w][a];
-          force[k * DIM + a] = s->wft[a][hw];
-          slip[k * DIM + a] = impl ? s->wsp[a][hw] : 0.0;
+          nrm[k * DIM + a] = s->walls.normal[w][a];
+          force[k * DIM + a] = s->walls.history.force[a][hw];
+          slip[k * DIM + a] = impl ? s->walls.history.slip[a][hw] : 0.0;
         }
       }
       k++;

@@ -1,12 +1,12 @@
-/* Internal state of the native core and the per-dimension kernel declarations.
+/* Internal state of the native core (struct lsm and its parts) and the helpers every file shares.
  *
  * Layout.  Particles live in INTERNAL order (sorted by neighbour-grid cell at every table
- * build); perm[k] is the user index of internal particle k.  Per-particle vectors are structure
- * of arrays, x[buf][axis][k]; three buffers rotate so that a failed step can be put back without
- * copying: at the start of a step buffer `cur` holds (x, v, F) of step n, the step writes buffer
- * lsm_next(cur), and `cur` moves on only when the step succeeded.  The third buffer takes the
- * first kick and drift of step n + 1, done in the gather of step n while each block's forces and
- * velocities are still in cache (fixed dt, no plates: see lsm_advance).
+ * build); particles.user_index[k] is the user index of internal particle k.  Per-particle vectors
+ * are structure of arrays, x[buffer][axis][k]; three buffers rotate so that a failed step can be
+ * put back without copying: at the start of a step buffer particles.current holds (x, v, F) of step
+ * n, the step writes buffer lsm_next(current), and current moves on only when the step succeeded.  The third buffer
+ * takes the first kick and drift of step n + 1, done in the gather of step n while each block's forces and velocities
+ * are still in cache (fixed dt, no plates: see lsm_advance).
  *
  * Determinism.  Pair forces (bonds, contacts, friction) are computed once per pair into per-pair
  * arrays, then GATHERED per particle over its CSR incidence lists in a fixed order; reductions
@@ -27,7 +27,7 @@
                    large enough that a block's serial bookkeeping stays negligible */
 #define LSM_BLK 1024
 #endif
-#ifndef LSM_NEAR /* the near list's margin near_h as a fraction of the skin (0: no near list) */
+#ifndef LSM_NEAR /* the near list's margin (near.margin) as a fraction of the skin (0: no near list) */
 #define LSM_NEAR 0.1
 #endif
 #define LSM_PAR_MIN 4096 /* loops over fewer items run on one thread (the results do not depend on it) */
@@ -38,148 +38,287 @@
 #define LSM_HOT __attribute__((aligned(64)))
 #define LSM_NPART 24 /* partial sums per block */
 
-struct lsm {
-  int dim, n, threads, initialised, failed;
-  int initial_no_slip; /* friction sees no displacement at the initial evaluation (reference ForceContext.drifted) */
-  int still_initial;   /* set during the initial evaluation when initial_no_slip */
-  /* features present (a pass runs only when its feature is) */
-  int has_bonds, breakable, has_dashpot, has_damping, has_gravity, has_walls, has_plates,
-      has_force_plates, has_friction, has_diss, any_periodic, adaptive;
-  int implicit; /* friction = implicit (has_friction is set too: the history arrays are shared) */
-  /* parameters */
-  double k_bond, k_contact, zeta, alpha, gamma, g[3];
-  double lower[3], length[3], half[3]; /* half: length / 2 */
+/* Which terms the scene has (flags 0/1): a pass runs only when its feature is present. */
+struct lsm_features {
+  int bonds, breakable_bonds;  /* any bond; any bond with a finite r_break */
+  int dashpot, damping;        /* the normal dashpot (zeta > 0); viscous damping (gamma > 0) */
+  int dissipation;             /* dashpot or damping: the dissipative force F_diss is kept for the ledger */
+  int gravity, plates, force_plates; /* force_plates: a plate axis driven by a force (not a velocity) */
+  int friction;                /* spring or implicit friction (the history arrays are shared) */
+  int implicit_friction;       /* friction = implicit (friction is set too) */
+  int periodic_axis;           /* at least one periodic axis */
+  int adaptive_dt;             /* dt = clip(max_move r0_min / v_max, dt_min, min(dt_max, dt_stable)) */
+};
+
+/* Model parameters (non-dimensional units: lengths in r0, masses in m, stiffnesses in k, time in
+ * sqrt(m/k)): as given to lsm_new, then the lengths derived from the radii at lsm_init. */
+struct lsm_params {
+  double k_bond, k_contact;    /* normal stiffness of bonds / of contacts */
+  double zeta;                 /* damping ratio of the normal dashpot: c = 2 zeta sqrt(m_eff k) */
+  double alpha;                /* neighbour skin as a fraction of the contact distance */
+  double gamma;                /* viscous damping coefficient: f = -gamma m v */
+  double gravity[3];           /* acceleration g */
+  double mu_s, mu_d, k_t;      /* friction: static and dynamic coefficients, tangential stiffness */
+  double dt_stable, dt_min, dt_max; /* time step: stability bound (may be inf), adaptive clip range */
+  double max_move;             /* adaptive dt: the largest move in one step, in units of r0_min */
+  int initial_no_slip;         /* friction sees no displacement at the initial evaluation
+                                  (reference ForceContext.drifted) */
+  double min_radius, max_radius; /* (lsm_init) of all particles */
+  double r0_min;               /* (lsm_init) the least contact distance, 2 min_radius */
+  double skin;                 /* (lsm_init) alpha r0_min */
+};
+
+/* The box: along periodic axes positions wrap into [lower, lower + length). */
+struct lsm_box {
+  double lower[3], length[3], half_length[3];
   int periodic[3];
-  double skin, r0_min, rmin, rmax;
-  double dt, dt_stable, dt_min, dt_max, max_move;
-  double mu_s, mu_d, k_t;
-  double fr_tol, fr_block; /* implicit solve: tolerance; block edge of the subdomains (0: one block) */
-  int fr_maxit, fr_width;  /* implicit solve: iteration cap; overlap layers */
-  /* particles, internal order */
-  int cur;
-  int pend;   /* 1: the last gather already did the next step's first kick and drift */
-  double pend_tot[8]; /* ... their ledger partials, non-finite flag, two largest squared displacements */
-  double *x[3][3], *v[3][3], *F[3][3], *Fd[3][3];
-  double *disp[3];
-  double *m, *rad, *heat_p;
-  double *heat_n; /* friction: per-particle heat written by the evaluation under way (heat_p plus its
-                     heat); swapped with heat_p when the step succeeds, so a failed step leaves heat_p */
-  int32_t *perm;   /* internal -> user */
-  int32_t *iperm;  /* user -> internal */
-  int32_t *plate;  /* plate id or -1 */
-  double *scratch; /* n doubles, for permutations */
-  /* walls */
-  int nw;
-  double wp[LSM_MAXW][3], wn[LSM_MAXW][3];
-  double *wft[3];   /* (n * nw): tangential spring force of wall contact (i, w), on the particle */
-  uint8_t *wsl;     /* (n * nw): sliding flag */
-  double *wsp[3];   /* implicit: (n * nw) end-of-step slip velocity of the last evaluation */
-  uint8_t *wstop;   /* implicit: (n * nw) stopping flag */
-  double *wN;       /* friction: (n * nw) normal force of this evaluation (gather; the implicit solve's, and
-                       the contact record's, lsm_contacts) */
-  uint8_t *wtouch;  /* friction: (n * nw) 1 when touching at this evaluation */
-  /* plates */
-  int np;
-  int32_t *pl_off, *pl_mem, *pl_umem; /* members (internal / user index), CSR by plate */
-  int *pl_vel;                  /* (np * 3) 1 = velocity drive */
-  double *pl_val, *pl_M, *pl_V, *pl_Vsave, *pl_Vnew; /* (np*3), (np), (np*3) ... */
-  /* bonds: user data (by user bond id) */
-  int nb;
-  int32_t *bu_i, *bu_j;
-  double *bu_r0, *bu_rb;
+};
+
+/* The implicit friction solve's settings (lsm_new). */
+struct lsm_solver_params {
+  double tolerance;            /* on the natural residual over the largest bound */
+  double block_edge;           /* edge of the cubic subdomains (0: one block) */
+  int max_iterations, overlap_layers;
+};
+
+/* The implicit friction solves' statistics: totals over the run, and the last solve's. */
+struct lsm_solver_stats {
+  int64_t solves, iterations, max_iterations, unconverged, local_unconverged, newton_iterations;
+  int64_t pair_contacts;       /* of the last solve: pair contacts in it (not inside plates) */
+  int64_t last_iterations;     /* of the last solve */
+  double last_residual;        /* the last solve's final natural residual over max bound */
+};
+
+/* Per-particle state in internal order, structure of arrays: x[buffer][axis][k] (three buffers
+ * rotate, see the top of this file); x, v, F, m in model units. */
+struct lsm_particles {
+  int current;                 /* the buffer holding the state (x, v, F) of the current step */
+  double *x[3][3], *v[3][3], *F[3][3]; /* position, velocity, total force */
+  double *F_diss[3][3];        /* the dissipative part of F (dashpot, damping), for the ledger */
+  double *displacement[3];     /* since the last table build */
+  double *m, *radius;
+  double *heat;                /* friction: heat per particle of the state */
+  double *heat_next;           /* friction: per-particle heat written by the evaluation under way (heat
+                                  plus its heat); swapped with heat when the step succeeds, so a failed
+                                  step leaves heat */
+  int32_t *user_index;         /* internal -> user */
+  int32_t *internal_index;     /* user -> internal */
+  int32_t *plate;              /* plate id or -1 */
+};
+
+/* The first kick and drift of the next step, done early by the gather (fixed dt, no plates). */
+struct lsm_pending_drift {
+  int done;                    /* 1: the last gather already did the next step's first kick and drift */
+  double totals[8];            /* ... their ledger partials, non-finite flag, two largest squared displacements */
+};
+
+/* The friction history of a set of contacts (the table's pairs, or the particle-wall contacts),
+ * one entry per contact. */
+struct lsm_friction_history {
+  double *force[3];            /* tangential spring force on b (a pair in reference orientation; the
+                                  particle of a wall contact), global frame */
+  uint8_t *sliding;            /* sliding flag */
+  double *slip[3];             /* implicit: end-of-step slip velocity of the last evaluation (global) */
+  uint8_t *stopping;           /* implicit: stopping flag */
+};
+
+/* The rigid planar walls: each through a point with its unit normal into the domain.  Wall
+ * contact (i, w) has index i * count + w in the per-contact arrays (friction only). */
+struct lsm_walls {
+  int count;
+  double point[LSM_MAXW][3], normal[LSM_MAXW][3];
+  struct lsm_friction_history history; /* (n * count) */
+  double *normal_force;        /* (n * count) normal force of this evaluation (gather; the implicit
+                                  solve's, and the contact record's, lsm_contacts) */
+  uint8_t *touching;           /* (n * count) 1 when touching at this evaluation */
+};
+
+/* Rigid plates: members CSR by plate; per plate p and axis a (index p * 3 + a) a drive. */
+struct lsm_plates {
+  int count;
+  int32_t *offset;             /* (count + 1): plate p has members [offset[p], offset[p + 1]) */
+  int32_t *member, *member_user; /* the members' internal / user indices */
+  int *velocity_driven;        /* (count * 3) 1 = velocity drive, 0 = force drive */
+  double *drive;               /* (count * 3) the driven velocity, or the applied force */
+  double *mass;                /* (count) total mass */
+  double *velocity;            /* (count * 3) rigid velocity */
+  double *velocity_saved;      /* (count * 3) at the start of the step (a failed step puts it back) */
+  double *velocity_kick;       /* (count * 3) the velocity the kick under way gives the members */
+};
+
+/* The bonds as given, by user bond id, and their fate. */
+struct lsm_bonds {
+  int count;
+  int32_t *user_i, *user_j;    /* the bonded particles (user indices) */
+  double *r0, *r_break;        /* equilibrium length, breaking length (may be inf) */
   uint8_t *alive;
-  int64_t *broken_at;
-  /* live bond slots, sorted by internal first index bi < bj */
-  int nlive;
-  int bonds_uniform; /* every bond has r0 = bonds_r0 and r_break = bonds_rb */
-  int skip_energy;   /* 1: no one reads this evaluation's bond energy (lsm_advance, all steps of a
-                      * call but the last): the bond pass leaves it out (e_bond is then stale;
-                      * lsm_bond_energy makes it again for a failed step's state) */
-  double bonds_r0, bonds_rb;
-  int32_t *bi, *bj, *bid;
-  double *br0, *brb, *ub;
-  int32_t *sp_bi, *sp_bj, *sp_bid; /* spare slot arrays (nb each, made at the first parallel */
-  double *sp_br0, *sp_brb;         /* compaction): the compacted slots go there, then swap */
-  double *fbv; /* (nlive * dim) force of slot q on bi, interleaved: fbv[q * dim + a] (one cache line per
-                 bond for the gather's scattered second side) */
-  uint8_t *bover;
-  int32_t *bsrc_off, *bsrc; /* per particle block, CSR: the blocks holding the first particle of a bond
-                                ending in it (bonds.c bond_blocks; lsm_block_sources) */
-  int64_t bsrc_cap;
-  uint8_t *bdone, *bblk_over; /* fused pass: per particle block, gathered in the first phase; had a bond over r_break */
-  double *fpart;      /* fused pass: per particle block, 8 partials (bond energy; the pair pass's 5) */
-  _Atomic int64_t *bready; /* fused pass: per particle block, the evaluation (fepoch) whose forces it holds */
-  int64_t fepoch;
-  int64_t *bexport;   /* fused pass: = fepoch when another thread's block reads this block's forces */
-  int bonds_apart;    /* every bond's r_break >= R_i + R_j (a breaking bond's particles do not touch) */
-  int32_t *b_off1, *b_off2, *b_idx2; /* incidence: slots [b_off1[i], b_off1[i+1]) have bi = i;
-                                        b_idx2[b_off2[i] .. b_off2[i+1]) list slots with bj = i */
-  /* neighbour table: pairs i < j (internal), sorted by (i, j) */
-  int64_t P, Pcap;
-  int64_t *toff;            /* row offsets: pairs [toff[i], toff[i+1]) have ti = i */
-  int32_t *ti, *tj, *tbond; /* tbond: user bond id of the pair, or -1 */
-  double *tr0;
-  double *tcd;              /* dashpot: the pair's damping coefficient c = 2 zeta sqrt(m_eff k) (masses are fixed) */
-  uint8_t *tflip;           /* 1 when perm[i] > perm[j]: the reference's (a, b) is (j, i) */
-  double *ft[3];            /* friction history per pair: tangential force on b (reference orientation) */
-  uint8_t *tsl, *thad;      /* sliding flag; 1 when the pair was a contact at the last evaluation */
-  double *tsp[3];           /* implicit: end-of-step slip velocity (global, reference orientation) */
-  uint8_t *tstop;           /* implicit: stopping flag */
-  /* candidates: table pairs not joined by an intact bond (compact, sorted by pair index) */
-  int64_t C, Ccap;
-  int32_t *cand;
-  /* each candidate's forces in one record of cs doubles (the pair pass writes them, the gather
-   * reads them: one 64-byte-aligned line a pair in 2D with dashpot and spring friction, instead
-   * of one an array): [0, DIM) repulsion on the internal first particle, [DIM, 2 DIM) its dashpot
-   * (has_dashpot), [co_ffr, +DIM) its friction (has_friction; co_ffr = lsm_rec_ffr), [co_heat =
-   * co_ffr + DIM] the pair's heat (spring friction); stale while open */
-  double *crec;
-  int cs, co_ffr, co_heat;
-  double *cN;       /* friction: each touching candidate's normal force of the last pair pass (the implicit
-                       solve's, and the contact record's, lsm_contacts) */
-  uint8_t *ctouch;  /* 1: touching at the last pair pass */
-  uint8_t *itouch;  /* per incidence (c_inc slot), ctouch of its candidate: the gather reads a
-                       particle's touching pairs from it 16 slots at a time (16 bytes of padding) */
-  int32_t *cpos2;   /* per candidate, its second particle's c_inc slot */
-  int32_t *c_off1, *c_ioff, *c_inc; /* candidates [c_off1[i], c_off1[i+1]) have ti = i; incidence as
-                                       b_inc: c_inc[c_ioff[i] .. c_ioff[i+1]) = (q << 1) | (i == tj) */
-  int cand_dirty;            /* 1: make the list from the table; 2: merge the pairs freed by breaks */
-  int bonds_dirty;           /* broken bonds still hold slots (a break inside the thread team: the
-                                slots are compacted after it, before the next evaluation) */
-  int32_t *cnew;             /* the table pairs whose bond broke since the list was made */
-  int64_t ncnew, cnew_cap;
-  int32_t *csrc_off, *csrc; /* per particle block, CSR: the blocks holding the first particle of a
-                                candidate ending in it (lsm_candidates) */
-  /* near list (fused pass only): the candidates with r < r0 + near_h at the last refresh, per
-   * particle block from the block's first candidate (nearq[c_off1[i0] ..], ncount[blk] of them, in
-   * increasing order).  Between refreshes the pair pass walks only them: a candidate outside it
-   * cannot touch while no two particles have moved near_h together since the refresh, which
-   * 2 near_B < near_h guarantees (near_B: the sum over the steps since the refresh of the step's
-   * largest drift |dt v|).  Skipped candidates are open: at the refresh the full pass cleared
-   * their touching flags and friction history, so the forces and sums are the full pass's bits */
-  int32_t *nearq, *ncount;
-  int near_ok;    /* 1: nearq holds the candidates near at the last refresh (the list unchanged since) */
-  double near_h, near_B;
-  int64_t near_refreshes, near_uses; /* fused evaluations that refreshed / walked the near list */
-  int64_t csrc_cap;
-  int32_t *chist;           /* per-thread histograms of second particles (the candidates' and the
-                               bond slots' incidence): n + 1 counts each, chist_T threads' worth */
-  int chist_T;
-  /* scalars */
+  int64_t *broken_at;          /* the step a bond broke at, -1 while intact */
+  int uniform;                 /* every bond has r0 = uniform_r0 and r_break = uniform_r_break */
+  double uniform_r0, uniform_r_break;
+  int apart;                   /* every bond's r_break >= R_i + R_j (a breaking bond's particles do not touch) */
+  int skip_energy;             /* 1: no one reads this evaluation's bond energy (lsm_advance, all steps of a
+                                * call but the last): the bond pass leaves it out (energy.bond is then
+                                * stale; lsm_bond_energy makes it again for a failed step's state) */
+};
+
+/* The live bonds as slots, sorted by internal first particle i < j, and their incidence. */
+struct lsm_bond_slots {
+  int count;
+  int32_t *i, *j, *id;         /* internal particles, user bond id */
+  double *r0, *r_break;
+  int32_t *spare_i, *spare_j, *spare_id; /* spare slot arrays (bonds.count each, made at the first */
+  double *spare_r0, *spare_r_break;      /* parallel compaction): the compacted slots go there, then swap */
+  double *force;               /* (count * dim) force of slot q on i, interleaved: force[q * dim + a] (one
+                                  cache line per bond for the gather's scattered second side) */
+  uint8_t *overstretched;      /* the bond is over r_break at this evaluation */
+  int32_t *first_offset;       /* incidence: slots [first_offset[i], first_offset[i+1]) have first particle i */
+  int32_t *second_offset, *second_slot; /* second_slot[second_offset[i] .. second_offset[i+1]) list the
+                                           slots with second particle i */
+  int32_t *source_offset, *source_block; /* per particle block, CSR: the blocks holding the first particle
+                                            of a bond ending in it (bonds.c bond_blocks; lsm_block_sources) */
+  int64_t source_cap;
+  int need_compaction;         /* broken bonds still hold slots (a break inside the thread team: the
+                                  slots are compacted after it, before the next evaluation) */
+};
+
+/* The fused force pass's state per particle block. */
+struct lsm_fused_blocks {
+  uint8_t *gathered;           /* gathered in the run's first phase */
+  uint8_t *overstretched;      /* the block holds a bond over r_break */
+  double *partials;            /* 8 partials a block (bond energy; the pair pass's 5) */
+  _Atomic int64_t *ready;      /* the evaluation (epoch) whose forces the block holds */
+  int64_t epoch;               /* the evaluation under way */
+  int64_t *exported;           /* = epoch when another thread's block reads this block's forces */
+};
+
+/* The Verlet neighbour table: pairs i < j (internal), sorted by (i, j), CSR by i. */
+struct lsm_table {
+  int64_t count, cap;
+  int64_t *row_offset;         /* pairs [row_offset[i], row_offset[i+1]) have first particle i */
+  int32_t *i, *j;
+  int32_t *bond;               /* user bond id of the pair, or -1 */
+  double *r0;                  /* contact distance R_i + R_j */
+  double *dashpot_c;           /* dashpot: the pair's coefficient c = 2 zeta sqrt(m_eff k) (masses are fixed) */
+  uint8_t *flipped;            /* 1 when user_index[i] > user_index[j]: the reference's (a, b) is (j, i) */
+  struct lsm_friction_history history; /* per pair (reference orientation) */
+  uint8_t *had_contact;        /* 1 when the pair was a contact at the last evaluation */
+};
+
+/* The candidates: table pairs not joined by an intact bond (compact, sorted by pair index). */
+struct lsm_candidates {
+  int64_t count, cap;
+  int32_t *pair;               /* the table pair of each candidate */
+  /* each candidate's forces in one record of record_size doubles (the pair pass writes them, the
+   * gather reads them: one 64-byte-aligned line a pair in 2D with dashpot and spring friction,
+   * instead of one an array): [0, DIM) repulsion on the internal first particle, [DIM, 2 DIM) its
+   * dashpot (has.dashpot), [record_friction, +DIM) its friction (has.friction; record_friction =
+   * lsm_rec_ffr), [record_heat = record_friction + DIM] the pair's heat (spring friction); stale
+   * while open */
+  double *record;
+  int record_size, record_friction, record_heat;
+  double *normal_force;        /* friction: each touching candidate's normal force of the last pair pass
+                                  (the implicit solve's, and the contact record's, lsm_contacts) */
+  uint8_t *touching;           /* 1: touching at the last pair pass */
+  uint8_t *incidence_touching; /* per incidence slot, touching of its candidate: the gather reads a
+                                  particle's touching pairs from it 16 slots at a time (16 bytes of padding) */
+  int32_t *second_slot;        /* per candidate, its second particle's incidence slot */
+  int32_t *first_offset;       /* candidates [first_offset[i], first_offset[i+1]) have first particle i */
+  int32_t *incidence_offset, *incidence; /* as the bond slots': incidence[incidence_offset[i] ..
+                                            incidence_offset[i+1]) = (q << 1) | (i is q's second) */
+  int stale;                   /* 1: make the list from the table; 2: merge the pairs freed by breaks */
+  int32_t *freed;              /* the table pairs whose bond broke since the list was made */
+  int64_t freed_count, freed_cap;
+  int32_t *source_offset, *source_block; /* per particle block, CSR: the blocks holding the first
+                                            particle of a candidate ending in it (lsm_candidates) */
+  int64_t source_cap;
+};
+
+/* The near list (fused pass only): the candidates with r < r0 + margin at the last refresh, per
+ * particle block from the block's first candidate (list[first_offset[i0] ..], count[blk] of them,
+ * in increasing order).  Between refreshes the pair pass walks only them: a candidate outside it
+ * cannot touch while no two particles have moved margin together since the refresh, which
+ * 2 drift < margin guarantees (drift: the sum over the steps since the refresh of the step's
+ * largest drift |dt v|).  Skipped candidates are open: at the refresh the full pass cleared their
+ * touching flags and friction history, so the forces and sums are the full pass's bits. */
+struct lsm_near_list {
+  int32_t *list, *count;
+  int valid;                   /* 1: list holds the candidates near at the last refresh (the list unchanged since) */
+  double margin, drift;        /* (lengths in r0) */
+  int64_t refreshes, uses;     /* fused evaluations that refreshed / walked the near list */
+};
+
+/* Work arrays kept between calls. */
+struct lsm_work {
+  double *particle_buffer;     /* n doubles, for permutations */
+  int32_t *histograms;         /* per-thread histograms of second particles (the candidates' and the
+                                  bond slots' incidence): n + 1 counts each, histogram_threads' worth */
+  int histogram_threads;
+  double *partials;            /* block partial sums, LSM_NPART a block */
+  int64_t partials_cap;
+};
+
+/* Time stepping. */
+struct lsm_clock {
   int64_t step;
-  double time, dt_lo, dt_hi, vmax2;
-  double e_bond, e_contact, e_wall, e_fric, released, heat, dissipated, gravity_work, plate_work;
-  int64_t contacts, sliding, wall_sliding, wall_contacts; /* friction: sliding pair / wall contacts */
-  int64_t builds, nbs_cap;
-  int64_t fr_solves, fr_iterations, fr_max_iterations, fr_unconverged, fr_local_unconverged,
-          fr_newton_iterations, fr_pairs;
-  int64_t fr_last_iterations; /* of the last solve */
-  double fr_last_residual;    /* the last solve's final natural residual over max bound */
-  int64_t *build_steps;
-  double timer[LSM_T_COUNT];
-  /* block partial sums */
-  int64_t part_cap;
-  double *part;
+  double time, dt;             /* model time; the time step (adaptive: of the last step) */
+  double dt_lo, dt_hi;         /* the least and largest dt so far */
+  double max_speed_squared;    /* v_max^2 of the current state (the adaptive dt's input) */
+};
+
+/* Potential energies of the last evaluation (k r0^2). */
+struct lsm_energies {
+  double bond, contact, wall;
+  double friction;             /* spring friction: sum |f_t|^2 / (2 k_t) */
+};
+
+/* The energy ledger, totals over the run (k r0^2). */
+struct lsm_ledger {
+  double released;             /* potential energy of bonds when they broke */
+  double heat;                 /* friction heat */
+  double dissipated;           /* by dashpot and damping */
+  double gravity_work, plate_work;
+};
+
+/* Contact counts of the last evaluation. */
+struct lsm_counts {
+  int64_t contacts;            /* touching candidate pairs */
+  int64_t sliding;             /* friction: sliding pair contacts */
+  int64_t wall_sliding, wall_contacts; /* friction: sliding / all wall contacts */
+};
+
+/* The steps at which the neighbour table was built. */
+struct lsm_build_log {
+  int64_t count, cap;
+  int64_t *steps;
+};
+
+struct lsm {
+  int dim, n, threads;         /* dimension, particles, threads */
+  int initialised;             /* lsm_init done */
+  int failed;                  /* 1: stopped on a blow-up, 2: out of memory in a step */
+  int in_initial_evaluation;   /* set during the initial evaluation when params.initial_no_slip */
+  struct lsm_features has;
+  struct lsm_params params;
+  struct lsm_box box;
+  struct lsm_solver_params solver;
+  struct lsm_particles particles;
+  struct lsm_pending_drift pending_drift;
+  struct lsm_walls walls;
+  struct lsm_plates plates;
+  struct lsm_bonds bonds;
+  struct lsm_bond_slots slots;
+  struct lsm_fused_blocks fused;
+  struct lsm_table table;
+  struct lsm_candidates cand;
+  struct lsm_near_list near;
+  struct lsm_work work;
+  struct lsm_clock clock;
+  struct lsm_energies energy;
+  struct lsm_ledger ledger;
+  struct lsm_counts counts;
+  struct lsm_solver_stats solver_stats;
+  struct lsm_build_log builds;
+  double timer[LSM_T_COUNT];   /* phase timers (seconds), lsm_timers */
 };
 
 /* internal errors */
@@ -210,12 +349,12 @@ static inline void lsm_hist_places(int32_t *h, int n, int nth, int j, int32_t at
 
 /* the buffer after b (three rotate) */
 static inline int lsm_next(int b) { return b == 2 ? 0 : b + 1; }
-/* a force evaluation succeeded: its per-particle heat (heat_n) becomes the state's */
+/* a force evaluation succeeded: its per-particle heat (heat_next) becomes the state's */
 static inline void lsm_commit_heat(lsm *s) {
-  if (!s->has_friction) return;
-  double *h = s->heat_p;
-  s->heat_p = s->heat_n;
-  s->heat_n = h;
+  if (!s->has.friction) return;
+  double *h = s->particles.heat;
+  s->particles.heat = s->particles.heat_next;
+  s->particles.heat_next = h;
 }
 
 /* fixed-size blocks */
@@ -228,7 +367,7 @@ static inline int64_t lsm_nblocks(int64_t n) { return (n + LSM_BLK - 1) / LSM_BL
  * top2, squared): 0 when no two particles can have closed the skin, so no per-particle test is
  * needed (neighbours.c lsm_needs_rebuild) */
 static inline int lsm_rebuild_possible(const lsm *s, double top1, double top2) {
-  return s->n >= 2 && !(sqrt(top2) + sqrt(top1) < s->alpha * 2.0 * s->rmin);
+  return s->n >= 2 && !(sqrt(top2) + sqrt(top1) < s->params.alpha * 2.0 * s->params.min_radius);
 }
 
 /* round half to even for |y| < 2^51 without libm (SSE2 has no roundsd): equals rint / np.round */

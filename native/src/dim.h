@@ -140,12 +140,12 @@ int lsm_advance(lsm *s, int64_t nsteps, int64_t *info, double *value);
 /* x_j - x_i under the minimum image (reference/space.py Space.wrap_vectors):
  *   dx_a -= L_a round(dx_a / L_a)   along periodic axes, round half to even as np.round */
 static inline void min_image(const lsm *s, double d[DIM]) {
-  if (s->any_periodic)
+  if (s->has.periodic_axis)
     for (int a = 0; a < DIM; a++)
       /* |d| < L/2 gives round(d / L) = 0 exactly (also when d / L rounds up to 0.5: half to
        * even), so the division is only needed across the boundary; the result is the same */
-      if (s->periodic[a] && !(fabs(d[a]) < s->half[a])) {
-        double L = s->length[a];
+      if (s->box.periodic[a] && !(fabs(d[a]) < s->box.half_length[a])) {
+        double L = s->box.length[a];
         d[a] = d[a] - L * lsm_rint(d[a] / L);
       }
 }

@@ -27,20 +27,20 @@ static inline double spring_law(const lsm *s, double ft[DIM], uint8_t *sliding, 
   for (int a = 0; a < DIM; a++) ft[a] = ft[a] * fac;
   double dvn = dot(dv, n), du[DIM], trial[DIM], sv[DIM];
   for (int a = 0; a < DIM; a++) du[a] = dv[a] - dvn * n[a];
-  if (s->still_initial) /* the first evaluation, before any step: no displacement yet */
+  if (s->in_initial_evaluation) /* the first evaluation, before any step: no displacement yet */
     for (int a = 0; a < DIM; a++) du[a] = 0.0;
-  double ktdt = s->k_t * dt;
+  double ktdt = s->params.k_t * dt;
   for (int a = 0; a < DIM; a++) trial[a] = ft[a] - ktdt * du[a];
   double tn = sqrt(dot(trial, trial));
-  double bound = (*sliding ? s->mu_d : s->mu_s) * N;
+  double bound = (*sliding ? s->params.mu_d : s->params.mu_s) * N;
   int sl = tn > bound;
-  double cap = s->mu_d * N;
+  double cap = s->params.mu_d * N;
   double scale = sl ? cap / (tn > 0 ? tn : 1.0) : 1.0;
   double heat = 0.0;
   if (sl) {
     for (int a = 0; a < DIM; a++) sv[a] = dt * du[a];
     double ts = tn * scale;
-    heat = (dot(ft, ft) - ts * ts) / (2.0 * s->k_t) - dot(ft, sv);
+    heat = (dot(ft, ft) - ts * ts) / (2.0 * s->params.k_t) - dot(ft, sv);
     if (heat < 0.0) heat = 0.0;
   }
   for (int a = 0; a < DIM; a++) ft[a] = trial[a] * scale;
@@ -58,23 +58,23 @@ static inline double spring_law(const lsm *s, double ft[DIM], uint8_t *sliding, 
 static inline __attribute__((always_inline)) void spring_pair(lsm *s, int t, int32_t p, const double dx[DIM],
                                                               double r, double N, double dt, double *rec,
                                                               double *heat, double *pot, double *nsl) {
-  const int flip = s->tflip[p];
-  const int32_t ia = flip ? s->tj[p] : s->ti[p], ib = flip ? s->ti[p] : s->tj[p];
+  const int flip = s->table.flipped[p];
+  const int32_t ia = flip ? s->table.j[p] : s->table.i[p], ib = flip ? s->table.i[p] : s->table.j[p];
   double n[DIM], dv[DIM], ft[DIM];
   for (int a = 0; a < DIM; a++) {
     n[a] = (flip ? -dx[a] : dx[a]) / r;
-    dv[a] = s->v[t][a][ib] - s->v[t][a][ia];
-    ft[a] = s->ft[a][p];
+    dv[a] = s->particles.v[t][a][ib] - s->particles.v[t][a][ia];
+    ft[a] = s->table.history.force[a][p];
   }
-  uint8_t sl = s->tsl[p];
+  uint8_t sl = s->table.history.sliding[p];
   double h = spring_law(s, ft, &sl, n, dv, N > 0.0 ? N : 0.0, dt);
   for (int a = 0; a < DIM; a++) {
-    s->ft[a][p] = ft[a];
-    rec[s->co_ffr + a] = flip ? ft[a] : -ft[a]; /* on the internal first particle */
+    s->table.history.force[a][p] = ft[a];
+    rec[s->cand.record_friction + a] = flip ? ft[a] : -ft[a]; /* on the internal first particle */
   }
-  s->tsl[p] = sl;
-  s->thad[p] = 1;
-  rec[s->co_heat] = h;
+  s->table.history.sliding[p] = sl;
+  s->table.had_contact[p] = 1;
+  rec[s->cand.record_heat] = h;
   *nsl += sl;
   *heat += h;
   *pot += dot(ft, ft);
@@ -82,10 +82,10 @@ static inline __attribute__((always_inline)) void spring_pair(lsm *s, int t, int
 
 /* an open candidate: its history is dropped (a pair never in contact holds none) */
 static inline void spring_open(lsm *s, int32_t p) {
-  if (s->thad[p]) {
-    for (int a = 0; a < DIM; a++) s->ft[a][p] = 0.0;
-    s->tsl[p] = 0;
-    s->thad[p] = 0;
+  if (s->table.had_contact[p]) {
+    for (int a = 0; a < DIM; a++) s->table.history.force[a][p] = 0.0;
+    s->table.history.sliding[p] = 0;
+    s->table.had_contact[p] = 0;
   }
 }
 #endif

@@ -1,45 +1,46 @@
 /* The implicit static/dynamic Coulomb friction solve (reference/friction.py ImplicitFriction and
  * reference/friction_schwarz.py), in C.
  *
- * The problem (the reference's module docstrings state it in full).  Every frictional contact c
- * (a, b) with unit normal n_c (a -> b), tangent basis T_c (DIM x K, K = DIM - 1) and normal force
- * N_c >= 0 carries a tangential force f_c (tangent coordinates, on b; -f_c on a).  The force of
- * an evaluation enters kick 2 of its step and kick 1 of the next, so it is the impulse h f over
- * h = dt (dt/2 at the initial evaluation) that takes the half-step velocity of the drift just made
- * to the one of the next drift; the slips of that next drift are affine in f:
+ * The problem (the reference's module docstrings state it in full).  Every frictional contact c (a,
+ * b) with unit normal n_c (a -> b), tangent basis T_c (DIM x K, K = DIM - 1) and normal force N_c >=
+ * 0 carries a tangential force f_c (tangent coordinates, on b; -f_c on a).  The force of an
+ * evaluation enters kick 2 of its step and kick 1 of the next, so it is the impulse h f over h = dt
+ * (dt/2 at the initial evaluation) that takes the half-step velocity of the drift just made to the
+ * one of the next drift; the slips of that next drift are affine in f:
  *
  *     u = W f + u_free,   W = h J M^-1 J^T,   u_free = J v_free,
  *     v_free = v_half + h F0 / m   (F0: every other force; plates constrain v_free),
  *
- * and Coulomb's law holds for them, so a stuck contact's positions do not move at all.
- * M^-1 zero along a plate's velocity-driven axes and 1/M_plate along its force-driven ones.  With
- * the stick bounds mu_c N_c fixed, f is the minimiser of q(f) = f.W f/2 + u_free.f over
- * |f_c| <= mu_c N_c; the static/dynamic hysteresis is an outer loop over the bounds
- * (lsm_fr_coulomb_loop: the reference's solve_coulomb, the same rules).
+ * and Coulomb's law holds for them, so a stuck contact's positions do not move at all.  M^-1 zero
+ * along a plate's velocity-driven axes and 1/M_plate along its force-driven ones.  With the stick
+ * bounds mu_c N_c fixed, f is the minimiser of q(f) = f.W f/2 + u_free.f over |f_c| <= mu_c N_c; the
+ * static/dynamic hysteresis is an outer loop over the bounds (lsm_fr_coulomb_loop: the reference's
+ * solve_coulomb, the same rules).
  *
  * The convex solve is the paper's parallel one: the contacts are split into fixed spatial blocks
- * (cubes of edge `fr_block` by contact centre, a grid anchored at the box's lower corner; one
- * block holding every contact when fr_block = 0), each extended by `fr_width` layers of coupled
- * contacts; one outer iteration solves every extended block with the outside frozen at the
- * current iterate (plus the proximal damping sigma diag(W_EE): sigma = 1e-3 with more than one
- * block; 1e-6 with one, where the outer iteration is the reference's solve_proximal), in
- * parallel, and each contact takes its owner's value (restricted additive Schwarz).  Every block reads the same iterate and writes only its own contacts: the result is
- * the same bits for any thread count.  Converged when the natural residual
- * max_c |f_c - P_c(f_c - rho_c u_c)| <= tol max_c bound_c (rho_c = 1/max diag W_cc).
+ * (cubes of edge `solver.block_edge` by contact centre, a grid anchored at the box's lower corner;
+ * one block holding every contact when solver.block_edge = 0), each extended by
+ * `solver.overlap_layers` layers of coupled contacts; one outer iteration solves every extended block
+ * with the outside frozen at the current iterate (plus the proximal damping sigma diag(W_EE): sigma =
+ * 1e-3 with more than one block; 1e-6 with one, where the outer iteration is the reference's
+ * solve_proximal), in parallel, and each contact takes its owner's value (restricted additive
+ * Schwarz).  Every block reads the same iterate and writes only its own contacts: the result is the
+ * same bits for any thread count.  Converged when the natural residual max_c |f_c - P_c(f_c - rho_c
+ * u_c)| <= tol max_c bound_c (rho_c = 1/max diag W_cc).
  *
  * The local solve (lsm_fr_local_bounded) is a projected Newton method, as the reference's
- * solve_bounded: the working set S slides at its bound, the free block is solved exactly
- * (an envelope LDL^T factorisation in reverse Cuthill-McKee order), a projected search on q along
- * P(f + alpha d) puts every contact it takes to its circle into S, negative multipliers release
- * contacts all at once, and in 3D the slip directions are turned by a Newton step on the circles
- * (symmetric: the reduced Hessian Z^T (W + diag(mu_c)) Z, mu_c = -u_c.e_c / bound_c, with Z the
- * tangent of each sliding contact's circle; the reference uses the unsymmetric Jacobian of the
- * same conditions: same fixed point), kept as far as q falls.  On a stall of q, or at the
- * iteration cap, projected Gauss-Seidel finishes.
+ * solve_bounded: the working set S slides at its bound, the free block is solved exactly (an envelope
+ * LDL^T factorisation in reverse Cuthill-McKee order), a projected search on q along P(f + alpha d)
+ * puts every contact it takes to its circle into S, negative multipliers release contacts all at
+ * once, and in 3D the slip directions are turned by a Newton step on the circles (symmetric: the
+ * reduced Hessian Z^T (W + diag(mu_c)) Z, mu_c = -u_c.e_c / bound_c, with Z the tangent of each
+ * sliding contact's circle; the reference uses the unsymmetric Jacobian of the same conditions: same
+ * fixed point), kept as far as q falls.  On a stall of q, or at the iteration cap, projected
+ * Gauss-Seidel finishes.
  *
  * The solution u (hence every velocity) is unique; f is unique where the stuck network is not
- * statically indeterminate.  The contacts are ordered differently from the reference's, so the
- * two backends agree to the solver tolerance, not to round-off. */
+ * statically indeterminate.  The contacts are ordered differently from the reference's, so the two
+ * backends agree to the solver tolerance, not to round-off. */
 #include <omp.h>
 #include <stdlib.h>
 #include <string.h>
@@ -77,82 +78,95 @@ static void tangent_basis(const double n[DIM], double *T) {
 static void sys_free(sys_t *y) {
   free(y->a); free(y->b); free(y->hist); free(y->q); free(y->T); free(y->N); free(y->ufree); free(y->udrift);
   free(y->f); free(y->mu); free(y->slip0); free(y->bound); free(y->u); free(y->sl0); free(y->stop0);
-  free(y->W.off); free(y->W.dia); free(y->W.len); free(y->W.col); free(y->W.val); free(y->ioff); free(y->ic); free(y->centre);
+  free(y->W.off);
+  free(y->W.dia);
+  free(y->W.len);
+  free(y->W.col);
+  free(y->W.val);
+  free(y->ioff);
+  free(y->ic);
+  free(y->centre);
 }
 
 /* ------------------------------------------------------------------ the pass's set-up, per item */
 /* the contacts of candidate block blk (touching pairs, not both in plates), from offset c */
 static void fill_pairs(const lsm *s, sys_t *y, int64_t blk, int64_t c) {
-  const int64_t q1 = (blk + 1) * LSM_BLK < s->C ? (blk + 1) * LSM_BLK : s->C;
+  const int64_t q1 = (blk + 1) * LSM_BLK < s->cand.count ? (blk + 1) * LSM_BLK : s->cand.count;
   for (int64_t q = blk * LSM_BLK; q < q1; q++) {
-    const int32_t p = s->cand[q];
-    if (!s->ctouch[q] || (s->has_plates && s->plate[s->ti[p]] >= 0 && s->plate[s->tj[p]] >= 0)) continue;
-    const int flip = s->tflip[p];
-    y->a[c] = flip ? s->tj[p] : s->ti[p];
-    y->b[c] = flip ? s->ti[p] : s->tj[p];
+    const int32_t p = s->cand.pair[q];
+    if (!s->cand.touching[q] ||
+        (s->has.plates && s->particles.plate[s->table.i[p]] >= 0 && s->particles.plate[s->table.j[p]] >= 0))
+      continue;
+    const int flip = s->table.flipped[p];
+    y->a[c] = flip ? s->table.j[p] : s->table.i[p];
+    y->b[c] = flip ? s->table.i[p] : s->table.j[p];
     y->hist[c] = p;
     y->q[c] = (int32_t)q;
-    y->N[c] = s->cN[q] > 0.0 ? s->cN[q] : 0.0;
+    y->N[c] = s->cand.normal_force[q] > 0.0 ? s->cand.normal_force[q] : 0.0;
     c++;
   }
 }
 
 /* the touching walls, particle by particle, from offset c */
 static void fill_walls(const lsm *s, sys_t *y, int64_t c) {
-  const int n = s->n, nw = s->nw;
+  const int n = s->n, nw = s->walls.count;
   for (int i = 0; i < n && nw; i++)
     for (int w = 0; w < nw; w++) {
       const int64_t hw = (int64_t)i * nw + w;
-      if (!s->wtouch[hw]) continue;
+      if (!s->walls.touching[hw]) continue;
       y->a[c] = -1;
       y->b[c] = i;
       y->hist[c] = -(1 + hw);
       y->q[c] = -1;
-      y->N[c] = s->wN[hw] > 0.0 ? s->wN[hw] : 0.0;
+      y->N[c] = s->walls.normal_force[hw] > 0.0 ? s->walls.normal_force[hw] : 0.0;
       c++;
     }
 }
 
 /* particle i's free velocity and the solve's inverse mass (plates: 0 on driven axes, 1/M on forced) */
 static void free_velocity(const lsm *s, int t, double h, int i, double *vfree, double *im) {
-  const int pl = s->has_plates ? s->plate[i] : -1;
+  const int pl = s->has.plates ? s->particles.plate[i] : -1;
   for (int a = 0; a < DIM; a++) {
-    vfree[(int64_t)i * DIM + a] = pl >= 0 ? s->pl_Vnew[pl * 3 + a] : s->v[t][a][i] + h * s->F[t][a][i] / s->m[i];
-    im[(int64_t)i * DIM + a] = pl >= 0 ? (s->pl_vel[pl * 3 + a] ? 0.0 : 1.0 / s->pl_M[pl]) : 1.0 / s->m[i];
+    vfree[(int64_t)i * DIM + a] = pl >= 0 ? s->plates.velocity_kick[pl * 3 + a]
+                                          : s->particles.v[t][a][i] + h * s->particles.F[t][a][i] / s->particles.m[i];
+    im[(int64_t)i * DIM + a] =
+        pl >= 0 ? (s->plates.velocity_driven[pl * 3 + a] ? 0.0 : 1.0 / s->plates.mass[pl]) : 1.0 / s->particles.m[i];
   }
 }
 
 /* contact c's geometry (normal, tangent basis, centre), warm start, last slip, free and drift slips */
 static void contact_geometry(const lsm *s, sys_t *y, int t, const double *vfree, int64_t c) {
-  const int nw = s->nw;
+  const int nw = s->walls.count;
   const int32_t ia = y->a[c], ib = y->b[c];
   double nrm[DIM], g[DIM], sl[DIM];
   if (ia >= 0) {
     double dx[DIM];
-    for (int a = 0; a < DIM; a++) dx[a] = s->x[t][a][ib] - s->x[t][a][ia];
+    for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[t][a][ib] - s->particles.x[t][a][ia];
     min_image(s, dx);
     double r = sqrt(dot(dx, dx));
     for (int a = 0; a < DIM; a++) {
       nrm[a] = dx[a] / r;
-      double cen = s->x[t][a][ia] + 0.5 * dx[a];
-      if (s->periodic[a]) cen = s->lower[a] + fmod(fmod(cen - s->lower[a], s->length[a]) + s->length[a], s->length[a]);
+      double cen = s->particles.x[t][a][ia] + 0.5 * dx[a];
+      if (s->box.periodic[a])
+        cen = s->box.lower[a] +
+              fmod(fmod(cen - s->box.lower[a], s->box.length[a]) + s->box.length[a], s->box.length[a]);
       y->centre[c * DIM + a] = cen;
     }
     const int32_t p = (int32_t)y->hist[c];
-    for (int a = 0; a < DIM; a++) { g[a] = s->ft[a][p]; sl[a] = s->tsp[a][p]; }
-    y->sl0[c] = s->tsl[p];
-    y->stop0[c] = s->tstop[p];
+    for (int a = 0; a < DIM; a++) { g[a] = s->table.history.force[a][p]; sl[a] = s->table.history.slip[a][p]; }
+    y->sl0[c] = s->table.history.sliding[p];
+    y->stop0[c] = s->table.history.stopping[p];
   } else {
     const int64_t hw = -y->hist[c] - 1;
     const int w = (int)(hw % nw);
     for (int a = 0; a < DIM; a++) {
-      nrm[a] = s->wn[w][a];
-      y->centre[c * DIM + a] = s->x[t][a][ib];
-      g[a] = s->wft[a][hw];
-      sl[a] = s->wsp[a][hw];
+      nrm[a] = s->walls.normal[w][a];
+      y->centre[c * DIM + a] = s->particles.x[t][a][ib];
+      g[a] = s->walls.history.force[a][hw];
+      sl[a] = s->walls.history.slip[a][hw];
     }
-    y->sl0[c] = s->wsl[hw];
-    y->stop0[c] = s->wstop[hw];
+    y->sl0[c] = s->walls.history.sliding[hw];
+    y->stop0[c] = s->walls.history.stopping[hw];
   }
   double *T = y->T + c * DIM * K;
   tangent_basis(nrm, T);
@@ -163,7 +177,7 @@ static void contact_geometry(const lsm *s, sys_t *y, int t, const double *vfree,
       s0 += T[a * K + k] * sl[a];
       double vb = vfree[(int64_t)ib * DIM + a], va = ia >= 0 ? vfree[(int64_t)ia * DIM + a] : 0.0;
       uf += T[a * K + k] * (vb - va);
-      double wb = s->v[t][a][ib], wa = ia >= 0 ? s->v[t][a][ia] : 0.0;
+      double wb = s->particles.v[t][a][ib], wa = ia >= 0 ? s->particles.v[t][a][ia] : 0.0;
       ud += T[a * K + k] * (wb - wa);
     }
     y->f[c * K + k] = f0;
@@ -171,7 +185,7 @@ static void contact_geometry(const lsm *s, sys_t *y, int t, const double *vfree,
     y->ufree[c * K + k] = uf;
     y->udrift[c * K + k] = ud;
   }
-  y->mu[c] = y->sl0[c] ? s->mu_d : s->mu_s;
+  y->mu[c] = y->sl0[c] ? s->params.mu_d : s->params.mu_s;
 }
 
 /* particle incidence (CSR, each particle's contacts ascending) and W's row offsets and storage */
@@ -266,7 +280,7 @@ static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8
     const double *T = y->T + c * DIM * K;
     { /* the final natural residual against the final state's bound (mu_d N sliding, mu_s N
        * stuck or stopping) */
-      const double b = (!stuck[c] && !stopping[c] ? s->mu_d : s->mu_s) * y->N[c];
+      const double b = (!stuck[c] && !stopping[c] ? s->params.mu_d : s->params.mu_s) * y->N[c];
       const double r = natural_residual_c(y->W.dia[c] >= 0 ? y->W.val + y->W.dia[c] * KK : NULL, y->f + c * K,
                                           y->u + c * K, b);
       if (r > res) res = r;
@@ -287,19 +301,20 @@ static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8
     if (y->a[c] >= 0) {
       const int32_t p = (int32_t)y->hist[c], q = y->q[c];
       for (int a = 0; a < DIM; a++) {
-        s->ft[a][p] = fg[a];
-        s->tsp[a][p] = sg[a];
-        s->crec[(int64_t)q * s->cs + s->co_ffr + a] = s->ti[p] == y->b[c] ? fg[a] : -fg[a]; /* on the internal first particle */
+        s->table.history.force[a][p] = fg[a];
+        s->table.history.slip[a][p] = sg[a];
+        s->cand.record[(int64_t)q * s->cand.record_size + s->cand.record_friction + a] =
+            s->table.i[p] == y->b[c] ? fg[a] : -fg[a]; /* on the internal first particle */
       }
-      s->tsl[p] = !stuck[c];
-      s->tstop[p] = stopping[c];
-      s->thad[p] = 1;
+      s->table.history.sliding[p] = !stuck[c];
+      s->table.history.stopping[p] = stopping[c];
+      s->table.had_contact[p] = 1;
       nsl += !stuck[c];
     } else {
       const int64_t hw = -y->hist[c] - 1;
-      for (int a = 0; a < DIM; a++) { s->wft[a][hw] = fg[a]; s->wsp[a][hw] = sg[a]; }
-      s->wsl[hw] = !stuck[c];
-      s->wstop[hw] = stopping[c];
+      for (int a = 0; a < DIM; a++) { s->walls.history.force[a][hw] = fg[a]; s->walls.history.slip[a][hw] = sg[a]; }
+      s->walls.history.sliding[hw] = !stuck[c];
+      s->walls.history.stopping[hw] = stopping[c];
       wsl += !stuck[c];
       wcn++;
     }
@@ -316,24 +331,24 @@ static void apply_friction(lsm *s, const sys_t *y, int t, const double *force, c
     else for (int a = 0; a < DIM; a++) Bs[a] += force[c * DIM + a];
     hp += y->a[c] >= 0 ? 0.5 * heat_c[c] : heat_c[c];
   }
-  for (int a = 0; a < DIM; a++) s->F[t][a][i] = s->F[t][a][i] + (A[a] - Bs[a]);
-  s->heat_n[i] = s->heat_p[i] + hp;
+  for (int a = 0; a < DIM; a++) s->particles.F[t][a][i] = s->particles.F[t][a][i] + (A[a] - Bs[a]);
+  s->particles.heat_next[i] = s->particles.heat[i] + hp;
 }
 
 /* ------------------------------------------------------------------------------ the pass */
 static void reset_pair_history(lsm *s, int32_t p) {
-  for (int a = 0; a < DIM; a++) { s->ft[a][p] = 0.0; s->tsp[a][p] = 0.0; }
-  s->tsl[p] = 0;
-  s->tstop[p] = 0;
-  s->thad[p] = 0;
+  for (int a = 0; a < DIM; a++) { s->table.history.force[a][p] = 0.0; s->table.history.slip[a][p] = 0.0; }
+  s->table.history.sliding[p] = 0;
+  s->table.history.stopping[p] = 0;
+  s->table.had_contact[p] = 0;
 }
 
 #define TRY(expr) do { if (!(expr)) { rc = lsm_fail(-2, "out of memory (implicit friction)"); goto done; } } while (0)
 
-/* F[t] holds every force but friction (and pl_Vnew the plates' free velocities); adds the
+/* F[t] holds every force but friction (and plates.velocity_kick the plates' free velocities); adds the
  * friction forces to F[t], books heat, stores the contact history */
 int lsm_implicit_pass(lsm *s, int t, double dt) {
-  const int n = s->n, nw = s->nw;
+  const int n = s->n, nw = s->walls.count;
   const double h = lsm_impulse_interval(s, dt);
   int rc = 0;
   sys_t y;
@@ -346,17 +361,18 @@ int lsm_implicit_pass(lsm *s, int t, double dt) {
   cellkey_t *keys = NULL;
   /* 1. the contacts: touching pairs (not both in plates) in candidate order, then touching walls;
    * counted per fixed block of candidates, then filled from each block's offset (in parallel) */
-  const int64_t nqb = lsm_nblocks(s->C);
+  const int64_t nqb = lsm_nblocks(s->cand.count);
   TRY(qoff = calloc((size_t)nqb + 1, sizeof(int64_t)));
-#pragma omp parallel for num_threads(s->threads) if(s->C >= FR_PAR_MIN) schedule(static)
+#pragma omp parallel for num_threads(s->threads) if(s->cand.count >= FR_PAR_MIN) schedule(static)
   for (int64_t blk = 0; blk < nqb; blk++) {
-    const int64_t q1 = (blk + 1) * LSM_BLK < s->C ? (blk + 1) * LSM_BLK : s->C;
+    const int64_t q1 = (blk + 1) * LSM_BLK < s->cand.count ? (blk + 1) * LSM_BLK : s->cand.count;
     int64_t cnt = 0;
     for (int64_t q = blk * LSM_BLK; q < q1; q++) {
-      const int32_t p = s->cand[q];
-      for (int a = 0; a < DIM; a++) s->crec[q * s->cs + s->co_ffr + a] = 0.0;
-      if (!s->ctouch[q] || (s->has_plates && s->plate[s->ti[p]] >= 0 && s->plate[s->tj[p]] >= 0)) {
-        if (s->thad[p]) reset_pair_history(s, p);
+      const int32_t p = s->cand.pair[q];
+      for (int a = 0; a < DIM; a++) s->cand.record[q * s->cand.record_size + s->cand.record_friction + a] = 0.0;
+      if (!s->cand.touching[q] ||
+          (s->has.plates && s->particles.plate[s->table.i[p]] >= 0 && s->particles.plate[s->table.j[p]] >= 0)) {
+        if (s->table.had_contact[p]) reset_pair_history(s, p);
         continue;
       }
       cnt++;
@@ -366,7 +382,7 @@ int lsm_implicit_pass(lsm *s, int t, double dt) {
   for (int64_t blk = 0; blk < nqb; blk++) qoff[blk + 1] += qoff[blk];
   int64_t C = qoff[nqb];
   if (nw)
-    for (int64_t hw = 0; hw < (int64_t)n * nw; hw++) C += s->wtouch[hw];
+    for (int64_t hw = 0; hw < (int64_t)n * nw; hw++) C += s->walls.touching[hw];
   y.C = C;
   TRY(y.a = malloc(sizeof(int32_t) * (size_t)(C + 1)));
   TRY(y.b = malloc(sizeof(int32_t) * (size_t)(C + 1)));
@@ -401,7 +417,7 @@ int lsm_implicit_pass(lsm *s, int t, double dt) {
   int wfail = 0, bfail = 0;
   {
     lsm_barrier bar;
-#pragma omp parallel num_threads(s->threads) if(s->C >= FR_PAR_MIN || n >= LSM_PAR_MIN)
+#pragma omp parallel num_threads(s->threads) if(s->cand.count >= FR_PAR_MIN || n >= LSM_PAR_MIN)
     {
       const int th = omp_get_thread_num(), T = omp_get_num_threads();
 #pragma omp single
@@ -409,7 +425,8 @@ int lsm_implicit_pass(lsm *s, int t, double dt) {
       int sense = 0;
       for (int64_t blk = nqb * th / T; blk < nqb * (th + 1) / T; blk++) fill_pairs(s, &y, blk, qoff[blk]);
       if (th == T - 1 && nw) fill_walls(s, &y, qoff[nqb]);
-      for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++) free_velocity(s, t, h, i, vfree, im);
+      for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++)
+        free_velocity(s, t, h, i, vfree, im);
       lsm_barrier_wait(&bar, &sense);
       for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) {
         contact_geometry(s, &y, t, vfree, c);
@@ -473,20 +490,20 @@ int lsm_implicit_pass(lsm *s, int t, double dt) {
     if (pp[4] > res) res = pp[4];
     if (pp[5] > bmax) bmax = pp[5];
   }
-  s->fr_last_residual = bmax > 0.0 ? res / bmax : 0.0;
-  s->fr_last_iterations = iters;
-  s->heat += heat;
-  s->sliding = nsl;
-  s->fr_pairs = C - wcn;
-  s->wall_sliding = wsl;
-  s->wall_contacts = wcn;
-  s->e_fric = 0.0;
-  s->fr_solves += 1;
-  s->fr_iterations += iters;
-  if (iters > s->fr_max_iterations) s->fr_max_iterations = iters;
-  s->fr_unconverged += !ok;
-  s->fr_local_unconverged += lu;
-  s->fr_newton_iterations += newton;
+  s->solver_stats.last_residual = bmax > 0.0 ? res / bmax : 0.0;
+  s->solver_stats.last_iterations = iters;
+  s->ledger.heat += heat;
+  s->counts.sliding = nsl;
+  s->solver_stats.pair_contacts = C - wcn;
+  s->counts.wall_sliding = wsl;
+  s->counts.wall_contacts = wcn;
+  s->energy.friction = 0.0;
+  s->solver_stats.solves += 1;
+  s->solver_stats.iterations += iters;
+  if (iters > s->solver_stats.max_iterations) s->solver_stats.max_iterations = iters;
+  s->solver_stats.unconverged += !ok;
+  s->solver_stats.local_unconverged += lu;
+  s->solver_stats.newton_iterations += newton;
 done:
   sys_free(&y);
   lsm_fr_blocks_free(&B);

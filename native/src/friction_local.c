@@ -498,7 +498,9 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
         if (!known && !fc->nd) {
           const size_t mk = (size_t)(m + 1) * K;
           fc->nd = malloc((size_t)m + 1);
-          S->first = malloc(sizeof(int) * mk); S->row = malloc(sizeof(int64_t) * mk); S->D = malloc(sizeof(double) * mk);
+          S->first = malloc(sizeof(int) * mk);
+          S->row = malloc(sizeof(int64_t) * mk);
+          S->D = malloc(sizeof(double) * mk);
           if (!fc->nd || !S->first || !S->row || !S->D) return -1;
         }
       }

@@ -31,19 +31,21 @@ static int same_cell(const cellkey_t *p, const cellkey_t *q) {
 }
 
 /* the fixed partition (by contact centre) and its extension by `width` layers of the graph of W */
-/* contact c's block: the cell of edge fr_block holding its centre (every contact in cell 0 when
- * fr_block = 0) */
+/* contact c's block: the cell of edge solver.block_edge holding its centre (every contact in cell 0 when
+ * solver.block_edge = 0) */
 void lsm_fr_block_key(const lsm *s, const sys_t *y, int64_t c, cellkey_t *key) {
   for (int d = 0; d < 3; d++) key->cell[d] = 0;
-  if (s->fr_block > 0.0)
-    for (int d = 0; d < DIM; d++) key->cell[d] = (int64_t)floor((y->centre[c * DIM + d] - s->lower[d]) / s->fr_block);
+  if (s->solver.block_edge > 0.0)
+    for (int d = 0; d < DIM; d++)
+      key->cell[d] = (int64_t)floor((y->centre[c * DIM + d] - s->box.lower[d]) / s->solver.block_edge);
   key->c = (int32_t)c;
 }
 
 /* The blocks from each contact's key (lsm_fr_block_key), in three steps so that the set-up region
  * (friction_implicit.c) can run them between its other phases: lsm_fr_blocks_sort (one thread), then
- * lsm_fr_blocks_extend (every thread of the region, a worksharing loop), then lsm_fr_blocks_join (after the
- * region).  Each block's lists depend on the contacts and W's graph only, never on the threads. */
+ * lsm_fr_blocks_extend (every thread of the region, a worksharing loop), then lsm_fr_blocks_join
+ * (after the region).  Each block's lists depend on the contacts and W's graph only, never on the
+ * threads. */
 
 /* the owned contacts by block: keys (C entries) sorted by (cell, contact) in place; B->ooff, own;
  * the extension's per-block lists allocated (returns -1 out of memory) */
@@ -97,8 +99,8 @@ int lsm_fr_blocks_sort(const lsm *s, const sys_t *y, cellkey_t *keys, blocks_t *
   return 0;
 }
 
-/* the extension by `width` layers of the graph of W: breadth-first, each block on its own, its
- * list sorted ascending (B->lists[b], its length in B->eoff[b] until lsm_fr_blocks_join).  Called by every
+/* the extension by `width` layers of the graph of W: breadth-first, each block on its own, its list
+ * sorted ascending (B->lists[b], its length in B->eoff[b] until lsm_fr_blocks_join).  Called by every
  * thread of a parallel region (an orphaned worksharing loop); *fail += 1 out of memory */
 void lsm_fr_blocks_extend(const lsm *s, const sys_t *y, blocks_t *B, int *fail) {
   const int64_t C = y->C;
@@ -115,7 +117,7 @@ void lsm_fr_blocks_extend(const lsm *s, const sys_t *y, blocks_t *B, int *fail) 
     int64_t cnt = 0;
     for (int64_t r = B->ooff[b]; r < B->ooff[b + 1]; r++) { member[B->own[r]] = 1; list[cnt++] = B->own[r]; }
     int64_t lo = 0;
-    for (int l = 0; l < s->fr_width; l++) {
+    for (int l = 0; l < s->solver.overlap_layers; l++) {
       const int64_t hi = cnt;
       for (int64_t r = lo; r < hi; r++) {
         const int32_t c = list[r];
@@ -265,9 +267,10 @@ static void lcache_u0(const sys_t *y, const int32_t *E, int m, const double *f, 
 /* The hysteresis passes and, inside each, the Schwarz outer iterations run in ONE parallel region:
  * with the library's passive OpenMP wait policy every parallel region (and every OpenMP barrier)
  * wakes the sleeping threads through the kernel, and a solve has a few dozen phases a step, a cost
- * that does not shrink with more threads.  Phases are separated by the spin-then-yield barrier (barrier.h).  Contact loops work on
- * static slices (every contact's result depends on it alone); the reductions are maxima and ORs
- * (exact in any order); every thread takes the same decisions from the same shared values. */
+ * that does not shrink with more threads.  Phases are separated by the spin-then-yield barrier
+ * (barrier.h).  Contact loops work on static slices (every contact's result depends on it alone); the
+ * reductions are maxima and ORs (exact in any order); every thread takes the same decisions from the
+ * same shared values. */
 typedef struct {
   lsm *s;
   sys_t *y;
@@ -298,8 +301,8 @@ typedef struct {
  * same on every thread); leaves y->u = W y->f + u_free when it made at least one; tm->ok:
  * converged.  (Kept out of line: the team region's own code stays small, and this loop is
  * compiled as a unit of its own.) */
-LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int *sense, int *gen, double threshold,
-                                                  int64_t *unconv, int64_t *nits) {
+LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, int T, int *sense, int *gen,
+                                                          double threshold, int64_t *unconv, int64_t *nits) {
   lsm *s = tm->s;
   sys_t *y = tm->y;
   const blocks_t *B = tm->B;
@@ -337,8 +340,8 @@ LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, in
         lcache_u0(y, E, m, f, sigma, L, Pv.u0, Pv.bound);
         for (int r = 0; r < m; r++)
           for (int k = 0; k < K; k++) g[r * K + k] = f[(int64_t)E[r] * K + k];
-        int its, conv = lsm_fr_local_bounded(&Pv, g, LOCAL_TOL * s->fr_tol, s->fr_maxit, &its, wp, tm->ocache + B->eoff[b],
-                                      tm->oknown + b, tm->fcache + b);
+        int its, conv = lsm_fr_local_bounded(&Pv, g, LOCAL_TOL * s->solver.tolerance, s->solver.max_iterations, &its,
+                                             wp, tm->ocache + B->eoff[b], tm->oknown + b, tm->fcache + b);
         if (conv < 0) atomic_store(&tm->failed, 1);
         *unconv += conv == 0;
         *nits += its;
@@ -371,7 +374,7 @@ LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, in
       if (tm->part[8 * k + 2] > rmax) rmax = tm->part[8 * k + 2];
     { double *tmp = f; f = fn; fn = tmp; } /* the new iterate (no copy) */
     const int ok = rmax <= threshold;
-    if (atomic_load(&tm->failed) || ok || outer >= s->fr_maxit) {
+    if (atomic_load(&tm->failed) || ok || outer >= s->solver.max_iterations) {
       if (th == 0) { /* (read by the others only after the caller's next barrier) */
         y->f = f;
         tm->fn = fn;
@@ -388,7 +391,7 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
   lsm *s = tm->s;
   sys_t *y = tm->y;
   const int64_t C = y->C, c0 = C * th / T, c1 = C * (th + 1) / T;
-  const double mu_s = s->mu_s, mu_d = s->mu_d;
+  const double mu_s = s->params.mu_s, mu_d = s->params.mu_d;
   int sense = 0, gen = 0;
   double um = 0.0;
   for (int64_t c = c0; c < c1; c++) {
@@ -411,7 +414,7 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
   lsm_barrier_wait(&tm->bar, &sense);
   double umax = 0.0;
   for (int k = 0; k < T; k++) if (tm->part[8 * k] > umax) umax = tm->part[8 * k];
-  const double u_tol = s->fr_tol * (umax > 1e-300 ? umax : 1e-300);
+  const double u_tol = s->solver.tolerance * (umax > 1e-300 ? umax : 1e-300);
   int64_t total = 0;
   *ok_all = 1;
   int u_current = 0; /* y->u = W y->f + u_free */
@@ -428,7 +431,8 @@ static int64_t team_coulomb(team_t *tm, int th, int T, int *ok_all, int64_t *unc
     for (int k = 0; k < T; k++) if (tm->part[8 * k + 1] > bmax) bmax = tm->part[8 * k + 1];
     int its = 0;
     if (th == 0) tm->ok = 0; /* (thread 0 alone writes and reads ok) */
-    if (s->fr_maxit > 0) its = team_schwarz(tm, th, T, &sense, &gen, s->fr_tol * bmax, unconv, nits);
+    if (s->solver.max_iterations > 0)
+      its = team_schwarz(tm, th, T, &sense, &gen, s->solver.tolerance * bmax, unconv, nits);
     if (atomic_load(&tm->failed)) { total = -1; break; } /* (every thread sees it after the last barrier) */
     total += its;
     if (th == 0) *ok_all = *ok_all && tm->ok;
@@ -509,7 +513,7 @@ int64_t lsm_fr_coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
     tm.gs[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
     tm.u0s[th] = malloc(sizeof(double) * (size_t)(mmax + 1) * K);
     tm.bds[th] = malloc(sizeof(double) * (size_t)(mmax + 1));
-    ready = tm.gs[th] && tm.u0s[th] && tm.bds[th] && lsm_fr_lws_alloc(&tm.ws[th], mmax, s->fr_maxit) == 0;
+    ready = tm.gs[th] && tm.u0s[th] && tm.bds[th] && lsm_fr_lws_alloc(&tm.ws[th], mmax, s->solver.max_iterations) == 0;
   }
   int64_t total = -1, ran = 0;
   if (ready) {
@@ -545,7 +549,10 @@ int64_t lsm_fr_coulomb_loop(lsm *s, sys_t *y, const blocks_t *B, uint8_t *stuck,
   free(tm.ws); free(tm.gs); free(tm.u0s); free(tm.bds); free(tm.part); free(tm.rnext); free(tm.fn); free(tm.locs);
   free(tm.raised); free(tm.was); free(tm.drop); free(tm.rise); free(tm.sliding); free(tm.s0n);
   free(tm.ocache); free(tm.oknown);
-  for (int b = 0; !ran && tm.fcache && tm.lcache && b < B->nblk; b++) { lsm_fr_fcache_free(&tm.fcache[b]); lcache_free(&tm.lcache[b]); }
+  for (int b = 0; !ran && tm.fcache && tm.lcache && b < B->nblk; b++) {
+    lsm_fr_fcache_free(&tm.fcache[b]);
+    lcache_free(&tm.lcache[b]);
+  }
   free(tm.fcache);
   free(tm.lcache);
   return total;

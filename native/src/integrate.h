@@ -36,10 +36,12 @@ int lsm_kick2(lsm *s, int t, double dt, int drift_to);
 double lsm_adaptive_dt(const lsm *s);
 
 /* 1 when the bond and pair passes may be fused with the gather: without bonds, or with every
- * bond's particles apart once it breaks (bonds_apart) */
-static inline int lsm_bonds_fusable(const lsm *s) { return s->has_bonds && s->nlive > 0 ? s->bonds_apart : 1; }
+ * bond's particles apart once it breaks (bonds.apart) */
+static inline int lsm_bonds_fusable(const lsm *s) { return s->has.bonds && s->slots.count > 0 ? s->bonds.apart : 1; }
 /* 1 when the fused pass may do kick 2 too: no force-driven plate, no implicit solve */
-static inline int lsm_fused_ok(const lsm *s) { return !s->has_force_plates && !s->implicit && lsm_bonds_fusable(s); }
+static inline int lsm_fused_ok(const lsm *s) {
+  return !s->has.force_plates && !s->has.implicit_friction && lsm_bonds_fusable(s);
+}
 /* fuse: kick 2 in the gather (lsm_fused_ok); drift_to >= 0 (with fuse): the next kick 1 and drift */
 void lsm_fused_begin(lsm *s, lsm_fused *f, int t, double dt, int with_prev, int fuse, int drift_to);
 void lsm_fused_run(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *bar, int *sense);

@@ -25,17 +25,20 @@ static void make_grid(lsm *s, int t, double cutoff, grid_t *g) {
   const int n = s->n;
   for (int a = 0; a < DIM; a++) {
     double mn = INFINITY, mx = -INFINITY;
-    const double *xa = s->x[t][a];
-#pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) reduction(min : mn) reduction(max : mx) schedule(static)
+    const double *xa = s->particles.x[t][a];
+#pragma omp parallel for num_threads(s->threads) if (n >= LSM_PAR_MIN) reduction(min                   \
+                                                                                 : mn) reduction(max   \
+                                                                                                 : mx) \
+    schedule(static)
     for (int i = 0; i < n; i++) {
       if (xa[i] < mn) mn = xa[i];
       if (xa[i] > mx) mx = xa[i];
     }
-    if (s->periodic[a]) {
-      g->lo[a] = s->lower[a];
-      int64_t c = (int64_t)floor(s->length[a] / cutoff);
+    if (s->box.periodic[a]) {
+      g->lo[a] = s->box.lower[a];
+      int64_t c = (int64_t)floor(s->box.length[a] / cutoff);
       g->count[a] = c < 1 ? 1 : c;
-      g->size[a] = s->length[a] / (double)g->count[a];
+      g->size[a] = s->box.length[a] / (double)g->count[a];
     } else {
       g->lo[a] = mn;
       g->count[a] = (int64_t)floor((mx - mn) / cutoff) + 1;
@@ -49,12 +52,12 @@ static void make_grid(lsm *s, int t, double cutoff, grid_t *g) {
     if (cells <= limit) break;
     for (int a = 0; a < DIM; a++) {
       if (g->count[a] <= 1) continue;
-      if (s->periodic[a]) {
+      if (s->box.periodic[a]) {
         g->count[a] = g->count[a] / 2 < 1 ? 1 : g->count[a] / 2;
-        g->size[a] = s->length[a] / (double)g->count[a];
+        g->size[a] = s->box.length[a] / (double)g->count[a];
       } else {
         double mx = -INFINITY;
-        for (int i = 0; i < n; i++) mx = s->x[t][a][i] > mx ? s->x[t][a][i] : mx;
+        for (int i = 0; i < n; i++) mx = s->particles.x[t][a][i] > mx ? s->particles.x[t][a][i] : mx;
         g->size[a] *= 2.0;
         g->count[a] = (int64_t)floor((mx - g->lo[a]) / g->size[a]) + 1;
       }
@@ -69,16 +72,16 @@ static inline int64_t cell_coord(const grid_t *g, int a, double x) {
   return (int64_t)q;
 }
 
-/* every array of arr[0 .. na) (n doubles each) permuted by ord (new k <- old ord[k]), in one
- * parallel region: array q is written into the storage array q - 1 just left (the first into
- * s->scratch; the last one's old storage becomes the scratch), so the team meets at a barrier
- * between two arrays (barrier.h: cheaper than a region or an OpenMP barrier a time) */
+/* every array of arr[0 .. na) (n doubles each) permuted by ord (new k <- old ord[k]), in one parallel
+ * region: array q is written into the storage array q - 1 just left (the first into
+ * s->work.particle_buffer; the last one's old storage becomes the scratch), so the team meets at a
+ * barrier between two arrays (barrier.h: cheaper than a region or an OpenMP barrier a time) */
 static void permute_all(lsm *s, double **arr[], int na, const int32_t *ord) {
   const int n = s->n;
   double *src[40], *dst[40];
   for (int q = 0; q < na; q++) {
     src[q] = *arr[q];
-    dst[q] = q == 0 ? s->scratch : src[q - 1];
+    dst[q] = q == 0 ? s->work.particle_buffer : src[q - 1];
   }
   lsm_barrier bar;
 #pragma omp parallel num_threads(s->threads) if(n >= LSM_PAR_MIN)
@@ -96,7 +99,7 @@ static void permute_all(lsm *s, double **arr[], int na, const int32_t *ord) {
     }
   }
   for (int q = 0; q < na; q++) *arr[q] = dst[q];
-  s->scratch = src[na - 1];
+  s->work.particle_buffer = src[na - 1];
 }
 
 /* friction history carried over a rebuild: the pair (user indices u, w) and its history */
@@ -118,7 +121,7 @@ static int carry_index(const lsm *s, const carry_t *carry, int64_t ncarry, int64
   if (!*off || !*idx || !*hi) return -2;
   int64_t *o = *off; /* zeroed (lsm_alloc) */
   for (int64_t k = 0; k < ncarry; k++) {
-    const int32_t a = s->iperm[carry[k].u], b = s->iperm[carry[k].w];
+    const int32_t a = s->particles.internal_index[carry[k].u], b = s->particles.internal_index[carry[k].w];
     o[(a < b ? a : b) + 1]++;
   }
   for (int i = 0; i < n; i++) o[i + 1] += o[i];
@@ -126,7 +129,7 @@ static int carry_index(const lsm *s, const carry_t *carry, int64_t ncarry, int64
   if (!fill) return -2;
   memcpy(fill, o, sizeof(int64_t) * (size_t)(n + 1));
   for (int64_t k = 0; k < ncarry; k++) {
-    const int32_t a = s->iperm[carry[k].u], b = s->iperm[carry[k].w];
+    const int32_t a = s->particles.internal_index[carry[k].u], b = s->particles.internal_index[carry[k].w];
     const int64_t e = fill[a < b ? a : b]++;
     (*idx)[e] = k;
     (*hi)[e] = a < b ? b : a;
@@ -180,21 +183,23 @@ static int cell_stencil(const grid_t *g, const int *periodic, int64_t c, int64_t
 
 int lsm_build(lsm *s, int initial) {
   const int n = s->n, T = s->threads;
-  s->cand_dirty = 1; /* (the freed pairs index the old table: the list is remade, even after an error) */
-  s->ncnew = 0;
-  const int t = initial ? s->cur : lsm_next(s->cur); /* buffer holding the positions of this build */
+  s->cand.stale = 1; /* (the freed pairs index the old table: the list is remade, even after an error) */
+  s->cand.freed_count = 0;
+  /* the buffer holding the positions of this build */
+  const int t = initial ? s->particles.current : lsm_next(s->particles.current);
   double t0 = omp_get_wtime();
   /* 1. friction history of the current contacts, keyed by user pair */
   carry_t *carry = NULL;
   int64_t ncarry = 0;
-  if (s->has_friction && s->P > 0) { /* counted per fixed block of pairs, then filled from each block's offset */
-    const int64_t P = s->P, npb = lsm_nblocks(P);
+  if (s->has.friction && s->table.count > 0) { /* counted per fixed block of pairs, then filled from
+                                                  each block's offset */
+    const int64_t P = s->table.count, npb = lsm_nblocks(P);
     int64_t *boff = lsm_alloc(sizeof(int64_t) * (size_t)(npb + 1));
     if (!boff) return lsm_fail(-2, "out of memory (friction carry)");
 #pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
     for (int64_t blk = 0; blk < npb; blk++) {
       int64_t c = 0;
-      for (int64_t p = blk * LSM_BLK; p < P && p < (blk + 1) * LSM_BLK; p++) c += s->thad[p];
+      for (int64_t p = blk * LSM_BLK; p < P && p < (blk + 1) * LSM_BLK; p++) c += s->table.had_contact[p];
       boff[blk + 1] = c;
     }
     for (int64_t blk = 0; blk < npb; blk++) boff[blk + 1] += boff[blk];
@@ -208,20 +213,20 @@ int lsm_build(lsm *s, int initial) {
     for (int64_t blk = 0; blk < npb; blk++) {
       int64_t k = boff[blk];
       for (int64_t p = blk * LSM_BLK; p < P && p < (blk + 1) * LSM_BLK; p++)
-        if (s->thad[p]) {
-          carry[k].u = s->perm[s->ti[p]];
-          carry[k].w = s->perm[s->tj[p]];
-          for (int a = 0; a < DIM; a++) carry[k].f[a] = s->ft[a][p];
-          carry[k].sl = s->tsl[p];
-          for (int a = 0; a < DIM; a++) carry[k].sp[a] = s->implicit ? s->tsp[a][p] : 0.0;
-          carry[k].stop = s->implicit ? s->tstop[p] : 0;
+        if (s->table.had_contact[p]) {
+          carry[k].u = s->particles.user_index[s->table.i[p]];
+          carry[k].w = s->particles.user_index[s->table.j[p]];
+          for (int a = 0; a < DIM; a++) carry[k].f[a] = s->table.history.force[a][p];
+          carry[k].sl = s->table.history.sliding[p];
+          for (int a = 0; a < DIM; a++) carry[k].sp[a] = s->has.implicit_friction ? s->table.history.slip[a][p] : 0.0;
+          carry[k].stop = s->has.implicit_friction ? s->table.history.stopping[p] : 0;
           k++;
         }
     }
     free(boff);
   }
   /* 2. grid and cell of each particle */
-  const double cutoff = (1.0 + s->alpha) * 2.0 * s->rmax;
+  const double cutoff = (1.0 + s->params.alpha) * 2.0 * s->params.max_radius;
   grid_t g;
   make_grid(s, t, cutoff, &g);
   int64_t ncell = 1;
@@ -233,7 +238,7 @@ int lsm_build(lsm *s, int initial) {
 #pragma omp parallel for num_threads(T) if(n >= LSM_PAR_MIN) schedule(static)
   for (int i = 0; i < n; i++) {
     int64_t c = 0;
-    for (int a = 0; a < DIM; a++) c = c * g.count[a] + cell_coord(&g, a, s->x[t][a][i]);
+    for (int a = 0; a < DIM; a++) c = c * g.count[a] + cell_coord(&g, a, s->particles.x[t][a][i]);
     cell[i] = c;
   }
   /* 3. counting sort by cell (stable): the new internal order */
@@ -247,52 +252,52 @@ int lsm_build(lsm *s, int initial) {
     for (int i = 0; i < n; i++) ord[fill[cell[i]]++] = i;
     free(fill);
   }
-  /* 4. permute every per-particle array (every buffer: a failed step restores buffer cur) */
+  /* 4. permute every per-particle array (every buffer: a failed step restores the current buffer) */
   {
     double **arrs[40];
     int na = 0;
     for (int b = 0; b < 3; b++)
       for (int a = 0; a < DIM; a++) {
-        arrs[na++] = &s->x[b][a];
-        arrs[na++] = &s->v[b][a];
-        arrs[na++] = &s->F[b][a];
-        if (s->has_diss) arrs[na++] = &s->Fd[b][a];
+        arrs[na++] = &s->particles.x[b][a];
+        arrs[na++] = &s->particles.v[b][a];
+        arrs[na++] = &s->particles.F[b][a];
+        if (s->has.dissipation) arrs[na++] = &s->particles.F_diss[b][a];
       }
-    arrs[na++] = &s->m;
-    arrs[na++] = &s->rad;
-    if (s->has_friction) arrs[na++] = &s->heat_p;
+    arrs[na++] = &s->particles.m;
+    arrs[na++] = &s->particles.radius;
+    if (s->has.friction) arrs[na++] = &s->particles.heat;
     permute_all(s, arrs, na, ord); /* (at most 3 x 3 x 4 + 3 = 39 arrays) */
   }
   {
     int32_t *np_ = lsm_alloc(sizeof(int32_t) * (size_t)n);
     if (!np_) return lsm_fail(-2, "out of memory");
-    for (int k = 0; k < n; k++) np_[k] = s->perm[ord[k]];
-    free(s->perm);
-    s->perm = np_;
-    for (int k = 0; k < n; k++) s->iperm[s->perm[k]] = k;
+    for (int k = 0; k < n; k++) np_[k] = s->particles.user_index[ord[k]];
+    free(s->particles.user_index);
+    s->particles.user_index = np_;
+    for (int k = 0; k < n; k++) s->particles.internal_index[s->particles.user_index[k]] = k;
   }
-  if (s->has_friction && s->nw > 0) {
-    const int nw = s->nw;
+  if (s->has.friction && s->walls.count > 0) {
+    const int nw = s->walls.count;
     double *tmp = lsm_alloc(sizeof(double) * (size_t)n * nw);
     uint8_t *tsl = lsm_alloc((size_t)n * nw);
     if (!tmp || !tsl) return lsm_fail(-2, "out of memory");
     for (int a = 0; a < DIM; a++) {
       for (int k = 0; k < n; k++)
-        for (int w = 0; w < nw; w++) tmp[(int64_t)k * nw + w] = s->wft[a][(int64_t)ord[k] * nw + w];
-      memcpy(s->wft[a], tmp, sizeof(double) * (size_t)n * nw);
+        for (int w = 0; w < nw; w++) tmp[(int64_t)k * nw + w] = s->walls.history.force[a][(int64_t)ord[k] * nw + w];
+      memcpy(s->walls.history.force[a], tmp, sizeof(double) * (size_t)n * nw);
     }
     for (int k = 0; k < n; k++)
-      for (int w = 0; w < nw; w++) tsl[(int64_t)k * nw + w] = s->wsl[(int64_t)ord[k] * nw + w];
-    memcpy(s->wsl, tsl, (size_t)n * nw);
-    if (s->implicit) { /* the implicit law's wall history: slip and stopping flag */
+      for (int w = 0; w < nw; w++) tsl[(int64_t)k * nw + w] = s->walls.history.sliding[(int64_t)ord[k] * nw + w];
+    memcpy(s->walls.history.sliding, tsl, (size_t)n * nw);
+    if (s->has.implicit_friction) { /* the implicit law's wall history: slip and stopping flag */
       for (int a = 0; a < DIM; a++) {
         for (int k = 0; k < n; k++)
-          for (int w = 0; w < nw; w++) tmp[(int64_t)k * nw + w] = s->wsp[a][(int64_t)ord[k] * nw + w];
-        memcpy(s->wsp[a], tmp, sizeof(double) * (size_t)n * nw);
+          for (int w = 0; w < nw; w++) tmp[(int64_t)k * nw + w] = s->walls.history.slip[a][(int64_t)ord[k] * nw + w];
+        memcpy(s->walls.history.slip[a], tmp, sizeof(double) * (size_t)n * nw);
       }
       for (int k = 0; k < n; k++)
-        for (int w = 0; w < nw; w++) tsl[(int64_t)k * nw + w] = s->wstop[(int64_t)ord[k] * nw + w];
-      memcpy(s->wstop, tsl, (size_t)n * nw);
+        for (int w = 0; w < nw; w++) tsl[(int64_t)k * nw + w] = s->walls.history.stopping[(int64_t)ord[k] * nw + w];
+      memcpy(s->walls.history.stopping, tsl, (size_t)n * nw);
     }
     free(tmp);
     free(tsl);
@@ -308,13 +313,13 @@ int lsm_build(lsm *s, int initial) {
   }
   free(ord);
   /* 5. bonds and plates in the new numbering */
-  if (s->has_bonds && lsm_rebuild_bonds(s) != 0) return -2;
-  if (s->has_plates) {
-    for (int k = 0; k < n; k++) s->plate[k] = -1;
-    for (int p = 0; p < s->np; p++)
-      for (int e = s->pl_off[p]; e < s->pl_off[p + 1]; e++) {
-        s->pl_mem[e] = s->iperm[s->pl_umem[e]];
-        s->plate[s->pl_mem[e]] = p;
+  if (s->has.bonds && lsm_rebuild_bonds(s) != 0) return -2;
+  if (s->has.plates) {
+    for (int k = 0; k < n; k++) s->particles.plate[k] = -1;
+    for (int p = 0; p < s->plates.count; p++)
+      for (int e = s->plates.offset[p]; e < s->plates.offset[p + 1]; e++) {
+        s->plates.member[e] = s->particles.internal_index[s->plates.member_user[e]];
+        s->particles.plate[s->plates.member[e]] = p;
       }
   }
   /* 6. pair search: each thread a contiguous range of particles, rows sorted by j, then the
@@ -338,18 +343,18 @@ int lsm_build(lsm *s, int initial) {
     for (int i = lo; i < hi && buf; i++) {
       if (cell[i] != lastc) { /* particles come in cell order: one stencil per cell */
         lastc = cell[i];
-        nn = cell_stencil(&g, s->periodic, lastc, nbr);
+        nn = cell_stencil(&g, s->box.periodic, lastc, nbr);
       }
       int64_t row0 = cnt;
-      const double ri = s->rad[i];
+      const double ri = s->particles.radius[i];
       double xi[DIM];
-      for (int a = 0; a < DIM; a++) xi[a] = s->x[t][a][i];
+      for (int a = 0; a < DIM; a++) xi[a] = s->particles.x[t][a][i];
       for (int e = 0; e < nn && buf; e++) /* cells in increasing id: the row comes out sorted by j */
         for (int64_t j = cstart[nbr[e]] > i + 1 ? cstart[nbr[e]] : i + 1; j < cstart[nbr[e] + 1]; j++) {
           double d[DIM];
-          for (int a = 0; a < DIM; a++) d[a] = s->x[t][a][j] - xi[a];
+          for (int a = 0; a < DIM; a++) d[a] = s->particles.x[t][a][j] - xi[a];
           min_image(s, d);
-          const double cut = (1.0 + s->alpha) * (ri + s->rad[j]), r2 = dot(d, d);
+          const double cut = (1.0 + s->params.alpha) * (ri + s->particles.radius[j]), r2 = dot(d, d);
           /* far pairs decided on r^2 (sqrt is correctly rounded and monotone: the margin keeps
            * this from ever disagreeing with r < cut); close calls take the square root */
           if (r2 > (cut * cut) * (1.0 + 1e-9) || !(sqrt(r2) < cut)) continue;
@@ -377,9 +382,9 @@ int lsm_build(lsm *s, int initial) {
       tcount[0] = 0;
       for (int k = 0; k < nth; k++) tcount[k + 1] += tcount[k];
       if (!err && lsm_grow_pairs(s, tcount[nth]) != 0) err = 1;
-      if (!err) s->P = tcount[nth];
+      if (!err) s->table.count = tcount[nth];
     }
-    if (!err && buf) memcpy(s->tj + tcount[th], buf, sizeof(int32_t) * (size_t)(tcount[th + 1] - tcount[th]));
+    if (!err && buf) memcpy(s->table.j + tcount[th], buf, sizeof(int32_t) * (size_t)(tcount[th + 1] - tcount[th]));
     free(buf);
   }
   free(tcount);
@@ -390,98 +395,98 @@ int lsm_build(lsm *s, int initial) {
     free(carry);
     return lsm_fail(-2, "out of memory (pair list)");
   }
-  s->toff[0] = 0;
-  for (int i = 0; i < n; i++) s->toff[i + 1] = s->toff[i] + rowcnt[i];
+  s->table.row_offset[0] = 0;
+  for (int i = 0; i < n; i++) s->table.row_offset[i + 1] = s->table.row_offset[i] + rowcnt[i];
   free(rowcnt);
 #pragma omp parallel for num_threads(T) if(n >= LSM_PAR_MIN) schedule(static)
   for (int i = 0; i < n; i++)
-    for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) s->ti[p] = i;
+    for (int64_t p = s->table.row_offset[i]; p < s->table.row_offset[i + 1]; p++) s->table.i[p] = i;
   /* 7. pair attributes: r0, orientation, bond id, friction history */
-  const int64_t P = s->P;
+  const int64_t P = s->table.count;
   int64_t *coff = NULL, *cidx = NULL;
   int32_t *chi = NULL;
-  if (s->has_friction && carry_index(s, carry, ncarry, &coff, &cidx, &chi) != 0) {
+  if (s->has.friction && carry_index(s, carry, ncarry, &coff, &cidx, &chi) != 0) {
     free(coff), free(cidx), free(chi), free(carry);
     return lsm_fail(-2, "out of memory (friction carry)");
   }
 #pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
   for (int64_t p = 0; p < P; p++) {
-    int32_t i = s->ti[p], j = s->tj[p];
-    s->tr0[p] = s->rad[i] + s->rad[j];
-    if (s->has_dashpot) { /* the pair pass's expression, once per build instead of every step */
-      const double mi = s->m[i], mj = s->m[j], m_eff = mi * mj / (mi + mj);
-      s->tcd[p] = (2.0 * s->zeta) * sqrt(m_eff * s->k_contact);
+    int32_t i = s->table.i[p], j = s->table.j[p];
+    s->table.r0[p] = s->particles.radius[i] + s->particles.radius[j];
+    if (s->has.dashpot) { /* the pair pass's expression, once per build instead of every step */
+      const double mi = s->particles.m[i], mj = s->particles.m[j], m_eff = mi * mj / (mi + mj);
+      s->table.dashpot_c[p] = (2.0 * s->params.zeta) * sqrt(m_eff * s->params.k_contact);
     }
-    s->tflip[p] = s->perm[i] > s->perm[j];
+    s->table.flipped[p] = s->particles.user_index[i] > s->particles.user_index[j];
     int32_t b = -1;
-    if (s->has_bonds)
-      for (int32_t q = s->b_off1[i]; q < s->b_off1[i + 1]; q++)
-        if (s->bj[q] == j) b = s->bid[q];
-    s->tbond[p] = b;
-    if (s->has_friction) {
+    if (s->has.bonds)
+      for (int32_t q = s->slots.first_offset[i]; q < s->slots.first_offset[i + 1]; q++)
+        if (s->slots.j[q] == j) b = s->slots.id[q];
+    s->table.bond[p] = b;
+    if (s->has.friction) {
       const carry_t *h = NULL; /* the pair's carried history, if it was a contact */
       for (int64_t e = coff[i]; e < coff[i + 1]; e++)
         if (chi[e] == j) h = &carry[cidx[e]];
-      for (int a = 0; a < DIM; a++) s->ft[a][p] = h ? h->f[a] : 0.0;
-      s->tsl[p] = h ? h->sl : 0;
-      s->thad[p] = h != NULL;
-      if (s->implicit) {
-        for (int a = 0; a < DIM; a++) s->tsp[a][p] = h ? h->sp[a] : 0.0;
-        s->tstop[p] = h ? h->stop : 0;
+      for (int a = 0; a < DIM; a++) s->table.history.force[a][p] = h ? h->f[a] : 0.0;
+      s->table.history.sliding[p] = h ? h->sl : 0;
+      s->table.had_contact[p] = h != NULL;
+      if (s->has.implicit_friction) {
+        for (int a = 0; a < DIM; a++) s->table.history.slip[a][p] = h ? h->sp[a] : 0.0;
+        s->table.history.stopping[p] = h ? h->stop : 0;
       }
     }
   }
   free(carry), free(coff), free(cidx), free(chi);
-  if (lsm_candidates(s) != 0) return -2; /* (the whole list: cand_dirty = 1 above) */
-  for (int a = 0; a < DIM; a++) memset(s->disp[a], 0, sizeof(double) * (size_t)n);
-  if (s->builds == s->nbs_cap) {
-    int64_t cap = s->nbs_cap ? 2 * s->nbs_cap : 64;
-    int64_t *nb = realloc(s->build_steps, sizeof(int64_t) * (size_t)cap);
+  if (lsm_candidates(s) != 0) return -2; /* (the whole list: cand.stale = 1 above) */
+  for (int a = 0; a < DIM; a++) memset(s->particles.displacement[a], 0, sizeof(double) * (size_t)n);
+  if (s->builds.count == s->builds.cap) {
+    int64_t cap = s->builds.cap ? 2 * s->builds.cap : 64;
+    int64_t *nb = realloc(s->builds.steps, sizeof(int64_t) * (size_t)cap);
     if (!nb) return lsm_fail(-2, "out of memory");
-    s->build_steps = nb;
-    s->nbs_cap = cap;
+    s->builds.steps = nb;
+    s->builds.cap = cap;
   }
-  s->build_steps[s->builds++] = s->step;
+  s->builds.steps[s->builds.count++] = s->clock.step;
   s->timer[LSM_T_NEIGHBOURS] += omp_get_wtime() - t0;
   return 0;
 }
 
-/* The candidate list: tabled pairs not joined by an intact bond (cand, sorted by pair; c_off1: the
- * candidates by first particle), with their incidence (c_inc: every candidate of a particle, its
- * first ones in order, then its second ones in candidate order, as for the bonds) and each
- * particle block's source blocks.  After bond breaks the pairs they free (s->cnew, from
- * lsm_break_marked) are merged into the list, O(C) instead of a pass over the whole table; either
- * way the same list.  Everything else is made from the list in parallel (cand_incidence). */
+/* The candidate list: tabled pairs not joined by an intact bond (cand.pair, sorted by pair;
+ * first_offset: the candidates by first particle), with their incidence (incidence: every candidate
+ * of a particle, its first ones in order, then its second ones in candidate order, as for the bonds)
+ * and each particle block's source blocks.  After bond breaks the pairs they free (s->cand.freed,
+ * from lsm_break_marked) are merged into the list, O(C) instead of a pass over the whole table;
+ * either way the same list.  Everything else is made from the list in parallel (cand_incidence). */
 
 /* tabled pair p is a candidate: not joined by an intact bond */
 static inline int is_candidate(const lsm *s, int64_t p, int bonds) {
-  const int32_t b = bonds ? s->tbond[p] : -1;
-  return !(b >= 0 && s->alive[b]);
+  const int32_t b = bonds ? s->table.bond[p] : -1;
+  return !(b >= 0 && s->bonds.alive[b]);
 }
 
 /* every row's candidates from the table (in parallel: each thread its rows, counted, then filled) */
 static void cand_select(lsm *s, int T) {
-  const int n = s->n, bonds = s->has_bonds;
+  const int n = s->n, bonds = s->has.bonds;
 #pragma omp parallel num_threads(T) if(T > 1)
   {
     const int th = omp_get_thread_num(), nth = omp_get_num_threads();
     const int lo = (int)((int64_t)n * th / nth), hi = (int)((int64_t)n * (th + 1) / nth);
     for (int i = lo; i < hi; i++) {
       int32_t c1 = 0;
-      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++) c1 += is_candidate(s, p, bonds);
-      s->c_off1[i + 1] = c1;
+      for (int64_t p = s->table.row_offset[i]; p < s->table.row_offset[i + 1]; p++) c1 += is_candidate(s, p, bonds);
+      s->cand.first_offset[i + 1] = c1;
     }
 #pragma omp barrier
 #pragma omp single
     {
-      s->c_off1[0] = 0;
-      for (int i = 0; i < n; i++) s->c_off1[i + 1] += s->c_off1[i];
-      s->C = s->c_off1[n];
+      s->cand.first_offset[0] = 0;
+      for (int i = 0; i < n; i++) s->cand.first_offset[i + 1] += s->cand.first_offset[i];
+      s->cand.count = s->cand.first_offset[n];
     }
     for (int i = lo; i < hi; i++) {
-      int32_t k = s->c_off1[i];
-      for (int64_t p = s->toff[i]; p < s->toff[i + 1]; p++)
-        if (is_candidate(s, p, bonds)) s->cand[k++] = (int32_t)p;
+      int32_t k = s->cand.first_offset[i];
+      for (int64_t p = s->table.row_offset[i]; p < s->table.row_offset[i + 1]; p++)
+        if (is_candidate(s, p, bonds)) s->cand.pair[k++] = (int32_t)p;
     }
   }
 }
@@ -491,27 +496,29 @@ static int cmp_pair(const void *x, const void *y) {
   return (a > b) - (a < b);
 }
 
-/* the freed pairs (none a candidate yet) merged into cand, from the back; then c_off1 */
+/* the freed pairs (none a candidate yet) merged into cand, from the back; then first_offset */
 static void cand_merge(lsm *s) {
   const int n = s->n;
-  const int64_t m = s->ncnew;
-  qsort(s->cnew, (size_t)m, sizeof(int32_t), cmp_pair);
-  int64_t k = s->C - 1, u = m - 1, w = s->C + m - 1;
-  while (u >= 0) s->cand[w--] = k >= 0 && s->cand[k] > s->cnew[u] ? s->cand[k--] : s->cnew[u--];
-  s->C += m;
-  memset(s->c_off1, 0, sizeof(int32_t) * (size_t)(n + 1));
-  for (int64_t q = 0; q < s->C; q++) s->c_off1[s->ti[s->cand[q]] + 1]++;
-  for (int i = 0; i < n; i++) s->c_off1[i + 1] += s->c_off1[i];
+  const int64_t m = s->cand.freed_count;
+  qsort(s->cand.freed, (size_t)m, sizeof(int32_t), cmp_pair);
+  int64_t k = s->cand.count - 1, u = m - 1, w = s->cand.count + m - 1;
+  while (u >= 0)
+    s->cand.pair[w--] = k >= 0 && s->cand.pair[k] > s->cand.freed[u] ? s->cand.pair[k--] : s->cand.freed[u--];
+  s->cand.count += m;
+  memset(s->cand.first_offset, 0, sizeof(int32_t) * (size_t)(n + 1));
+  for (int64_t q = 0; q < s->cand.count; q++) s->cand.first_offset[s->table.i[s->cand.pair[q]] + 1]++;
+  for (int i = 0; i < n; i++) s->cand.first_offset[i + 1] += s->cand.first_offset[i];
 }
 
-/* c_ioff, c_inc and the block sources from cand and c_off1.  In parallel, each thread a contiguous
- * range of rows (so of candidates): it counts its candidates' second particles in its own
- * histogram (chist), from which every thread's first slot in each particle's second-side list
- * follows (threads in order, so the lists come out in candidate order); the same lists for any
- * thread count. */
+/* incidence_offset, incidence and the block sources from cand and first_offset.  In parallel, each
+ * thread a contiguous range of rows (so of candidates): it counts its candidates' second particles in
+ * its own histogram (work.histograms), from which every thread's first slot in each particle's
+ * second-side list follows (threads in order, so the lists come out in candidate order); the same
+ * lists for any thread count. */
 static int cand_incidence(lsm *s, int T) {
   const int n = s->n;
-  int32_t *first = lsm_alloc(sizeof(int32_t) * (size_t)(s->C > 0 ? s->C : 1)); /* block sources' input */
+  /* the block sources' input */
+  int32_t *first = lsm_alloc(sizeof(int32_t) * (size_t)(s->cand.count > 0 ? s->cand.count : 1));
   int32_t *joff = lsm_alloc(sizeof(int32_t) * (size_t)(n + 1));
   if (!first || !joff) {
     free(first), free(joff);
@@ -521,61 +528,69 @@ static int cand_incidence(lsm *s, int T) {
   {
     const int th = omp_get_thread_num(), nth = omp_get_num_threads();
     const int lo = (int)((int64_t)n * th / nth), hi = (int)((int64_t)n * (th + 1) / nth);
-    int32_t *h = s->chist + (size_t)(n + 1) * th;
+    int32_t *h = s->work.histograms + (size_t)(n + 1) * th;
     memset(h, 0, sizeof(int32_t) * (size_t)(n + 1));
-    for (int32_t k = s->c_off1[lo]; k < s->c_off1[hi]; k++) h[s->tj[s->cand[k]]]++;
+    for (int32_t k = s->cand.first_offset[lo]; k < s->cand.first_offset[hi]; k++) h[s->table.j[s->cand.pair[k]]]++;
 #pragma omp barrier
     /* per particle: its second-side count, then each thread's first slot in its list */
 #pragma omp for schedule(static)
-    for (int j = 0; j < n; j++) s->c_ioff[j + 1] = s->c_off1[j + 1] - s->c_off1[j] + lsm_hist_total(s->chist, n, nth, j);
+    for (int j = 0; j < n; j++)
+      s->cand.incidence_offset[j + 1] =
+          s->cand.first_offset[j + 1] - s->cand.first_offset[j] + lsm_hist_total(s->work.histograms, n, nth, j);
 #pragma omp single
     {
-      s->c_ioff[0] = 0;
-      for (int i = 0; i < n; i++) s->c_ioff[i + 1] += s->c_ioff[i];
+      s->cand.incidence_offset[0] = 0;
+      for (int i = 0; i < n; i++) s->cand.incidence_offset[i + 1] += s->cand.incidence_offset[i];
     }
 #pragma omp for schedule(static)
     for (int j = 0; j < n; j++) {
-      joff[j] = s->c_ioff[j] - s->c_off1[j]; /* second-side entries before j */
-      lsm_hist_places(s->chist, n, nth, j, s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j])); /* after its first side */
+      joff[j] = s->cand.incidence_offset[j] - s->cand.first_offset[j]; /* second-side entries before j */
+      lsm_hist_places(s->work.histograms, n, nth, j,
+                      s->cand.incidence_offset[j] +
+                          (s->cand.first_offset[j + 1] - s->cand.first_offset[j])); /* after its first side */
     }
-    if (th == 0) joff[n] = s->c_ioff[n] - s->c_off1[n];
+    if (th == 0) joff[n] = s->cand.incidence_offset[n] - s->cand.first_offset[n];
     /* the candidates renumbered: none touching (the pair pass marks them), this thread's rows'
      * candidates and incidences (the last thread also the padding) */
-    memset(s->ctouch + s->c_off1[lo], 0, (size_t)(s->c_off1[hi] - s->c_off1[lo]));
-    memset(s->itouch + s->c_ioff[lo], 0, (size_t)(s->c_ioff[hi] - s->c_ioff[lo]) + (th == nth - 1 ? 16 : 0));
+    memset(s->cand.touching + s->cand.first_offset[lo], 0,
+           (size_t)(s->cand.first_offset[hi] - s->cand.first_offset[lo]));
+    memset(s->cand.incidence_touching + s->cand.incidence_offset[lo], 0,
+           (size_t)(s->cand.incidence_offset[hi] - s->cand.incidence_offset[lo]) + (th == nth - 1 ? 16 : 0));
     /* per row: the first-side entries, this thread's second-side entries */
     for (int i = lo; i < hi; i++) {
-      int32_t e1 = s->c_ioff[i];
-      for (int32_t k = s->c_off1[i]; k < s->c_off1[i + 1]; k++) {
-        const int32_t j = s->tj[s->cand[k]], e2 = h[j]++;
-        s->c_inc[e1++] = k << 1;
-        s->c_inc[e2] = (k << 1) | 1;
-        s->cpos2[k] = e2;
-        first[joff[j] + (e2 - (s->c_ioff[j] + (s->c_off1[j + 1] - s->c_off1[j])))] = i;
+      int32_t e1 = s->cand.incidence_offset[i];
+      for (int32_t k = s->cand.first_offset[i]; k < s->cand.first_offset[i + 1]; k++) {
+        const int32_t j = s->table.j[s->cand.pair[k]], e2 = h[j]++;
+        s->cand.incidence[e1++] = k << 1;
+        s->cand.incidence[e2] = (k << 1) | 1;
+        s->cand.second_slot[k] = e2;
+        first[joff[j] +
+              (e2 - (s->cand.incidence_offset[j] + (s->cand.first_offset[j + 1] - s->cand.first_offset[j])))] = i;
       }
     }
   }
   /* each particle block's source blocks (those holding the first particle of a candidate whose
    * second is in the block: the fused force pass, integrate.c lsm_fused_run) */
-  int rc = lsm_block_sources(n, joff, first, &s->csrc_off, &s->csrc, &s->csrc_cap, s->threads);
+  int rc = lsm_block_sources(n, joff, first, &s->cand.source_offset, &s->cand.source_block, &s->cand.source_cap,
+                             s->threads);
   free(joff);
   free(first);
   return rc;
 }
 
 int lsm_candidates(lsm *s) {
-  const int merge = s->cand_dirty == 2 && s->ncnew <= s->P / 8;
-  if (lsm_grow_cands(s, merge ? s->C + s->ncnew : s->P) != 0) return -2;
-  const int T = s->P >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
+  const int merge = s->cand.stale == 2 && s->cand.freed_count <= s->table.count / 8;
+  if (lsm_grow_cands(s, merge ? s->cand.count + s->cand.freed_count : s->table.count) != 0) return -2;
+  const int T = s->table.count >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
   if (!lsm_histograms(s, T)) return lsm_fail(-2, "out of memory (candidates)");
   if (merge)
     cand_merge(s);
   else
     cand_select(s, T);
-  s->ncnew = 0;
+  s->cand.freed_count = 0;
   if (cand_incidence(s, T) != 0) return -2;
-  s->cand_dirty = 0;
-  s->near_ok = 0; /* (a new list: the near list is made again at the next fused pass) */
+  s->cand.stale = 0;
+  s->near.valid = 0; /* (a new list: the near list is made again at the next fused pass) */
   return 0;
 }
 
@@ -587,23 +602,23 @@ int lsm_needs_rebuild(lsm *s, double top1, double top2) {
 #pragma omp parallel for num_threads(s->threads) if(n >= LSM_PAR_MIN) reduction(| : any) schedule(static)
   for (int i = 0; i < n; i++) {
     double d[DIM];
-    for (int a = 0; a < DIM; a++) d[a] = s->disp[a][i];
+    for (int a = 0; a < DIM; a++) d[a] = s->particles.displacement[a][i];
     double dist = sqrt(dot(d, d));
-    any |= !(dist < s->alpha * s->rad[i]);
+    any |= !(dist < s->params.alpha * s->particles.radius[i]);
   }
   return any;
 }
 
 /* Test hook (lsm_check_lists): the incremental lists against lists made from scratch.  The slots
- * compacted after breaks against lsm_rebuild_bonds, the candidates merged after breaks against
- * the whole table; the kept bond source blocks must hold the exact ones.  Returns a bit mask: 1
- * candidates differ, 2 bond slots differ, 4 a bond source is missing, 8 a per-incidence touching
- * flag disagrees with its candidate's (or a second slot is wrong), 16 the near list is not
- * increasing within its blocks, or a candidate outside it is closer than the bound it keeps
- * (r0 + near_h - 2 near_B at the current positions: the refresh left it at least r0 + near_h
- * apart, and neither particle has moved more than near_B since); -2 out of memory.  The
- * state is left with the lists from scratch (the same lists when it returns 0; the touching
- * flags, which the remake zeroes, put back when the candidate list is the same). */
+ * compacted after breaks against lsm_rebuild_bonds, the candidates merged after breaks against the
+ * whole table; the kept bond source blocks must hold the exact ones.  Returns a bit mask: 1
+ * candidates differ, 2 bond slots differ, 4 a bond source is missing, 8 a per-incidence touching flag
+ * disagrees with its candidate's (or a second slot is wrong), 16 the near list is not increasing
+ * within its blocks, or a candidate outside it is closer than the bound it keeps (r0 + near.margin -
+ * 2 near.drift at the current positions: the refresh left it at least r0 + near.margin apart, and
+ * neither particle has moved more than near.drift since); -2 out of memory.  The state is left with
+ * the lists from scratch (the same lists when it returns 0; the touching flags, which the remake
+ * zeroes, put back when the candidate list is the same). */
 static int differs(const void *a, const void *b, size_t bytes) { return bytes && memcmp(a, b, bytes) != 0; }
 
 static void *copy_of(const void *src, size_t bytes) {
@@ -614,28 +629,28 @@ static void *copy_of(const void *src, size_t bytes) {
 
 /* lsm_check_lists' bit 16: the near list against the positions of the state */
 static int check_near(lsm *s) {
-  if (!s->near_ok || s->cand_dirty || !(s->near_h > 0.0) || s->C == 0) return 0;
-  uint8_t *listed = calloc((size_t)s->C, 1);
+  if (!s->near.valid || s->cand.stale || !(s->near.margin > 0.0) || s->cand.count == 0) return 0;
+  uint8_t *listed = calloc((size_t)s->cand.count, 1);
   if (!listed) return lsm_fail(-2, "out of memory");
   int bad = 0;
   for (int64_t b = 0; b < lsm_nblocks(s->n); b++) {
     const int i0 = (int)(b * LSM_BLK), i1 = (int)((b + 1) * LSM_BLK < s->n ? (b + 1) * LSM_BLK : s->n);
-    const int32_t c0 = s->c_off1[i0], c1 = s->c_off1[i1];
-    for (int32_t k = 0; k < s->ncount[b]; k++) {
-      const int32_t q = s->nearq[c0 + k];
-      if (q < c0 || q >= c1 || (k > 0 && q <= s->nearq[c0 + k - 1])) bad = 16;
+    const int32_t c0 = s->cand.first_offset[i0], c1 = s->cand.first_offset[i1];
+    for (int32_t k = 0; k < s->near.count[b]; k++) {
+      const int32_t q = s->near.list[c0 + k];
+      if (q < c0 || q >= c1 || (k > 0 && q <= s->near.list[c0 + k - 1])) bad = 16;
       else listed[q] = 1;
     }
   }
-  const int c = s->cur;
-  for (int64_t q = 0; q < s->C; q++) {
+  const int c = s->particles.current;
+  for (int64_t q = 0; q < s->cand.count; q++) {
     if (listed[q]) continue;
-    const int32_t p = s->cand[q], i = s->ti[p], j = s->tj[p];
+    const int32_t p = s->cand.pair[q], i = s->table.i[p], j = s->table.j[p];
     double dx[DIM];
-    for (int a = 0; a < DIM; a++) dx[a] = s->x[c][a][j] - s->x[c][a][i];
+    for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[c][a][j] - s->particles.x[c][a][i];
     min_image(s, dx);
-    const double bound = s->tr0[p] + s->near_h - 2.0 * s->near_B;
-    if (s->ctouch[q] || !(sqrt(dot(dx, dx)) >= bound * (1.0 - 1e-12))) bad = 16;
+    const double bound = s->table.r0[p] + s->near.margin - 2.0 * s->near.drift;
+    if (s->cand.touching[q] || !(sqrt(dot(dx, dx)) >= bound * (1.0 - 1e-12))) bad = 16;
   }
   free(listed);
   return bad;
@@ -643,57 +658,61 @@ static int check_near(lsm *s) {
 
 int lsm_check_lists(lsm *s) {
   const int n = s->n;
-  const int64_t nblk = lsm_nblocks(n), nl = s->nlive;
+  const int64_t nblk = lsm_nblocks(n), nl = s->slots.count;
   const size_t in = sizeof(int32_t) * (size_t)(n + 1);
   int bad = check_near(s);
   if (bad < 0) return bad;
   /* the touching flags the gather reads (per incidence) against the pair pass's (per candidate),
    * and each candidate's second slot */
-  for (int64_t e = 0; !s->cand_dirty && e < 2 * s->C; e++)
-    if (s->itouch[e] != s->ctouch[s->c_inc[e] >> 1]) bad |= 8;
-  for (int64_t q = 0; !s->cand_dirty && q < s->C; q++)
-    if (s->c_inc[s->cpos2[q]] != (int32_t)((q << 1) | 1)) bad |= 8;
-  if (s->bonds_dirty && lsm_compact_bonds(s) != 0) return -2;
+  for (int64_t e = 0; !s->cand.stale && e < 2 * s->cand.count; e++)
+    if (s->cand.incidence_touching[e] != s->cand.touching[s->cand.incidence[e] >> 1]) bad |= 8;
+  for (int64_t q = 0; !s->cand.stale && q < s->cand.count; q++)
+    if (s->cand.incidence[s->cand.second_slot[q]] != (int32_t)((q << 1) | 1)) bad |= 8;
+  if (s->slots.need_compaction && lsm_compact_bonds(s) != 0) return -2;
   /* candidates: first the pending update (after breaks in the last evaluation, the next one merges) */
-  if (s->cand_dirty && lsm_candidates(s) != 0) return -2;
-  const int64_t C = s->C;
-  int32_t *cand = copy_of(s->cand, sizeof(int32_t) * (size_t)C), *o1 = copy_of(s->c_off1, in),
-          *io = copy_of(s->c_ioff, in), *inc = copy_of(s->c_inc, sizeof(int32_t) * (size_t)(2 * C)),
-          *so = copy_of(s->csrc_off, sizeof(int32_t) * (size_t)(nblk + 1));
-  int32_t *src = so ? copy_of(s->csrc, sizeof(int32_t) * (size_t)so[nblk]) : NULL;
-  uint8_t *touch = copy_of(s->ctouch, (size_t)C);
+  if (s->cand.stale && lsm_candidates(s) != 0) return -2;
+  const int64_t C = s->cand.count;
+  int32_t *cand = copy_of(s->cand.pair, sizeof(int32_t) * (size_t)C), *o1 = copy_of(s->cand.first_offset, in),
+          *io = copy_of(s->cand.incidence_offset, in),
+          *inc = copy_of(s->cand.incidence, sizeof(int32_t) * (size_t)(2 * C)),
+          *so = copy_of(s->cand.source_offset, sizeof(int32_t) * (size_t)(nblk + 1));
+  int32_t *src = so ? copy_of(s->cand.source_block, sizeof(int32_t) * (size_t)so[nblk]) : NULL;
+  uint8_t *touch = copy_of(s->cand.touching, (size_t)C);
   int rc = cand && o1 && io && inc && so && src && touch ? 0 : -2;
   if (!rc) {
-    s->cand_dirty = 1;
+    s->cand.stale = 1;
     rc = lsm_candidates(s);
   }
-  if (!rc && (s->C != C || differs(cand, s->cand, sizeof(int32_t) * (size_t)C) || differs(o1, s->c_off1, in) ||
-              differs(io, s->c_ioff, in) || differs(inc, s->c_inc, sizeof(int32_t) * (size_t)(2 * C)) ||
-              differs(so, s->csrc_off, sizeof(int32_t) * (size_t)(nblk + 1)) ||
-              differs(src, s->csrc, sizeof(int32_t) * (size_t)so[nblk])))
+  if (!rc && (s->cand.count != C || differs(cand, s->cand.pair, sizeof(int32_t) * (size_t)C) ||
+              differs(o1, s->cand.first_offset, in) || differs(io, s->cand.incidence_offset, in) ||
+              differs(inc, s->cand.incidence, sizeof(int32_t) * (size_t)(2 * C)) ||
+              differs(so, s->cand.source_offset, sizeof(int32_t) * (size_t)(nblk + 1)) ||
+              differs(src, s->cand.source_block, sizeof(int32_t) * (size_t)so[nblk])))
     bad |= 1;
   if (!rc && !(bad & 1)) { /* the same list: its touching flags (zeroed by the remake) stand */
-    memcpy(s->ctouch, touch, (size_t)C);
-    for (int64_t e = 0; e < 2 * C; e++) s->itouch[e] = s->ctouch[s->c_inc[e] >> 1];
+    memcpy(s->cand.touching, touch, (size_t)C);
+    for (int64_t e = 0; e < 2 * C; e++) s->cand.incidence_touching[e] = s->cand.touching[s->cand.incidence[e] >> 1];
   }
   free(cand), free(o1), free(io), free(inc), free(so), free(src), free(touch);
-  if (rc || !s->has_bonds) return rc ? rc : bad;
+  if (rc || !s->has.bonds) return rc ? rc : bad;
   /* bond slots */
   const size_t qi = sizeof(int32_t) * (size_t)nl, qd = sizeof(double) * (size_t)nl;
-  int32_t *bi = copy_of(s->bi, qi), *bj = copy_of(s->bj, qi), *bid = copy_of(s->bid, qi),
-          *b1 = copy_of(s->b_off1, in), *b2 = copy_of(s->b_off2, in), *bx = copy_of(s->b_idx2, qi),
-          *bo = copy_of(s->bsrc_off, sizeof(int32_t) * (size_t)(nblk + 1));
-  double *r0 = copy_of(s->br0, qd), *rb = copy_of(s->brb, qd);
-  int32_t *bs = bo ? copy_of(s->bsrc, sizeof(int32_t) * (size_t)bo[nblk]) : NULL;
+  int32_t *bi = copy_of(s->slots.i, qi), *bj = copy_of(s->slots.j, qi), *bid = copy_of(s->slots.id, qi),
+          *b1 = copy_of(s->slots.first_offset, in), *b2 = copy_of(s->slots.second_offset, in),
+          *bx = copy_of(s->slots.second_slot, qi),
+          *bo = copy_of(s->slots.source_offset, sizeof(int32_t) * (size_t)(nblk + 1));
+  double *r0 = copy_of(s->slots.r0, qd), *rb = copy_of(s->slots.r_break, qd);
+  int32_t *bs = bo ? copy_of(s->slots.source_block, sizeof(int32_t) * (size_t)bo[nblk]) : NULL;
   rc = bi && bj && bid && b1 && b2 && bx && bo && r0 && rb && bs ? lsm_rebuild_bonds(s) : -2;
-  if (!rc && (s->nlive != nl || differs(bi, s->bi, qi) || differs(bj, s->bj, qi) || differs(bid, s->bid, qi) ||
-              differs(b1, s->b_off1, in) || differs(b2, s->b_off2, in) || differs(bx, s->b_idx2, qi) ||
-              differs(r0, s->br0, qd) || differs(rb, s->brb, qd)))
+  if (!rc && (s->slots.count != nl || differs(bi, s->slots.i, qi) || differs(bj, s->slots.j, qi) ||
+              differs(bid, s->slots.id, qi) || differs(b1, s->slots.first_offset, in) ||
+              differs(b2, s->slots.second_offset, in) || differs(bx, s->slots.second_slot, qi) ||
+              differs(r0, s->slots.r0, qd) || differs(rb, s->slots.r_break, qd)))
     bad |= 2;
   for (int64_t b = 0; !rc && b < nblk; b++) /* every exact source of block b among the kept ones */
-    for (int32_t e = s->bsrc_off[b]; e < s->bsrc_off[b + 1]; e++) {
+    for (int32_t e = s->slots.source_offset[b]; e < s->slots.source_offset[b + 1]; e++) {
       int found = 0;
-      for (int32_t k = bo[b]; k < bo[b + 1] && !found; k++) found = bs[k] == s->bsrc[e];
+      for (int32_t k = bo[b]; k < bo[b + 1] && !found; k++) found = bs[k] == s->slots.source_block[e];
       if (!found) bad |= 4;
     }
   free(bi), free(bj), free(bid), free(b1), free(b2), free(bx), free(bo), free(r0), free(rb), free(bs);

@@ -7,7 +7,7 @@
  *   3. wrap periodic axes; rebuild the table when the criterion demands it
  *   4. F <- forces at (x, v_half)            (bonds break first)
  *   5. kick   v <- v + (dt/2) F / m          (plates again); stop on a non-finite F or v
- * A failed step leaves the state of the step before it (buffer cur is untouched; the scalars
+ * A failed step leaves the state of the step before it (the current buffer is untouched; the scalars
  * are put back) and reports what failed in info / value.
  *
  * The team: with a fixed dt, no plates and the fused force pass, the steps between two table
@@ -36,30 +36,33 @@ static int isfinite_row(const lsm *s, double *const *arr, int i) {
 typedef struct {
   int c, t;
   double dt, top1, top2;
-  double time, ledger[3], energies[4], vmax2, released, heat;
+  double time, ledger[3], energies[4], max_speed_squared, released, heat;
   int64_t contacts, counts[4];
 } step_ctx;
 
-/* steps 1-2 (or the booking of the last gather's, s->pend) and the clock; returns 1 when a
+/* steps 1-2 (or the booking of the last gather's, s->pending_drift.done) and the clock; returns 1 when a
  * particle moved too far (info, value: which and how far; the ledger put back) */
 static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
-  k->c = s->cur, k->t = lsm_next(k->c); /* (lsm_build reads buffer lsm_next(cur) too) */
-  if (s->adaptive) s->dt = lsm_adaptive_dt(s);
-  const double dt = k->dt = s->dt;
-  k->time = s->time, k->vmax2 = s->vmax2, k->released = s->released, k->heat = s->heat;
-  k->ledger[0] = s->dissipated, k->ledger[1] = s->gravity_work, k->ledger[2] = s->plate_work;
-  k->energies[0] = s->e_bond, k->energies[1] = s->e_contact, k->energies[2] = s->e_wall, k->energies[3] = s->e_fric;
-  k->contacts = s->contacts;
-  k->counts[0] = s->sliding, k->counts[1] = s->wall_sliding, k->counts[2] = s->wall_contacts, k->counts[3] = s->fr_pairs;
-  if (s->has_plates) memcpy(s->pl_Vsave, s->pl_V, sizeof(double) * 3 * (size_t)s->np);
+  k->c = s->particles.current, k->t = lsm_next(k->c); /* (lsm_build reads buffer lsm_next(current) too) */
+  if (s->has.adaptive_dt) s->clock.dt = lsm_adaptive_dt(s);
+  const double dt = k->dt = s->clock.dt;
+  k->time = s->clock.time, k->max_speed_squared = s->clock.max_speed_squared, k->released = s->ledger.released,
+  k->heat = s->ledger.heat;
+  k->ledger[0] = s->ledger.dissipated, k->ledger[1] = s->ledger.gravity_work, k->ledger[2] = s->ledger.plate_work;
+  k->energies[0] = s->energy.bond, k->energies[1] = s->energy.contact, k->energies[2] = s->energy.wall,
+  k->energies[3] = s->energy.friction;
+  k->contacts = s->counts.contacts;
+  k->counts[0] = s->counts.sliding, k->counts[1] = s->counts.wall_sliding, k->counts[2] = s->counts.wall_contacts,
+  k->counts[3] = s->solver_stats.pair_contacts;
+  if (s->has.plates) memcpy(s->plates.velocity_saved, s->plates.velocity, sizeof(double) * 3 * (size_t)s->plates.count);
   const double ti0 = omp_get_wtime();
   int bad;
-  if (s->pend) { /* the last step's gather did this kick and drift already (into buffer t) */
-    s->pend = 0;
-    k->top1 = s->pend_tot[A_TOP1];
-    k->top2 = s->pend_tot[A_TOP2];
-    bad = s->pend_tot[A_BAD] != 0.0;
-    if (!bad) lsm_book_drift(s, s->pend_tot, 0.5 * dt);
+  if (s->pending_drift.done) { /* the last step's gather did this kick and drift already (into buffer t) */
+    s->pending_drift.done = 0;
+    k->top1 = s->pending_drift.totals[A_TOP1];
+    k->top2 = s->pending_drift.totals[A_TOP2];
+    bad = s->pending_drift.totals[A_BAD] != 0.0;
+    if (!bad) lsm_book_drift(s, s->pending_drift.totals, 0.5 * dt);
   } else {
     bad = lsm_kick_drift(s, k->c, k->t, dt, &k->top1, &k->top2);
   }
@@ -68,28 +71,29 @@ static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
     int worst = -1;
     double wm = -1.0;
     for (int u = 0; u < s->n; u++) {
-      int i = s->iperm[u];
+      int i = s->particles.internal_index[u];
       double dx[DIM];
-      for (int a = 0; a < DIM; a++) dx[a] = dt * s->v[k->t][a][i];
+      for (int a = 0; a < DIM; a++) dx[a] = dt * s->particles.v[k->t][a][i];
       double mv = dot(dx, dx);
       if (mv != mv) { worst = u; wm = mv; break; }
       if (worst < 0 || mv > wm) { worst = u; wm = mv; }
     }
-    info[0] = s->step + 1;
+    info[0] = s->clock.step + 1;
     info[1] = worst;
     info[2] = 0;
     value[0] = isfinite(wm) ? sqrt(wm) : wm;
-    s->dissipated = k->ledger[0], s->gravity_work = k->ledger[1], s->plate_work = k->ledger[2];
-    if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
+    s->ledger.dissipated = k->ledger[0], s->ledger.gravity_work = k->ledger[1], s->ledger.plate_work = k->ledger[2];
+    if (s->has.plates)
+      memcpy(s->plates.velocity, s->plates.velocity_saved, sizeof(double) * 3 * (size_t)s->plates.count);
     s->failed = 1;
-    s->near_ok = 0; /* (the state is put back: the near list would have to cover it) */
+    s->near.valid = 0; /* (the state is put back: the near list would have to cover it) */
     return 1;
   }
-  if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
-  s->step += 1;
-  s->time += dt;
-  if (dt < s->dt_lo) s->dt_lo = dt;
-  if (dt > s->dt_hi) s->dt_hi = dt;
+  if (s->has.plates) memcpy(s->plates.velocity, s->plates.velocity_kick, sizeof(double) * 3 * (size_t)s->plates.count);
+  s->clock.step += 1;
+  s->clock.time += dt;
+  if (dt < s->clock.dt_lo) s->clock.dt_lo = dt;
+  if (dt > s->clock.dt_hi) s->clock.dt_hi = dt;
   return 0;
 }
 
@@ -101,45 +105,52 @@ static int step_end(lsm *s, step_ctx *k, int fuse, int drift_to, int bad, int64_
   const int t = k->t;
   const double ti0 = omp_get_wtime();
   if (!fuse) bad = lsm_kick2(s, t, k->dt, drift_to);
-  if (s->has_plates) memcpy(s->pl_V, s->pl_Vnew, sizeof(double) * 3 * (size_t)s->np);
+  if (s->has.plates) memcpy(s->plates.velocity, s->plates.velocity_kick, sizeof(double) * 3 * (size_t)s->plates.count);
   s->timer[LSM_T_INTEGRATION] += omp_get_wtime() - ti0;
   if (bad) {
     int who = 0, q = 1;
     for (int u = 0; u < s->n; u++) {
-      int i = s->iperm[u];
-      int fok = isfinite_row(s, s->F[t], i), vok = isfinite_row(s, s->v[t], i);
+      int i = s->particles.internal_index[u];
+      int fok = isfinite_row(s, s->particles.F[t], i), vok = isfinite_row(s, s->particles.v[t], i);
       if (!(fok && vok)) {
         who = u;
         q = fok ? 2 : 1;
-        for (int a = 0; a < DIM; a++) value[a] = q == 1 ? s->F[t][a][i] : s->v[t][a][i];
+        for (int a = 0; a < DIM; a++) value[a] = q == 1 ? s->particles.F[t][a][i] : s->particles.v[t][a][i];
         break;
       }
     }
-    info[0] = s->step;
+    info[0] = s->clock.step;
     info[1] = who;
     info[2] = q;
-    s->step -= 1;
-    s->time = k->time;
-    s->dissipated = k->ledger[0], s->gravity_work = k->ledger[1], s->plate_work = k->ledger[2];
-    s->e_bond = k->energies[0], s->e_contact = k->energies[1], s->e_wall = k->energies[2], s->e_fric = k->energies[3];
-    s->vmax2 = k->vmax2;
-    s->contacts = k->contacts;
-    s->sliding = k->counts[0], s->wall_sliding = k->counts[1], s->wall_contacts = k->counts[2];
-    s->fr_pairs = k->counts[3];
+    s->clock.step -= 1;
+    s->clock.time = k->time;
+    s->ledger.dissipated = k->ledger[0], s->ledger.gravity_work = k->ledger[1], s->ledger.plate_work = k->ledger[2];
+    s->energy.bond = k->energies[0], s->energy.contact = k->energies[1], s->energy.wall = k->energies[2],
+    s->energy.friction = k->energies[3];
+    s->clock.max_speed_squared = k->max_speed_squared;
+    s->counts.contacts = k->contacts;
+    s->counts.sliding = k->counts[0], s->counts.wall_sliding = k->counts[1], s->counts.wall_contacts = k->counts[2];
+    s->solver_stats.pair_contacts = k->counts[3];
     /* bonds broken in the failed step are intact again (Engine._fail / BondSet.restore) */
     int unbroke = 0;
-    for (int64_t b = 0; b < s->nb; b++)
-      if (s->broken_at[b] == s->step + 1) { s->alive[b] = 1; s->broken_at[b] = -1; unbroke = 1; }
-    s->released = k->released;
-    s->heat = k->heat; /* heat_p is untouched (this step wrote heat_n); the contact history is not
-                        * put back, so the engine refuses to go on (s->failed) */
-    if (unbroke) { lsm_rebuild_bonds(s); s->cand_dirty = 1; }
-    if (s->has_plates) memcpy(s->pl_V, s->pl_Vsave, sizeof(double) * 3 * (size_t)s->np);
+    for (int64_t b = 0; b < s->bonds.count; b++)
+      if (s->bonds.broken_at[b] == s->clock.step + 1) {
+        s->bonds.alive[b] = 1;
+        s->bonds.broken_at[b] = -1;
+        unbroke = 1;
+      }
+    s->ledger.released = k->released;
+    /* particles.heat is untouched (this step wrote heat_next); the contact history is not put
+     * back, so the engine refuses to go on (s->failed) */
+    s->ledger.heat = k->heat;
+    if (unbroke) { lsm_rebuild_bonds(s); s->cand.stale = 1; }
+    if (s->has.plates)
+      memcpy(s->plates.velocity, s->plates.velocity_saved, sizeof(double) * 3 * (size_t)s->plates.count);
     s->failed = 1;
-    s->near_ok = 0; /* (the state is put back: the near list would have to cover it) */
+    s->near.valid = 0; /* (the state is put back: the near list would have to cover it) */
     return 1;
   }
-  s->cur = t;
+  s->particles.current = t;
   lsm_commit_heat(s);
   return 0;
 }
@@ -164,8 +175,8 @@ static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t 
   if ((*rc = step_begin(s, k, info, value)) != 0) return 1;
   /* a rebuild (the criterion's exact test is a parallel loop), new candidates after a break: outside */
   const int drift_to = *it + 1 < nsteps ? lsm_next(k->t) : -1;
-  s->skip_energy = *it + 1 < nsteps;
-  if (lsm_rebuild_possible(s, k->top1, k->top2) || s->cand_dirty || s->bonds_dirty || !lsm_fused_ok(s))
+  s->bonds.skip_energy = *it + 1 < nsteps;
+  if (lsm_rebuild_possible(s, k->top1, k->top2) || s->cand.stale || s->slots.need_compaction || !lsm_fused_ok(s))
     return *begun = 1, 1;
   *tf = omp_get_wtime();
   lsm_fused_begin(s, f, k->t, k->dt, 1, 1, drift_to);
@@ -176,8 +187,8 @@ static int team_between(lsm *s, lsm_fused *f, step_ctx *k, int64_t *it, int64_t 
 static int team_steps(lsm *s, step_ctx *k, int64_t *it, int64_t nsteps, int drift_to, int *begun,
                       int64_t *info, double *value) {
   double tf = omp_get_wtime(); /* (the forces' timer: lsm_forces books the candidates there too) */
-  if (s->bonds_dirty && lsm_compact_bonds(s) != 0) return -2;
-  if (s->cand_dirty && lsm_candidates(s) != 0) return -2;
+  if (s->slots.need_compaction && lsm_compact_bonds(s) != 0) return -2;
+  if (s->cand.stale && lsm_candidates(s) != 0) return -2;
   lsm_fused f;
   lsm_barrier bar;
   int rc = 0, stop = 0;
@@ -209,14 +220,14 @@ int lsm_advance(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     if (lsm_needs_rebuild(s, k.top1, k.top2)) {
       if (lsm_build(s, 0) != 0) { rc = -2; break; }
     }
-    s->skip_energy = it + 1 < nsteps; /* the bond energy: only the call's last step is read */
+    s->bonds.skip_energy = it + 1 < nsteps; /* the bond energy: only the call's last step is read */
     /* kick 2 is fused into the gather unless a force-driven plate needs the summed forces first,
      * or the implicit friction solve needs every other force first */
-    const int fuse = !s->has_force_plates && !s->implicit;
-    if (fuse && s->has_plates) lsm_plate_targets(s, k.t, 0.5 * k.dt); /* velocity drives only */
+    const int fuse = !s->has.force_plates && !s->has.implicit_friction;
+    if (fuse && s->has.plates) lsm_plate_targets(s, k.t, 0.5 * k.dt); /* velocity drives only */
     /* with a fixed dt and no plates the next step's kick 1 and drift go into the gather too (or
      * into the loop of kick 2 when that is not fused) */
-    const int drift_to = !s->adaptive && !s->has_plates && it + 1 < nsteps ? lsm_next(k.t) : -1;
+    const int drift_to = !s->has.adaptive_dt && !s->has.plates && it + 1 < nsteps ? lsm_next(k.t) : -1;
     if (team_applies(s, drift_to)) {
       if ((rc = team_steps(s, &k, &it, nsteps, drift_to, &begun, info, value)) != 0) break;
       continue;
@@ -226,10 +237,10 @@ int lsm_advance(lsm *s, int64_t nsteps, int64_t *info, double *value) {
     if ((rc = step_end(s, &k, fuse, fuse ? -1 : drift_to, bad, info, value)) != 0) break;
     it++;
   }
-  s->pend = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
-  s->skip_energy = 0;
-  if (rc >= 0 && s->bonds_dirty && lsm_compact_bonds(s) != 0) rc = -2; /* (what Python reads: live slots) */
-  if (rc == 1 && s->has_bonds) lsm_bond_energy(s); /* the failed step's state: its evaluation may have skipped it */
+  s->pending_drift.done = 0; /* a stop inside the loop may leave a drift pending: dropped (the last step makes none) */
+  s->bonds.skip_energy = 0;
+  if (rc >= 0 && s->slots.need_compaction && lsm_compact_bonds(s) != 0) rc = -2; /* (what Python reads: live slots) */
+  if (rc == 1 && s->has.bonds) lsm_bond_energy(s); /* the failed step's state: its evaluation may have skipped it */
   if (rc == -2) s->failed = 2; /* out of memory half way through a step: the state is not consistent */
   s->timer[LSM_T_TOTAL] += omp_get_wtime() - t_start;
   return rc;

@@ -13,15 +13,15 @@
 /* signed distance of x from wall w */
 static inline double wall_distance(const lsm *s, int w, const double x[DIM]) {
   double d[DIM];
-  for (int a = 0; a < DIM; a++) d[a] = x[a] - s->wp[w][a];
-  return dot(d, s->wn[w]);
+  for (int a = 0; a < DIM; a++) d[a] = x[a] - s->walls.point[w][a];
+  return dot(d, s->walls.normal[w]);
 }
 
 /* repulsion on a particle at distance d < R: force fw, returns U */
 static inline double wall_force(const lsm *s, int w, double R, double d, double fw[DIM]) {
   double delta = R - d;
-  double kd = s->k_contact * delta;
-  for (int a = 0; a < DIM; a++) fw[a] = kd * s->wn[w][a];
-  return 0.5 * s->k_contact * delta * delta;
+  double kd = s->params.k_contact * delta;
+  for (int a = 0; a < DIM; a++) fw[a] = kd * s->walls.normal[w][a];
+  return 0.5 * s->params.k_contact * delta * delta;
 }
 #endif
