@@ -181,149 +181,156 @@ static int cell_stencil(const grid_t *g, const int *periodic, int64_t c, int64_t
   return nn;
 }
 
-int lsm_build(lsm *s, int initial) {
-  const int n = s->n, T = s->threads;
-  s->cand.stale = 1; /* (the freed pairs index the old table: the list is remade, even after an error) */
-  s->cand.freed_count = 0;
-  /* the buffer holding the positions of this build */
-  const int t = initial ? s->particles.current : lsm_next(s->particles.current);
-  double t0 = omp_get_wtime();
-  /* 1. friction history of the current contacts, keyed by user pair */
-  carry_t *carry = NULL;
-  int64_t ncarry = 0;
-  if (s->has.friction && s->table.count > 0) { /* counted per fixed block of pairs, then filled from
-                                                  each block's offset */
-    const int64_t P = s->table.count, npb = lsm_nblocks(P);
-    int64_t *boff = lsm_alloc(sizeof(int64_t) * (size_t)(npb + 1));
-    if (!boff) return lsm_fail(-2, "out of memory (friction carry)");
+/* Phase 1 of a build: the friction history of the current contacts, keyed by user pair (*carry,
+ * *ncarry of them; none without friction).  Counted per fixed block of pairs, then filled from each
+ * block's offset.  Returns 0, or an error code. */
+static int carry_history(lsm *s, carry_t **carry, int64_t *ncarry) {
+  *carry = NULL;
+  *ncarry = 0;
+  if (!s->has.friction || s->table.count == 0) return 0;
+  const int T = s->threads;
+  const int64_t P = s->table.count, npb = lsm_nblocks(P);
+  int64_t *boff = lsm_alloc(sizeof(int64_t) * (size_t)(npb + 1));
+  if (!boff) return lsm_fail(-2, "out of memory (friction carry)");
 #pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
-    for (int64_t blk = 0; blk < npb; blk++) {
-      int64_t c = 0;
-      for (int64_t p = blk * LSM_BLK; p < P && p < (blk + 1) * LSM_BLK; p++) c += s->table.had_contact[p];
-      boff[blk + 1] = c;
-    }
-    for (int64_t blk = 0; blk < npb; blk++) boff[blk + 1] += boff[blk];
-    ncarry = boff[npb];
-    carry = lsm_alloc((size_t)(ncarry + 1) * sizeof(carry_t));
-    if (!carry) {
-      free(boff);
-      return lsm_fail(-2, "out of memory (friction carry)");
-    }
-#pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
-    for (int64_t blk = 0; blk < npb; blk++) {
-      int64_t k = boff[blk];
-      for (int64_t p = blk * LSM_BLK; p < P && p < (blk + 1) * LSM_BLK; p++)
-        if (s->table.had_contact[p]) {
-          carry[k].u = s->particles.user_index[s->table.i[p]];
-          carry[k].w = s->particles.user_index[s->table.j[p]];
-          for (int a = 0; a < DIM; a++) carry[k].f[a] = s->table.history.force[a][p];
-          carry[k].sl = s->table.history.sliding[p];
-          for (int a = 0; a < DIM; a++) carry[k].sp[a] = s->has.implicit_friction ? s->table.history.slip[a][p] : 0.0;
-          carry[k].stop = s->has.implicit_friction ? s->table.history.stopping[p] : 0;
-          k++;
-        }
-    }
-    free(boff);
+  for (int64_t blk = 0; blk < npb; blk++) {
+    int64_t c = 0;
+    for (int64_t p = blk * LSM_BLK; p < P && p < (blk + 1) * LSM_BLK; p++) c += s->table.had_contact[p];
+    boff[blk + 1] = c;
   }
-  /* 2. grid and cell of each particle */
+  for (int64_t blk = 0; blk < npb; blk++) boff[blk + 1] += boff[blk];
+  *ncarry = boff[npb];
+  carry_t *out = *carry = lsm_alloc((size_t)(*ncarry + 1) * sizeof(carry_t));
+  if (!out) {
+    free(boff);
+    return lsm_fail(-2, "out of memory (friction carry)");
+  }
+  const struct lsm_friction_history *h = &s->table.history;
+#pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
+  for (int64_t blk = 0; blk < npb; blk++) {
+    int64_t k = boff[blk];
+    for (int64_t p = blk * LSM_BLK; p < P && p < (blk + 1) * LSM_BLK; p++)
+      if (s->table.had_contact[p]) {
+        out[k].u = s->particles.user_index[s->table.i[p]];
+        out[k].w = s->particles.user_index[s->table.j[p]];
+        for (int a = 0; a < DIM; a++) out[k].f[a] = h->force[a][p];
+        out[k].sl = h->sliding[p];
+        for (int a = 0; a < DIM; a++) out[k].sp[a] = s->has.implicit_friction ? h->slip[a][p] : 0.0;
+        out[k].stop = s->has.implicit_friction ? h->stopping[p] : 0;
+        k++;
+      }
+  }
+  free(boff);
+  return 0;
+}
+
+/* Phases 2-3: the grid for buffer t (into g), each particle's cell, and the new internal order by
+ * a stable counting sort on the cells: *cell (n, by old index), *cstart (the cells' first places,
+ * ncell + 1), *ord (new k <- old ord[k]).  Returns 0, or an error code. */
+static int sort_by_cell(lsm *s, int t, grid_t *g, int64_t **cell, int64_t **cstart, int32_t **ord) {
+  const int n = s->n, T = s->threads;
   const double cutoff = (1.0 + s->params.alpha) * 2.0 * s->params.max_radius;
-  grid_t g;
-  make_grid(s, t, cutoff, &g);
+  make_grid(s, t, cutoff, g);
   int64_t ncell = 1;
-  for (int a = 0; a < DIM; a++) ncell *= g.count[a];
-  int64_t *cell = lsm_alloc(sizeof(int64_t) * (size_t)n);
-  int64_t *cstart = lsm_alloc(sizeof(int64_t) * (size_t)(ncell + 1));
-  int32_t *ord = lsm_alloc(sizeof(int32_t) * (size_t)n);
-  if (!cell || !cstart || !ord) return lsm_fail(-2, "out of memory (cell list)");
+  for (int a = 0; a < DIM; a++) ncell *= g->count[a];
+  int64_t *cl = *cell = lsm_alloc(sizeof(int64_t) * (size_t)n);
+  int64_t *cs = *cstart = lsm_alloc(sizeof(int64_t) * (size_t)(ncell + 1));
+  int32_t *o = *ord = lsm_alloc(sizeof(int32_t) * (size_t)n);
+  if (!cl || !cs || !o) return lsm_fail(-2, "out of memory (cell list)");
 #pragma omp parallel for num_threads(T) if(n >= LSM_PAR_MIN) schedule(static)
   for (int i = 0; i < n; i++) {
     int64_t c = 0;
-    for (int a = 0; a < DIM; a++) c = c * g.count[a] + cell_coord(&g, a, s->particles.x[t][a][i]);
-    cell[i] = c;
+    for (int a = 0; a < DIM; a++) c = c * g->count[a] + cell_coord(g, a, s->particles.x[t][a][i]);
+    cl[i] = c;
   }
-  /* 3. counting sort by cell (stable): the new internal order */
-  memset(cstart, 0, sizeof(int64_t) * (size_t)(ncell + 1));
-  for (int i = 0; i < n; i++) cstart[cell[i] + 1]++;
-  for (int64_t c = 0; c < ncell; c++) cstart[c + 1] += cstart[c];
-  {
-    int64_t *fill = lsm_alloc(sizeof(int64_t) * (size_t)(ncell + 1));
-    if (!fill) return lsm_fail(-2, "out of memory (cell list)");
-    memcpy(fill, cstart, sizeof(int64_t) * (size_t)(ncell + 1));
-    for (int i = 0; i < n; i++) ord[fill[cell[i]]++] = i;
-    free(fill);
-  }
-  /* 4. permute every per-particle array (every buffer: a failed step restores the current buffer) */
-  {
-    double **arrs[40];
-    int na = 0;
-    for (int b = 0; b < 3; b++)
-      for (int a = 0; a < DIM; a++) {
-        arrs[na++] = &s->particles.x[b][a];
-        arrs[na++] = &s->particles.v[b][a];
-        arrs[na++] = &s->particles.F[b][a];
-        if (s->has.dissipation) arrs[na++] = &s->particles.F_diss[b][a];
-      }
-    arrs[na++] = &s->particles.m;
-    arrs[na++] = &s->particles.radius;
-    if (s->has.friction) arrs[na++] = &s->particles.heat;
-    permute_all(s, arrs, na, ord); /* (at most 3 x 3 x 4 + 3 = 39 arrays) */
-  }
-  {
-    int32_t *np_ = lsm_alloc(sizeof(int32_t) * (size_t)n);
-    if (!np_) return lsm_fail(-2, "out of memory");
-    for (int k = 0; k < n; k++) np_[k] = s->particles.user_index[ord[k]];
-    free(s->particles.user_index);
-    s->particles.user_index = np_;
-    for (int k = 0; k < n; k++) s->particles.internal_index[s->particles.user_index[k]] = k;
-  }
+  memset(cs, 0, sizeof(int64_t) * (size_t)(ncell + 1));
+  for (int i = 0; i < n; i++) cs[cl[i] + 1]++;
+  for (int64_t c = 0; c < ncell; c++) cs[c + 1] += cs[c];
+  int64_t *fill = lsm_alloc(sizeof(int64_t) * (size_t)(ncell + 1));
+  if (!fill) return lsm_fail(-2, "out of memory (cell list)");
+  memcpy(fill, cs, sizeof(int64_t) * (size_t)(ncell + 1));
+  for (int i = 0; i < n; i++) o[fill[cl[i]]++] = i;
+  free(fill);
+  return 0;
+}
+
+/* the per-(particle, wall) arrays arr (n * nw, bytes of `size` each) in the new order: row k <- row
+ * ord[k]; tmp: room for one array */
+static void permute_wall_rows(void *arr, size_t size, int n, int nw, const int32_t *ord, void *tmp) {
+  const size_t row = size * (size_t)nw;
+  for (int k = 0; k < n; k++) memcpy((char *)tmp + row * (size_t)k, (const char *)arr + row * (size_t)ord[k], row);
+  memcpy(arr, tmp, row * (size_t)n);
+}
+
+/* Phase 4: every per-particle array in the new order ord (every buffer: a failed step restores
+ * the current buffer), the index maps, the wall contacts' friction history; *cell becomes the
+ * cell of each new internal particle (its position moved with it: the same cell).  Returns 0, or
+ * an error code. */
+static int reorder_particles(lsm *s, const int32_t *ord, int64_t **cell) {
+  const int n = s->n, T = s->threads;
+  struct lsm_particles *pt = &s->particles;
+  double **arrs[40];
+  int na = 0;
+  for (int b = 0; b < 3; b++)
+    for (int a = 0; a < DIM; a++) {
+      arrs[na++] = &pt->x[b][a];
+      arrs[na++] = &pt->v[b][a];
+      arrs[na++] = &pt->F[b][a];
+      if (s->has.dissipation) arrs[na++] = &pt->F_diss[b][a];
+    }
+  arrs[na++] = &pt->m;
+  arrs[na++] = &pt->radius;
+  if (s->has.friction) arrs[na++] = &pt->heat;
+  permute_all(s, arrs, na, ord); /* (at most 3 x 3 x 4 + 3 = 39 arrays) */
+  int32_t *user = lsm_alloc(sizeof(int32_t) * (size_t)n);
+  if (!user) return lsm_fail(-2, "out of memory");
+  for (int k = 0; k < n; k++) user[k] = pt->user_index[ord[k]];
+  free(pt->user_index);
+  pt->user_index = user;
+  for (int k = 0; k < n; k++) pt->internal_index[pt->user_index[k]] = k;
   if (s->has.friction && s->walls.count > 0) {
     const int nw = s->walls.count;
-    double *tmp = lsm_alloc(sizeof(double) * (size_t)n * nw);
-    uint8_t *tsl = lsm_alloc((size_t)n * nw);
-    if (!tmp || !tsl) return lsm_fail(-2, "out of memory");
-    for (int a = 0; a < DIM; a++) {
-      for (int k = 0; k < n; k++)
-        for (int w = 0; w < nw; w++) tmp[(int64_t)k * nw + w] = s->walls.history.force[a][(int64_t)ord[k] * nw + w];
-      memcpy(s->walls.history.force[a], tmp, sizeof(double) * (size_t)n * nw);
-    }
-    for (int k = 0; k < n; k++)
-      for (int w = 0; w < nw; w++) tsl[(int64_t)k * nw + w] = s->walls.history.sliding[(int64_t)ord[k] * nw + w];
-    memcpy(s->walls.history.sliding, tsl, (size_t)n * nw);
+    struct lsm_friction_history *h = &s->walls.history;
+    double *tmp = lsm_alloc(sizeof(double) * (size_t)n * nw); /* (room for the byte arrays too) */
+    if (!tmp) return lsm_fail(-2, "out of memory");
+    for (int a = 0; a < DIM; a++) permute_wall_rows(h->force[a], sizeof(double), n, nw, ord, tmp);
+    permute_wall_rows(h->sliding, 1, n, nw, ord, tmp);
     if (s->has.implicit_friction) { /* the implicit law's wall history: slip and stopping flag */
-      for (int a = 0; a < DIM; a++) {
-        for (int k = 0; k < n; k++)
-          for (int w = 0; w < nw; w++) tmp[(int64_t)k * nw + w] = s->walls.history.slip[a][(int64_t)ord[k] * nw + w];
-        memcpy(s->walls.history.slip[a], tmp, sizeof(double) * (size_t)n * nw);
-      }
-      for (int k = 0; k < n; k++)
-        for (int w = 0; w < nw; w++) tsl[(int64_t)k * nw + w] = s->walls.history.stopping[(int64_t)ord[k] * nw + w];
-      memcpy(s->walls.history.stopping, tsl, (size_t)n * nw);
+      for (int a = 0; a < DIM; a++) permute_wall_rows(h->slip[a], sizeof(double), n, nw, ord, tmp);
+      permute_wall_rows(h->stopping, 1, n, nw, ord, tmp);
     }
     free(tmp);
-    free(tsl);
   }
-  /* sorted cell id of each new internal particle (its position moved with it: the same cell) */
-  {
-    int64_t *c2 = lsm_alloc(sizeof(int64_t) * (size_t)n);
-    if (!c2) return lsm_fail(-2, "out of memory");
+  int64_t *sorted = lsm_alloc(sizeof(int64_t) * (size_t)n);
+  if (!sorted) return lsm_fail(-2, "out of memory");
 #pragma omp parallel for num_threads(T) if(n >= LSM_PAR_MIN) schedule(static)
-    for (int k = 0; k < n; k++) c2[k] = cell[ord[k]];
-    free(cell);
-    cell = c2;
-  }
-  free(ord);
-  /* 5. bonds and plates in the new numbering */
+  for (int k = 0; k < n; k++) sorted[k] = (*cell)[ord[k]];
+  free(*cell);
+  *cell = sorted;
+  return 0;
+}
+
+/* Phase 5: the bond slots and the plates' members in the new numbering.  Returns 0 or -2. */
+static int renumber_bonds_and_plates(lsm *s) {
   if (s->has.bonds && lsm_rebuild_bonds(s) != 0) return -2;
   if (s->has.plates) {
-    for (int k = 0; k < n; k++) s->particles.plate[k] = -1;
+    for (int k = 0; k < s->n; k++) s->particles.plate[k] = -1;
     for (int p = 0; p < s->plates.count; p++)
       for (int e = s->plates.offset[p]; e < s->plates.offset[p + 1]; e++) {
         s->plates.member[e] = s->particles.internal_index[s->plates.member_user[e]];
         s->particles.plate[s->plates.member[e]] = p;
       }
   }
-  /* 6. pair search: each thread a contiguous range of particles, rows sorted by j, then the
-   *    thread buffers concatenated in thread order (the same list for any thread count) */
+  return 0;
+}
+
+/* Phase 6: the pair search over the sorted cells (cell: each particle's cell, cstart: the cells'
+ * first particles), into the table's j, count, row_offset and i.  Each thread a contiguous range
+ * of particles, rows sorted by j, then the thread buffers concatenated in thread order (the same
+ * list for any thread count).  A pair is tabled when r < (1 + alpha)(R_i + R_j).  Returns 0, or
+ * an error code. */
+static int search_pairs(lsm *s, int t, const grid_t *g, const int64_t *cell, const int64_t *cstart) {
+  const int n = s->n, T = s->threads;
   int32_t *rowcnt = lsm_alloc(sizeof(int32_t) * (size_t)n);
   int64_t *tcount = lsm_alloc(sizeof(int64_t) * (size_t)(T + 1));
   if (!rowcnt || !tcount) return lsm_fail(-2, "out of memory (pair search)");
@@ -343,7 +350,7 @@ int lsm_build(lsm *s, int initial) {
     for (int i = lo; i < hi && buf; i++) {
       if (cell[i] != lastc) { /* particles come in cell order: one stencil per cell */
         lastc = cell[i];
-        nn = cell_stencil(&g, s->box.periodic, lastc, nbr);
+        nn = cell_stencil(g, s->box.periodic, lastc, nbr);
       }
       int64_t row0 = cnt;
       const double ri = s->particles.radius[i];
@@ -388,11 +395,8 @@ int lsm_build(lsm *s, int initial) {
     free(buf);
   }
   free(tcount);
-  free(cell);
-  free(cstart);
   if (err) {
     free(rowcnt);
-    free(carry);
     return lsm_fail(-2, "out of memory (pair list)");
   }
   s->table.row_offset[0] = 0;
@@ -401,44 +405,54 @@ int lsm_build(lsm *s, int initial) {
 #pragma omp parallel for num_threads(T) if(n >= LSM_PAR_MIN) schedule(static)
   for (int i = 0; i < n; i++)
     for (int64_t p = s->table.row_offset[i]; p < s->table.row_offset[i + 1]; p++) s->table.i[p] = i;
-  /* 7. pair attributes: r0, orientation, bond id, friction history */
+  return 0;
+}
+
+/* Phase 7: each tabled pair's r0, dashpot coefficient, orientation, bond id and friction history
+ * (the carried history of the pair when it was a contact, else none).  Returns 0, or an error
+ * code. */
+static int pair_attributes(lsm *s, const carry_t *carry, int64_t ncarry) {
   const int64_t P = s->table.count;
   int64_t *coff = NULL, *cidx = NULL;
   int32_t *chi = NULL;
   if (s->has.friction && carry_index(s, carry, ncarry, &coff, &cidx, &chi) != 0) {
-    free(coff), free(cidx), free(chi), free(carry);
+    free(coff), free(cidx), free(chi);
     return lsm_fail(-2, "out of memory (friction carry)");
   }
-#pragma omp parallel for num_threads(T) if(P >= LSM_PAR_MIN) schedule(static)
+  struct lsm_table *tb = &s->table;
+#pragma omp parallel for num_threads(s->threads) if(P >= LSM_PAR_MIN) schedule(static)
   for (int64_t p = 0; p < P; p++) {
-    int32_t i = s->table.i[p], j = s->table.j[p];
-    s->table.r0[p] = s->particles.radius[i] + s->particles.radius[j];
+    int32_t i = tb->i[p], j = tb->j[p];
+    tb->r0[p] = s->particles.radius[i] + s->particles.radius[j];
     if (s->has.dashpot) { /* the pair pass's expression, once per build instead of every step */
       const double mi = s->particles.m[i], mj = s->particles.m[j], m_eff = mi * mj / (mi + mj);
-      s->table.dashpot_c[p] = (2.0 * s->params.zeta) * sqrt(m_eff * s->params.k_contact);
+      tb->dashpot_c[p] = (2.0 * s->params.zeta) * sqrt(m_eff * s->params.k_contact);
     }
-    s->table.flipped[p] = s->particles.user_index[i] > s->particles.user_index[j];
+    tb->flipped[p] = s->particles.user_index[i] > s->particles.user_index[j];
     int32_t b = -1;
     if (s->has.bonds)
       for (int32_t q = s->slots.first_offset[i]; q < s->slots.first_offset[i + 1]; q++)
         if (s->slots.j[q] == j) b = s->slots.id[q];
-    s->table.bond[p] = b;
+    tb->bond[p] = b;
     if (s->has.friction) {
       const carry_t *h = NULL; /* the pair's carried history, if it was a contact */
       for (int64_t e = coff[i]; e < coff[i + 1]; e++)
         if (chi[e] == j) h = &carry[cidx[e]];
-      for (int a = 0; a < DIM; a++) s->table.history.force[a][p] = h ? h->f[a] : 0.0;
-      s->table.history.sliding[p] = h ? h->sl : 0;
-      s->table.had_contact[p] = h != NULL;
+      for (int a = 0; a < DIM; a++) tb->history.force[a][p] = h ? h->f[a] : 0.0;
+      tb->history.sliding[p] = h ? h->sl : 0;
+      tb->had_contact[p] = h != NULL;
       if (s->has.implicit_friction) {
-        for (int a = 0; a < DIM; a++) s->table.history.slip[a][p] = h ? h->sp[a] : 0.0;
-        s->table.history.stopping[p] = h ? h->stop : 0;
+        for (int a = 0; a < DIM; a++) tb->history.slip[a][p] = h ? h->sp[a] : 0.0;
+        tb->history.stopping[p] = h ? h->stop : 0;
       }
     }
   }
-  free(carry), free(coff), free(cidx), free(chi);
-  if (lsm_candidates(s) != 0) return -2; /* (the whole list: cand.stale = 1 above) */
-  for (int a = 0; a < DIM; a++) memset(s->particles.displacement[a], 0, sizeof(double) * (size_t)n);
+  free(coff), free(cidx), free(chi);
+  return 0;
+}
+
+/* the build's step in the build log */
+static int log_build(lsm *s) {
   if (s->builds.count == s->builds.cap) {
     int64_t cap = s->builds.cap ? 2 * s->builds.cap : 64;
     int64_t *nb = realloc(s->builds.steps, sizeof(int64_t) * (size_t)cap);
@@ -447,6 +461,37 @@ int lsm_build(lsm *s, int initial) {
     s->builds.cap = cap;
   }
   s->builds.steps[s->builds.count++] = s->clock.step;
+  return 0;
+}
+
+/* A neighbour table build at the positions of this step (the current buffer at the initial build,
+ * the next one, which the step is writing, otherwise): the particles re-sorted by cell, the pairs
+ * searched, their attributes and friction history carried over, the candidates made anew, the
+ * displacements zeroed.  Returns 0, or an error code. */
+int lsm_build(lsm *s, int initial) {
+  s->cand.stale = 1; /* (the freed pairs index the old table: the list is remade, even after an error) */
+  s->cand.freed_count = 0;
+  const int t = initial ? s->particles.current : lsm_next(s->particles.current);
+  double t0 = omp_get_wtime();
+  carry_t *carry;
+  int64_t ncarry;
+  int rc = carry_history(s, &carry, &ncarry);
+  grid_t g;
+  int64_t *cell = NULL, *cstart = NULL;
+  int32_t *ord = NULL;
+  if (!rc) rc = sort_by_cell(s, t, &g, &cell, &cstart, &ord);
+  if (!rc) rc = reorder_particles(s, ord, &cell);
+  free(ord);
+  if (!rc) rc = renumber_bonds_and_plates(s);
+  if (!rc) rc = search_pairs(s, t, &g, cell, cstart);
+  free(cell);
+  free(cstart);
+  if (!rc) rc = pair_attributes(s, carry, ncarry);
+  free(carry);
+  if (rc) return rc;
+  if (lsm_candidates(s) != 0) return -2; /* (the whole list: cand.stale = 1 above) */
+  for (int a = 0; a < DIM; a++) memset(s->particles.displacement[a], 0, sizeof(double) * (size_t)s->n);
+  if (log_build(s) != 0) return -2;
   s->timer[LSM_T_NEIGHBOURS] += omp_get_wtime() - t0;
   return 0;
 }
