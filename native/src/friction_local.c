@@ -426,25 +426,21 @@ static double objective(const lprob_t *P, const double *f, const double *u) {
   return 0.5 * q;
 }
 
-/* minimise f.W f/2 + u0.f over |f_c| <= bound_c from the warm start f (m*K, in/out) by the
- * projected Newton method of the reference's solve_bounded: the free block solved exactly, a
- * projected search on q along P(f + alpha d) that puts every contact it takes to its circle into
- * the sliding set, every negative multiplier released at once, 3D directions turned on the
- * circles.  Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters:
- * iterations. */
-LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
-                         int32_t *order_cache, uint8_t *order_known, fcache_t *fc) {
+/* The local solve's scales and warm start: *eps (the compliance added to the free block, 1e-12 of
+ * the mean diagonal of W), *u_scale (max |u0|), *b_max (the largest bound); the elimination order
+ * (w->order); f projected onto the discs, its directions e, u = W f + u0, and the working set: the
+ * warm start's contacts on their circle with lambda >= 0 slide. */
+static void local_start(const lprob_t *P, double *f, lws_t *w, int32_t *order_cache, uint8_t *order_known,
+                        double *eps, double *u_scale, double *b_max) {
   const int m = P->m;
-  *iters = 0;
-  if (m == 0) return 1;
-  double dsum = 0.0, u_scale = 0.0;
+  double dsum = 0.0, us = 0.0;
   for (int c = 0; c < m; c++) {
     const double *B = diag_block(P, c);
     for (int k = 0; k < K; k++) dsum += B ? B[k * K + k] : 0.0;
-    for (int k = 0; k < K; k++) if (fabs(P->u0[c * K + k]) > u_scale) u_scale = fabs(P->u0[c * K + k]);
+    for (int k = 0; k < K; k++) if (fabs(P->u0[c * K + k]) > us) us = fabs(P->u0[c * K + k]);
   }
-  const double eps = 1e-12 * dsum / (double)(m * K);
-  if (!(u_scale > 1e-300)) u_scale = 1e-300;
+  *eps = 1e-12 * dsum / (double)(m * K);
+  *u_scale = us > 1e-300 ? us : 1e-300;
   /* the elimination order depends on the block's graph only, the same in every outer iteration
    * of a solve: computed once per block (order_cache, when given), then copied */
   if (order_cache && *order_known) {
@@ -456,16 +452,17 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
       *order_known = 1;
     }
   }
-  double b_max = 1e-300;
+  double bm = 1e-300;
   for (int c = 0; c < m; c++) {
     double *fc = f + c * K;
     const double b = P->bound[c];
-    if (b > b_max) b_max = b;
+    if (b > bm) bm = b;
     project(fc, b);
     if (b <= 0.0) for (int k = 0; k < K; k++) fc[k] = 0.0;
     const double fn = vnorm(fc);
     for (int k = 0; k < K; k++) w->e[c * K + k] = fn > 0 ? fc[k] / fn : 0.0;
   }
+  *b_max = bm;
   matvec(P, f, w->u);
   for (int c = 0; c < m; c++) { /* the warm start's contacts on their circle with lambda >= 0 slide */
     const double b = P->bound[c], fn = vnorm(f + c * K);
@@ -473,6 +470,205 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
     for (int k = 0; k < K; k++) ue += w->u[c * K + k] * w->e[c * K + k];
     w->st[c] = b <= 0.0 ? ST_ZERO : (fn >= b * (1.0 - 1e-12) && fn > 0 && ue <= 0.0 ? ST_SLIDE : ST_FREE);
   }
+}
+
+/* The LDL^T factors of the free block (the dofs w->nd, with the compliance eps): the block's
+ * cached ones (fc) while its free set is the one they belong to, else factorised (into fc when
+ * given).  Returns them, or NULL out of memory. */
+static sky_t *free_block_factors(const lprob_t *P, lws_t *w, fcache_t *fc, double eps) {
+  const int m = P->m;
+  number_dofs(P, w);
+  sky_t *S = &w->S;
+  int known = 0;
+  if (fc) { /* this block's factors, kept while its free set stays */
+    S = &fc->S;
+    known = fc->valid && fc->m == m;
+    for (int c = 0; known && c < m; c++) known = fc->nd[c] == w->nd[c];
+    if (!known && !fc->nd) {
+      const size_t mk = (size_t)(m + 1) * K;
+      fc->nd = malloc((size_t)m + 1);
+      S->first = malloc(sizeof(int) * mk);
+      S->row = malloc(sizeof(int64_t) * mk);
+      S->D = malloc(sizeof(double) * mk);
+      if (!fc->nd || !S->first || !S->row || !S->D) return NULL;
+    }
+  }
+  if (!known) {
+    if (sky_build(S, P, w->order, w->nd, w->start, NULL, eps, NULL) != 0) return NULL;
+    double maxd = 0.0;
+    for (int R = 0; R < S->n; R++) {
+      double v = S->val[S->row[R] + (R - S->first[R])];
+      if (v > maxd) maxd = v;
+    }
+    sky_factor(S, 1e-15 * maxd);
+    if (fc) {
+      fc->m = m;
+      for (int c = 0; c < m; c++) fc->nd[c] = (uint8_t)w->nd[c];
+      fc->valid = 1;
+    }
+  }
+  return S;
+}
+
+/* The Newton step of the free contacts (ST_FREE, dofs w->nd) from u = W f + u0 (q_now = q(f)):
+ * the free block solved exactly with the compliance eps, then the projected search along
+ * P(f + alpha d); every free contact the path takes to its circle joins the sliding set.
+ * *changed: a partial step, or a contact joined the sliding set.  Returns 0, 1 when q or the
+ * step is not finite (a blow-up under way: f takes the full step, and the solve stops), -1 out
+ * of memory. */
+static int free_block_step(const lprob_t *P, double *f, lws_t *w, fcache_t *fc, double eps, double q_now,
+                           double tol, double b_max, int *changed) {
+  const int m = P->m;
+  sky_t *S = free_block_factors(P, w, fc, eps);
+  if (!S) return -1;
+  for (int c = 0; c < m; c++)
+    if (w->nd[c]) /* the step d of f_F: (W_FF + eps) (f_F + d) = -(u0_F + W_FS f_S), the reference's
+                   * equation for the forces themselves (the compliance acts on f, not on the
+                   * step: a step form, (W_FF + eps) d = -u_F, leaves a slip of eps / W times the
+                   * warm start's, which can exceed the stick test's tol max|u_free| when a
+                   * sliding contact stops) */
+      for (int k = 0; k < K; k++) w->rhs[w->start[c] + k] = -w->u[c * K + k] - eps * f[c * K + k];
+  sky_solve(S, w->rhs);
+  /* the projected search along P(f + alpha d) (reference solve_bounded): the first alpha in
+   * 1, 1/2, .. with q(f(alpha)) <= q(f) + 1e-4 u.(f(alpha) - f); the full step where the
+   * decrease is in q's round-off (at the free minimiser, or along a self-stress direction) */
+  double dmax = 0.0, gd = 0.0;
+  for (int c = 0; c < m; c++) {
+    if (w->st[c] != ST_FREE) continue;
+    for (int k = 0; k < K; k++) {
+      const double dk = w->rhs[w->start[c] + k];
+      w->d[c * K + k] = dk;
+      if (fabs(dk) > dmax) dmax = fabs(dk);
+      gd = gd + w->u[c * K + k] * dk;
+    }
+  }
+  const double q0 = q_now; /* (f and u have not changed since) */
+  if (!isfinite(q0) || !isfinite(gd)) { /* a blow-up under way: the engine's finiteness check reports it */
+    for (int c = 0; c < m; c++)
+      if (w->st[c] == ST_FREE) for (int k = 0; k < K; k++) f[c * K + k] = f[c * K + k] + w->d[c * K + k];
+    return 1;
+  }
+  const int small = dmax <= tol * b_max || fabs(gd) <= 1e-13 * fabs(q0);
+  double alpha = 1.0;
+  for (;;) {
+    double gs = 0.0;
+    for (int c = 0; c < m; c++) {
+      double *tc = w->ftrial + c * K;
+      const double *fc0 = f + c * K;
+      if (w->st[c] != ST_FREE) {
+        for (int k = 0; k < K; k++) tc[k] = fc0[k];
+        continue;
+      }
+      for (int k = 0; k < K; k++) tc[k] = fc0[k] + alpha * w->d[c * K + k];
+      project(tc, P->bound[c]);
+      for (int k = 0; k < K; k++) gs = gs + w->u[c * K + k] * (tc[k] - fc0[k]);
+    }
+    if (small || alpha < 1e-12) break;
+    matvec(P, w->ftrial, w->res);
+    if (objective(P, w->ftrial, w->res) <= q0 + 1e-4 * gs) break;
+    alpha *= 0.5;
+  }
+  *changed = alpha < 1.0; /* a partial step: not yet at the free block's minimiser */
+  for (int c = 0; c < m; c++) {
+    for (int k = 0; k < K; k++) f[c * K + k] = w->ftrial[c * K + k];
+    if (w->st[c] != ST_FREE) continue;
+    const double tn = vnorm(f + c * K);
+    if (tn >= P->bound[c] * (1.0 - 1e-12) && tn > 0) { /* the path took it to its circle: it slides */
+      for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / tn;
+      w->st[c] = ST_SLIDE;
+      *changed = 1;
+    }
+  }
+  return 0;
+}
+
+/* every sliding contact with a negative multiplier lambda = -u.e (below -tol u_scale) back to the
+ * free set, all at once (u = W f + u0); returns how many */
+static int release_negative(const lprob_t *P, lws_t *w, double tol, double u_scale) {
+  int nrel = 0;
+  for (int c = 0; c < P->m; c++) {
+    if (w->st[c] != ST_SLIDE) continue;
+    double lam = 0.0;
+    for (int k = 0; k < K; k++) lam -= w->u[c * K + k] * w->e[c * K + k];
+    if (lam < -tol * u_scale) {
+      w->st[c] = ST_FREE;
+      nrel++;
+    }
+  }
+  return nrel;
+}
+
+/* 3D: the slip directions turned to oppose the slip velocity (u = W f + u0 on entry and on
+ * return).  The Newton turn, kept only as far as q still falls (reference solve_bounded):
+ * searched along f + alpha (f_turn - f), free contacts projected onto their discs, sliding ones
+ * onto their circles, the full turn where its change of q is in q's round-off; where no step
+ * lowers q, each contact to turn moves to its best point on its circle.  Returns 0, or -1 out of
+ * memory. */
+static int turn_step(const lprob_t *P, double *f, lws_t *w, double eps, double tol, double u_scale) {
+  const int m = P->m;
+  double *f_old = w->d;
+  memcpy(f_old, f, sizeof(double) * (size_t)m * K);
+  const double q0 = objective(P, f_old, w->u);
+  if (turn_directions(P, f, w, eps) != 0) return -1;
+  double gd = 0.0;
+  for (int i = 0; i < m * K; i++) gd = gd + w->u[i] * (f[i] - f_old[i]);
+  const int small = fabs(gd) <= 1e-13 * fabs(q0);
+  double alpha = 1.0;
+  for (; alpha >= 1e-12; alpha *= 0.5) {
+    double gs = 0.0;
+    for (int c = 0; c < m; c++) {
+      double *tc = w->ftrial + c * K;
+      for (int k = 0; k < K; k++) tc[k] = f_old[c * K + k] + alpha * (f[c * K + k] - f_old[c * K + k]);
+      if (w->st[c] == ST_SLIDE) {
+        const double tn = vnorm(tc);
+        for (int k = 0; k < K; k++) tc[k] = tc[k] * (P->bound[c] / (tn > 0 ? tn : 1.0));
+      } else {
+        project(tc, P->bound[c] > 0.0 ? P->bound[c] : 0.0);
+      }
+      for (int k = 0; k < K; k++) gs = gs + w->u[c * K + k] * (tc[k] - f_old[c * K + k]);
+    }
+    if (small) break;
+    matvec(P, w->ftrial, w->res);
+    if (objective(P, w->ftrial, w->res) <= q0 + 1e-4 * gs) break;
+  }
+  if (alpha >= 1e-12) {
+    memcpy(f, w->ftrial, sizeof(double) * (size_t)m * K);
+  } else { /* each contact to turn, one after the other, to its best point on its circle */
+    memcpy(f, f_old, sizeof(double) * (size_t)m * K); /* (w->u is still W f_old + u0) */
+    turn_on_circles(P, f, w, tol, u_scale);
+  }
+  for (int c = 0; c < m; c++)
+    if (w->st[c] == ST_SLIDE) {
+      double fn = vnorm(f + c * K);
+      for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / (fn > 0 ? fn : 1.0);
+    }
+  matvec(P, f, w->u);
+  return 0;
+}
+
+/* 3D: some sliding contact's slip no longer opposes its force direction (and the natural residual
+ * says the solve is not done: a direction that round-off sets, at a slip near the tolerance, no
+ * turn improves); u = W f + u0 on return */
+static int wants_turn(const lprob_t *P, const double *f, const lws_t *w, double tol, double u_scale, double b_max) {
+  if (!(K > 1 && natural_residual(P, f, w->u) > tol * b_max)) return 0;
+  int turn = 0;
+  for (int c = 0; c < P->m && !turn; c++) turn = needs_turn(w, c, tol, u_scale);
+  return turn;
+}
+
+/* minimise f.W f/2 + u0.f over |f_c| <= bound_c from the warm start f (m*K, in/out) by the
+ * projected Newton method of the reference's solve_bounded: the free block solved exactly, a
+ * projected search on q along P(f + alpha d) that puts every contact it takes to its circle into
+ * the sliding set, every negative multiplier released at once, 3D directions turned on the
+ * circles.  Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters:
+ * iterations. */
+LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
+                                 int32_t *order_cache, uint8_t *order_known, fcache_t *fc) {
+  const int m = P->m;
+  *iters = 0;
+  if (m == 0) return 1;
+  double eps, u_scale, b_max;
+  local_start(P, f, w, order_cache, order_known, &eps, &u_scale, &b_max);
   double q_best = INFINITY;
   int stalled = 0, it = 1;
   for (; it <= maxit; it++) {
@@ -488,156 +684,15 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
       nfree += w->st[c] == ST_FREE;
     }
     if (nfree) { /* the free block, exactly (with the compliance eps), from u = W f + u0 */
-      number_dofs(P, w);
-      sky_t *S = &w->S;
-      int known = 0;
-      if (fc) { /* this block's factors, kept while its free set stays */
-        S = &fc->S;
-        known = fc->valid && fc->m == m;
-        for (int c = 0; known && c < m; c++) known = fc->nd[c] == w->nd[c];
-        if (!known && !fc->nd) {
-          const size_t mk = (size_t)(m + 1) * K;
-          fc->nd = malloc((size_t)m + 1);
-          S->first = malloc(sizeof(int) * mk);
-          S->row = malloc(sizeof(int64_t) * mk);
-          S->D = malloc(sizeof(double) * mk);
-          if (!fc->nd || !S->first || !S->row || !S->D) return -1;
-        }
-      }
-      if (!known) {
-        if (sky_build(S, P, w->order, w->nd, w->start, NULL, eps, NULL) != 0) return -1;
-        double maxd = 0.0;
-        for (int R = 0; R < S->n; R++) {
-          double v = S->val[S->row[R] + (R - S->first[R])];
-          if (v > maxd) maxd = v;
-        }
-        sky_factor(S, 1e-15 * maxd);
-        if (fc) {
-          fc->m = m;
-          for (int c = 0; c < m; c++) fc->nd[c] = (uint8_t)w->nd[c];
-          fc->valid = 1;
-        }
-      }
-      for (int c = 0; c < m; c++)
-        if (w->nd[c]) /* the step d of f_F: (W_FF + eps) (f_F + d) = -(u0_F + W_FS f_S), the reference's
-                       * equation for the forces themselves (the compliance acts on f, not on the
-                       * step: a step form, (W_FF + eps) d = -u_F, leaves a slip of eps / W times the
-                       * warm start's, which can exceed the stick test's tol max|u_free| when a
-                       * sliding contact stops) */
-          for (int k = 0; k < K; k++) w->rhs[w->start[c] + k] = -w->u[c * K + k] - eps * f[c * K + k];
-      sky_solve(S, w->rhs);
-      /* the projected search along P(f + alpha d) (reference solve_bounded): the first alpha in
-       * 1, 1/2, .. with q(f(alpha)) <= q(f) + 1e-4 u.(f(alpha) - f); the full step where the
-       * decrease is in q's round-off (at the free minimiser, or along a self-stress direction) */
-      double dmax = 0.0, gd = 0.0;
-      for (int c = 0; c < m; c++) {
-        if (w->st[c] != ST_FREE) continue;
-        for (int k = 0; k < K; k++) {
-          const double dk = w->rhs[w->start[c] + k];
-          w->d[c * K + k] = dk;
-          if (fabs(dk) > dmax) dmax = fabs(dk);
-          gd = gd + w->u[c * K + k] * dk;
-        }
-      }
-      const double q0 = q_now; /* (f and u have not changed since) */
-      if (!isfinite(q0) || !isfinite(gd)) { /* a blow-up under way: the engine's finiteness check reports it */
-        for (int c = 0; c < m; c++)
-          if (w->st[c] == ST_FREE) for (int k = 0; k < K; k++) f[c * K + k] = f[c * K + k] + w->d[c * K + k];
-        return 0;
-      }
-      const int small = dmax <= tol * b_max || fabs(gd) <= 1e-13 * fabs(q0);
-      double alpha = 1.0;
-      for (;;) {
-        double gs = 0.0;
-        for (int c = 0; c < m; c++) {
-          double *tc = w->ftrial + c * K;
-          const double *fc0 = f + c * K;
-          if (w->st[c] != ST_FREE) {
-            for (int k = 0; k < K; k++) tc[k] = fc0[k];
-            continue;
-          }
-          for (int k = 0; k < K; k++) tc[k] = fc0[k] + alpha * w->d[c * K + k];
-          project(tc, P->bound[c]);
-          for (int k = 0; k < K; k++) gs = gs + w->u[c * K + k] * (tc[k] - fc0[k]);
-        }
-        if (small || alpha < 1e-12) break;
-        matvec(P, w->ftrial, w->res);
-        if (objective(P, w->ftrial, w->res) <= q0 + 1e-4 * gs) break;
-        alpha *= 0.5;
-      }
-      changed = alpha < 1.0; /* a partial step: not yet at the free block's minimiser */
-      for (int c = 0; c < m; c++) {
-        for (int k = 0; k < K; k++) f[c * K + k] = w->ftrial[c * K + k];
-        if (w->st[c] != ST_FREE) continue;
-        const double tn = vnorm(f + c * K);
-        if (tn >= P->bound[c] * (1.0 - 1e-12) && tn > 0) { /* the path took it to its circle: it slides */
-          for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / tn;
-          w->st[c] = ST_SLIDE;
-          changed = 1;
-        }
-      }
+      const int rc = free_block_step(P, f, w, fc, eps, q_now, tol, b_max, &changed);
+      if (rc < 0) return -1;
+      if (rc > 0) return 0;
     }
     matvec(P, f, w->u);
-    int nrel = 0;
-    for (int c = 0; c < m; c++) { /* every negative multiplier released at once */
-      if (w->st[c] != ST_SLIDE) continue;
-      double lam = 0.0;
-      for (int k = 0; k < K; k++) lam -= w->u[c * K + k] * w->e[c * K + k];
-      if (lam < -tol * u_scale) {
-        w->st[c] = ST_FREE;
-        nrel++;
-      }
-    }
-    if (nrel || changed) continue;
-    /* 3D: turn the slip directions to oppose the slip velocity, unless the natural residual says
-     * it is done (a direction that round-off sets, at a slip near the tolerance, no turn improves) */
-    if (K > 1 && natural_residual(P, f, w->u) > tol * b_max) {
-      int turn = 0;
-      for (int c = 0; c < m && !turn; c++) turn = needs_turn(w, c, tol, u_scale);
-      if (turn) {
-        /* the Newton turn, kept only as far as q still falls (reference solve_bounded): searched
-         * along f + alpha (f_turn - f), free contacts projected onto their discs, sliding ones onto
-         * their circles, the full turn where its change of q is in q's round-off; where no step
-         * lowers q, each contact to turn moves to its best point on its circle */
-        double *f_old = w->d;
-        memcpy(f_old, f, sizeof(double) * (size_t)m * K);
-        const double q0 = objective(P, f_old, w->u);
-        if (turn_directions(P, f, w, eps) != 0) return -1;
-        double gd = 0.0;
-        for (int i = 0; i < m * K; i++) gd = gd + w->u[i] * (f[i] - f_old[i]);
-        const int small = fabs(gd) <= 1e-13 * fabs(q0);
-        double alpha = 1.0;
-        for (; alpha >= 1e-12; alpha *= 0.5) {
-          double gs = 0.0;
-          for (int c = 0; c < m; c++) {
-            double *tc = w->ftrial + c * K;
-            for (int k = 0; k < K; k++) tc[k] = f_old[c * K + k] + alpha * (f[c * K + k] - f_old[c * K + k]);
-            if (w->st[c] == ST_SLIDE) {
-              const double tn = vnorm(tc);
-              for (int k = 0; k < K; k++) tc[k] = tc[k] * (P->bound[c] / (tn > 0 ? tn : 1.0));
-            } else {
-              project(tc, P->bound[c] > 0.0 ? P->bound[c] : 0.0);
-            }
-            for (int k = 0; k < K; k++) gs = gs + w->u[c * K + k] * (tc[k] - f_old[c * K + k]);
-          }
-          if (small) break;
-          matvec(P, w->ftrial, w->res);
-          if (objective(P, w->ftrial, w->res) <= q0 + 1e-4 * gs) break;
-        }
-        if (alpha >= 1e-12) {
-          memcpy(f, w->ftrial, sizeof(double) * (size_t)m * K);
-        } else { /* each contact to turn, one after the other, to its best point on its circle */
-          memcpy(f, f_old, sizeof(double) * (size_t)m * K); /* (w->u is still W f_old + u0) */
-          turn_on_circles(P, f, w, tol, u_scale);
-        }
-        for (int c = 0; c < m; c++)
-          if (w->st[c] == ST_SLIDE) {
-            double fn = vnorm(f + c * K);
-            for (int k = 0; k < K; k++) w->e[c * K + k] = f[c * K + k] / (fn > 0 ? fn : 1.0);
-          }
-        matvec(P, f, w->u);
-        continue;
-      }
+    if (release_negative(P, w, tol, u_scale) || changed) continue;
+    if (wants_turn(P, f, w, tol, u_scale, b_max)) {
+      if (turn_step(P, f, w, eps, tol, u_scale) != 0) return -1;
+      continue;
     }
     return 1;
   }
