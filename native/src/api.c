@@ -307,7 +307,7 @@ void lsm_free(lsm *s) {
   struct lsm_plates *pl = &s->plates;
   free(pl->offset), free(pl->member), free(pl->member_user), free(pl->velocity_driven), free(pl->drive);
   free(pl->mass), free(pl->velocity), free(pl->velocity_saved), free(pl->velocity_kick);
-  struct lsm_bonds *bo = &s->bonds;
+  struct lsm_bond_set *bo = &s->bonds;
   free(bo->user_i), free(bo->user_j), free(bo->r0), free(bo->r_break), free(bo->alive), free(bo->broken_at);
   struct lsm_bond_slots *sl = &s->slots;
   free(sl->i), free(sl->j), free(sl->id), free(sl->r0), free(sl->r_break), free(sl->force), free(sl->overstretched);
@@ -318,7 +318,7 @@ void lsm_free(lsm *s) {
   struct lsm_table *tb = &s->table;
   free(tb->row_offset), free(tb->i), free(tb->j), free(tb->bond), free(tb->r0), free(tb->dashpot_c), free(tb->flipped);
   free(tb->history.sliding), free(tb->history.stopping), free(tb->had_contact);
-  struct lsm_candidates *ca = &s->cand;
+  struct lsm_candidate_list *ca = &s->cand;
   free(ca->pair), free(ca->record), free(ca->normal_force), free(ca->touching), free(ca->incidence_touching);
   free(ca->second_slot), free(ca->first_offset), free(ca->incidence_offset), free(ca->incidence), free(ca->freed);
   free(ca->source_offset), free(ca->source_block);

@@ -147,7 +147,7 @@ struct lsm_plates {
 };
 
 /* The bonds as given, by user bond id, and their fate. */
-struct lsm_bonds {
+struct lsm_bond_set {
   int count;
   int32_t *user_i, *user_j;    /* the bonded particles (user indices) */
   double *r0, *r_break;        /* equilibrium length, breaking length (may be inf) */
@@ -205,7 +205,7 @@ struct lsm_table {
 };
 
 /* The candidates: table pairs not joined by an intact bond (compact, sorted by pair index). */
-struct lsm_candidates {
+struct lsm_candidate_list {
   int64_t count, cap;
   int32_t *pair;               /* the table pair of each candidate */
   /* each candidate's forces in one record of record_size doubles (the pair pass writes them, the
@@ -305,11 +305,11 @@ struct lsm {
   struct lsm_pending_drift pending_drift;
   struct lsm_walls walls;
   struct lsm_plates plates;
-  struct lsm_bonds bonds;
+  struct lsm_bond_set bonds;
   struct lsm_bond_slots slots;
   struct lsm_fused_blocks fused;
   struct lsm_table table;
-  struct lsm_candidates cand;
+  struct lsm_candidate_list cand;
   struct lsm_near_list near;
   struct lsm_work work;
   struct lsm_clock clock;

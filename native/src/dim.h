@@ -4,6 +4,7 @@
  * plain name (lsm_build); the tables below give that name the symbol of its dimension, lsm_build_d2
  * in the 2D objects and lsm_build_d3 in the 3D ones, which api.c calls (core.h declares those).
  * A kernel missing from the tables fails the link: the 2D and 3D objects would both define it.
+ * (The names are macros in the kernel sources: no other identifier there may be spelled like one.)
  * Included by every kernel source and kernel header, never by api.c. */
 #ifndef LSM_DIM_H
 #define LSM_DIM_H

@@ -343,34 +343,20 @@ static void reset_pair_history(lsm *s, int32_t p) {
   s->table.had_contact[p] = 0;
 }
 
-#define TRY(expr) do { if (!(expr)) { rc = lsm_fail(-2, "out of memory (implicit friction)"); goto done; } } while (0)
-
-/* F[t] holds every force but friction (and plates.velocity_kick the plates' free velocities); adds the
- * friction forces to F[t], books heat, stores the contact history */
-int lsm_implicit_pass(lsm *s, int t, double dt) {
-  const int n = s->n, nw = s->walls.count;
-  const double h = lsm_impulse_interval(s, dt);
-  int rc = 0;
-  sys_t y;
-  memset(&y, 0, sizeof y);
-  blocks_t B;
-  memset(&B, 0, sizeof B);
-  double *vfree = NULL, *im = NULL, *heat_c = NULL, *force = NULL;
-  int64_t *qoff = NULL;
-  uint8_t *stuck = NULL, *stopping = NULL;
-  cellkey_t *keys = NULL;
-  /* 1. the contacts: touching pairs (not both in plates) in candidate order, then touching walls;
-   * counted per fixed block of candidates, then filled from each block's offset (in parallel) */
-  const int64_t nqb = lsm_nblocks(s->cand.count);
-  TRY(qoff = calloc((size_t)nqb + 1, sizeof(int64_t)));
-#pragma omp parallel for num_threads(s->threads) if(s->cand.count >= FR_PAR_MIN) schedule(static)
+/* Phase 1: the contacts are the touching pairs (not both in plates) in candidate order, then the
+ * touching walls.  Counted per fixed block of candidates (qoff[blk + 1]: block blk's count, made
+ * into offsets; in parallel), their friction records cleared and the history of the pairs that
+ * are not contacts dropped.  Returns the number of contacts. */
+static int64_t count_contacts(lsm *s, int64_t *qoff, int64_t nqb) {
+  struct lsm_candidate_list *ca = &s->cand;
+#pragma omp parallel for num_threads(s->threads) if(ca->count >= FR_PAR_MIN) schedule(static)
   for (int64_t blk = 0; blk < nqb; blk++) {
-    const int64_t q1 = (blk + 1) * LSM_BLK < s->cand.count ? (blk + 1) * LSM_BLK : s->cand.count;
+    const int64_t q1 = (blk + 1) * LSM_BLK < ca->count ? (blk + 1) * LSM_BLK : ca->count;
     int64_t cnt = 0;
     for (int64_t q = blk * LSM_BLK; q < q1; q++) {
-      const int32_t p = s->cand.pair[q];
-      for (int a = 0; a < DIM; a++) s->cand.record[q * s->cand.record_size + s->cand.record_friction + a] = 0.0;
-      if (!s->cand.touching[q] ||
+      const int32_t p = ca->pair[q];
+      for (int a = 0; a < DIM; a++) ca->record[q * ca->record_size + ca->record_friction + a] = 0.0;
+      if (!ca->touching[q] ||
           (s->has.plates && s->particles.plate[s->table.i[p]] >= 0 && s->particles.plate[s->table.j[p]] >= 0)) {
         if (s->table.had_contact[p]) reset_pair_history(s, p);
         continue;
@@ -381,73 +367,157 @@ int lsm_implicit_pass(lsm *s, int t, double dt) {
   }
   for (int64_t blk = 0; blk < nqb; blk++) qoff[blk + 1] += qoff[blk];
   int64_t C = qoff[nqb];
-  if (nw)
-    for (int64_t hw = 0; hw < (int64_t)n * nw; hw++) C += s->walls.touching[hw];
-  y.C = C;
-  TRY(y.a = malloc(sizeof(int32_t) * (size_t)(C + 1)));
-  TRY(y.b = malloc(sizeof(int32_t) * (size_t)(C + 1)));
-  TRY(y.hist = malloc(sizeof(int64_t) * (size_t)(C + 1)));
-  TRY(y.q = malloc(sizeof(int32_t) * (size_t)(C + 1)));
-  TRY(y.T = malloc(sizeof(double) * (size_t)(C + 1) * DIM * K));
-  TRY(y.centre = malloc(sizeof(double) * (size_t)(C + 1) * DIM));
-  TRY(y.N = malloc(sizeof(double) * (size_t)(C + 1)));
-  TRY(y.mu = malloc(sizeof(double) * (size_t)(C + 1)));
-  TRY(y.bound = malloc(sizeof(double) * (size_t)(C + 1)));
-  TRY(y.sl0 = malloc((size_t)(C + 1)));
-  TRY(y.stop0 = malloc((size_t)(C + 1)));
-  TRY(y.ufree = malloc(sizeof(double) * (size_t)(C + 1) * K));
-  TRY(y.udrift = malloc(sizeof(double) * (size_t)(C + 1) * K));
-  TRY(y.f = malloc(sizeof(double) * (size_t)(C + 1) * K));
-  TRY(y.slip0 = malloc(sizeof(double) * (size_t)(C + 1) * K));
-  TRY(y.u = malloc(sizeof(double) * (size_t)(C + 1) * K));
-  TRY(vfree = malloc(sizeof(double) * (size_t)n * DIM));
-  TRY(im = malloc(sizeof(double) * (size_t)n * DIM));
-  TRY(y.ioff = calloc((size_t)n + 1, sizeof(int64_t)));
-  TRY(y.ic = malloc(sizeof(int32_t) * (size_t)(2 * C + 1)));
-  TRY(y.W.off = malloc(sizeof(int64_t) * (size_t)(C + 1)));
-  TRY(y.W.len = malloc(sizeof(int32_t) * (size_t)(C + 1)));
-  TRY(y.W.dia = malloc(sizeof(int64_t) * (size_t)(C + 1)));
-  TRY(keys = malloc(sizeof(cellkey_t) * (size_t)(C + 1)));
-  y.W.m = (int)C;
-  /* 2.-4. one parallel region, phases between spin barriers (see the thread team's comment):
-   * the contacts (pairs from each candidate block's offset; walls) and free velocities; each
-   * contact's geometry, warm start and history; (thread 0) the particle incidence and W's row
-   * offsets, (the last thread) the solve's blocks (lsm_fr_blocks_sort); W's block rows; the blocks'
-   * overlap layers (lsm_fr_blocks_extend) */
+  const int64_t nwc = (int64_t)s->n * s->walls.count;
+  for (int64_t hw = 0; hw < nwc; hw++) C += s->walls.touching[hw];
+  return C;
+}
+
+/* the per-contact arrays of y for C contacts and its incidence over n particles; 0, or -1 out of
+ * memory (what was allocated is freed by sys_free) */
+static int sys_alloc(sys_t *y, int64_t C, int n) {
+  const size_t c1 = (size_t)(C + 1);
+  y->C = C;
+  y->W.m = (int)C;
+  y->a = malloc(sizeof(int32_t) * c1), y->b = malloc(sizeof(int32_t) * c1);
+  y->hist = malloc(sizeof(int64_t) * c1), y->q = malloc(sizeof(int32_t) * c1);
+  y->T = malloc(sizeof(double) * c1 * DIM * K), y->centre = malloc(sizeof(double) * c1 * DIM);
+  y->N = malloc(sizeof(double) * c1), y->mu = malloc(sizeof(double) * c1), y->bound = malloc(sizeof(double) * c1);
+  y->sl0 = malloc(c1), y->stop0 = malloc(c1);
+  y->ufree = malloc(sizeof(double) * c1 * K), y->udrift = malloc(sizeof(double) * c1 * K);
+  y->f = malloc(sizeof(double) * c1 * K), y->slip0 = malloc(sizeof(double) * c1 * K);
+  y->u = malloc(sizeof(double) * c1 * K);
+  y->ioff = calloc((size_t)n + 1, sizeof(int64_t)), y->ic = malloc(sizeof(int32_t) * (size_t)(2 * C + 1));
+  y->W.off = malloc(sizeof(int64_t) * c1), y->W.len = malloc(sizeof(int32_t) * c1);
+  y->W.dia = malloc(sizeof(int64_t) * c1);
+  return y->a && y->b && y->hist && y->q && y->T && y->centre && y->N && y->mu && y->bound && y->sl0 && y->stop0 &&
+                 y->ufree && y->udrift && y->f && y->slip0 && y->u && y->ioff && y->ic && y->W.off && y->W.len &&
+                 y->W.dia
+             ? 0
+             : -1;
+}
+
+/* Phases 2-4, one parallel region, phases between spin barriers (see the thread team's comment,
+ * friction_schwarz.c): the contacts (pairs from each candidate block's offset qoff; walls) and
+ * the free velocities (vfree) and inverse masses (im); each contact's geometry, warm start and
+ * history and its block key; (thread 0) the particle incidence and W's row offsets, (the last
+ * thread) the solve's blocks (lsm_fr_blocks_sort); W's block rows; the blocks' overlap layers
+ * (lsm_fr_blocks_extend, then lsm_fr_blocks_join).  Returns 0, -1 out of memory for W, -2 out
+ * of memory for the blocks. */
+static int build_system(lsm *s, int t, double h, sys_t *y, blocks_t *B, const int64_t *qoff, int64_t nqb,
+                        double *vfree, double *im, cellkey_t *keys) {
+  const int n = s->n, nw = s->walls.count;
+  const int64_t C = y->C;
   int wfail = 0, bfail = 0;
-  {
-    lsm_barrier bar;
+  lsm_barrier bar;
 #pragma omp parallel num_threads(s->threads) if(s->cand.count >= FR_PAR_MIN || n >= LSM_PAR_MIN)
-    {
-      const int th = omp_get_thread_num(), T = omp_get_num_threads();
+  {
+    const int th = omp_get_thread_num(), T = omp_get_num_threads();
 #pragma omp single
-      lsm_barrier_init(&bar, T); /* (the implicit barrier after single) */
-      int sense = 0;
-      for (int64_t blk = nqb * th / T; blk < nqb * (th + 1) / T; blk++) fill_pairs(s, &y, blk, qoff[blk]);
-      if (th == T - 1 && nw) fill_walls(s, &y, qoff[nqb]);
-      for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++)
-        free_velocity(s, t, h, i, vfree, im);
-      lsm_barrier_wait(&bar, &sense);
-      for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) {
-        contact_geometry(s, &y, t, vfree, c);
-        lsm_fr_block_key(s, &y, c, &keys[c]);
-      }
-      lsm_barrier_wait(&bar, &sense); /* every key is in */
-      /* (with two threads or more these two run side by side) */
-      if (th == 0) wfail = incidence(&y, n);
-      if (th == T - 1 && C > 0 && lsm_fr_blocks_sort(s, &y, keys, &B) != 0) bfail = 1;
-      lsm_barrier_wait(&bar, &sense);
-      if (!wfail)
-        for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) w_row(&y, im, h, c);
-      if (!wfail && !bfail && C > 0) {
-        lsm_barrier_wait(&bar, &sense); /* W's graph is complete */
-        lsm_fr_blocks_extend(s, &y, &B, &bfail); /* (ends with the worksharing loop's barrier) */
-      }
+    lsm_barrier_init(&bar, T); /* (the implicit barrier after single) */
+    int sense = 0;
+    for (int64_t blk = nqb * th / T; blk < nqb * (th + 1) / T; blk++) fill_pairs(s, y, blk, qoff[blk]);
+    if (th == T - 1 && nw) fill_walls(s, y, qoff[nqb]);
+    for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++)
+      free_velocity(s, t, h, i, vfree, im);
+    lsm_barrier_wait(&bar, &sense);
+    for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) {
+      contact_geometry(s, y, t, vfree, c);
+      lsm_fr_block_key(s, y, c, &keys[c]);
+    }
+    lsm_barrier_wait(&bar, &sense); /* every key is in */
+    /* (with two threads or more these two run side by side) */
+    if (th == 0) wfail = incidence(y, n);
+    if (th == T - 1 && C > 0 && lsm_fr_blocks_sort(s, y, keys, B) != 0) bfail = 1;
+    lsm_barrier_wait(&bar, &sense);
+    if (!wfail)
+      for (int64_t c = C * th / T; c < C * (th + 1) / T; c++) w_row(y, im, h, c);
+    if (!wfail && !bfail && C > 0) {
+      lsm_barrier_wait(&bar, &sense); /* W's graph is complete */
+      lsm_fr_blocks_extend(s, y, B, &bfail); /* (ends with the worksharing loop's barrier) */
     }
   }
-  TRY(!wfail);
-  if (!bfail && C > 0) bfail = lsm_fr_blocks_join(&B) != 0;
-  if (bfail) { rc = lsm_fail(-2, "out of memory (implicit friction blocks)"); goto done; }
+  if (wfail) return -1;
+  if (!bfail && C > 0) bfail = lsm_fr_blocks_join(B) != 0;
+  return bfail ? -2 : 0;
+}
+
+/* Phase 6, one parallel region: per fixed block of contacts (ncb of them) the forces in the
+ * global frame (force), heat (heat_c) and history with the block's sums into part; then per
+ * particle the forces into F[t] and the heat into heat_next */
+static void apply_solution(lsm *s, int t, double h, const sys_t *y, const uint8_t *stuck, const uint8_t *stopping,
+                           double *force, double *heat_c, double *part, int64_t ncb) {
+  const int n = s->n;
+  lsm_barrier bar;
+#pragma omp parallel num_threads(s->threads) if(y->C >= FR_PAR_MIN || n >= LSM_PAR_MIN)
+  {
+    const int th = omp_get_thread_num(), T = omp_get_num_threads();
+#pragma omp single
+    lsm_barrier_init(&bar, T); /* (the implicit barrier after single) */
+    int sense = 0;
+    for (int64_t blk = ncb * th / T; blk < ncb * (th + 1) / T; blk++)
+      write_back(s, y, stuck, stopping, h, force, heat_c, blk, part + blk * LSM_NPART);
+    lsm_barrier_wait(&bar, &sense); /* every force is in */
+    for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++)
+      apply_friction(s, y, t, force, heat_c, i);
+  }
+}
+
+/* the solve booked: the blocks' sums (in block order) into the ledger, counts and statistics */
+static void book_solve(lsm *s, const double *part, int64_t ncb, int64_t C, int64_t iters, int ok, int64_t lu,
+                       int64_t newton) {
+  double heat = 0.0, res = 0.0, bmax = 0.0;
+  int64_t nsl = 0, wsl = 0, wcn = 0;
+  for (int64_t blk = 0; blk < ncb; blk++) {
+    const double *pp = part + blk * LSM_NPART;
+    heat += pp[0], nsl += (int64_t)pp[1], wsl += (int64_t)pp[2], wcn += (int64_t)pp[3];
+    if (pp[4] > res) res = pp[4];
+    if (pp[5] > bmax) bmax = pp[5];
+  }
+  struct lsm_solver_stats *st = &s->solver_stats;
+  st->last_residual = bmax > 0.0 ? res / bmax : 0.0;
+  st->last_iterations = iters;
+  s->ledger.heat += heat;
+  s->counts.sliding = nsl;
+  st->pair_contacts = C - wcn;
+  s->counts.wall_sliding = wsl;
+  s->counts.wall_contacts = wcn;
+  s->energy.friction = 0.0;
+  st->solves += 1;
+  st->iterations += iters;
+  if (iters > st->max_iterations) st->max_iterations = iters;
+  st->unconverged += !ok;
+  st->local_unconverged += lu;
+  st->newton_iterations += newton;
+}
+
+#define TRY(expr) do { if (!(expr)) { rc = lsm_fail(-2, "out of memory (implicit friction)"); goto done; } } while (0)
+
+/* F[t] holds every force but friction (and plates.velocity_kick the plates' free velocities);
+ * adds the friction forces to F[t], books heat, stores the contact history */
+int lsm_implicit_pass(lsm *s, int t, double dt) {
+  const int n = s->n;
+  const double h = lsm_impulse_interval(s, dt);
+  int rc = 0;
+  sys_t y;
+  memset(&y, 0, sizeof y);
+  blocks_t B;
+  memset(&B, 0, sizeof B);
+  double *vfree = NULL, *im = NULL, *heat_c = NULL, *force = NULL;
+  int64_t *qoff = NULL;
+  uint8_t *stuck = NULL, *stopping = NULL;
+  cellkey_t *keys = NULL;
+  /* 1. the contacts */
+  const int64_t nqb = lsm_nblocks(s->cand.count);
+  TRY(qoff = calloc((size_t)nqb + 1, sizeof(int64_t)));
+  const int64_t C = count_contacts(s, qoff, nqb);
+  TRY(sys_alloc(&y, C, n) == 0);
+  TRY(vfree = malloc(sizeof(double) * (size_t)n * DIM));
+  TRY(im = malloc(sizeof(double) * (size_t)n * DIM));
+  TRY(keys = malloc(sizeof(cellkey_t) * (size_t)(C + 1)));
+  /* 2.-4. the system: contacts, W, the blocks */
+  const int built = build_system(s, t, h, &y, &B, qoff, nqb, vfree, im, keys);
+  TRY(built != -1);
+  if (built == -2) { rc = lsm_fail(-2, "out of memory (implicit friction blocks)"); goto done; }
   /* 5. the solve */
   TRY(stuck = malloc((size_t)C + 1));
   TRY(stopping = malloc((size_t)C + 1));
@@ -459,51 +529,14 @@ int lsm_implicit_pass(lsm *s, int t, double dt) {
     if (B.nblk <= 1) iters = newton; /* one block: count Newton iterations, as the reference's global solve */
     /* (lsm_fr_coulomb_loop leaves y.u = W f + u_free: the slips of the next drift) */
   }
-  /* 6. forces, heat, history */
+  /* 6. forces, heat, history: per fixed block of contacts, the block sums added in block order */
   TRY(heat_c = malloc(sizeof(double) * (size_t)(C + 1)));
   TRY(force = malloc(sizeof(double) * (size_t)(C + 1) * DIM));
-  /* per fixed block of contacts, the block sums added in block order; then per particle; one
-   * parallel region */
   const int64_t ncb = lsm_nblocks(C);
   double *part;
   TRY(part = lsm_partials(s, ncb));
-  {
-    lsm_barrier bar;
-#pragma omp parallel num_threads(s->threads) if(C >= FR_PAR_MIN || n >= LSM_PAR_MIN)
-    {
-      const int th = omp_get_thread_num(), T = omp_get_num_threads();
-#pragma omp single
-      lsm_barrier_init(&bar, T); /* (the implicit barrier after single) */
-      int sense = 0;
-      for (int64_t blk = ncb * th / T; blk < ncb * (th + 1) / T; blk++)
-        write_back(s, &y, stuck, stopping, h, force, heat_c, blk, part + blk * LSM_NPART);
-      lsm_barrier_wait(&bar, &sense); /* every force is in */
-      for (int i = (int)((int64_t)n * th / T); i < (int)((int64_t)n * (th + 1) / T); i++)
-        apply_friction(s, &y, t, force, heat_c, i);
-    }
-  }
-  double heat = 0.0, res = 0.0, bmax = 0.0;
-  int64_t nsl = 0, wsl = 0, wcn = 0;
-  for (int64_t blk = 0; blk < ncb; blk++) {
-    const double *pp = part + blk * LSM_NPART;
-    heat += pp[0], nsl += (int64_t)pp[1], wsl += (int64_t)pp[2], wcn += (int64_t)pp[3];
-    if (pp[4] > res) res = pp[4];
-    if (pp[5] > bmax) bmax = pp[5];
-  }
-  s->solver_stats.last_residual = bmax > 0.0 ? res / bmax : 0.0;
-  s->solver_stats.last_iterations = iters;
-  s->ledger.heat += heat;
-  s->counts.sliding = nsl;
-  s->solver_stats.pair_contacts = C - wcn;
-  s->counts.wall_sliding = wsl;
-  s->counts.wall_contacts = wcn;
-  s->energy.friction = 0.0;
-  s->solver_stats.solves += 1;
-  s->solver_stats.iterations += iters;
-  if (iters > s->solver_stats.max_iterations) s->solver_stats.max_iterations = iters;
-  s->solver_stats.unconverged += !ok;
-  s->solver_stats.local_unconverged += lu;
-  s->solver_stats.newton_iterations += newton;
+  apply_solution(s, t, h, &y, stuck, stopping, force, heat_c, part, ncb);
+  book_solve(s, part, ncb, C, iters, ok, lu, newton);
 done:
   sys_free(&y);
   lsm_fr_blocks_free(&B);
