@@ -32,7 +32,9 @@ def project_discs(f: np.ndarray, bound: np.ndarray) -> np.ndarray:
     return f * scale[:, None]
 
 
-STALL = 5  # iterations without a decrease of q beyond round-off before solve_bounded hands over to PGS
+STALL = 5  # iterations without a decrease of q beyond round-off before solve_bounded calls the barrier solve
+CROSSOVER = 1e-5  # the barrier solve's tolerance (natural residual over max bound) before Newton resumes
+SWITCH = 20  # 3D: projected Newton iterations after which the barrier solve takes over as on a stall
 
 
 def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sliding0=None):
@@ -58,8 +60,14 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
     ratio-test active set, which stopped each step at the first circle it met and moved the whole
     overshoot into S at once: on shear events of examples/gouge2d_shear.toml it cycled and then
     took 25-2500 iterations a solve where this takes 4-25.)  When q stops falling by more than
-    its round-off for ``STALL`` iterations (seen on 3D gouge, where the rest of the error lies
-    along directions q cannot resolve), or at the cap, projected Gauss-Seidel finishes.
+    its round-off for ``STALL`` iterations (seen on 3D gouge, where the directions of many sliding
+    contacts must turn together), the interior-point ``solve_barrier`` takes f to a natural
+    residual of ``CROSSOVER`` (it needs no working set) and the projected Newton method resumes
+    from there, where it identifies the sliding set in a few iterations; on a second stall (q
+    flat to round-off above a tolerance near 1e-12), or at the cap, projected Gauss-Seidel
+    finishes.  (Replaced: projected
+    Gauss-Seidel after a stall, which took 650-2200 sweeps and did not converge on steps 390-400
+    of examples/gouge3d_shear.toml, where the barrier crossover takes 50-60 + 4-6 iterations.)
     The warm start's contacts on their circle with a non-negative multiplier start in S.
     ``sliding0`` is accepted for the interface of the inner solves and not used.
     Returns f, iterations, converged."""
@@ -80,16 +88,25 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
     def q(ff):
         return 0.5 * float(ff.ravel() @ (W @ ff.ravel())) + float(u_free.ravel() @ ff.ravel())
 
-    q_best, stalled = np.inf, 0
+    q_best, stalled, crossed, extra = np.inf, 0, False, 0
     for it in range(1, max_iterations + 1):
         # a stall: q no longer falls by more than its round-off (the rest of the error lies along
-        # directions where q is flat to 1e-14, e.g. damped self-stress): projected Gauss-Seidel,
-        # which needs no merit function, finishes (below)
+        # directions where q is flat to 1e-14, e.g. many slip directions that must turn together):
+        # the barrier solve, which needs no working set, takes over (once to CROSSOVER, after
+        # which this method resumes; a second time to the end, below)
         q_now = q(f)
         stalled = stalled + 1 if q_now > q_best - 1e-14 * abs(q_best) else 0
         q_best = min(q_best, q_now)
-        if stalled > STALL:
-            break
+        if stalled > STALL or (k > 1 and it > SWITCH and not crossed):
+            if crossed:
+                break
+            f, newton, _ = solve_barrier(W, u_free, bound, f, CROSSOVER, max_iterations)
+            crossed, extra, q_best, stalled = True, extra + newton, np.inf, 0
+            fn = np.linalg.norm(f, axis=1)
+            e = f / np.where(fn > 0, fn, 1.0)[:, None]
+            u = (W @ f.ravel()).reshape(C, k) + u_free
+            sliding = np.zeros(C, bool)  # (an interior point: every contact starts free)
+            continue
         fixed = sliding | zero_bound
         free = np.repeat(~fixed, k)
         changed = False
@@ -161,11 +178,88 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
                 e[sliding] = f[sliding] / np.where(fs[sliding] > 0, fs[sliding], 1.0)[:, None]
                 u = (W @ f.ravel()).reshape(C, k) + u_free
                 continue
-        return f, it, True
-    # a stall or the cap: finish with projected Gauss-Seidel from here (slow but convergent for
-    # this convex problem), judged by the same natural residual
+        return f, it + extra, True
+    # a second stall or the cap: projected Gauss-Seidel finishes from here (near the solution it
+    # needs no merit function, where q is flat to round-off), judged by the same natural residual
     f, sweeps = solve_pgs(W, u_free, bound, sweeps=2000, tol=tol, f0=f)
-    return f, it + sweeps, natural_residual(W, u_free, bound, f) <= tol * b_max
+    return f, it + extra + sweeps, natural_residual(W, u_free, bound, f) <= tol * b_max
+
+
+BARRIER_SHRINK = 0.1  # mu's factor between centring passes (solve_barrier)
+
+
+def solve_barrier(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500):
+    """The convex problem of ``solve_bounded`` by a primal log-barrier (interior-point) method:
+
+        minimise  q(f) - mu sum_c log(bound_c^2 - |f_c|^2)
+
+    over the contacts with bound_c > 0 (the others carry f_c = 0), for mu = mu_0, mu_0/10, ...,
+    each centred by damped Newton steps: H d = -g with H = W + eps I + blockdiag(2 mu/s_c I +
+    4 mu/s_c^2 f_c f_c^T), s_c = bound_c^2 - |f_c|^2 (symmetric positive definite), an Armijo search
+    on the barrier objective that keeps every s_c > 0, until the Newton decrement -g.d is below
+    1e-3 mu per contact.  It stops when the natural residual is <= tol max(bound).  No working set:
+    its iteration count hardly depends on how many contacts slide or turn (80-95 Newton steps to
+    1e-11 on 3D gouge problems of 150-220 contacts), which is why it is the projected Newton
+    method's way out of a stall.  mu_0 = max|u(f0)| max(bound) / 10; f0 is pulled 10 % inside its
+    discs.  Returns f, Newton iterations, converged."""
+    C, k = u_free.shape
+    W = sp.csr_matrix(W)
+    b_max = max(float(bound.max(initial=0.0)), 1e-300)
+    if C == 0:
+        return np.zeros((0, k)), 0, True
+    eps = 1e-12 * float(W.diagonal().mean())
+    on = bound > 0.0
+    f = 0.9 * project_discs(np.zeros((C, k)) if f0 is None else np.array(f0, float), bound)
+    f[~on] = 0.0
+    fixed = np.repeat(~on, k)
+    keep = sp.diags((~fixed).astype(float))
+    Won = keep @ W @ keep + sp.diags(fixed.astype(float)) + eps * sp.eye(C * k)  # fixed rows: identity
+
+    def slack(ff):
+        n = np.linalg.norm(ff, axis=1)
+        return np.where(on, (bound - n) * (bound + n), 1.0)
+
+    def phi(ff, mu):
+        s = slack(ff)
+        if np.any(s <= 0.0):
+            return np.inf
+        x = ff.ravel()
+        return 0.5 * float(x @ (W @ x)) + float(u_free.ravel() @ x) - mu * float(np.sum(np.log(s[on])))
+
+    u = (W @ f.ravel()).reshape(C, k) + u_free
+    mu = 0.1 * max(float(np.abs(u).max()), 1e-300) * b_max
+    its, n_on = 0, max(int(on.sum()), 1)
+    while its < max_iterations:
+        for _ in range(50):  # centre at this mu
+            its += 1
+            s = slack(f)
+            g = (W @ f.ravel()).reshape(C, k) + u_free + (2.0 * mu / s)[:, None] * f
+            g[~on] = 0.0
+            blocks = ((2.0 * mu / s)[:, None, None] * np.eye(k)[None]
+                      + (4.0 * mu / s ** 2)[:, None, None] * f[:, :, None] * f[:, None, :])
+            blocks[~on] = 0.0
+            H = (Won + sp.block_diag(list(blocks), format="csr")).tocsc()
+            d = spla.spsolve(H, -g.ravel()).reshape(C, k)
+            decrement = -float(g.ravel() @ d.ravel())
+            if not (np.isfinite(decrement) and decrement > 0.0):
+                break
+            p0, alpha = phi(f, mu), 1.0
+            while alpha > 1e-12:
+                trial = f + alpha * d
+                if phi(trial, mu) <= p0 - 1e-4 * alpha * decrement:
+                    break
+                alpha *= 0.5
+            if alpha <= 1e-12:
+                break
+            f = trial
+            if decrement < 1e-3 * mu * n_on or its >= max_iterations:
+                break
+        if natural_residual(W, u_free, bound, f) <= tol * b_max:
+            return f, its, True
+        if mu < 1e-30 * b_max * b_max:
+            break
+        mu *= BARRIER_SHRINK
+    return f, its, natural_residual(W, u_free, bound, f) <= tol * b_max
 
 
 def circle_minimiser(A, r, b):

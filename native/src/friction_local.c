@@ -1,7 +1,9 @@
 /* The local convex problem of one block of the implicit friction solve (reference/friction.py
  * solve_bounded): min f.W f/2 + u0.f over |f_c| <= bound_c by a primal active-set Newton method,
  * the free block solved exactly by an envelope LDL^T in reverse Cuthill-McKee order, in 3D the
- * slip directions turned by a Newton step on the circles; projected Gauss-Seidel at the cap.
+ * slip directions turned by a Newton step on the circles; on a stall or (3D) after SWITCH
+ * iterations a log-barrier interior-point solve (barrier_solve) over the same factorisation takes
+ * f near the solution; projected Gauss-Seidel on a second stall or at the cap.
  * (friction_implicit.c states the whole problem.) */
 #include <omp.h>
 #include <stdlib.h>
@@ -307,7 +309,8 @@ LSM_HOT static double contact_residual(const lprob_t *P, int c, const double *f,
   return natural_residual_c(diag_block(P, c), f + c * K, u + c * K, P->bound[c]);
 }
 
-/* projected Gauss-Seidel (the fallback at the iteration cap); returns sweeps */
+/* projected Gauss-Seidel: the finish after a second stall (the digits below q's round-off,
+ * tolerances near 1e-12) or at the cap; returns sweeps */
 static int pgs(const lprob_t *P, double *f, double tol, int sweeps) {
   double bmax = 1.0;
   for (int c = 0; c < P->m; c++) if (P->bound[c] > bmax) bmax = P->bound[c];
@@ -656,12 +659,122 @@ static int wants_turn(const lprob_t *P, const double *f, const lws_t *w, double 
   return turn;
 }
 
+/* ------------------------------------------------------------------ the barrier solve */
+
+/* s_c = bound_c^2 - |f_c|^2, as (b - |f|)(b + |f|) (1 for a contact without friction) */
+static double slack(const lprob_t *P, int c, const double *f) {
+  const double b = P->bound[c];
+  if (b <= 0.0) return 1.0;
+  const double n = vnorm(f + c * K);
+  return (b - n) * (b + n);
+}
+
+/* q(f) - mu sum log s_c from u = W f + u0; inf outside the discs */
+static double barrier_objective(const lprob_t *P, const double *f, const double *u, double mu) {
+  double lg = 0.0;
+  for (int c = 0; c < P->m; c++) {
+    if (P->bound[c] <= 0.0) continue;
+    const double s = slack(P, c, f);
+    if (!(s > 0.0)) return INFINITY;
+    lg = lg + log(s);
+  }
+  return objective(P, f, u) - mu * lg;
+}
+
+/* The reference's solve_barrier: minimise q(f) - mu sum_c log(bound_c^2 - |f_c|^2) for
+ * mu = mu_0, mu_0 BARRIER_SHRINK, ..., each centred by damped Newton steps H d = -g, H = W + eps I
+ * + blockdiag(2 mu/s_c I + 4 mu/s_c^2 f_c f_c^T) (the envelope LDL^T over every contact with a
+ * bound), an Armijo search on the barrier objective inside the discs, until the Newton decrement
+ * is below 1e-3 mu per contact; stops at a natural residual <= tol max(bound).  f (in/out) is
+ * pulled 10 % inside its discs first.  Returns 1 converged, 0 not, -1 out of memory; *iters:
+ * Newton steps. */
+static int barrier_solve(const lprob_t *P, double *f, lws_t *w, double eps, double tol, int maxit, int *iters) {
+  const int m = P->m;
+  double b_max = 1e-300;
+  int n_on = 0;
+  for (int c = 0; c < m; c++) {
+    const double b = P->bound[c];
+    if (b > b_max) b_max = b;
+    double *fc = f + c * K;
+    project(fc, b);
+    for (int k = 0; k < K; k++) fc[k] = b > 0.0 ? 0.9 * fc[k] : 0.0;
+    w->nd[c] = b > 0.0 ? K : 0;
+    n_on += b > 0.0;
+  }
+  *iters = 0;
+  if (!n_on) return 1;
+  number_dofs(P, w);
+  matvec(P, f, w->u);
+  double umax = 1e-300;
+  for (int i = 0; i < m * K; i++) if (fabs(w->u[i]) > umax) umax = fabs(w->u[i]);
+  double mu = 0.1 * umax * b_max;
+  int its = 0;
+  while (its < maxit) {
+    for (int inner = 0; inner < 50; inner++) { /* centre at this mu */
+      its++;
+      sky_t *S = &w->S;
+      if (sky_build(S, P, w->order, w->nd, w->start, NULL, eps, NULL) != 0) return -1;
+      for (int c = 0; c < m; c++) { /* the barrier's 2x2 (or 1x1) blocks, and -g in dof order */
+        if (!w->nd[c]) continue;
+        const double *fc = f + c * K, s = slack(P, c, f);
+        for (int a = 0; a < K; a++) {
+          const int R = w->start[c] + a;
+          for (int b2 = 0; b2 <= a; b2++) {
+            const int Cc = w->start[c] + b2;
+            S->val[S->row[R] + (Cc - S->first[R])] += (a == b2 ? 2.0 * mu / s : 0.0) + 4.0 * mu / (s * s) * fc[a] * fc[b2];
+          }
+          w->rhs[R] = -(w->u[c * K + a] + 2.0 * mu / s * fc[a]);
+        }
+      }
+      double maxd = 0.0;
+      for (int R = 0; R < S->n; R++) {
+        const double v = S->val[S->row[R] + (R - S->first[R])];
+        if (v > maxd) maxd = v;
+      }
+      sky_factor(S, 1e-15 * maxd);
+      double *x = w->res; /* the step in dof order */
+      for (int R = 0; R < S->n; R++) x[R] = w->rhs[R];
+      sky_solve(S, x);
+      double decrement = 0.0;
+      for (int c = 0; c < m; c++)
+        for (int k = 0; k < K; k++) {
+          const double dk = w->nd[c] ? x[w->start[c] + k] : 0.0;
+          w->d[c * K + k] = dk;
+          if (w->nd[c]) decrement = decrement + w->rhs[w->start[c] + k] * dk;
+        }
+      if (!(isfinite(decrement) && decrement > 0.0)) break;
+      const double p0 = barrier_objective(P, f, w->u, mu);
+      double alpha = 1.0, pt = INFINITY;
+      while (alpha > 1e-12) {
+        for (int i = 0; i < m * K; i++) w->ftrial[i] = f[i] + alpha * w->d[i];
+        matvec(P, w->ftrial, w->u);
+        pt = barrier_objective(P, w->ftrial, w->u, mu);
+        if (pt <= p0 - 1e-4 * alpha * decrement) break;
+        alpha *= 0.5;
+      }
+      if (!(alpha > 1e-12)) {
+        matvec(P, f, w->u);
+        break;
+      }
+      for (int i = 0; i < m * K; i++) f[i] = w->ftrial[i];
+      if (decrement < 1e-3 * mu * n_on || its >= maxit) break;
+    }
+    *iters = its;
+    if (natural_residual(P, f, w->u) <= tol * b_max) return 1;
+    if (mu < 1e-30 * b_max * b_max) break;
+    mu *= BARRIER_SHRINK;
+  }
+  *iters = its;
+  return natural_residual(P, f, w->u) <= tol * b_max;
+}
+
 /* minimise f.W f/2 + u0.f over |f_c| <= bound_c from the warm start f (m*K, in/out) by the
  * projected Newton method of the reference's solve_bounded: the free block solved exactly, a
  * projected search on q along P(f + alpha d) that puts every contact it takes to its circle into
  * the sliding set, every negative multiplier released at once, 3D directions turned on the
- * circles.  Returns 1 converged, 0 not (after the PGS fallback), -1 out of memory; *iters:
- * iterations. */
+ * circles; the barrier solve to CROSSOVER on a stall or after SWITCH iterations (then this method
+ * resumes); projected Gauss-Seidel on a second stall or at the cap.  Returns 1 converged, 0 not,
+ * -1 out of memory; *iters: iterations (barrier Newton steps included). */
 LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
                                  int32_t *order_cache, uint8_t *order_known, fcache_t *fc) {
   const int m = P->m;
@@ -670,14 +783,31 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
   double eps, u_scale, b_max;
   local_start(P, f, w, order_cache, order_known, &eps, &u_scale, &b_max);
   double q_best = INFINITY;
-  int stalled = 0, it = 1;
+  int stalled = 0, it = 1, crossed = 0, extra = 0;
   for (; it <= maxit; it++) {
-    *iters = it;
-    /* a stall: q no longer falls by more than its round-off; PGS finishes (reference solve_bounded) */
+    *iters = it + extra;
+    /* a stall (q no longer falls by more than its round-off) or SWITCH iterations: the barrier
+     * solve takes f to CROSSOVER and this method resumes from there (reference solve_bounded); in
+     * 2D the projected Newton method needs no turns, and only a stall hands over */
     const double q_now = objective(P, f, w->u);
     stalled = q_now > q_best - 1e-14 * fabs(q_best) ? stalled + 1 : 0;
     if (q_now < q_best) q_best = q_now;
-    if (stalled > STALL) break;
+    if (stalled > STALL || (K > 1 && it > SWITCH && !crossed)) {
+      if (crossed) break;
+      int newton = 0;
+      if (barrier_solve(P, f, w, eps, CROSSOVER, maxit, &newton) < 0) return -1;
+      crossed = 1;
+      extra += newton;
+      q_best = INFINITY;
+      stalled = 0;
+      matvec(P, f, w->u);
+      for (int c = 0; c < m; c++) { /* an interior point: every contact with a bound starts free */
+        const double fn = vnorm(f + c * K);
+        for (int k = 0; k < K; k++) w->e[c * K + k] = fn > 0 ? f[c * K + k] / fn : 0.0;
+        w->st[c] = P->bound[c] <= 0.0 ? ST_ZERO : ST_FREE;
+      }
+      continue;
+    }
     int nfree = 0, changed = 0;
     for (int c = 0; c < m; c++) {
       w->nd[c] = w->st[c] == ST_FREE ? K : 0;
@@ -694,11 +824,11 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
       if (turn_step(P, f, w, eps, tol, u_scale) != 0) return -1;
       continue;
     }
+    *iters = it + extra;
     return 1;
   }
-  int sweeps = pgs(P, f, tol, 2000);
-  *iters = (it <= maxit ? it : maxit) + sweeps;
-  double bmax = 1e-300;
-  for (int c = 0; c < m; c++) if (P->bound[c] > bmax) bmax = P->bound[c];
-  return natural_residual(P, f, w->u) <= tol * bmax;
+  /* a second stall or the cap: projected Gauss-Seidel finishes from here (near the solution it
+   * needs no merit function, where q is flat to round-off) */
+  *iters = (it <= maxit ? it : maxit) + extra + pgs(P, f, tol, 2000);
+  return natural_residual(P, f, w->u) <= tol * b_max;
 }

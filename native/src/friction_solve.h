@@ -23,7 +23,10 @@
 #define LOCAL_TOL 0.1 /* the local solves' tolerance relative to the outer one (friction_schwarz.py) */
 #define DAMPING 1e-3 /* sigma of the proximal term with more than one block (friction_schwarz.py) */
 #define PROXIMAL 1e-6 /* sigma of the proximal point iteration of the one-block solve (friction.py) */
-#define STALL 5 /* iterations without a decrease of q beyond round-off before the local solve hands over to PGS */
+#define STALL 5 /* iterations without a decrease of q beyond round-off before the local solve calls the barrier solve */
+#define SWITCH 20 /* 3D: projected Newton iterations after which the barrier solve takes over as on a stall */
+#define CROSSOVER 1e-5 /* the barrier solve's tolerance (natural residual over max bound) before Newton resumes */
+#define BARRIER_SHRINK 0.1 /* mu's factor between the barrier solve's centring passes */
 /* contact loops of at least this many run in parallel (a contact costs far more than a particle
  * does in the force passes; the results do not depend on it) */
 #define FR_PAR_MIN 512
