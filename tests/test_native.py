@@ -581,26 +581,7 @@ def test_timers_cover_the_phases():
 
 
 # ----------------------------------------------------------------------------- verification cases
-# Every registered case the registry says applies to the native backend (Case.backends: all but
-# the three that examine the reference's friction solver itself), the peer cases included (ours on
-# native against YADE / LIGGGHTS; skipped where a peer is not installed).
-def _registry():
-    from lattice_solid.verification import load_all
-    return sorted(load_all())
-
-
-@pytest.mark.parametrize("name", _registry())
-def test_verification_case_on_native(name):
-    from lattice_solid.verification import CASES
-
-    outcome = CASES[name].execute("native")
-    if outcome.details.get("skipped"):
-        assert "native" not in CASES[name].backends or "peer" in CASES[name].tags, outcome.message
-        pytest.skip(f"{name}: {outcome.details['skipped']}")
-    assert outcome.passed, f"{name} on native: measured {outcome.measured!r}, expected {outcome.expected!r}, " \
-                           f"error {outcome.error!r} vs {outcome.tolerance!r}; {outcome.message}"
-
-
+# (every registry case runs on every backend in tests/test_verification.py::test_case)
 def test_reference_only_cases_are_reported_as_not_applicable(tmp_path):
     """`lsm verify --backend native` skips the cases that examine the reference's solver (saying
     why) instead of failing them: the report passes with them listed as skipped."""

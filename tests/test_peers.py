@@ -1,5 +1,6 @@
-"""Cross-code comparisons (lattice_solid.comparisons): the peer verification cases, the adapters'
-refusals and deck generation, and ``lsm compare``.
+"""Cross-code comparisons (lattice_solid.comparisons): the peer verification cases' registration,
+the adapters' refusals and deck generation, and ``lsm compare`` (the peer cases run on every
+backend in tests/test_verification.py).
 
 Tests that run YADE or LIGGGHTS are marked ``peer`` and skipped with the reason when the peer is
 not installed (CI installs both: ci/install.sh).  Refusals and deck generation need no peer."""
@@ -34,17 +35,8 @@ def _decks_in_tmp(tmp_path, monkeypatch):
 
 
 # ============================================================================ registry cases
-@pytest.mark.peer
-@pytest.mark.parametrize("name", _peer_case_names())
-def test_peer_case(name):
-    outcome = CASES[name].execute("reference")
-    if outcome.details.get("skipped"):
-        pytest.skip(f"{name}: {outcome.details['skipped']}")
-    failed = [r for r in outcome.details.get("deviations", []) if not r["passed"]]
-    lines = [f"{r['peer']}: {r['quantity']} = {r['deviation']:.4g} > {r['tolerance']:.4g}" for r in failed]
-    assert outcome.passed, "\n".join([outcome.message] + lines)
-
-
+# (the peer cases themselves run on every backend with the other registry cases:
+# tests/test_verification.py::test_case)
 def test_seven_peer_cases_are_registered_and_tagged():
     names = _peer_case_names()
     assert len(names) == 7, names

@@ -1,12 +1,30 @@
-"""Every registered verification case, run on the reference backend (the same registry `lsm verify` reports)."""
+"""Every registered verification case on every backend (the same registry `lsm verify` reports):
+one test over case x backend.  A case that does not apply to a backend (Case.backends) is
+skipped with the reason it states (Case.only); a peer case (tag "peer": ours against YADE /
+LIGGGHTS) is skipped with the reason where a peer is not installed; no other case may skip."""
 import pytest
 
+from all_backends import backend_param
 from lattice_solid.verification import CASES, load_all
+from lattice_solid.verification.registry import ALL_BACKENDS
+
+# (case, backend) runs that take many seconds, left to the full run (conftest.py: slow tests);
+# each case keeps a run on the other backend, or is a peer case, in the default run
+SLOW = {
+    ("stick_slip_spring_block", "reference"),  # 17 s (native: 1 s)
+    ("friction_no_parity", "reference"),       # 7 s (native: 0.7 s)
+    ("friction_energy_heat", "reference"),     # 7 s (native: 1.2 s)
+    ("friction_hysteresis", "reference"),      # 5 s (native: 0.1 s)
+    ("friction_slide_stop", "reference"),      # 4 s (native: 0.1 s)
+    ("peer_settling_2d", "reference"), ("peer_settling_2d", "native"),      # 21 s, 11 s
+    ("peer_sheared_layer", "reference"), ("peer_sheared_layer", "native"),  # 14 s, 4 s
+    ("peer_settling_3d", "reference"), ("peer_settling_3d", "native"),      # 11 s, 3 s
+}
 
 
-def _explain(name, outcome) -> str:
+def _explain(name, backend, outcome) -> str:
     c = CASES[name]
-    lines = [f"verification case {name!r} failed: {c.title}",
+    lines = [f"verification case {name!r} failed on {backend}: {c.title}",
              f"  measured : {outcome.measured!r}",
              f"  expected : {outcome.expected!r}  ({c.expected})",
              f"  error    : {outcome.error!r} vs tolerance {outcome.tolerance!r} "
@@ -15,15 +33,40 @@ def _explain(name, outcome) -> str:
     for ch in outcome.details.get("checks", []):
         if not ch["passed"]:
             lines.append(f"  failed sub-check: {ch['check']} = {ch['value']!r} (required {ch['bound']})")
+    for r in outcome.details.get("deviations", []):  # the peer cases' table
+        if not r["passed"]:
+            lines.append(f"  {r['peer']}: {r['quantity']} = {r['deviation']:.4g} > {r['tolerance']:.4g}")
     if outcome.message:
         lines.append(f"  message  : {outcome.message}")
     return "\n".join(lines)
 
 
-@pytest.mark.parametrize("name", sorted(n for n, c in load_all().items() if "peer" not in c.tags))
-def test_case(name):  # the peer-code cases run in tests/test_peers.py, skipped where a peer is missing
-    outcome = CASES[name].execute("reference")
-    assert outcome.passed, _explain(name, outcome)
+def _case_params():
+    params = []
+    for name, c in sorted(load_all().items()):
+        for b in ALL_BACKENDS:
+            marks = ([pytest.mark.peer] if "peer" in c.tags else []) + ([pytest.mark.slow] if (name, b) in SLOW else [])
+            params.append(backend_param(b, *marks, id=f"{name}-{b}", values=(name, b)))
+    return params
+
+
+def test_slow_runs_name_registered_cases():
+    assert {n for n, _ in SLOW} <= set(load_all()) and {b for _, b in SLOW} <= set(ALL_BACKENDS)
+
+
+@pytest.mark.parametrize("name, backend", _case_params())
+def test_case(name, backend, monkeypatch, tmp_path):
+    c = CASES[name]
+    if backend not in c.backends:
+        assert c.only.strip(), f"{name}: no reason given for leaving out {backend}"
+        pytest.skip(f"{name}: not applicable on {backend}: {c.only}")
+    monkeypatch.setenv("LSM_PEER_OUT", str(tmp_path / "peer-runs"))  # the peer cases' decks and logs
+    outcome = c.execute(backend)
+    if outcome.details.get("skipped"):  # only a peer case may skip: when its peer is not installed
+        assert "peer" in c.tags, f"{name} on {backend} skipped itself: {outcome.details['skipped']}"
+        assert not outcome.passed
+        pytest.skip(f"{name} on {backend}: {outcome.details['skipped']}")
+    assert outcome.passed, _explain(name, backend, outcome)
 
 
 def test_registry_fields_are_filled():
