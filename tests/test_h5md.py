@@ -1,4 +1,5 @@
-"""The H5MD writer (lattice_solid.h5md.H5MDWriter) and reader (read_h5md)."""
+"""The H5MD writer (lattice_solid.h5md.H5MDWriter) and reader (read_h5md), on every backend (the
+``backend`` fixture, tests/conftest.py): the writer reads the state through the Simulation API."""
 from __future__ import annotations
 
 import subprocess
@@ -19,10 +20,10 @@ def tension_scene(n=8, v=0.02):
     return s.validate()
 
 
-def test_layout_groups_attributes_and_shapes(tmp_path):
+def test_layout_groups_attributes_and_shapes(tmp_path, backend):
     path = tmp_path / "run.h5"
     scene = tension_scene()
-    sim = Simulation(scene)
+    sim = Simulation(scene, backend=backend)
     sim.run(250, observers=[H5MDWriter(path, every=100)])
     n, d, b = scene.n, 2, len(scene.bonds)
     with h5py.File(path, "r") as f:
@@ -42,7 +43,7 @@ def test_layout_groups_attributes_and_shapes(tmp_path):
             assert g["step"].dtype.kind == "i" and g["time"].dtype.kind == "f"
             assert g["value"].shape == (4, n, d)
             assert list(g["step"][()]) == [0, 100, 200, 250]   # every 100 steps plus the final one
-            assert np.all(np.diff(g["time"][()]) > 0)
+            np.testing.assert_allclose(g["time"][()], g["step"][()] * scene.params.dt, rtol=1e-13)  # fixed dt
             assert g["value"].maxshape[0] is None           # resizable
         assert "force" not in f["particles/all"]
         for name in sim.observables():
@@ -60,10 +61,11 @@ def test_layout_groups_attributes_and_shapes(tmp_path):
                                       f["observables/bonds_intact/value"][()])
 
 
-def test_periodic_box_and_3d(tmp_path):
+def test_periodic_box_and_3d(tmp_path, backend):
     path = tmp_path / "p.h5"
     scene = ls.fcc_lattice(2, 2, 2, periodic=(True, True, False), random_velocity=0.01)
-    Simulation(scene).run(20, observers=[H5MDWriter(path, every=10, group="rock", fields=("position", "force"))])
+    Simulation(scene, backend=backend).run(
+        20, observers=[H5MDWriter(path, every=10, group="rock", fields=("position", "force"))])
     d = read_h5md(path)
     assert d.box.dimension == 3
     assert d.box.boundary == ["periodic", "periodic", "none"]
@@ -73,9 +75,9 @@ def test_periodic_box_and_3d(tmp_path):
     assert d.observables["stress"].value.shape == (3, 3, 3)
 
 
-def test_reader_round_trip_matches_recorder(tmp_path):
+def test_reader_round_trip_matches_recorder(tmp_path, backend):
     path = tmp_path / "run.h5"
-    sim = Simulation(tension_scene(v=0.05))
+    sim = Simulation(tension_scene(v=0.05), backend=backend)
     rec = Recorder(every=25, positions=True, velocities=True)
     sim.run(180, observers=[H5MDWriter(path, every=25), rec])
     d = read_h5md(path)
@@ -97,9 +99,9 @@ def test_reader_round_trip_matches_recorder(tmp_path):
     np.testing.assert_array_equal(d.static["all"]["radius"], sim.scene.radius)
 
 
-def test_no_duplicate_frame_for_the_same_step(tmp_path):
+def test_no_duplicate_frame_for_the_same_step(tmp_path, backend):
     path = tmp_path / "run.h5"
-    sim = Simulation(tension_scene())
+    sim = Simulation(tension_scene(), backend=backend)
     w = H5MDWriter(path, every=10)
     w.attach(sim)
     w(sim)
@@ -114,9 +116,9 @@ def test_no_duplicate_frame_for_the_same_step(tmp_path):
     assert list(d.observables["kinetic"].step) == [0, 3]
 
 
-def test_readable_while_the_writer_is_open(tmp_path):
+def test_readable_while_the_writer_is_open(tmp_path, backend):
     path = tmp_path / "live.h5"
-    sim = Simulation(tension_scene())
+    sim = Simulation(tension_scene(), backend=backend)
     w = H5MDWriter(path, every=10)
     w.attach(sim)
     w(sim)
@@ -135,12 +137,12 @@ def test_readable_while_the_writer_is_open(tmp_path):
     assert list(read_h5md(path).particles["all"]["position"].step) == [0, 10, 15]
 
 
-def test_a_killed_run_leaves_a_readable_file(tmp_path):
+def test_a_killed_run_leaves_a_readable_file(tmp_path, backend):
     path = tmp_path / "killed.h5"
     code = textwrap.dedent(f"""
         import os
         import lattice_solid as ls
-        sim = ls.Simulation(ls.triangular_lattice(6, 6, random_velocity=0.01))
+        sim = ls.Simulation(ls.triangular_lattice(6, 6, random_velocity=0.01), backend={backend!r})
         def die(sim):
             if sim.step == 60:
                 os._exit(0)   # no close, no atexit: as if killed
@@ -153,9 +155,9 @@ def test_a_killed_run_leaves_a_readable_file(tmp_path):
     assert list(d.observables["total"].step) == [0, 20, 40, 60]
 
 
-def test_run_again_after_close_appends(tmp_path):
+def test_run_again_after_close_appends(tmp_path, backend):
     path = tmp_path / "run.h5"
-    sim = Simulation(tension_scene())
+    sim = Simulation(tension_scene(), backend=backend)
     w = H5MDWriter(path, every=50)
     sim.run(120, observers=[w])
     assert w._file is None   # closed by run
@@ -167,15 +169,15 @@ def test_run_again_after_close_appends(tmp_path):
     assert d.particles["all"]["position"].value.shape[0] == len(steps)
     assert d.bonds_intact.value.shape[0] == len(steps)
     with pytest.raises(ValueError, match="another simulation"):
-        Simulation(tension_scene()).run(1, observers=[w])
+        Simulation(tension_scene(), backend=backend).run(1, observers=[w])
 
 
-def test_blow_up_keeps_the_last_good_state(tmp_path):
+def test_blow_up_keeps_the_last_good_state(tmp_path, backend):
     path = tmp_path / "blow.h5"
     scene = ls.Scene(dim=2, position=[[0.0, 0.0], [1.0, 0.0]], velocity=[[0.0, 0.0], [1e-4, 0.0]],
                      radius=[0.5, 0.5], mass=[1.0, 1.0], bonds=[[0, 1]],
                      params=Params(dt=1.5, check_stability=False)).validate()
-    sim = Simulation(scene)
+    sim = Simulation(scene, backend=backend)
     with pytest.raises(ls.BlowUpError) as err:
         sim.run(100, observers=[H5MDWriter(path, every=4)])
     d = read_h5md(path)
@@ -186,11 +188,11 @@ def test_blow_up_keeps_the_last_good_state(tmp_path):
     assert np.all(np.isfinite(pos.value))
 
 
-def test_scene_without_bonds(tmp_path):
+def test_scene_without_bonds(tmp_path, backend):
     path = tmp_path / "gas.h5"
     scene = ls.Scene(dim=2, position=[[0.0, 0.0], [3.0, 0.0]], velocity=[[0.01, 0.0], [0.0, 0.0]],
                      radius=[0.5, 0.5], mass=[1.0, 2.0]).validate()
-    Simulation(scene).run(10, observers=[H5MDWriter(path, every=5)])
+    Simulation(scene, backend=backend).run(10, observers=[H5MDWriter(path, every=5)])
     d = read_h5md(path)
     assert d.bonds.shape == (0, 2)
     assert d.bonds_intact is None
@@ -205,17 +207,23 @@ def test_bad_arguments(tmp_path, kwargs):
     assert not (tmp_path / "x.h5").exists()
 
 
-def test_file_is_created_at_attach_not_before(tmp_path):
+def test_file_is_created_at_attach_not_before(tmp_path, backend):
     path = tmp_path / "late.h5"
     w = H5MDWriter(path)
     assert not path.exists()
-    Simulation(tension_scene()).run(0, observers=[w])
-    assert path.exists() and w.frames == 1
+    scene = tension_scene()
+    sim = Simulation(scene, backend=backend)
+    sim.run(0, observers=[w])
+    assert w.frames == 1
+    d = read_h5md(path)  # the one frame: the initial state (the plates' velocities set)
+    assert d.particles["all"]["position"].step.tolist() == [0]
+    np.testing.assert_array_equal(d.particles["all"]["position"].value[0], scene.position)
+    np.testing.assert_array_equal(d.particles["all"]["velocity"].value[0], sim.state.velocity)
 
 
-def test_a_frame_cut_short_is_dropped_by_reader_and_on_append(tmp_path):
+def test_a_frame_cut_short_is_dropped_by_reader_and_on_append(tmp_path, backend):
     path = tmp_path / "cut.h5"
-    sim = Simulation(tension_scene())
+    sim = Simulation(tension_scene(), backend=backend)
     w = H5MDWriter(path, every=10)
     sim.run(20, observers=[w])
     with h5py.File(path, "a") as f:   # as if killed after writing the step of a third frame only
@@ -228,19 +236,19 @@ def test_a_frame_cut_short_is_dropped_by_reader_and_on_append(tmp_path):
     assert d.particles["all"]["position"].value.shape[0] == 4
 
 
-def test_unwritable_path_raises_and_leaves_the_writer_unattached(tmp_path):
+def test_unwritable_path_raises_and_leaves_the_writer_unattached(tmp_path, backend):
     w = H5MDWriter(tmp_path / "missing" / "x.h5", every=5)
-    sim = Simulation(tension_scene())
+    sim = Simulation(tension_scene(), backend=backend)
     with pytest.raises(OSError):
         sim.run(5, observers=[w])
     assert w._sim is None and not (tmp_path / "missing").exists()
 
 
-def test_elements_share_one_step_and_time(tmp_path):
+def test_elements_share_one_step_and_time(tmp_path, backend):
     """Every element that holds every frame shares the writer's step and time datasets (hard
     links, one extension a frame); the values still line up frame by frame."""
     path = tmp_path / "shared.h5"
-    sim = Simulation(tension_scene())
+    sim = Simulation(tension_scene(), backend=backend)
     sim.run(30, observers=[H5MDWriter(path, every=10, fields=("position", "velocity"))])
     with h5py.File(path, "r") as f:
         step = f["particles/all/position/step"]
@@ -254,11 +262,11 @@ def test_elements_share_one_step_and_time(tmp_path):
     np.testing.assert_allclose(d.observables["time"].value, d.particles["all"]["position"].time)
 
 
-def test_append_to_a_file_whose_elements_have_their_own_step_and_time(tmp_path):
+def test_append_to_a_file_whose_elements_have_their_own_step_and_time(tmp_path, backend):
     """A file whose elements each have their own step and time (as written before they were
     shared, or by another program) is appended frame by frame, each element's own datasets."""
     path = tmp_path / "own.h5"
-    sim = Simulation(tension_scene())
+    sim = Simulation(tension_scene(), backend=backend)
     w = H5MDWriter(path, every=10)
     sim.run(20, observers=[w])
     with h5py.File(path, "a") as f:  # un-share: a copy of step and time in every element
@@ -275,12 +283,12 @@ def test_append_to_a_file_whose_elements_have_their_own_step_and_time(tmp_path):
     assert d.bonds_intact.step.tolist() == [0, 10, 20, 30, 40]
 
 
-def test_reopen_looks_up_the_writers_own_elements_only(tmp_path, monkeypatch):
+def test_reopen_looks_up_the_writers_own_elements_only(tmp_path, monkeypatch, backend):
     """Run after run, the writer reopens the file through the paths of the elements it wrote (a
     search of the whole file cost about five frames on a 100k-particle lattice): no file search,
     and the frames still line up, a frame cut short outside the writer still cut back."""
     path = tmp_path / "again.h5"
-    sim = Simulation(tension_scene())
+    sim = Simulation(tension_scene(), backend=backend)
     w = H5MDWriter(path, every=10)
     sim.run(20, observers=[w])
     searched = []
@@ -301,11 +309,11 @@ def test_reopen_looks_up_the_writers_own_elements_only(tmp_path, monkeypatch):
     np.testing.assert_array_equal(d.particles["all"]["position"].value[-1], sim.state.position)
 
 
-def test_reopen_searches_the_file_when_an_element_went_missing(tmp_path):
+def test_reopen_searches_the_file_when_an_element_went_missing(tmp_path, backend):
     """An element of the writer deleted by another program between runs: the writer falls back to
     searching the whole file and writes that element anew (its own step and time)."""
     path = tmp_path / "gone.h5"
-    sim = Simulation(tension_scene())
+    sim = Simulation(tension_scene(), backend=backend)
     w = H5MDWriter(path, every=10)
     sim.run(20, observers=[w])
     with h5py.File(path, "a") as f:

@@ -558,19 +558,6 @@ def test_simulation_observables_have_the_reference_keys():
         np.testing.assert_allclose(rows["native"][k], val, rtol=1e-9, atol=1e-14, err_msg=k)
 
 
-def test_h5md_output_with_native(tmp_path):
-    from lattice_solid.h5md import H5MDWriter, read_h5md
-
-    scene = triangular_lattice(6, 6, random_velocity=0.01, params=Params(break_strain=0.05))
-    out = {}
-    for backend in ("reference", "native"):
-        path = tmp_path / f"{backend}.h5"
-        Simulation(scene, backend=backend).run(40, observers=[H5MDWriter(str(path), every=20)])
-        out[backend] = path
-    assert out["native"].stat().st_size > 0
-    read_h5md(str(out["native"]))
-
-
 def test_timers_cover_the_phases():
     e = NativeEngine(gas(2, n=40))
     e.advance(50)
