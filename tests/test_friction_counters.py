@@ -2,26 +2,35 @@
 the observables, on both backends, and an unconverged solve as a warning naming step and residual."""
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from lattice_solid import Simulation, load_scene
+from lattice_solid import Callback, Simulation, load_scene
 from lattice_solid.verification.stick_slip_cases import spring_block_scene
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
-@pytest.mark.parametrize("backend", ["reference", "native"])
 def test_summary_counts_every_solve(backend):
     sim = Simulation(load_scene(EXAMPLES / "gouge2d_shear.toml"), backend=backend)
     fr = sim.engine.friction
     before = fr.stats["iterations"]
-    summary = sim.run(60)
+    per_step = {}  # each step's solve, as the observables report it
+
+    def log(sim):
+        o = sim.observables()
+        per_step[sim.step] = (o["friction_solve_iterations"], o["friction_residual"])
+
+    summary = sim.run(60, observers=[Callback(log, every=1)])
     f = summary.friction
+    its = np.array([per_step[k][0] for k in range(1, 61)])
+    residuals = np.array([per_step[k][1] for k in range(1, 61)])
     assert f["solves"] == 60 and f["unconverged"] == 0
-    assert 1 <= f["iterations_median"] <= f["iterations_max"] <= fr.stats["max_iterations"]
-    # every solve makes at least one iteration, and the largest is among them
-    assert fr.stats["iterations"] - before >= f["iterations_max"] + 59
-    assert 0.0 <= f["worst_residual"] <= sim.scene.params.friction_tolerance
+    # the summary is made of the 60 solves' counts: median, max, total (the cumulative counter)
+    assert f["iterations_median"] == float(np.median(its)) and f["iterations_max"] == int(its.max())
+    assert fr.stats["iterations"] - before == its.sum()
+    assert 1 <= its.min() and its.max() <= fr.stats["max_iterations"]
+    assert f["worst_residual"] == residuals.max() <= sim.scene.params.friction_tolerance
     assert any(line.startswith("friction solves") for line in summary.lines())
     obs = sim.observables()
     assert obs["friction_solve_iterations"] == fr.stats["last_iterations"] >= 1

@@ -127,12 +127,15 @@ def test_spring_friction_heat_and_states():
     scene = gas(2, n=60, speed=0.5, seed=11)
     ref = Simulation(scene, backend="reference").engine
     nat = NativeEngine(scene)
+    sliding = {"pairs_sliding": 0, "walls_sliding": 0}
     for _ in range(20):
         ref.advance(10)
         nat.advance(10)
-        assert_same(ref, nat, f"friction step {ref.step}")
+        assert_same(ref, nat, f"friction step {ref.step}")  # (the stick / slip counts: the reference's)
+        for k in sliding:
+            sliding[k] += nat.friction.counts()[k]
     assert ref.friction.heat > 0
-    assert nat.friction.counts()["pairs_sliding"] + nat.friction.counts()["walls_sliding"] >= 0
+    assert sliding["pairs_sliding"] > 0 and sliding["walls_sliding"] > 0, sliding  # both kinds of contact slid
     assert nat.friction.heat == pytest.approx(ref.friction.heat, rel=1e-10)
     np.testing.assert_allclose(nat.friction.heat_particle, ref.friction.heat_particle, rtol=1e-9, atol=1e-15)
 
@@ -205,7 +208,7 @@ def test_thread_count_independence(kind):
     one.advance(steps)
     two.advance(steps)
     assert _state_bytes(one) == _state_bytes(two)
-    assert one.table.builds > 1 or (~one.bonds_alive()).sum() > 0
+    assert one.table.builds > 1 and (kind != "lattice_fracture" or (~one.bonds_alive()).sum() > 0)  # rebuilt, broke
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -324,7 +327,7 @@ def test_fused_kick_drift_same_bits(kind):
         stepped.advance(1)
     assert _state_bytes(fused) == _state_bytes(stepped)
     assert fused.ledger == stepped.ledger
-    assert fused.table.builds > 1 or (~fused.bonds_alive()).sum() > 0
+    assert fused.table.builds > 1 and (kind == "granular_spring" or (~fused.bonds_alive()).sum() > 0)  # rebuilt, broke
 
 
 @pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring"])

@@ -62,8 +62,11 @@ def test_cell_list_periodic_two_cells_per_axis():
     radius = np.full(40, 0.5)
     L = 2.05 * 2 * 0.5 * 1.3
     x = rng.uniform(0, L, (40, 2))
-    n = assert_same_pairs(x, radius, 0.3, Space(np.zeros(2), np.full(2, L), np.array([True, True])))
-    assert n > 0
+    space = Space(np.zeros(2), np.full(2, L), np.array([True, True]))
+    assert_same_pairs(x, radius, 0.3, space)
+    i, j, r = build_pairs(x, radius, 0.3, space)
+    direct = np.linalg.norm(x[i] - x[j], axis=1)
+    assert np.all(r <= 1.3) and np.any(direct > 1.3)  # some pairs are neighbours only through the boundary
 
 
 def test_cell_list_sparse_cloud_coarsening():
@@ -71,8 +74,10 @@ def test_cell_list_sparse_cloud_coarsening():
     rng = np.random.default_rng(2)
     x = np.concatenate([rng.uniform(0, 1000, (30, 3)), [[500.0, 500.0, 500.0], [500.9, 500.0, 500.0]]])
     radius = np.full(len(x), 0.5)
-    n = assert_same_pairs(x, radius, 0.3, Space(np.zeros(3), np.ones(3), np.zeros(3, bool)))
-    assert n >= 1
+    space = Space(np.zeros(3), np.ones(3), np.zeros(3, bool))
+    assert assert_same_pairs(x, radius, 0.3, space) == 1
+    i, j, r = build_pairs(x, radius, 0.3, space)  # the one close pair (0.9 apart; cutoff 1.3)
+    assert (i.tolist(), j.tolist()) == ([30], [31]) and r[0] == pytest.approx(0.9, rel=1e-12)
 
 
 def test_cell_list_polydisperse_pair_cutoffs():
