@@ -13,6 +13,7 @@ import pytest
 
 from lattice_solid import cli
 from lattice_solid.benchmarks import SUITES
+from plots import assert_plot
 
 # the keys of each suite's "results" that downstream readers (the README's figures) rely on
 RESULT_KEYS = {
@@ -55,8 +56,12 @@ def _check_peers(suite, results):
         if suite == "throughput":
             assert e["particle_steps_per_second"]["median"] > 0 and e["particle_steps_per_second"]["repeats"] >= 1
             assert e["ours_over_peer"]["native_1" if "native_1" in e["ours_over_peer"] else "reference"]["median"] > 0
-        elif suite == "stability":
-            assert e["measured_limit"] is not None and e["behaviour_over_limit"]
+        elif suite == "stability":  # the limit is a dt the peer's sweep ran bounded, below its first unbounded dt
+            lim, bad = e["measured_limit"], e["first_unbounded_dt"]
+            case = next(c for c in results["cases"] if c["case"] == "gouge_spring")
+            bounded = {r["dt"]: r["bounded"] for r in case["peers"]["codes"][p]["probes"]}
+            assert bounded.get(lim) is True and (bad is None or (bounded[bad] is False and bad > lim)), (p, e)
+            assert e["behaviour_over_limit"]
         else:
             assert e["rows"] and all(math.isfinite(r["errors"]["contact_time"]) and r["seconds"]["median"]
                                      for r in e["rows"])
@@ -80,7 +85,9 @@ def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
         assert key in res["results"], key
     assert res["table"]["columns"] and res["table"]["rows"]
     assert all(len(r) == len(res["table"]["columns"]) for r in res["table"]["rows"])
-    assert res["plots"] and all((out / p).is_file() and (out / p).stat().st_size > 0 for p in res["plots"])
+    assert res["plots"]
+    for p in res["plots"]:
+        assert_plot(out / p)
     assert res["table"]["columns"][0] in printed  # the table is printed
     _check_peers(suite, res["results"])  # the peer parts: present where installed, else skipped with the reason
     if suite == "throughput":  # the bond-breaking comparison: bonds break in one lattice, never in the other

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 
 import numpy as np
@@ -16,6 +17,7 @@ import pytest
 from lattice_solid import Params, Scene, Wall, triangular_lattice
 from lattice_solid.comparisons import PeerUnsupported, Record, adapter
 from lattice_solid.verification.registry import CASES, load_all
+from plots import assert_plot
 
 HAVE = {name: shutil.which(name) is not None for name in ("yade", "liggghts")}
 HAVE_ALL = all(HAVE.values())
@@ -116,7 +118,11 @@ def test_decks_are_written_without_running_the_peer(tmp_path):
     assert params["law"] == "visco" and params["zeta"] == pytest.approx(scene.params.damping_ratio())
     script = (tmp_path / "y" / "yade_script.py").read_text()
     assert "NewtonIntegrator(damping=0.0" in script and "XYZ" in script
-    assert (tmp_path / "y" / "mapping.txt").exists() and (tmp_path / "l" / "mapping.txt").exists()
+    for folder, peer in (("y", "yade"), ("l", "liggghts")):  # the mapping written next to each deck
+        text = (tmp_path / folder / "mapping.txt").read_text()
+        assert text.startswith(f"# how the scene was mapped to {peer}"), text
+        assert re.search(rf"^particles +{scene.n}$", text, re.M) and re.search(r"^dimension +2D", text, re.M), text
+        assert re.search(rf"^dt +{re.escape(repr(scene.params.dt))}$", text, re.M), text
 
 
 @pytest.mark.peer
@@ -219,8 +225,12 @@ def test_compare_writes_table_plots_and_decks(tmp_path):
     table = json.loads((out / "compare.json").read_text())
     assert set(table["codes"]) >= {"ours (reference)", "yade", "liggghts"}
     assert (out / "compare.md").read_text().startswith("# lsm compare")
-    assert list(out.glob("*.png"))
-    assert (out / "yade" / "yade_script.py").exists() and (out / "liggghts" / "liggghts.in").exists()
+    plots = sorted(out.glob("*.png"))
+    assert plots
+    for p in plots:
+        assert_plot(p)
+    assert "NewtonIntegrator" in (out / "yade" / "yade_script.py").read_text()  # the decks that ran, kept
+    assert re.search(r"^run 400$", (out / "liggghts" / "liggghts.in").read_text(), re.M)
     row = next(r for r in table["rows"] if r["peer"] == "liggghts" and r["observable"] == "kinetic")
     assert row["passed"]
 

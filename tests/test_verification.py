@@ -5,6 +5,7 @@ LIGGGHTS) is skipped with the reason where a peer is not installed; no other cas
 import pytest
 
 from all_backends import backend_param
+from plots import assert_plot
 from lattice_solid.verification import CASES, load_all
 from lattice_solid.verification.registry import ALL_BACKENDS
 
@@ -89,7 +90,9 @@ def test_report_writes_json_markdown_and_plots(tmp_path):
     for key in ("name", "title", "quantity", "expected", "source", "tolerance_text", "measured", "error",
                 "tolerance", "passed", "details", "message", "wall_seconds"):
         assert key in row
-    assert (tmp_path / "gravity_free_fall.png").stat().st_size > 0
+    assert row["name"] == "gravity_free_fall" and row["passed"] is True
+    assert row["measured"] == CASES["gravity_free_fall"].execute("reference").measured  # the case's own outcome
+    assert_plot(tmp_path / "gravity_free_fall.png")
     md = (tmp_path / "report.md").read_text()
     assert "| case | quantity | measured | expected | error / tolerance | pass |" in md
     assert "gravity_free_fall.png" in md and row["source"] in md
