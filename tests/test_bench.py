@@ -1,6 +1,7 @@
 """``lsm bench --quick``: each suite runs and writes bench.json with the expected keys and its plots.
 
-A smoke test only (CI runs the quick sizes): no figure, time or ratio is asserted.  The peer parts
+A smoke test only (CI runs the quick sizes): no figure, time or ratio is asserted.  Every suite
+but "skip" is marked slow.  The peer parts
 (YADE, LIGGGHTS) must be present when a peer is installed and skipped with the reason when not.
 """
 from __future__ import annotations
@@ -67,7 +68,12 @@ def _check_peers(suite, results):
                                      for r in e["rows"])
 
 
-@pytest.mark.parametrize("suite", SUITES)
+# the suites that take 10-25 s even at their quick sizes run in the full run only (conftest.py);
+# "skip" (a few seconds) keeps the command, bench.json and its plots in the default run
+SLOW_SUITES = {"throughput", "parallel", "work-precision", "stability"}
+
+
+@pytest.mark.parametrize("suite", [pytest.param(s, marks=[pytest.mark.slow] if s in SLOW_SUITES else []) for s in SUITES])
 def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
     out = tmp_path / "bench"
     rc = cli.main(["bench", suite, "--quick", "--out", str(out)])

@@ -73,7 +73,12 @@ def tight(scene):
 
 
 
-@pytest.mark.parametrize("name", sorted(SCENES))
+# the reference's Schwarz solve of the 300-grain gouge takes about 35 s for its 10 steps: full run only
+SLOW_SCENES = {"gouge2d_shear_subdomains"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if n in SLOW_SCENES else [])
+                                  for n in sorted(SCENES)])
 def test_implicit_native_matches_reference(name):
     scene = tight(SCENES[name]())
     assert scene.params.friction == "implicit"

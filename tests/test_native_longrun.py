@@ -62,7 +62,8 @@ def tension_3d():
     return scene.validate()
 
 
-@pytest.mark.parametrize("build,steps", [(tension_2d, 6000), (tension_3d, 3000)], ids=["2d", "3d"])
+@pytest.mark.parametrize("build,steps", [pytest.param(tension_2d, 6000, marks=pytest.mark.slow), (tension_3d, 3000)],
+                         ids=["2d", "3d"])  # (2d: 6 s; the 3D block keeps a long run in the default set)
 def test_long_run_fracture_stays_trajectory_equal(build, steps):
     scene = build()
     ref = Simulation(scene, backend="reference").engine
@@ -140,6 +141,7 @@ def z_scores(values, ensemble):
     return dict(zip(OBSERVABLES, (values - mean) / spread))
 
 
+@pytest.mark.slow  # (the 16-member ensemble and the reference's 16,000 steps: about 35 s)
 def test_long_run_gouge_statistics_match(null_ensemble):
     ref, ref_sliding = macroscopic(gouge(), backend="reference")
     nat, nat_sliding = macroscopic(gouge())
@@ -150,6 +152,7 @@ def test_long_run_gouge_statistics_match(null_ensemble):
     assert max(abs(v) for v in z_scores(nat, null_ensemble).values()) < Z_MAX
 
 
+@pytest.mark.slow  # (needs the ensemble)
 @pytest.mark.parametrize("change", [dict(mu_dynamic=0.45), dict(mu_static=0.66)], ids=["mu_dynamic", "mu_static"])
 def test_long_run_statistics_detect_a_friction_error(null_ensemble, change):
     """A native run whose friction coefficient is 10 % off lies far outside the scatter, member by member."""
