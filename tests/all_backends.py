@@ -20,11 +20,13 @@ def unavailable(name: str) -> str | None:
 
     if name in available():
         return None
-    if name == "native":
-        from lattice_solid import native_engine
+    from lattice_solid.backends import engine_class
+    from lattice_solid.errors import BackendError
 
-        native_engine.available()  # (sets the loader's message)
-        return f"native library not built: {native_engine._LIB_ERROR}"
+    try:  # (the loader says why: e.g. where it looked for the native library)
+        engine_class(name)
+    except BackendError as exc:
+        return f"backend {name!r} cannot run here: {exc}"
     return f"backend {name!r} is not available here"
 
 

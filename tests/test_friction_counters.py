@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from all_backends import backend_param
 from lattice_solid import Callback, Simulation, load_scene
 from lattice_solid.verification.stick_slip_cases import spring_block_scene
 
@@ -37,7 +38,7 @@ def test_summary_counts_every_solve(backend):
     assert 0.0 <= obs["friction_residual"] <= sim.scene.params.friction_tolerance
 
 
-@pytest.mark.parametrize("backend", ["native"])  # (the reference's capped solve finishes by Gauss-Seidel in
+@pytest.mark.parametrize("backend", [backend_param("native")])  # (the reference's capped solve finishes by Gauss-Seidel in
 def test_unconverged_solve_is_a_warning_with_step_and_residual(backend):  # Python: minutes; same message)
     scene = load_scene(EXAMPLES / "gouge2d_shear.toml")
     scene.params.friction_max_iterations = 1  # too few for any loaded solve

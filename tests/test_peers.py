@@ -247,7 +247,8 @@ def test_compare_without_a_peer_says_how_to_install_and_skips_it(tmp_path, monke
     assert rc == 0
     assert "yade" in err and "apt-get install" in err
     table = json.loads((tmp_path / "c" / "compare.json").read_text())
-    assert table["skipped"]["yade"]
+    assert table["skipped"]["yade"].startswith("yade is not installed; ") and "apt-get install" in table["skipped"]["yade"]
+    assert "yade" not in table["codes"] and not table["refused"] and not table["failed"]  # skipped, not run or failed
 
 
 def test_compare_refusal_is_reported_not_approximated(tmp_path, capsys):
