@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from all_backends import unavailable
 from lattice_solid import cli, read_h5md
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -236,9 +237,8 @@ def test_python_dash_m(tmp_path):
 def test_every_example_runs_on_native_like_the_reference(example, tmp_path, capsys):
     """`lsm run --backend native` works on every example, and its written frames agree with the
     reference's (short runs: 20 steps, positions to 1e-9 relative)."""
-    from lattice_solid import native_engine
-    if not native_engine.available():
-        pytest.skip("native library not built")
+    if unavailable("native"):
+        pytest.skip(unavailable("native"))
     frames = {}
     for backend in ("reference", "native"):
         out = tmp_path / f"{backend}.h5"

@@ -19,9 +19,11 @@ from lattice_solid.scene import load_scene
 
 from pathlib import Path
 
+from all_backends import unavailable
+
 native = pytest.importorskip("lattice_solid.native_engine")
-if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
-    pytest.skip(f"native library not built: {native._LIB_ERROR}", allow_module_level=True)
+if unavailable("native"):  # pragma: no cover - CI builds it (pip install -e .)
+    pytest.skip(unavailable("native"), allow_module_level=True)
 
 from lattice_solid.native_engine import Core, NativeEngine, check_array  # noqa: E402
 

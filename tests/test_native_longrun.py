@@ -31,9 +31,11 @@ import pytest
 from lattice_solid import Params, Simulation, triangular_lattice, fcc_lattice
 from lattice_solid.scene import Plate, load_scene
 
+from all_backends import unavailable
+
 native = pytest.importorskip("lattice_solid.native_engine")
-if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
-    pytest.skip(f"native library not built: {native._LIB_ERROR}", allow_module_level=True)
+if unavailable("native"):  # pragma: no cover - CI builds it (pip install -e .)
+    pytest.skip(unavailable("native"), allow_module_level=True)
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 STEPS, EVERY, WINDOW = 16_000, 50, 6_000  # gouge: run length, sampling, start of the averaging window

@@ -4,6 +4,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from all_backends import unavailable
 from lattice_solid import Simulation, triangular_lattice
 from lattice_solid.reference.neighbours import NeighbourTable, brute_force_pairs, build_pairs, rebuild_required
 from lattice_solid.reference.space import Space
@@ -204,8 +205,8 @@ def test_native_table_matches_brute_force(cloud):
     before the particle's skipped, far pairs decided on r^2) finds exactly the O(N^2) oracle's
     pairs, in (i, j) order, on the same clouds as the reference's cell list."""
     native = pytest.importorskip("lattice_solid.native_engine")
-    if not native.available():  # pragma: no cover - CI builds it
-        pytest.skip("native library not built")
+    if unavailable("native"):  # pragma: no cover - CI builds it
+        pytest.skip(unavailable("native"))
     from lattice_solid import Box, Params, Scene
 
     x, radius, alpha, space = cloud
