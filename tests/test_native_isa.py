@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from all_backends import unavailable
 from lattice_solid import native_engine
 
 HERE = Path(__file__).resolve().parent
@@ -51,6 +52,8 @@ print(json.dumps(out))
 
 def _v3_runs() -> str | None:
     """None when the v3 copy can run here, else why not"""
+    if unavailable("native"):
+        return unavailable("native")
     lib = native_engine.load_library()
     if not bool(lib.lsm_cpu_has_v3()):
         return "this CPU cannot run the x86-64-v3 copy"
