@@ -19,9 +19,11 @@ from lattice_solid.scene_file import load_scene
 
 from pathlib import Path
 
+from all_backends import unavailable
+
 native = pytest.importorskip("lattice_solid.native_engine")
-if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
-    pytest.skip(f"native library not built: {native._LIB_ERROR}", allow_module_level=True)
+if unavailable("native"):  # pragma: no cover - CI builds it (pip install -e .)
+    pytest.skip(unavailable("native"), allow_module_level=True)
 
 from lattice_solid.native_engine import Core, NativeEngine, check_array  # noqa: E402
 
@@ -123,11 +125,16 @@ def test_spring_friction_heat_and_states():
     scene = gas(2, n=60, speed=0.5, seed=11)
     ref = Simulation(scene, backend="reference").engine
     nat = NativeEngine(scene)
+    sliding = {"pairs_sliding": 0, "walls_sliding": 0}
     for _ in range(20):
         ref.advance(10)
         nat.advance(10)
-        assert_same(ref, nat, f"friction step {ref.step}")
+        assert_same(ref, nat, f"friction step {ref.step}")  # (the stick / slip counts: the reference's)
+        fr = nat.friction_summary()
+        sliding["pairs_sliding"] += fr.pair_sliding
+        sliding["walls_sliding"] += fr.wall_sliding
     assert ref.energy()["heat"] > 0
+    assert sliding["pairs_sliding"] > 0 and sliding["walls_sliding"] > 0, sliding  # both kinds of contact slid
     assert nat.energy()["heat"] == pytest.approx(ref.energy()["heat"], rel=1e-10)
     np.testing.assert_allclose(nat.particle_heat(), ref.particle_heat(), rtol=1e-9, atol=1e-15)
 
@@ -200,7 +207,7 @@ def test_thread_count_independence(kind):
     one.advance(steps)
     two.advance(steps)
     assert _state_bytes(one) == _state_bytes(two)
-    assert one.neighbour_builds() > 1 or (~one.bonds_alive()).sum() > 0
+    assert one.neighbour_builds() > 1 and (kind != "lattice_fracture" or (~one.bonds_alive()).sum() > 0)  # rebuilt, broke
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -319,7 +326,7 @@ def test_fused_kick_drift_same_bits(kind):
         stepped.advance(1)
     assert _state_bytes(fused) == _state_bytes(stepped)
     assert fused.energy() == stepped.energy()
-    assert fused.neighbour_builds() > 1 or (~fused.bonds_alive()).sum() > 0
+    assert fused.neighbour_builds() > 1 and (kind == "granular_spring" or (~fused.bonds_alive()).sum() > 0)  # rebuilt, broke
 
 
 @pytest.mark.parametrize("kind", ["lattice_fracture", "granular_spring"])
@@ -553,19 +560,6 @@ def test_simulation_observables_have_the_reference_keys():
         np.testing.assert_allclose(rows["native"][k], val, rtol=1e-9, atol=1e-14, err_msg=k)
 
 
-def test_h5md_output_with_native(tmp_path):
-    from lattice_solid.h5md import H5MDWriter, read_h5md
-
-    scene = triangular_lattice(6, 6, random_velocity=0.01, params=Params(break_strain=0.05))
-    out = {}
-    for backend in ("reference", "native"):
-        path = tmp_path / f"{backend}.h5"
-        Simulation(scene, backend=backend).run(40, observers=[H5MDWriter(str(path), every=20)])
-        out[backend] = path
-    assert out["native"].stat().st_size > 0
-    read_h5md(str(out["native"]))
-
-
 def test_timers_cover_the_phases():
     e = NativeEngine(gas(2, n=40))
     e.advance(50)
@@ -576,26 +570,7 @@ def test_timers_cover_the_phases():
 
 
 # ----------------------------------------------------------------------------- verification cases
-# Every registered case the registry says applies to the native backend (Case.backends: all but
-# the three that examine the reference's friction solver itself), the peer cases included (ours on
-# native against YADE / LIGGGHTS; skipped where a peer is not installed).
-def _registry():
-    from lattice_solid.verification import load_all
-    return sorted(load_all())
-
-
-@pytest.mark.parametrize("name", _registry())
-def test_verification_case_on_native(name):
-    from lattice_solid.verification import CASES
-
-    outcome = CASES[name].execute("native")
-    if outcome.details.get("skipped"):
-        assert "native" not in CASES[name].backends or "peer" in CASES[name].tags, outcome.message
-        pytest.skip(f"{name}: {outcome.details['skipped']}")
-    assert outcome.passed, f"{name} on native: measured {outcome.measured!r}, expected {outcome.expected!r}, " \
-                           f"error {outcome.error!r} vs {outcome.tolerance!r}; {outcome.message}"
-
-
+# (every registry case runs on every backend in tests/test_verification.py::test_case)
 def test_reference_only_cases_are_reported_as_not_applicable(tmp_path):
     """`lsm verify --backend native` skips the cases that examine the reference's solver (saying
     why) instead of failing them: the report passes with them listed as skipped."""

@@ -18,9 +18,11 @@ from lattice_solid import Simulation
 from lattice_solid.scene_file import load_scene
 from lattice_solid.errors import SceneError
 
+from all_backends import unavailable
+
 native = pytest.importorskip("lattice_solid.native_engine")
-if not native.available():  # pragma: no cover - CI builds it (pip install -e .)
-    pytest.skip(f"native library not built: {native._LIB_ERROR}", allow_module_level=True)
+if unavailable("native"):  # pragma: no cover - CI builds it (pip install -e .)
+    pytest.skip(unavailable("native"), allow_module_level=True)
 
 from lattice_solid.native_engine import NativeEngine  # noqa: E402
 
@@ -73,7 +75,12 @@ def tight(scene):
 
 
 
-@pytest.mark.parametrize("name", sorted(SCENES))
+# the reference's Schwarz solve of the 300-grain gouge takes about 35 s for its 10 steps: full run only
+SLOW_SCENES = {"gouge2d_shear_subdomains"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if n in SLOW_SCENES else [])
+                                  for n in sorted(SCENES)])
 def test_implicit_native_matches_reference(name):
     scene = tight(SCENES[name]())
     assert scene.params.friction == "implicit"

@@ -1,5 +1,6 @@
-"""Cross-code comparisons (lattice_solid.comparisons): the peer verification cases, the adapters'
-refusals and deck generation, and ``lsm compare``.
+"""Cross-code comparisons (lattice_solid.comparisons): the peer verification cases' registration,
+the adapters' refusals and deck generation, and ``lsm compare`` (the peer cases run on every
+backend in tests/test_verification.py).
 
 Tests that run YADE or LIGGGHTS are marked ``peer`` and skipped with the reason when the peer is
 not installed (CI installs both: ci/install.sh).  Refusals and deck generation need no peer."""
@@ -7,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 
 import numpy as np
@@ -15,6 +17,7 @@ import pytest
 from lattice_solid import Params, Scene, Wall, triangular_lattice
 from lattice_solid.comparisons import PeerUnsupported, Record, adapter
 from lattice_solid.verification.registry import CASES, load_all
+from plots import assert_plot
 
 HAVE = {name: shutil.which(name) is not None for name in ("yade", "liggghts")}
 HAVE_ALL = all(HAVE.values())
@@ -34,17 +37,8 @@ def _decks_in_tmp(tmp_path, monkeypatch):
 
 
 # ============================================================================ registry cases
-@pytest.mark.peer
-@pytest.mark.parametrize("name", _peer_case_names())
-def test_peer_case(name):
-    outcome = CASES[name].execute("reference")
-    if outcome.details.get("skipped"):
-        pytest.skip(f"{name}: {outcome.details['skipped']}")
-    failed = [r for r in outcome.details.get("deviations", []) if not r["passed"]]
-    lines = [f"{r['peer']}: {r['quantity']} = {r['deviation']:.4g} > {r['tolerance']:.4g}" for r in failed]
-    assert outcome.passed, "\n".join([outcome.message] + lines)
-
-
+# (the peer cases themselves run on every backend with the other registry cases:
+# tests/test_verification.py::test_case)
 def test_seven_peer_cases_are_registered_and_tagged():
     names = _peer_case_names()
     assert len(names) == 7, names
@@ -124,7 +118,11 @@ def test_decks_are_written_without_running_the_peer(tmp_path):
     assert params["law"] == "visco" and params["zeta"] == pytest.approx(scene.params.damping_ratio())
     script = (tmp_path / "y" / "yade_script.py").read_text()
     assert "NewtonIntegrator(damping=0.0" in script and "XYZ" in script
-    assert (tmp_path / "y" / "mapping.txt").exists() and (tmp_path / "l" / "mapping.txt").exists()
+    for folder, peer in (("y", "yade"), ("l", "liggghts")):  # the mapping written next to each deck
+        text = (tmp_path / folder / "mapping.txt").read_text()
+        assert text.startswith(f"# how the scene was mapped to {peer}"), text
+        assert re.search(rf"^particles +{scene.n}$", text, re.M) and re.search(r"^dimension +2D", text, re.M), text
+        assert re.search(rf"^dt +{re.escape(repr(scene.params.dt))}$", text, re.M), text
 
 
 @pytest.mark.peer
@@ -227,8 +225,12 @@ def test_compare_writes_table_plots_and_decks(tmp_path):
     table = json.loads((out / "compare.json").read_text())
     assert set(table["codes"]) >= {"ours (reference)", "yade", "liggghts"}
     assert (out / "compare.md").read_text().startswith("# lsm compare")
-    assert list(out.glob("*.png"))
-    assert (out / "yade" / "yade_script.py").exists() and (out / "liggghts" / "liggghts.in").exists()
+    plots = sorted(out.glob("*.png"))
+    assert plots
+    for p in plots:
+        assert_plot(p)
+    assert "NewtonIntegrator" in (out / "yade" / "yade_script.py").read_text()  # the decks that ran, kept
+    assert re.search(r"^run 400$", (out / "liggghts" / "liggghts.in").read_text(), re.M)
     row = next(r for r in table["rows"] if r["peer"] == "liggghts" and r["observable"] == "kinetic")
     assert row["passed"]
 
@@ -245,7 +247,8 @@ def test_compare_without_a_peer_says_how_to_install_and_skips_it(tmp_path, monke
     assert rc == 0
     assert "yade" in err and "apt-get install" in err
     table = json.loads((tmp_path / "c" / "compare.json").read_text())
-    assert table["skipped"]["yade"]
+    assert table["skipped"]["yade"].startswith("yade is not installed; ") and "apt-get install" in table["skipped"]["yade"]
+    assert "yade" not in table["codes"] and not table["refused"] and not table["failed"]  # skipped, not run or failed
 
 
 def test_compare_refusal_is_reported_not_approximated(tmp_path, capsys):
