@@ -56,18 +56,15 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
     kept as far as q falls, and where no step of it lowers q, by moving each such contact in turn
     to its best point on its circle (``turn_on_circles``).
     Converged after a full step (alpha = 1) that changes nothing: then the free block satisfies
-    u = 0 (up to eps) and every sliding contact has u opposite to its force.  (Replaced: the
-    ratio-test active set, which stopped each step at the first circle it met and moved the whole
-    overshoot into S at once: on shear events of examples/gouge2d_shear.toml it cycled and then
-    took 25-2500 iterations a solve where this takes 4-25.)  When q stops falling by more than
-    its round-off for ``STALL`` iterations (seen on 3D gouge, where the directions of many sliding
-    contacts must turn together), the interior-point ``solve_barrier`` takes f to a natural
-    residual of ``CROSSOVER`` (it needs no working set) and the projected Newton method resumes
-    from there, where it identifies the sliding set in a few iterations; on a second stall (q
-    flat to round-off above a tolerance near 1e-12), or at the cap, projected Gauss-Seidel
-    finishes.  (Replaced: projected
-    Gauss-Seidel after a stall, which took 650-2200 sweeps and did not converge on steps 390-400
-    of examples/gouge3d_shear.toml, where the barrier crossover takes 50-60 + 4-6 iterations.)
+    u = 0 (up to eps) and every sliding contact has u opposite to its force.  When q stops falling
+    by more than its round-off for ``STALL`` iterations, or in 3D after ``SWITCH`` iterations
+    (seen on 3D gouge, where the directions of many sliding contacts must turn together), the
+    interior-point ``solve_barrier`` takes f to a natural residual of ``CROSSOVER`` (it needs no
+    working set) and the projected Newton method resumes from there, where it identifies the
+    sliding set in a few iterations; on a second stall, or at the cap, the barrier solve runs to
+    the tolerance, and projected Gauss-Seidel finishes where round-off stops it short (q and the
+    barrier are flat to round-off near a tolerance of 1e-12).  (Design notes in native/README.md:
+    why not a ratio-test active set, why not Gauss-Seidel after a stall.)
     The warm start's contacts on their circle with a non-negative multiplier start in S.
     ``sliding0`` is accepted for the interface of the inner solves and not used.
     Returns f, iterations, converged."""
@@ -179,10 +176,14 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
                 u = (W @ f.ravel()).reshape(C, k) + u_free
                 continue
         return f, it + extra, True
-    # a second stall or the cap: projected Gauss-Seidel finishes from here (near the solution it
-    # needs no merit function, where q is flat to round-off), judged by the same natural residual
+    # a second stall or the cap: the barrier solve to the tolerance, then (where round-off stops it
+    # short of a tolerance near 1e-12, q being flat there) projected Gauss-Seidel from its point,
+    # judged by the same natural residual
+    f, newton, ok = solve_barrier(W, u_free, bound, f, tol, max_iterations)
+    if ok:
+        return f, it + extra + newton, True
     f, sweeps = solve_pgs(W, u_free, bound, sweeps=2000, tol=tol, f0=f)
-    return f, it + extra + sweeps, natural_residual(W, u_free, bound, f) <= tol * b_max
+    return f, it + extra + newton + sweeps, natural_residual(W, u_free, bound, f) <= tol * b_max
 
 
 BARRIER_SHRINK = 0.1  # mu's factor between centring passes (solve_barrier)

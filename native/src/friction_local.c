@@ -3,7 +3,8 @@
  * the free block solved exactly by an envelope LDL^T in reverse Cuthill-McKee order, in 3D the
  * slip directions turned by a Newton step on the circles; on a stall or (3D) after SWITCH
  * iterations a log-barrier interior-point solve (barrier_solve) over the same factorisation takes
- * f near the solution; projected Gauss-Seidel on a second stall or at the cap.
+ * f near the solution, or to the tolerance on a second stall or at the cap (projected Gauss-Seidel
+ * where it stops short).
  * (friction_implicit.c states the whole problem.) */
 #include <omp.h>
 #include <stdlib.h>
@@ -309,8 +310,8 @@ LSM_HOT static double contact_residual(const lprob_t *P, int c, const double *f,
   return natural_residual_c(diag_block(P, c), f + c * K, u + c * K, P->bound[c]);
 }
 
-/* projected Gauss-Seidel: the finish after a second stall (the digits below q's round-off,
- * tolerances near 1e-12) or at the cap; returns sweeps */
+/* projected Gauss-Seidel: the finish where the barrier solve stops short of a tolerance near
+ * 1e-12 (the digits below q's round-off); returns sweeps */
 static int pgs(const lprob_t *P, double *f, double tol, int sweeps) {
   double bmax = 1.0;
   for (int c = 0; c < P->m; c++) if (P->bound[c] > bmax) bmax = P->bound[c];
@@ -773,7 +774,8 @@ static int barrier_solve(const lprob_t *P, double *f, lws_t *w, double eps, doub
  * projected search on q along P(f + alpha d) that puts every contact it takes to its circle into
  * the sliding set, every negative multiplier released at once, 3D directions turned on the
  * circles; the barrier solve to CROSSOVER on a stall or after SWITCH iterations (then this method
- * resumes); projected Gauss-Seidel on a second stall or at the cap.  Returns 1 converged, 0 not,
+ * resumes), to the tolerance on a second stall or at the cap, and projected Gauss-Seidel where
+ * that stops short.  Returns 1 converged, 0 not,
  * -1 out of memory; *iters: iterations (barrier Newton steps included). */
 LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int maxit, int *iters, lws_t *w,
                                  int32_t *order_cache, uint8_t *order_known, fcache_t *fc) {
@@ -827,8 +829,12 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
     *iters = it + extra;
     return 1;
   }
-  /* a second stall or the cap: projected Gauss-Seidel finishes from here (near the solution it
-   * needs no merit function, where q is flat to round-off) */
-  *iters = (it <= maxit ? it : maxit) + extra + pgs(P, f, tol, 2000);
+  /* a second stall or the cap: the barrier solve to the tolerance, then (where round-off stops it
+   * short of a tolerance near 1e-12, q being flat there) projected Gauss-Seidel from its point */
+  int newton = 0;
+  const int rc = barrier_solve(P, f, w, eps, tol, maxit, &newton);
+  *iters = (it <= maxit ? it : maxit) + extra + newton;
+  if (rc != 0) return rc;
+  *iters += pgs(P, f, tol, 2000);
   return natural_residual(P, f, w->u) <= tol * b_max;
 }
