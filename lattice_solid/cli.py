@@ -15,10 +15,14 @@ function registering its options; add a command by adding both and listing it in
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_BLOWUP, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+# the native core refuses more OpenMP threads than this (native/src/api.c: lsm_new, lsm_set_threads)
+NATIVE_MAX_THREADS = 4096
 
 
 def _error(message) -> None:
@@ -27,24 +31,32 @@ def _error(message) -> None:
     print(f"error: {text}", file=sys.stderr)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
-    return value
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors as one line, ``error: lsm run: argument --threads/-t: ...``."""
+
+    def error(self, message):
+        _error(f"{self.prog}: {message}")
+        self.exit(EXIT_INPUT)
 
 
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 0")
-    return value
+def _option(convert, what: str, ok, rule: str):
+    """An argparse type: ``convert(text)``, refused unless ``ok(value)`` (the message names ``rule``)."""
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"{text} {rule}")
+        return value
+    return parse
+
+
+_positive_int = _option(int, "an integer", lambda v: v >= 1, "must be >= 1")
+_non_negative_int = _option(int, "an integer", lambda v: v >= 0, "must be >= 0")
+_threads = _option(int, "an integer", lambda v: 1 <= v <= NATIVE_MAX_THREADS,
+                   f"must be in 1..{NATIVE_MAX_THREADS} (the native core's limit)")
+_positive_float = _option(float, "a number", lambda v: math.isfinite(v) and v > 0, "must be a finite number > 0")
 
 
 def _backends_text() -> str:
@@ -69,9 +81,9 @@ def _add_run(sub) -> None:
                    help="write a frame every K steps, plus the first and the last step (default: 100)")
     p.add_argument("--backend", "-b", default="reference", metavar="NAME",
                    help=f"the simulation backend (default: reference; available: {_backends_text()})")
-    p.add_argument("--threads", "-t", type=_positive_int, default=None, metavar="T",
-                   help="OpenMP threads of the native backend (default: its own default); results do not "
-                        "depend on it")
+    p.add_argument("--threads", "-t", type=_threads, default=None, metavar="T",
+                   help=f"OpenMP threads of the native backend, 1..{NATIVE_MAX_THREADS} (default: its own "
+                        "default); results do not depend on it")
     p.add_argument("--fields", default="position,velocity", metavar="LIST",
                    help="comma-separated per-particle fields to write per frame, from position, velocity, "
                         "force, heat (frictional heat per particle) (default: position,velocity)")
@@ -262,7 +274,8 @@ def _add_compare(sub) -> None:
                     "DIR/compare.json and one overlay plot per observable. A peer that is not installed is "
                     "skipped with a line saying how to install it; one that cannot express the scene is "
                     "refused with the feature named. Exits 0 when every compared observable is within "
-                    "tolerance, 1 otherwise (or when a peer failed), 2 on invalid input.")
+                    "tolerance, 1 otherwise (or when a peer failed, or when no peer ran and nothing was compared), "
+                    "2 on invalid input.")
     p.add_argument("scene", metavar="SCENE.toml", help="the scene file")
     p.add_argument("--with", dest="peers", default="yade,liggghts", metavar="LIST",
                    help="comma-separated peers: yade, liggghts (default: both)")
@@ -273,8 +286,9 @@ def _add_compare(sub) -> None:
                    help="record every K steps (default: steps / 200)")
     p.add_argument("--backend", "-b", default="reference", metavar="NAME",
                    help=f"our backend (default: reference; available: {_backends_text()})")
-    p.add_argument("--rtol", type=float, default=0.05, metavar="X",
-                   help="tolerance on max |peer - ours| / max |ours| of each time series (default: 0.05)")
+    p.add_argument("--rtol", type=_positive_float, default=0.05, metavar="X",
+                   help="tolerance on max |peer - ours| / max(|peer|, |ours|, 1e-9) of each time series "
+                        "(default: 0.05)")
     p.set_defaults(func=_cmd_compare)
 
 
@@ -298,7 +312,7 @@ COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench, _add_compare]
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="lsm",
         description="The lattice solid model: run scenes, verify the model, inspect scene files.",
         epilog="Run 'lsm COMMAND --help' for a command's options. Exit codes: 0 ok, 1 failed, "
