@@ -439,8 +439,20 @@ def unwrap(scene, position: np.ndarray) -> np.ndarray:
     return out
 
 
-def relative_deviation(a, b, scale=None) -> float:
-    """max |a - b| / scale (scale: max |b|, at least tiny)."""
+def relative_deviation(a, b, scale=None, floor: float = 1e-9) -> float:
+    """max |a - b| / s: the largest deviation of series ``a`` from ``b`` relative to their size.
+
+    s is ``scale`` when given, else the largest magnitude of either series, and never below
+    ``floor`` (absolute, in the observable's units; 1e-9 of the non-dimensional k r0 and k r0^2),
+    so two series that are both zero up to round-off compare as equal instead of dividing
+    round-off by round-off.  Empty series deviate by 0; a non-finite value gives nan (never within
+    a tolerance)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    s = float(np.max(np.abs(b))) if scale is None else float(scale)
-    return float(np.max(np.abs(a - b))) / max(s, 1e-300)
+    if a.size == 0 and b.size == 0:
+        return 0.0
+    diff = np.abs(a - b)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        return math.nan
+    s = max(float(np.max(np.abs(b), initial=0.0)), float(np.max(np.abs(a), initial=0.0))) if scale is None \
+        else float(scale)
+    return float(np.max(diff)) / max(s, floor)

@@ -10,8 +10,11 @@
 - ``compare.md``: the same as a Markdown table;
 - ``<observable>.png``: the time series of every code overlaid (matplotlib, Agg).
 
-Deviations are relative to the largest magnitude of our series (``rtol``, default 0.05, for every
-observable; trajectories of chaotic scenes diverge, so compare statistics there).  The trajectory
+Deviations are relative to the largest magnitude of either series, at least an absolute floor of
+1e-9 (comparisons.common.relative_deviation: signals that are zero up to round-off in both codes
+agree), judged against ``rtol`` (default 0.05) for every observable; trajectories of chaotic
+scenes diverge, so compare statistics there.  ``lsm compare`` exits 1 when it compared nothing
+(every peer skipped, refused or failed).  The trajectory
 deviation (max |x_peer - x_ours| / (2 R_min)) is reported for information, not judged.
 """
 from __future__ import annotations
@@ -24,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from . import PEERS, adapter
-from .common import (INSTALL_HINT, PeerRunError, PeerUnsupported, Record, derived_series, run_ours)
+from .common import (INSTALL_HINT, PeerRunError, PeerUnsupported, Record, derived_series, relative_deviation,
+                     run_ours)
 
 
 def _series(scene, res) -> dict:
@@ -95,8 +99,7 @@ def compare(scene, peers, out: Path, steps: int, every: int, backend: str = "ref
             if key not in s:
                 continue
             y = s[key]
-            scale = float(np.max(np.abs(y_ref))) if len(y_ref) else 0.0
-            dev = float(np.max(np.abs(y - y_ref))) / scale if scale > 0 else float(np.max(np.abs(y - y_ref)))
+            dev = relative_deviation(y, y_ref) if y.shape == y_ref.shape else math.nan
             rows.append({"peer": name, "observable": key, "ours_final": float(y_ref[-1]), "peer_final": float(y[-1]),
                          "max_deviation": dev, "tolerance": rtol, "passed": bool(math.isfinite(dev) and dev <= rtol)})
         rows.append({"peer": name, "observable": "trajectory (max displacement difference / 2 R_min, informative)",
@@ -181,7 +184,7 @@ def _markdown(t: dict) -> str:
 
 def main_args(args) -> int:
     """The body of ``lsm compare`` (lattice_solid.cli parses the options)."""
-    from lattice_solid.errors import SceneError
+    from lattice_solid.errors import BackendError, BlowUpError, SceneError
     from lattice_solid.scene_file import load_scene
 
     peers = [p.strip() for p in args.peers.split(",") if p.strip()]
@@ -189,15 +192,33 @@ def main_args(args) -> int:
     if unknown or not peers:
         print(f"error: --with = {args.peers!r}: name peers from {', '.join(PEERS)}", file=sys.stderr)
         return 2
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        print(f"error: --out = {str(out)!r}: exists and is not a directory", file=sys.stderr)
+        return 2
+    if not out.parent.is_dir():
+        print(f"error: --out = {str(out)!r}: directory {str(out.parent)!r} does not exist", file=sys.stderr)
+        return 2
     try:
         scene = load_scene(args.scene)
     except SceneError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     every = args.every or max(1, args.steps // 200)
-    table = compare(scene, peers, Path(args.out), args.steps, every, backend=args.backend, rtol=args.rtol)
+    try:
+        table = compare(scene, peers, out, args.steps, every, backend=args.backend, rtol=args.rtol)
+    except BackendError as exc:
+        print(f"error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except BlowUpError as exc:
+        print(f"error: ours: {exc}", file=sys.stderr)
+        return 3
     judged = [r for r in table["rows"] if r["passed"] is not None]
     bad = [r for r in judged if not r["passed"]]
-    print(f"wrote {Path(args.out) / 'compare.md'} ({len(table['codes'])} codes, {len(judged)} comparisons, "
+    print(f"wrote {out / 'compare.md'} ({len(table['codes'])} codes, {len(judged)} comparisons, "
           f"{len(bad)} outside tolerance)")
+    if not judged:
+        why = "; ".join(f"{name} {kind}" for kind in ("skipped", "refused", "failed") for name in table[kind])
+        print(f"error: compared nothing: no peer ran ({why or 'no peer'})", file=sys.stderr)
+        return 1
     return 1 if (bad or table["failed"]) else 0

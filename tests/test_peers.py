@@ -242,8 +242,8 @@ def test_compare_without_a_peer_says_how_to_install_and_skips_it(tmp_path, monke
     scene.write_text(COMPARE_TOML)
     rc = cli.main(["compare", str(scene), "--with", "yade", "--out", str(tmp_path / "c"), "--steps", "50"])
     err = capsys.readouterr().err
-    assert rc == 0
-    assert "yade" in err and "apt-get install" in err
+    assert rc == 1  # nothing was compared
+    assert "yade" in err and "apt-get install" in err and "compared nothing" in err
     table = json.loads((tmp_path / "c" / "compare.json").read_text())
     assert table["skipped"]["yade"]
 
@@ -255,7 +255,7 @@ def test_compare_refusal_is_reported_not_approximated(tmp_path, capsys):
     scene.write_text(COMPARE_TOML + 'friction = "implicit"\n')
     rc = cli.main(["compare", str(scene), "--with", "yade,liggghts", "--out", str(tmp_path / "c"), "--steps", "20"])
     err = capsys.readouterr().err
-    assert rc == 0
-    assert "friction = 'implicit'" in err
+    assert rc == 1  # every peer refused: nothing was compared
+    assert "friction = 'implicit'" in err and "compared nothing" in err
     table = json.loads((tmp_path / "c" / "compare.json").read_text())
     assert set(table["refused"]) == {"yade", "liggghts"}
