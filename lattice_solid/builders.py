@@ -6,12 +6,20 @@ neighbours (separation 2R) is bonded: 6 bonds per interior particle in 2D, 12 in
 """
 from __future__ import annotations
 
-import inspect
-
 import numpy as np
 
 from .errors import SceneError
 from .scene import Box, Params, Plate, Scene, Wall
+from .scene_schema import BUILDS, plain, validate
+
+
+def _check_arguments(kind: str, arguments: dict) -> None:
+    """A builder's arguments against its [build] table's schema (scene_schema.BUILDS), the same
+    rules from Python as from a TOML file; a broken one raises SceneError naming ``build.<key>``."""
+    params = arguments.pop("params", None)
+    if params is not None and not isinstance(params, Params):
+        raise SceneError("params", type(params).__name__, "must be a Params")
+    validate(BUILDS[kind], {"kind": kind, **plain(arguments)}, prefix="build")
 
 
 def _bond_nearest(x, radius, box_space):
@@ -53,9 +61,9 @@ def triangular_lattice(nx: int, ny: int, radius: float = 0.5, mass: float = 1.0,
     """nx particles per row, ny rows; rows 2R apart along x, sqrt(3) R apart along y, odd rows
     shifted by R.  ``periodic`` per axis (y periodic needs an even ny).  ``fault`` cuts the bonds
     crossing the horizontal mid-plane; ``plate_rows`` marks that many bottom and top rows as the
-    plates "bottom" and "top" (held fixed until a scene drives them)."""
-    if nx < 1 or ny < 1:
-        raise SceneError("build.nx" if nx < 1 else "build.ny", nx if nx < 1 else ny, "must be >= 1")
+    plates "bottom" and "top" (held fixed until a scene drives them).  The arguments' rules:
+    scene_schema.TriangularBuild."""
+    _check_arguments("triangular_lattice", dict(locals()))
     if periodic[1] and ny % 2:
         raise SceneError("build.ny", ny, "must be even for a lattice periodic along y")
     dx, dy = 2.0 * radius, np.sqrt(3.0) * radius
@@ -68,9 +76,9 @@ def fcc_lattice(nx: int, ny: int, nz: int, radius: float = 0.5, mass: float = 1.
                 params: Params | None = None, plate_rows: int = 0, fault: bool = False,
                 random_velocity: float = 0.0, seed: int = 0) -> Scene:
     """nx * ny * nz cubic cells of edge a = 2 sqrt(2) R, four particles each (12 neighbours at 2R).
-    ``fault`` and ``plate_rows`` act along z, as ``triangular_lattice`` does along y."""
-    if min(nx, ny, nz) < 1:
-        raise SceneError("build.nx", (nx, ny, nz), "cell counts must be >= 1")
+    ``fault`` and ``plate_rows`` act along z, as ``triangular_lattice`` does along y.  The
+    arguments' rules: scene_schema.FccBuild."""
+    _check_arguments("fcc_lattice", dict(locals()))
     a = 2.0 * np.sqrt(2.0) * radius
     basis = np.array([[0, 0, 0], [0, 0.5, 0.5], [0.5, 0, 0.5], [0.5, 0.5, 0]])
     cells = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij"), -1).reshape(-1, 1, 3)
@@ -125,11 +133,10 @@ def granular_assembly(n: int, dim: int = 2, r_min: float = 0.4, r_max: float = 0
        become the plates "bottom" and "top" (rough plates of gouge grains, held fixed until the
        scene drives them).
     Lateral axes are periodic (``periodic``) with the box spanning the grid; the vertical axis
-    (y in 2D, z in 3D) is open.  ``params`` applies to the returned scene (not to settling)."""
-    if dim not in (2, 3):
-        raise SceneError("build.dim", dim, "must be 2 or 3")
-    if not 0 < r_min <= r_max:
-        raise SceneError("build.r_min", r_min, f"must satisfy 0 < r_min <= r_max = {r_max}")
+    (y in 2D, z in 3D) is open.  ``params`` applies to the returned scene (not to settling).
+    The arguments' rules (scene_schema.GranularBuild) bound the settling: settle_steps <=
+    SETTLE_STEPS_MAX and n * settle_steps <= SETTLE_WORK_MAX."""
+    _check_arguments("granular_assembly", dict(locals()))
     rng = np.random.default_rng(seed)
     radius = rng.uniform(r_min, r_max, n)
     spacing = 2.1 * r_max
@@ -191,19 +198,13 @@ BUILDERS = {"triangular_lattice": triangular_lattice, "fcc_lattice": fcc_lattice
 
 
 def build_from_table(table: dict, params_table: dict) -> Scene:
-    """The [build] table of a TOML scene: ``kind`` names a builder, the other keys are its arguments."""
+    """The [build] table of a TOML scene: ``kind`` names a builder, the other keys are its
+    arguments (checked against scene_schema.BUILDS[kind]); ``params_table`` the [params] keys."""
     if not isinstance(table, dict) or "kind" not in table:
         raise SceneError("build.kind", None, f"required: one of {', '.join(BUILDERS)}")
     kind = table["kind"]
-    if kind not in BUILDERS:
+    if not isinstance(kind, str) or kind not in BUILDERS:
         raise SceneError("build.kind", kind, f"must be one of {', '.join(BUILDERS)}")
-    fn = BUILDERS[kind]
-    allowed = set(inspect.signature(fn).parameters) - {"params"}
-    args = {k: v for k, v in table.items() if k != "kind"}
-    for k in args:
-        if k not in allowed:
-            raise SceneError(f"build.{k}", args[k], f"unknown argument of {kind} (allowed: {', '.join(sorted(allowed))})")
-    try:
-        return fn(params=Params(**params_table), **args)
-    except TypeError as exc:
-        raise SceneError(f"build ({kind})", args, str(exc)) from None
+    checked = validate(BUILDS[kind], table, prefix="build")
+    args = {k: getattr(checked, k) for k in checked.model_fields_set if k != "kind"}
+    return BUILDERS[kind](params=Params(**params_table), **args)

@@ -5,7 +5,9 @@ unit-diameter particles), masses in m, stiffnesses in k, so time is in sqrt(m/k)
 
 Every field is validated by :meth:`Scene.validate` (called by the constructor helpers and by
 :func:`lattice_solid.scene_file.load_scene`); a broken rule raises :class:`~lattice_solid.errors.SceneError` naming the
-field, the value and the rule.
+field, the value and the rule.  The parameters' rules are the scene file's
+(:class:`lattice_solid.scene_schema.ParamsTable`, strict: a flag is a bool, a count an int, a
+number finite); the arrays' rules are written here (numeric dtypes, shapes, integer indices).
 """
 from __future__ import annotations
 
@@ -17,9 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
+from .scene_schema import DRIVES, FRICTION_LAWS, INDEX_MAX, NAME_PATTERN, ParamsTable, plain, validate
 
-FRICTION_LAWS = ("none", "implicit", "spring")
-DRIVES = ("velocity", "force")
+# every coordinate within +-EXTENT_MAX particle diameters (2 R_max) of the origin: float64 then
+# resolves 1e-10 of a diameter, and the pair search's cells per axis stay countable in int64
+EXTENT_MAX = 1e6
 
 
 @dataclass
@@ -182,9 +186,12 @@ class Scene:
 # ====================================================================== validation
 def _finite_array(name, value, shape, dtype=float):
     try:
-        arr = np.array(value, dtype=dtype)
-    except (TypeError, ValueError):
-        raise SceneError(name, value, f"must be a numeric array of shape {shape}") from None
+        given = np.asarray(value)
+        if given.dtype.kind not in "iuf":  # strings, booleans and objects are not read as numbers
+            raise TypeError
+        arr = np.array(given, dtype=dtype)
+    except (TypeError, ValueError, OverflowError):
+        raise SceneError(name, _short_value(value), f"must be a numeric array of shape {_shape_text(shape)}") from None
     want = tuple(arr.shape[i] if s is None else s for i, s in enumerate(shape)) if arr.ndim == len(shape) else None
     if want is None or arr.shape != want:
         raise SceneError(name, f"array of shape {arr.shape}", f"must have shape {_shape_text(shape)}")
@@ -194,32 +201,53 @@ def _finite_array(name, value, shape, dtype=float):
     return arr
 
 
+def _short_value(value):
+    try:
+        repr(value)
+        return value
+    except RecursionError:
+        return "an array nested too deeply to show"
+
+
+def _index_array(name, value, rule) -> np.ndarray:
+    """Particle indices: an integer array (floats are refused, not rounded; unsigned ones must fit
+    INDEX_MAX); the caller checks them against the particle count."""
+    try:
+        given = np.asarray(value)
+    except (TypeError, ValueError, OverflowError):
+        raise SceneError(name, _short_value(value), rule) from None
+    if given.size == 0:
+        return np.zeros(given.shape, dtype=np.int64)
+    if given.dtype.kind not in "iu" or (given.dtype.kind == "u" and np.any(given > INDEX_MAX)):
+        raise SceneError(name, _short_value(plain(value)), rule)
+    return given.astype(np.int64)
+
+
 def _shape_text(shape):
     return "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
 
 
-def _positive(name, value, allow_zero=False):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if not ok or value < 0 or (value == 0 and not allow_zero):
-        raise SceneError(name, value, "must be a finite number " + (">= 0" if allow_zero else "> 0"))
-
-
 def _validate(s: Scene) -> None:
-    if s.dim not in (2, 3):
+    if isinstance(s.dim, bool) or not isinstance(s.dim, (int, np.integer)) or s.dim not in (2, 3):
         raise SceneError("dim", s.dim, "must be 2 or 3")
+    s.dim = int(s.dim)
     d = s.dim
     s.position = _finite_array("particles.position", s.position, (None, d))
     n = len(s.position)
     if n == 0:
         raise SceneError("particles.position", "empty", "a scene needs at least one particle")
     s.velocity = np.zeros((n, d)) if s.velocity is None else _finite_array("particles.velocity", s.velocity, (n, d))
-    s.radius = _finite_array("particles.radius", np.broadcast_to(np.asarray(s.radius, float), (n,)) if np.ndim(s.radius) == 0 else s.radius, (n,))
-    s.mass = _finite_array("particles.mass", np.broadcast_to(np.asarray(s.mass, float), (n,)) if np.ndim(s.mass) == 0 else s.mass, (n,))
+    for name in ("radius", "mass"):  # one number for every particle, or one per particle
+        value = getattr(s, name)
+        if np.ndim(value) == 0:
+            value = np.broadcast_to(_finite_array(f"particles.{name}", value, ()), (n,))
+        setattr(s, name, _finite_array(f"particles.{name}", value, (n,)))
     for name, arr in (("particles.radius", s.radius), ("particles.mass", s.mass)):
         if np.any(arr <= 0):
             i = int(np.argmax(arr <= 0))
             raise SceneError(f"{name}[{i}]", float(arr[i]), "must be > 0")
     s.radius, s.mass = s.radius.copy(), s.mass.copy()
+    _validate_extent(s)
     _validate_params(s)
     _validate_box(s)
     _validate_bonds(s)
@@ -228,40 +256,28 @@ def _validate(s: Scene) -> None:
     _validate_overlaps(s)
 
 
+def _validate_extent(s: Scene) -> None:
+    limit = EXTENT_MAX * 2.0 * float(np.max(s.radius))
+    far = np.abs(s.position) > limit
+    if far.any():
+        i, a = np.argwhere(far)[0]
+        raise SceneError(f"particles.position[{i}, {a}]", float(s.position[i, a]),
+                         f"coordinates must lie within +-{EXTENT_MAX:g} particle diameters (2 R_max = "
+                         f"{2 * float(np.max(s.radius)):.4g}) of the origin")
+
+
 def _validate_params(s: Scene) -> None:
+    """The rules of scene_schema.ParamsTable (the scene file's), then gravity's shape; the checked
+    values replace the given ones (numpy scalars become Python numbers)."""
     p = s.params
     if not isinstance(p, Params):
         raise SceneError("params", type(p).__name__, "must be a Params")
-    for name in ("k_bond", "k_contact", "alpha", "dt", "dt_min", "dt_max", "max_move"):
-        _positive(f"params.{name}", getattr(p, name))
-    for name in ("damping", "overlap_tolerance"):
-        _positive(f"params.{name}", getattr(p, name), allow_zero=True)
-    if not 0.0 < p.restitution <= 1.0:
-        raise SceneError("params.restitution", p.restitution, "must be in (0, 1]")
-    if p.break_strain is not None and p.r_break is not None:
-        raise SceneError("params.r_break", p.r_break, "give either r_break or break_strain, not both")
-    if p.break_strain is not None:
-        _positive("params.break_strain", p.break_strain)
-    if p.dt_min > p.dt_max:
-        raise SceneError("params.dt_min", p.dt_min, f"must be <= params.dt_max = {p.dt_max}")
+    table = {f.name: plain(getattr(p, f.name)) for f in dataclasses.fields(p)}
+    checked = validate(ParamsTable, table, prefix="params")
+    for f in dataclasses.fields(p):
+        setattr(p, f.name, getattr(checked, f.name))
     if p.gravity is not None:
         p.gravity = [float(g) for g in _finite_array("params.gravity", p.gravity, (s.dim,))]
-    if p.friction not in FRICTION_LAWS:
-        raise SceneError("params.friction", p.friction, f"must be one of {', '.join(FRICTION_LAWS)}")
-    _positive("params.mu_static", p.mu_static, allow_zero=True)
-    if p.mu_dynamic is not None:
-        _positive("params.mu_dynamic", p.mu_dynamic, allow_zero=True)
-        if p.mu_dynamic > p.mu_static:
-            raise SceneError("params.mu_dynamic", p.mu_dynamic, f"must be <= params.mu_static = {p.mu_static}")
-    if p.k_tangential is not None:
-        _positive("params.k_tangential", p.k_tangential)
-    _positive("params.friction_tolerance", p.friction_tolerance)
-    if not isinstance(p.friction_max_iterations, int) or p.friction_max_iterations < 1:
-        raise SceneError("params.friction_max_iterations", p.friction_max_iterations, "must be an integer >= 1")
-    if p.friction_subdomains is not None:
-        _positive("params.friction_subdomains", p.friction_subdomains)
-    if isinstance(p.friction_overlap, bool) or not isinstance(p.friction_overlap, int) or not 0 <= p.friction_overlap <= 1000:
-        raise SceneError("params.friction_overlap", p.friction_overlap, "must be an integer in 0..1000")
 
 
 def _validate_box(s: Scene) -> None:
@@ -269,11 +285,18 @@ def _validate_box(s: Scene) -> None:
         return
     b = s.box
     d = s.dim
-    b.periodic = np.array(b.periodic, dtype=bool)
-    if b.periodic.shape != (d,):
-        raise SceneError("box.periodic", list(b.periodic), f"must list {d} booleans")
+    given = np.asarray(b.periodic)
+    if given.dtype != bool or given.shape != (d,):  # "no" or 0.5 is not a flag
+        raise SceneError("box.periodic", plain(b.periodic), f"must list {d} booleans")
+    b.periodic = given.copy()
     b.lower = _finite_array("box.lower", b.lower, (d,))
     b.upper = _finite_array("box.upper", b.upper, (d,))
+    limit = EXTENT_MAX * 2.0 * float(np.max(s.radius))
+    for name, corner in (("lower", b.lower), ("upper", b.upper)):
+        if np.any(np.abs(corner) > limit):
+            a = int(np.argmax(np.abs(corner) > limit))
+            raise SceneError(f"box.{name}[{a}]", float(corner[a]),
+                             f"must lie within +-{EXTENT_MAX:g} particle diameters of the origin")
     if np.any(b.upper <= b.lower):
         a = int(np.argmax(b.upper <= b.lower))
         raise SceneError(f"box.upper[{a}]", float(b.upper[a]), f"must exceed box.lower[{a}] = {b.lower[a]}")
@@ -293,10 +316,7 @@ def _validate_bonds(s: Scene) -> None:
     if s.bonds is None or len(s.bonds) == 0:
         s.bonds = np.zeros((0, 2), dtype=np.int64)
         return
-    try:
-        b = np.array(s.bonds, dtype=np.int64)
-    except (TypeError, ValueError):
-        raise SceneError("bonds.pairs", s.bonds, "must be integer pairs") from None
+    b = _index_array("bonds.pairs", s.bonds, "must be pairs of integer particle indices")
     if b.ndim != 2 or b.shape[1] != 2:
         raise SceneError("bonds.pairs", f"array of shape {b.shape}", "must have shape (B, 2)")
     bad = (b < 0) | (b >= n)
@@ -351,18 +371,26 @@ def _validate_plates(s: Scene) -> None:
     for k, pl in enumerate(s.plates):
         if not isinstance(pl, Plate):
             raise SceneError(f"plates[{k}]", pl, "must be a Plate")
+        if not isinstance(pl.name, str) or not NAME_PATTERN.match(pl.name):
+            raise SceneError(f"plates[{k}].name", pl.name, "must be 1..64 letters, digits, '_' or '-'")
         if pl.name in names:
             raise SceneError(f"plates[{k}].name", pl.name, "plate names must be unique")
         names.add(pl.name)
-        idx = np.array(pl.particles, dtype=np.int64).ravel()
-        if len(idx) == 0 or np.any((idx < 0) | (idx >= s.n)):
-            raise SceneError(f"plates[{k}].particles", pl.particles, f"must be a non-empty list of indices in 0..{s.n - 1}")
+        rule = f"must be a non-empty list of integer indices in 0..{s.n - 1}"
+        idx = _index_array(f"plates[{k}].particles", pl.particles, rule)
+        if idx.ndim != 1 or len(idx) == 0 or np.any((idx < 0) | (idx >= s.n)):
+            raise SceneError(f"plates[{k}].particles", plain(pl.particles), rule)
+        uniq, counts = np.unique(idx, return_counts=True)
+        if np.any(counts > 1):  # a particle counted twice would add its mass twice to the plate
+            i = int(uniq[np.argmax(counts > 1)])
+            raise SceneError(f"plates[{k}].particles", i, f"lists particle {i} twice (a plate holds each particle once)")
         if np.any(seen[idx] >= 0):
             i = int(idx[np.argmax(seen[idx] >= 0)])
             raise SceneError(f"plates[{k}].particles", i, f"particle {i} already belongs to plate {seen[i]}")
         seen[idx] = k
-        drive = list(pl.drive) if not isinstance(pl.drive, str) else [pl.drive] * s.dim
-        if len(drive) != s.dim or any(m not in DRIVES for m in drive):
+        drive = plain(pl.drive) if not isinstance(pl.drive, str) else [pl.drive] * s.dim
+        if not isinstance(drive, list) or len(drive) != s.dim or any(not isinstance(m, str) or m not in DRIVES
+                                                                      for m in drive):
             raise SceneError(f"plates[{k}].drive", pl.drive, f"must list {s.dim} of {DRIVES}")
         pl.particles, pl.drive = idx, drive
         pl.value = _finite_array(f"plates[{k}].value", pl.value, (s.dim,))
@@ -380,8 +408,31 @@ def _validate_overlaps(s: Scene) -> None:
         raise SceneError(f"particles.position[{j[k]}]", s.position[j[k]].tolist(),
                          f"overlaps particle {i[k]}: separation {r[k]:.6g} < (1 - overlap_tolerance) r0 = {(1 - tol) * r0[k]:.6g}")
     p = s.params
+    lim = _stability_bound(s)
     if not p.adaptive_dt and p.check_stability:
-        from .geometry.stability import stable_dt
-        lim = stable_dt(s)
         if p.dt > lim:
             raise SceneError("params.dt", p.dt, f"exceeds the stability bound 2/omega_max = {lim:.4g} (set check_stability = false to override)")
+
+
+def _stability_bound(s: Scene) -> float:
+    """The stability bound (geometry.stability), refused when stiffnesses and masses put it out
+    of floating-point range (omega_max^2 overflowing makes it 0, underflowing makes it infinite)."""
+    from .geometry.stability import stable_dt
+    p = s.params
+    name = "k_bond" if len(s.bonds) and p.k_bond >= p.k_contact else "k_contact"
+    try:
+        with np.errstate(all="ignore"):
+            lim = stable_dt(s)
+    except (ZeroDivisionError, OverflowError):
+        lim = math.inf
+    if not 0.0 < lim < math.inf:
+        kind = "stiff" if lim == 0.0 else "soft"
+        raise SceneError(f"params.{name}", getattr(p, name),
+                         f"too {kind} for the particle masses ({_range_text(s.mass)}): the stability bound "
+                         f"2/omega_max = 2 sqrt(m / (2 S k)) is {lim:g}, out of floating-point range")
+    return lim
+
+
+def _range_text(a) -> str:
+    lo, hi = float(np.min(a)), float(np.max(a))
+    return f"{lo:g}" if lo == hi else f"{lo:g} .. {hi:g}"
