@@ -248,6 +248,7 @@ def _validate(s: Scene) -> None:
             raise SceneError(f"{name}[{i}]", float(arr[i]), "must be > 0")
     s.radius, s.mass = s.radius.copy(), s.mass.copy()
     _validate_extent(s)
+    _validate_energy(s)
     _validate_params(s)
     _validate_box(s)
     _validate_bonds(s)
@@ -264,6 +265,18 @@ def _validate_extent(s: Scene) -> None:
         raise SceneError(f"particles.position[{i}, {a}]", float(s.position[i, a]),
                          f"coordinates must lie within +-{EXTENT_MAX:g} particle diameters (2 R_max = "
                          f"{2 * float(np.max(s.radius)):.4g}) of the origin")
+
+
+def _validate_energy(s: Scene) -> None:
+    """The kinetic energy sum m v^2 / 2 must be a finite float64 (velocities beyond ~1e150 make
+    it overflow before the first step, and every energy the run reports with it)."""
+    with np.errstate(all="ignore"):
+        kinetic = 0.5 * s.mass * np.sum(s.velocity * s.velocity, axis=1)
+        total = float(np.sum(kinetic))
+    if not math.isfinite(total):
+        i = int(np.argmax(np.where(np.isfinite(kinetic), kinetic, np.inf)))
+        raise SceneError(f"particles.velocity[{i}]", s.velocity[i].tolist(),
+                         f"too fast: the kinetic energy m v^2 / 2 = {float(kinetic[i]):g} overflows float64")
 
 
 def _validate_params(s: Scene) -> None:
@@ -416,7 +429,9 @@ def _validate_overlaps(s: Scene) -> None:
 
 def _stability_bound(s: Scene) -> float:
     """The stability bound (geometry.stability), refused when stiffnesses and masses put it out
-    of floating-point range (omega_max^2 overflowing makes it 0, underflowing makes it infinite)."""
+    of floating-point range: omega_max^2 underflowing to 0 (no bound: the engines cannot compute
+    one), or overflowing so the bound is 0 where the bound is used (check_stability, adaptive_dt;
+    with check_stability = false a fixed dt runs as asked, and a blow-up stops it)."""
     from .geometry.stability import stable_dt
     p = s.params
     name = "k_bond" if len(s.bonds) and p.k_bond >= p.k_contact else "k_contact"
@@ -425,7 +440,8 @@ def _stability_bound(s: Scene) -> float:
             lim = stable_dt(s)
     except (ZeroDivisionError, OverflowError):
         lim = math.inf
-    if not 0.0 < lim < math.inf:
+    used = p.check_stability or p.adaptive_dt
+    if lim == math.inf or (used and not lim > 0.0):
         kind = "stiff" if lim == 0.0 else "soft"
         raise SceneError(f"params.{name}", getattr(p, name),
                          f"too {kind} for the particle masses ({_range_text(s.mass)}): the stability bound "

@@ -103,9 +103,12 @@ CASES = {
                                   "[0, 1]"),
     "velocity NaN": ("dim = 2\n[particles]\nposition = [[0.0, 0.0]]\nvelocity = [[nan, 0.0]]\nradius = 0.5\n"
                      "mass = 1.0\n", "particles.velocity[0, 0]", "finite"),
+    "velocity 1e200": ("dim = 2\n[particles]\nposition = [[0.0, 0.0]]\nvelocity = [[1e200, 0.0]]\nradius = 0.5\n"
+                       "mass = 1.0\n", "particles.velocity[0]", "overflows"),
     # stiffnesses out of floating-point range for the masses
-    "stability bound underflows": (LATTICE + "[params]\nk_bond = 1e308\ncheck_stability = false\n", "params.k_bond",
-                                   "too stiff"),
+    "stability bound underflows": (LATTICE + "[params]\nk_bond = 1e308\n", "params.k_bond", "too stiff"),
+    "adaptive dt with no bound": (LATTICE + "[params]\nk_bond = 1e308\ncheck_stability = false\nadaptive_dt = true\n",
+                                  "params.k_bond", "too stiff"),
     "stability bound overflows": (DIMER.replace("mass = 1.0", "mass = 1e300") + "[params]\nk_contact = 1e-300\n",
                                   "params.k_contact", "too soft"),
     # friction parameters no solver can use
@@ -268,7 +271,8 @@ def dimer(**kw):
     (lambda: dimer(params=Params(r_break=math.nan)), "params.r_break", "finite"),
     (lambda: dimer(params=Params(k_bond=True)), "params.k_bond", "> 0"),
     (lambda: dimer(params=Params(friction_tolerance=0.0, friction="implicit")), "params.friction_tolerance", "> 0"),
-    (lambda: dimer(params=Params(k_contact=1e308, check_stability=False)), "params.k_contact", "too stiff"),
+    (lambda: dimer(params=Params(k_contact=1e308, adaptive_dt=True)), "params.k_contact", "too stiff"),
+    (lambda: dimer(mass=1e300, params=Params(k_contact=1e-300, check_stability=False)), "params.k_contact", "too soft"),
 ])
 def test_python_scenes(make, field, word):
     with pytest.raises(SceneError) as info:
