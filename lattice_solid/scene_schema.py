@@ -47,7 +47,9 @@ FRICTION_MAX_ITERATIONS = 100_000_000   # the native core's cap (native/src/api.
 FRICTION_OVERLAP_MAX = 1000             # the native core's cap
 SETTLE_STEPS_MAX = 100_000
 SETTLE_WORK_MAX = 10**8        # particles * settle_steps: a few minutes of the reference engine
-PARTICLE_BYTES = {2: 2048, 3: 4096}  # state, bonds, neighbour table and the pair search's temporaries
+# memory per particle: state, bonds, neighbour table and the pair search's temporaries (the peak
+# of a 3-step reference run of a 90,000-particle lattice: 1.5 kB in 2D, 5.5 kB in 3D)
+PARTICLE_BYTES = {2: 2048, 3: 6144}
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")  # plate names become H5MD group names
 
 
