@@ -19,10 +19,9 @@ import math
 import sys
 from pathlib import Path
 
-EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_BLOWUP, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+from .native_engine import MAX_THREADS as NATIVE_MAX_THREADS  # the native core's thread limit (lsm.h)
 
-# the native core refuses more OpenMP threads than this (native/src/api.c: lsm_new, lsm_set_threads)
-NATIVE_MAX_THREADS = 4096
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_BLOWUP, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
 def _error(message) -> None:

@@ -197,11 +197,14 @@ def check_array(name: str, arr, shape: tuple, dtype) -> np.ndarray:
     return arr
 
 
+MAX_THREADS = 4096  # lsm.h LSM_MAX_THREADS (tests/test_native_binding.py holds them equal)
+
+
 def check_threads(threads) -> int:
     if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)):
-        raise TypeError(f"threads = {threads!r}: must be an integer >= 1")
-    if threads < 1:
-        raise ValueError(f"threads = {threads}: must be >= 1")
+        raise TypeError(f"threads = {threads!r}: must be an integer in 1..{MAX_THREADS}")
+    if not 1 <= threads <= MAX_THREADS:
+        raise ValueError(f"threads = {threads}: must be in 1..{MAX_THREADS} (the native core's limit)")
     return int(threads)
 
 

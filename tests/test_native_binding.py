@@ -242,3 +242,8 @@ def test_a_mismatch_is_caught(text, change):
     got = binding_mismatches(text, params=params, scalars=scalars, timers=timers, fields=fields, codes=codes,
                              functions=functions)
     assert got, f"the change {change!r} went unnoticed"
+
+
+def test_thread_limit_matches_header(text):
+    m = re.search(r"#define\s+LSM_MAX_THREADS\s+(\d+)", text)
+    assert m and int(m.group(1)) == ne.MAX_THREADS

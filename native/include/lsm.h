@@ -18,6 +18,8 @@
 extern "C" {
 #endif
 
+#define LSM_MAX_THREADS 4096 /* the most OpenMP threads lsm_new and lsm_set_threads accept */
+
 /* indices into the double parameter array of lsm_new */
 enum {
   LSM_P_K_BOND, LSM_P_K_CONTACT, LSM_P_ZETA, LSM_P_ALPHA, LSM_P_DAMPING,

@@ -192,8 +192,8 @@ lsm *lsm_new(const double *p, const int64_t *ip) {
   int64_t n = ip[LSM_I_N];
   if (dim != 2 && dim != 3) { lsm_fail(-1, "dim = %d: must be 2 or 3", dim); return NULL; }
   if (n < 1 || n > 2000000000LL) { lsm_fail(-1, "n = %lld: must be in 1 .. 2e9", (long long)n); return NULL; }
-  if (ip[LSM_I_THREADS] < 1 || ip[LSM_I_THREADS] > 4096) {
-    lsm_fail(-1, "threads = %lld: must be >= 1", (long long)ip[LSM_I_THREADS]);
+  if (ip[LSM_I_THREADS] < 1 || ip[LSM_I_THREADS] > LSM_MAX_THREADS) {
+    lsm_fail(-1, "threads = %lld: must be in 1..%d", (long long)ip[LSM_I_THREADS], LSM_MAX_THREADS);
     return NULL;
   }
   for (int k = 0; k < LSM_P_COUNT; k++)
@@ -503,7 +503,7 @@ int lsm_init(lsm *s) {
 
 int lsm_set_threads(lsm *s, int threads) {
   if (!s) return lsm_fail(-1, "null handle");
-  if (threads < 1 || threads > 4096) return lsm_fail(-1, "threads = %d: must be >= 1", threads);
+  if (threads < 1 || threads > LSM_MAX_THREADS) return lsm_fail(-1, "threads = %d: must be in 1..%d", threads, LSM_MAX_THREADS);
   s->threads = threads;
   return 0;
 }
