@@ -8,7 +8,7 @@ Public API::
     sim.state, sim.energy()
 """
 from .builders import cut_bonds, fcc_lattice, granular_assembly, mark_plates, triangular_lattice
-from .errors import BackendError, BlowUpError, SceneError
+from .errors import BackendError, BlowUpError, OutputBusyError, OutputError, SceneError
 from .observers import Callback, Recorder
 from .scene import Box, Params, Plate, Scene, Wall
 from .scene_file import load_scene, save_scene
@@ -20,12 +20,12 @@ __all__ = [
     "Scene", "Params", "Box", "Wall", "Plate", "load_scene", "save_scene",
     "triangular_lattice", "fcc_lattice", "granular_assembly", "cut_bonds", "mark_plates",
     "Simulation", "State", "RunSummary", "Recorder", "Callback",
-    "SceneError", "BlowUpError", "BackendError",
+    "SceneError", "BlowUpError", "BackendError", "OutputError", "OutputBusyError",
 ]
 
 
 def __getattr__(name):  # the H5MD writer pulls in h5py: import it only when asked for
-    if name in ("H5MDWriter", "read_h5md"):
+    if name in ("H5MDWriter", "Checkpointer", "read_h5md"):
         from . import h5md
         return getattr(h5md, name)
     raise AttributeError(name)

@@ -1,13 +1,18 @@
 """The ``lsm`` command line.
 
     lsm run SCENE.toml --steps N --out run.h5 [--every K] [--backend NAME] [--threads T] [--no-progress]
+            [--checkpoint-every C] [--overwrite]
+    lsm run --restart run.h5 --steps N [--threads T]
     lsm verify [--out DIR] [--backend NAME] [--case NAME ...] [--list] [--no-progress]
     lsm scene SCENE.toml
     lsm compare SCENE.toml --with yade,liggghts --out DIR [--steps N]
 
-Exit codes: 0 success; 1 verification failed (or an I/O error during a run); 2 invalid input
-(a scene that fails validation, an unknown backend, bad options); 3 the simulation blew up
-(the output file then holds every frame up to the last good state); 130 interrupted.
+Exit codes: 0 success; 1 verification failed; 2 invalid input (a scene that fails validation,
+an unknown backend, bad options, an existing output file without --overwrite, an output file
+another run is writing); 3 the simulation blew up (the output file then holds every frame up to
+the last good state); 4 writing the output failed (a full disk: the file holds every frame
+written before); 128 + the signal's number when stopped by SIGHUP (129), SIGINT (130) or
+SIGTERM (143), after a final frame and checkpoint.
 
 Every subcommand is one ``_cmd_<name>(args) -> int`` function plus one ``_add_<name>(subparsers)``
 function registering its options; add a command by adding both and listing it in ``COMMANDS``.
@@ -19,6 +24,8 @@ import sys
 from pathlib import Path
 
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_BLOWUP, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_OUTPUT = 4                      # writing the output file failed
+STOP_SIGNALS = ("SIGHUP", "SIGINT", "SIGTERM")  # a run stops at a step boundary: exit 128 + signum
 
 
 def _error(message) -> None:
@@ -60,19 +67,29 @@ def _add_run(sub) -> None:
                     "and write an H5MD 1.1 file with positions, velocities, observables and bonds. "
                     "A scene that fails validation exits 2 and creates no file; a blow-up exits 3 "
                     "after writing the last good state.")
-    p.add_argument("scene", metavar="SCENE.toml", help="the scene file")
+    p.add_argument("scene", metavar="SCENE.toml", nargs="?", help="the scene file (not with --restart)")
     p.add_argument("--steps", "-n", type=_non_negative_int, required=True, metavar="N",
                    help="number of time steps to run (required)")
-    p.add_argument("--out", "-o", required=True, metavar="FILE.h5",
-                   help="the H5MD file to write (overwritten if it exists)")
-    p.add_argument("--every", "-e", type=_positive_int, default=100, metavar="K",
+    p.add_argument("--out", "-o", metavar="FILE.h5",
+                   help="the H5MD file to write (required without --restart; an existing file is refused "
+                        "unless --overwrite)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--checkpoint-every", type=_positive_int, default=None, metavar="C",
+                   help="write the complete state into the output file every C steps and at the end "
+                        "(group /checkpoint, replaced atomically), so that --restart can continue the run")
+    p.add_argument("--restart", metavar="FILE.h5", default=None,
+                   help="continue the run of FILE.h5 from its checkpoint for --steps more steps: the file "
+                        "grows, its frames continue without gap or duplicate, bit for bit as the run would "
+                        "have gone on (--every, --fields, --checkpoint-every and the backend default to the "
+                        "file's)")
+    p.add_argument("--every", "-e", type=_positive_int, default=None, metavar="K",
                    help="write a frame every K steps, plus the first and the last step (default: 100)")
-    p.add_argument("--backend", "-b", default="reference", metavar="NAME",
+    p.add_argument("--backend", "-b", default=None, metavar="NAME",
                    help=f"the simulation backend (default: reference; available: {_backends_text()})")
     p.add_argument("--threads", "-t", type=_positive_int, default=None, metavar="T",
                    help="OpenMP threads of the native backend (default: its own default); results do not "
                         "depend on it")
-    p.add_argument("--fields", default="position,velocity", metavar="LIST",
+    p.add_argument("--fields", default=None, metavar="LIST",
                    help="comma-separated per-particle fields to write per frame, from position, velocity, "
                         "force, heat (frictional heat per particle) (default: position,velocity)")
     p.add_argument("--no-progress", action="store_true", help="do not show the progress bar (on stderr)")
@@ -81,11 +98,19 @@ def _add_run(sub) -> None:
 
 
 def _cmd_run(args) -> int:
-    from .errors import BackendError, BlowUpError, SceneError
-    from .h5md import FIELDS, H5MDWriter
+    from .errors import BackendError, SceneError
+    from .h5md import FIELDS
     from .scene_file import load_scene
     from .simulation import Simulation
 
+    if args.restart is not None:
+        return _cmd_restart(args)
+    if args.scene is None or args.out is None:
+        _error("give SCENE.toml and --out FILE.h5 (or --restart FILE.h5)")
+        return EXIT_INPUT
+    args.every = 100 if args.every is None else args.every
+    args.backend = "reference" if args.backend is None else args.backend
+    args.fields = "position,velocity" if args.fields is None else args.fields
     fields = tuple(f.strip() for f in args.fields.split(",") if f.strip())
     bad = [f for f in fields if f not in FIELDS]
     if bad or len(set(fields)) != len(fields):
@@ -98,6 +123,9 @@ def _cmd_run(args) -> int:
     if not out.parent.is_dir():
         _error(f"--out = {str(out)!r}: directory {str(out.parent)!r} does not exist")
         return EXIT_INPUT
+    if out.exists() and not args.overwrite:
+        _error(f"--out = {str(out)!r}: exists (give --overwrite to replace it, or --restart to continue it)")
+        return EXIT_INPUT
     # everything that can reject the input happens before the writer exists (so no file is left)
     try:
         scene = load_scene(args.scene)
@@ -106,20 +134,82 @@ def _cmd_run(args) -> int:
     except (SceneError, BackendError) as exc:
         _error(exc)
         return EXIT_INPUT
-    writer = H5MDWriter(out, every=args.every, fields=fields)
+    return _run_and_write(sim, args, out, fields, args.checkpoint_every, restart=False)
+
+
+def _cmd_restart(args) -> int:
+    """``lsm run --restart FILE --steps N``: continue FILE's checkpoint (the settings not given
+    are the file's)."""
+    from .checkpoint import read_checkpoint
+    from .errors import BackendError, SceneError
+    from .simulation import Simulation
+
+    out = Path(args.restart)
+    if args.scene is not None:
+        _error(f"--restart {str(out)!r}: the scene is the file's; give no SCENE.toml")
+        return EXIT_INPUT
+    if args.out is not None and Path(args.out).resolve() != out.resolve():
+        _error(f"--out = {args.out!r}: a restart writes into its own file, {str(out)!r}")
+        return EXIT_INPUT
+    if not out.is_file():
+        _error(f"--restart = {str(out)!r}: does not exist")
+        return EXIT_INPUT
     try:
-        summary = sim.run(args.steps, observers=[writer], progress=not args.no_progress)
+        _, attrs, _ = read_checkpoint(out)
+        backend = args.backend or str(attrs["backend"])
+        options = {} if args.threads is None or backend != "native" else {"threads": args.threads}
+        sim = Simulation.from_checkpoint(out, backend=backend, **options)
+    except (SceneError, BackendError) as exc:
+        _error(exc)
+        return EXIT_INPUT
+    args.every = int(attrs["every"]) if args.every is None else args.every
+    fields = tuple(f for f in str(attrs["fields"]).split(",") if f)
+    if args.fields is not None and tuple(f.strip() for f in args.fields.split(",") if f.strip()) != fields:
+        _error(f"--fields = {args.fields!r}: the file's fields are {','.join(fields)!r}")
+        return EXIT_INPUT
+    every = args.checkpoint_every if args.checkpoint_every is not None else int(attrs["checkpoint_every"]) or None
+    return _run_and_write(sim, args, out, fields, every, restart=True)
+
+
+def _run_and_write(sim, args, out, fields, checkpoint_every, restart) -> int:
+    """Run ``sim`` for --steps, writing ``out`` (and checkpoints), with SIGHUP, SIGINT and SIGTERM
+    stopping it at a step boundary (final frame and checkpoint written, exit 128 + signum)."""
+    import signal
+
+    from .errors import BlowUpError, OutputBusyError, OutputError
+    from .h5md import Checkpointer, H5MDWriter
+
+    writer = H5MDWriter(out, every=args.every, fields=fields, restart=restart)
+    observers = [writer] + ([Checkpointer(writer, checkpoint_every)] if checkpoint_every else [])
+    previous = {}
+    for name in STOP_SIGNALS:
+        if hasattr(signal, name):
+            num = getattr(signal, name)
+            previous[num] = signal.signal(num, lambda signum, frame: sim.request_stop(signum))
+    try:
+        summary = sim.run(args.steps, observers=observers, progress=not args.no_progress)
     except BlowUpError as exc:
         _error(exc)
         if not args.quiet:
             print(f"wrote {out} ({writer.frames} frames, the last at step {writer.last_step}, the last good state)")
         return EXIT_BLOWUP
-    except KeyboardInterrupt:
+    except OutputBusyError as exc:
+        _error(exc)
+        return EXIT_INPUT
+    except OutputError as exc:
+        _error(f"{exc}; the file holds the frames written before (up to step {writer.last_step})")
+        return EXIT_OUTPUT
+    except KeyboardInterrupt:  # outside the run loop (the handler is in place inside it)
         _error(f"interrupted at step {sim.step}; {out} holds {writer.frames} frames up to step {writer.last_step}")
         return EXIT_INTERRUPTED
-    except OSError as exc:
-        _error(f"writing {out}: {exc}")
-        return EXIT_FAILED
+    finally:
+        for num, handler in previous.items():
+            signal.signal(num, handler)
+    if sim.stop_signal is not None:
+        name = signal.Signals(sim.stop_signal).name
+        _error(f"stopped by {name} at step {sim.step}; {out} holds {writer.frames} frames up to step "
+               f"{writer.last_step}" + (" and its checkpoint" if checkpoint_every else ""))
+        return 128 + sim.stop_signal
     if not args.quiet:
         for line in summary.lines():
             print(line)
@@ -302,7 +392,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lsm",
         description="The lattice solid model: run scenes, verify the model, inspect scene files.",
         epilog="Run 'lsm COMMAND --help' for a command's options. Exit codes: 0 ok, 1 failed, "
-               "2 invalid input, 3 simulation blew up, 130 interrupted.")
+               "2 invalid input, 3 simulation blew up, 4 writing the output failed, "
+               "128 + signal number when stopped by SIGHUP, SIGINT or SIGTERM (129, 130, 143).")
     parser.add_argument("--version", action="version", version=f"lsm (lattice-solid) {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
     for add in COMMANDS:

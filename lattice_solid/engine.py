@@ -121,6 +121,14 @@ class Engine(Protocol):
         normal (C, d), N (C,), force (C, d) (the tangential force on b), stuck (C,), and for the
         implicit law stopping (C,).  The order of contacts is the backend's own."""
 
+    def checkpoint(self) -> dict:
+        """The complete dynamic state: a flat dict of names ("table/disp") to arrays and scalars
+        (copies), which ``restore`` puts back into an engine of the same scene and backend; the
+        steps after a restore are bit for bit those after the checkpoint (any thread count)."""
+
+    def restore(self, state: dict) -> None:
+        """Put back a state of ``checkpoint`` (see there)."""
+
 
 # ----------------------------------------------------------------- the ledger
 def ledger(kinetic: float, potentials: dict, released: float, dissipated: float, heat: float,
@@ -189,3 +197,10 @@ def pair_stress(virial: np.ndarray, space, x: np.ndarray, radius: np.ndarray) ->
     """sigma = -sum_pairs (x_j - x_i) (x) f_j / V (tension > 0): V is the box volume along
     periodic axes and the particles' bounding extent (plus a diameter) along open ones."""
     return virial / float(np.prod(space.extent(x, radius)))
+
+
+# -------------------------------------------------------------- checkpoints
+def subtree(state: dict, prefix: str) -> dict:
+    """The entries of a checkpoint's flat state dict under ``prefix/``, the prefix taken off."""
+    p = prefix + "/"
+    return {k[len(p):]: v for k, v in state.items() if k.startswith(p)}

@@ -24,6 +24,15 @@ class BackendError(ValueError):
     """An unknown backend, or a scene feature the chosen backend does not implement."""
 
 
+class OutputError(OSError):
+    """The output file cannot be written (a full disk, an I/O error) or is being written by
+    another run.  ``str(err)`` is one line naming the file."""
+
+
+class OutputBusyError(OutputError):
+    """Another process is writing the output file (it holds the file's lock)."""
+
+
 def _short(value, limit: int = 80) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."

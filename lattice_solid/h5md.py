@@ -25,6 +25,19 @@ A frame is written at every call (``Simulation.run`` calls at step 0, every ``ev
 end, and with the last good state after a blow-up), never twice for the same step, and the file is
 flushed after each frame, so a killed run leaves a readable file holding every finished frame.
 
+Checkpoints (``Checkpointer``, ``lattice_solid.checkpoint``): ``checkpoint/`` holds the engine's
+complete state of the last checkpoint and ``parameters/lattice_solid/scene`` the scene, so a
+restart (``H5MDWriter(..., restart=True)``, ``Simulation.from_checkpoint``) needs only the file.
+A restarted writer cuts every element back to the checkpoint's step (frames written after it by
+a run that was killed are dropped) and goes on appending: the frames continue the time series
+without a gap or a duplicate.
+
+Faults.  While a writer has the file open it holds an exclusive lock (``flock`` on
+``<file>.lock`` beside it, released by the kernel when the process dies), so a second writer
+aimed at the same file is refused (``OutputBusyError``) before the file is opened or truncated.
+A failed write (a full disk) closes the file without another flush and raises ``OutputError``;
+the file keeps every frame flushed before.
+
 Reading while the run is going: :func:`read_h5md` opens the file without HDF5 file locking when a
 writer in another process holds it (the data up to the last flushed frame is consistent).
 """
@@ -38,6 +51,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .checkpoint import write_checkpoint, write_scene
+from .errors import OutputBusyError, OutputError
 from .geometry.space import Space
 
 FIELDS = ("position", "velocity", "force", "heat")
@@ -72,11 +87,13 @@ class H5MDWriter:
 
     The file is created (overwritten) when a simulation attaches the writer, not before, so a
     scene that fails validation leaves no file.  Calling ``Simulation.run`` again with the same
-    writer after it was closed reopens the file and appends.
+    writer after it was closed reopens the file and appends.  ``restart=True``: the file exists
+    and the simulation continues its checkpoint (``Simulation.from_checkpoint``): it is opened
+    for appending, cut back to the simulation's step, and no frame is written at that step.
     """
 
     def __init__(self, path, every: int = 100, group: str = "all", fields=("position", "velocity"),
-                 author: str | None = None, compression: str | None = None):
+                 author: str | None = None, compression: str | None = None, restart: bool = False):
         if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
             raise ValueError(f"every = {every!r}: must be an integer >= 1")
         if not isinstance(group, str) or not group or "/" in group:
@@ -93,6 +110,9 @@ class H5MDWriter:
         self.fields = fields
         self.author = author
         self.compression = compression
+        self.restart = bool(restart)
+        self._lock_fd = None      # the lock file's descriptor while the file is open
+        self._broken = None       # the write error that closed the file
         self.frames = 0           # frames written by this writer
         self.last_step: int | None = None
         self._file = None
@@ -114,15 +134,33 @@ class H5MDWriter:
                                  "use a new writer (or a new path) for a new simulation")
             self._reopen()
             return
-        self._file = h5py.File(self.path, "w")
+        if self.restart:
+            self._sim = sim
+            self._reopen()
+            try:
+                _truncate_after(self._file, int(sim.engine.step))
+                self._file.flush()
+            except (OSError, RuntimeError) as exc:
+                self._fail(exc)
+            self.last_step = int(sim.engine.step)  # the checkpoint's frame is the file's already
+            return
+        self._lock()
+        try:
+            self._file = h5py.File(self.path, "w")
+        except OSError as exc:
+            self._unlock()
+            raise OutputError(f"{self.path}: cannot be created ({exc})") from None
         self._clock, self._clock_frames = None, 0
         try:
             self._create(sim)
+            self._file.flush()
+        except (OSError, RuntimeError) as exc:
+            self._fail(exc)
         except BaseException:
             self._file.close()
             self._file = None
+            self._unlock()
             raise
-        self._file.flush()
         self._sim = sim
 
     def __call__(self, sim) -> None:
@@ -133,23 +171,87 @@ class H5MDWriter:
         step = int(sim.engine.step)
         if self.last_step is not None and step == self.last_step:
             return
-        self._write_frame(sim, step, float(sim.engine.time))
+        try:
+            self._write_frame(sim, step, float(sim.engine.time))
+            self._file.flush()
+        except (OSError, RuntimeError) as exc:
+            self._fail(exc)
         self.last_step = step
         self.frames += 1
-        self._file.flush()
+
+    def write_checkpoint(self, sim, checkpoint_every: int = 0) -> None:
+        """Write the simulation's complete state as the file's checkpoint (atomically, flushed;
+        ``lattice_solid.checkpoint``), and the scene with it the first time."""
+        if self._file is None:
+            self._reopen()
+        attrs = {"backend": sim.backend, "step": int(sim.engine.step), "every": self.every, "group": self.group,
+                 "fields": ",".join(self.fields), "checkpoint_every": int(checkpoint_every)}
+        try:
+            write_scene(self._file, sim.scene)
+            write_checkpoint(self._file, sim.checkpoint(), attrs)
+        except (OSError, RuntimeError) as exc:
+            self._fail(exc)
+
+    def _fail(self, exc) -> None:
+        """A write failed: close the file without flushing again (what HDF5 can still write at
+        its close it writes; the frames flushed before stay readable) and raise OutputError."""
+        self._broken = exc
+        f, self._file = self._file, None
+        try:
+            if f is not None:
+                f.close()
+        except (OSError, RuntimeError):
+            pass
+        finally:
+            self._ds, self._cols, self._clock, self._clock_frames, self._known = {}, {}, None, None, {}
+            self._unlock()
+        raise OutputError(f"writing {self.path} failed ({' '.join(str(exc).split())})") from None
 
     def close(self, sim=None) -> None:
         if self._file is not None:
             try:
                 self._file.flush()
+            except (OSError, RuntimeError) as exc:
+                self._fail(exc)
             finally:
-                self._known = {path: cols is not None for path, cols in self._ds.items()}
-                self._file.close()
-                self._file = None
-                self._ds = {}
-                self._cols = {}
-                self._clock = None
-                self._clock_frames = None
+                if self._file is not None:
+                    self._known = {path: cols is not None for path, cols in self._ds.items()}
+                    try:
+                        self._file.close()
+                    finally:
+                        self._file = None
+                        self._ds = {}
+                        self._cols = {}
+                        self._clock = None
+                        self._clock_frames = None
+                        self._unlock()
+
+    def _lock(self) -> None:
+        """Take the exclusive lock beside the file (``<file>.lock``), or raise OutputBusyError."""
+        try:
+            import fcntl
+        except ImportError:  # no flock on this platform: no lock
+            return
+        lock = self.path.with_name(self.path.name + ".lock")
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise OutputError(f"{lock}: cannot be created ({exc})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise OutputBusyError(f"{self.path} is being written by another run (it holds {lock.name})") from None
+        self._lock_fd = fd
+
+    def _unlock(self) -> None:
+        if self._lock_fd is not None:
+            fd, self._lock_fd = self._lock_fd, None
+            try:
+                os.unlink(self.path.with_name(self.path.name + ".lock"))
+            except OSError:
+                pass
+            os.close(fd)
 
     def __enter__(self):
         return self
@@ -167,7 +269,14 @@ class H5MDWriter:
 
         if self._file is not None:
             return
-        self._file = h5py.File(self.path, "a")
+        if self._broken is not None:
+            raise OutputError(f"writing {self.path} failed before ({' '.join(str(self._broken).split())})")
+        self._lock()
+        try:
+            self._file = h5py.File(self.path, "a")
+        except OSError as exc:
+            self._unlock()
+            raise OutputError(f"{self.path}: cannot be opened for appending ({exc})") from None
         if not self._reopen_known():
             self._ds, self._cols = {}, {}
             _trim_partial_frames(self._file)
@@ -352,6 +461,47 @@ def _trim_partial_frames(f) -> None:
     _trim_series([[g[k].id for k in ("step", "time", "value")] for g in _series_groups(f)])
 
 
+def _truncate_after(f, step: int) -> None:
+    """Cut every element back to its frames at steps <= ``step`` (a restart from the checkpoint
+    at ``step``: the frames a killed run wrote after it are dropped); partial frames first."""
+    _trim_partial_frames(f)
+    for g in _series_groups(f):
+        steps = g["step"][()]
+        if steps.shape == ():
+            continue
+        n = int(np.searchsorted(steps, step, side="right"))
+        for k in ("step", "time", "value"):
+            d = g[k]
+            if d.shape[0] > n:
+                d.resize(n, axis=0)
+
+
+class Checkpointer:
+    """Observer: every ``every`` steps (and at the end of each run) the writer's file gets the
+    simulation's complete state as its checkpoint (``H5MDWriter.write_checkpoint``).  List it
+    after its writer.  A simulation that blew up is not checkpointed (the file keeps the last
+    good checkpoint)."""
+
+    def __init__(self, writer: "H5MDWriter", every: int):
+        if isinstance(every, bool) or not isinstance(every, (int, np.integer)) or every < 1:
+            raise ValueError(f"every = {every!r}: must be an integer >= 1")
+        self.writer, self.every = writer, int(every)
+        self.last_step: int | None = None
+
+    def attach(self, sim) -> None:
+        self.last_step = int(sim.engine.step) if self.writer.restart else None
+
+    def __call__(self, sim) -> None:
+        step = int(sim.engine.step)
+        if sim.engine.failed or step == self.last_step:
+            return
+        self.writer.write_checkpoint(sim, self.every)
+        self.last_step = step
+
+    def close(self, sim) -> None:
+        pass
+
+
 def _trim_series(series) -> None:
     """Cut each element's (step, time, value) datasets (low-level DatasetIDs) back to the length of
     the shortest, until nothing changes (shared step and time link the elements)."""
@@ -528,4 +678,4 @@ def read_h5md(path) -> H5MDData:
     return out
 
 
-__all__ = ["H5MDWriter", "read_h5md", "H5MDData", "Series", "BoxInfo", "FIELDS"]
+__all__ = ["H5MDWriter", "Checkpointer", "read_h5md", "H5MDData", "Series", "BoxInfo", "FIELDS"]

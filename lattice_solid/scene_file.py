@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .builders import build_from_table
+from .checkpoint import scene_to_dict
 from .errors import SceneError
 from .scene import Box, Params, Plate, Scene, Wall
 
@@ -86,25 +87,6 @@ def load_scene(path: str | Path) -> Scene:
     except tomllib.TOMLDecodeError as exc:
         raise SceneError("scene file", str(path), f"is not valid TOML ({exc})") from None
     return scene_from_dict(data)
-
-
-def scene_to_dict(s: Scene) -> dict:
-    """The TOML structure of a scene, with explicit arrays (inverse of scene_from_dict)."""
-    params = {k: v for k, v in dataclasses.asdict(s.params).items() if v is not None}
-    out = {"dim": s.dim,
-           "particles": {"position": s.position.tolist(), "velocity": s.velocity.tolist(),
-                         "radius": s.radius.tolist(), "mass": s.mass.tolist()},
-           "params": params}
-    if len(s.bonds):
-        out["bonds"] = {"pairs": s.bonds.tolist()}
-    if s.box is not None:
-        out["box"] = {"lower": s.box.lower.tolist(), "upper": s.box.upper.tolist(), "periodic": s.box.periodic.tolist()}
-    if s.walls:
-        out["walls"] = [{"point": w.point.tolist(), "normal": w.normal.tolist()} for w in s.walls]
-    if s.plates:
-        out["plates"] = [{"name": p.name, "particles": p.particles.tolist(), "drive": list(p.drive),
-                          "value": p.value.tolist()} for p in s.plates]
-    return out
 
 
 def save_scene(s: Scene, path: str | Path) -> None:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .backends import engine_class
+from .checkpoint import read_checkpoint
 from .errors import BlowUpError
 
 
@@ -63,6 +64,36 @@ class Simulation:
         self.backend = backend
         self.engine = engine_class(backend)(scene, **backend_options)
         self._last_call: dict[int, int] = {}
+        self.stop_signal: int | None = None  # the signal that stopped the last run (request_stop)
+
+    @classmethod
+    def from_checkpoint(cls, path, backend: str | None = None, **backend_options) -> "Simulation":
+        """The simulation of the checkpoint in an H5MD file (``lsm run --checkpoint-every``, or
+        ``h5md.Checkpointer``), on ``backend`` (default: the one that wrote it; another backend is
+        refused with BackendError, its state would not be the same).  It continues bit for bit
+        as the run that wrote the checkpoint would have, with any thread count."""
+        from .errors import BackendError
+        state, attrs, scene = read_checkpoint(path)
+        written_by = str(attrs.get("backend", "reference"))
+        if backend is None:
+            backend = written_by
+        if backend != written_by:
+            raise BackendError(f"the checkpoint in {str(path)!r} was written by the {written_by} backend; "
+                               f"it restarts on {written_by} only (not {backend})")
+        sim = cls(scene, backend=backend, **backend_options)
+        sim.engine.restore(state)
+        return sim
+
+    def checkpoint(self) -> dict:
+        """The engine's complete dynamic state (``Engine.checkpoint``)."""
+        return self.engine.checkpoint()
+
+    def request_stop(self, signum: int = 0) -> None:
+        """Ask the run under way to stop after the step it is in (callable from a signal handler):
+        the observers are called at that step as at a normal end, so writers write a final frame
+        and checkpoint.  ``stop_signal`` keeps ``signum``."""
+        self.stop_signal = int(signum)
+        self._stop = True
 
     # -------------------------------------------------------------- read-outs
     @property
@@ -120,12 +151,14 @@ class Simulation:
 
     def run(self, steps: int, observers=(), progress: bool = False) -> RunSummary:
         """Advance ``steps`` steps, calling each observer at steps that are multiples of its
-        ``every`` (and at the start and the end).  On a blow-up the observers are called once more
+        ``every`` (and at the start and the end; ``request_stop`` ends the run early, at a step
+        boundary, as an end).  On a blow-up the observers are called once more
         with the last good state, closed, and the BlowUpError propagates."""
         if not isinstance(steps, (int, np.integer)) or steps < 0:
             raise ValueError(f"steps = {steps!r}: must be a non-negative integer")
         observers = list(observers)
         e = self.engine
+        self._stop, self.stop_signal = False, None
         for obs in observers:
             if id(obs) not in self._last_call:
                 obs.attach(self)
@@ -137,7 +170,7 @@ class Simulation:
         t0 = time.perf_counter()
         end = e.step + steps
         try:
-            while e.step < end:
+            while e.step < end and not self._stop:
                 nxt = min([end] + [(e.step // o.every + 1) * o.every for o in observers])
                 chunk = min(nxt - e.step, max(1, steps // 100) if bar else nxt - e.step)
                 log.advance(chunk)

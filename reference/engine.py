@@ -26,7 +26,8 @@ import math
 import numpy as np
 
 from lattice_solid.engine import (FrictionSummary, displacement_blowup, displacement_limit, first_dt,
-                                 initial_plate_velocities, ledger, nonfinite_blowup, pair_stress, plate_forces)
+                                 initial_plate_velocities, ledger, nonfinite_blowup, pair_stress, plate_forces,
+                                 subtree)
 
 from .body import DampingTerm, GravityTerm
 from .bonds import BondSet, BondTerm
@@ -40,6 +41,9 @@ from lattice_solid.geometry.stability import stable_dt
 
 from .timestep import adaptive_dt
 from .walls import WallTerm
+
+
+_CONTACT_FIELDS = ("i", "j", "dx", "r", "r0", "normal_force")  # ForceContext.contacts
 
 
 def build_terms(scene, bonds) -> list:
@@ -195,6 +199,60 @@ class ReferenceEngine:
         self.step = step - 1
         self.failed = True
         raise error
+
+    # ------------------------------------------------------------ checkpoints
+    def checkpoint(self) -> dict:
+        """The complete dynamic state, a flat dict of names to copies of arrays and scalars
+        (``lattice_solid.checkpoint``): the clock (step, time, dt, dt_used), x, v, F, the ledger and
+        energy_at_start, the last evaluation's forces by kind, potentials and contacts (the next
+        first kick books the ledger from them), the neighbour table with its displacements since
+        the build, the bonds, and the friction law's history, heat and counters."""
+        s = {"step": self.step, "time": self.time, "dt": self.dt, "dt_used": np.array(self.dt_used, float),
+             "failed": self.failed, "energy_at_start": self.energy_at_start,
+             "x": self.x.copy(), "v": self.v.copy(), "F": self.F.copy()}
+        s.update({f"ledger/{k}": val for k, val in self.ledger.items()})
+        s.update({f"forces/{k}": val.copy() for k, val in self.ctx.forces.items()})
+        s.update({f"potential/{k}": float(val) for k, val in self.ctx.potential.items()})
+        if self.ctx.contacts is not None:
+            s.update({f"contacts/{k}": np.array(val) for k, val in zip(_CONTACT_FIELDS, self.ctx.contacts)})
+        t = self.table
+        s.update({"table/i": t.i.copy(), "table/j": t.j.copy(), "table/r0": t.r0.copy(), "table/bond": t.bond.copy(),
+                  "table/disp": t.disp.copy(), "table/builds": t.builds,
+                  "table/build_steps": np.array(t.build_steps, np.int64)})
+        if self.bonds is not None:
+            b = self.bonds
+            s.update({"bonds/alive": b.alive.copy(), "bonds/broken_at": b.broken_at.copy(), "bonds/live": b.live.copy(),
+                      "bonds/released": b.released})
+        if self.friction is not None:
+            s.update({f"friction/{k}": val for k, val in self.friction.checkpoint().items()})
+        return s
+
+    def restore(self, state: dict) -> None:
+        """Put back a state of ``checkpoint()`` taken from an engine of the same scene: the steps
+        that follow are bit for bit those of that engine."""
+        self.step, self.time, self.dt = int(state["step"]), float(state["time"]), float(state["dt"])
+        self.dt_used = [float(v) for v in state["dt_used"]]
+        self.failed = bool(state["failed"])
+        self.energy_at_start = float(state["energy_at_start"])
+        self.x, self.v, self.F = (np.array(state[k], float) for k in ("x", "v", "F"))
+        self.ledger = {k: float(v) for k, v in subtree(state, "ledger").items()}
+        ctx = self._context()
+        ctx.forces = {k: np.array(v, float) for k, v in subtree(state, "forces").items()}
+        ctx.potential = {k: float(v) for k, v in subtree(state, "potential").items()}
+        c = subtree(state, "contacts")
+        ctx.contacts = tuple(np.array(c[k]) for k in _CONTACT_FIELDS) if c else None
+        self.ctx = ctx
+        t, ts = self.table, subtree(state, "table")
+        t.i, t.j, t.bond = (np.array(ts[k], np.int64) for k in ("i", "j", "bond"))
+        t.r0, t.disp = np.array(ts["r0"], float), np.array(ts["disp"], float)
+        t.builds, t.build_steps = int(ts["builds"]), [int(k) for k in ts["build_steps"]]
+        if self.bonds is not None:
+            b, bs = self.bonds, subtree(state, "bonds")
+            b.alive, b.broken_at = np.array(bs["alive"], bool), np.array(bs["broken_at"], np.int64)
+            b._set_live(np.array(bs["live"], np.int64))
+            b.released = float(bs["released"])
+        if self.friction is not None:
+            self.friction.restore_checkpoint(subtree(state, "friction"))
 
     # -------------------------------------------------------------- observables
     def kinetic_energy(self) -> float:

@@ -89,6 +89,8 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
+from lattice_solid.engine import subtree
+
 from .forces import ForceContext
 from .friction_schwarz import contact_centres, partition_contacts, solve_coulomb_schwarz, solve_proximal
 from .friction_solve import natural_residual, solve_coulomb
@@ -212,6 +214,32 @@ class _FrictionBase:
         self.history.keys, self.history.values, self.heat, self.heat_particle, self.last, pot = snap
         if pot is not None:
             self.potential = pot
+
+    def checkpoint(self) -> dict:
+        """The law's state for a checkpoint (names relative to the term): the contact history by
+        key, the heat (total and per particle), the last evaluation's record, and the spring law's
+        potential or the implicit law's solve counters."""
+        s = {"history/keys": self.history.keys.copy(), "heat": self.heat, "heat_particle": self.heat_particle.copy()}
+        s.update({f"history/values/{k}": v.copy() for k, v in self.history.values.items()})
+        if self.last is not None:
+            s.update({f"last/{k}": np.array(v) for k, v in self.last.items()})
+        if hasattr(self, "potential"):
+            s["potential"] = self.potential
+        s.update({f"stats/{k}": v for k, v in getattr(self, "stats", {}).items()})
+        return s
+
+    def restore_checkpoint(self, s: dict) -> None:
+        """Put back the state of ``checkpoint``."""
+        self.history.keys = np.array(s["history/keys"], np.int64)
+        self.history.values = {k: np.array(v) for k, v in subtree(s, "history/values").items()}
+        self.heat, self.heat_particle = float(s["heat"]), np.array(s["heat_particle"], float)
+        last = subtree(s, "last")
+        self.last = {k: np.array(v) for k, v in last.items()} if last else None
+        if "potential" in s:
+            self.potential = float(s["potential"])
+        if hasattr(self, "stats"):
+            self.stats = {k: (float(v) if isinstance(self.stats[k], float) else int(v))
+                          for k, v in subtree(s, "stats").items()}
 
     @staticmethod
     def _apply(F, a, b, force):
