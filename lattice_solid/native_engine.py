@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .engine import (FrictionSummary, displacement_blowup, first_dt, initial_plate_velocities, ledger,
-                     nonfinite_blowup, pair_stress, plate_forces)
+                     nonfinite_blowup, pair_stress, plate_forces, subtree)
 from .errors import BackendError
 
 # indices of lsm.h (kept in step with native/include/lsm.h)
@@ -42,6 +42,16 @@ S_NAMES = ("step", "time", "dt", "dt_lo", "dt_hi", "bond", "contact", "wall", "f
 T_NAMES = ("neighbours", "forces", "friction", "integration", "total")
 F_X, F_V, F_F, F_HEAT = 0, 1, 2, 3
 QUANTITIES = ("displacement in one step", "force", "velocity")
+# the parts of the dynamic state (lsm.h LSM_ST_*, in order), each with its dtype and its row shape
+ST_NAMES = ("order", "table_i", "table_j", "x", "v", "F", "F_diss", "displacement", "heat", "pair_force", "pair_slip",
+            "pair_flags", "pair_contact", "wall_force", "wall_slip", "wall_flags", "bonds", "plate_velocity", "build_steps", "reals",
+            "counters")
+ST_INT = frozenset({"order", "table_i", "table_j", "pair_flags", "wall_flags", "bonds", "build_steps", "counters"})
+SR_NAMES = ("time", "dt", "dt_lo", "dt_hi", "max_speed2", "e_bond", "e_contact", "e_wall", "e_friction", "released",
+            "heat", "dissipated", "gravity_work", "plate_work", "last_residual")
+SC_NAMES = ("step", "failed", "contacts", "sliding", "wall_sliding", "wall_contacts", "solves", "iterations",
+            "max_iterations", "unconverged", "local_unconverged", "newton_iterations", "pair_contacts",
+            "last_iterations", "near_refreshes", "near_uses")
 
 _LIB = None
 _LIB_ERROR = None
@@ -169,6 +179,9 @@ def _declare(lib):
         "lsm_check_lists": (ctypes.c_int, [vp]),
         "lsm_permutation": (ctypes.c_int, [vp, c_int64_p]),
         "lsm_table": (ctypes.c_int64, [vp, c_int64_p, c_int64_p, c_int64_p, ctypes.c_int64]),
+        "lsm_state_size": (ctypes.c_int64, [vp, ctypes.c_int]),
+        "lsm_state_get": (ctypes.c_int, [vp, ctypes.c_int, vp]),
+        "lsm_state_import": (ctypes.c_int, [vp, c_int64_p, ctypes.POINTER(vp)]),
         "lsm_contacts": (ctypes.c_int64, [vp, ctypes.c_int64, c_int64_p, c_int64_p, c_double_p, c_double_p,
                                           c_double_p, c_uint8_p, c_uint8_p, c_double_p]),
     }
@@ -285,6 +298,24 @@ class Core:
 
     def set_threads(self, threads):
         self._call("lsm_set_threads", check_threads(threads))
+
+    def export_state(self) -> dict:
+        """Every part of the core's dynamic state (lsm_state_get), by ``ST_NAMES``: flat arrays."""
+        out = {}
+        for k, name in enumerate(ST_NAMES):
+            size = self._call("lsm_state_size", k)
+            arr = np.zeros(size, np.int64 if name in ST_INT else np.float64)
+            self._call("lsm_state_get", k, arr.ctypes.data_as(ctypes.c_void_p))
+            out[name] = arr
+        return out
+
+    def import_state(self, state: dict) -> None:
+        """Put back ``export_state``'s parts (lsm_state_import)."""
+        arrs = [np.ascontiguousarray(state[name], np.int64 if name in ST_INT else np.float64).ravel()
+                for name in ST_NAMES]
+        sizes = np.array([a.size for a in arrs], np.int64)
+        ptrs = (ctypes.c_void_p * len(arrs))(*[a.ctypes.data_as(ctypes.c_void_p).value for a in arrs])
+        self._call("lsm_state_import", _ptr(sizes, ctypes.c_int64), ptrs)
 
     def advance(self, nsteps):
         info = np.zeros(3, np.int64)
@@ -521,6 +552,24 @@ class NativeEngine:
     def threads(self, value):
         self.core.set_threads(value)
         self._threads = int(value)
+
+    # ------------------------------------------------------------ checkpoints
+    def checkpoint(self) -> dict:
+        """The core's complete dynamic state (``Core.export_state``: the internal order and table of
+        the last build, x, v, F and its dissipative part, displacements since the build, friction
+        history per table pair and per wall contact, bonds, plate velocities, build steps, the
+        clock, energies, ledger and counters) under "core/<part>", and energy_at_start."""
+        state = {f"core/{k}": v for k, v in self.core.export_state().items()}
+        state["energy_at_start"] = self.energy_at_start
+        return state
+
+    def restore(self, state: dict) -> None:
+        """Put back a state of ``checkpoint`` taken from an engine of the same scene (any thread
+        count on either side)."""
+        self.core.import_state(subtree(state, "core"))
+        self.energy_at_start = float(state["energy_at_start"])
+        self.failed = bool(self.core.scalars()["failed"])
+        self._invalidate()
 
     # ------------------------------------------------------------------- run
     def advance(self, nsteps: int) -> None:

@@ -57,7 +57,8 @@ _C_TYPES = {
     "const char *": ctypes.c_char_p, "lsm *": ctypes.c_void_p,
     "double *": ctypes.POINTER(ctypes.c_double), "const double *": ctypes.POINTER(ctypes.c_double),
     "int64_t *": ctypes.POINTER(ctypes.c_int64), "const int64_t *": ctypes.POINTER(ctypes.c_int64),
-    "uint8_t *": ctypes.POINTER(ctypes.c_uint8),
+    "uint8_t *": ctypes.POINTER(ctypes.c_uint8), "void *": ctypes.c_void_p,
+    "const void **": ctypes.POINTER(ctypes.c_void_p),
 }
 
 
@@ -185,7 +186,7 @@ def text():
 
 def test_header_parses(text):
     enums = header_enums(text)
-    assert set(enums) == {"LSM_P_", "LSM_I_", "LSM_S_", "LSM_T_", "LSM_F_"}
+    assert set(enums) == {"LSM_P_", "LSM_I_", "LSM_S_", "LSM_T_", "LSM_F_", "LSM_ST_", "LSM_SR_", "LSM_SC_"}
     assert enums["LSM_P_"]["LSM_P_COUNT"] == len(enums["LSM_P_"]) - 1
     assert enums["LSM_I_"]["LSM_I_COUNT"] == len(enums["LSM_I_"]) - 1
     assert header_friction_codes(text) == {"none": 0, "spring": 1, "implicit": 2}
@@ -194,6 +195,15 @@ def test_header_parses(text):
 
 def test_binding_matches_header(text):
     assert binding_mismatches(text) == []
+
+
+def test_state_part_names_match_the_header(text):
+    """The checkpoint's parts (LSM_ST_), reals (LSM_SR_) and counters (LSM_SC_) in the binding's order."""
+    enums = header_enums(text)
+    for prefix, names in (("LSM_ST_", ne.ST_NAMES), ("LSM_SR_", ne.SR_NAMES), ("LSM_SC_", ne.SC_NAMES)):
+        order = sorted((v, k) for k, v in enums[prefix].items() if not k.endswith("_COUNT"))
+        assert [v for v, _ in order] == list(range(enums[prefix][prefix + "COUNT"]))
+        assert tuple(k[len(prefix):].lower() for _, k in order) == tuple(n.lower() for n in names), prefix
 
 
 def test_axis_triples_are_consecutive_in_the_header(text):

@@ -221,9 +221,7 @@ def test_cli_restart_continues_the_file(tmp_path, scene_file, backend):
 
 def test_cli_restart_after_kill_9(tmp_path, scene_file, backend):
     full, killed = tmp_path / "full.h5", tmp_path / "killed.h5"
-    r = _lsm("run", scene_file, "--steps", 300, "--every", 10, "--out", full, "--backend", backend, "--no-progress", "-q")
-    assert r.returncode == 0, r.stderr
-    proc = subprocess.Popen([sys.executable, "-m", "lattice_solid", "run", str(scene_file), "--steps", "100000",
+    proc = subprocess.Popen([sys.executable, "-m", "lattice_solid", "run", str(scene_file), "--steps", "1000000",
                              "--every", "10", "--checkpoint-every", "30", "--out", str(killed), "--backend", backend,
                              "--no-progress", "-q"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -241,7 +239,10 @@ def test_cli_restart_after_kill_9(tmp_path, scene_file, backend):
         proc.wait()
     state, attrs, _ = read_checkpoint(killed)
     at = int(attrs["step"])
-    assert 60 <= at < 300
-    r = _lsm("run", "--restart", killed, "--steps", 300 - at, "--no-progress", "-q")
+    assert at >= 60 and at % 30 == 0
+    total = at + 70
+    r = _lsm("run", scene_file, "--steps", total, "--every", 10, "--out", full, "--backend", backend, "--no-progress", "-q")
+    assert r.returncode == 0, r.stderr
+    r = _lsm("run", "--restart", killed, "--steps", total - at, "--no-progress", "-q")
     assert r.returncode == 0, r.stderr
     assert_same_files(full, killed)

@@ -56,6 +56,36 @@ enum { LSM_T_NEIGHBOURS, LSM_T_FORCES, LSM_T_FRICTION, LSM_T_INTEGRATION, LSM_T_
 /* fields for lsm_get */
 enum { LSM_F_X, LSM_F_V, LSM_F_F, LSM_F_HEAT };
 
+/* the parts of the dynamic state (lsm_state_size / lsm_state_get / lsm_state_import): I int64,
+ * D float64; per-particle rows in the USER's order, table pairs in the table's order */
+enum {
+  LSM_ST_ORDER,          /* I (n): the user index of each internal particle (the cell order of the last build) */
+  LSM_ST_TABLE_I, LSM_ST_TABLE_J, /* I (P): user indices of each table pair's internal first / second particle */
+  LSM_ST_X, LSM_ST_V, LSM_ST_F, /* D (n, d): position, velocity, force of the last evaluation */
+  LSM_ST_F_DISS,         /* D (n, d): its dissipative part (0 entries without dashpot or damping) */
+  LSM_ST_DISPLACEMENT,   /* D (n, d): since the last table build */
+  LSM_ST_HEAT,           /* D (n): friction heat per particle (0 entries without friction) */
+  LSM_ST_PAIR_FORCE, LSM_ST_PAIR_SLIP, /* D (P, d): friction history per table pair (slip: implicit law) */
+  LSM_ST_PAIR_FLAGS,     /* I (P, 3): sliding, stopping (implicit law), had_contact */
+  LSM_ST_PAIR_CONTACT,   /* D (P, 1 + d): friction: touching at the last evaluation (0/1), and the friction
+                          * force on the internal first particle (the stress reads it) */
+  LSM_ST_WALL_FORCE, LSM_ST_WALL_SLIP, /* D (n, walls, d): friction history per particle-wall contact */
+  LSM_ST_WALL_FLAGS,     /* I (n, walls, 2): sliding, stopping */
+  LSM_ST_BONDS,          /* I (B, 2): alive, broken_at */
+  LSM_ST_PLATE_VELOCITY, /* D (plates, 3): rigid velocity */
+  LSM_ST_BUILD_STEPS,    /* I (builds): the steps of the table builds */
+  LSM_ST_REALS,          /* D (LSM_SR_COUNT) */
+  LSM_ST_COUNTERS,       /* I (LSM_SC_COUNT) */
+  LSM_ST_COUNT
+};
+enum { LSM_SR_TIME, LSM_SR_DT, LSM_SR_DT_LO, LSM_SR_DT_HI, LSM_SR_MAX_SPEED2, LSM_SR_E_BOND, LSM_SR_E_CONTACT,
+       LSM_SR_E_WALL, LSM_SR_E_FRICTION, LSM_SR_RELEASED, LSM_SR_HEAT, LSM_SR_DISSIPATED, LSM_SR_GRAVITY_WORK,
+       LSM_SR_PLATE_WORK, LSM_SR_LAST_RESIDUAL, LSM_SR_COUNT };
+enum { LSM_SC_STEP, LSM_SC_FAILED, LSM_SC_CONTACTS, LSM_SC_SLIDING, LSM_SC_WALL_SLIDING, LSM_SC_WALL_CONTACTS,
+       LSM_SC_SOLVES, LSM_SC_ITERATIONS, LSM_SC_MAX_ITERATIONS, LSM_SC_UNCONVERGED, LSM_SC_LOCAL_UNCONVERGED,
+       LSM_SC_NEWTON_ITERATIONS, LSM_SC_PAIR_CONTACTS, LSM_SC_LAST_ITERATIONS, LSM_SC_NEAR_REFRESHES,
+       LSM_SC_NEAR_USES, LSM_SC_COUNT };
+
 typedef struct lsm lsm;
 
 const char *lsm_error(void);
@@ -93,6 +123,14 @@ int lsm_permutation(lsm *s, int64_t *out);
 int64_t lsm_contacts(lsm *s, int64_t cap, int64_t *a, int64_t *b, double *normal, double *N, double *force,
                      uint8_t *sliding, uint8_t *stopping, double *slip);
 int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap);
+/* checkpoints: the number of values of state part `part` (LSM_ST_*), or -1 */
+int64_t lsm_state_size(lsm *s, int part);
+/* write part `part` into out (int64 or float64, lsm_state_size values) */
+int lsm_state_get(lsm *s, int part, void *out);
+/* put back a whole exported state into an initialised core of the same scene: data[part] points
+ * to part's values, sizes[part] their count (the table's pair count is sizes[LSM_ST_TABLE_I]);
+ * the steps that follow are bit for bit those that followed the export, at any thread count */
+int lsm_state_import(lsm *s, const int64_t *sizes, const void **data);
 
 #ifdef __cplusplus
 }

@@ -638,3 +638,226 @@ int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap) {
   }
   return s->table.count;
 }
+
+/* ----------------------------------------------------------------------------- checkpoints */
+int64_t lsm_state_size(lsm *s, int part) {
+  if (!s || !s->initialised) return -1;
+  const int64_t n = s->n, d = s->dim, P = s->table.count, nw = s->walls.count;
+  const int fr = s->has.friction, im = s->has.implicit_friction;
+  switch (part) {
+    case LSM_ST_ORDER: return n;
+    case LSM_ST_TABLE_I: case LSM_ST_TABLE_J: return P;
+    case LSM_ST_X: case LSM_ST_V: case LSM_ST_F: case LSM_ST_DISPLACEMENT: return n * d;
+    case LSM_ST_F_DISS: return s->has.dissipation ? n * d : 0;
+    case LSM_ST_HEAT: return fr ? n : 0;
+    case LSM_ST_PAIR_FORCE: return fr ? P * d : 0;
+    case LSM_ST_PAIR_SLIP: return im ? P * d : 0;
+    case LSM_ST_PAIR_FLAGS: return fr ? P * 3 : 0;
+    case LSM_ST_PAIR_CONTACT: return fr ? P * (1 + d) : 0;
+    case LSM_ST_WALL_FORCE: return fr ? n * nw * d : 0;
+    case LSM_ST_WALL_SLIP: return im ? n * nw * d : 0;
+    case LSM_ST_WALL_FLAGS: return fr ? n * nw * 2 : 0;
+    case LSM_ST_BONDS: return 2 * (int64_t)s->bonds.count;
+    case LSM_ST_PLATE_VELOCITY: return 3 * (int64_t)s->plates.count;
+    case LSM_ST_BUILD_STEPS: return s->builds.count;
+    case LSM_ST_REALS: return LSM_SR_COUNT;
+    case LSM_ST_COUNTERS: return LSM_SC_COUNT;
+    default: return lsm_fail(-1, "unknown state part %d", part);
+  }
+}
+
+/* per-particle vectors (SoA, internal order) <-> rows (user order) */
+static void rows_out(const lsm *s, double *const *arr, double *out) {
+  const int n = s->n, d = s->dim;
+  for (int k = 0; k < n; k++)
+    for (int a = 0; a < d; a++) out[(int64_t)s->particles.user_index[k] * d + a] = arr[a][k];
+}
+static void rows_in(lsm *s, double *const *arr, const double *in) {
+  const int n = s->n, d = s->dim;
+  for (int k = 0; k < n; k++)
+    for (int a = 0; a < d; a++) arr[a][k] = in[(int64_t)s->particles.user_index[k] * d + a];
+}
+
+int lsm_state_get(lsm *s, int part, void *out) {
+  const int64_t size = lsm_state_size(s, part);
+  if (size < 0 || !out) return lsm_fail(-1, "not initialised, or no such part");
+  if (size == 0) return 0;
+  const int n = s->n, d = s->dim, c = s->particles.current, nw = s->walls.count;
+  const int64_t P = s->table.count;
+  int64_t *I = out;
+  double *D = out;
+  const struct lsm_friction_history *ph = &s->table.history, *wh = &s->walls.history;
+  switch (part) {
+    case LSM_ST_ORDER: for (int k = 0; k < n; k++) I[k] = s->particles.user_index[k]; break;
+    case LSM_ST_TABLE_I: for (int64_t p = 0; p < P; p++) I[p] = s->particles.user_index[s->table.i[p]]; break;
+    case LSM_ST_TABLE_J: for (int64_t p = 0; p < P; p++) I[p] = s->particles.user_index[s->table.j[p]]; break;
+    case LSM_ST_X: rows_out(s, s->particles.x[c], D); break;
+    case LSM_ST_V: rows_out(s, s->particles.v[c], D); break;
+    case LSM_ST_F: rows_out(s, s->particles.F[c], D); break;
+    case LSM_ST_F_DISS: if (s->has.dissipation) rows_out(s, s->particles.F_diss[c], D); break;
+    case LSM_ST_DISPLACEMENT: rows_out(s, s->particles.displacement, D); break;
+    case LSM_ST_HEAT:
+      if (s->has.friction) for (int k = 0; k < n; k++) D[s->particles.user_index[k]] = s->particles.heat[k];
+      break;
+    case LSM_ST_PAIR_FORCE: for (int64_t p = 0; p < P; p++) for (int a = 0; a < d; a++) D[p * d + a] = ph->force[a][p]; break;
+    case LSM_ST_PAIR_SLIP: for (int64_t p = 0; p < P; p++) for (int a = 0; a < d; a++) D[p * d + a] = ph->slip[a][p]; break;
+    case LSM_ST_PAIR_FLAGS:
+      for (int64_t p = 0; p < P; p++) {
+        I[3 * p] = ph->sliding[p];
+        I[3 * p + 1] = s->has.implicit_friction ? ph->stopping[p] : 0;
+        I[3 * p + 2] = s->table.had_contact[p];
+      }
+      break;
+    case LSM_ST_PAIR_CONTACT:
+      memset(D, 0, sizeof(double) * (size_t)size);
+      for (int64_t q = 0; q < s->cand.count; q++) {
+        const int64_t p = s->cand.pair[q];
+        if (!s->cand.touching[q]) continue;
+        D[p * (1 + d)] = 1.0;
+        for (int a = 0; a < d; a++)
+          D[p * (1 + d) + 1 + a] = s->cand.record[q * s->cand.record_size + s->cand.record_friction + a];
+      }
+      break;
+    case LSM_ST_WALL_FORCE: case LSM_ST_WALL_SLIP:
+      for (int k = 0; k < n; k++)
+        for (int w = 0; w < nw; w++)
+          for (int a = 0; a < d; a++)
+            D[((int64_t)s->particles.user_index[k] * nw + w) * d + a] =
+                (part == LSM_ST_WALL_FORCE ? wh->force : wh->slip)[a][(int64_t)k * nw + w];
+      break;
+    case LSM_ST_WALL_FLAGS:
+      for (int k = 0; k < n; k++)
+        for (int w = 0; w < nw; w++) {
+          const int64_t r = ((int64_t)s->particles.user_index[k] * nw + w) * 2, e = (int64_t)k * nw + w;
+          I[r] = wh->sliding[e];
+          I[r + 1] = s->has.implicit_friction ? wh->stopping[e] : 0;
+        }
+      break;
+    case LSM_ST_BONDS:
+      for (int b = 0; b < s->bonds.count; b++) I[2 * b] = s->bonds.alive[b], I[2 * b + 1] = s->bonds.broken_at[b];
+      break;
+    case LSM_ST_PLATE_VELOCITY: memcpy(D, s->plates.velocity, sizeof(double) * 3 * (size_t)s->plates.count); break;
+    case LSM_ST_BUILD_STEPS: memcpy(I, s->builds.steps, sizeof(int64_t) * (size_t)s->builds.count); break;
+    case LSM_ST_REALS: {
+      const double r[LSM_SR_COUNT] = {s->clock.time, s->clock.dt, s->clock.dt_lo, s->clock.dt_hi,
+                                      s->clock.max_speed_squared, s->energy.bond, s->energy.contact, s->energy.wall,
+                                      s->energy.friction, s->ledger.released, s->ledger.heat, s->ledger.dissipated,
+                                      s->ledger.gravity_work, s->ledger.plate_work, s->solver_stats.last_residual};
+      memcpy(D, r, sizeof r);
+      break;
+    }
+    case LSM_ST_COUNTERS: {
+      const struct lsm_solver_stats *st = &s->solver_stats;
+      const int64_t q[LSM_SC_COUNT] = {s->clock.step, s->failed, s->counts.contacts, s->counts.sliding,
+                                       s->counts.wall_sliding, s->counts.wall_contacts, st->solves, st->iterations,
+                                       st->max_iterations, st->unconverged, st->local_unconverged,
+                                       st->newton_iterations, st->pair_contacts, st->last_iterations,
+                                       s->near.refreshes, s->near.uses};
+      memcpy(I, q, sizeof q);
+      break;
+    }
+  }
+  return 0;
+}
+
+int lsm_state_import(lsm *s, const int64_t *sizes, const void **data) {
+  if (!s || !s->initialised || !sizes || !data) return lsm_fail(-1, "not initialised, or a null argument");
+  const int n = s->n, d = s->dim, nw = s->walls.count;
+  const int64_t P = sizes[LSM_ST_TABLE_I];
+  for (int part = 0; part < LSM_ST_COUNT; part++) {
+    if (part == LSM_ST_TABLE_I || part == LSM_ST_TABLE_J) continue;
+    int64_t want = lsm_state_size(s, part);
+    if (part == LSM_ST_PAIR_FORCE || part == LSM_ST_PAIR_SLIP) want = want ? P * d : 0;
+    if (part == LSM_ST_PAIR_FLAGS) want = want ? P * 3 : 0;
+    if (part == LSM_ST_PAIR_CONTACT) want = want ? P * (1 + d) : 0;
+    if (part == LSM_ST_BUILD_STEPS) want = sizes[part];
+    if (sizes[part] != want || (want > 0 && !data[part]))
+      return lsm_fail(-1, "state part %d: %lld values, this core needs %lld", part, (long long)sizes[part],
+                      (long long)want);
+  }
+  if (sizes[LSM_ST_TABLE_J] != P || (P > 0 && (!data[LSM_ST_TABLE_I] || !data[LSM_ST_TABLE_J])))
+    return lsm_fail(-1, "table pairs: the two index arrays differ in length");
+  const int64_t *bonds = data[LSM_ST_BONDS];
+  for (int b = 0; b < s->bonds.count; b++) s->bonds.alive[b] = bonds[2 * b] != 0, s->bonds.broken_at[b] = bonds[2 * b + 1];
+  int rc = d == 2 ? lsm_import_order_d2(s, data[LSM_ST_ORDER], P, data[LSM_ST_TABLE_I], data[LSM_ST_TABLE_J])
+                  : lsm_import_order_d3(s, data[LSM_ST_ORDER], P, data[LSM_ST_TABLE_I], data[LSM_ST_TABLE_J]);
+  if (rc) return rc;
+  struct lsm_particles *pt = &s->particles;
+  for (int b = 0; b < 3; b++) {
+    rows_in(s, pt->x[b], data[LSM_ST_X]);
+    rows_in(s, pt->v[b], data[LSM_ST_V]);
+    rows_in(s, pt->F[b], data[LSM_ST_F]);
+    if (s->has.dissipation) rows_in(s, pt->F_diss[b], data[LSM_ST_F_DISS]);
+  }
+  rows_in(s, pt->displacement, data[LSM_ST_DISPLACEMENT]);
+  const int64_t *I;
+  const double *D;
+  if (s->has.friction) {
+    D = data[LSM_ST_HEAT];
+    for (int k = 0; k < n; k++) pt->heat[k] = D[pt->user_index[k]];
+    struct lsm_friction_history *ph = &s->table.history, *wh = &s->walls.history;
+    const double *pf = data[LSM_ST_PAIR_FORCE], *ps = data[LSM_ST_PAIR_SLIP];
+    I = data[LSM_ST_PAIR_FLAGS];
+    for (int64_t p = 0; p < P; p++) {
+      for (int a = 0; a < d; a++) {
+        ph->force[a][p] = pf[p * d + a];
+        if (s->has.implicit_friction) ph->slip[a][p] = ps[p * d + a];
+      }
+      ph->sliding[p] = (uint8_t)I[3 * p];
+      if (s->has.implicit_friction) ph->stopping[p] = (uint8_t)I[3 * p + 1];
+      s->table.had_contact[p] = (uint8_t)I[3 * p + 2];
+    }
+    D = data[LSM_ST_PAIR_CONTACT]; /* the touching flags (and both incidences'), as the pair pass sets them */
+    struct lsm_candidate_list *ca = &s->cand;
+    for (int64_t q = 0; q < ca->count; q++) {
+      const int64_t p = ca->pair[q];
+      const int32_t i = s->table.i[p];
+      const uint8_t touch = D[p * (1 + d)] != 0.0;
+      ca->touching[q] = touch;
+      ca->incidence_touching[ca->incidence_offset[i] + (q - ca->first_offset[i])] = touch;
+      ca->incidence_touching[ca->second_slot[q]] = touch;
+      if (touch)
+        for (int a = 0; a < d; a++) ca->record[q * ca->record_size + ca->record_friction + a] = D[p * (1 + d) + 1 + a];
+    }
+    const double *wf = data[LSM_ST_WALL_FORCE], *ws = data[LSM_ST_WALL_SLIP];
+    I = data[LSM_ST_WALL_FLAGS];
+    for (int k = 0; k < n; k++)
+      for (int w = 0; w < nw; w++) {
+        const int64_t r = (int64_t)pt->user_index[k] * nw + w, e = (int64_t)k * nw + w;
+        for (int a = 0; a < d; a++) {
+          wh->force[a][e] = wf[r * d + a];
+          if (s->has.implicit_friction) wh->slip[a][e] = ws[r * d + a];
+        }
+        wh->sliding[e] = (uint8_t)I[2 * r];
+        if (s->has.implicit_friction) wh->stopping[e] = (uint8_t)I[2 * r + 1];
+      }
+  }
+  if (s->plates.count) memcpy(s->plates.velocity, data[LSM_ST_PLATE_VELOCITY], sizeof(double) * 3 * (size_t)s->plates.count);
+  const int64_t nb = sizes[LSM_ST_BUILD_STEPS];
+  if (nb > s->builds.cap) {
+    int64_t *steps = realloc(s->builds.steps, sizeof(int64_t) * (size_t)nb);
+    if (!steps) return lsm_fail(-2, "out of memory");
+    s->builds.steps = steps, s->builds.cap = nb;
+  }
+  if (nb) memcpy(s->builds.steps, data[LSM_ST_BUILD_STEPS], sizeof(int64_t) * (size_t)nb);
+  s->builds.count = nb;
+  D = data[LSM_ST_REALS];
+  s->clock.time = D[LSM_SR_TIME], s->clock.dt = D[LSM_SR_DT], s->clock.dt_lo = D[LSM_SR_DT_LO];
+  s->clock.dt_hi = D[LSM_SR_DT_HI], s->clock.max_speed_squared = D[LSM_SR_MAX_SPEED2];
+  s->energy.bond = D[LSM_SR_E_BOND], s->energy.contact = D[LSM_SR_E_CONTACT], s->energy.wall = D[LSM_SR_E_WALL];
+  s->energy.friction = D[LSM_SR_E_FRICTION];
+  s->ledger.released = D[LSM_SR_RELEASED], s->ledger.heat = D[LSM_SR_HEAT], s->ledger.dissipated = D[LSM_SR_DISSIPATED];
+  s->ledger.gravity_work = D[LSM_SR_GRAVITY_WORK], s->ledger.plate_work = D[LSM_SR_PLATE_WORK];
+  s->solver_stats.last_residual = D[LSM_SR_LAST_RESIDUAL];
+  I = data[LSM_ST_COUNTERS];
+  struct lsm_solver_stats *st = &s->solver_stats;
+  s->clock.step = I[LSM_SC_STEP], s->failed = (int)I[LSM_SC_FAILED], s->counts.contacts = I[LSM_SC_CONTACTS];
+  s->counts.sliding = I[LSM_SC_SLIDING], s->counts.wall_sliding = I[LSM_SC_WALL_SLIDING];
+  s->counts.wall_contacts = I[LSM_SC_WALL_CONTACTS];
+  st->solves = I[LSM_SC_SOLVES], st->iterations = I[LSM_SC_ITERATIONS], st->max_iterations = I[LSM_SC_MAX_ITERATIONS];
+  st->unconverged = I[LSM_SC_UNCONVERGED], st->local_unconverged = I[LSM_SC_LOCAL_UNCONVERGED];
+  st->newton_iterations = I[LSM_SC_NEWTON_ITERATIONS], st->pair_contacts = I[LSM_SC_PAIR_CONTACTS];
+  st->last_iterations = I[LSM_SC_LAST_ITERATIONS];
+  s->near.refreshes = I[LSM_SC_NEAR_REFRESHES], s->near.uses = I[LSM_SC_NEAR_USES];
+  return 0;
+}

@@ -397,6 +397,8 @@ double lsm_kinetic_d3(lsm *s);
 int lsm_virial_d2(lsm *s, double *out);
 int lsm_virial_d3(lsm *s, double *out);
 int lsm_check_lists_d2(lsm *s);
+int lsm_import_order_d2(lsm *s, const int64_t *order, int64_t P, const int64_t *pi, const int64_t *pj);
+int lsm_import_order_d3(lsm *s, const int64_t *order, int64_t P, const int64_t *pi, const int64_t *pj);
 int lsm_check_lists_d3(lsm *s);
 int64_t lsm_contact_record_d2(lsm *s, int64_t cap, int64_t *A, int64_t *B, double *nrm, double *N, double *force,
                               uint8_t *sliding, uint8_t *stopping, double *slip);

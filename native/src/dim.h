@@ -27,6 +27,7 @@
 #define lsm_build lsm_build_d2
 #define lsm_candidates lsm_candidates_d2
 #define lsm_check_lists lsm_check_lists_d2
+#define lsm_import_order lsm_import_order_d2
 #define lsm_compact_bonds lsm_compact_bonds_d2
 #define lsm_contact_record lsm_contact_record_d2
 #define lsm_forces lsm_forces_d2
@@ -71,6 +72,7 @@
 #define lsm_build lsm_build_d3
 #define lsm_candidates lsm_candidates_d3
 #define lsm_check_lists lsm_check_lists_d3
+#define lsm_import_order lsm_import_order_d3
 #define lsm_compact_bonds lsm_compact_bonds_d3
 #define lsm_contact_record lsm_contact_record_d3
 #define lsm_forces lsm_forces_d3
@@ -112,6 +114,7 @@ int lsm_build(lsm *s, int initial);
 int lsm_candidates(lsm *s);
 int lsm_needs_rebuild(lsm *s, double top1, double top2);
 int lsm_check_lists(lsm *s);
+int lsm_import_order(lsm *s, const int64_t *order, int64_t P, const int64_t *pi, const int64_t *pj);
 /* bonds.c: the bond slots, the bond pass and its pieces */
 int lsm_rebuild_bonds(lsm *s);
 int lsm_compact_bonds(lsm *s);

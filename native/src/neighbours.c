@@ -496,6 +496,55 @@ int lsm_build(lsm *s, int initial) {
   return 0;
 }
 
+/* A checkpoint's order and table put back (api.c lsm_state_import): order[k] is the user index of
+ * internal particle k, (pi[p], pj[p]) the user indices of table pair p's internal (i, j), as they
+ * were when exported.  Every per-particle array is re-ordered, the bond slots (from bonds.alive,
+ * which the caller set), the plates' members, the table's attributes and the candidates remade
+ * (lists made from scratch equal the lists kept up to date, lsm_check_lists), the near list
+ * marked for a refresh (a full pass: the same bits).  The pairs' friction history is zeroed (the
+ * caller writes it).  Returns 0, or an error code. */
+int lsm_import_order(lsm *s, const int64_t *order, int64_t P, const int64_t *pi, const int64_t *pj) {
+  const int n = s->n;
+  int32_t *ord = lsm_alloc(sizeof(int32_t) * (size_t)n);
+  int64_t *cell = lsm_alloc(sizeof(int64_t) * (size_t)n);
+  if (!ord || !cell) {
+    free(ord), free(cell);
+    return lsm_fail(-2, "out of memory");
+  }
+  for (int k = 0; k < n; k++) {
+    if (order[k] < 0 || order[k] >= n) {
+      free(ord), free(cell);
+      return lsm_fail(-1, "order[%d] = %lld: out of range", k, (long long)order[k]);
+    }
+    ord[k] = s->particles.internal_index[order[k]];
+  }
+  int rc = reorder_particles(s, ord, &cell);
+  free(ord), free(cell);
+  if (!rc) rc = renumber_bonds_and_plates(s);
+  if (!rc && lsm_grow_pairs(s, P) != 0) rc = -2;
+  if (rc) return rc;
+  struct lsm_table *tb = &s->table;
+  tb->count = P;
+  memset(tb->row_offset, 0, sizeof(int64_t) * (size_t)(n + 1));
+  for (int64_t p = 0; p < P; p++) {
+    if (pi[p] < 0 || pi[p] >= n || pj[p] < 0 || pj[p] >= n) return lsm_fail(-1, "table pair %lld out of range", (long long)p);
+    tb->i[p] = s->particles.internal_index[pi[p]];
+    tb->j[p] = s->particles.internal_index[pj[p]];
+    if (!(tb->i[p] < tb->j[p]) || (p > 0 && (tb->i[p] < tb->i[p - 1] || (tb->i[p] == tb->i[p - 1] && tb->j[p] <= tb->j[p - 1]))))
+      return lsm_fail(-1, "table pair %lld is not in the table's order", (long long)p);
+    tb->row_offset[tb->i[p] + 1]++;
+  }
+  for (int i = 0; i < n; i++) tb->row_offset[i + 1] += tb->row_offset[i];
+  rc = pair_attributes(s, NULL, 0);
+  if (rc) return rc;
+  s->cand.stale = 1;
+  s->cand.freed_count = 0;
+  if (lsm_candidates(s) != 0) return -2;
+  s->near.valid = 0;
+  s->pending_drift.done = 0;
+  return 0;
+}
+
 /* The candidate list: tabled pairs not joined by an intact bond (cand.pair, sorted by pair;
  * first_offset: the candidates by first particle), with their incidence (incidence: every candidate
  * of a particle, its first ones in order, then its second ones in candidate order, as for the bonds)
