@@ -20,6 +20,7 @@ function registering its options; add a command by adding both and listing it in
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -198,7 +199,10 @@ def _run_and_write(sim, args, out, fields, checkpoint_every, restart) -> int:
         return EXIT_INPUT
     except OutputError as exc:
         _error(f"{exc}; the file holds the frames written before (up to step {writer.last_step})")
-        return EXIT_OUTPUT
+        # HDF5's own shutdown can crash on a file whose writes failed: leave without it
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(EXIT_OUTPUT)
     except KeyboardInterrupt:  # outside the run loop (the handler is in place inside it)
         _error(f"interrupted at step {sim.step}; {out} holds {writer.frames} frames up to step {writer.last_step}")
         return EXIT_INTERRUPTED

@@ -35,8 +35,10 @@ without a gap or a duplicate.
 Faults.  While a writer has the file open it holds an exclusive lock (``flock`` on
 ``<file>.lock`` beside it, released by the kernel when the process dies), so a second writer
 aimed at the same file is refused (``OutputBusyError``) before the file is opened or truncated.
-A failed write (a full disk) closes the file without another flush and raises ``OutputError``;
-the file keeps every frame flushed before.
+A failed write (a full disk) closes the file without another flush and raises ``OutputError``.
+HDF5 records the file's new end before a frame's data is written, so a write that fails in
+between can leave a file that HDF5 refuses to open ("truncated file"); a killed run (every
+write done) leaves a readable one.
 
 Reading while the run is going: :func:`read_h5md` opens the file without HDF5 file locking when a
 writer in another process holds it (the data up to the last flushed frame is consistent).
@@ -193,17 +195,33 @@ class H5MDWriter:
             self._fail(exc)
 
     def _fail(self, exc) -> None:
-        """A write failed: close the file without flushing again (what HDF5 can still write at
-        its close it writes; the frames flushed before stay readable) and raise OutputError."""
+        """A write failed: close the file without flushing again and raise OutputError.  (HDF5
+        records the file's new end before it writes a frame's data, so a write that fails in
+        between can leave a file HDF5 refuses to open as truncated.)
+        The writer's low-level dataset handles go first: HDF5 crashes closing a file whose
+        write failed while they are open."""
+        import gc
+        import sys
         self._broken = exc
-        f, self._file = self._file, None
+        exc.__traceback__ = None  # (its frames hold dataset handles: they go inside the quiet close)
+        # the handles' closes fail too, and h5py reports each on stderr: close with fd 2 silenced
+        sys.stderr.flush()
+        saved, quiet = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+        os.dup2(quiet, 2)
         try:
+            f, self._file = self._file, None
+            self._ds, self._cols, self._clock, self._clock_frames, self._known = {}, {}, None, None, {}
+            gc.collect()
             if f is not None:
                 f.close()
+            del f
+            gc.collect()
         except (OSError, RuntimeError):
             pass
         finally:
-            self._ds, self._cols, self._clock, self._clock_frames, self._known = {}, {}, None, None, {}
+            os.dup2(saved, 2)
+            os.close(saved)
+            os.close(quiet)
             self._unlock()
         raise OutputError(f"writing {self.path} failed ({' '.join(str(exc).split())})") from None
 
