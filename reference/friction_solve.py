@@ -97,7 +97,7 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
         if stalled > STALL or (k > 1 and it > SWITCH and not crossed):
             if crossed:
                 break
-            f, newton, _ = solve_barrier(W, u_free, bound, f, CROSSOVER, max_iterations)
+            f, newton, _ = solve_barrier(W, u_free, bound, f, CROSSOVER, max_iterations, BARRIER_QUICK)
             crossed, extra, q_best, stalled = True, extra + newton, np.inf, 0
             fn = np.linalg.norm(f, axis=1)
             e = f / np.where(fn > 0, fn, 1.0)[:, None]
@@ -186,23 +186,32 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
     return f, it + extra + newton + sweeps, natural_residual(W, u_free, bound, f) <= tol * b_max
 
 
-BARRIER_SHRINK = 0.1  # mu's factor between centring passes (solve_barrier)
+# solve_barrier's schedules: (pull: f0 is pulled this far inside its discs, mu_0 in units of
+# max|u(f0)| max(bound), mu's factor between centring passes, centred when the Newton decrement is
+# below this times mu per contact).  QUICK keeps the warm start and centres loosely: the way to
+# the crossover; ROBUST centres tightly from further inside: the way to a tolerance of 1e-10.
+BARRIER_QUICK = (0.95, 1e-2, 0.2, 1.0)
+BARRIER_ROBUST = (0.9, 0.1, 0.1, 1e-3)
 
 
-def solve_barrier(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500):
+def solve_barrier(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, schedule=BARRIER_ROBUST):
     """The convex problem of ``solve_bounded`` by a primal log-barrier (interior-point) method:
 
         minimise  q(f) - mu sum_c log(bound_c^2 - |f_c|^2)
 
-    over the contacts with bound_c > 0 (the others carry f_c = 0), for mu = mu_0, mu_0/10, ...,
+    over the contacts with bound_c > 0 (the others carry f_c = 0), for a falling mu,
     each centred by damped Newton steps: H d = -g with H = W + eps I + blockdiag(2 mu/s_c I +
     4 mu/s_c^2 f_c f_c^T), s_c = bound_c^2 - |f_c|^2 (symmetric positive definite), an Armijo search
     on the barrier objective that keeps every s_c > 0, until the Newton decrement -g.d is below
-    1e-3 mu per contact.  It stops when the natural residual is <= tol max(bound).  No working set:
-    its iteration count hardly depends on how many contacts slide or turn (80-95 Newton steps to
-    1e-11 on 3D gouge problems of 150-220 contacts), which is why it is the projected Newton
-    method's way out of a stall.  mu_0 = max|u(f0)| max(bound) / 10; f0 is pulled 10 % inside its
-    discs.  Returns f, Newton iterations, converged."""
+    mu per contact.  It stops when the natural residual is <= tol max(bound).  No working set:
+    its iteration count hardly depends on how many contacts slide or turn, which is why it is the
+    projected Newton method's way out of a stall.  ``schedule`` = (pull, mu_0 / (max|u(f0)|
+    max(bound)), shrink, centring): the warm start pulled a factor ``pull`` inside its discs, mu
+    multiplied by ``shrink`` after each centring, centred when the decrement is below ``centring``
+    mu per contact.  On 12 stalled 3D gouge problems (150-220 contacts) the whole solve_bounded
+    took 44-53 iterations with BARRIER_QUICK to the crossover, 78-90 with BARRIER_ROBUST; QUICK
+    alone stalls short of 1e-10 on 7 of them, ROBUST reaches it on all in 36-93 steps.
+    Returns f, Newton iterations, converged."""
     C, k = u_free.shape
     W = sp.csr_matrix(W)
     b_max = max(float(bound.max(initial=0.0)), 1e-300)
@@ -210,7 +219,8 @@ def solve_barrier(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500):
         return np.zeros((0, k)), 0, True
     eps = 1e-12 * float(W.diagonal().mean())
     on = bound > 0.0
-    f = 0.9 * project_discs(np.zeros((C, k)) if f0 is None else np.array(f0, float), bound)
+    pull, mu0, shrink, centring = schedule
+    f = pull * project_discs(np.zeros((C, k)) if f0 is None else np.array(f0, float), bound)
     f[~on] = 0.0
     fixed = np.repeat(~on, k)
     keep = sp.diags((~fixed).astype(float))
@@ -228,7 +238,7 @@ def solve_barrier(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500):
         return 0.5 * float(x @ (W @ x)) + float(u_free.ravel() @ x) - mu * float(np.sum(np.log(s[on])))
 
     u = (W @ f.ravel()).reshape(C, k) + u_free
-    mu = 0.1 * max(float(np.abs(u).max()), 1e-300) * b_max
+    mu = mu0 * max(float(np.abs(u).max()), 1e-300) * b_max
     its, n_on = 0, max(int(on.sum()), 1)
     while its < max_iterations:
         for _ in range(50):  # centre at this mu
@@ -253,13 +263,13 @@ def solve_barrier(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500):
             if alpha <= 1e-12:
                 break
             f = trial
-            if decrement < 1e-3 * mu * n_on or its >= max_iterations:
+            if decrement < centring * mu * n_on or its >= max_iterations:
                 break
         if natural_residual(W, u_free, bound, f) <= tol * b_max:
             return f, its, True
         if mu < 1e-30 * b_max * b_max:
             break
-        mu *= BARRIER_SHRINK
+        mu *= shrink
     return f, its, natural_residual(W, u_free, bound, f) <= tol * b_max
 
 

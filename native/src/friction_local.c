@@ -683,13 +683,14 @@ static double barrier_objective(const lprob_t *P, const double *f, const double 
 }
 
 /* The reference's solve_barrier: minimise q(f) - mu sum_c log(bound_c^2 - |f_c|^2) for
- * mu = mu_0, mu_0 BARRIER_SHRINK, ..., each centred by damped Newton steps H d = -g, H = W + eps I
+ * a falling mu (the schedule sched), each centred by damped Newton steps H d = -g, H = W + eps I
  * + blockdiag(2 mu/s_c I + 4 mu/s_c^2 f_c f_c^T) (the envelope LDL^T over every contact with a
  * bound), an Armijo search on the barrier objective inside the discs, until the Newton decrement
- * is below 1e-3 mu per contact; stops at a natural residual <= tol max(bound).  f (in/out) is
- * pulled 10 % inside its discs first.  Returns 1 converged, 0 not, -1 out of memory; *iters:
+ * is below sched.centring mu per contact; stops at a natural residual <= tol max(bound).  f (in/out)
+ * is pulled sched.pull inside its discs first, mu_0 = sched.mu0 max|u| max(bound).  Returns 1 converged, 0 not, -1 out of memory; *iters:
  * Newton steps. */
-static int barrier_solve(const lprob_t *P, double *f, lws_t *w, double eps, double tol, int maxit, int *iters) {
+static int barrier_solve(const lprob_t *P, double *f, lws_t *w, double eps, double tol, int maxit,
+                         barrier_schedule_t sched, int *iters) {
   const int m = P->m;
   double b_max = 1e-300;
   int n_on = 0;
@@ -698,7 +699,7 @@ static int barrier_solve(const lprob_t *P, double *f, lws_t *w, double eps, doub
     if (b > b_max) b_max = b;
     double *fc = f + c * K;
     project(fc, b);
-    for (int k = 0; k < K; k++) fc[k] = b > 0.0 ? 0.9 * fc[k] : 0.0;
+    for (int k = 0; k < K; k++) fc[k] = b > 0.0 ? sched.pull * fc[k] : 0.0;
     w->nd[c] = b > 0.0 ? K : 0;
     n_on += b > 0.0;
   }
@@ -708,7 +709,7 @@ static int barrier_solve(const lprob_t *P, double *f, lws_t *w, double eps, doub
   matvec(P, f, w->u);
   double umax = 1e-300;
   for (int i = 0; i < m * K; i++) if (fabs(w->u[i]) > umax) umax = fabs(w->u[i]);
-  double mu = 0.1 * umax * b_max;
+  double mu = sched.mu0 * umax * b_max;
   int its = 0;
   while (its < maxit) {
     for (int inner = 0; inner < 50; inner++) { /* centre at this mu */
@@ -758,12 +759,12 @@ static int barrier_solve(const lprob_t *P, double *f, lws_t *w, double eps, doub
         break;
       }
       for (int i = 0; i < m * K; i++) f[i] = w->ftrial[i];
-      if (decrement < 1e-3 * mu * n_on || its >= maxit) break;
+      if (decrement < sched.centring * mu * n_on || its >= maxit) break;
     }
     *iters = its;
     if (natural_residual(P, f, w->u) <= tol * b_max) return 1;
     if (mu < 1e-30 * b_max * b_max) break;
-    mu *= BARRIER_SHRINK;
+    mu *= sched.shrink;
   }
   *iters = its;
   return natural_residual(P, f, w->u) <= tol * b_max;
@@ -797,7 +798,7 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
     if (stalled > STALL || (K > 1 && it > SWITCH && !crossed)) {
       if (crossed) break;
       int newton = 0;
-      if (barrier_solve(P, f, w, eps, CROSSOVER, maxit, &newton) < 0) return -1;
+      if (barrier_solve(P, f, w, eps, CROSSOVER, maxit, BARRIER_QUICK, &newton) < 0) return -1;
       crossed = 1;
       extra += newton;
       q_best = INFINITY;
@@ -832,7 +833,7 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
   /* a second stall or the cap: the barrier solve to the tolerance, then (where round-off stops it
    * short of a tolerance near 1e-12, q being flat there) projected Gauss-Seidel from its point */
   int newton = 0;
-  const int rc = barrier_solve(P, f, w, eps, tol, maxit, &newton);
+  const int rc = barrier_solve(P, f, w, eps, tol, maxit, BARRIER_ROBUST, &newton);
   *iters = (it <= maxit ? it : maxit) + extra + newton;
   if (rc != 0) return rc;
   *iters += pgs(P, f, tol, 2000);

@@ -26,7 +26,12 @@
 #define STALL 5 /* iterations without a decrease of q beyond round-off before the local solve calls the barrier solve */
 #define SWITCH 20 /* 3D: projected Newton iterations after which the barrier solve takes over as on a stall */
 #define CROSSOVER 1e-5 /* the barrier solve's tolerance (natural residual over max bound) before Newton resumes */
-#define BARRIER_SHRINK 0.1 /* mu's factor between the barrier solve's centring passes */
+/* the barrier solve's schedules (reference friction_solve.py BARRIER_QUICK / BARRIER_ROBUST): the pull
+ * inside the discs, mu_0 over max|u| max(bound), mu's factor per centring, the centring decrement
+ * per contact over mu; QUICK to the crossover, ROBUST to the tolerance */
+typedef struct { double pull, mu0, shrink, centring; } barrier_schedule_t;
+#define BARRIER_QUICK ((barrier_schedule_t){0.95, 1e-2, 0.2, 1.0})
+#define BARRIER_ROBUST ((barrier_schedule_t){0.9, 0.1, 0.1, 1e-3})
 /* contact loops of at least this many run in parallel (a contact costs far more than a particle
  * does in the force passes; the results do not depend on it) */
 #define FR_PAR_MIN 512
