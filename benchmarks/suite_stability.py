@@ -260,7 +260,7 @@ def peer_stability(ctx, name, scene, backend, t_run, bound, halvings):
     bench, why = H.peer_bench()
     if bench is None:
         return {"skipped": why}
-    from lattice_solid.comparisons import PEERS
+    from lattice_solid.comparisons import BENCH_PEERS as PEERS
     variant, changes = bench.mappable_variant(scene)
     # quick: from stable_dt in steps of 1.5, one halving, no longer rerun (the first unbounded probe tells)
     sweep = ({"dt0": bound, "grow": 1.5, "halvings": 1, "longer": 0.0, "min_timeout": 10.0} if ctx.quick else

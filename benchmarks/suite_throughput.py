@@ -154,7 +154,7 @@ def measure(ctx, key, n, with_reference=True):
 def _peer_names(ctx):
     """The peer columns: each peer on one core, and each peer that runs on MPI ranks (LIGGGHTS) on
     as many as native's largest thread count (when that is more than one)."""
-    from lattice_solid.comparisons import PEERS
+    from lattice_solid.comparisons import BENCH_PEERS as PEERS
     from lattice_solid.comparisons.bench import RANKED
     top = max(ctx.thread_counts()) if H.native_available() else 1
     return list(PEERS) + ([f"{p}_{top}" for p in RANKED] if top > 1 else [])
@@ -216,7 +216,7 @@ def measure_peers(ctx, scene, target, reps):
 
 def _peers_in(peers: dict) -> list:
     """The peer columns of a measure_peers answer (the peers, then ranked ones such as liggghts_2)."""
-    from lattice_solid.comparisons import PEERS
+    from lattice_solid.comparisons import BENCH_PEERS as PEERS
     from lattice_solid.comparisons.bench import parse_peer
 
     def ranked(k):

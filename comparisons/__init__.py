@@ -1,6 +1,6 @@
-"""Cross-code comparisons: the same scene run in YADE and LIGGGHTS (subprocesses), compared with ours.
+"""Cross-code comparisons: the same scene run in YADE, LIGGGHTS and LAMMPS (subprocesses), compared with ours.
 
-``lattice_solid.comparisons.yade`` / ``.liggghts``: the adapters (``run(scene, steps, record, out)``);
+``lattice_solid.comparisons.yade`` / ``.liggghts`` / ``.lammps``: the adapters (``run(scene, steps, record, out)``);
 ``.common``: the shared mapping, refusals and observables; ``.compare``: ``lsm compare``;
 ``.cases``: the scenes and measurements of the peer verification cases
 (``lattice_solid.verification.peer_cases``); ``.bench``: what ``lsm bench`` runs in the peers
@@ -8,7 +8,9 @@
 """
 from .common import INSTALL_HINT, PeerRunError, PeerUnavailable, PeerUnsupported, Record, Result
 
-PEERS = ("yade", "liggghts")
+PEERS = ("yade", "liggghts", "lammps")
+# the peers the benchmark suites time (LAMMPS joins them with its own rows, lammps_1 and lammps_T)
+BENCH_PEERS = ("yade", "liggghts")
 
 
 def adapter(name: str):
@@ -19,6 +21,9 @@ def adapter(name: str):
     if name == "liggghts":
         from . import liggghts
         return liggghts
+    if name == "lammps":
+        from . import lammps
+        return lammps
     raise ValueError(f"unknown peer {name!r} (known: {', '.join(PEERS)})")
 
 
@@ -28,4 +33,4 @@ def throughput(scene, steps: int, peers=None, out=None, timeout: float = 900.0) 
     return run(scene, steps, peers=peers, out=out, timeout=timeout)
 
 
-__all__ = ["PEERS", "adapter", "throughput", "INSTALL_HINT", "PeerRunError", "PeerUnavailable", "PeerUnsupported", "Record", "Result"]
+__all__ = ["PEERS", "BENCH_PEERS", "adapter", "throughput", "INSTALL_HINT", "PeerRunError", "PeerUnavailable", "PeerUnsupported", "Record", "Result"]

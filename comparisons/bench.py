@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import PEERS, adapter
+from . import BENCH_PEERS, PEERS, adapter
 from .common import PeerRunError, PeerUnavailable, PeerUnsupported, Record, derived_series
 
 METHOD = ("peer loop timer: the time stepping alone, timed inside the peer (YADE: perf_counter in its recorder from "
@@ -122,7 +122,7 @@ def throughput(scene, steps: int, peers=None, out=None, timeout: float = 900.0) 
     own measurements and take medians."""
     steps = int(max(1, steps))
     res_all = {}
-    for peer in (PEERS if peers is None else peers):
+    for peer in (BENCH_PEERS if peers is None else peers):
         base, ranks = parse_peer(peer)
         res, why = attempt(scene, base, steps, Record(every=steps), deck_folder(out, "throughput", peer), timeout,
                            ranks=ranks)

@@ -58,7 +58,10 @@ def run_all_codes(label: str, scene: Scene, steps: int, record: Record, backend:
             continue
         folder = output_root() / label / name
         runs.folders[name] = str(folder)
-        runs.peers[name] = mod.run(scene, steps, record, folder)
+        try:
+            runs.peers[name] = mod.run(scene, steps, record, folder)
+        except PeerUnsupported as exc:  # found while running (LAMMPS: a bond compressed towards its break)
+            runs.refused[name] = str(exc)
     return runs
 
 

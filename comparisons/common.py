@@ -163,6 +163,7 @@ class PeerScene:
     k_bond: float
     r_break: np.ndarray     # (B,) inf: never breaks
     rotation: np.ndarray    # (dim, dim): x_peer = R x_ours
+    damping: float = 0.0    # global viscous damping gamma (F = -gamma m v); 0 unless the peer maps it
 
     def to_ours(self, arr: np.ndarray) -> np.ndarray:
         """(..., 3) peer-frame vectors -> (..., dim) our frame."""
@@ -189,18 +190,21 @@ def _alignment_rotation(scene) -> np.ndarray:
     return R
 
 
-def common_refusals(scene, peer: str) -> None:
-    """Refuse what neither peer can express (raises PeerUnsupported naming the feature)."""
+def common_refusals(scene, peer: str, viscous_damping: bool = False) -> None:
+    """Refuse what no peer can express (raises PeerUnsupported naming the feature); global viscous
+    damping only where the peer says it can (``viscous_damping``: LAMMPS fix viscous)."""
     p = scene.params
     if p.friction == "implicit":
-        raise PeerUnsupported(peer, "friction = 'implicit'", "Place and Mora's coupled implicit Coulomb solve exists "
-                              "in no peer code; use friction = 'spring' (Cundall-Strack) to compare")
+        where = ("LAMMPS needs it as a plugin fix (the implicit friction plugin), which does not exist yet"
+                 if peer == "lammps" else "Place and Mora's coupled implicit Coulomb solve exists in no peer code")
+        raise PeerUnsupported(peer, "friction = 'implicit'", f"{where}; use friction = 'spring' (Cundall-Strack) "
+                              "to compare")
     if p.friction == "spring" and p.mu_d() != p.mu_static:
         raise PeerUnsupported(peer, f"mu_dynamic = {p.mu_d()} != mu_static = {p.mu_static}",
                               "the peers' Coulomb spring has one friction coefficient")
     if p.adaptive_dt:
         raise PeerUnsupported(peer, "adaptive_dt = true", "the peers run a fixed time step")
-    if p.damping > 0:
+    if p.damping > 0 and not viscous_damping:
         raise PeerUnsupported(peer, f"global viscous damping (params.damping = {p.damping})",
                               "no peer force matches F = -gamma m v on every particle")
     for pl in scene.plates:
@@ -211,10 +215,10 @@ def common_refusals(scene, peer: str) -> None:
                                   "YADE driver), which moves the plate rigidly only when its masses are equal")
 
 
-def map_scene(scene, peer: str) -> PeerScene:
+def map_scene(scene, peer: str, viscous_damping: bool = False) -> PeerScene:
     """The scene in the peer's frame, after the common refusals."""
     scene.validate()
-    common_refusals(scene, peer)
+    common_refusals(scene, peer, viscous_damping)
     d = scene.dim
     try:
         R = _alignment_rotation(scene)
@@ -263,7 +267,42 @@ def map_scene(scene, peer: str) -> PeerScene:
                      mu=p.mu_static if p.friction == "spring" else 0.0, zeta=p.damping_ratio(), dt=p.dt,
                      walls=walls, plates=plates, periodic=periodic, lower=lower, upper=upper,
                      bonds=np.asarray(scene.bonds, np.int64).reshape(-1, 2), k_bond=p.k_bond,
-                     r_break=scene.bond_r_break() if len(scene.bonds) else np.zeros(0), rotation=R)
+                     r_break=scene.bond_r_break() if len(scene.bonds) else np.zeros(0), rotation=R,
+                     damping=float(p.damping))
+
+
+def plate_ordering(ps: PeerScene):
+    """Peer IDs with each plate a contiguous block (free particles first): ``plate_of`` (N,) the
+    plate of each particle (-1: none), ``order`` our indices in ID order, ``ids[i]`` our particle
+    i's ID (from 1)."""
+    n = len(ps.x)
+    plate_of = np.full(n, -1)
+    for k, pl in enumerate(ps.plates):
+        plate_of[pl["index"]] = k
+    order = np.concatenate([np.flatnonzero(plate_of == -1)] + [np.flatnonzero(plate_of == k) for k in range(len(ps.plates))])
+    ids = np.empty(n, np.int64)
+    ids[order] = np.arange(1, n + 1)
+    return plate_of, order, ids
+
+
+def box_bounds(ps: PeerScene) -> list:
+    """(lo, hi, flag) per axis of a LAMMPS-style box: periodic axes as ours ("p"), the 2D z axis a
+    thin periodic slab, open axes shrink-wrapped ("m") around the particles and walls."""
+    rmax = float(ps.radius.max())
+    lo = ps.x.min(axis=0) - 2 * rmax
+    hi = ps.x.max(axis=0) + 2 * rmax
+    for w in ps.walls:  # keep the walls inside the box
+        lo[w["axis"]] = min(lo[w["axis"]], w["position"] - 2 * rmax)
+        hi[w["axis"]] = max(hi[w["axis"]], w["position"] + 2 * rmax)
+    bounds = []
+    for a in range(3):
+        if ps.periodic[a]:
+            bounds.append((ps.lower[a], ps.upper[a], "p"))
+        elif a == 2 and ps.dim == 2:
+            bounds.append((-2 * rmax, 2 * rmax, "p"))
+        else:
+            bounds.append((lo[a], hi[a], "m"))
+    return bounds
 
 
 def mapping_lines(ps: PeerScene, peer: str) -> list[str]:
@@ -285,7 +324,11 @@ def mapping_lines(ps: PeerScene, peer: str) -> list[str]:
 
 # ============================================================================ running
 def find_executable(name: str) -> str | None:
-    return shutil.which(name)
+    """On PATH, or beside the running interpreter (a virtual environment's bin/, where pip puts
+    the ``lammps`` package's ``lmp`` and ``mpirun``)."""
+    import sys
+
+    return shutil.which(name) or shutil.which(name, path=str(Path(sys.executable).parent))
 
 
 def require_executable(name: str, peer: str) -> str:
@@ -316,6 +359,69 @@ def run_process(cmd, cwd: Path, log: Path, timeout: float, env_extra=None) -> fl
         tail = log.read_text(errors="replace").strip().splitlines()[-15:]
         raise PeerRunError(f"{cmd[0]} exited {proc.returncode} (deck in {cwd}); log tail:\n" + "\n".join(tail))
     return wall
+
+
+# ============================================================================ LAMMPS-format dumps
+def dump_blocks(path: Path) -> dict:
+    """The frames of a LAMMPS (or LIGGGHTS) text dump, ``{step: [row lines]}`` (first kept); {} if absent."""
+    blocks = {}
+    lines = path.read_text().split("\n") if path.exists() else []
+    k = 0
+    while k < len(lines):
+        if lines[k].startswith("ITEM: TIMESTEP"):
+            step, count = int(lines[k + 1]), int(lines[k + 3])
+            blocks.setdefault(step, [ln for ln in lines[k + 9: k + 9 + count] if ln.strip()])
+            k += 9 + count
+        else:
+            k += 1
+    return blocks
+
+
+def read_frames(path: Path, want: np.ndarray, ids: np.ndarray, code: str, out: Path):
+    """Positions, velocities and masses (T, N, 3) in our particle order from a custom dump with
+    columns ``id x y z vx vy vz mass`` (ids[i]: the peer's ID of our particle i), at the steps
+    ``want``; raises PeerRunError when a step or an atom is missing."""
+    blocks = dump_blocks(path)
+    have = [s for s in want.tolist() if s in blocks]
+    if len(have) != len(want):
+        raise PeerRunError(f"{code} dump has steps {sorted(blocks)[:5]}..., expected {want.tolist()[:5]}... (deck in {out})")
+    n = len(ids)
+    X, V, M = np.empty((len(want), n, 3)), np.empty((len(want), n, 3)), np.empty((len(want), n))
+    for t, s in enumerate(want.tolist()):
+        blk = np.array([[float(v) for v in ln.split()] for ln in blocks[s]])
+        if len(blk) != n:
+            raise PeerRunError(f"{code} lost atoms: {len(blk)} of {n} at step {s} (deck in {out})")
+        row = {int(r[0]): r for r in blk}
+        data = np.array([row[int(ids[i])] for i in range(n)])
+        X[t], V[t], M[t] = data[:, 1:4], data[:, 4:7], data[:, 7]
+    return X, V, M
+
+
+def read_thermo(log: str, output_seconds) -> tuple[dict, float, float]:
+    """Thermo rows ``{step: [values]}`` (first occurrence of a step kept), the summed "Loop time of"
+    and the summed output time (``output_seconds(line)``: the seconds a log line reports, else None)."""
+    rows, loop, outp = {}, 0.0, 0.0
+    header = None
+    for line in log.splitlines():
+        tok = line.split()
+        if tok[:1] == ["Step"]:
+            header = tok
+            continue
+        if line.startswith("Loop time of"):
+            header = None
+            loop += float(tok[3])
+            continue
+        o = output_seconds(line)
+        if o is not None:
+            outp += o
+            continue
+        if header is not None and len(tok) == len(header):
+            try:
+                vals = [float(t) for t in tok]
+            except ValueError:
+                continue
+            rows.setdefault(int(vals[0]), vals)
+    return rows, loop, outp
 
 
 # ============================================================================ ours

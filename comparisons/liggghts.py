@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import (PeerRunError, PeerScene, PeerUnsupported, Record, Result, map_scene, mapping_lines,
-                     record_steps, require_executable, run_process)
+from .common import (PeerRunError, PeerScene, PeerUnsupported, Record, Result, box_bounds, dump_blocks, map_scene,
+                     mapping_lines, plate_ordering, read_frames, read_thermo, record_steps, require_executable, run_process)
 
 NAME = "liggghts"
 EXECUTABLE = "liggghts"
@@ -63,12 +63,7 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     n = len(ps.x)
     # ---- IDs: free particles first, then each plate as a contiguous block
-    plate_of = np.full(n, -1)
-    for k, pl in enumerate(ps.plates):
-        plate_of[pl["index"]] = k
-    order = np.concatenate([np.flatnonzero(plate_of == -1)] + [np.flatnonzero(plate_of == k) for k in range(len(ps.plates))])
-    ids = np.empty(n, np.int64)
-    ids[order] = np.arange(1, n + 1)          # ids[i] = LIGGGHTS ID of our particle i
+    plate_of, order, ids = plate_ordering(ps)  # ids[i] = LIGGGHTS ID of our particle i
     # ---- types: one per distinct mass when there is a dashpot, then one for the walls
     if ps.zeta > 0:
         masses, ptype = np.unique(ps.mass, return_inverse=True)
@@ -99,19 +94,7 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
     # ---- box: periodic axes as ours; open axes shrink-wrapped (m) around a generous start box
     d = ps.dim
     rmax = float(ps.radius.max())
-    lo = ps.x.min(axis=0) - 2 * rmax
-    hi = ps.x.max(axis=0) + 2 * rmax
-    for w in ps.walls:  # keep the walls inside the box
-        lo[w["axis"]] = min(lo[w["axis"]], w["position"] - 2 * rmax)
-        hi[w["axis"]] = max(hi[w["axis"]], w["position"] + 2 * rmax)
-    bounds = []
-    for a in range(3):
-        if ps.periodic[a]:
-            bounds.append((ps.lower[a], ps.upper[a], "p"))
-        elif a == 2 and d == 2:
-            bounds.append((-2 * rmax, 2 * rmax, "p"))
-        else:
-            bounds.append((lo[a], hi[a], "m"))
+    bounds = box_bounds(ps)
     if d == 2:
         density = ps.mass / (math.pi * ps.radius**2)          # LIGGGHTS 2D: m = rho pi R^2
     else:
@@ -204,51 +187,14 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
     return {"peer_scene": ps, "ids": ids, "order": order}
 
 
-def _read_dump(path: Path, n: int):
-    steps, frames = [], []
-    with open(path) as fh:
-        lines = fh.read().split("\n")
-    k = 0
-    while k < len(lines):
-        if lines[k].startswith("ITEM: TIMESTEP"):
-            step = int(lines[k + 1])
-            count = int(lines[k + 3])
-            header = lines[k + 8]
-            assert header.startswith("ITEM: ATOMS"), header
-            block = np.array([[float(t) for t in ln.split()] for ln in lines[k + 9: k + 9 + count]])
-            if not steps or steps[-1] != step:
-                steps.append(step)
-                frames.append(block)
-            k += 9 + count
-        else:
-            k += 1
-    return np.array(steps), frames
+def _output_seconds(line: str):
+    m = re.match(r"Outpt\s+time \(%\) = ([0-9.eE+-]+)", line.strip())
+    return float(m.group(1)) if m else None
 
 
 def _read_thermo(log: str):
-    """Thermo rows {step: [values]} (first occurrence of a step kept) and the loop/output times."""
-    rows, loop, outp = {}, 0.0, 0.0
-    header = None
-    for line in log.splitlines():
-        tok = line.split()
-        if tok[:1] == ["Step"]:
-            header = tok
-            continue
-        if line.startswith("Loop time of"):
-            header = None
-            loop += float(tok[3])
-            continue
-        m = re.match(r"Outpt\s+time \(%\) = ([0-9.eE+-]+)", line.strip())
-        if m:
-            outp += float(m.group(1))
-            continue
-        if header is not None and len(tok) == len(header):
-            try:
-                vals = [float(t) for t in tok]
-            except ValueError:
-                continue
-            rows.setdefault(int(vals[0]), vals)
-    return rows, loop, outp
+    """Thermo rows {step: [values]} and the loop/output times (LIGGGHTS's "Outpt time" line)."""
+    return read_thermo(log, _output_seconds)
 
 
 def launcher(ranks: int) -> list:
@@ -300,23 +246,9 @@ def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ra
                 tail += [ln for ln in (out / name).read_text(errors="replace").splitlines() if "ERROR" in ln]
         tail = tail[-5:] or log.strip().splitlines()[-15:]
         raise PeerRunError(f"LIGGGHTS failed (deck in {out}); log tail:\n" + "\n".join(tail))
-    dsteps, frames = _read_dump(out / "liggghts_dump.txt", n)
     want = record_steps(steps, record.every)
-    keep = [k for k, s in enumerate(dsteps) if s in set(want.tolist())]
-    dsteps = dsteps[keep]
-    frames = [frames[k] for k in keep]
-    if len(dsteps) != len(want) or np.any(dsteps != want):
-        raise PeerRunError(f"LIGGGHTS dump has steps {dsteps.tolist()[:5]}..., expected {want.tolist()[:5]}... (deck in {out})")
-    X = np.empty((len(frames), n, 3))
-    V = np.empty_like(X)
-    mass_err = 0.0
-    for t, blk in enumerate(frames):
-        if len(blk) != n:
-            raise PeerRunError(f"LIGGGHTS lost atoms: {len(blk)} of {n} at step {dsteps[t]} (deck in {out})")
-        row = {int(r[0]): r for r in blk}
-        data = np.array([row[int(ids[i])] for i in range(n)])
-        X[t], V[t] = data[:, 1:4], data[:, 4:7]
-        mass_err = max(mass_err, float(np.max(np.abs(data[:, 7] - ps.mass) / ps.mass)))
+    X, V, M = read_frames(out / "liggghts_dump.txt", want, ids, "LIGGGHTS", out)
+    mass_err = float(np.max(np.abs(M - ps.mass) / ps.mass))
     if mass_err > 1e-12:
         raise PeerRunError(f"LIGGGHTS masses differ from the scene's by {mass_err:.3g} (relative): the 2D "
                            f"area-density convention did not hold (deck in {out})")
@@ -341,17 +273,7 @@ def _read_contacts(path: Path, ids, ps: PeerScene, step: int) -> dict:
     its dashpot part differs from the force that acted (evaluated at the half-step velocity) by
     c (dt/2) dv'; without a dashpot it is the acting force exactly."""
     inv = {int(v): k for k, v in enumerate(ids)}
-    blocks, cur, k = {}, None, 0
-    lines = path.read_text().split("\n") if path.exists() else []
-    while k < len(lines):
-        if lines[k].startswith("ITEM: TIMESTEP"):
-            cur = int(lines[k + 1])
-            cnt = int(lines[k + 3])
-            blocks[cur] = lines[k + 9: k + 9 + cnt]
-            k += 9 + cnt
-        else:
-            k += 1
-    rows = [[float(t) for t in ln.split()] for ln in blocks.get(step, []) if ln.strip()]
+    rows = [[float(t) for t in ln.split()] for ln in dump_blocks(path).get(step, [])]
     arr = np.array(rows).reshape(-1, 6)
     i = np.array([inv[int(a)] for a in arr[:, 0]], dtype=np.int64)
     j = np.array([inv[int(b)] for b in arr[:, 1]], dtype=np.int64)

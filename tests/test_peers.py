@@ -63,21 +63,29 @@ def _pair(**params):
                  params=Params(**params)).validate()
 
 
-@pytest.mark.parametrize("peer", ["yade", "liggghts"])
+@pytest.mark.parametrize("peer", ["yade", "liggghts", "lammps"])
 def test_implicit_friction_is_refused_by_name(peer):
     with pytest.raises(PeerUnsupported, match="friction = 'implicit'"):
         adapter(peer).check(_pair(friction="implicit"))
 
 
-@pytest.mark.parametrize("peer", ["yade", "liggghts"])
+@pytest.mark.parametrize("peer", ["yade", "liggghts", "lammps"])
 @pytest.mark.parametrize("params,feature", [
     (dict(friction="spring", mu_static=0.6, mu_dynamic=0.4), "mu_dynamic"),
     (dict(adaptive_dt=True), "adaptive_dt"),
     (dict(damping=0.1), "global viscous damping"),
 ])
 def test_other_inexpressible_features_are_refused(peer, params, feature):
+    if peer == "lammps" and "damping" in params:  # LAMMPS maps it: fix viscous scaled by mass
+        adapter(peer).check(_pair(**params))
+        return
     with pytest.raises(PeerUnsupported, match=feature):
         adapter(peer).check(_pair(**params))
+
+
+def test_lammps_names_the_missing_implicit_friction_plugin():
+    with pytest.raises(PeerUnsupported, match="plugin"):
+        adapter("lammps").check(_pair(friction="implicit"))
 
 
 def test_liggghts_refuses_breakable_bonds_yade_accepts_them():
@@ -156,7 +164,7 @@ def test_ranked_peer_names_and_the_decomposed_deck(tmp_path):
 
     assert parse_peer("liggghts") == ("liggghts", 1) and parse_peer("liggghts_2") == ("liggghts", 2)
     assert parse_peer("yade") == ("yade", 1)
-    for bad in ("yade_2", "lammps", "liggghts_x"):
+    for bad in ("yade_2", "lammps_2", "liggghts_x"):
         with pytest.raises(ValueError, match="must be one of"):
             parse_peer(bad)
     scene = _pair(friction="spring", mu_static=0.5)
