@@ -18,3 +18,8 @@ fi
 python3 -m venv .venv
 .venv/bin/python -m pip install --upgrade --quiet pip
 .venv/bin/python -m pip install --quiet -e '.[test]'
+# The LAMMPS peer: the requirement of the project's `lammps` extra (pyproject.toml), the PyPI wheel with
+# BPM, GRANULAR and MPICH, installed alone so the native core is not built twice.  Best effort like
+# the apt peers: without the index CI goes on and its tests skip with the reason.
+timeout 600 .venv/bin/python -m pip install --quiet 'lammps[mpi]' \
+    || echo "warning: could not install the lammps extra; the LAMMPS comparisons will be skipped" >&2

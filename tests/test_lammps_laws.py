@@ -154,3 +154,24 @@ def test_free_particles_integrate_as_ours(tmp_path):
     ours = run_ours(s, 2000, Record(every=10))
     assert np.abs(theirs.position - ours.position).max() <= 1e-12
     assert np.abs(theirs.velocity - ours.velocity).max() <= 1e-13
+
+
+def test_compare_runs_a_shipped_example(tmp_path):
+    """``lsm compare examples/lattice3d_fcc.toml --with lammps``: the vibrating bonded FCC block
+    (108 particles, 450 bonds, unbreakable) follows ours to round-off; the deck and its mapping
+    are kept in the output folder."""
+    import json
+    from pathlib import Path
+
+    from lattice_solid import cli
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "lattice3d_fcc.toml"
+    out = tmp_path / "cmp"
+    assert cli.main(["compare", str(example), "--with", "lammps", "--out", str(out), "--steps", "400"]) == 0
+    table = json.loads((out / "compare.json").read_text())
+    rows = {r["observable"]: r for r in table["rows"] if r["peer"] == "lammps"}
+    assert rows["kinetic"]["max_deviation"] < 1e-12 and rows["bonds_intact"]["max_deviation"] == 0
+    assert rows["trajectory (max displacement difference / 2 R_min, informative)"]["max_deviation"] < 1e-12
+    deck = (out / "lammps" / "lammps.in").read_text()
+    assert "bond_style bpm/spring smooth no" in deck and "special_bonds lj 0 1 1 coul 1 1 1" in deck
+    assert (out / "lammps" / "mapping.txt").read_text().startswith("# how the scene was mapped to lammps")
