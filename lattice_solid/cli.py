@@ -4,6 +4,7 @@
     lsm verify [--out DIR] [--backend NAME] [--case NAME ...] [--list] [--no-progress]
     lsm scene SCENE.toml
     lsm compare SCENE.toml --with yade,liggghts --out DIR [--steps N]
+    lsm render RUN.h5 (--out FRAME.png [--frame K] | --movie FILM.mp4 [--frames A:B]) [--color FIELD]
 
 Exit codes: 0 success; 1 verification failed (or an I/O error during a run); 2 invalid input
 (a scene that fails validation, an unknown backend, bad options); 3 the simulation blew up
@@ -304,8 +305,75 @@ def _cmd_compare(args) -> int:
     return main_args(args)
 
 
+# ======================================================================== lsm render
+def _add_render(sub) -> None:
+    from .viz.frames import COLOR_FIELDS
+    from .viz.render import DEFAULT_SIZE, VIEWS
+
+    p = sub.add_parser(
+        "render", help="draw a frame of an H5MD run as a PNG, or a range of frames as a film",
+        description="Draw particles as discs of their radius coloured by a field, intact bonds as thin "
+                    "lines, bonds broken so far in red, and with --scene the plates (outlined) and walls. "
+                    "3D runs are drawn as a section (default) or a projection along --axis. A film "
+                    "(--movie .mp4 or .gif) needs ffmpeg (pip extra 'viz': imageio-ffmpeg). Bad input "
+                    "exits 2 and writes no file.")
+    p.add_argument("run", metavar="RUN.h5", help="the H5MD file (lsm run --out)")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--out", "-o", metavar="FRAME.png", help="write one frame as a PNG")
+    what.add_argument("--movie", "-m", metavar="FILM.mp4", help="write a film of --frames (.mp4 or .gif)")
+    p.add_argument("--frame", "-k", type=int, default=None, metavar="K",
+                   help="the frame index for --out, 0..T-1 (default: the last frame)")
+    p.add_argument("--frames", default="all", metavar="A:B[:S]",
+                   help="the frame indices for --movie, as a Python slice (default: all)")
+    p.add_argument("--fps", type=_positive_float, default=10.0, metavar="F", help="film frames per second (default: 10)")
+    p.add_argument("--color", "-c", default="speed", metavar="FIELD",
+                   help=f"the colour field: {', '.join(COLOR_FIELDS)} (default: speed); stress needs a "
+                        "per-particle stress in the file")
+    p.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}", metavar="WxH",
+                   help=f"picture size in pixels (default: {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})")
+    p.add_argument("--scene", metavar="SCENE.toml", default=None,
+                   help="the run's scene file, to draw its plates and walls (the H5MD file does not hold them)")
+    p.add_argument("--view", default="section", metavar="VIEW",
+                   help=f"3D: {' or '.join(VIEWS)} (default: section)")
+    p.add_argument("--axis", default="y", metavar="AXIS",
+                   help="3D: the axis viewed along (the section's normal; default: y, showing x-z)")
+    p.add_argument("--at", type=float, default=None, metavar="X",
+                   help="3D section: its position along --axis in r0 (default: the middle of the particles)")
+    p.add_argument("--no-bonds", action="store_true", help="do not draw the bonds")
+    p.add_argument("--group", default="all", metavar="NAME", help="the H5MD particle group (default: all)")
+    p.set_defaults(func=_cmd_render)
+
+
+def _cmd_render(args) -> int:
+    from .errors import SceneError
+    from .scene_file import load_scene
+    from .viz.frames import InputError, load_frames, parse_frames
+    from .viz.render import parse_size, render_frame, render_movie
+
+    try:
+        frames = load_frames(args.run, group=args.group)
+        scene = load_scene(args.scene) if args.scene else None
+        options = dict(color=args.color, size=parse_size(args.size), scene=scene, view=args.view,
+                       axis=args.axis, at=args.at, bonds=not args.no_bonds)
+        if args.movie:
+            picked = parse_frames(args.frames, frames.count)
+            n = render_movie(frames, args.movie, picked, fps=args.fps, **options)
+            print(f"wrote {args.movie} ({n} frames, {options['size'][0]}x{options['size'][1]})")
+        else:
+            k = frames.count - 1 if args.frame is None else args.frame
+            render_frame(frames, k, args.out, **options)
+            print(f"wrote {args.out} (frame {k}, step {int(frames.step[frames.check_frame(k)])})")
+    except (InputError, SceneError) as exc:
+        _error(exc)
+        return EXIT_INPUT
+    except OSError as exc:
+        _error(exc)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
 # ============================================================================ parser
-COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench, _add_compare]
+COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench, _add_compare, _add_render]
 
 
 def build_parser() -> argparse.ArgumentParser:
