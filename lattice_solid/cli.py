@@ -5,6 +5,7 @@
     lsm scene SCENE.toml
     lsm compare SCENE.toml --with yade,liggghts --out DIR [--steps N]
     lsm render RUN.h5 (--out FRAME.png [--frame K] | --movie FILM.mp4 [--frames A:B]) [--color FIELD]
+    lsm export RUN.h5 --format xdmf|vtk|extxyz --out PATH [--frame K | --frames A:B]
 
 Exit codes: 0 success; 1 verification failed (or an I/O error during a run); 2 invalid input
 (a scene that fails validation, an unknown backend, bad options); 3 the simulation blew up
@@ -372,8 +373,54 @@ def _cmd_render(args) -> int:
     return EXIT_OK
 
 
+# ======================================================================== lsm export
+def _add_export(sub) -> None:
+    from .viz.export import FORMATS
+
+    p = sub.add_parser(
+        "export", help="write an H5MD run as XDMF, legacy VTK or extended XYZ for ParaView and OVITO",
+        description="xdmf: a sidecar over the H5MD datasets (nothing copied; ParaView's XDMF Reader), "
+                    "particles as vertices and bonds as lines with their intact flag; vtk: legacy VTK "
+                    "polydata, one file per frame (<stem>_<frame>.vtk, or OUT itself with --frame), bonds "
+                    "as lines; extxyz: extended XYZ, every frame in one file (OVITO). Fields carry their "
+                    "names and units. Bad input exits 2 and writes no file.")
+    p.add_argument("run", metavar="RUN.h5", help="the H5MD file (lsm run --out)")
+    p.add_argument("--format", "-f", required=True, metavar="FORMAT", help=f"one of {', '.join(FORMATS)}")
+    p.add_argument("--out", "-o", required=True, metavar="PATH",
+                   help="the file to write: " + "; ".join(f"{k}: {' or '.join(v)}" for k, v in FORMATS.items()))
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--frame", "-k", type=int, default=None, metavar="K", help="only frame K (0..T-1)")
+    which.add_argument("--frames", default="all", metavar="A:B[:S]",
+                       help="the frame indices, as a Python slice (default: all)")
+    p.add_argument("--group", default="all", metavar="NAME", help="the H5MD particle group (default: all)")
+    p.set_defaults(func=_cmd_export)
+
+
+def _cmd_export(args) -> int:
+    from .viz.export import check_out, export
+    from .viz.frames import InputError, load_frames, parse_frames
+
+    try:
+        check_out(args.format, args.out)
+        frames = load_frames(args.run, group=args.group)
+        if args.frame is not None:
+            picked = [frames.check_frame(args.frame)]
+        else:
+            picked = parse_frames(args.frames, frames.count)
+        written = export(frames, args.format, args.out, picked, series=args.frame is None and len(picked) > 1)
+    except InputError as exc:
+        _error(exc)
+        return EXIT_INPUT
+    except OSError as exc:
+        _error(exc)
+        return EXIT_FAILED
+    first = written[0] if len(written) == 1 else f"{written[0]} .. {written[-1].name}"
+    print(f"wrote {first} ({len(picked)} frames, {len(written)} files)")
+    return EXIT_OK
+
+
 # ============================================================================ parser
-COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench, _add_compare, _add_render]
+COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench, _add_compare, _add_render, _add_export]
 
 
 def build_parser() -> argparse.ArgumentParser:

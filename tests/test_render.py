@@ -10,19 +10,10 @@ from matplotlib.image import imread
 from lattice_solid import Wall, cli
 from lattice_solid.viz.frames import load_frames
 from lattice_solid.viz.render import BROKEN_COLOR, ffmpeg_exe, render_frame, render_movie
-from viz_runs import FAST, lattice_2d, write_2d, write_3d
+from viz_runs import FAST, lattice_2d, run2d, run3d, write_2d  # noqa: F401 (run2d, run3d: fixtures)
 
 SIZE = (400, 300)
 
-
-@pytest.fixture(scope="module")
-def run2d(tmp_path_factory):
-    return write_2d(tmp_path_factory.mktemp("render") / "run.h5")
-
-
-@pytest.fixture(scope="module")
-def run3d(tmp_path_factory):
-    return write_3d(tmp_path_factory.mktemp("render3d") / "run.h5")
 
 
 def _inside(frames, k, i):

@@ -5,6 +5,7 @@ while the others rest, so frame 0 has one fast particle and later frames broken 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from lattice_solid import H5MDWriter, Params, Simulation, fcc_lattice, triangular_lattice
 
@@ -34,3 +35,15 @@ def write_3d(path, steps: int = 20, every: int = 10):
     with H5MDWriter(path, every=every, fields=("position", "velocity")) as w:
         sim.run(steps, observers=[w])
     return path
+
+
+@pytest.fixture(scope="module")
+def run2d(tmp_path_factory):
+    """The 2D lattice run's file (5 frames), made once per test module."""
+    return write_2d(tmp_path_factory.mktemp("viz2d") / "run.h5")
+
+
+@pytest.fixture(scope="module")
+def run3d(tmp_path_factory):
+    """The 3D block run's file (3 frames), made once per test module."""
+    return write_3d(tmp_path_factory.mktemp("viz3d") / "run.h5")

@@ -119,7 +119,7 @@ class Renderer:
     def figure(self, k: int):
         """The matplotlib Figure of frame k (made once, redrawn for each frame)."""
         from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.collections import EllipseCollection, LineCollection
+        from matplotlib.collections import EllipseCollection
         from matplotlib.colors import Normalize
         from matplotlib.figure import Figure
 
