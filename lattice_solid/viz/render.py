@@ -11,7 +11,8 @@ cuts (default: the middle of the particles along ``axis``, default axis y), each
 plane cuts from it (radius sqrt(R^2 - h^2) at a distance h < R), with the bonds between two cut
 particles.  ``view =
 "projection"`` draws every particle projected along ``axis``, the farther first so the near ones
-cover them.  The plane shown holds the two other axes in order (x-z for axis y).
+cover them (seen from the side the plane's normal points to: -y for axis y, +x, +z), with the
+broken bonds only (the intact ones of every depth would cover the picture).  The plane shown holds the two other axes in order (x-z for axis y).
 
 A film (:func:`render_movie`) draws a range of frames with one colour scale and one view box
 (both over the whole range) and pipes them to ffmpeg (imageio-ffmpeg's binary, else an
@@ -179,6 +180,8 @@ class Renderer:
             inside[idx] = True
             shown = inside[f.bonds[:, 0]] & inside[f.bonds[:, 1]]
         intact = f.bonds_intact[k]
+        if f.dim == 3 and self.view == "projection":
+            shown = ~intact  # the broken bonds only
         scale = min(1.0, 40.0 / max(1.0, np.sqrt(f.n)))
         ax.add_collection(LineCollection(seg[shown & intact], colors="0.15", linewidths=0.6 * scale + 0.2, zorder=2))
         ax.add_collection(LineCollection(seg[shown & ~intact], colors=BROKEN_COLOR, linewidths=1.6 * scale + 0.6,
