@@ -15,6 +15,19 @@ if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
     fi
 fi
 
+# The viewers of the export tests (tests/test_export.py): Debian's ParaView for pvpython (~2 minutes,
+# ~1 GB).  Best effort as above: without it those tests skip with the reason.
+if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && ! command -v pvpython >/dev/null 2>&1; then
+    export DEBIAN_FRONTEND=noninteractive
+    { timeout 300 apt-get update -qq \
+      && timeout 900 apt-get install -y -qq --no-install-recommends paraview python3-paraview >/dev/null; } \
+      || echo "warning: could not install paraview with apt; the ParaView export tests will be skipped" >&2
+fi
+
 python3 -m venv .venv
 .venv/bin/python -m pip install --upgrade --quiet pip
-.venv/bin/python -m pip install --quiet -e '.[test]'
+# the 'viz' extra (imageio-ffmpeg for lsm render --movie, OVITO's module for the export tests) is best
+# effort too: without it the film and OVITO tests skip with the reason
+.venv/bin/python -m pip install --quiet -e '.[test,viz]' \
+    || { echo "warning: could not install the 'viz' extra; the film and OVITO tests will be skipped" >&2
+         .venv/bin/python -m pip install --quiet -e '.[test]'; }
