@@ -9,7 +9,7 @@ from matplotlib.image import imread
 
 from lattice_solid import Wall, cli
 from lattice_solid.viz.frames import load_frames
-from lattice_solid.viz.render import BROKEN_COLOR, ffmpeg_exe, render_frame, render_movie
+from lattice_solid.viz.render import BROKEN_COLOR, Renderer, ffmpeg_exe, render_frame, render_movie
 from viz_runs import FAST, lattice_2d, run2d, run3d, write_2d  # noqa: F401 (run2d, run3d: fixtures)
 
 SIZE = (400, 300)
@@ -111,7 +111,6 @@ def test_3d_section_and_projection(run3d, tmp_path, view):
     assert cli.main(["render", str(run3d), "--out", str(out), "--size", "320x240", "--view", view]) == 0
     img = imread(out)
     assert img.shape[:2] == (240, 320) and img[..., :3].std() > 0.05
-    from lattice_solid.viz.render import Renderer
     r = Renderer(frames, view=view, size=(320, 240))
     shown, _ = r._visible(0)
     if view == "section":  # the plane y = middle cuts some spheres only
@@ -173,3 +172,35 @@ def test_bad_input_is_one_line_exit_2_and_no_file(run2d, tmp_path, capsys, argv,
     assert err.startswith(message.format(**names)), err
     assert err.count("\n") == 1
     assert set(tmp_path.iterdir()) == before
+
+
+def test_stress_colour_from_a_per_particle_stress_element(run2d, tmp_path):
+    """A file with particles/all/stress (T, N, 2, 2): colour by sqrt(J2), which is tau for a
+    pure shear tau and 0 for an isotropic stress."""
+    import shutil
+
+    import h5py
+
+    path = tmp_path / "stress.h5"
+    shutil.copyfile(run2d, path)
+    with h5py.File(path, "a") as f:
+        pos = f["particles/all/position"]
+        t, n = pos["value"].shape[:2]
+        s = np.zeros((t, n, 2, 2))
+        s[:, :, 0, 0] = s[:, :, 1, 1] = -3.0  # a pressure: no shear
+        s[:, 11, 0, 1] = s[:, 11, 1, 0] = 0.25
+        g = f.create_group("particles/all/stress")
+        g["step"], g["time"] = pos["step"], pos["time"]
+        g["value"] = s
+    frames = load_frames(path)
+    value = frames.field("stress", 0)
+    assert value[11] == pytest.approx(0.25) and np.allclose(np.delete(value, 11), 0.0)
+    assert frames.label("stress") == "per-particle shear stress sqrt(J2) [k]"
+    out = tmp_path / "s.png"
+    assert cli.main(["render", str(path), "--frame", "0", "--color", "stress", "--out", str(out)]) == 0
+    lay = Renderer(frames, color="stress", picked=[0])
+    lay.figure(0)
+    lay = lay.layout()
+    sheared = _rgb(out, *lay.pixel(_inside(frames, 0, 11)))
+    other = _rgb(out, *lay.pixel(_inside(frames, 0, 33)))
+    assert np.abs(sheared - other).sum() > 0.5
