@@ -331,6 +331,18 @@ def find_executable(name: str) -> str | None:
     return shutil.which(name) or shutil.which(name, path=str(Path(sys.executable).parent))
 
 
+def mpirun_of(exe: str | None) -> str | None:
+    """The mpirun of the MPI a peer executable was built with: the one in the executable's own
+    folder (Debian's Open MPI beside /usr/bin/liggghts, the lammps wheel's MPICH beside its lmp),
+    else the first on PATH.  (Another MPI's mpirun starts independent single-rank copies.)"""
+    if exe:
+        beside = shutil.which("mpirun", path=str(Path(exe).resolve().parent)) or \
+            shutil.which("mpirun", path=str(Path(exe).parent))
+        if beside:
+            return beside
+    return find_executable("mpirun")
+
+
 def require_executable(name: str, peer: str) -> str:
     exe = find_executable(name)
     if exe is None:

@@ -296,8 +296,8 @@ def launcher(ranks: int) -> list:
         raise ValueError(f"ranks = {ranks}: must be >= 1")
     if ranks == 1:
         return []
-    from .common import PeerUnavailable, find_executable
-    mpirun = find_executable("mpirun")
+    from .common import PeerUnavailable, find_executable, mpirun_of
+    mpirun = mpirun_of(find_executable(EXECUTABLE))
     if mpirun is None:
         raise PeerUnavailable(f"LAMMPS on {ranks} MPI ranks needs mpirun ({INSTALL} brings MPICH's)")
     return [mpirun, "-np", str(ranks)]
