@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import SceneError
+from .geometry.profiles import FaultProfile
 from .scene import Box, Params, Plate, Scene, Wall
 from .scene_schema import BUILDS, plain, validate
 
@@ -43,24 +44,25 @@ def _finish(dim, x, radius, mass, lengths, periodic, params, plate_rows, fault, 
         v = rng.normal(0.0, random_velocity, size=x.shape)
         scene.velocity = v - v.mean(axis=0)  # zero total momentum (equal masses)
     up = dim - 1
-    if fault:
+    if fault is not False:
+        spec = {"profile": "flat"} if fault is True else dict(fault)
+        profile = _fault_profile(spec, float(lengths[0]), 2.0 * float(radius), bool(periodic[0]))
         mid = 0.5 * (x[:, up].min() + x[:, up].max())
-        normal = np.zeros(dim)
-        normal[up] = 1.0
-        point = np.zeros(dim)
-        point[up] = mid
-        scene = cut_bonds(scene, point, normal)
+        _check_fault_inside(x[:, up], mid, profile, plate_rows, spec)
+        scene = cut_profile(scene, profile, mid)
     if plate_rows:
         scene = mark_plates(scene, plate_rows, axis=up)
     return scene.validate()
 
 
 def triangular_lattice(nx: int, ny: int, radius: float = 0.5, mass: float = 1.0, periodic=(False, False),
-                       params: Params | None = None, plate_rows: int = 0, fault: bool = False,
+                       params: Params | None = None, plate_rows: int = 0, fault: bool | dict = False,
                        random_velocity: float = 0.0, seed: int = 0) -> Scene:
     """nx particles per row, ny rows; rows 2R apart along x, sqrt(3) R apart along y, odd rows
-    shifted by R.  ``periodic`` per axis (y periodic needs an even ny).  ``fault`` cuts the bonds
-    crossing the horizontal mid-plane; ``plate_rows`` marks that many bottom and top rows as the
+    shifted by R.  ``periodic`` per axis (y periodic needs an even ny).  ``fault``: true cuts the
+    bonds crossing the horizontal mid-plane; a dict ``{"profile": "flat" | "sine" | "self-affine",
+    "amplitude", "wavelength" | "hurst", "seed"}`` cuts those crossing the profile y = mid + h(x)
+    (geometry/profiles.py, ``cut_profile``); ``plate_rows`` marks that many bottom and top rows as the
     plates "bottom" and "top" (held fixed until a scene drives them).  The arguments' rules:
     scene_schema.TriangularBuild."""
     _check_arguments("triangular_lattice", dict(locals()))
@@ -73,7 +75,7 @@ def triangular_lattice(nx: int, ny: int, radius: float = 0.5, mass: float = 1.0,
 
 
 def fcc_lattice(nx: int, ny: int, nz: int, radius: float = 0.5, mass: float = 1.0, periodic=(False, False, False),
-                params: Params | None = None, plate_rows: int = 0, fault: bool = False,
+                params: Params | None = None, plate_rows: int = 0, fault: bool | dict = False,
                 random_velocity: float = 0.0, seed: int = 0) -> Scene:
     """nx * ny * nz cubic cells of edge a = 2 sqrt(2) R, four particles each (12 neighbours at 2R).
     ``fault`` and ``plate_rows`` act along z, as ``triangular_lattice`` does along y.  The
@@ -84,6 +86,49 @@ def fcc_lattice(nx: int, ny: int, nz: int, radius: float = 0.5, mass: float = 1.
     cells = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij"), -1).reshape(-1, 1, 3)
     x = ((cells + basis[None]) * a).reshape(-1, 3) + 0.25 * a
     return _finish(3, x, radius, mass, (nx * a, ny * a, nz * a), periodic, params, plate_rows, fault, random_velocity, seed)
+
+
+def _fault_profile(spec: dict, length: float, r0: float, periodic: bool) -> FaultProfile:
+    """The profile of a [build] fault table (scene_schema.FaultTable) over the lattice's length."""
+    n = max(8, 2 * int(np.ceil(length / (2.0 * spec.get("resolution", 0.25) * r0))))
+    if spec["profile"] == "sine" and periodic:
+        periods = length / spec["wavelength"]
+        if abs(periods - round(periods)) > 1e-9 * max(1.0, periods) or round(periods) < 1:
+            raise SceneError("build.fault.wavelength", spec["wavelength"],
+                             f"must divide the periodic length {length:g} a whole number of times")
+    return FaultProfile.make(spec["profile"], length, n, amplitude=spec.get("amplitude", 0.0),
+                             wavelength=spec.get("wavelength"), hurst=spec.get("hurst"), seed=spec.get("seed", 0))
+
+
+def _check_fault_inside(height, mid, profile: FaultProfile, plate_rows: int, spec: dict) -> None:
+    """The fault must run between the plates (between the lattice's outer layers without plates)."""
+    levels = np.unique(np.round(height, 9))
+    k = max(plate_rows, 1)
+    if 2 * k > len(levels):
+        return  # too few layers for plates: mark_plates says so
+    lo, hi = levels[k - 1], levels[-k]
+    top, bottom = mid + profile.h.max(), mid + profile.h.min()
+    if not (lo < bottom and top < hi):
+        raise SceneError("build.fault.amplitude", spec.get("amplitude", 0.0),
+                         f"the fault's heights {bottom:.4g}..{top:.4g} must lie strictly between the layers "
+                         f"at {lo:.4g} and {hi:.4g} (the plates' inner layers, or the lattice's outer ones)")
+
+
+def cut_profile(scene: Scene, profile: FaultProfile, level: float) -> Scene:
+    """Remove the bonds crossing the fault surface up = level + h(x) (up: y in 2D, z in 3D; in 3D
+    the surface is uniform along y).  A bond crosses when its two ends lie on opposite sides, a
+    particle on the surface counting as above it (as in ``cut_bonds``); the bond is the segment
+    to the nearer periodic image of its second particle."""
+    from .geometry.space import Space
+    b = scene.bonds
+    if len(b) == 0:
+        return scene
+    up = scene.dim - 1
+    xi = scene.position[b[:, 0]]
+    xj = xi + Space.of(scene).displacement(xi, scene.position[b[:, 1]])
+    si = xi[:, up] - (level + profile.height(xi[:, 0]))
+    sj = xj[:, up] - (level + profile.height(xj[:, 0]))
+    return scene.replace(bonds=b[(si >= 0) == (sj >= 0)])
 
 
 def cut_bonds(scene: Scene, point, normal) -> Scene:
@@ -207,4 +252,6 @@ def build_from_table(table: dict, params_table: dict) -> Scene:
         raise SceneError("build.kind", kind, f"must be one of {', '.join(BUILDERS)}")
     checked = validate(BUILDS[kind], table, prefix="build")
     args = {k: getattr(checked, k) for k in checked.model_fields_set if k != "kind"}
+    if "fault" in args and not isinstance(args["fault"], bool):
+        args["fault"] = args["fault"].model_dump(exclude_unset=True)
     return BUILDERS[kind](params=Params(**params_table), **args)

@@ -147,7 +147,7 @@ PerParticle = Annotated[Annotated[Positive, Tag("number")] | Annotated[list[Posi
                         Discriminator(_scalar_or_list)]
 PlateDrive = Annotated[Annotated[Drive, Tag("one drive")] | Annotated[Drives, Tag("drives")],
                        Discriminator(lambda v: "drives" if isinstance(v, list) else "one drive")]
-_TAGS = {"number", "array", "one drive", "drives", *BUILD_KINDS}
+_TAGS = {"number", "array", "one drive", "drives", "fault flag", "fault table", *BUILD_KINDS}
 
 
 # ====================================================================== tables
@@ -270,15 +270,49 @@ def check_particle_memory(field: str, value, particles: int, dim: int, what: str
                                        f"{have:.3g} bytes of memory")
 
 
+FAULT_PROFILES = ("flat", "sine", "self-affine")
+
+
+class FaultTable(Table):
+    """[build] fault = { profile, amplitude, wavelength | hurst, seed }: the profile along which
+    the lattice builders cut the fault (geometry/profiles.py gives each profile's definition).
+    ``flat`` takes no other key; ``sine`` needs ``amplitude`` (peak height) and ``wavelength``;
+    ``self-affine`` needs ``amplitude`` (RMS height) and ``hurst`` in (0, 1), ``seed`` optional.
+    ``resolution`` is the profile's sample spacing (r0 units, default 0.25)."""
+
+    profile: _one_of(FAULT_PROFILES)
+    amplitude: NonNegative = 0.0
+    wavelength: Positive | None = None
+    hurst: Interval(0.0, 1.0, True, True) | None = None
+    seed: Seed = 0
+    resolution: Interval(0.0, 10.0, True) = 0.25
+
+    @model_validator(mode="after")
+    def _together(self):
+        given = self.model_fields_set
+        needs = {"flat": set(), "sine": {"amplitude", "wavelength"}, "self-affine": {"amplitude", "hurst"}}[self.profile]
+        allowed = needs | {"profile", "resolution"} | ({"seed"} if self.profile == "self-affine" else set())
+        for key in sorted(needs - given):
+            raise SceneError(key, None, f"required by profile = {self.profile!r}")
+        for key in sorted(given - allowed):
+            raise SceneError(key, getattr(self, key), f"does not apply to profile = {self.profile!r}")
+        return self
+
+
+Fault = Annotated[Annotated[Flag, Tag("fault flag")] | Annotated[FaultTable, Tag("fault table")],
+                  Discriminator(lambda v: "fault table" if isinstance(v, (dict, FaultTable)) else "fault flag")]
+
+
 class _LatticeBuild(Table):
-    """The arguments the two lattice builders share."""
+    """The arguments the two lattice builders share (``fault``: true cuts along the flat
+    mid-plane, a table along a profile, FaultTable)."""
 
     DIM: ClassVar[int]
     radius: Positive = 0.5
     mass: Positive = 1.0
     periodic: list[Flag]
     plate_rows: Count(0) = 0
-    fault: Flag = False
+    fault: Fault = False
     random_velocity: NonNegative = 0.0
     seed: Seed = 0
 

@@ -54,6 +54,16 @@ class RunSummary:
             f"worst final residual {self.friction['worst_residual']:.2e} of max bound"])
 
 
+NORMAL_FORCE_FLOOR = 1e-9
+
+
+def normal_force_floor(scene) -> float:
+    """The normal force below which the macroscopic friction is undefined (NaN):
+    NORMAL_FORCE_FLOOR k_contact r0, the force of a contact compressed by 1e-9 of the mean
+    particle diameter r0.  A lattice at rest carries round-off forces of order 1e-14 k r0."""
+    return NORMAL_FORCE_FLOOR * float(scene.params.k_contact) * 2.0 * float(np.mean(scene.radius))
+
+
 class Simulation:
     """``Simulation(scene, backend="reference")``; ``sim.run(steps, observers=[...])``.
 
@@ -111,7 +121,9 @@ class Simulation:
     def observables(self) -> dict:
         """Scalars (and small vectors) for writers: step, time, dt, energies (heat among them), bond
         and contact counts, neighbour rebuilds, the pair stress tensor, the force on each plate,
-        the macroscopic friction |F_x| / |F_normal| on the plate "top" when there is one, and with
+        the macroscopic friction |F_x| / |F_normal| on the plate "top" when there is one (NaN while
+        |F_normal| is at most ``normal_force_floor``: the ratio of two round-off forces means
+        nothing), and with
         friction the sliding-contact count and the implicit solve's cumulative iteration and
         unconverged counts, and the last solve's iterations and final residual (over max bound)."""
         e = self.engine
@@ -128,7 +140,8 @@ class Simulation:
             out[f"plate_force/{name}"] = f
         if "top" in forces:  # shear over normal force on the top plate (shear along x)
             f = forces["top"]
-            out["macroscopic_friction"] = abs(float(f[0])) / abs(float(f[-1])) if f[-1] != 0 else 0.0
+            floor = normal_force_floor(self.scene)
+            out["macroscopic_friction"] = abs(float(f[0])) / abs(float(f[-1])) if abs(f[-1]) > floor else float("nan")
         fr = e.friction_summary()
         if fr is not None:
             out["sliding_contacts"] = fr.sliding

@@ -24,3 +24,20 @@ def test_heat_per_particle_and_macroscopic_friction(tmp_path, backend):
     mu = data.observables["macroscopic_friction"].value
     top = data.observables["plate_force/top"].value
     np.testing.assert_allclose(mu[1:], np.abs(top[1:, 0]) / np.abs(top[1:, 1]))
+
+
+def test_macroscopic_friction_is_nan_below_the_normal_force_floor(backend):
+    """At step 0 the fault lattice's plate forces are round-off (~1e-14): the ratio is NaN, not
+    1e11; once the top plate is loaded it is |F_x| / |F_y|."""
+    from lattice_solid import load_scene
+    from lattice_solid.simulation import normal_force_floor
+    from pathlib import Path
+    scene = load_scene(Path(__file__).resolve().parents[1] / "examples" / "lattice2d_fault_shear.toml")
+    sim = Simulation(scene, backend=backend)
+    f = sim.engine.plate_forces()["top"]
+    assert abs(f[1]) <= normal_force_floor(scene) == 1e-9
+    assert np.isnan(sim.observables()["macroscopic_friction"])
+    sim.run(400)
+    f = sim.engine.plate_forces()["top"]
+    assert abs(f[1]) > 1e-3
+    assert sim.observables()["macroscopic_friction"] == abs(f[0]) / abs(f[1])
