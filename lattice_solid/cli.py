@@ -8,6 +8,7 @@
     lsm compare SCENE.toml --with yade,liggghts --out DIR [--steps N]
     lsm render RUN.h5 (--out FRAME.png [--frame K] | --movie FILM.mp4 [--frames A:B]) [--color FIELD]
     lsm export RUN.h5 --format xdmf|vtk|extxyz --out PATH [--frame K | --frames A:B]
+    lsm events RUN.h5 [--out EVENTS.csv|EVENTS.json] [--plate NAME] [--sigmas S] [--min-drop F] [--mc M]
 
 Exit codes: 0 success; 1 verification failed; 2 invalid input (a scene that fails validation,
 an unknown backend, bad options, an existing output file without --overwrite, an output file
@@ -513,8 +514,63 @@ def _cmd_export(args) -> int:
     return EXIT_OK
 
 
+def _add_events(sub) -> None:
+    from .events import MIN_DROP, SIGMAS
+
+    p = sub.add_parser(
+        "events", help="the slip-event catalogue of an H5MD run (stress drops of a plate's shear force)",
+        description="Detects slip events in the recorded series (nothing is rerun): a drop of the plate's "
+                    "shear force |F_x| by at least h = max(S sigma, F), sigma the robust noise "
+                    "of its frame increments (1.4826 MAD), from the peak (onset) to the trough (the end of "
+                    "slip); lattice_solid/events.py states the rule. Prints a summary; --out writes the "
+                    "catalogue (CSV: one row per event; JSON: the rule, the events, the Gutenberg-Richter "
+                    "b-value). Bad input exits 2 and writes no file.")
+    p.add_argument("run", metavar="RUN.h5", help="the H5MD file (lsm run --out)")
+    p.add_argument("--out", "-o", default=None, metavar="PATH", help="events.csv or events.json")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    p.add_argument("--plate", default="top", metavar="NAME", help="the plate whose shear force is read (default: top)")
+    p.add_argument("--sigmas", type=_option(float, "a number", lambda v: math.isfinite(v) and v >= 0, "must be >= 0"),
+                   default=SIGMAS, metavar="S", help=f"the threshold in noise sigmas (default {SIGMAS:g})")
+    p.add_argument("--min-drop", type=_option(float, "a number", lambda v: math.isfinite(v) and v >= 0, "must be >= 0"),
+                   default=MIN_DROP, metavar="F",
+                   help=f"the smallest shear force drop that counts (default {MIN_DROP:g})")
+    p.add_argument("--mc", type=_option(float, "a number", math.isfinite, "must be finite"), default=None,
+                   metavar="M", help="the completeness magnitude of the b-value fit (default: the smallest)")
+    p.set_defaults(func=_cmd_events)
+
+
+def _cmd_events(args) -> int:
+    from .events import EventsError, catalogue, summary, write
+
+    if args.out is not None:
+        if not args.out.endswith((".csv", ".json")):
+            _error(f"--out = {args.out!r}: must end in .csv or .json")
+            return EXIT_INPUT
+        if os.path.exists(args.out) and not args.overwrite:
+            _error(f"--out = {args.out!r}: exists (use --overwrite to replace it)")
+            return EXIT_INPUT
+    if not os.path.isfile(args.run):
+        _error(f"{args.run}: no such file")
+        return EXIT_INPUT
+    try:
+        out = catalogue(args.run, args.plate, args.sigmas, args.min_drop, args.mc)
+    except EventsError as exc:
+        _error(exc)
+        return EXIT_INPUT
+    for line in summary(out):
+        print(line)
+    if args.out is not None:
+        try:
+            write(out, args.out)
+        except OSError as exc:
+            _error(exc)
+            return EXIT_OUTPUT
+        print(f"wrote {args.out} ({len(out['events'])} events)")
+    return EXIT_OK
+
+
 # ============================================================================ parser
-COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench, _add_compare, _add_render, _add_export]
+COMMANDS = [_add_run, _add_verify, _add_scene, _add_bench, _add_compare, _add_render, _add_export, _add_events]
 
 
 def build_parser() -> argparse.ArgumentParser:
