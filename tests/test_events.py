@@ -127,3 +127,21 @@ def test_cli_missing_file_and_existing_out(tmp_path, capsys):
     _write_h5(tmp_path / "run.h5", s)
     assert main(["events", str(tmp_path / "run.h5"), "--out", str(out)]) == 2
     assert out.read_text() == "keep"
+
+
+def test_the_stick_slip_example_has_events(tmp_path):
+    """examples/fault2d_stickslip.toml run for 14000 steps (its first large event is at step
+    11000): the catalogue has it, with slip of the fault and broken asperity bonds."""
+    from lattice_solid import H5MDWriter, Simulation, load_scene
+    from lattice_solid.events import catalogue
+    from all_backends import unavailable
+    if unavailable("native"):
+        pytest.skip(unavailable("native"))
+    scene = load_scene(ROOT / "examples" / "fault2d_stickslip.toml")
+    path = tmp_path / "stickslip.h5"
+    Simulation(scene, backend="native").run(14000, observers=[H5MDWriter(path, every=50, fields=("position",))])
+    ev = catalogue(path)["events"]
+    assert len(ev) >= 1
+    big = max(ev, key=lambda e: e.shear_drop)
+    assert big.start_step == 11000 and big.shear_drop > 1.0
+    assert big.slip > 0.3 and big.bonds_broken > 0 and big.heat > 0 and big.elastic_release > 0
