@@ -22,6 +22,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+
+def same_bits(a, b) -> bool:
+    """The same array bit for bit (shape, dtype and bytes): NaN where the other has the same NaN
+    (the macroscopic friction is NaN without a normal load), which np.array_equal calls different."""
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
 from lattice_solid import H5MDWriter, Recorder, Simulation, read_h5md
 from lattice_solid.checkpoint import read_checkpoint, scene_from_toml, scene_to_toml
 from lattice_solid.h5md import Checkpointer
@@ -98,7 +105,7 @@ def assert_same_run(full, rest, split):
     for key in full.rows[0]:
         a = np.array([r[key] for r in full.rows[split:]])
         b = np.array([r[key] for r in rest.rows])
-        assert np.array_equal(a, b), f"observable {key} differs"
+        assert same_bits(a, b), f"observable {key} differs"
 
 
 def split_run(tmp_path, case, backend, split, threads=(1, 1)):
@@ -192,11 +199,11 @@ def assert_same_files(a, b):
     for name in pa:
         assert np.array_equal(pa[name].step, pb[name].step), name
         assert np.array_equal(pa[name].time, pb[name].time), name
-        assert np.array_equal(pa[name].value, pb[name].value), name
+        assert same_bits(pa[name].value, pb[name].value), name
     assert set(oa) == set(ob)
     for name in oa:
         assert np.array_equal(oa[name].step, ob[name].step), name
-        assert np.array_equal(oa[name].value, ob[name].value), name
+        assert same_bits(oa[name].value, ob[name].value), name
 
 
 @pytest.fixture
