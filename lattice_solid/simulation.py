@@ -182,11 +182,14 @@ class Simulation:
         log = _SolveLog(e)
         t0 = time.perf_counter()
         end = e.step + steps
+        pace = _Pace()
         try:
             while e.step < end and not self._stop:
                 nxt = min([end] + [(e.step // o.every + 1) * o.every for o in observers])
-                chunk = min(nxt - e.step, max(1, steps // 100) if bar else nxt - e.step)
+                chunk = min(nxt - e.step, max(1, steps // 100) if bar else nxt - e.step, pace.steps())
+                t_call = time.perf_counter()
                 log.advance(chunk)
+                pace.took(chunk, time.perf_counter() - t_call)
                 if bar is not None:
                     bar.update(chunk)
                 self._notify(observers)
@@ -209,6 +212,28 @@ class Simulation:
                           int((~e.bonds_alive()).sum()) - broken0, en["residual"], abs(en["residual"]) / scale,
                           e.neighbour_builds(), wall, done * e.x.shape[0] / wall if wall > 0 else float("inf"),
                           log.summary())
+
+
+CALL_SECONDS = 0.1  # the most work one engine call is given, so a signal or a stop request is seen promptly
+
+
+class _Pace:
+    """How many steps one engine call may take: about CALL_SECONDS of work, from the cost per step
+    of the calls so far (one step first, then at most twice the last call's steps).  The engine
+    returns to Python between calls, where signals are handled and ``request_stop`` is read; the
+    steps a run makes, and their bits, do not depend on how they are split into calls."""
+
+    def __init__(self):
+        self.last, self.per_step = 0, None
+
+    def steps(self) -> int:
+        if self.per_step is None:
+            return 1
+        fit = int(CALL_SECONDS / self.per_step) if self.per_step > 0 else 1 << 62
+        return max(1, min(2 * self.last, fit))
+
+    def took(self, steps: int, seconds: float) -> None:
+        self.last, self.per_step = steps, seconds / steps
 
 
 class _SolveLog:
