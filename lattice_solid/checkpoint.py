@@ -116,6 +116,14 @@ def write_scene(f, scene: Scene) -> None:
         f.create_dataset(SCENE_PATH, data=scene_to_toml(scene))
 
 
+def stored_scene(f) -> Scene | None:
+    """The scene an open H5MD file holds (written with its first frame), or None."""
+    if SCENE_PATH not in f:
+        return None
+    text = f[SCENE_PATH][()]
+    return scene_from_toml(text.decode() if isinstance(text, bytes) else str(text))
+
+
 def _complete_group(f):
     for name in (GROUP, NEW_GROUP):
         g = f.get(name)

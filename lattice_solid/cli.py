@@ -409,7 +409,7 @@ def _add_render(sub) -> None:
     p = sub.add_parser(
         "render", help="draw a frame of an H5MD run as a PNG, or a range of frames as a film",
         description="Draw particles as discs of their radius coloured by a field, intact bonds as thin "
-                    "lines, bonds broken so far in red, and with --scene the plates (outlined) and walls. "
+                    "lines, bonds broken so far in red, and the plates (outlined) and walls of the run's scene. "
                     "3D runs are drawn as a section (default) or a projection along --axis. A film "
                     "(--movie .mp4 or .gif) needs ffmpeg (pip extra 'viz': imageio-ffmpeg). Bad input "
                     "exits 2 and writes no file.")
@@ -428,7 +428,8 @@ def _add_render(sub) -> None:
     p.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}", metavar="WxH",
                    help=f"picture size in pixels (default: {DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]})")
     p.add_argument("--scene", metavar="SCENE.toml", default=None,
-                   help="the run's scene file, to draw its plates and walls (the H5MD file does not hold them)")
+                   help="the run's scene file, to draw its plates and walls (default: the scene the H5MD file "
+                        "holds)")
     p.add_argument("--view", default="section", metavar="VIEW",
                    help=f"3D: {' or '.join(VIEWS)} (default: section)")
     p.add_argument("--axis", default="y", metavar="AXIS",
@@ -440,6 +441,15 @@ def _add_render(sub) -> None:
     p.set_defaults(func=_cmd_render)
 
 
+def _stored_scene(path):
+    """The scene the run's file holds (plates and walls to draw), or None (an older file)."""
+    import h5py
+
+    from .checkpoint import stored_scene
+    with h5py.File(path, "r") as f:
+        return stored_scene(f)
+
+
 def _cmd_render(args) -> int:
     from .errors import SceneError
     from .scene_file import load_scene
@@ -448,7 +458,7 @@ def _cmd_render(args) -> int:
 
     try:
         frames = load_frames(args.run, group=args.group)
-        scene = load_scene(args.scene) if args.scene else None
+        scene = load_scene(args.scene) if args.scene else _stored_scene(args.run)
         options = dict(color=args.color, size=parse_size(args.size), scene=scene, view=args.view,
                        axis=args.axis, at=args.at, bonds=not args.no_bonds)
         if args.movie:

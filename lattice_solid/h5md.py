@@ -359,6 +359,8 @@ class H5MDWriter:
 
         f.create_group("observables")
 
+        write_scene(f, scene)  # parameters/lattice_solid/scene: plates, walls, parameters (lsm render reads it)
+
         conn = f.create_group("connectivity")
         bonds = np.asarray(scene.bonds, np.int64).reshape(-1, 2)
         ds = conn.create_dataset("bonds", data=bonds)

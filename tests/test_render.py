@@ -204,3 +204,19 @@ def test_stress_colour_from_a_per_particle_stress_element(run2d, tmp_path):
     sheared = _rgb(out, *lay.pixel(_inside(frames, 0, 11)))
     other = _rgb(out, *lay.pixel(_inside(frames, 0, 33)))
     assert np.abs(sheared - other).sum() > 0.5
+
+
+def test_plates_from_the_scene_the_file_holds(run2d, tmp_path):
+    """Without --scene, lsm render draws the plates of the scene stored in the run's file: the
+    same picture as with the scene given."""
+    from lattice_solid import save_scene
+
+    given, stored = tmp_path / "given.toml", tmp_path / "stored.png"
+    save_scene(lattice_2d(), given)
+    assert cli.main(["render", str(run2d), "--frame", "0", "--out", str(stored), "--size", "400x300"]) == 0
+    assert cli.main(["render", str(run2d), "--frame", "0", "--out", str(tmp_path / "g.png"), "--size", "400x300",
+                     "--scene", str(given)]) == 0
+    bare = tmp_path / "bare.png"
+    render_frame(load_frames(run2d), 0, bare, size=(400, 300))
+    assert np.array_equal(imread(stored), imread(tmp_path / "g.png"))
+    assert not np.array_equal(imread(stored), imread(bare))  # the plates' outlines are drawn
