@@ -201,8 +201,13 @@ def _run_and_write(sim, args, out, fields, checkpoint_every, restart) -> int:
         if hasattr(signal, name):
             num = getattr(signal, name)
             previous[num] = signal.signal(num, lambda signum, frame: sim.request_stop(signum))
+    import numpy as np
+
     try:
-        summary = sim.run(args.steps, observers=observers, progress=not args.no_progress)
+        # a blow-up overflows on its way to the engine's finiteness check, which reports it in one
+        # line: NumPy's warnings of it would only add lines before that one
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            summary = sim.run(args.steps, observers=observers, progress=not args.no_progress)
     except BlowUpError as exc:
         _error(exc)
         if not args.quiet:

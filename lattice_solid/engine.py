@@ -14,7 +14,6 @@ Written once here, so that the backends cannot drift apart: the ledger's total a
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -164,8 +163,7 @@ def displacement_limit(skin: float) -> float:
 
 def displacement_blowup(step: int, particle: int, distance: float, skin: float) -> BlowUpError:
     """The error of a particle that would move more than ``displacement_limit`` in ``step``."""
-    value = float(distance) if math.isfinite(distance) else np.float64(distance)
-    return BlowUpError(step, particle, "displacement in one step", value,
+    return BlowUpError(step, particle, "displacement in one step", float(distance),
                        f"limit: half the skin, {displacement_limit(skin):.4g}")
 
 
