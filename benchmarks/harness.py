@@ -295,6 +295,33 @@ def write_json(path: Path, obj) -> None:
     path.write_text(json.dumps(_plain(obj), indent=1, allow_nan=False) + "\n")
 
 
+def portable(obj):
+    """``obj`` with this machine's paths taken out of its strings, for a baseline committed to the
+    repository: site-packages/ (the installed package: the library becomes lattice_solid/_native/...),
+    the temporary folder ($TMPDIR) and the home folder (~)."""
+    import site
+    import sysconfig
+    import tempfile
+
+    prefixes = sorted({str(Path(p)) + "/" for p in [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"],
+                                                   *site.getsitepackages()]}, key=len, reverse=True)
+    swaps = [(pre, "") for pre in prefixes] + [(d, name) for d, name in ((str(Path(tempfile.gettempdir())), "$TMPDIR"),
+                                                                     (str(Path.home()), "~")) if d != "/"]
+
+    def clean(x):
+        if isinstance(x, str):
+            for old, new in swaps:
+                x = x.replace(old, new)
+            return x
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    return clean(_plain(obj))
+
+
 # =========================================================================== plots
 def _plt():
     import matplotlib
@@ -474,8 +501,8 @@ def run_suites(names, out: Path, quick: bool = False, threads: int = 0, repeats:
         ctx.log(f"  plots: {', '.join(res['plots']) or '-'}; {res['seconds']:.1f} s")
         write_json(out / f"{name}.json", doc)
         written = [out / f"{name}.json"]
-        if record:
-            write_json(RESULTS / f"{name}.json", doc)
+        if record:  # (committed: no path of this machine)
+            write_json(RESULTS / f"{name}.json", portable(doc))
             written.append(RESULTS / f"{name}.json")
         ctx.log(f"wrote {', '.join(map(str, written))}")
     return docs

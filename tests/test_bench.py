@@ -203,3 +203,25 @@ def test_bare_bond_loop_computes_the_bond_spring():
     assert np.abs(d).max() < 0.5 * L.min() and (np.abs(sc.position[j] - sc.position[i]) > 0.5 * L).any()
     np.testing.assert_allclose(np.column_stack([loop.fx, loop.fy]), F, rtol=1e-12, atol=1e-14)
     assert np.linalg.norm(F) > 1e-3  # strained: the forces are not all zero
+
+
+def test_recorded_baselines_hold_no_path_of_a_machine():
+    """portable() takes site-packages, the temporary and the home folder out of a baseline, and the
+    committed baselines hold none of them."""
+    import re
+    import tempfile
+    from pathlib import Path
+
+    from lattice_solid.benchmarks.harness import RESULTS, portable
+
+    home, tmp = str(Path.home()), str(Path(tempfile.gettempdir()))
+    doc = portable({"library": str(Path(home) / "x" / "y.so"), "command": f"lsm bench --out {tmp}/run",
+                    "list": [f"{tmp}/deck"]})
+    assert doc == {"library": "~/x/y.so", "command": "lsm bench --out $TMPDIR/run", "list": ["$TMPDIR/deck"]}
+    import lattice_solid
+    lib = str(Path(lattice_solid.__file__).parent / "_native" / "liblsm.so")
+    if "site-packages" in lib:  # (an installed package; an editable one lives in the checkout)
+        assert portable(lib) == "lattice_solid/_native/liblsm.so"
+    for f in sorted(RESULTS.glob("*.json")):
+        text = f.read_text()
+        assert not re.search(r"/(tmp|root|home)/", text), f.name
