@@ -285,6 +285,37 @@ def plate_ordering(ps: PeerScene):
     return plate_of, order, ids
 
 
+def data_file(title: str, ps, ids, order, ptype, density, bounds, n_types: int, atom_style: str | None = None,
+              bonds=None, bond_types=None, n_bond_types: int = 0) -> str:
+    """The data file LIGGGHTS and LAMMPS read (``read_data``): counts, box, the Atoms section
+    (ID [molecule] type diameter density x y z; molecule 1 for an atom style that has one, e.g.
+    bpm/sphere), the Velocities section (plates at their driven velocities, no spin) and, with
+    ``bonds``, the Bonds section.  ids[i] is the peer's ID of our particle i, ``order`` the order
+    they are listed in, ptype[i] its atom type - 1, bond_types[k] bond k's type - 1."""
+    lines = [title, "", f"{len(ps.x)} atoms", f"{n_types} atom types"]
+    if bonds is not None:
+        lines += [f"{len(bonds)} bonds", f"{n_bond_types} bond types"]
+    lines.append("")
+    for (a_lo, a_hi, _), name in zip(bounds, ("x", "y", "z")):
+        lines.append(f"{float(a_lo)!r} {float(a_hi)!r} {name}lo {name}hi")
+    lines += ["", "Atoms" + (f" # {atom_style}" if atom_style else ""), ""]
+    mol = "1 " if atom_style == "bpm/sphere" else ""
+    for i in order:
+        x = [repr(float(c)) for c in ps.x[i]]
+        lines.append(f"{ids[i]} {mol}{ptype[i] + 1} {float(2 * ps.radius[i])!r} {float(density[i])!r} {' '.join(x)}")
+    v0 = ps.v.copy()
+    for pl in ps.plates:
+        v0[pl["index"]] = pl["velocity"]
+    lines += ["", "Velocities", ""]
+    for i in order:
+        lines.append(f"{ids[i]} {' '.join(repr(float(c)) for c in v0[i])} 0 0 0")
+    if bonds is not None:
+        lines += ["", "Bonds", ""]
+        for k, (i, j) in enumerate(bonds):
+            lines.append(f"{k + 1} {bond_types[k] + 1} {ids[i]} {ids[j]}")
+    return "\n".join(lines) + "\n"
+
+
 def box_bounds(ps: PeerScene) -> list:
     """(lo, hi, flag) per axis of a LAMMPS-style box: periodic axes as ours ("p"), the 2D z axis a
     thin periodic slab, open axes shrink-wrapped ("m") around the particles and walls."""

@@ -54,8 +54,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import (PeerRunError, PeerScene, PeerUnsupported, Record, Result, box_bounds, dump_blocks, map_scene,
-                     mapping_lines, plate_ordering, read_frames, read_thermo, record_steps, run_process)
+from .common import (PeerRunError, PeerScene, PeerUnsupported, Record, Result, box_bounds, data_file, dump_blocks,
+                     map_scene, mapping_lines, plate_ordering, read_frames, read_thermo, record_steps, run_process)
 
 NAME = "lammps"
 EXECUTABLE = "lmp"
@@ -152,29 +152,10 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
         kinds, btype = _bond_types(ps, r0)
         eps = [(rb / rr - 1.0) if np.isfinite(rb) else UNBREAKABLE for rr, rb in kinds]
     density = ps.mass / ((math.pi * ps.radius**2) if d == 2 else (4.0 / 3.0 * math.pi * ps.radius**3))
-    lines = ["LAMMPS data file written by lattice_solid.comparisons.lammps", "", f"{n} atoms", f"{n_types} atom types"]
-    if bonded:
-        lines += [f"{len(ps.bonds)} bonds", f"{len(kinds)} bond types"]
-    lines.append("")
-    for (a_lo, a_hi, _), name in zip(bounds, ("x", "y", "z")):
-        lines.append(f"{_fmt(a_lo)} {_fmt(a_hi)} {name}lo {name}hi")
-    lines += ["", "Atoms # " + ("bpm/sphere" if bonded else "sphere"), ""]
-    for i in order:
-        x = ps.x[i]
-        mol = "1 " if bonded else ""  # bpm/sphere: atom-ID molecule-ID atom-type ...
-        lines.append(f"{ids[i]} {mol}{ptype[i] + 1} {_fmt(2 * ps.radius[i])} {_fmt(density[i])} "
-                     f"{_fmt(x[0])} {_fmt(x[1])} {_fmt(x[2])}")
-    v0 = ps.v.copy()
-    for pl in ps.plates:
-        v0[pl["index"]] = pl["velocity"]
-    lines += ["", "Velocities", ""]
-    for i in order:
-        lines.append(f"{ids[i]} {_fmt(v0[i, 0])} {_fmt(v0[i, 1])} {_fmt(v0[i, 2])} 0 0 0")
-    if bonded:
-        lines += ["", "Bonds", ""]
-        for k, (i, j) in enumerate(ps.bonds):
-            lines.append(f"{k + 1} {btype[k] + 1} {ids[i]} {ids[j]}")
-    (out / "lammps.data").write_text("\n".join(lines) + "\n")
+    (out / "lammps.data").write_text(
+        data_file("LAMMPS data file written by lattice_solid.comparisons.lammps", ps, ids, order, ptype, density, bounds,
+                  n_types, "bpm/sphere" if bonded else "sphere", ps.bonds if bonded else None,
+                  btype if bonded else None, len(kinds) if bonded else 0))
     # ---- deck
     every = max(1, int(record.every))
     skin = max(0.1 * rmax, 1e-6)

@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import (PeerRunError, PeerScene, PeerUnsupported, Record, Result, box_bounds, dump_blocks, map_scene,
-                     mapping_lines, plate_ordering, read_frames, read_thermo, record_steps, require_executable, run_process)
+from .common import (PeerRunError, PeerScene, PeerUnsupported, Record, Result, box_bounds, data_file, dump_blocks,
+                     map_scene, mapping_lines, plate_ordering, read_frames, read_thermo, record_steps,
+                     require_executable, run_process)
 
 NAME = "liggghts"
 EXECUTABLE = "liggghts"
@@ -100,22 +101,9 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
     else:
         density = ps.mass / (4.0 / 3.0 * math.pi * ps.radius**3)
     # ---- data file
-    lines = ["LIGGGHTS data file written by lattice_solid.comparisons.liggghts", "",
-             f"{n} atoms", f"{n_types} atom types", ""]
-    for (a_lo, a_hi, _), name in zip(bounds, ("x", "y", "z")):
-        lines.append(f"{_fmt(a_lo)} {_fmt(a_hi)} {name}lo {name}hi")
-    lines += ["", "Atoms", ""]
-    for i in order:
-        x = ps.x[i]
-        lines.append(f"{ids[i]} {ptype[i] + 1} {_fmt(2 * ps.radius[i])} {_fmt(density[i])} "
-                     f"{_fmt(x[0])} {_fmt(x[1])} {_fmt(x[2])}")
-    v0 = ps.v.copy()
-    for pl in ps.plates:
-        v0[pl["index"]] = pl["velocity"]
-    lines += ["", "Velocities", ""]
-    for i in order:
-        lines.append(f"{ids[i]} {_fmt(v0[i, 0])} {_fmt(v0[i, 1])} {_fmt(v0[i, 2])} 0 0 0")
-    (out / "liggghts.data").write_text("\n".join(lines) + "\n")
+    (out / "liggghts.data").write_text(
+        data_file("LIGGGHTS data file written by lattice_solid.comparisons.liggghts", ps, ids, order, ptype, density,
+                  bounds, n_types))
     # ---- deck
     every = max(1, int(record.every))
     skin = max(0.1 * rmax, 1e-6)
