@@ -246,18 +246,19 @@ class _SolveLog:
         fr = engine.friction_summary()
         self.engine, self.on = engine, fr is not None and fr.law == "implicit"
         self.iterations, self.residuals, self.unconverged = array("q"), array("d"), 0
+        self.counted = fr.unconverged if self.on else 0  # the engine's unconverged count so far
 
     def advance(self, n: int) -> None:
         if not self.on:
             self.engine.advance(n)
             return
-        for _ in range(n):
-            before = self.engine.friction_summary().unconverged
+        for _ in range(n):  # (one summary a step: the count before a step is the last step's)
             self.engine.advance(1)
             st = self.engine.friction_summary()
             self.iterations.append(st.last_iterations)
             self.residuals.append(st.last_residual)
-            if st.unconverged > before:
+            if st.unconverged > self.counted:
+                self.counted = st.unconverged
                 self.unconverged += 1
                 warnings.warn(f"implicit friction: the solve did not converge at step {self.engine.step} "
                               f"({st.last_iterations} iterations, final residual {st.last_residual:.3g} "
