@@ -58,6 +58,23 @@ class FrictionSummary:
         return self.pair_sliding + self.wall_sliding
 
 
+@dataclass(frozen=True)
+class SolveLog:
+    """The implicit friction solves of a stretch of steps, one entry per solve: the step it
+    belongs to (0: the evaluation at construction), its iterations, its final natural residual
+    over its largest Coulomb bound, and whether it converged (residual <= tolerance)."""
+
+    step: np.ndarray             # (S,) int64
+    iterations: np.ndarray       # (S,) int64
+    residual: np.ndarray         # (S,) float64
+    converged: np.ndarray        # (S,) bool
+
+    @classmethod
+    def of(cls, step, iterations, residual, converged) -> "SolveLog":
+        return cls(np.asarray(step, np.int64), np.asarray(iterations, np.int64), np.asarray(residual, np.float64),
+                   np.asarray(converged, bool))
+
+
 @runtime_checkable
 class Engine(Protocol):
     """A backend's engine: the state of one scene and the step that advances it."""
@@ -114,6 +131,10 @@ class Engine(Protocol):
 
     def friction_summary(self) -> FrictionSummary | None:
         """The friction law's counters, None without friction."""
+
+    def take_solve_log(self) -> SolveLog | None:
+        """The implicit friction solves since the last call (or construction), which this call
+        takes: the engine keeps each one until it is taken.  None under the other laws."""
 
     def friction_contacts(self) -> dict | None:
         """Per-contact record of the last evaluation, None without friction: a, b (a = -1: a wall),

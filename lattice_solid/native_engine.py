@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine import (FrictionSummary, displacement_blowup, first_dt, initial_plate_velocities, ledger,
+from .engine import (FrictionSummary, SolveLog, displacement_blowup, first_dt, initial_plate_velocities, ledger,
                      nonfinite_blowup, pair_stress, plate_forces, subtree)
 from .errors import BackendError
 
@@ -173,6 +173,7 @@ def _declare(lib):
         "lsm_scalars": (ctypes.c_int, [vp, c_double_p]),
         "lsm_bonds": (ctypes.c_int, [vp, c_uint8_p, c_int64_p]),
         "lsm_build_steps": (ctypes.c_int64, [vp, c_int64_p, ctypes.c_int64]),
+        "lsm_solve_log": (ctypes.c_int64, [vp, c_int64_p, c_int64_p, c_double_p, c_uint8_p, ctypes.c_int64]),
         "lsm_kinetic": (ctypes.c_double, [vp]),
         "lsm_virial": (ctypes.c_int, [vp, c_double_p]),
         "lsm_timers": (ctypes.c_int, [vp, c_double_p]),
@@ -362,6 +363,16 @@ class Core:
                                   _ptr(slip))
         return {"a": a, "b": b, "normal": normal, "N": N, "force": force, "sliding": sliding.view(bool),
                 "stopping": stopping.view(bool), "slip": slip}
+
+    def solve_log(self):
+        """The implicit solves not yet taken (lsm_solve_log), taken: step, iterations, residual,
+        converged."""
+        k = self.lib.lsm_solve_log(self.h, None, None, None, None, -1)
+        out = (np.zeros(max(k, 1), np.int64), np.zeros(max(k, 1), np.int64), np.zeros(max(k, 1)),
+               np.zeros(max(k, 1), np.uint8))
+        got = self.lib.lsm_solve_log(self.h, _ptr(out[0], ctypes.c_int64), _ptr(out[1], ctypes.c_int64),
+                                     _ptr(out[2]), _ptr(out[3], ctypes.c_uint8), k)
+        return tuple(a[:got] for a in out)
 
     def build_steps(self):
         k = self.lib.lsm_build_steps(self.h, None, 0)
@@ -649,6 +660,11 @@ class NativeEngine:
         c = self.core.contacts()
         keys = ("a", "b", "normal", "N", "force") + (("stopping",) if self.params.friction == "implicit" else ())
         return {**{k: c[k] for k in keys}, "stuck": ~c["sliding"]}
+
+    def take_solve_log(self) -> SolveLog | None:
+        if self.params.friction != "implicit":
+            return None
+        return SolveLog.of(*self.core.solve_log())
 
     def friction_summary(self) -> FrictionSummary | None:
         """The core's counters; under the implicit law the pair contacts are those in its solve

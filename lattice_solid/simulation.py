@@ -237,32 +237,32 @@ class _Pace:
 
 
 class _SolveLog:
-    """Per-solve counters of the implicit friction law over one ``run``: the engine is advanced
-    one step at a time (its implicit solve is never fused across steps, so this costs a Python
-    call a step) and each solve's iterations and final residual are kept; an unconverged solve
-    is a RuntimeWarning naming the step and the residual (on every backend)."""
+    """Per-solve counters of the implicit friction law over one ``run``, from the engine's own
+    log of its solves (``Engine.take_solve_log``, taken after each engine call): each solve's
+    iterations and final residual are kept, and an unconverged solve is a RuntimeWarning naming
+    its step and residual (on every backend)."""
 
     def __init__(self, engine):
-        fr = engine.friction_summary()
-        self.engine, self.on = engine, fr is not None and fr.law == "implicit"
+        self.engine = engine
+        self.on = engine.take_solve_log() is not None  # (the solves before this run are not its own)
         self.iterations, self.residuals, self.unconverged = array("q"), array("d"), 0
-        self.counted = fr.unconverged if self.on else 0  # the engine's unconverged count so far
 
     def advance(self, n: int) -> None:
-        if not self.on:
+        try:
             self.engine.advance(n)
-            return
-        for _ in range(n):  # (one summary a step: the count before a step is the last step's)
-            self.engine.advance(1)
-            st = self.engine.friction_summary()
-            self.iterations.append(st.last_iterations)
-            self.residuals.append(st.last_residual)
-            if st.unconverged > self.counted:
-                self.counted = st.unconverged
-                self.unconverged += 1
-                warnings.warn(f"implicit friction: the solve did not converge at step {self.engine.step} "
-                              f"({st.last_iterations} iterations, final residual {st.last_residual:.3g} "
-                              f"of max bound)", RuntimeWarning, stacklevel=3)
+        finally:  # (a blow-up's call too: its solves are the run's)
+            if self.on:
+                self._take()
+
+    def _take(self) -> None:
+        log = self.engine.take_solve_log()
+        self.iterations.extend(log.iterations.tolist())
+        self.residuals.extend(log.residual.tolist())
+        for k in np.flatnonzero(~log.converged):
+            self.unconverged += 1
+            warnings.warn(f"implicit friction: the solve did not converge at step {int(log.step[k])} "
+                          f"({int(log.iterations[k])} iterations, final residual {float(log.residual[k]):.3g} "
+                          f"of max bound)", RuntimeWarning, stacklevel=3)
 
     def summary(self) -> dict | None:
         if not self.on or not len(self.iterations):

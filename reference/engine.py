@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from lattice_solid.engine import (FrictionSummary, displacement_blowup, displacement_limit, first_dt,
+from lattice_solid.engine import (FrictionSummary, SolveLog, displacement_blowup, displacement_limit, first_dt,
                                  initial_plate_velocities, ledger, nonfinite_blowup, pair_stress, plate_forces,
                                  subtree)
 
@@ -103,6 +103,7 @@ class ReferenceEngine:
         self.dt_used = [math.inf, 0.0]
         self.ledger = {"dissipated": 0.0, "gravity_work": 0.0, "plate_work": 0.0}
         self.failed = False
+        self._solve_log = []  # (step, iterations, residual, converged) of each implicit solve not yet taken
         self.table.build(self.x, 0)
         self._compute_forces()
         self.energy_at_start = None
@@ -122,6 +123,10 @@ class ReferenceEngine:
         for term in self.terms:
             term(ctx)
         self.ctx = ctx
+        if isinstance(self.friction, ImplicitFriction):
+            st = self.friction.stats
+            self._solve_log.append((self.step, st["last_iterations"], st["last_residual"],
+                                    st["last_converged"]))
         self.F = ctx.forces["conservative"].copy()
         for k in self.kinds:
             if k != "conservative":
@@ -317,6 +322,12 @@ class ReferenceEngine:
             return None
         keys = ("a", "b", "normal", "N", "force", "stuck") + (("stopping",) if "stopping" in last else ())
         return {k: last[k].copy() for k in keys}
+
+    def take_solve_log(self) -> SolveLog | None:
+        if not isinstance(self.friction, ImplicitFriction):
+            return None
+        rows, self._solve_log = self._solve_log, []
+        return SolveLog.of(*(zip(*rows) if rows else ([], [], [], [])))
 
     def friction_summary(self) -> FrictionSummary | None:
         fr = self.friction

@@ -319,6 +319,7 @@ class ImplicitFriction(_FrictionBase):
         scale = max(float(final_bound.max(initial=0.0)), 1e-300)
         st["last_residual"] = natural_residual(W, u_free, final_bound, f) / scale
         st["unconverged"] += not ok
+        st["last_converged"] = bool(ok)
         st["seconds"] += time.perf_counter() - t0
 
 

@@ -37,14 +37,41 @@ def test_summary_counts_every_solve(backend):
     assert 0.0 <= obs["friction_residual"] <= sim.scene.params.friction_tolerance
 
 
+def test_solve_log_holds_every_solve_of_a_many_step_call(backend):
+    """One engine call of many steps logs each step's solve, in step order, with the counters the
+    summary totals and the same values as a run made one step a call; the log is taken once."""
+    scene = load_scene(EXAMPLES / "gouge2d_shear.toml")
+    one, many = Simulation(scene, backend=backend), Simulation(scene, backend=backend)
+    first = many.engine.take_solve_log()
+    assert first.step.tolist() == [0] and bool(first.converged[0])  # the evaluation at construction
+    before = many.engine.friction_summary()
+    many.engine.advance(40)
+    log, after = many.engine.take_solve_log(), many.engine.friction_summary()
+    assert log.step.tolist() == list(range(1, 41))
+    assert int(log.iterations.sum()) == after.iterations - before.iterations
+    assert int((~log.converged).sum()) == after.unconverged - before.unconverged == 0
+    assert log.iterations[-1] == after.last_iterations and log.residual[-1] == after.last_residual
+    assert len(many.engine.take_solve_log().step) == 0
+    one.engine.take_solve_log()
+    steps = []
+    for _ in range(40):
+        one.engine.advance(1)
+        steps.append(one.engine.take_solve_log())
+    assert [int(s.iterations[0]) for s in steps] == log.iterations.tolist()
+    assert [float(s.residual[0]) for s in steps] == log.residual.tolist()
+
+
 @pytest.mark.parametrize("backend", [backend_param("native")])  # (the reference's capped solve finishes by Gauss-Seidel in
 def test_unconverged_solve_is_a_warning_with_step_and_residual(backend):  # Python: minutes; same message)
     scene = load_scene(EXAMPLES / "gouge2d_shear.toml")
     scene.params.friction_max_iterations = 1  # too few for any loaded solve
     sim = Simulation(scene, backend=backend)
-    with pytest.warns(RuntimeWarning, match=r"did not converge at step \d+ .*final residual"):
+    with pytest.warns(RuntimeWarning, match=r"did not converge at step \d+ .*final residual") as caught:
         summary = sim.run(20)
     assert summary.friction["unconverged"] >= 1
+    named = [int(str(w.message).split("at step ")[1].split()[0]) for w in caught
+             if "did not converge" in str(w.message)]
+    assert len(named) == len(set(named)) == summary.friction["unconverged"] and set(named) <= set(range(1, 21))
     assert summary.friction["worst_residual"] > scene.params.friction_tolerance
 
 

@@ -112,6 +112,11 @@ int lsm_get(lsm *s, int field, double *out);
 int lsm_scalars(lsm *s, double *out);
 int lsm_bonds(lsm *s, uint8_t *alive, int64_t *broken_at);
 int64_t lsm_build_steps(lsm *s, int64_t *out, int64_t cap);
+/* the implicit friction solves since the log was last taken: with cap >= their number n, copies
+ * each one's step (0: the initial evaluation), iterations, final residual over max bound and
+ * converged flag, empties the log and returns n; with cap < n returns n and takes nothing */
+int64_t lsm_solve_log(lsm *s, int64_t *step, int64_t *iterations, double *residual, uint8_t *converged,
+                      int64_t cap);
 double lsm_kinetic(lsm *s);
 int lsm_virial(lsm *s, double *out);
 int lsm_timers(lsm *s, double *out);

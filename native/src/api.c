@@ -325,6 +325,7 @@ void lsm_free(lsm *s) {
   free(s->near.list), free(s->near.count);
   free(s->work.particle_buffer), free(s->work.histograms), free(s->work.partials);
   free(s->builds.steps);
+  free(s->solve_log.step), free(s->solve_log.iterations), free(s->solve_log.residual), free(s->solve_log.converged);
   free(s);
 }
 
@@ -586,6 +587,22 @@ int64_t lsm_build_steps(lsm *s, int64_t *out, int64_t cap) {
   int64_t k = s->builds.count < cap ? s->builds.count : cap;
   if (out && k > 0) memcpy(out, s->builds.steps, sizeof(int64_t) * (size_t)k);
   return s->builds.count;
+}
+
+int64_t lsm_solve_log(lsm *s, int64_t *step, int64_t *iterations, double *residual, uint8_t *converged,
+                      int64_t cap) {
+  if (!s) return -1;
+  struct lsm_solve_log *g = &s->solve_log;
+  const int64_t n = g->count;
+  if (cap < n) return n; /* (a query: nothing taken) */
+  if (n > 0) {
+    memcpy(step, g->step, sizeof(int64_t) * (size_t)n);
+    memcpy(iterations, g->iterations, sizeof(int64_t) * (size_t)n);
+    memcpy(residual, g->residual, sizeof(double) * (size_t)n);
+    memcpy(converged, g->converged, (size_t)n);
+  }
+  g->count = 0;
+  return n;
 }
 
 double lsm_kinetic(lsm *s) {

@@ -286,6 +286,16 @@ struct lsm_counts {
   int64_t wall_sliding, wall_contacts; /* friction: sliding / all wall contacts */
 };
 
+/* The implicit friction solves since the log was last taken (lsm_solve_log): per solve the step
+ * it belongs to (0: the initial evaluation), its iterations, its final natural residual over max
+ * bound and whether it converged.  A diagnostic record, not state: a checkpoint leaves it out. */
+struct lsm_solve_log {
+  int64_t count, cap;
+  int64_t *step, *iterations;
+  double *residual;
+  uint8_t *converged;
+};
+
 /* The steps at which the neighbour table was built. */
 struct lsm_build_log {
   int64_t count, cap;
@@ -317,6 +327,7 @@ struct lsm {
   struct lsm_ledger ledger;
   struct lsm_counts counts;
   struct lsm_solver_stats solver_stats;
+  struct lsm_solve_log solve_log;
   struct lsm_build_log builds;
   double timer[LSM_T_COUNT];   /* phase timers (seconds), lsm_timers */
 };

@@ -462,8 +462,32 @@ static void apply_solution(lsm *s, int t, double h, const sys_t *y, const uint8_
   }
 }
 
+/* the solve into the log (lsm_solve_log); -1 out of memory */
+static int log_solve(lsm *s, int64_t iters, double residual, int ok) {
+  struct lsm_solve_log *g = &s->solve_log;
+  if (g->count == g->cap) {
+    const int64_t cap = g->cap ? 2 * g->cap : 256;
+    int64_t *st = realloc(g->step, sizeof(int64_t) * (size_t)cap);
+    if (st) g->step = st;
+    int64_t *it = realloc(g->iterations, sizeof(int64_t) * (size_t)cap);
+    if (it) g->iterations = it;
+    double *r = realloc(g->residual, sizeof(double) * (size_t)cap);
+    if (r) g->residual = r;
+    uint8_t *cv = realloc(g->converged, (size_t)cap);
+    if (cv) g->converged = cv;
+    if (!st || !it || !r || !cv) return -1;
+    g->cap = cap;
+  }
+  g->step[g->count] = s->clock.step; /* (a step's forces are evaluated once its clock has moved on) */
+  g->iterations[g->count] = iters;
+  g->residual[g->count] = residual;
+  g->converged[g->count] = (uint8_t)(ok != 0);
+  g->count++;
+  return 0;
+}
+
 /* the solve booked: the blocks' sums (in block order) into the ledger, counts and statistics */
-static void book_solve(lsm *s, const double *part, int64_t ncb, int64_t C, int64_t iters, int ok, int64_t lu,
+static int book_solve(lsm *s, const double *part, int64_t ncb, int64_t C, int64_t iters, int ok, int64_t lu,
                        int64_t newton) {
   double heat = 0.0, res = 0.0, bmax = 0.0;
   int64_t nsl = 0, wsl = 0, wcn = 0;
@@ -488,6 +512,7 @@ static void book_solve(lsm *s, const double *part, int64_t ncb, int64_t C, int64
   st->unconverged += !ok;
   st->local_unconverged += lu;
   st->newton_iterations += newton;
+  return log_solve(s, iters, st->last_residual, ok);
 }
 
 #define TRY(expr) do { if (!(expr)) { rc = lsm_fail(-2, "out of memory (implicit friction)"); goto done; } } while (0)
@@ -536,7 +561,7 @@ int lsm_implicit_pass(lsm *s, int t, double dt) {
   double *part;
   TRY(part = lsm_partials(s, ncb));
   apply_solution(s, t, h, &y, stuck, stopping, force, heat_c, part, ncb);
-  book_solve(s, part, ncb, C, iters, ok, lu, newton);
+  TRY(book_solve(s, part, ncb, C, iters, ok, lu, newton) == 0);
 done:
   sys_free(&y);
   lsm_fr_blocks_free(&B);
