@@ -37,6 +37,14 @@ CROSSOVER = 1e-5  # the barrier solve's tolerance (natural residual over max bou
 SWITCH = 20  # 3D: projected Newton iterations after which the barrier solve takes over as on a stall
 
 
+def q_change(W, u_free, t, f, u_f) -> float:
+    """q(t) - q(f) = (t - f).(u_t + u_f)/2 with u = W f + u_free (u_f given): exact algebra, whose
+    round-off is that of the change, not that of q (the terms u_free.f of q can be many decades
+    larger than what a step changes, and q(t) - q(f) from q itself is then round-off alone)."""
+    u_t = (W @ t.ravel()).reshape(t.shape) + u_free
+    return 0.5 * float((t - f).ravel() @ (u_t + u_f).ravel())
+
+
 def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sliding0=None):
     """Projected Newton method for the convex Coulomb problem with fixed bounds:
     minimise q(f) = f.W f/2 + u_free.f subject to |f_c| <= bound_c, whose optimality
@@ -123,7 +131,7 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
             while True:  # the projected search
                 trial = f + alpha * d
                 trial[~fixed] = project_discs(trial[~fixed], bound[~fixed])
-                if small or q(trial) <= q0 + 1e-4 * float(g @ (trial - f).ravel()) or alpha < 1e-12:
+                if small or q_change(W, u_free, trial, f, u) <= 1e-4 * float(g @ (trial - f).ravel()) or alpha < 1e-12:
                     break
                 alpha *= 0.5
             f = trial
@@ -164,7 +172,7 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
                     trial[~sliding] = project_discs(trial[~sliding], bound[~sliding])
                     ts = np.linalg.norm(trial[sliding], axis=1)
                     trial[sliding] *= (bound[sliding] / np.where(ts > 0, ts, 1.0))[:, None]
-                    if small or q(trial) <= q0 + 1e-4 * float(g @ (trial - f).ravel()):
+                    if small or q_change(W, u_free, trial, f, u) <= 1e-4 * float(g @ (trial - f).ravel()):
                         break
                     alpha *= 0.5
                 if alpha >= 1e-12:
@@ -230,12 +238,11 @@ def solve_barrier(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sche
         n = np.linalg.norm(ff, axis=1)
         return np.where(on, (bound - n) * (bound + n), 1.0)
 
-    def phi(ff, mu):
-        s = slack(ff)
-        if np.any(s <= 0.0):
+    def phi_change(t, ff, u_f, mu):  # phi(t) - phi(ff), phi = q - mu sum log s (q_change; the slacks' ratios)
+        st = slack(t)
+        if np.any(st <= 0.0):
             return np.inf
-        x = ff.ravel()
-        return 0.5 * float(x @ (W @ x)) + float(u_free.ravel() @ x) - mu * float(np.sum(np.log(s[on])))
+        return q_change(W, u_free, t, ff, u_f) - mu * float(np.sum(np.log(st[on] / slack(ff)[on])))
 
     u = (W @ f.ravel()).reshape(C, k) + u_free
     mu = mu0 * max(float(np.abs(u).max()), 1e-300) * b_max
@@ -254,10 +261,10 @@ def solve_barrier(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sche
             decrement = -float(g.ravel() @ d.ravel())
             if not (np.isfinite(decrement) and decrement > 0.0):
                 break
-            p0, alpha = phi(f, mu), 1.0
+            u_f, alpha = (W @ f.ravel()).reshape(C, k) + u_free, 1.0
             while alpha > 1e-12:
                 trial = f + alpha * d
-                if phi(trial, mu) <= p0 - 1e-4 * alpha * decrement:
+                if phi_change(trial, f, u_f, mu) <= -1e-4 * alpha * decrement:
                     break
                 alpha *= 0.5
             if alpha <= 1e-12:

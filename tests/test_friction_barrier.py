@@ -79,3 +79,21 @@ def test_every_3d_gouge_solve_converges(backend):
         warnings.simplefilter("error", RuntimeWarning)
         summary = sim.run(40 if backend == "reference" else 220)
     assert summary.friction["unconverged"] == 0 and summary.friction["solves"] == summary.steps
+
+
+def test_native_barrier_moves_every_stuck_contact():
+    """Native steps 421-445 of examples/gouge3d_shear.toml, where the barrier solve takes over:
+    each solve needs at most 100 iterations.  The barrier Hessian's diagonal spans many decades
+    (contacts near their circles), and a pivot threshold taken from its largest entry made the
+    dofs of stuck contacts inert: their slips stayed at ~1e-6, the barrier ran mu down to 1e-22
+    without reaching its crossover, and these steps took 410-535 iterations."""
+    from lattice_solid.backends import available
+    if "native" not in available():
+        pytest.skip("backend 'native' is not built")
+    sim = Simulation(load_scene(HERE.parent / "examples" / "gouge3d_shear.toml"), backend="native")
+    sim.engine.advance(420)
+    sim.engine.take_solve_log()
+    sim.engine.advance(25)
+    log = sim.engine.take_solve_log()
+    assert log.converged.all() and len(log.step) == 25
+    assert log.iterations.max() <= 100, dict(zip(log.step.tolist(), log.iterations.tolist()))

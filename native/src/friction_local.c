@@ -144,9 +144,11 @@ static int sky_build(sky_t *S, const lprob_t *P, const int *order, const int *nd
   return 0;
 }
 
-/* in place: L (unit lower, strictly below the diagonal) and D; a pivot <= pivmin makes its dof
- * inert (D = inf: it solves to 0) */
-static void sky_factor(sky_t *S, double pivmin) {
+/* in place: L (unit lower, strictly below the diagonal) and D; a pivot <= rel times its own
+ * diagonal entry makes its dof inert (D = inf: it solves to 0).  Relative to the dof's own
+ * entry, not to the largest: a barrier Hessian's diagonal spans many decades (contacts near their
+ * circles), and a threshold from its largest entry would freeze the dofs of stuck contacts. */
+static void sky_factor(sky_t *S, double rel) {
   for (int R = 0; R < S->n; R++) {
     const int fR = S->first[R];
     double *LR = S->val + S->row[R] - fR; /* LR[j] = entry (R, j) */
@@ -157,9 +159,10 @@ static void sky_factor(sky_t *S, double pivmin) {
       for (int k = fR > fj ? fR : fj; k < j; k++) t = t - LR[k] * S->D[k] * Lj[k];
       LR[j] = isinf(S->D[j]) ? 0.0 : t / S->D[j];
     }
-    double d = LR[R];
+    const double a = LR[R];
+    double d = a;
     for (int k = fR; k < R; k++) d = d - LR[k] * LR[k] * S->D[k];
-    S->D[R] = d > pivmin ? d : INFINITY;
+    S->D[R] = d > rel * a ? d : INFINITY;
   }
 }
 
@@ -250,12 +253,7 @@ static int turn_directions(const lprob_t *P, double *f, lws_t *w, double eps) {
   }
   number_dofs(P, w);
   if (sky_build(&w->S, P, w->order, w->nd, w->start, w->tdir, eps, w->addS) != 0) return -1;
-  double maxd = 0.0;
-  for (int R = 0; R < w->S.n; R++) {
-    double v = w->S.val[w->S.row[R] + (R - w->S.first[R])];
-    if (v > maxd) maxd = v;
-  }
-  sky_factor(&w->S, 1e-15 * maxd);
+  sky_factor(&w->S, PIVOT);
   for (int c = 0; c < m; c++) {
     const double *uc = w->u + c * K;
     if (w->nd[c] == K)
@@ -423,6 +421,16 @@ static void turn_on_circles(const lprob_t *P, double *f, lws_t *w, double tol, d
 #endif
 }
 
+/* q(t) - q(f) = (t - f).(u_t + u_f)/2 from u_t = W t + u0 and u_f = W f + u0: exact algebra, so its
+ * round-off is that of the change, not that of q (whose terms u0.f can be many orders larger than
+ * the change a step makes: then q(t) - q(f) computed from q itself is round-off alone) */
+static double objective_change(const lprob_t *P, const double *t, const double *f, const double *u_t,
+                               const double *u_f) {
+  double dq = 0.0;
+  for (int i = 0; i < P->m * K; i++) dq = dq + (t[i] - f[i]) * (u_t[i] + u_f[i]);
+  return 0.5 * dq;
+}
+
 /* q(f) = f.W f/2 + u0.f from u = W f + u0 */
 static double objective(const lprob_t *P, const double *f, const double *u) {
   double q = 0.0;
@@ -499,12 +507,7 @@ static sky_t *free_block_factors(const lprob_t *P, lws_t *w, fcache_t *fc, doubl
   }
   if (!known) {
     if (sky_build(S, P, w->order, w->nd, w->start, NULL, eps, NULL) != 0) return NULL;
-    double maxd = 0.0;
-    for (int R = 0; R < S->n; R++) {
-      double v = S->val[S->row[R] + (R - S->first[R])];
-      if (v > maxd) maxd = v;
-    }
-    sky_factor(S, 1e-15 * maxd);
+    sky_factor(S, PIVOT);
     if (fc) {
       fc->m = m;
       for (int c = 0; c < m; c++) fc->nd[c] = (uint8_t)w->nd[c];
@@ -569,7 +572,7 @@ static int free_block_step(const lprob_t *P, double *f, lws_t *w, fcache_t *fc, 
     }
     if (small || alpha < 1e-12) break;
     matvec(P, w->ftrial, w->res);
-    if (objective(P, w->ftrial, w->res) <= q0 + 1e-4 * gs) break;
+    if (objective_change(P, w->ftrial, f, w->res, w->u) <= 1e-4 * gs) break;
     alpha *= 0.5;
   }
   *changed = alpha < 1.0; /* a partial step: not yet at the free block's minimiser */
@@ -633,7 +636,7 @@ static int turn_step(const lprob_t *P, double *f, lws_t *w, double eps, double t
     }
     if (small) break;
     matvec(P, w->ftrial, w->res);
-    if (objective(P, w->ftrial, w->res) <= q0 + 1e-4 * gs) break;
+    if (objective_change(P, w->ftrial, f_old, w->res, w->u) <= 1e-4 * gs) break;
   }
   if (alpha >= 1e-12) {
     memcpy(f, w->ftrial, sizeof(double) * (size_t)m * K);
@@ -670,16 +673,18 @@ static double slack(const lprob_t *P, int c, const double *f) {
   return (b - n) * (b + n);
 }
 
-/* q(f) - mu sum log s_c from u = W f + u0; inf outside the discs */
-static double barrier_objective(const lprob_t *P, const double *f, const double *u, double mu) {
+/* phi(t) - phi(f) of the barrier objective phi = q - mu sum log s_c, from u_t = W t + u0 and u_f =
+ * W f + u0 (objective_change; the logarithms of the slacks' ratios); inf outside the discs */
+static double barrier_change(const lprob_t *P, const double *t, const double *f, const double *u_t,
+                             const double *u_f, double mu) {
   double lg = 0.0;
   for (int c = 0; c < P->m; c++) {
     if (P->bound[c] <= 0.0) continue;
-    const double s = slack(P, c, f);
-    if (!(s > 0.0)) return INFINITY;
-    lg = lg + log(s);
+    const double st = slack(P, c, t);
+    if (!(st > 0.0)) return INFINITY;
+    lg = lg + log(st / slack(P, c, f));
   }
-  return objective(P, f, u) - mu * lg;
+  return objective_change(P, t, f, u_t, u_f) - mu * lg;
 }
 
 /* The reference's solve_barrier: minimise q(f) - mu sum_c log(bound_c^2 - |f_c|^2) for
@@ -728,12 +733,7 @@ static int barrier_solve(const lprob_t *P, double *f, lws_t *w, double eps, doub
           w->rhs[R] = -(w->u[c * K + a] + 2.0 * mu / s * fc[a]);
         }
       }
-      double maxd = 0.0;
-      for (int R = 0; R < S->n; R++) {
-        const double v = S->val[S->row[R] + (R - S->first[R])];
-        if (v > maxd) maxd = v;
-      }
-      sky_factor(S, 1e-15 * maxd);
+      sky_factor(S, PIVOT);
       double *x = w->res; /* the step in dof order */
       for (int R = 0; R < S->n; R++) x[R] = w->rhs[R];
       sky_solve(S, x);
@@ -745,20 +745,16 @@ static int barrier_solve(const lprob_t *P, double *f, lws_t *w, double eps, doub
           if (w->nd[c]) decrement = decrement + w->rhs[w->start[c] + k] * dk;
         }
       if (!(isfinite(decrement) && decrement > 0.0)) break;
-      const double p0 = barrier_objective(P, f, w->u, mu);
-      double alpha = 1.0, pt = INFINITY;
+      double alpha = 1.0, *u_t = w->e; /* (w->e: free during the barrier solve) */
       while (alpha > 1e-12) {
         for (int i = 0; i < m * K; i++) w->ftrial[i] = f[i] + alpha * w->d[i];
-        matvec(P, w->ftrial, w->u);
-        pt = barrier_objective(P, w->ftrial, w->u, mu);
-        if (pt <= p0 - 1e-4 * alpha * decrement) break;
+        matvec(P, w->ftrial, u_t);
+        if (barrier_change(P, w->ftrial, f, u_t, w->u, mu) <= -1e-4 * alpha * decrement) break;
         alpha *= 0.5;
       }
-      if (!(alpha > 1e-12)) {
-        matvec(P, f, w->u);
-        break;
-      }
+      if (!(alpha > 1e-12)) break;
       for (int i = 0; i < m * K; i++) f[i] = w->ftrial[i];
+      memcpy(w->u, u_t, sizeof(double) * (size_t)m * K);
       if (decrement < sched.centring * mu * n_on || its >= maxit) break;
     }
     *iters = its;
@@ -795,11 +791,11 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
     const double q_now = objective(P, f, w->u);
     stalled = q_now > q_best - 1e-14 * fabs(q_best) ? stalled + 1 : 0;
     if (q_now < q_best) q_best = q_now;
-    if (stalled > STALL || (K > 1 && it > SWITCH && !crossed)) {
+    if (stalled > STALL || (K > 1 && it > SWITCH && !crossed) || (K > 1 && crossed && it > crossed + SWITCH)) {
       if (crossed) break;
       int newton = 0;
       if (barrier_solve(P, f, w, eps, CROSSOVER, maxit, BARRIER_QUICK, &newton) < 0) return -1;
-      crossed = 1;
+      crossed = it;
       extra += newton;
       q_best = INFINITY;
       stalled = 0;

@@ -25,6 +25,7 @@
 #define PROXIMAL 1e-6 /* sigma of the proximal point iteration of the one-block solve (friction.py) */
 #define STALL 5 /* iterations without a decrease of q beyond round-off before the local solve calls the barrier solve */
 #define SWITCH 20 /* 3D: projected Newton iterations after which the barrier solve takes over as on a stall */
+#define PIVOT 1e-15 /* a pivot at most this times its own diagonal entry: the dof is inert (sky_factor) */
 #define CROSSOVER 1e-5 /* the barrier solve's tolerance (natural residual over max bound) before Newton resumes */
 /* the barrier solve's schedules (reference friction_solve.py BARRIER_QUICK / BARRIER_ROBUST): the pull
  * inside the discs, mu_0 over max|u| max(bound), mu's factor per centring, the centring decrement
