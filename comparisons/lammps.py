@@ -6,13 +6,24 @@ read back from its dump and log files.
 Files written to the run folder (kept; rerun by hand with the command on the deck's first line):
 ``lammps.in`` (the deck), ``lammps.data`` (atoms and bonds), ``mapping.txt``; outputs
 ``lammps_dump.txt`` (positions, velocities, masses), ``lammps.log`` (thermo: plate forces, intact
-bonds; the ``Loop time`` line), ``lammps_broken.txt`` (each broken bond: atom IDs and step),
+bonds; the ``Loop time`` line), ``lammps_broken.txt`` (BPM: each broken bond, atom IDs and step), ``lammps_bonds.txt``
+(harmonic: the bond list after each step that broke one),
 ``lammps_contacts.txt`` (last frame's contact forces, when asked).
 
 Mapping, law by law (units lj: our non-dimensional numbers pass through; lengths r0, masses m,
 time sqrt(m / k)); tests/test_lammps_laws.py holds each to round-off against ours:
 
-- bonds: ``atom_style bpm/sphere``, ``bond_style bpm/spring smooth no`` (the smoothing factor
+- bonds (the default, ``bonds="harmonic"``): ``bond_style harmonic`` with K = k_b / 2 (LAMMPS's
+  energy K (r - r0)^2) and r0 = R_i + R_j as a coefficient, so a bond need not start at rest; each
+  breakable bond type has its ``fix bond/break 1 T r_break``, which removes a bond after the drift
+  where r^2 > r_break^2, before the forces (ours: r > r_break, the same step; they differ only if r
+  lies within an ulp of r_break) and in tension only, as ours.  One fix breaks at most one bond
+  per atom and step (the longest), so the bonds are coloured (greedy edge colouring: no two bonds
+  of a type share an atom) and each colour is its own type and fix: every overstretched bond
+  breaks in its step, as ours.  Where every bond breaks at one r_break, ``fix halt`` stops the run
+  (an error) if an intact bond is ever longer than it.  Broken bonds: the bond list dumped after
+  each step that broke one.
+- bonds with ``bonds="bpm"``: ``atom_style bpm/sphere``, ``bond_style bpm/spring smooth no`` (the smoothing factor
   w = 1), ``bond_coeff T k_b eps_c 0`` (no bond damping): F = k_b (r - r0) with r0 the separation
   when the bond is first computed, so a bond must start at its rest length R_i + R_j (refused
   otherwise).  It breaks, force 0 in that evaluation, the first evaluation with
@@ -22,7 +33,7 @@ time sqrt(m / k)); tests/test_lammps_laws.py holds each to round-off against our
   (shortest bond - 2 dt U < r0 (1 - eps_c), U the largest half-step speed |v| + dt/2 |F|/m) and the
   run is refused with that reason.  ``special_bonds lj 0 1 1 coul 1 1 1`` and
   ``newton off`` (BPM's requirement): bonded pairs have no contact force, a broken bond's pair
-  becomes an ordinary contact candidate (BPM updates the special lists).
+  becomes an ordinary contact candidate (BPM and fix bond/break update the special lists).
 - contacts: ``pair_style granular``, ``hooke k_n e`` with ``damping coeff_restitution``:
   eta_n = 2 zeta sqrt(m_eff k_n), zeta = -ln e / sqrt(pi^2 + ln^2 e), our dashpot exactly
   (e = 1: ``hooke k_n 0 damping velocity``, no dashpot); tangential ``linear_history k_t 0 mu``
@@ -82,14 +93,20 @@ def _bond_geometry(scene, ps: PeerScene):
     return r0, np.linalg.norm(dx, axis=1)
 
 
-def check(scene) -> PeerScene:
-    """Map the scene (raises PeerUnsupported naming what LAMMPS cannot express exactly)."""
+BOND_LAWS = ("harmonic", "bpm")
+
+
+def check(scene, bonds: str = "harmonic") -> PeerScene:
+    """Map the scene (raises PeerUnsupported naming what LAMMPS cannot express exactly); ``bonds``
+    picks the bond law (module docstring)."""
+    if bonds not in BOND_LAWS:
+        raise ValueError(f"bonds = {bonds!r}: must be one of {', '.join(BOND_LAWS)}")
     ps = map_scene(scene, NAME, viscous_damping=True)
     if len(np.unique(ps.mass)) > MAX_MASS_TYPES:
         raise PeerUnsupported(NAME, f"{len(np.unique(ps.mass))} distinct particle masses",
                               f"the adapter gives each distinct mass an atom type (masses set exactly), at most "
                               f"{MAX_MASS_TYPES}")
-    if len(ps.bonds):
+    if len(ps.bonds) and bonds == "bpm":
         r0, r = _bond_geometry(scene, ps)
         worst = int(np.argmax(np.abs(r - r0) / r0))
         if abs(r[worst] - r0[worst]) / r0[worst] > REST_TOLERANCE:
@@ -97,23 +114,35 @@ def check(scene) -> PeerScene:
                                   f"R_i + R_j = {r0[worst]:.17g}",
                                   "bond_style bpm/spring takes a bond's rest length from its separation when it is "
                                   "first computed")
-        kinds = _bond_types(ps, r0)[0]
+    if len(ps.bonds):
+        r0 = _bond_geometry(scene, ps)[0]
+        kinds = _bond_types(ps, r0, bonds)[0]
         if len(kinds) > MAX_BOND_TYPES:
-            raise PeerUnsupported(NAME, f"more than {MAX_BOND_TYPES} distinct (rest length, r_break) pairs",
+            raise PeerUnsupported(NAME, f"more than {MAX_BOND_TYPES} distinct (rest length, r_break, colour) bond types",
                                   "one bond type each")
         breakable = kinds[np.isfinite(kinds[:, 1])]
-        if len(np.unique(breakable[:, 0])) > 1:
+        if bonds == "bpm" and len(np.unique(breakable[:, 0])) > 1:
             raise PeerUnsupported(NAME, "breakable bonds of unequal rest lengths",
                                   "the deck's guard against compressive breaks (bpm/spring breaks at |strain| > eps_c, "
                                   "ours in tension only) watches one rest length")
     return ps
 
 
-def _bond_types(ps: PeerScene, r0: np.ndarray):
-    """Distinct (r0, r_break) pairs and each bond's index into them."""
-    key = np.stack([r0, np.where(np.isfinite(ps.r_break), ps.r_break, np.inf)], axis=1)
-    kinds, inv = np.unique(key, axis=0, return_inverse=True)
-    return kinds, np.asarray(inv).reshape(-1)
+def _bond_types(ps: PeerScene, r0: np.ndarray, bonds: str = "bpm"):
+    """Distinct (r0, r_break, colour) rows and each bond's index into them; the colour (harmonic
+    law, breakable bonds) is a greedy edge colouring, so no two bonds of one type share an atom."""
+    rb = np.where(np.isfinite(ps.r_break), ps.r_break, np.inf)
+    colour = np.zeros(len(r0))
+    if bonds == "harmonic":
+        used = [set() for _ in range(len(ps.x))]
+        for k, (i, j) in enumerate(ps.bonds):
+            if np.isfinite(rb[k]):
+                c = next(c for c in range(len(ps.bonds) + 1) if c not in used[i] and c not in used[j])
+                colour[k] = c
+                used[i].add(c)
+                used[j].add(c)
+    kinds, inv = np.unique(np.stack([r0, rb, colour], axis=1), axis=0, return_inverse=True)
+    return kinds[:, :2], np.asarray(inv).reshape(-1)
 
 
 def _fmt(v: float) -> str:
@@ -132,8 +161,8 @@ def _model(ps: PeerScene) -> str:
     return f"{normal} {tangential} {damping}"
 
 
-def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
-    ps = check(scene)
+def write(scene, steps: int, record: Record, out: Path, ranks: int = 1, bonds: str = "harmonic") -> dict:
+    ps = check(scene, bonds)
     out.mkdir(parents=True, exist_ok=True)
     n = len(ps.x)
     d = ps.dim
@@ -149,7 +178,7 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
     guard_lines = []
     if bonded:
         r0, _ = _bond_geometry(scene, ps)
-        kinds, btype = _bond_types(ps, r0)
+        kinds, btype = _bond_types(ps, r0, bonds)
         eps = [(rb / rr - 1.0) if np.isfinite(rb) else UNBREAKABLE for rr, rb in kinds]
     density = ps.mass / ((math.pi * ps.radius**2) if d == 2 else (4.0 / 3.0 * math.pi * ps.radius**3))
     (out / "lammps.data").write_text(
@@ -177,13 +206,19 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
         deck += ["# BPM: bonded pairs have no pair force (weight 0), all others full weight",
                  "special_bonds lj 0 1 1 coul 1 1 1"]
     deck += ["read_data lammps.data" + (" extra/special/per/atom 64" if bonded else "")]
-    if bonded:
+    harmonic = bonded and bonds == "harmonic"
+    if harmonic:
+        deck.append("bond_style harmonic")
+    elif bonded:
         deck.append("bond_style bpm/spring smooth no store/local brk 1 id1 id2 time")
     for t, m in enumerate(masses):
         deck.append(f"set type {t + 1} mass {_fmt(m)}")
-    if bonded:
-        for t, e in enumerate(eps):
-            deck.append(f"bond_coeff {t + 1} {_fmt(ps.k_bond)} {_fmt(e)} 0.0")
+    for t, ((rr, rb), e) in enumerate(zip(kinds, eps) if bonded else ()):
+        # harmonic: E = K (r - r0)^2, so K = k_b / 2 (exact) gives F = k_b (r - r0)
+        deck.append(f"bond_coeff {t + 1} {_fmt(ps.k_bond / 2)} {_fmt(rr)}" if harmonic
+                    else f"bond_coeff {t + 1} {_fmt(ps.k_bond)} {_fmt(e)} 0.0")
+        if harmonic and np.isfinite(rb):
+            deck.append(f"fix bb{t + 1} all bond/break 1 {t + 1} {_fmt(rb)}")
     deck += [f"neighbor {_fmt(skin)} bin", "neigh_modify delay 0 every 1 check yes",
              f"comm_modify vel yes cutoff {_fmt(reach + 2 * skin)}",
              "# contacts: F_n = k_n delta + dashpot, Cundall-Strack k_t capped at mu |F_n|",
@@ -224,7 +259,19 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
         deck += ["compute nb all nbond/atom", "compute nbsum all reduce sum c_nb", "variable bonds equal c_nbsum/2"]
         thermo.append("v_bonds")
         breakable = [(k, rr, e) for k, ((rr, rb), e) in enumerate(zip(kinds, eps)) if e < UNBREAKABLE]
-        if breakable:
+        if breakable and harmonic:
+            # the bond list after each step that broke one (the broken bonds are those it lost)
+            fixes = [f"f_bb{k + 1}[1]" for k, _, _ in breakable]
+            deck += ["variable quiet equal (" + "+".join(fixes) + ")==0",
+                     "compute bpl all property/local batom1 batom2",
+                     "dump blist all local 1 lammps_bonds.txt c_bpl[1] c_bpl[2]", "dump_modify blist skip v_quiet"]
+            rbs = {float(rb) for rb in kinds[:, 1]}
+            if len(rbs) == 1:  # every bond breakable at one r_break: an intact bond beyond it is a missed break
+                guard_lines = ["# halt where an intact bond is longer than r_break (a break ours makes and LAMMPS did "
+                               "not)", "compute bl all bond/local dist", "compute blmax all reduce max c_bl inputs local",
+                               "variable blmax equal c_blmax", f"fix missed all halt 1 v_blmax > {_fmt(rbs.pop())} error hard message yes"]
+                deck += guard_lines
+        elif breakable:
             # ours breaks in tension only: stop before a compressed bond could reach BPM's |strain| > eps_c
             # ours breaks in tension only.  A bond's length changes in one drift by at most 2 dt U, U the
             # largest half-step speed |v| + dt/2 |F|/m: stop where a bond could reach BPM's compressive break
@@ -237,8 +284,9 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
                            f"variable reach equal c_blmin-{_fmt(2.0 * ps.dt)}*c_umax",
                            f"fix guard all halt 1 v_reach < {_fmt(limit)} error hard message yes"]
             deck += guard_lines
-        deck += ["dump brk all local 1 lammps_broken.txt f_brk[1] f_brk[2] f_brk[3]",
-                 "dump_modify brk header no format line \"%.17g %.17g %.17g\""]
+        if not harmonic:
+            deck += ["dump brk all local 1 lammps_broken.txt f_brk[1] f_brk[2] f_brk[3]",
+                     "dump_modify brk header no format line \"%.17g %.17g %.17g\""]
     deck += [f"thermo_style custom {' '.join(thermo)}", f"thermo {every}",
              "thermo_modify format float %.17g norm no lost error",
              f"dump d all custom {every} lammps_dump.txt id x y z vx vy vz mass",
@@ -258,7 +306,9 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1) -> dict:
     if bonded:
         extra += [f"bond types: {len(kinds)}: (rest length, r_break, eps_c) "
                   + str([(float(rr), float(rb), float(e)) for (rr, rb), e in zip(kinds, eps)]),
-                  "bond_style bpm/spring smooth no (w = 1), gamma 0; special_bonds lj 0 1 1 coul 1 1 1, newton bond off"]
+                  ("bond_style harmonic, K = k_b / 2; fix bond/break 1 T r_break per breakable type (bonds coloured: "
+                   "no two of a type share an atom)" if harmonic else "bond_style bpm/spring smooth no (w = 1), gamma 0")
+                  + "; special_bonds lj 0 1 1 coul 1 1 1, newton bond off"]
         if guard_lines:
             extra.append(guard_lines[0].lstrip("# "))
     if ps.damping > 0:
@@ -284,8 +334,9 @@ def launcher(ranks: int) -> list:
     return [mpirun, "-np", str(ranks)]
 
 
-def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ranks: int = 1) -> Result:
-    """Run the scene in LAMMPS for `steps` steps (one MPI rank unless `ranks`)."""
+def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ranks: int = 1,
+        bonds: str = "harmonic") -> Result:
+    """Run the scene in LAMMPS for `steps` steps (one MPI rank unless `ranks`; ``bonds``: the bond law)."""
     from .common import PeerUnavailable, find_executable
 
     exe = find_executable(EXECUTABLE)
@@ -295,9 +346,9 @@ def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ra
         raise PeerUnsupported(NAME, "contact forces recorded with friction",
                               "compute pair/local gives the central part of pair granular's force only")
     out = Path(out)
-    for stale in ("lammps_dump.txt", "lammps_contacts.txt", "lammps_broken.txt", "lammps.log"):
+    for stale in ("lammps_dump.txt", "lammps_contacts.txt", "lammps_broken.txt", "lammps_bonds.txt", "lammps.log"):
         (out / stale).unlink(missing_ok=True)
-    info = write(scene, steps, record, out, ranks=ranks)
+    info = write(scene, steps, record, out, ranks=ranks, bonds=bonds)
     ps, ids = info["peer_scene"], info["ids"]
     n = len(ps.x)
     try:
@@ -311,6 +362,9 @@ def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ra
                                   "bond_style bpm/spring breaks bonds at |strain| > eps_c, in compression too, while "
                                   "ours breaks them in tension only (the deck stopped where the next drift could "
                                   f"compress a bond past eps_c; deck in {out})") from None
+        if "Fix halt condition for fix-id missed" in log:
+            raise PeerRunError(f"LAMMPS left an intact bond longer than r_break after a step's breaks, a break ours "
+                               f"makes in that step (deck in {out})") from None
         errors = [ln for ln in log.splitlines() if "ERROR" in ln]
         raise PeerRunError(f"{exc}\n" + "\n".join(errors[-5:])) from None
     log = (out / "lammps.log").read_text(errors="replace")
@@ -332,9 +386,12 @@ def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ra
         col = 2 + 3 * len(ps.plates)
         bonds_intact = np.array([int(round(rows[int(s)][col])) if int(s) in rows else -1 for s in want])
         inv = {int(v): k for k, v in enumerate(ids)}
-        text = (out / "lammps_broken.txt").read_text() if (out / "lammps_broken.txt").exists() else ""
-        broken = sorted((int(float(t[2])), *sorted((inv[int(float(t[0]))], inv[int(float(t[1]))])))
-                        for t in (ln.split() for ln in text.splitlines()) if len(t) == 3)
+        if bonds == "harmonic":
+            broken = _broken_from_lists(out / "lammps_bonds.txt", ps, inv)
+        else:
+            text = (out / "lammps_broken.txt").read_text() if (out / "lammps_broken.txt").exists() else ""
+            broken = sorted((int(float(t[2])), *sorted((inv[int(float(t[0]))], inv[int(float(t[1]))])))
+                            for t in (ln.split() for ln in text.splitlines()) if len(t) == 3)
     res = Result(code="lammps", steps=want, time=want * ps.dt, position=ps.to_ours(X), velocity=ps.to_ours(V),
                  plate_force=plate_force, bonds_intact=bonds_intact, loop_seconds=loop - outp, wall_seconds=wall,
                  deck=out / "lammps.in", version=_version(log), mapping=mapping_lines(ps, NAME),
@@ -342,6 +399,18 @@ def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ra
     if record.contacts:
         res.contacts = _read_contacts(out / "lammps_contacts.txt", ids, ps, steps)
     return res
+
+
+def _broken_from_lists(path: Path, ps: PeerScene, inv: dict) -> list:
+    """(step, i, j) of every broken bond (i < j, our indices), from the bond lists dumped after each
+    step that broke one: the bonds missing from a list that the one before held."""
+    intact = {tuple(sorted(map(int, b))) for b in ps.bonds}
+    broken = []
+    for step, rows in sorted(dump_blocks(path).items()):
+        now = {tuple(sorted((inv[int(float(a))], inv[int(float(b))]))) for a, b in (ln.split() for ln in rows)}
+        broken += [(step, i, j) for i, j in sorted(intact - now)]
+        intact = now
+    return broken
 
 
 def _read_contacts(path: Path, ids, ps: PeerScene, step: int) -> dict:

@@ -27,8 +27,8 @@ def _driven(position, velocity, radius, mass, **params) -> Scene:
                  walls=params.pop("walls", [])).validate()
 
 
-def _both(scene, steps, tmp_path):
-    theirs = lammps.run(scene, steps, Record(every=1), tmp_path / "lammps")
+def _both(scene, steps, tmp_path, bonds="harmonic"):
+    theirs = lammps.run(scene, steps, Record(every=1), tmp_path / "lammps", bonds=bonds)
     ours = run_ours(scene, steps, Record(every=1))
     assert np.array_equal(theirs.position, ours.position)  # the same positions, so the same law inputs
     return theirs, ours
@@ -41,17 +41,19 @@ def _deviation(theirs, ours, name, upto=None):
     return float(np.abs(f - fo).max()) / peak
 
 
-def test_one_bond_in_tension_and_compression_and_its_break(tmp_path):
+@pytest.mark.parametrize("bonds", lammps.BOND_LAWS)
+def test_one_bond_in_tension_and_compression_and_its_break(tmp_path, bonds):
     """A bond (k_b = 2, r0 = 1) held at one end, the other end moved along a tilted line: pulled
     from r0 to r_break = 1.05, where both break it in the same step; and pushed into
-    compression (an unbreakable bond).  F = -k_b (r - r0) n on the moved particle."""
+    compression (an unbreakable bond).  F = -k_b (r - r0) n on the moved particle; both bond
+    laws (harmonic + fix bond/break, and BPM's bpm/spring)."""
     v = 0.1 * np.array([np.cos(0.3), np.sin(0.3)])
     x1 = [float(np.cos(0.3)), float(np.sin(0.3))]
     pull = Scene(dim=2, position=[[0.0, 0.0], x1], radius=[0.5, 0.5], mass=[1.0, 3.0], bonds=[[0, 1]],
                  params=Params(dt=0.01, k_bond=2.0, r_break=1.05),
                  plates=[Plate("held", [0], ["velocity"] * 2, [0.0, 0.0]),
                          Plate("moved", [1], ["velocity"] * 2, v.tolist())]).validate()
-    theirs, ours = _both(pull, 120, tmp_path / "pull")
+    theirs, ours = _both(pull, 120, tmp_path / "pull", bonds)
     r = np.linalg.norm(ours.position[:, 1] - ours.position[:, 0], axis=1)
     k = int(np.flatnonzero(ours.bonds_intact == 0)[0])
     assert r[k - 1] <= 1.05 < r[k]
@@ -63,28 +65,38 @@ def test_one_bond_in_tension_and_compression_and_its_break(tmp_path):
     assert not np.any(theirs.plate_force["moved"][k:])  # and nothing after it: the pair is apart
     push = pull.replace(params=Params(dt=0.01, k_bond=2.0),
                         plates=[pull.plates[0], Plate("moved", [1], ["velocity"] * 2, (-v).tolist())]).validate()
-    theirs, ours = _both(push, 150, tmp_path / "push")
+    theirs, ours = _both(push, 150, tmp_path / "push", bonds)
     r = np.linalg.norm(ours.position[:, 1] - ours.position[:, 0], axis=1)
     assert r.min() < 0.9 and theirs.bonds_intact[-1] == 1
     assert _deviation(theirs, ours, "moved") <= ROUND_OFF
 
 
-def test_the_bond_rest_length_must_be_the_starting_separation():
-    s = Scene(dim=2, position=[[0.0, 0.0], [1.01, 0.0]], radius=[0.5, 0.5], mass=[1.0, 1.0], bonds=[[0, 1]],
+def test_a_bond_starting_stretched_bpm_refuses_harmonic_follows(tmp_path):
+    """bpm/spring takes its rest length from the first separation, so a bond starting stretched is
+    refused there; bond_style harmonic has r0 = R_i + R_j as a coefficient: the released dimer
+    oscillates as ours."""
+    s = Scene(dim=2, position=[[0.0, 0.0], [1.05, 0.0]], radius=[0.5, 0.5], mass=[1.0, 1.0], bonds=[[0, 1]],
               params=Params(dt=0.01)).validate()
     with pytest.raises(PeerUnsupported, match="rest length"):
-        lammps.check(s)
+        lammps.check(s, bonds="bpm")
+    theirs, ours = lammps.run(s, 1000, Record(every=10), tmp_path / "h"), run_ours(s, 1000, Record(every=10))
+    assert np.ptp(ours.position[:, 1, 0]) > 0.045  # it oscillates (each end by 0.025 each way)
+    assert np.abs(theirs.position - ours.position).max() <= 1e-13
 
 
-def test_a_compressive_break_is_refused_not_approximated(tmp_path):
+def test_a_compressive_break_bpm_refuses_harmonic_does_not_break(tmp_path):
     """bpm/spring breaks at |strain| > eps_c; ours in tension only: pushing a breakable bond
-    towards eps_c in compression stops the run with that reason before LAMMPS could break it."""
+    towards eps_c in compression stops the BPM run with that reason before LAMMPS could break it;
+    fix bond/break breaks in tension only, so the harmonic bond holds and follows ours."""
     s = Scene(dim=2, position=[[0.0, 0.0], [1.0, 0.0]], radius=[0.5, 0.5], mass=[1.0, 1.0], bonds=[[0, 1]],
               params=Params(dt=0.01, break_strain=0.05),
               plates=[Plate("held", [0], ["velocity"] * 2, [0.0, 0.0]),
                       Plate("moved", [1], ["velocity"] * 2, [-0.1, 0.0])]).validate()
     with pytest.raises(PeerUnsupported, match="in compression too"):
-        lammps.run(s, 100, Record(every=10), tmp_path / "c")
+        lammps.run(s, 100, Record(every=10), tmp_path / "c", bonds="bpm")
+    theirs, ours = _both(s, 100, tmp_path / "h")
+    assert ours.bonds_intact[-1] == theirs.bonds_intact[-1] == 1
+    assert _deviation(theirs, ours, "moved") <= ROUND_OFF
 
 
 @pytest.mark.parametrize("e", [1.0, 0.5])
@@ -173,5 +185,22 @@ def test_compare_runs_a_shipped_example(tmp_path):
     assert rows["kinetic"]["max_deviation"] < 1e-12 and rows["bonds_intact"]["max_deviation"] == 0
     assert rows["trajectory (max displacement difference / 2 R_min, informative)"]["max_deviation"] < 1e-12
     deck = (out / "lammps" / "lammps.in").read_text()
-    assert "bond_style bpm/spring smooth no" in deck and "special_bonds lj 0 1 1 coul 1 1 1" in deck
+    assert "bond_style harmonic" in deck and "special_bonds lj 0 1 1 coul 1 1 1" in deck
     assert (out / "lammps" / "mapping.txt").read_text().startswith("# how the scene was mapped to lammps")
+
+
+def test_bonds_sharing_a_particle_break_in_the_same_step(tmp_path):
+    """The middle of three particles held, both ends pulled outward: both bonds reach r_break in
+    the same step.  fix bond/break breaks one bond per atom and step, so the adapter colours the
+    bonds (no two of a type share an atom), one fix per type: both break in that step, as ours."""
+    s = Scene(dim=2, position=[[-1.0, 0.0], [0.0, 0.0], [1.0, 0.0]], radius=[0.5] * 3, mass=[1.0] * 3,
+              bonds=[[0, 1], [1, 2]], params=Params(dt=0.01, r_break=1.05),
+              plates=[Plate("left", [0], ["velocity"] * 2, [-0.1, 0.0]), Plate("mid", [1], ["velocity"] * 2, [0.0, 0.0]),
+                      Plate("right", [2], ["velocity"] * 2, [0.1, 0.0])]).validate()
+    theirs, ours = _both(s, 80, tmp_path)
+    k = int(np.flatnonzero(ours.bonds_intact == 0)[0])
+    assert ours.bonds_intact[k - 1] == 2  # both at once in ours
+    assert np.array_equal(theirs.bonds_intact, ours.bonds_intact)
+    assert theirs.extra["broken"] == [(k, 0, 1), (k, 1, 2)]
+    assert (tmp_path / "lammps" / "lammps.in").read_text().count("bond/break") == 2
+    assert _deviation(theirs, ours, "left") <= ROUND_OFF
