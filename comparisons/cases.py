@@ -302,3 +302,41 @@ def prep_backend() -> str:
 def throughput(res: Result) -> dict:
     return {"particle_steps_per_second": res.particle_steps_per_second(), "loop_seconds": res.loop_seconds,
             "particles": res.n, "steps": int(res.steps[-1] - res.steps[0])}
+
+
+# ============================================================================ cases 8/9: bonded lattices to failure
+FAILURE_DT, FAILURE_RBREAK, FAILURE_DAMPING, FAILURE_STEPS, FAILURE_EVERY = 0.1, 1.02, 0.01, 3000, 10
+
+
+def _failure_params() -> Params:
+    return Params(dt=FAILURE_DT, r_break=FAILURE_RBREAK, k_bond=1.0, k_contact=1.0, damping=FAILURE_DAMPING)
+
+
+def lattice_failure_2d_scene(nx: int = 12, ny: int = 16, v: float = 5e-3) -> Scene:
+    """A 12 x 16 triangular lattice (r_break = 1.02, global damping 0.01) pulled by its top row at
+    v_y = 5e-3 off its held bottom row until it comes apart."""
+    from lattice_solid import triangular_lattice
+
+    s = triangular_lattice(nx, ny, plate_rows=1, params=_failure_params())
+    s.plates[1].value = np.array([0.0, v])
+    return s.validate()
+
+
+def fcc_compression_scene(n: int = 3, nz: int = 5, v: float = 5e-3) -> Scene:
+    """A 3 x 3 x 5-cell FCC block (180 particles, r_break = 1.02, global damping 0.01) pressed by its
+    top layer at v_z = -5e-3 onto its held bottom layer: the bonds break in tension as it bulges."""
+    from lattice_solid import fcc_lattice
+
+    s = fcc_lattice(n, n, nz, plate_rows=1, params=_failure_params())
+    s.plates[1].value = np.array([0.0, 0.0, -v])
+    return s.validate()
+
+
+def failure_measure(res: Result, axis: int) -> dict:
+    """The top plate's force along the loading axis, bonds broken per recorded frame, and the broken
+    bonds (step, i, j)."""
+    f = res.plate_force["top"][:, axis]
+    broken = res.extra["broken"]
+    first = broken[0][0] if broken else None
+    return {"force": f, "peak": float(np.max(np.abs(f))), "broken_count": res.bonds_intact[0] - res.bonds_intact,
+            "first_step": first, "first_bonds": {(i, j) for s, i, j in broken if s == first}, "broken": broken}

@@ -497,6 +497,9 @@ def run_ours(scene, steps: int, record: Record, backend: str = "reference", **ba
                  plate_force={n: np.array([r[4][n] for r in rows]) for n in names},
                  bonds_intact=np.array([r[5] for r in rows]) if len(scene.bonds) else None,
                  loop_seconds=wall - spent[0], wall_seconds=wall, version="lattice-solid")
+    if len(scene.bonds):  # (step, i, j) of each broken bond, i < j, as the bonded peers report them
+        at = sim.engine.bonds_broken_at()
+        res.extra["broken"] = sorted((int(at[k]), *sorted(map(int, scene.bonds[k]))) for k in np.flatnonzero(at >= 0))
     if record.contacts:
         res.contacts = our_contacts(sim)
     return res

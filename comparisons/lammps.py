@@ -145,6 +145,20 @@ def _bond_types(ps: PeerScene, r0: np.ndarray, bonds: str = "bpm"):
     return kinds[:, :2], np.asarray(inv).reshape(-1)
 
 
+def _special_room(ps: PeerScene) -> int:
+    """Room for each atom's special list: fix bond/break rebuilds a broken bond's atoms' lists with
+    their 1-2, 1-3 and 1-4 neighbours, whatever the special weights, and does not check the size
+    (too small a list overwrites the next atom's, which loses a bonded pair's exclusion): the
+    largest count of atoms within three bonds of one atom."""
+    from scipy import sparse
+
+    n, b = len(ps.x), ps.bonds
+    a = sparse.coo_matrix((np.ones(2 * len(b)), (np.r_[b[:, 0], b[:, 1]], np.r_[b[:, 1], b[:, 0]])), shape=(n, n))
+    step = (sparse.identity(n, format="csr") + a.tocsr()).astype(bool).astype(np.int32)
+    reach = step @ step @ step
+    return int(max(np.diff(reach.indptr).max() - 1, 1))
+
+
 def _fmt(v: float) -> str:
     return repr(float(v))
 
@@ -205,7 +219,7 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1, bonds: s
     if bonded:
         deck += ["# BPM: bonded pairs have no pair force (weight 0), all others full weight",
                  "special_bonds lj 0 1 1 coul 1 1 1"]
-    deck += ["read_data lammps.data" + (" extra/special/per/atom 64" if bonded else "")]
+    deck += ["read_data lammps.data" + (f" extra/special/per/atom {_special_room(ps)}" if bonded else "")]
     harmonic = bonded and bonds == "harmonic"
     if harmonic:
         deck.append("bond_style harmonic")

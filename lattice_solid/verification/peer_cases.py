@@ -1,7 +1,8 @@
-"""Cross-code verification cases: the same scene in ours, YADE and LIGGGHTS (lattice_solid.comparisons).
+"""Cross-code verification cases: the same scene in ours, YADE, LIGGGHTS and LAMMPS (lattice_solid.comparisons).
 
 Every case is tagged ``peer``.  It runs our backend and each peer that can express the scene; a
-peer that cannot (LIGGGHTS and breakable bonds) is listed under ``details["refused"]`` with the
+peer that cannot (LIGGGHTS and breakable bonds; YADE and LIGGGHTS and global damping, so the two
+lattices taken to failure are LAMMPS's alone) is listed under ``details["refused"]`` with the
 reason; a peer that could but is not installed makes the outcome *skipped*:
 ``details["skipped"]`` says which, ``passed`` is False (never a pass without the comparison), and
 tests/test_peers.py turns that into a pytest skip.
@@ -498,3 +499,97 @@ def peer_bonded_fracture(backend: str):
         table.add(name, "lattice bonds left vs ours", int(res.bonds_intact[-1]), int(runs.ours.bonds_intact[-1]),
                   rel_(res.bonds_intact[-1], max(runs.ours.bonds_intact[-1], 1)), 0.02)
     return _finish(table, details, series, "displacement (r - r0, or top-plate displacement)", "force")
+
+
+# ============================================================================ 8 / 9 bonded lattices to failure
+FAILURE_FORCE_TOL = 1e-11
+
+
+def _failure(label, scene, axis, backend, count_tol, peak_tol):
+    from lattice_solid.comparisons import Record
+    from lattice_solid.comparisons.cases import FAILURE_EVERY, FAILURE_STEPS, failure_measure
+
+    skip, refused = _missing(scene)
+    if skip:
+        return _skipped("LAMMPS identical to ours up to the first break", skip, refused)
+    runs = _runs(label, scene, FAILURE_STEPS, Record(every=FAILURE_EVERY), backend)
+    table, details, series = Table(), {}, {}
+    _decks(runs, details)
+    ours = failure_measure(runs.ours, axis)
+    t = runs.ours.time
+    details["ours"] = {"first_break_step": ours["first_step"], "first_bonds": sorted(ours["first_bonds"]),
+                       "bonds_broken": int(ours["broken_count"][-1]), "bonds": len(scene.bonds), "peak_force": ours["peak"]}
+    series["ours: plate force"] = (t.tolist(), ours["force"].tolist())
+    series["ours: bonds broken"] = (t.tolist(), ours["broken_count"].tolist())
+    for name, res in runs.peers.items():
+        m = failure_measure(res, axis)
+        series[f"{name}: plate force"] = (t.tolist(), m["force"].tolist())
+        series[f"{name}: bonds broken"] = (t.tolist(), m["broken_count"].tolist())
+        before = runs.ours.steps < ours["first_step"]
+        dev = float(np.max(np.abs(m["force"][before] - ours["force"][before]))) / ours["peak"]
+        details[name] = {"first_break_step": m["first_step"], "first_bonds": sorted(m["first_bonds"]),
+                         "bonds_broken": int(m["broken_count"][-1]), "peak_force": m["peak"],
+                         "broken_bonds_identical": m["broken"] == ours["broken"],
+                         "force_history_deviation_whole_run": float(np.max(np.abs(m["force"] - ours["force"]))) / ours["peak"]}
+        table.add(name, "plate force before the first break (max |dF| / peak)", dev, 0.0, dev, FAILURE_FORCE_TOL, "abs")
+        table.add(name, "step of the first break", m["first_step"], ours["first_step"],
+                  abs(m["first_step"] - ours["first_step"]) if m["first_step"] is not None else math.inf, 0, "steps")
+        table.add(name, "bonds broken in the first break (symmetric difference)", len(m["first_bonds"]),
+                  len(ours["first_bonds"]), len(m["first_bonds"] ^ ours["first_bonds"]), 0, "bonds")
+        dn = float(np.max(np.abs(m["broken_count"] - ours["broken_count"]))) / ours["broken_count"][-1]
+        table.add(name, "bonds broken over time (max |dn| / final count)", dn, 0.0, dn, count_tol, "abs")
+        table.add(name, "peak plate force", m["peak"], ours["peak"], rel_(m["peak"], ours["peak"]), peak_tol)
+    return _finish(table, details, series, "time", "plate force along the load; bonds broken")
+
+
+FAILURE_TOL_TEXT = (
+    "before the first break: max |F_LAMMPS - F_ours| <= 1e-11 of the peak force over the recorded frames (the "
+    "same map: velocity Verlet, F = k_b (r - r0) as bond_style harmonic with K = k_b / 2, fix viscous scaled by "
+    "mass; only the order of each particle's force sum differs, a few ulp a step accumulated over ~450 steps; "
+    "measured {pre}); the first break: the same step and the same bonds (exact: fix bond/break removes bonds "
+    "with r > r_break after the drift, before the forces, as ours, one fix per bond colour so every overstretched "
+    "bond goes in its step). After it, statistics: {after}")
+
+
+@case("peer_lattice_failure_2d",
+      title="Peers: a 2D bonded lattice pulled to failure (LAMMPS; YADE and LIGGGHTS refuse it)",
+      quantity="a 12 x 16 triangular lattice (521 bonds, k_b = 1, r_break = 1.02, global damping 0.01, dt = 0.1) "
+               "pulled by its top row at v_y = 5e-3 off its held bottom row, 3000 steps (it comes apart), "
+               "recorded every 10: the top plate's force, the first break (step and bonds), bonds broken over time, "
+               "the peak force",
+      expected="LAMMPS identical to ours up to the first break, the same first break, the same fracture statistics",
+      source="the bond law as bond_style harmonic + fix bond/break per bond colour, global damping as fix viscous "
+             "(comparisons/lammps.py); YADE refuses global viscous damping, LIGGGHTS breakable bonds",
+      tolerance=FAILURE_TOL_TEXT.format(
+          pre="2e-13", after="our own runs under 1e-6 perturbations of the positions break the same bonds in the "
+          "same recorded frames (spread 0) and spread the peak force by 1.7e-5: bonds broken over time within "
+          "0.02 of the final count at every frame (one or two bonds), peak force 1e-4 relative (about 6x its "
+          "spread)."),
+      tags=TAGS)
+def peer_lattice_failure_2d(backend: str):
+    from lattice_solid.comparisons.cases import lattice_failure_2d_scene
+
+    return _failure("lattice_failure_2d", lattice_failure_2d_scene(), 1, backend, 0.02, 1e-4)
+
+
+@case("peer_fcc_compression_3d",
+      title="Peers: a 3D FCC block compressed until its bonds break (LAMMPS; YADE and LIGGGHTS refuse it)",
+      quantity="a 3 x 3 x 5-cell FCC block (180 particles, 790 bonds, k_b = 1, r_break = 1.02, global damping "
+               "0.01, dt = 0.1) pressed by its top layer at v_z = -5e-3 onto its held bottom layer, 3000 steps "
+               "(bonds break in tension as it bulges, then it crushes), recorded every 10: as "
+               "peer_lattice_failure_2d",
+      expected="LAMMPS identical to ours up to the first break, the same first break, the same crushing statistics",
+      source="as peer_lattice_failure_2d, in 3D; an exact map because fix bond/break breaks in tension only "
+             "(bond_style bpm/spring would break the compressed bonds too: |strain| > eps_c) and the adapter "
+             "gives each atom's special list room for its 1-2, 1-3 and 1-4 neighbours (fix bond/break rebuilds "
+             "them; 115 in FCC, without which a list overflows into the next atom's)",
+      tolerance=FAILURE_TOL_TEXT.format(
+          pre="5e-14", after="the crushing is chaotic: our own runs under 1e-12 perturbations of the positions "
+          "(the two codes' round-off scale) break the same bonds in the same frames, under 1e-6 perturbations "
+          "the broken count over time spreads by up to 0.15 of the final count and the peak force by 1.9e-5: "
+          "bonds broken over time within 0.2 of the final count, peak force 1e-4 relative."),
+      tags=TAGS)
+def peer_fcc_compression_3d(backend: str):
+    from lattice_solid.comparisons.cases import fcc_compression_scene
+
+    return _failure("fcc_compression_3d", fcc_compression_scene(), 2, backend, 0.2, 1e-4)
