@@ -551,45 +551,47 @@ FAILURE_TOL_TEXT = (
     "bond goes in its step). After it, statistics: {after}")
 
 
-@case("peer_lattice_failure_2d",
-      title="Peers: a 2D bonded lattice pulled to failure (LAMMPS; YADE and LIGGGHTS refuse it)",
-      quantity="a 12 x 16 triangular lattice (521 bonds, k_b = 1, r_break = 1.02, global damping 0.01, dt = 0.1) "
-               "pulled by its top row at v_y = 5e-3 off its held bottom row, 3000 steps (it comes apart), "
-               "recorded every 10: the top plate's force, the first break (step and bonds), bonds broken over time, "
-               "the peak force",
-      expected="LAMMPS identical to ours up to the first break, the same first break, the same fracture statistics",
-      source="the bond law as bond_style harmonic + fix bond/break per bond colour, global damping as fix viscous "
-             "(comparisons/lammps.py); YADE refuses global viscous damping, LIGGGHTS breakable bonds",
-      tolerance=FAILURE_TOL_TEXT.format(
-          pre="2e-13", after="our own runs under 1e-6 perturbations of the positions break the same bonds in the "
-          "same recorded frames (spread 0) and spread the peak force by 1.7e-5: bonds broken over time within "
-          "0.02 of the final count at every frame (one or two bonds), peak force 1e-4 relative (about 6x its "
-          "spread)."),
-      tags=TAGS)
-def peer_lattice_failure_2d(backend: str):
-    from lattice_solid.comparisons.cases import lattice_failure_2d_scene
+_FAILURE_FIELDS = {  # field: (peer_lattice_failure_2d, peer_fcc_compression_3d)
+    "title": ("Peers: a 2D bonded lattice pulled to failure (LAMMPS; YADE and LIGGGHTS refuse it)",
+              "Peers: a 3D FCC block compressed until its bonds break (LAMMPS; YADE and LIGGGHTS refuse it)"),
+    "quantity": (
+        "a 12 x 16 triangular lattice (521 bonds, k_b = 1, r_break = 1.02, global damping 0.01, dt = 0.1) pulled by "
+        "its top row at v_y = 5e-3 off its held bottom row, 3000 steps (it comes apart), recorded every 10: the top "
+        "plate's force, the first break (step and bonds), bonds broken over time, the peak force",
+        "a 3 x 3 x 5-cell FCC block (180 particles, 790 bonds, k_b = 1, r_break = 1.02, global damping 0.01, "
+        "dt = 0.1) pressed by its top layer at v_z = -5e-3 onto its held bottom layer, 3000 steps (bonds break in "
+        "tension as it bulges, then it crushes), recorded every 10: as peer_lattice_failure_2d"),
+    "expected": tuple(f"LAMMPS identical to ours up to the first break, the same first break, the same {w} statistics"
+                      for w in ("fracture", "crushing")),
+    "source": (
+        "the bond law as bond_style harmonic + fix bond/break per bond colour, global damping as fix viscous "
+        "(comparisons/lammps.py); YADE refuses global viscous damping, LIGGGHTS breakable bonds",
+        "as peer_lattice_failure_2d, in 3D; an exact map because fix bond/break breaks in tension only "
+        "(bond_style bpm/spring would break the compressed bonds too: |strain| > eps_c) and the adapter gives each "
+        "atom's special list room for its 1-2, 1-3 and 1-4 neighbours (fix bond/break rebuilds them; 115 in FCC, "
+        "without which a list overflows into the next atom's)"),
+    "tolerance": (
+        FAILURE_TOL_TEXT.format(pre="2e-13", after=(
+            "our own runs under 1e-6 perturbations of the positions break the same bonds in the same recorded "
+            "frames (spread 0) and spread the peak force by 1.7e-5: bonds broken over time within 0.02 of the final "
+            "count at every frame (one or two bonds), peak force 1e-4 relative (about 6x its spread).")),
+        FAILURE_TOL_TEXT.format(pre="5e-14", after=(
+            "the crushing is chaotic: our own runs under 1e-12 perturbations of the positions (the two codes' "
+            "round-off scale) break the same bonds in the same frames, under 1e-6 perturbations the broken count "
+            "over time spreads by up to 0.15 of the final count and the peak force by 1.9e-5: bonds broken over "
+            "time within 0.2 of the final count, peak force 1e-4 relative."))),
+}
 
-    return _failure("lattice_failure_2d", lattice_failure_2d_scene(), 1, backend, 0.02, 1e-4)
+
+def _failure_case(k: int, name: str, builder: str, axis: int, count_tol: float):
+    def run(backend: str):
+        from lattice_solid.comparisons import cases
+
+        return _failure(name[len("peer_"):], getattr(cases, builder)(), axis, backend, count_tol, 1e-4)
+
+    run.__name__ = run.__qualname__ = name
+    return case(name, tags=TAGS, **{f: v[k] for f, v in _FAILURE_FIELDS.items()})(run)
 
 
-@case("peer_fcc_compression_3d",
-      title="Peers: a 3D FCC block compressed until its bonds break (LAMMPS; YADE and LIGGGHTS refuse it)",
-      quantity="a 3 x 3 x 5-cell FCC block (180 particles, 790 bonds, k_b = 1, r_break = 1.02, global damping "
-               "0.01, dt = 0.1) pressed by its top layer at v_z = -5e-3 onto its held bottom layer, 3000 steps "
-               "(bonds break in tension as it bulges, then it crushes), recorded every 10: as "
-               "peer_lattice_failure_2d",
-      expected="LAMMPS identical to ours up to the first break, the same first break, the same crushing statistics",
-      source="as peer_lattice_failure_2d, in 3D; an exact map because fix bond/break breaks in tension only "
-             "(bond_style bpm/spring would break the compressed bonds too: |strain| > eps_c) and the adapter "
-             "gives each atom's special list room for its 1-2, 1-3 and 1-4 neighbours (fix bond/break rebuilds "
-             "them; 115 in FCC, without which a list overflows into the next atom's)",
-      tolerance=FAILURE_TOL_TEXT.format(
-          pre="5e-14", after="the crushing is chaotic: our own runs under 1e-12 perturbations of the positions "
-          "(the two codes' round-off scale) break the same bonds in the same frames, under 1e-6 perturbations "
-          "the broken count over time spreads by up to 0.15 of the final count and the peak force by 1.9e-5: "
-          "bonds broken over time within 0.2 of the final count, peak force 1e-4 relative."),
-      tags=TAGS)
-def peer_fcc_compression_3d(backend: str):
-    from lattice_solid.comparisons.cases import fcc_compression_scene
-
-    return _failure("fcc_compression_3d", fcc_compression_scene(), 2, backend, 0.2, 1e-4)
+peer_lattice_failure_2d = _failure_case(0, "peer_lattice_failure_2d", "lattice_failure_2d_scene", 1, 0.02)
+peer_fcc_compression_3d = _failure_case(1, "peer_fcc_compression_3d", "fcc_compression_scene", 2, 0.2)
