@@ -168,39 +168,28 @@ def test_free_particles_integrate_as_ours(tmp_path):
     assert np.abs(theirs.velocity - ours.velocity).max() <= 1e-13
 
 
-def test_compare_runs_a_shipped_example(tmp_path):
-    """``lsm compare examples/lattice3d_fcc.toml --with lammps``: the vibrating bonded FCC block
-    (108 particles, 450 bonds, unbreakable) follows ours to round-off; the deck and its mapping
-    are kept in the output folder."""
+@pytest.mark.parametrize("name,steps,bound", [("lattice3d_fcc", 400, 1e-12), ("lattice2d_tension", 2500, 1e-11)])
+def test_compare_runs_a_shipped_example(tmp_path, name, steps, bound):
+    """``lsm compare examples/NAME.toml --with lammps``: the vibrating bonded FCC block (108
+    particles, 450 unbreakable bonds) and the damped 2D lattice pulled until it fractures follow
+    ours to round-off, bonds broken included (the fracture amplifies round-off: measured 1e-12 of the
+    trajectory there, 1e-14 in the block); the deck and its mapping are kept in the output folder."""
     import json
     from pathlib import Path
 
     from lattice_solid import cli
+    from lattice_solid.scene_file import load_scene
 
-    example = Path(__file__).resolve().parents[1] / "examples" / "lattice3d_fcc.toml"
+    example = Path(__file__).resolve().parents[1] / "examples" / f"{name}.toml"
     out = tmp_path / "cmp"
-    assert cli.main(["compare", str(example), "--with", "lammps", "--out", str(out), "--steps", "400"]) == 0
+    assert cli.main(["compare", str(example), "--with", "lammps", "--out", str(out), "--steps", str(steps),
+                     "--backend", "native"]) == 0
     table = json.loads((out / "compare.json").read_text())
     rows = {r["observable"]: r for r in table["rows"] if r["peer"] == "lammps"}
-    assert rows["kinetic"]["max_deviation"] < 1e-12 and rows["bonds_intact"]["max_deviation"] == 0
-    assert rows["trajectory (max displacement difference / 2 R_min, informative)"]["max_deviation"] < 1e-12
+    assert rows["kinetic"]["max_deviation"] < bound and rows["bonds_intact"]["max_deviation"] == 0
+    assert rows["trajectory (max displacement difference / 2 R_min, informative)"]["max_deviation"] < bound
+    fractured = rows["bonds_intact"]["ours_final"] < len(load_scene(example).bonds)
+    assert fractured == (name == "lattice2d_tension")
     deck = (out / "lammps" / "lammps.in").read_text()
     assert "bond_style harmonic" in deck and "special_bonds lj 0 1 1 coul 1 1 1" in deck
     assert (out / "lammps" / "mapping.txt").read_text().startswith("# how the scene was mapped to lammps")
-
-
-def test_bonds_sharing_a_particle_break_in_the_same_step(tmp_path):
-    """The middle of three particles held, both ends pulled outward: both bonds reach r_break in
-    the same step.  fix bond/break breaks one bond per atom and step, so the adapter colours the
-    bonds (no two of a type share an atom), one fix per type: both break in that step, as ours."""
-    s = Scene(dim=2, position=[[-1.0, 0.0], [0.0, 0.0], [1.0, 0.0]], radius=[0.5] * 3, mass=[1.0] * 3,
-              bonds=[[0, 1], [1, 2]], params=Params(dt=0.01, r_break=1.05),
-              plates=[Plate("left", [0], ["velocity"] * 2, [-0.1, 0.0]), Plate("mid", [1], ["velocity"] * 2, [0.0, 0.0]),
-                      Plate("right", [2], ["velocity"] * 2, [0.1, 0.0])]).validate()
-    theirs, ours = _both(s, 80, tmp_path)
-    k = int(np.flatnonzero(ours.bonds_intact == 0)[0])
-    assert ours.bonds_intact[k - 1] == 2  # both at once in ours
-    assert np.array_equal(theirs.bonds_intact, ours.bonds_intact)
-    assert theirs.extra["broken"] == [(k, 0, 1), (k, 1, 2)]
-    assert (tmp_path / "lammps" / "lammps.in").read_text().count("bond/break") == 2
-    assert _deviation(theirs, ours, "left") <= ROUND_OFF

@@ -270,3 +270,28 @@ def test_compare_refusal_is_reported_not_approximated(tmp_path, capsys):
     assert "friction = 'implicit'" in err and "compared nothing" in err
     table = json.loads((tmp_path / "c" / "compare.json").read_text())
     assert set(table["refused"]) == {"yade", "liggghts"}
+
+
+@pytest.mark.peer
+@pytest.mark.skipif(not (HAVE_ALL and adapter("lammps").available()), reason="YADE, LIGGGHTS or LAMMPS not installed")
+def test_every_peer_compares_on_a_shipped_example(tmp_path):
+    """``lsm compare examples/granular_pile.toml --with yade,liggghts,lammps``: a settling frictional
+    pile (walls, gravity, dashpot, spring friction; no damping, no bonds) that every peer maps.
+    Each is within the default tolerance of ours, and LIGGGHTS and LAMMPS, which share the Coulomb
+    cap on |F_n| (the law detail where both differ from ours), deviate from ours by the same amount
+    to round-off: their mappings are independent, so a mapping error would show between them."""
+    from pathlib import Path
+
+    from lattice_solid import cli
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "granular_pile.toml"
+    out = tmp_path / "cmp"
+    assert cli.main(["compare", str(example), "--with", "yade,liggghts,lammps", "--out", str(out),
+                     "--steps", "3000"]) == 0
+    table = json.loads((out / "compare.json").read_text())
+    assert not table["refused"] and not table["failed"] and not table["skipped"]
+    dev = {(r["peer"], r["observable"].split(" ")[0]): r["max_deviation"] for r in table["rows"]}
+    for peer in ("yade", "liggghts", "lammps"):
+        assert dev[(peer, "kinetic")] > 0 and dev[(peer, "trajectory")] > 0  # compared, not skipped
+    for key in ("kinetic", "overlap_energy", "mean_height", "trajectory"):
+        assert abs(dev[("lammps", key)] - dev[("liggghts", key)]) <= 1e-6 * dev[("liggghts", key)], key
