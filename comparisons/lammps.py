@@ -206,6 +206,8 @@ def write(scene, steps: int, record: Record, out: Path, ranks: int = 1, bonds: s
     if bonded:
         finite = ps.r_break[np.isfinite(ps.r_break)]
         reach = max(reach, float(finite.max()) if len(finite) else 4 * rmax)
+        if bonds == "harmonic" and len(finite):  # fix bond/break wants each atom's 1-3 partners as ghosts
+            reach = 2 * reach
     model = _model(ps)
     launch = "OMP_NUM_THREADS=1 " + (f"mpirun -np {ranks} " if ranks > 1 else "")
     deck = [

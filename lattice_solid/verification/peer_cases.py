@@ -428,19 +428,21 @@ def peer_sheared_layer(backend: str):
 
 # ============================================================================ 6 bonds
 @case("peer_bonded_fracture",
-      title="Peers: bonded pull and 2D lattice tension against YADE's cohesive law (breaking at r_break)",
+      title="Peers: bonded pull and 2D lattice tension against YADE's cohesive law and LAMMPS's harmonic bonds",
       quantity="(a) two bonded unit masses, one held, one pulled at 1e-3 (k_b = 1, r_break = 1.05, dt = 0.05): "
                "force-displacement and the separation at the break; (b) an 8 x 12 bonded triangular lattice "
                "(r_break = 1.02) pulled by its top row at 2e-3 (dt = 0.1, 1500 steps): plate force history, the "
                "step of the first break, bonds left",
-      expected="F = k_b (r - r0) up to r_break, then 0; YADE identical to ours (LIGGGHTS refuses: no breakable bonds)",
+      expected="F = k_b (r - r0) up to r_break, then 0; YADE and LAMMPS identical to ours (LIGGGHTS refuses: no "
+               "breakable bonds)",
       source="YADE CohFrictMat + Law2_ScGeom6D_CohFrictPhys_CohesionMoment: normalAdhesion = normalCohesion min(R)^2 "
              "with normalCohesion = k_b (r_break - (R1 + R2)) / min(R)^2, so the bond breaks the first step "
              "k_b (r - r0) exceeds it, i.e. r > r_break, as ours (bonds.py); bonds are created per pair of our "
-             "bond list with kn = k_b, ks = 0 (central)",
+             "bond list with kn = k_b, ks = 0 (central); LAMMPS bond_style harmonic (K = k_b / 2) with fix bond/break "
+             "at r_break, one per bond colour (comparisons/lammps.py)",
       tolerance="(a) force against k_b (r - r0): 1e-12 (exact); the break separation: r_break < r <= r_break + v dt "
-                "(it breaks the first step beyond); YADE against ours: force curve 1e-8 of the peak, the same "
-                "break step. (b) YADE against ours: plate force history 1e-6 of the peak force, first break at "
+                "(it breaks the first step beyond); YADE and LAMMPS against ours: force curve 1e-8 of the peak, the "
+                "same break step. (b) YADE and LAMMPS against ours: plate force history 1e-6 of the peak force, first break at "
                 "the same recorded step, bonds left within 2 % (after the first break the fracture can branch "
                 "chaotically; measured: identical).",
       tags=TAGS)
@@ -575,7 +577,7 @@ _FAILURE_FIELDS = {  # field: (peer_lattice_failure_2d, peer_fcc_compression_3d)
             "our own runs under 1e-6 perturbations of the positions break the same bonds in the same recorded "
             "frames (spread 0) and spread the peak force by 1.7e-5: bonds broken over time within 0.02 of the final "
             "count at every frame (one or two bonds), peak force 1e-4 relative (about 6x its spread).")),
-        FAILURE_TOL_TEXT.format(pre="5e-14", after=(
+        FAILURE_TOL_TEXT.format(pre="5e-14 to 1.1e-13", after=(
             "the crushing is chaotic: our own runs under 1e-12 perturbations of the positions (the two codes' "
             "round-off scale) break the same bonds in the same frames, under 1e-6 perturbations the broken count "
             "over time spreads by up to 0.15 of the final count and the peak force by 1.9e-5: bonds broken over "

@@ -59,6 +59,11 @@ def _peer_versions() -> dict:
             out[pkg] = r.stdout.strip() or None
         except (OSError, subprocess.SubprocessError):
             out[pkg] = None
+    try:
+        from importlib.metadata import version
+        out["lammps"] = version("lammps")
+    except Exception:  # noqa: BLE001 - not installed
+        out["lammps"] = None
     return out
 
 
