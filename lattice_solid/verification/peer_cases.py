@@ -521,12 +521,13 @@ def _failure(label, scene, axis, backend, count_tol, peak_tol):
     t = runs.ours.time
     details["ours"] = {"first_break_step": ours["first_step"], "first_bonds": sorted(ours["first_bonds"]),
                        "bonds_broken": int(ours["broken_count"][-1]), "bonds": len(scene.bonds), "peak_force": ours["peak"]}
-    series["ours: plate force"] = (t.tolist(), ours["force"].tolist())
-    series["ours: bonds broken"] = (t.tolist(), ours["broken_count"].tolist())
+    scale = (ours["peak"], max(int(ours["broken_count"][-1]), 1))  # both curves on [0, 1]
+    series["ours: plate force / peak"] = (t.tolist(), (ours["force"] / scale[0]).tolist())
+    series["ours: bonds broken / final count"] = (t.tolist(), (ours["broken_count"] / scale[1]).tolist())
     for name, res in runs.peers.items():
         m = failure_measure(res, axis)
-        series[f"{name}: plate force"] = (t.tolist(), m["force"].tolist())
-        series[f"{name}: bonds broken"] = (t.tolist(), m["broken_count"].tolist())
+        series[f"{name}: plate force / peak"] = (t.tolist(), (m["force"] / scale[0]).tolist())
+        series[f"{name}: bonds broken / final count"] = (t.tolist(), (m["broken_count"] / scale[1]).tolist())
         before = runs.ours.steps < ours["first_step"]
         dev = float(np.max(np.abs(m["force"][before] - ours["force"][before]))) / ours["peak"]
         details[name] = {"first_break_step": m["first_step"], "first_bonds": sorted(m["first_bonds"]),
@@ -541,7 +542,7 @@ def _failure(label, scene, axis, backend, count_tol, peak_tol):
         dn = float(np.max(np.abs(m["broken_count"] - ours["broken_count"]))) / ours["broken_count"][-1]
         table.add(name, "bonds broken over time (max |dn| / final count)", dn, 0.0, dn, count_tol, "abs")
         table.add(name, "peak plate force", m["peak"], ours["peak"], rel_(m["peak"], ours["peak"]), peak_tol)
-    return _finish(table, details, series, "time", "plate force along the load; bonds broken")
+    return _finish(table, details, series, "time", "plate force / peak; bonds broken / final count (ours')")
 
 
 FAILURE_TOL_TEXT = (
