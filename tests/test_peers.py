@@ -295,3 +295,23 @@ def test_every_peer_compares_on_a_shipped_example(tmp_path):
         assert dev[(peer, "kinetic")] > 0 and dev[(peer, "trajectory")] > 0  # compared, not skipped
     for key in ("kinetic", "overlap_energy", "mean_height", "trajectory"):
         assert abs(dev[("lammps", key)] - dev[("liggghts", key)]) <= 1e-6 * dev[("liggghts", key)], key
+
+
+def test_lammps_bond_types_never_share_a_particle(tmp_path):
+    """fix bond/break breaks one bond per atom and step: the deck's bond types (one fix each) are a
+    colouring of the bonds, no two of a type at one particle (the data file's Bonds section)."""
+    from lattice_solid.comparisons import lammps
+    from lattice_solid.comparisons.cases import fcc_compression_scene
+
+    scene = fcc_compression_scene()
+    lammps.write(scene, 10, Record(every=10), tmp_path)
+    text = (tmp_path / "lammps.data").read_text()
+    rows = [ln.split() for ln in text.split("\nBonds\n")[1].strip().splitlines()]
+    assert len(rows) == len(scene.bonds)
+    seen = set()
+    for _, t, i, j in rows:
+        for atom in (i, j):
+            assert (atom, t) not in seen
+            seen.add((atom, t))
+    types = {t for _, t, _, _ in rows}
+    assert (tmp_path / "lammps.in").read_text().count("bond/break") == len(types) >= 12  # FCC: 12 bonds a particle
