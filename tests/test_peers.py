@@ -39,9 +39,9 @@ def _decks_in_tmp(tmp_path, monkeypatch):
 # ============================================================================ registry cases
 # (the peer cases themselves run on every backend with the other registry cases:
 # tests/test_verification.py::test_case)
-def test_seven_peer_cases_are_registered_and_tagged():
+def test_nine_peer_cases_are_registered_and_tagged():
     names = _peer_case_names()
-    assert len(names) == 7, names
+    assert len(names) == 9, names
     for n in names:
         c = CASES[n]
         for field in ("title", "quantity", "expected", "source", "tolerance"):
@@ -270,3 +270,48 @@ def test_compare_refusal_is_reported_not_approximated(tmp_path, capsys):
     assert "friction = 'implicit'" in err and "compared nothing" in err
     table = json.loads((tmp_path / "c" / "compare.json").read_text())
     assert set(table["refused"]) == {"yade", "liggghts"}
+
+
+@pytest.mark.peer
+@pytest.mark.skipif(not (HAVE_ALL and adapter("lammps").available()), reason="YADE, LIGGGHTS or LAMMPS not installed")
+def test_every_peer_compares_on_a_shipped_example(tmp_path):
+    """``lsm compare examples/granular_pile.toml --with yade,liggghts,lammps``: a settling frictional
+    pile (walls, gravity, dashpot, spring friction; no damping, no bonds) that every peer maps.
+    Each is within the default tolerance of ours, and LIGGGHTS and LAMMPS, which share the Coulomb
+    cap on |F_n| (the law detail where both differ from ours), deviate from ours by the same amount
+    to round-off: their mappings are independent, so a mapping error would show between them."""
+    from pathlib import Path
+
+    from lattice_solid import cli
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "granular_pile.toml"
+    out = tmp_path / "cmp"
+    assert cli.main(["compare", str(example), "--with", "yade,liggghts,lammps", "--out", str(out),
+                     "--steps", "3000"]) == 0
+    table = json.loads((out / "compare.json").read_text())
+    assert not table["refused"] and not table["failed"] and not table["skipped"]
+    dev = {(r["peer"], r["observable"].split(" ")[0]): r["max_deviation"] for r in table["rows"]}
+    for peer in ("yade", "liggghts", "lammps"):
+        assert dev[(peer, "kinetic")] > 0 and dev[(peer, "trajectory")] > 0  # compared, not skipped
+    for key in ("kinetic", "overlap_energy", "mean_height", "trajectory"):
+        assert abs(dev[("lammps", key)] - dev[("liggghts", key)]) <= 1e-6 * dev[("liggghts", key)], key
+
+
+def test_lammps_bond_types_never_share_a_particle(tmp_path):
+    """fix bond/break breaks one bond per atom and step: the deck's bond types (one fix each) are a
+    colouring of the bonds, no two of a type at one particle (the data file's Bonds section)."""
+    from lattice_solid.comparisons import lammps
+    from lattice_solid.comparisons.cases import fcc_compression_scene
+
+    scene = fcc_compression_scene()
+    lammps.write(scene, 10, Record(every=10), tmp_path)
+    text = (tmp_path / "lammps.data").read_text()
+    rows = [ln.split() for ln in text.split("\nBonds\n")[1].strip().splitlines()]
+    assert len(rows) == len(scene.bonds)
+    seen = set()
+    for _, t, i, j in rows:
+        for atom in (i, j):
+            assert (atom, t) not in seen
+            seen.add((atom, t))
+    types = {t for _, t, _, _ in rows}
+    assert (tmp_path / "lammps.in").read_text().count("bond/break") == len(types) >= 12  # FCC: 12 bonds a particle

@@ -1,7 +1,8 @@
-"""Cross-code verification cases: the same scene in ours, YADE and LIGGGHTS (lattice_solid.comparisons).
+"""Cross-code verification cases: the same scene in ours, YADE, LIGGGHTS and LAMMPS (lattice_solid.comparisons).
 
 Every case is tagged ``peer``.  It runs our backend and each peer that can express the scene; a
-peer that cannot (LIGGGHTS and breakable bonds) is listed under ``details["refused"]`` with the
+peer that cannot (LIGGGHTS and breakable bonds; YADE and LIGGGHTS and global damping, so the two
+lattices taken to failure are LAMMPS's alone) is listed under ``details["refused"]`` with the
 reason; a peer that could but is not installed makes the outcome *skipped*:
 ``details["skipped"]`` says which, ``passed`` is False (never a pass without the comparison), and
 tests/test_peers.py turns that into a pytest skip.
@@ -427,19 +428,21 @@ def peer_sheared_layer(backend: str):
 
 # ============================================================================ 6 bonds
 @case("peer_bonded_fracture",
-      title="Peers: bonded pull and 2D lattice tension against YADE's cohesive law (breaking at r_break)",
+      title="Peers: bonded pull and 2D lattice tension against YADE's cohesive law and LAMMPS's harmonic bonds",
       quantity="(a) two bonded unit masses, one held, one pulled at 1e-3 (k_b = 1, r_break = 1.05, dt = 0.05): "
                "force-displacement and the separation at the break; (b) an 8 x 12 bonded triangular lattice "
                "(r_break = 1.02) pulled by its top row at 2e-3 (dt = 0.1, 1500 steps): plate force history, the "
                "step of the first break, bonds left",
-      expected="F = k_b (r - r0) up to r_break, then 0; YADE identical to ours (LIGGGHTS refuses: no breakable bonds)",
+      expected="F = k_b (r - r0) up to r_break, then 0; YADE and LAMMPS identical to ours (LIGGGHTS refuses: no "
+               "breakable bonds)",
       source="YADE CohFrictMat + Law2_ScGeom6D_CohFrictPhys_CohesionMoment: normalAdhesion = normalCohesion min(R)^2 "
              "with normalCohesion = k_b (r_break - (R1 + R2)) / min(R)^2, so the bond breaks the first step "
              "k_b (r - r0) exceeds it, i.e. r > r_break, as ours (bonds.py); bonds are created per pair of our "
-             "bond list with kn = k_b, ks = 0 (central)",
+             "bond list with kn = k_b, ks = 0 (central); LAMMPS bond_style harmonic (K = k_b / 2) with fix bond/break "
+             "at r_break, one per bond colour (comparisons/lammps.py)",
       tolerance="(a) force against k_b (r - r0): 1e-12 (exact); the break separation: r_break < r <= r_break + v dt "
-                "(it breaks the first step beyond); YADE against ours: force curve 1e-8 of the peak, the same "
-                "break step. (b) YADE against ours: plate force history 1e-6 of the peak force, first break at "
+                "(it breaks the first step beyond); YADE and LAMMPS against ours: force curve 1e-8 of the peak, the "
+                "same break step. (b) YADE and LAMMPS against ours: plate force history 1e-6 of the peak force, first break at "
                 "the same recorded step, bonds left within 2 % (after the first break the fracture can branch "
                 "chaotically; measured: identical).",
       tags=TAGS)
@@ -498,3 +501,100 @@ def peer_bonded_fracture(backend: str):
         table.add(name, "lattice bonds left vs ours", int(res.bonds_intact[-1]), int(runs.ours.bonds_intact[-1]),
                   rel_(res.bonds_intact[-1], max(runs.ours.bonds_intact[-1], 1)), 0.02)
     return _finish(table, details, series, "displacement (r - r0, or top-plate displacement)", "force")
+
+
+# ============================================================================ 8 / 9 bonded lattices to failure
+FAILURE_FORCE_TOL = 1e-11
+
+
+def _failure(label, scene, axis, backend, count_tol, peak_tol):
+    from lattice_solid.comparisons import Record
+    from lattice_solid.comparisons.cases import FAILURE_EVERY, FAILURE_STEPS, failure_measure
+
+    skip, refused = _missing(scene)
+    if skip:
+        return _skipped("LAMMPS identical to ours up to the first break", skip, refused)
+    runs = _runs(label, scene, FAILURE_STEPS, Record(every=FAILURE_EVERY), backend)
+    table, details, series = Table(), {}, {}
+    _decks(runs, details)
+    ours = failure_measure(runs.ours, axis)
+    t = runs.ours.time
+    details["ours"] = {"first_break_step": ours["first_step"], "first_bonds": sorted(ours["first_bonds"]),
+                       "bonds_broken": int(ours["broken_count"][-1]), "bonds": len(scene.bonds), "peak_force": ours["peak"]}
+    scale = (ours["peak"], max(int(ours["broken_count"][-1]), 1))  # both curves on [0, 1]
+    series["ours: plate force / peak"] = (t.tolist(), (ours["force"] / scale[0]).tolist())
+    series["ours: bonds broken / final count"] = (t.tolist(), (ours["broken_count"] / scale[1]).tolist())
+    for name, res in runs.peers.items():
+        m = failure_measure(res, axis)
+        series[f"{name}: plate force / peak"] = (t.tolist(), (m["force"] / scale[0]).tolist())
+        series[f"{name}: bonds broken / final count"] = (t.tolist(), (m["broken_count"] / scale[1]).tolist())
+        before = runs.ours.steps < ours["first_step"]
+        dev = float(np.max(np.abs(m["force"][before] - ours["force"][before]))) / ours["peak"]
+        details[name] = {"first_break_step": m["first_step"], "first_bonds": sorted(m["first_bonds"]),
+                         "bonds_broken": int(m["broken_count"][-1]), "peak_force": m["peak"],
+                         "broken_bonds_identical": m["broken"] == ours["broken"],
+                         "force_history_deviation_whole_run": float(np.max(np.abs(m["force"] - ours["force"]))) / ours["peak"]}
+        table.add(name, "plate force before the first break (max |dF| / peak)", dev, 0.0, dev, FAILURE_FORCE_TOL, "abs")
+        table.add(name, "step of the first break", m["first_step"], ours["first_step"],
+                  abs(m["first_step"] - ours["first_step"]) if m["first_step"] is not None else math.inf, 0, "steps")
+        table.add(name, "bonds broken in the first break (symmetric difference)", len(m["first_bonds"]),
+                  len(ours["first_bonds"]), len(m["first_bonds"] ^ ours["first_bonds"]), 0, "bonds")
+        dn = float(np.max(np.abs(m["broken_count"] - ours["broken_count"]))) / ours["broken_count"][-1]
+        table.add(name, "bonds broken over time (max |dn| / final count)", dn, 0.0, dn, count_tol, "abs")
+        table.add(name, "peak plate force", m["peak"], ours["peak"], rel_(m["peak"], ours["peak"]), peak_tol)
+    return _finish(table, details, series, "time", "plate force / peak; bonds broken / final count (ours')")
+
+
+FAILURE_TOL_TEXT = (
+    "before the first break: max |F_LAMMPS - F_ours| <= 1e-11 of the peak force over the recorded frames (the "
+    "same map: velocity Verlet, F = k_b (r - r0) as bond_style harmonic with K = k_b / 2, fix viscous scaled by "
+    "mass; only the order of each particle's force sum differs, a few ulp a step accumulated over ~450 steps; "
+    "measured {pre}); the first break: the same step and the same bonds (exact: fix bond/break removes bonds "
+    "with r > r_break after the drift, before the forces, as ours, one fix per bond colour so every overstretched "
+    "bond goes in its step). After it, statistics: {after}")
+
+
+_FAILURE_FIELDS = {  # field: (peer_lattice_failure_2d, peer_fcc_compression_3d)
+    "title": ("Peers: a 2D bonded lattice pulled to failure (LAMMPS; YADE and LIGGGHTS refuse it)",
+              "Peers: a 3D FCC block compressed until its bonds break (LAMMPS; YADE and LIGGGHTS refuse it)"),
+    "quantity": (
+        "a 12 x 16 triangular lattice (521 bonds, k_b = 1, r_break = 1.02, global damping 0.01, dt = 0.1) pulled by "
+        "its top row at v_y = 5e-3 off its held bottom row, 3000 steps (it comes apart), recorded every 10: the top "
+        "plate's force, the first break (step and bonds), bonds broken over time, the peak force",
+        "a 3 x 3 x 5-cell FCC block (180 particles, 790 bonds, k_b = 1, r_break = 1.02, global damping 0.01, "
+        "dt = 0.1) pressed by its top layer at v_z = -5e-3 onto its held bottom layer, 3000 steps (bonds break in "
+        "tension as it bulges, then it crushes), recorded every 10: as peer_lattice_failure_2d"),
+    "expected": tuple(f"LAMMPS identical to ours up to the first break, the same first break, the same {w} statistics"
+                      for w in ("fracture", "crushing")),
+    "source": (
+        "the bond law as bond_style harmonic + fix bond/break per bond colour, global damping as fix viscous "
+        "(comparisons/lammps.py); YADE refuses global viscous damping, LIGGGHTS breakable bonds",
+        "as peer_lattice_failure_2d, in 3D; an exact map because fix bond/break breaks in tension only "
+        "(bond_style bpm/spring would break the compressed bonds too: |strain| > eps_c) and the adapter gives each "
+        "atom's special list room for its 1-2, 1-3 and 1-4 neighbours (fix bond/break rebuilds them; 115 in FCC, "
+        "without which a list overflows into the next atom's)"),
+    "tolerance": (
+        FAILURE_TOL_TEXT.format(pre="2e-13", after=(
+            "our own runs under 1e-6 perturbations of the positions break the same bonds in the same recorded "
+            "frames (spread 0) and spread the peak force by 1.7e-5: bonds broken over time within 0.02 of the final "
+            "count at every frame (one or two bonds), peak force 1e-4 relative (about 6x its spread).")),
+        FAILURE_TOL_TEXT.format(pre="5e-14 to 1.1e-13", after=(
+            "the crushing is chaotic: our own runs under 1e-12 perturbations of the positions (the two codes' "
+            "round-off scale) break the same bonds in the same frames, under 1e-6 perturbations the broken count "
+            "over time spreads by up to 0.15 of the final count and the peak force by 1.9e-5: bonds broken over "
+            "time within 0.2 of the final count, peak force 1e-4 relative."))),
+}
+
+
+def _failure_case(k: int, name: str, builder: str, axis: int, count_tol: float):
+    def run(backend: str):
+        from lattice_solid.comparisons import cases
+
+        return _failure(name[len("peer_"):], getattr(cases, builder)(), axis, backend, count_tol, 1e-4)
+
+    run.__name__ = run.__qualname__ = name
+    return case(name, tags=TAGS, **{f: v[k] for f, v in _FAILURE_FIELDS.items()})(run)
+
+
+peer_lattice_failure_2d = _failure_case(0, "peer_lattice_failure_2d", "lattice_failure_2d_scene", 1, 0.02)
+peer_fcc_compression_3d = _failure_case(1, "peer_fcc_compression_3d", "fcc_compression_scene", 2, 0.2)
