@@ -791,11 +791,11 @@ LSM_HOT int lsm_fr_local_bounded(const lprob_t *P, double *f, double tol, int ma
     const double q_now = objective(P, f, w->u);
     stalled = q_now > q_best - 1e-14 * fabs(q_best) ? stalled + 1 : 0;
     if (q_now < q_best) q_best = q_now;
-    if (stalled > STALL || (K > 1 && it > SWITCH && !crossed) || (K > 1 && crossed && it > crossed + SWITCH)) {
+    if (stalled > STALL || (K > 1 && it > SWITCH && !crossed)) {
       if (crossed) break;
       int newton = 0;
       if (barrier_solve(P, f, w, eps, CROSSOVER, maxit, BARRIER_QUICK, &newton) < 0) return -1;
-      crossed = it;
+      crossed = 1;
       extra += newton;
       q_best = INFINITY;
       stalled = 0;
