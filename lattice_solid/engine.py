@@ -88,8 +88,16 @@ class Engine(Protocol):
     def stress(self) -> np.ndarray:
         """(d, d) pair (virial) stress, tension > 0 (``pair_stress``)."""
 
+    def particle_virial(self) -> np.ndarray:
+        """(N, d, d) per-particle virial: each pair's term of the stress's virial half to each of
+        its particles, so the sum over particles is ``stress()`` times its volume."""
+
     def plate_forces(self) -> dict:
         """The model's total force (d,) on each plate, by name (``plate_forces``)."""
+
+    def plate_displacements(self) -> dict:
+        """Each plate's displacement since the start (d,), the sum of dt V over the drifts
+        (unwrapped across periodic axes), by name."""
 
     def contact_count(self) -> int:
         """Touching unbonded particle pairs at the last evaluation."""
@@ -99,6 +107,10 @@ class Engine(Protocol):
 
     def bonds_broken_at(self) -> np.ndarray:
         """(B,) int64: the step each bond broke at, -1 while intact."""
+
+    def bond_break_positions(self) -> np.ndarray:
+        """(B, d): the midpoint x_i + (x_j - x_i) / 2 (minimum image) of each broken bond's pair
+        at the step it broke, wrapped into the box; NaN while intact."""
 
     def particle_heat(self) -> np.ndarray:
         """(N,) frictional heat per particle (a contact's split evenly; all of it at a wall)."""
@@ -188,6 +200,26 @@ def initial_plate_velocities(plates, v: np.ndarray, mass: np.ndarray) -> None:
 def plate_forces(plates, F: np.ndarray) -> dict:
     """The model's total force on each plate (its drive excluded), by plate name."""
     return {pl.name: F[np.asarray(pl.particles)].sum(axis=0) for pl in plates}
+
+
+def kinetic_rate(plates, F: np.ndarray, v: np.ndarray) -> float:
+    """dE_kin/dt, the power of the forces on the particles' motion:
+
+        P = sum_free F_i . v_i + sum_plates sum_(force-driven axes a) V_a (sum_i F_ia + value_a)
+
+    (a velocity-driven plate axis does not accelerate, a force-driven one moves rigidly with
+    M dV/dt = sum_i F_ia + value_a).  For velocity Verlet it is exactly the change of the
+    half-step kinetic energy per unit time, P_n = (K(v_(n+1/2)) - K(v_(n-1/2))) / dt, since
+    v_(n+-1/2) = v_n +- (dt/2) F_n / m.  Units k r0^2 / sqrt(m/k)."""
+    free = np.ones(len(v), bool)
+    power = 0.0
+    for pl in plates:
+        idx = np.asarray(pl.particles)
+        free[idx] = False
+        for a, mode in enumerate(pl.drive):
+            if mode == "force":
+                power += float(v[idx[0], a]) * (float(F[idx, a].sum()) + float(pl.value[a]))
+    return power + float(np.einsum("ij,ij->", F[free], v[free]))
 
 
 # ------------------------------------------------------------------- stress

@@ -16,6 +16,14 @@ Layout written by :class:`H5MDWriter` (``<group>`` defaults to ``all``, ``d`` is
     connectivity/
         bonds                    (B, 2) particle index pairs; attr particles_group (a reference)
         bonds_intact/            step (T,), time (T,), value (T, B) uint8 (1 = intact)
+        broken_bonds/            step, bond, particles, position of each bond broken so far, in
+                                 the order they broke (``lattice_solid.breaks``)
+
+Per-particle fields (``fields``): position, velocity, force (T, N, d); heat (T, N), the
+frictional heat of each particle; virial (T, N, d, d), each particle's share of the pair
+virial (``Engine.particle_virial``: sum_i W_i = stress V; W_i / V_i is its stress; units k r0^2).
+Observables include ``plate_displacement/<plate>`` (the plate's unwrapped displacement since the
+start, its slip) and ``plate_force/<plate>`` per axis, and ``kinetic_rate`` (dE_kin/dt).
 
 Every element written from the file's first frame on has the same step and time: they are one
 pair of datasets, hard-linked into each element (a frame extends them once; an element that
@@ -53,11 +61,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from . import breaks
 from .checkpoint import write_checkpoint, write_scene
 from .errors import OutputBusyError, OutputError
 from .geometry.space import Space
 
-FIELDS = ("position", "velocity", "force", "heat")
+FIELDS = ("position", "velocity", "force", "heat", "virial")
 H5MD_VERSION = (1, 1)
 
 
@@ -71,6 +80,8 @@ def _engine_field(sim, name: str) -> np.ndarray:
         return e.F
     if name == "heat":  # frictional heat per particle (half of each contact's heat to each side)
         return e.particle_heat()
+    if name == "virial":  # each particle's share of the pair virial (N, d, d)
+        return e.particle_virial()
     raise KeyError(name)
 
 
@@ -125,6 +136,7 @@ class H5MDWriter:
         self._clock = None        # (step, time) datasets shared by the elements that hold every frame
         self._clock_frames = None  # frames written to the file since it was made (None: a reopened file)
         self._known = {}          # element path -> whether it exists, as the file was when last closed
+        self._break_rows = None   # rows of the broken-bond table (None: not read since the file opened)
 
     # ------------------------------------------------------------ observer API
     def attach(self, sim) -> None:
@@ -303,6 +315,10 @@ class H5MDWriter:
             steps = self._file.get("observables/step/step")
         if steps is not None and len(steps):
             self.last_step = int(steps[-1])
+        table = self._file.get(f"connectivity/{breaks.GROUP}")
+        if table is not None:  # (rows a killed frame appended after its last complete frame go)
+            breaks.cut(table, -1 if self.last_step is None else self.last_step)
+        self._break_rows = None
 
     def _reopen_known(self) -> bool:
         """Reopening: the elements this writer wrote, looked up by path (h5py's low-level open, about
@@ -354,7 +370,7 @@ class H5MDWriter:
         pg.create_dataset("mass", data=np.asarray(e.m, float))
         pg.create_dataset("radius", data=np.asarray(e.radius, float))
         for name in self.fields:
-            shape = (n,) if name == "heat" else (n, d)
+            shape = {"heat": (n,), "virial": (n, d, d)}.get(name, (n, d))
             self._create_series(pg, name, shape, np.float64, compression=self.compression)
 
         f.create_group("observables")
@@ -367,6 +383,21 @@ class H5MDWriter:
         ds.attrs["particles_group"] = pg.ref
         if len(bonds):
             self._create_series(conn, "bonds_intact", (len(bonds),), np.uint8, compression=self.compression)
+            breaks.create(conn, d)
+
+    def _append_breaks(self, sim, broken: int) -> None:
+        """The bonds broken since the last frame into the broken-bond table (read only when the
+        count of broken bonds has grown past the table's rows)."""
+        g = self._file.get(f"connectivity/{breaks.GROUP}")
+        if g is None:
+            return
+        if self._break_rows is None:
+            self._break_rows = breaks.rows(g)
+        if broken > self._break_rows:
+            e = sim.engine
+            after = -1 if self.last_step is None else self.last_step
+            bonds = np.asarray(sim.scene.bonds, np.int64).reshape(-1, 2)
+            self._break_rows = breaks.append(g, bonds, e.bonds_broken_at(), e.bond_break_positions(), after)
 
     def _create_series(self, parent, name, frame_shape, dtype, compression=None):
         """A time-dependent element: a group with step, time and value datasets.  Elements that
@@ -442,7 +473,9 @@ class H5MDWriter:
             self._append(ds, step, time, arr)
         bonds = self._series("connectivity/bonds_intact")
         if bonds is not None:
-            self._append(bonds, step, time, sim.engine.bonds_alive().astype(np.uint8))
+            alive = sim.engine.bonds_alive()
+            self._append(bonds, step, time, alive.astype(np.uint8))
+            self._append_breaks(sim, int(len(alive) - alive.sum()))
         if self._clock_frames is not None:
             self._clock_frames += 1
 
@@ -485,6 +518,9 @@ def _truncate_after(f, step: int) -> None:
     """Cut every element back to its frames at steps <= ``step`` (a restart from the checkpoint
     at ``step``: the frames a killed run wrote after it are dropped); partial frames first."""
     _trim_partial_frames(f)
+    table = f.get(f"connectivity/{breaks.GROUP}")
+    if table is not None:
+        breaks.cut(table, step)
     for g in _series_groups(f):
         steps = g["step"][()]
         if steps.shape == ():
@@ -577,6 +613,7 @@ class H5MDData:
     boxes[group]            -> BoxInfo; ``box`` is the first group's
     observables[name]       -> Series (``name`` with '/' for nested groups, e.g. "plate_force/top")
     bonds                   -> (B, 2) int array, or None; bonds_intact -> Series of bool (T, B) or None
+    broken_bonds            -> breaks.BrokenBonds (step, bond, particles, position), or None
     version, author, creator -> the h5md group's attributes
     """
 
@@ -589,6 +626,7 @@ class H5MDData:
     observables: dict = field(default_factory=dict)
     bonds: np.ndarray | None = None
     bonds_intact: Series | None = None
+    broken_bonds: breaks.BrokenBonds | None = None
 
     @property
     def box(self) -> BoxInfo | None:
@@ -695,6 +733,8 @@ def read_h5md(path) -> H5MDData:
             if _is_element(conn.get("bonds_intact")):
                 s = _read_series(conn["bonds_intact"])
                 out.bonds_intact = Series(s.step, s.time, s.value.astype(bool))
+            if isinstance(conn.get(breaks.GROUP), h5py.Group):
+                out.broken_bonds = breaks.read(conn[breaks.GROUP])
     return out
 
 

@@ -45,7 +45,7 @@ QUANTITIES = ("displacement in one step", "force", "velocity")
 # the parts of the dynamic state (lsm.h LSM_ST_*, in order), each with its dtype and its row shape
 ST_NAMES = ("order", "table_i", "table_j", "x", "v", "F", "F_diss", "displacement", "heat", "pair_force", "pair_slip",
             "pair_flags", "pair_contact", "wall_force", "wall_slip", "wall_flags", "bonds", "plate_velocity", "build_steps", "reals",
-            "counters")
+            "counters", "bond_break_x")
 ST_INT = frozenset({"order", "table_i", "table_j", "pair_flags", "wall_flags", "bonds", "build_steps", "counters"})
 SR_NAMES = ("time", "dt", "dt_lo", "dt_hi", "max_speed2", "e_bond", "e_contact", "e_wall", "e_friction", "released",
             "heat", "dissipated", "gravity_work", "plate_work", "last_residual")
@@ -175,6 +175,9 @@ def _declare(lib):
         "lsm_build_steps": (ctypes.c_int64, [vp, c_int64_p, ctypes.c_int64]),
         "lsm_kinetic": (ctypes.c_double, [vp]),
         "lsm_virial": (ctypes.c_int, [vp, c_double_p]),
+        "lsm_particle_virial": (ctypes.c_int, [vp, c_double_p]),
+        "lsm_plate_shift": (ctypes.c_int, [vp, c_double_p]),
+        "lsm_bond_break_x": (ctypes.c_int, [vp, c_double_p]),
         "lsm_timers": (ctypes.c_int, [vp, c_double_p]),
         "lsm_check_lists": (ctypes.c_int, [vp]),
         "lsm_permutation": (ctypes.c_int, [vp, c_int64_p]),
@@ -375,6 +378,26 @@ class Core:
     def virial(self):
         out = np.zeros((self.dim, self.dim))
         self._call("lsm_virial", _ptr(out))
+        return out
+
+    def particle_virial(self):
+        """(n, d, d): each pair's term of ``virial`` half to each of its particles"""
+        out = np.zeros((self.n, self.dim, self.dim))
+        self._call("lsm_particle_virial", _ptr(out))
+        return out
+
+    def plate_shift(self, count: int):
+        """(count, d): each plate's displacement since the start (the sum of dt V over the drifts)"""
+        out = np.zeros((count, self.dim))
+        if count:
+            self._call("lsm_plate_shift", _ptr(out))
+        return out
+
+    def bond_break_x(self, nb: int):
+        """(nb, d): x_i + (x_j - x_i) / 2 (minimum image, not wrapped) at each bond's break, 0 while intact"""
+        out = np.zeros((nb, self.dim))
+        if nb:
+            self._call("lsm_bond_break_x", _ptr(out))
         return out
 
     def check_lists(self) -> int:
@@ -613,8 +636,24 @@ class NativeEngine:
         """Pair (virial) stress tensor, as the reference's (tension > 0)."""
         return pair_stress(self.core.virial(), self.space, self.x, self.radius)
 
+    def particle_virial(self) -> np.ndarray:
+        """(N, d, d) per-particle virial, as the reference's (lsm_particle_virial)."""
+        return self.core.particle_virial()
+
     def plate_forces(self) -> dict:
         return plate_forces(self.scene.plates, self.F)
+
+    def plate_displacements(self) -> dict:
+        """Each plate's displacement since the start (d,), unwrapped, by name (lsm_plate_shift)."""
+        shift = self.core.plate_shift(len(self.scene.plates))
+        return {pl.name: shift[k].copy() for k, pl in enumerate(self.scene.plates)}
+
+    def bond_break_positions(self) -> np.ndarray:
+        """(B, d): the midpoint of each broken bond's pair at its break step, NaN while intact."""
+        where = self.core.bond_break_x(self._nb)
+        self.space.wrap_positions(where)
+        where[self._alive()] = np.nan
+        return where
 
     def contact_count(self) -> int:
         return int(self._scalars()["contacts"])

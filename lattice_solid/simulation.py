@@ -10,6 +10,7 @@ import numpy as np
 
 from .backends import engine_class
 from .checkpoint import read_checkpoint
+from .engine import kinetic_rate
 from .errors import BlowUpError
 
 
@@ -119,8 +120,10 @@ class Simulation:
         return self.engine.energy()
 
     def observables(self) -> dict:
-        """Scalars (and small vectors) for writers: step, time, dt, energies (heat among them), bond
-        and contact counts, neighbour rebuilds, the pair stress tensor, the force on each plate,
+        """Scalars (and small vectors) for writers: step, time, dt, energies (heat among them), the
+        kinetic energy's rate of change ``kinetic_rate`` (``engine.kinetic_rate``), bond
+        and contact counts, neighbour rebuilds, the pair stress tensor, the force on each plate
+        and its displacement since the start (``plate_displacement/<name>``, unwrapped: the slip),
         the macroscopic friction |F_x| / |F_normal| on the plate "top" when there is one (NaN while
         |F_normal| is at most ``normal_force_floor``: the ratio of two round-off forces means
         nothing), and with
@@ -129,6 +132,7 @@ class Simulation:
         e = self.engine
         out = {"step": e.step, "time": e.time, "dt": e.dt}
         out.update(e.energy())
+        out["kinetic_rate"] = kinetic_rate(self.scene.plates, e.F, e.v)
         alive = e.bonds_alive()
         out["bonds_intact"] = int(alive.sum())
         out["bonds_broken"] = int(len(alive) - alive.sum())
@@ -138,6 +142,8 @@ class Simulation:
         forces = e.plate_forces()
         for name, f in forces.items():
             out[f"plate_force/{name}"] = f
+        for name, u in e.plate_displacements().items():
+            out[f"plate_displacement/{name}"] = u
         if "top" in forces:  # shear over normal force on the top plate (shear along x)
             f = forces["top"]
             floor = normal_force_floor(self.scene)

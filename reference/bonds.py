@@ -33,11 +33,12 @@ class BondSet:
     The intact bonds are also kept as compact arrays (``live``, ``li``, ``lj``, ``lr0``, ``lrb``)
     so the per-step pass gathers nothing it does not use."""
 
-    def __init__(self, pairs: np.ndarray, r0: np.ndarray, r_break: np.ndarray, k: float):
+    def __init__(self, pairs: np.ndarray, r0: np.ndarray, r_break: np.ndarray, k: float, dim: int):
         self.i, self.j = pairs[:, 0].copy(), pairs[:, 1].copy()
         self.r0, self.r_break, self.k = r0, r_break, k
         self.alive = np.ones(len(r0), bool)
         self.broken_at = np.full(len(r0), -1, dtype=np.int64)  # step each bond broke, -1 if intact
+        self.break_x = np.full((len(r0), dim), np.nan)  # (B, d) x_i + dx / 2 at the break (not wrapped)
         self.released = 0.0  # energy held by bonds at the moment they broke
         self.breakable = bool(np.isfinite(r_break).any())
         self._set_live(np.arange(len(r0)))
@@ -65,7 +66,8 @@ class BondSet:
 
     def break_overstretched(self, r: np.ndarray, step: int, ctx=None) -> np.ndarray | None:
         """Break every intact bond whose separation r (over the live bonds) exceeds r_break; book
-        its energy as released.  Returns the mask of survivors, or None when none broke.
+        its energy as released and keep where it broke (``break_x``: x_i + (x_j - x_i) / 2 under
+        the minimum image, at the positions of the step).  Returns the mask of survivors, or None when none broke.
 
         Released energy: the bond last acted at the previous positions x_n = x - dt v_half, where
         it held U_n, and it did work W on the particles in this step's first half kick; booking
@@ -75,6 +77,9 @@ class BondSet:
         if not over.any():
             return None
         gone = self.live[over]
+        if ctx is not None:  # where: the pair's midpoint at this step's positions
+            xi = ctx.x[self.i[gone]]
+            self.break_x[gone] = xi + 0.5 * ctx.space.displacement(xi, ctx.x[self.j[gone]])
         if ctx is None or ctx.F_prev is None or ctx.dt == 0.0:
             self.released += float(np.sum(0.5 * self.k * (r[over] - self.r0[gone]) ** 2))
         else:
@@ -116,4 +121,4 @@ class BondTerm:
         f, u, r = bond_force(dx, bs.lr0, bs.k)
         scatter_pair_forces(ctx.forces[self.kind], bs.li, bs.lj, f)
         ctx.potential[self.name] = float(u.sum())
-        add_virial(ctx, dx, bs.k * (r - bs.lr0), r)
+        add_virial(ctx, bs.li, bs.lj, dx, bs.k * (r - bs.lr0), r)

@@ -57,7 +57,7 @@ class ContactTerm:
         f, u = repulsion_force(dx, r, r0, self.k)
         scatter_pair_forces(ctx.forces["conservative"], i, j, f)
         ctx.potential[self.name] = float(u.sum())
-        add_virial(ctx, dx, -self.k * (r0 - r), r)
+        add_virial(ctx, i, j, dx, -self.k * (r0 - r), r)
         normal = self.k * (r0 - r)  # normal force magnitude (repulsive > 0)
         if self.zeta > 0.0 and len(i):
             m_eff = ctx.mass[i] * ctx.mass[j] / (ctx.mass[i] + ctx.mass[j])

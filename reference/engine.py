@@ -32,7 +32,7 @@ from lattice_solid.engine import (FrictionSummary, displacement_blowup, displace
 from .body import DampingTerm, GravityTerm
 from .bonds import BondSet, BondTerm
 from .contacts import ContactTerm
-from .forces import ForceContext
+from .forces import ForceContext, add_particle_virial
 from .friction import ImplicitFriction, SpringFriction
 from .neighbours import NeighbourTable
 from .plates import PlateSet
@@ -86,7 +86,7 @@ class ReferenceEngine:
         self.space = Space.of(scene)
         self.bonds = None
         if len(scene.bonds):
-            self.bonds = BondSet(scene.bonds, scene.bond_r0(), scene.bond_r_break(), p.k_bond)
+            self.bonds = BondSet(scene.bonds, scene.bond_r0(), scene.bond_r_break(), p.k_bond, scene.dim)
         self.table = NeighbourTable(self.radius, p.alpha, self.space, scene.bonds)
         self.terms = build_terms(scene, self.bonds)
         dashpot = {"dissipative"} if p.damping_ratio() > 0 else set()  # contact and wall dashpots
@@ -164,7 +164,8 @@ class ReferenceEngine:
         dt = self._choose_dt()
         good = (self.x.copy(), self.v.copy(), self.F.copy(), self.ctx, self.time, dict(self.ledger),
                 self.bonds.snapshot() if self.bonds is not None else None,
-                self.friction.snapshot() if self.friction is not None else None)
+                self.friction.snapshot() if self.friction is not None else None,
+                self.plates.shift.copy() if self.plates is not None else None)
         self._kick(0.5 * dt)
         dx = dt * self.v
         move = np.einsum("ij,ij->i", dx, dx)
@@ -173,6 +174,8 @@ class ReferenceEngine:
             self._fail(good, displacement_blowup(self.step + 1, worst, math.sqrt(move[worst]), self.skin))
         self.x += dx
         self.table.disp += dx
+        if self.plates is not None:
+            self.plates.drifted(dx)
         self.space.wrap_positions(self.x)
         self.step += 1
         self.time += dt
@@ -191,7 +194,9 @@ class ReferenceEngine:
         """Put the last good state back (bonds broken and heat made in the failed step are undone
         too) and raise ``error``, the step's BlowUpError."""
         step = error.step
-        self.x, self.v, self.F, self.ctx, self.time, self.ledger, bonds, friction = good
+        self.x, self.v, self.F, self.ctx, self.time, self.ledger, bonds, friction, shift = good
+        if shift is not None:
+            self.plates.shift = shift
         if bonds is not None:
             self.bonds.restore(bonds, step)
         if friction is not None:
@@ -206,7 +211,8 @@ class ReferenceEngine:
         (``lattice_solid.checkpoint``): the clock (step, time, dt, dt_used), x, v, F, the ledger and
         energy_at_start, the last evaluation's forces by kind, potentials and contacts (the next
         first kick books the ledger from them), the neighbour table with its displacements since
-        the build, the bonds, and the friction law's history, heat and counters."""
+        the build, the bonds (where each broke too), the plates' displacements, and the friction
+        law's history, heat and counters."""
         s = {"step": self.step, "time": self.time, "dt": self.dt, "dt_used": np.array(self.dt_used, float),
              "failed": self.failed, "energy_at_start": self.energy_at_start,
              "x": self.x.copy(), "v": self.v.copy(), "F": self.F.copy()}
@@ -222,7 +228,9 @@ class ReferenceEngine:
         if self.bonds is not None:
             b = self.bonds
             s.update({"bonds/alive": b.alive.copy(), "bonds/broken_at": b.broken_at.copy(), "bonds/live": b.live.copy(),
-                      "bonds/released": b.released})
+                      "bonds/released": b.released, "bonds/break_x": b.break_x.copy()})
+        if self.plates is not None:
+            s["plates/shift"] = self.plates.shift.copy()
         if self.friction is not None:
             s.update({f"friction/{k}": val for k, val in self.friction.checkpoint().items()})
         return s
@@ -251,6 +259,9 @@ class ReferenceEngine:
             b.alive, b.broken_at = np.array(bs["alive"], bool), np.array(bs["broken_at"], np.int64)
             b._set_live(np.array(bs["live"], np.int64))
             b.released = float(bs["released"])
+            b.break_x = np.array(bs["break_x"], float)
+        if self.plates is not None:
+            self.plates.shift = np.array(state["plates/shift"], float)
         if self.friction is not None:
             self.friction.restore_checkpoint(subtree(state, "friction"))
 
@@ -265,12 +276,13 @@ class ReferenceEngine:
                       self.friction.heat if self.friction is not None else 0.0, self.ledger["gravity_work"],
                       self.ledger["plate_work"], self.energy_at_start)
 
-    def stress(self) -> np.ndarray:
-        """Pair (virial) stress tensor -sum_pairs (x_j - x_i) (x) f_j / V, tension > 0 (d, d): the
-        normal forces of bonds and contacts and the tangential friction forces of particle pairs
-        (walls and plates' drives are external).  V is the box volume along periodic axes and the
-        particles' bounding extent along open axes."""
+    def _virial(self, per_particle: bool) -> ForceContext:
+        """The pair virial -sum_pairs (x_j - x_i) (x) f_j of the current state in ctx.virial, and
+        with ``per_particle`` each pair's term half to each of its particles in
+        ctx.particle_virial (N, d, d)."""
         ctx = self._context(virial=True)
+        if per_particle:
+            ctx.particle_virial = np.zeros((len(self.x),) + ctx.virial.shape)
         for term in self.terms:
             if term.kind == "conservative":
                 term(ctx)
@@ -279,8 +291,40 @@ class ReferenceEngine:
             pair = last["a"] >= 0
             a, b = last["a"][pair], last["b"][pair]
             dx = self.space.displacement(self.x[a], self.x[b])
-            ctx.virial -= np.einsum("pa,pb->ab", dx, last["force"][pair])
-        return pair_stress(ctx.virial, self.space, self.x, self.radius)
+            w = -np.einsum("pa,pb->pab", dx, last["force"][pair])
+            ctx.virial += w.sum(axis=0)
+            if per_particle:
+                add_particle_virial(ctx.particle_virial, a, b, w)
+        return ctx
+
+    def stress(self) -> np.ndarray:
+        """Pair (virial) stress tensor -sum_pairs (x_j - x_i) (x) f_j / V, tension > 0 (d, d): the
+        normal forces of bonds and contacts and the tangential friction forces of particle pairs
+        (walls and plates' drives are external).  V is the box volume along periodic axes and the
+        particles' bounding extent along open axes."""
+        return pair_stress(self._virial(False).virial, self.space, self.x, self.radius)
+
+    def particle_virial(self) -> np.ndarray:
+        """Per-particle virial W_i = -(1/2) sum_{pairs p of i} (x_j - x_i) (x) f_j (N, d, d), in
+        units of energy (k r0^2): each pair's term of the pair stress's virial split evenly
+        between its two particles, so sum_i W_i = stress() V.  W_i / V_i is particle i's stress."""
+        return self._virial(True).particle_virial
+
+    def plate_displacements(self) -> dict:
+        """Each plate's displacement since the start (d,), unwrapped (``PlateSet.drifted``), by name."""
+        if self.plates is None:
+            return {}
+        return {name: self.plates.shift[k].copy() for k, name in enumerate(self.plates.names)}
+
+    def bond_break_positions(self) -> np.ndarray:
+        """(B, d): the midpoint of each broken bond's pair at its break step (wrapped into the box
+        along periodic axes), NaN while intact."""
+        if self.bonds is None:
+            return np.zeros((0, self.x.shape[1]))
+        where = self.bonds.break_x.copy()
+        where[self.bonds.alive] = np.nan
+        self.space.wrap_positions(where)
+        return where
 
     def plate_forces(self) -> dict:
         return plate_forces(self.scene.plates, self.F)

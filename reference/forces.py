@@ -38,6 +38,7 @@ class ForceContext:
     forces: dict = field(default_factory=dict)     # kind -> (N, d) accumulator
     potential: dict = field(default_factory=dict)  # term name -> potential energy
     virial: np.ndarray | None = None               # (d, d) sum over pairs of r_ij (x) f_ij (tension > 0)
+    particle_virial: np.ndarray | None = None      # (N, d, d) each pair's term of virial half to each particle
     # written by the contact and wall terms for the friction term, which runs after them:
     contacts: tuple | None = None  # touching pairs (i, j, dx, r, r0, normal force), contacts.ContactTerm
     wall_contacts: list = field(default_factory=list)  # per wall (particles, normal, normal force), walls.WallTerm
@@ -52,8 +53,19 @@ def scatter_pair_forces(F: np.ndarray, i: np.ndarray, j: np.ndarray, f: np.ndarr
         F[:, a] += np.bincount(i, weights=f[:, a], minlength=n) - np.bincount(j, weights=f[:, a], minlength=n)
 
 
-def add_virial(ctx: ForceContext, dx: np.ndarray, tension: np.ndarray, r: np.ndarray) -> None:
-    """Accumulate sum r_ij n (x) n * tension (tension > 0 when the pair pulls together)."""
+def add_virial(ctx: ForceContext, i: np.ndarray, j: np.ndarray, dx: np.ndarray, tension: np.ndarray,
+               r: np.ndarray) -> None:
+    """Accumulate sum r_ij n (x) n * tension (tension > 0 when the pair pulls together) for pairs
+    (i, j), dx = x_j - x_i; and into ``particle_virial``, when asked for, half of each pair's term
+    to each of its particles."""
     if ctx.virial is not None and len(r):
         w = tension / np.where(r > 0, r, 1.0)
         ctx.virial += np.einsum("p,pa,pb->ab", w, dx, dx)
+        if ctx.particle_virial is not None:
+            add_particle_virial(ctx.particle_virial, i, j, np.einsum("p,pa,pb->pab", w, dx, dx))
+
+
+def add_particle_virial(W: np.ndarray, i: np.ndarray, j: np.ndarray, w: np.ndarray) -> None:
+    """W[i] += w / 2, W[j] += w / 2 for pair terms w (P, d, d)."""
+    np.add.at(W, i, 0.5 * w)
+    np.add.at(W, j, 0.5 * w)

@@ -21,6 +21,7 @@ class PlateSet:
         self.velocity_axes = [np.array([m == "velocity" for m in p.drive]) for p in plates]
         self.value = [np.asarray(p.value, float) for p in plates]
         self.total_mass = [float(mass[idx].sum()) for idx in self.index]
+        self.shift = np.zeros((len(plates), len(plates[0].value)))  # displacement since the start (the slip)
         self.mask = np.zeros(len(mass), bool)
         for idx in self.index:
             self.mask[idx] = True
@@ -33,6 +34,12 @@ class PlateSet:
                     v_new[idx, a] = val[a]
                 else:
                     v_new[idx, a] = v_old[idx[0], a] + half_dt * (F[idx, a].sum() + val[a]) / M
+
+    def drifted(self, dx: np.ndarray) -> None:
+        """Book a drift dx (N, d) = dt v: each plate moves rigidly by its first particle's dx, so
+        ``shift`` is the sum of dt V over the drifts, unwrapped across periodic axes."""
+        for k, idx in enumerate(self.index):
+            self.shift[k] += dx[idx[0]]
 
     def inverse_mass(self, inv_m: np.ndarray) -> np.ndarray:
         """Per-DOF inverse masses (N, d) as the friction solve sees them: 0 along velocity-driven

@@ -73,9 +73,13 @@ def test_answers_have_the_declared_types(engines, backend, scene):
     assert e.step == STEPS and e.time == pytest.approx(STEPS * 0.05) and e.dt_used[0] <= e.dt <= e.dt_used[1]
     assert list(e.energy()) == list(LEDGER)
     assert e.stress().shape == (d, d)
-    assert set(e.plate_forces()) == {"bottom", "top"}
+    assert set(e.plate_forces()) == set(e.plate_displacements()) == {"bottom", "top"}
+    assert all(u.shape == (d,) for u in e.plate_displacements().values())
+    assert e.particle_virial().shape == (n, d, d)
     nb = len(e.scene.bonds)
     assert e.bonds_alive().shape == e.bonds_broken_at().shape == (nb,)
+    assert e.bond_break_positions().shape == (nb, d)
+    assert np.array_equal(np.isnan(e.bond_break_positions()).all(axis=1), e.bonds_alive())
     assert e.particle_heat().shape == (n,)
     assert e.neighbour_build_steps()[0] == 0 and len(e.neighbour_build_steps()) == e.neighbour_builds()
     fr = e.friction_summary()
@@ -104,6 +108,9 @@ def test_backends_answer_alike(engines, scene):
     np.testing.assert_allclose(nat.particle_heat(), ref.particle_heat(), rtol=1e-8, atol=1e-14)
     for k, v in ref.plate_forces().items():
         np.testing.assert_allclose(nat.plate_forces()[k], v, rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(nat.plate_displacements()[k], ref.plate_displacements()[k], rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(nat.particle_virial(), ref.particle_virial(), rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(nat.bond_break_positions(), ref.bond_break_positions(), rtol=0, atol=1e-9)
     fr, fn = ref.friction_summary(), nat.friction_summary()
     if fr is not None:
         counts = ("law", "pair_contacts", "pair_sliding", "wall_contacts", "wall_sliding", "solves")

@@ -74,10 +74,11 @@ enum {
   LSM_ST_WALL_FORCE, LSM_ST_WALL_SLIP, /* D (n, walls, d): friction history per particle-wall contact */
   LSM_ST_WALL_FLAGS,     /* I (n, walls, 2): sliding, stopping */
   LSM_ST_BONDS,          /* I (B, 2): alive, broken_at */
-  LSM_ST_PLATE_VELOCITY, /* D (plates, 3): rigid velocity */
+  LSM_ST_PLATE_VELOCITY, /* D (2, plates, 3): rigid velocity, then the displacement since the start */
   LSM_ST_BUILD_STEPS,    /* I (builds): the steps of the table builds */
   LSM_ST_REALS,          /* D (LSM_SR_COUNT) */
   LSM_ST_COUNTERS,       /* I (LSM_SC_COUNT) */
+  LSM_ST_BOND_BREAK_X,   /* D (B, d): where each broken bond broke (lsm_bond_break_x) */
   LSM_ST_COUNT
 };
 enum { LSM_SR_TIME, LSM_SR_DT, LSM_SR_DT_LO, LSM_SR_DT_HI, LSM_SR_MAX_SPEED2, LSM_SR_E_BOND, LSM_SR_E_CONTACT,
@@ -114,6 +115,12 @@ int lsm_bonds(lsm *s, uint8_t *alive, int64_t *broken_at);
 int64_t lsm_build_steps(lsm *s, int64_t *out, int64_t cap);
 double lsm_kinetic(lsm *s);
 int lsm_virial(lsm *s, double *out);
+/* the per-particle virial (n, d, d), user order: each pair's term of lsm_virial half to each particle */
+int lsm_particle_virial(lsm *s, double *out);
+/* each plate's displacement since the start (plates, d): the sum of dt V over the drifts, unwrapped */
+int lsm_plate_shift(lsm *s, double *out);
+/* (B, d): x_i + (x_j - x_i) / 2 (minimum image, not wrapped) at each bond's break, 0 while intact */
+int lsm_bond_break_x(lsm *s, double *out);
 int lsm_timers(lsm *s, double *out);
 /* test hook: 0 when the lists kept up to date after bond breaks equal lists made from scratch */
 int lsm_check_lists(lsm *s);

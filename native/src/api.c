@@ -307,8 +307,9 @@ void lsm_free(lsm *s) {
   struct lsm_plates *pl = &s->plates;
   free(pl->offset), free(pl->member), free(pl->member_user), free(pl->velocity_driven), free(pl->drive);
   free(pl->mass), free(pl->velocity), free(pl->velocity_saved), free(pl->velocity_kick);
+  free(pl->shift), free(pl->shift_saved);
   struct lsm_bond_set *bo = &s->bonds;
-  free(bo->user_i), free(bo->user_j), free(bo->r0), free(bo->r_break), free(bo->alive), free(bo->broken_at);
+  free(bo->user_i), free(bo->user_j), free(bo->r0), free(bo->r_break), free(bo->alive), free(bo->broken_at), free(bo->break_x);
   struct lsm_bond_slots *sl = &s->slots;
   free(sl->i), free(sl->j), free(sl->id), free(sl->r0), free(sl->r_break), free(sl->force), free(sl->overstretched);
   free(sl->spare_i), free(sl->spare_j), free(sl->spare_id), free(sl->spare_r0), free(sl->spare_r_break);
@@ -359,7 +360,7 @@ int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, co
   s->bonds.count = (int)nb;
   s->has.bonds = nb > 0;
   ALLOC(s->bonds.user_i, nb); ALLOC(s->bonds.user_j, nb); ALLOC(s->bonds.r0, nb); ALLOC(s->bonds.r_break, nb);
-  ALLOC(s->bonds.alive, nb); ALLOC(s->bonds.broken_at, nb);
+  ALLOC(s->bonds.alive, nb); ALLOC(s->bonds.broken_at, nb); ALLOC(s->bonds.break_x, nb * s->dim);
   ALLOC(s->slots.i, nb);
   ALLOC(s->slots.j, nb);
   ALLOC(s->slots.id, nb);
@@ -437,6 +438,7 @@ int lsm_set_plates(lsm *s, int64_t np, const int64_t *off, const int64_t *mem, c
   ALLOC(s->plates.offset, np + 1); ALLOC(s->plates.member, total); ALLOC(s->plates.member_user, total);
   ALLOC(s->plates.velocity_driven, np * 3); ALLOC(s->plates.drive, np * 3); ALLOC(s->plates.mass, np);
   ALLOC(s->plates.velocity, np * 3); ALLOC(s->plates.velocity_saved, np * 3); ALLOC(s->plates.velocity_kick, np * 3);
+  ALLOC(s->plates.shift, np * 3); ALLOC(s->plates.shift_saved, np * 3);
   for (int i = 0; i < n; i++) s->particles.plate[i] = -1;
   for (int64_t p = 0; p <= np; p++) s->plates.offset[p] = (int32_t)off[p];
   for (int64_t p = 0; p < np; p++) {
@@ -598,6 +600,24 @@ int lsm_virial(lsm *s, double *out) {
   return s->dim == 2 ? lsm_virial_d2(s, out) : lsm_virial_d3(s, out);
 }
 
+int lsm_particle_virial(lsm *s, double *out) {
+  if (!s || !s->initialised || !out) return lsm_fail(-1, "not initialised");
+  return s->dim == 2 ? lsm_particle_virial_d2(s, out) : lsm_particle_virial_d3(s, out);
+}
+
+int lsm_plate_shift(lsm *s, double *out) {
+  if (!s || !out) return lsm_fail(-1, "null argument");
+  for (int p = 0; p < s->plates.count; p++)
+    for (int a = 0; a < s->dim; a++) out[p * s->dim + a] = s->plates.shift[p * 3 + a];
+  return 0;
+}
+
+int lsm_bond_break_x(lsm *s, double *out) {
+  if (!s || !out) return lsm_fail(-1, "null argument");
+  if (s->bonds.count) memcpy(out, s->bonds.break_x, sizeof(double) * (size_t)s->dim * (size_t)s->bonds.count);
+  return 0;
+}
+
 /* test hook: the lists kept up to date after bond breaks against lists made from scratch
  * (neighbours.c lsm_check_lists: 0 the same, else a bit mask of what differs) */
 int lsm_check_lists(lsm *s) {
@@ -658,7 +678,8 @@ int64_t lsm_state_size(lsm *s, int part) {
     case LSM_ST_WALL_SLIP: return im ? n * nw * d : 0;
     case LSM_ST_WALL_FLAGS: return fr ? n * nw * 2 : 0;
     case LSM_ST_BONDS: return 2 * (int64_t)s->bonds.count;
-    case LSM_ST_PLATE_VELOCITY: return 3 * (int64_t)s->plates.count;
+    case LSM_ST_PLATE_VELOCITY: return 6 * (int64_t)s->plates.count;
+    case LSM_ST_BOND_BREAK_X: return d * (int64_t)s->bonds.count;
     case LSM_ST_BUILD_STEPS: return s->builds.count;
     case LSM_ST_REALS: return LSM_SR_COUNT;
     case LSM_ST_COUNTERS: return LSM_SC_COUNT;
@@ -736,7 +757,11 @@ int lsm_state_get(lsm *s, int part, void *out) {
     case LSM_ST_BONDS:
       for (int b = 0; b < s->bonds.count; b++) I[2 * b] = s->bonds.alive[b], I[2 * b + 1] = s->bonds.broken_at[b];
       break;
-    case LSM_ST_PLATE_VELOCITY: memcpy(D, s->plates.velocity, sizeof(double) * 3 * (size_t)s->plates.count); break;
+    case LSM_ST_PLATE_VELOCITY:
+      memcpy(D, s->plates.velocity, sizeof(double) * 3 * (size_t)s->plates.count);
+      memcpy(D + 3 * s->plates.count, s->plates.shift, sizeof(double) * 3 * (size_t)s->plates.count);
+      break;
+    case LSM_ST_BOND_BREAK_X: memcpy(D, s->bonds.break_x, sizeof(double) * (size_t)size); break;
     case LSM_ST_BUILD_STEPS: memcpy(I, s->builds.steps, sizeof(int64_t) * (size_t)s->builds.count); break;
     case LSM_ST_REALS: {
       const double r[LSM_SR_COUNT] = {s->clock.time, s->clock.dt, s->clock.dt_lo, s->clock.dt_hi,
@@ -832,7 +857,12 @@ int lsm_state_import(lsm *s, const int64_t *sizes, const void **data) {
         if (s->has.implicit_friction) wh->stopping[e] = (uint8_t)I[2 * r + 1];
       }
   }
-  if (s->plates.count) memcpy(s->plates.velocity, data[LSM_ST_PLATE_VELOCITY], sizeof(double) * 3 * (size_t)s->plates.count);
+  if (s->plates.count) {
+    memcpy(s->plates.velocity, data[LSM_ST_PLATE_VELOCITY], sizeof(double) * 3 * (size_t)s->plates.count);
+    memcpy(s->plates.shift, (const double *)data[LSM_ST_PLATE_VELOCITY] + 3 * s->plates.count,
+           sizeof(double) * 3 * (size_t)s->plates.count);
+  }
+  if (s->bonds.count) memcpy(s->bonds.break_x, data[LSM_ST_BOND_BREAK_X], sizeof(double) * (size_t)d * (size_t)s->bonds.count);
   const int64_t nb = sizes[LSM_ST_BUILD_STEPS];
   if (nb > s->builds.cap) {
     int64_t *steps = realloc(s->builds.steps, sizeof(int64_t) * (size_t)nb);

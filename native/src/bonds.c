@@ -376,7 +376,8 @@ static void freed_pair(lsm *s, int64_t q) {
   }
 }
 
-/* Break the bonds marked overstretched: each is booked as released and retired (alive, broken_at),
+/* Break the bonds marked overstretched: each is booked as released and retired (alive, broken_at,
+ * break_x: the midpoint of its pair in buffer t),
  * the table pair it frees noted for the candidates; the slots are not renumbered (the caller
  * compacts them, lsm_compact_bonds).  Returns the number broken. */
 int lsm_break_marked(lsm *s, int t, int with_prev) {
@@ -389,6 +390,11 @@ int lsm_break_marked(lsm *s, int t, int with_prev) {
       rel += released_energy(s, (int)q, t, s->clock.dt, with_prev);
       s->bonds.alive[s->slots.id[q]] = 0;
       s->bonds.broken_at[s->slots.id[q]] = s->clock.step;
+      double dx[DIM], *where = s->bonds.break_x + (int64_t)s->slots.id[q] * DIM; /* the pair's midpoint */
+      const int i = s->slots.i[q], j = s->slots.j[q];
+      for (int k = 0; k < DIM; k++) dx[k] = s->particles.x[t][k][j] - s->particles.x[t][k][i];
+      min_image(s, dx);
+      for (int k = 0; k < DIM; k++) where[k] = s->particles.x[t][k][i] + 0.5 * dx[k];
       freed_pair(s, q);
       m++;
     }

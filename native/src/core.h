@@ -144,6 +144,8 @@ struct lsm_plates {
   double *velocity;            /* (count * 3) rigid velocity */
   double *velocity_saved;      /* (count * 3) at the start of the step (a failed step puts it back) */
   double *velocity_kick;       /* (count * 3) the velocity the kick under way gives the members */
+  double *shift, *shift_saved; /* (count * 3) the displacement since the start, sum of dt V of each drift
+                                  (the slip; unwrapped), and at the start of the step */
 };
 
 /* The bonds as given, by user bond id, and their fate. */
@@ -153,6 +155,8 @@ struct lsm_bond_set {
   double *r0, *r_break;        /* equilibrium length, breaking length (may be inf) */
   uint8_t *alive;
   int64_t *broken_at;          /* the step a bond broke at, -1 while intact */
+  double *break_x;             /* (count * dim) x_i + dx / 2 at the break (dx = x_j - x_i, minimum image;
+                                  not wrapped into the box), 0 while intact */
   int uniform;                 /* every bond has r0 = uniform_r0 and r_break = uniform_r_break */
   double uniform_r0, uniform_r_break;
   int apart;                   /* every bond's r_break >= R_i + R_j (a breaking bond's particles do not touch) */
@@ -396,6 +400,8 @@ double lsm_kinetic_d2(lsm *s);
 double lsm_kinetic_d3(lsm *s);
 int lsm_virial_d2(lsm *s, double *out);
 int lsm_virial_d3(lsm *s, double *out);
+int lsm_particle_virial_d2(lsm *s, double *out);
+int lsm_particle_virial_d3(lsm *s, double *out);
 int lsm_check_lists_d2(lsm *s);
 int lsm_import_order_d2(lsm *s, const int64_t *order, int64_t P, const int64_t *pi, const int64_t *pj);
 int lsm_import_order_d3(lsm *s, const int64_t *order, int64_t P, const int64_t *pi, const int64_t *pj);

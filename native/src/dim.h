@@ -59,6 +59,7 @@
 #define lsm_plate_targets lsm_plate_targets_d2
 #define lsm_rebuild_bonds lsm_rebuild_bonds_d2
 #define lsm_virial lsm_virial_d2
+#define lsm_particle_virial lsm_particle_virial_d2
 #define lsm_vmax2 lsm_vmax2_d2
 #elif LSM_DIM == 3
 #define lsm_adaptive_dt lsm_adaptive_dt_d3
@@ -104,6 +105,7 @@
 #define lsm_plate_targets lsm_plate_targets_d3
 #define lsm_rebuild_bonds lsm_rebuild_bonds_d3
 #define lsm_virial lsm_virial_d3
+#define lsm_particle_virial lsm_particle_virial_d3
 #define lsm_vmax2 lsm_vmax2_d3
 #else
 #error "LSM_DIM must be 2 or 3"
@@ -137,6 +139,7 @@ int lsm_gather(lsm *s, int t, double dt, int fuse, int drift_to);
 int lsm_forces(lsm *s, int t, double dt, int with_prev, int fuse, int drift_to);
 double lsm_kinetic(lsm *s);
 int lsm_virial(lsm *s, double *out);
+int lsm_particle_virial(lsm *s, double *out);
 double lsm_vmax2(lsm *s, int t);
 /* step.c: the step loop */
 int lsm_advance(lsm *s, int64_t nsteps, int64_t *info, double *value);

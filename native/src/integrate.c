@@ -908,41 +908,51 @@ double lsm_kinetic(lsm *s) {
   return 0.5 * e;
 }
 
-/* The pair stress's virial (reference engine.stress, add_virial) of items [q0, q1) of one kind
- * into vir (row-major DIM x DIM): kind 0 live bonds and 1 compressed candidate pairs, (tension /
- * r) dx dx^T; kind 2 the friction forces of touching candidate pairs, dx (x) f. */
-static void virial_items(const lsm *s, int kind, int64_t q0, int64_t q1, double *vir) {
+/* One item's term of the pair stress's virial (reference engine.stress, add_virial) into w
+ * (row-major DIM x DIM) and its internal particles i, j; returns 0 when it has none: kind 0 live
+ * bonds and 1 compressed candidate pairs, (tension / r) dx dx^T; kind 2 the friction forces of
+ * touching candidate pairs, dx (x) f. */
+static int virial_item(const lsm *s, int kind, int64_t q, int *pi, int *pj, double *w) {
   const int c = s->particles.current;
+  int i, j;
+  int32_t p = -1;
+  if (kind == 0) {
+    i = s->slots.i[q], j = s->slots.j[q];
+  } else {
+    if (kind == 2 && !s->cand.touching[q]) return 0;
+    p = s->cand.pair[q], i = s->table.i[p], j = s->table.j[p];
+  }
+  *pi = i, *pj = j;
+  double dx[DIM];
+  for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[c][a][j] - s->particles.x[c][a][i];
+  min_image(s, dx);
+  if (kind == 2) { /* tangential friction of pairs (reference engine.stress): -sum (x_b - x_a) (x) f_b,
+                    * = + dx (x) ffr with dx = x_j - x_i and ffr the force on the internal first particle */
+    for (int a = 0; a < DIM; a++)
+      for (int b = 0; b < DIM; b++) w[a * DIM + b] = dx[a] * s->cand.record[q * s->cand.record_size + s->cand.record_friction + b];
+    return 1;
+  }
+  const double r = sqrt(dot(dx, dx));
+  double t;
+  if (kind == 0) {
+    t = s->params.k_bond * (r - s->slots.r0[q]) / (r > 0 ? r : 1.0);
+  } else {
+    const double r0 = s->table.r0[p];
+    if (!(r < r0)) return 0;
+    t = -s->params.k_contact * (r0 - r) / (r > 0 ? r : 1.0);
+  }
+  for (int a = 0; a < DIM; a++)
+    for (int b = 0; b < DIM; b++) w[a * DIM + b] = t * dx[a] * dx[b];
+  return 1;
+}
+
+/* the virial of items [q0, q1) of one kind added into vir */
+static void virial_items(const lsm *s, int kind, int64_t q0, int64_t q1, double *vir) {
   for (int64_t q = q0; q < q1; q++) {
     int i, j;
-    int32_t p = -1;
-    if (kind == 0) {
-      i = s->slots.i[q], j = s->slots.j[q];
-    } else {
-      if (kind == 2 && !s->cand.touching[q]) continue;
-      p = s->cand.pair[q], i = s->table.i[p], j = s->table.j[p];
-    }
-    double dx[DIM];
-    for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[c][a][j] - s->particles.x[c][a][i];
-    min_image(s, dx);
-    if (kind == 2) { /* tangential friction of pairs (reference engine.stress): -sum (x_b - x_a) (x) f_b,
-                      * = + dx (x) ffr with dx = x_j - x_i and ffr the force on the internal first particle */
-      for (int a = 0; a < DIM; a++)
-        for (int b = 0; b < DIM; b++)
-          vir[a * DIM + b] += dx[a] * s->cand.record[q * s->cand.record_size + s->cand.record_friction + b];
-      continue;
-    }
-    const double r = sqrt(dot(dx, dx));
-    double w;
-    if (kind == 0) {
-      w = s->params.k_bond * (r - s->slots.r0[q]) / (r > 0 ? r : 1.0);
-    } else {
-      const double r0 = s->table.r0[p];
-      if (!(r < r0)) continue;
-      w = -s->params.k_contact * (r0 - r) / (r > 0 ? r : 1.0);
-    }
-    for (int a = 0; a < DIM; a++)
-      for (int b = 0; b < DIM; b++) vir[a * DIM + b] += w * dx[a] * dx[b];
+    double w[DIM * DIM];
+    if (virial_item(s, kind, q, &i, &j, w))
+      for (int k = 0; k < DIM * DIM; k++) vir[k] += w[k];
   }
 }
 
@@ -964,5 +974,28 @@ int lsm_virial(lsm *s, double *out) {
   }
   for (int64_t blk = 0; blk < nblk; blk++)
     for (int k = 0; k < DIM * DIM; k++) out[k] += part[blk * LSM_NPART + k];
+  return 0;
+}
+
+/* The per-particle virial (reference engine.particle_virial): each item's term w (virial_item)
+ * half to each of its two particles, W_i = sum_items w / 2, into out (n, DIM, DIM) in the user's
+ * order; sum_i W_i is lsm_virial's sum.  Items in their fixed order on one thread (an output
+ * read, not a step): the same bits for any thread count. */
+int lsm_particle_virial(lsm *s, double *out) {
+  const int n = s->n;
+  memset(out, 0, sizeof(double) * (size_t)n * DIM * DIM);
+  const int64_t count[3] = {s->slots.count, s->cand.count, s->has.friction ? s->cand.count : 0};
+  for (int kind = 0; kind < 3; kind++)
+    for (int64_t q = 0; q < count[kind]; q++) {
+      int i, j;
+      double w[DIM * DIM];
+      if (!virial_item(s, kind, q, &i, &j, w)) continue;
+      double *wi = out + (int64_t)s->particles.user_index[i] * DIM * DIM;
+      double *wj = out + (int64_t)s->particles.user_index[j] * DIM * DIM;
+      for (int k = 0; k < DIM * DIM; k++) {
+        wi[k] += 0.5 * w[k];
+        wj[k] += 0.5 * w[k];
+      }
+    }
   return 0;
 }

@@ -54,7 +54,10 @@ static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
   k->contacts = s->counts.contacts;
   k->counts[0] = s->counts.sliding, k->counts[1] = s->counts.wall_sliding, k->counts[2] = s->counts.wall_contacts,
   k->counts[3] = s->solver_stats.pair_contacts;
-  if (s->has.plates) memcpy(s->plates.velocity_saved, s->plates.velocity, sizeof(double) * 3 * (size_t)s->plates.count);
+  if (s->has.plates) {
+    memcpy(s->plates.velocity_saved, s->plates.velocity, sizeof(double) * 3 * (size_t)s->plates.count);
+    memcpy(s->plates.shift_saved, s->plates.shift, sizeof(double) * 3 * (size_t)s->plates.count);
+  }
   const double ti0 = omp_get_wtime();
   int bad;
   if (s->pending_drift.done) { /* the last step's gather did this kick and drift already (into buffer t) */
@@ -89,7 +92,10 @@ static int step_begin(lsm *s, step_ctx *k, int64_t *info, double *value) {
     s->near.valid = 0; /* (the state is put back: the near list would have to cover it) */
     return 1;
   }
-  if (s->has.plates) memcpy(s->plates.velocity, s->plates.velocity_kick, sizeof(double) * 3 * (size_t)s->plates.count);
+  if (s->has.plates) { /* (the members drifted by dt velocity_kick: kick_axis) */
+    memcpy(s->plates.velocity, s->plates.velocity_kick, sizeof(double) * 3 * (size_t)s->plates.count);
+    for (int k = 0; k < 3 * s->plates.count; k++) s->plates.shift[k] += dt * s->plates.velocity_kick[k];
+  }
   s->clock.step += 1;
   s->clock.time += dt;
   if (dt < s->clock.dt_lo) s->clock.dt_lo = dt;
@@ -144,8 +150,10 @@ static int step_end(lsm *s, step_ctx *k, int fuse, int drift_to, int bad, int64_
      * back, so the engine refuses to go on (s->failed) */
     s->ledger.heat = k->heat;
     if (unbroke) { lsm_rebuild_bonds(s); s->cand.stale = 1; }
-    if (s->has.plates)
+    if (s->has.plates) {
       memcpy(s->plates.velocity, s->plates.velocity_saved, sizeof(double) * 3 * (size_t)s->plates.count);
+      memcpy(s->plates.shift, s->plates.shift_saved, sizeof(double) * 3 * (size_t)s->plates.count);
+    }
     s->failed = 1;
     s->near.valid = 0; /* (the state is put back: the near list would have to cover it) */
     return 1;
