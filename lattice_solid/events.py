@@ -28,6 +28,12 @@ mean particle diameter); the slip is the change, over the event, of the mean x o
 block's fault particles minus that of the lower block's, positions unwrapped across periodic
 axes frame by frame.  It needs the positions (``--fields position``, the default) and bonds.
 
+The run's energy budget and heat flow (``lattice_solid.budget``): the fractions of the work done
+on the model that went into heat, broken bonds, radiated kinetic energy and stored elastic
+energy over the whole file, and the heat produced per unit fault length (area in 3D) and time
+against the slip rate between frames, with the heat stress q / v; the slip is the mean fault
+slip, or without positions the displacement of the plate along x (``plate_displacement``).
+
 Gutenberg-Richter: b = log10(e) / (mean(M) - Mc) over the events with M >= Mc (Aki 1965, the
 maximum-likelihood estimator for continuous magnitudes), its standard error b / sqrt(n); Mc,
 the completeness magnitude, defaults to the smallest magnitude; at least ``B_MIN_EVENTS``
@@ -41,6 +47,8 @@ import math
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
+
+from .budget import heat_flow, partition
 
 SIGMAS = 5.0
 MIN_DROP = 0.0
@@ -202,7 +210,15 @@ def detect(data, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = M
             float(heat[b] - heat[a]), float(work[b] - work[a]), float(np.max(kin[a:b + 1]) - kin[a]),
             int(broken[b] - broken[a]) if np.isfinite(broken[b] - broken[a]) else 0, moment,
             float(2.0 / 3.0 * math.log10(moment)) if moment > 0 else float("nan"), complete))
-    return {"rule": rule, "events": events}
+    if slip_series is not None:
+        slip_of = "fault"
+    elif f"plate_displacement/{plate}" in obs:
+        slip_series, slip_of = np.asarray(obs[f"plate_displacement/{plate}"].value, float)[:, 0], f"plate {plate}"
+    else:
+        slip_series, slip_of = np.full(len(s), np.nan), "none"
+    flow = heat_flow(time, ledger("heat"), slip_series, area)
+    flow["slip_of"] = slip_of
+    return {"rule": rule, "events": events, "budget": partition(obs) if "total" in obs else None, "heat_flow": flow}
 
 
 def catalogue(path, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = MIN_DROP,
@@ -225,7 +241,9 @@ def write(out: dict, path) -> None:
     """The catalogue as CSV (the events, one row each) or JSON (rule, events, b_value), by suffix."""
     path = str(path)
     if path.endswith(".json"):
-        doc = {"rule": out["rule"], "b_value": out["b_value"], "events": [asdict(e) for e in out["events"]]}
+        flow = {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in out["heat_flow"].items()}
+        doc = {"rule": out["rule"], "b_value": out["b_value"], "budget": out["budget"], "heat_flow": flow,
+               "events": [asdict(e) for e in out["events"]]}
         with open(path, "w") as f:
             json.dump(doc, f, indent=1, allow_nan=True)
             f.write("\n")
@@ -248,6 +266,16 @@ def summary(out: dict) -> list[str]:
         slips = [e.slip for e in ev if np.isfinite(e.slip)]
         if slips:
             lines.append(f"fault slip       {min(slips):.3g} .. {max(slips):.3g}")
+    bud = out.get("budget")
+    if bud is not None and bud["fractions"] is not None:
+        f = bud["fractions"]
+        lines.append(f"work done        {bud['work']:.4g}: heat {f['heat']:.1%}, broken bonds {f['bonds']:.1%}, "
+                     f"radiated {f['radiated']:.1%}, stored {f['stored']:.1%} (residual {f['residual']:.1e})")
+    flow = out.get("heat_flow")
+    if flow is not None and np.isfinite(flow["heat_stress"]):
+        lines.append(f"heat flow        {np.mean(flow['heat_flow']):.3g} per unit fault size and time at mean slip "
+                     f"rate {np.mean(flow['slip_rate']):.3g} ({flow['slip_of']} slip); heat stress q/v "
+                     f"{flow['heat_stress']:.3g}")
     b = out["b_value"]
     lines.append(f"b-value          {b['b']:.3g} +- {b['error']:.2g} (n = {b['n']}, Mc = {b['mc']:.3g})"
                  if b["b"] is not None else f"b-value          none: {b['note']}")
