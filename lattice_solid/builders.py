@@ -49,7 +49,7 @@ def _finish(dim, x, radius, mass, lengths, periodic, params, plate_rows, fault, 
         profile = _fault_profile(spec, float(lengths[0]), 2.0 * float(radius), bool(periodic[0]))
         mid = 0.5 * (x[:, up].min() + x[:, up].max())
         _check_fault_inside(x[:, up], mid, profile, plate_rows, spec)
-        scene = cut_profile(scene, profile, mid)
+        scene = cut_profile(scene, profile, mid, spec.get("gouge", 0.0))
     if plate_rows:
         scene = mark_plates(scene, plate_rows, axis=up)
     return scene.validate()
@@ -107,18 +107,23 @@ def _check_fault_inside(height, mid, profile: FaultProfile, plate_rows: int, spe
     if 2 * k > len(levels):
         return  # too few layers for plates: mark_plates says so
     lo, hi = levels[k - 1], levels[-k]
-    top, bottom = mid + profile.h.max(), mid + profile.h.min()
+    half = 0.5 * spec.get("gouge", 0.0)
+    top, bottom = mid + profile.h.max() + half, mid + profile.h.min() - half
     if not (lo < bottom and top < hi):
-        raise SceneError("build.fault.amplitude", spec.get("amplitude", 0.0),
-                         f"the fault's heights {bottom:.4g}..{top:.4g} must lie strictly between the layers "
-                         f"at {lo:.4g} and {hi:.4g} (the plates' inner layers, or the lattice's outer ones)")
+        key = "gouge" if half > 0 else "amplitude"
+        raise SceneError(f"build.fault.{key}", spec.get(key, 0.0),
+                         f"the fault's heights {bottom:.4g}..{top:.4g} (its gouge layer included) must lie strictly "
+                         f"between the layers at {lo:.4g} and {hi:.4g} (the plates' inner layers, or the lattice's "
+                         f"outer ones)")
 
 
-def cut_profile(scene: Scene, profile: FaultProfile, level: float) -> Scene:
+def cut_profile(scene: Scene, profile: FaultProfile, level: float, gouge: float = 0.0) -> Scene:
     """Remove the bonds crossing the fault surface up = level + h(x) (up: y in 2D, z in 3D; in 3D
     the surface is uniform along y).  A bond crosses when its two ends lie on opposite sides, a
     particle on the surface counting as above it (as in ``cut_bonds``); the bond is the segment
-    to the nearer periodic image of its second particle."""
+    to the nearer periodic image of its second particle.  ``gouge`` > 0 also removes every bond
+    with an end whose height above the surface is within (-gouge / 2, gouge / 2): those particles
+    are unbonded grains, a gouge layer between the blocks."""
     from .geometry.space import Space
     b = scene.bonds
     if len(b) == 0:
@@ -128,7 +133,10 @@ def cut_profile(scene: Scene, profile: FaultProfile, level: float) -> Scene:
     xj = xi + Space.of(scene).displacement(xi, scene.position[b[:, 1]])
     si = xi[:, up] - (level + profile.height(xi[:, 0]))
     sj = xj[:, up] - (level + profile.height(xj[:, 0]))
-    return scene.replace(bonds=b[(si >= 0) == (sj >= 0)])
+    keep = (si >= 0) == (sj >= 0)
+    if gouge > 0:
+        keep &= (np.abs(si) >= 0.5 * gouge) & (np.abs(sj) >= 0.5 * gouge)
+    return scene.replace(bonds=b[keep])
 
 
 def cut_bonds(scene: Scene, point, normal) -> Scene:

@@ -278,7 +278,9 @@ class FaultTable(Table):
     the lattice builders cut the fault (geometry/profiles.py gives each profile's definition).
     ``flat`` takes no other key; ``sine`` needs ``amplitude`` (peak height) and ``wavelength``;
     ``self-affine`` needs ``amplitude`` (RMS height) and ``hurst`` in (0, 1), ``seed`` optional.
-    ``resolution`` is the profile's sample spacing (r0 units, default 0.25)."""
+    ``resolution`` is the profile's sample spacing (r0 units, default 0.25).  ``gouge`` (r0 units,
+    default 0) cuts every bond of the particles whose centres lie within gouge / 2 of the profile
+    surface too: a layer of unbonded grains (fault gouge) between the two rough blocks."""
 
     profile: _one_of(FAULT_PROFILES)
     amplitude: NonNegative = 0.0
@@ -286,12 +288,13 @@ class FaultTable(Table):
     hurst: Interval(0.0, 1.0, True, True) | None = None
     seed: Seed = 0
     resolution: Interval(0.0, 10.0, True) = 0.25
+    gouge: NonNegative = 0.0
 
     @model_validator(mode="after")
     def _together(self):
         given = self.model_fields_set
         needs = {"flat": set(), "sine": {"amplitude", "wavelength"}, "self-affine": {"amplitude", "hurst"}}[self.profile]
-        allowed = needs | {"profile", "resolution"} | ({"seed"} if self.profile == "self-affine" else set())
+        allowed = needs | {"profile", "resolution", "gouge"} | ({"seed"} if self.profile == "self-affine" else set())
         for key in sorted(needs - given):
             raise SceneError(key, None, f"required by profile = {self.profile!r}")
         for key in sorted(given - allowed):

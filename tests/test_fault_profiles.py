@@ -98,6 +98,25 @@ def test_the_cut_breaks_exactly_the_crossing_bonds(name, build, spec):
     assert removed == expected
 
 
+@pytest.mark.parametrize("name, build, spec", CASES[:1] + CASES[3:], ids=[CASES[0][0], CASES[3][0]])
+def test_a_gouge_layer_unbonds_the_band_about_the_profile(name, build, spec):
+    """fault.gouge = w: besides the crossing bonds, every bond with an end less than w / 2 above
+    or below the profile (its height read off the profile's polyline) is cut, and no other."""
+    from lattice_solid.builders import _fault_profile
+    w = 2.0
+    full, cut = build(False), build({**spec, "gouge": w})
+    up = full.dim - 1
+    level = 0.5 * (full.position[:, up].min() + full.position[:, up].max())
+    profile = _fault_profile(spec, float(full.box.upper[0]), 1.0, True)
+    poly = profile.polyline(periods=3, start=-1)
+    height = full.position[:, up] - (level + np.interp(full.position[:, 0], poly[:, 0], poly[:, 1]))
+    band = np.abs(height) < 0.5 * w
+    removed = set(map(tuple, full.bonds.tolist())) - set(map(tuple, cut.bonds.tolist()))
+    expected = _brute_force_cut(full, profile, level) | {(int(i), int(j)) for i, j in full.bonds if band[i] or band[j]}
+    assert band.sum() >= full.box.upper[0] and removed == expected
+    assert not np.isin(cut.bonds, np.flatnonzero(band)).any()
+
+
 def test_flat_profile_is_the_mid_plane():
     full = triangular_lattice(20, 12, periodic=(True, False), plate_rows=1)
     plane = cut_bonds(full, [0.0, 0.5 * (full.position[:, 1].min() + full.position[:, 1].max())], [0.0, 1.0])
@@ -122,6 +141,8 @@ def test_fault_table_from_toml_keys():
     ({"profile": "sine", "amplitude": 1.0, "wavelength": 5.0}, "build.fault.wavelength"),   # 24 / 5 periods
     ({"profile": "sine", "amplitude": 9.0, "wavelength": 8.0}, "build.fault.amplitude"),    # leaves the lattice
     ({"profile": "flat", "colour": 1}, "build.fault.colour"),
+    ({"profile": "flat", "gouge": -1.0}, "build.fault.gouge"),
+    ({"profile": "flat", "gouge": 20.0}, "build.fault.gouge"),                              # wider than the lattice
     ("yes", "build.fault"),
 ])
 def test_bad_fault_tables(fault, field):
