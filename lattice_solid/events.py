@@ -26,13 +26,15 @@ Mean fault slip: the particles of the two largest bonded clusters at the first f
 blocks either side of the fault) that have a particle of the other block within 1.5 r0 (r0 the
 mean particle diameter); the slip is the change, over the event, of the mean x of the upper
 block's fault particles minus that of the lower block's, positions unwrapped across periodic
-axes frame by frame.  It needs the positions (``--fields position``, the default) and bonds.
+axes frame by frame.  It needs the positions (``--fields position``, the default) and bonds;
+without them, or when no particle of one block is that near the other (a gouge layer between
+them), the slip is that of the plate ``plate`` along x (``plate_displacement``); ``rule["slip"]``
+says which.
 
 The run's energy budget and heat flow (``lattice_solid.budget``): the fractions of the work done
 on the model that went into heat, broken bonds, radiated kinetic energy and stored elastic
 energy over the whole file, and the heat produced per unit fault length (area in 3D) and time
-against the slip rate between frames, with the heat stress q / v; the slip is the mean fault
-slip, or without positions the displacement of the plate along x (``plate_displacement``).
+against the slip rate between frames, with the heat stress q / v, for the same slip.
 
 Gutenberg-Richter: b = log10(e) / (mean(M) - Mc) over the events with M >= Mc (Aki 1965, the
 maximum-likelihood estimator for continuous magnitudes), its standard error b / sqrt(n); Mc,
@@ -193,7 +195,11 @@ def detect(data, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = M
     box = data.box
     edges = np.asarray(box.edges, float).reshape(-1)[:dim] if box is not None and box.edges is not None else None
     area = float(np.prod(edges[:-1])) if edges is not None else float("nan")
-    slip_series = _fault_slip(data)
+    slip_series, slip_of = _fault_slip(data), "fault"
+    if slip_series is None and f"plate_displacement/{plate}" in obs:  # (no fault particles: a gouge layer)
+        slip_series, slip_of = np.asarray(obs[f"plate_displacement/{plate}"].value, float)[:, 0], f"plate {plate}"
+    if slip_series is None:
+        slip_series, slip_of = np.full(len(s), np.nan), "none"
 
     def ledger(name):
         return np.asarray(obs[name].value, float) if name in obs else np.full(len(s), np.nan)
@@ -202,7 +208,7 @@ def detect(data, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = M
     heat = ledger("heat") + (ledger("dissipated") if "dissipated" in obs else 0.0)
     work, broken = ledger("plate_work"), ledger("bonds_broken")
     for k, (a, b, complete) in enumerate(zigzag(s, h)):
-        slip = abs(float(slip_series[b] - slip_series[a])) if slip_series is not None else float("nan")
+        slip = abs(float(slip_series[b] - slip_series[a]))
         moment = area * slip
         events.append(Event(
             k, int(step[a]), int(step[b]), float(time[a]), float(time[b]), float(time[b] - time[a]),
@@ -210,12 +216,7 @@ def detect(data, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = M
             float(heat[b] - heat[a]), float(work[b] - work[a]), float(np.max(kin[a:b + 1]) - kin[a]),
             int(broken[b] - broken[a]) if np.isfinite(broken[b] - broken[a]) else 0, moment,
             float(2.0 / 3.0 * math.log10(moment)) if moment > 0 else float("nan"), complete))
-    if slip_series is not None:
-        slip_of = "fault"
-    elif f"plate_displacement/{plate}" in obs:
-        slip_series, slip_of = np.asarray(obs[f"plate_displacement/{plate}"].value, float)[:, 0], f"plate {plate}"
-    else:
-        slip_series, slip_of = np.full(len(s), np.nan), "none"
+    rule["slip"] = slip_of
     flow = heat_flow(time, ledger("heat"), slip_series, area)
     flow["slip_of"] = slip_of
     return {"rule": rule, "events": events, "budget": partition(obs) if "total" in obs else None, "heat_flow": flow}
@@ -265,7 +266,7 @@ def summary(out: dict) -> list[str]:
         lines.append(f"shear force drop {min(drops):.3g} .. {max(drops):.3g}")
         slips = [e.slip for e in ev if np.isfinite(e.slip)]
         if slips:
-            lines.append(f"fault slip       {min(slips):.3g} .. {max(slips):.3g}")
+            lines.append(f"slip ({r.get('slip', 'fault')})".ljust(17) + f"{min(slips):.3g} .. {max(slips):.3g}")
     bud = out.get("budget")
     if bud is not None and bud["fractions"] is not None:
         f = bud["fractions"]
