@@ -136,7 +136,8 @@ def test_blow_up_exits_3_and_keeps_the_last_good_frame(tmp_path, capsys):
     assert d.observables["kinetic"].step[-1] == kept
 
 
-@pytest.mark.parametrize("name", ["lattice2d_tension", "lattice2d_fault_shear", "lattice3d_fcc", "dimer"])
+@pytest.mark.parametrize("name", ["lattice2d_tension", "lattice2d_fault_shear", "lattice3d_fcc", "dimer",
+                                  "gouge_rough_blocks2d", "fault3d_block"])
 def test_examples_run(tmp_path, capsys, name):
     out = tmp_path / f"{name}.h5"
     assert cli.main(["run", str(EXAMPLES / f"{name}.toml"), "--steps", "30", "--every", "10", "--out", str(out),
