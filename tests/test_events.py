@@ -60,6 +60,20 @@ def test_planted_drops_are_found_exactly(seed):
     assert all(e.complete for e in ev)
 
 
+def test_without_positions_the_slip_is_the_plates():
+    """No positions (or no fault particles): each event's slip is the change of the top plate's
+    displacement along x over the event, and the rule says so."""
+    s, starts, ends = _planted(4)
+    n = len(s)
+    u = np.cumsum(np.random.default_rng(5).uniform(0.0, 0.3, n))
+    data = _data(s, {"plate_displacement/top": Series(np.arange(n) * 10, np.arange(n) * 1.0,
+                                                      np.stack([u, np.zeros(n)], axis=1))})
+    out = detect(data)
+    assert out["rule"]["slip"] == "plate top" and out["heat_flow"]["slip_of"] == "plate top"
+    np.testing.assert_allclose([e.slip for e in out["events"]], u[ends] - u[starts], rtol=1e-12)
+    assert detect(_data(s))["rule"]["slip"] == "none"
+
+
 def test_noise_alone_is_no_event():
     rng = np.random.default_rng(7)
     s = 10.0 + 0.5 * np.arange(3000) + rng.normal(0, 0.3, 3000)   # loading with gaussian noise, no drop
