@@ -8,7 +8,7 @@
     lsm compare SCENE.toml --with yade,liggghts --out DIR [--steps N]
     lsm render RUN.h5 (--out FRAME.png [--frame K] | --movie FILM.mp4 [--frames A:B]) [--color FIELD]
     lsm export RUN.h5 --format xdmf|vtk|extxyz --out PATH [--frame K | --frames A:B]
-    lsm events RUN.h5 [--out EVENTS.csv|EVENTS.json] [--plate NAME] [--sigmas S] [--min-drop F] [--mc M]
+    lsm events RUN.h5 [--out EVENTS.csv|EVENTS.json] [--plots DIR] [--plate NAME] [--sigmas S] [--min-drop F] [--mc M]
 
 Exit codes: 0 success; 1 verification failed; 2 invalid input (a scene that fails validation,
 an unknown backend, bad options, an existing output file without --overwrite, an output file
@@ -543,7 +543,9 @@ def _add_events(sub) -> None:
                     "b-value). Bad input exits 2 and writes no file.")
     p.add_argument("run", metavar="RUN.h5", help="the H5MD file (lsm run --out)")
     p.add_argument("--out", "-o", default=None, metavar="PATH", help="events.csv or events.json")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file or plots")
+    p.add_argument("--plots", default=None, metavar="DIR",
+                   help="write stress_time.png, frequency_size.png and locations.png (the event map) into DIR")
     p.add_argument("--plate", default="top", metavar="NAME", help="the plate whose shear force is read (default: top)")
     p.add_argument("--sigmas", type=_option(float, "a number", lambda v: math.isfinite(v) and v >= 0, "must be >= 0"),
                    default=SIGMAS, metavar="S", help=f"the threshold in noise sigmas (default {SIGMAS:g})")
@@ -565,6 +567,15 @@ def _cmd_events(args) -> int:
         if os.path.exists(args.out) and not args.overwrite:
             _error(f"--out = {args.out!r}: exists (use --overwrite to replace it)")
             return EXIT_INPUT
+    if args.plots is not None:
+        from .viz.event_plots import NAMES
+        if os.path.exists(args.plots) and not os.path.isdir(args.plots):
+            _error(f"--plots = {args.plots!r}: is a file, not a folder")
+            return EXIT_INPUT
+        there = [n for n in NAMES if os.path.exists(os.path.join(args.plots, n))]
+        if there and not args.overwrite:
+            _error(f"--plots = {args.plots!r}: holds {there[0]} already (use --overwrite to replace it)")
+            return EXIT_INPUT
     if not os.path.isfile(args.run):
         _error(f"{args.run}: no such file")
         return EXIT_INPUT
@@ -582,6 +593,14 @@ def _cmd_events(args) -> int:
             _error(exc)
             return EXIT_OUTPUT
         print(f"wrote {args.out} ({len(out['events'])} events)")
+    if args.plots is not None:
+        from .viz.event_plots import write_plots
+        try:
+            files = write_plots(args.run, out, args.plate, args.plots)
+        except OSError as exc:
+            _error(exc)
+            return EXIT_OUTPUT
+        print(f"wrote {', '.join(str(f) for f in files)}")
     return EXIT_OK
 
 

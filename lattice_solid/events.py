@@ -19,7 +19,8 @@ drop (force drop per unit fault length in 2D, per unit fault area in 3D: the box
 the shear plane), slip (the mean fault slip, below), the ledger's changes over the event:
 elastic energy released (potential at the peak minus at the trough), heat made (frictional
 heat plus viscous dissipation), work of the plates, the kinetic energy's peak above its value
-at onset, bonds broken; the seismic moment proxy M0 = A * slip (rigidity 1 in model units, A
+at onset, bonds broken, the location (the centroid of the bonds broken and the particles heated by
+sliding in it, ``lattice_solid.locations``); the seismic moment proxy M0 = A * slip (rigidity 1 in model units, A
 the fault length or area) and the magnitude M = (2/3) log10 M0.
 
 Mean fault slip: the particles of the two largest bonded clusters at the first frame (the
@@ -51,6 +52,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from .budget import heat_flow, partition
+from .locations import locate
 
 SIGMAS = 5.0
 MIN_DROP = 0.0
@@ -81,6 +83,10 @@ class Event:
     moment: float
     magnitude: float
     complete: bool
+    location_x: float
+    location_y: float
+    location_z: float      # NaN in 2D
+    location_points: int   # broken bonds and heated particles it is the centroid of
 
 
 def noise_sigma(s: np.ndarray) -> float:
@@ -210,12 +216,14 @@ def detect(data, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = M
     for k, (a, b, complete) in enumerate(zigzag(s, h)):
         slip = abs(float(slip_series[b] - slip_series[a]))
         moment = area * slip
+        where, points = locate(data, a, b, step)
+        where = [float(c) for c in where] + [float("nan")] * (3 - len(where))
         events.append(Event(
             k, int(step[a]), int(step[b]), float(time[a]), float(time[b]), float(time[b] - time[a]),
             float(s[a] - s[b]), float((s[a] - s[b]) / area), slip, float(pot[a] - pot[b]),
             float(heat[b] - heat[a]), float(work[b] - work[a]), float(np.max(kin[a:b + 1]) - kin[a]),
             int(broken[b] - broken[a]) if np.isfinite(broken[b] - broken[a]) else 0, moment,
-            float(2.0 / 3.0 * math.log10(moment)) if moment > 0 else float("nan"), complete))
+            float(2.0 / 3.0 * math.log10(moment)) if moment > 0 else float("nan"), complete, *where, points))
     rule["slip"] = slip_of
     flow = heat_flow(time, ledger("heat"), slip_series, area)
     flow["slip_of"] = slip_of

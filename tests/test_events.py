@@ -74,6 +74,51 @@ def test_without_positions_the_slip_is_the_plates():
     assert detect(_data(s))["rule"]["slip"] == "none"
 
 
+def test_location_is_the_centroid_of_the_breaks_and_the_heated_particles():
+    """An event from frame 100 to frame 104 (steps 1000 .. 1040): the bonds that broke at steps
+    1010 and 1040 count, those at 1000 and 1050 do not; particles 1 and 3 got warmer over it.
+    Along the periodic x (L = 10) points at 9.5 and 0.5 meet at 0, not at 5."""
+    from lattice_solid.breaks import BrokenBonds
+    from lattice_solid.h5md import BoxInfo
+    from lattice_solid.locations import centroid, locate
+    n_frames, steps = 200, np.arange(200) * 10
+    time = steps * 0.1
+    pos = np.zeros((n_frames, 4, 2))
+    pos[:, :, 0], pos[:, :, 1] = [0.5, 9.5, 2.0, 9.0], [1.0, 2.0, 3.0, 4.0]
+    heat = np.zeros((n_frames, 4))
+    heat[104:, 1], heat[104:, 3] = 0.2, 0.1
+    table = BrokenBonds(np.array([1000, 1010, 1040, 1050]), np.arange(4), np.zeros((4, 2), int),
+                        np.array([[5.0, 5.0], [9.7, 3.0], [0.3, 5.0], [5.0, 5.0]]))
+    data = _data(np.zeros(n_frames))
+    data.broken_bonds = table
+    data.particles = {"all": {"position": Series(steps, time, pos), "heat": Series(steps, time, heat)}}
+    data.boxes = {"all": BoxInfo(2, ["periodic", "none"], np.array([10.0, 6.0]))}
+    where, count = locate(data, 100, 104, steps)
+    pts = np.array([[9.7, 3.0], [0.3, 5.0], [9.5, 2.0], [9.0, 4.0]])
+    assert count == 4
+    shifted = np.where(pts[:, 0] > 5, pts[:, 0] - 10, pts[:, 0]).mean() % 10  # (unwrapped about 0)
+    np.testing.assert_allclose(where[1], pts[:, 1].mean(), rtol=1e-14)
+    phase = np.angle(np.exp(2j * np.pi * pts[:, 0] / 10).mean()) * 10 / (2 * np.pi) % 10
+    np.testing.assert_allclose(where[0], phase, rtol=1e-12)
+    assert abs(where[0] - shifted) < 0.2  # near the unwrapped mean, 9.55, not the plain mean 7.1
+    np.testing.assert_allclose(centroid(np.array([[9.5, 1.0], [0.5, 3.0]]), np.array([True, False]),
+                                        np.array([10.0, 6.0])) % 10, [0.0, 2.0], atol=1e-12)
+    assert np.isnan(centroid(np.zeros((0, 2)), np.array([True, False]), np.ones(2))).all()
+
+
+def test_events_plots(tmp_path, capsys):
+    s, _, _ = _planted(0)
+    _write_h5(tmp_path / "run.h5", s)
+    folder = tmp_path / "plots"
+    assert main(["events", str(tmp_path / "run.h5"), "--plots", str(folder)]) == 0
+    for name in ("stress_time.png", "frequency_size.png", "locations.png"):
+        assert (folder / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    capsys.readouterr()
+    assert main(["events", str(tmp_path / "run.h5"), "--plots", str(folder)]) == 2
+    assert "--plots" in capsys.readouterr().err
+    assert main(["events", str(tmp_path / "run.h5"), "--plots", str(folder), "--overwrite"]) == 0
+
+
 def test_noise_alone_is_no_event():
     rng = np.random.default_rng(7)
     s = 10.0 + 0.5 * np.arange(3000) + rng.normal(0, 0.3, 3000)   # loading with gaussian noise, no drop
@@ -153,9 +198,13 @@ def test_the_stick_slip_example_has_events(tmp_path):
         pytest.skip(unavailable("native"))
     scene = load_scene(ROOT / "examples" / "fault2d_stickslip.toml")
     path = tmp_path / "stickslip.h5"
-    Simulation(scene, backend="native").run(14000, observers=[H5MDWriter(path, every=50, fields=("position",))])
+    Simulation(scene, backend="native").run(14000, observers=[H5MDWriter(path, every=50, fields=("position", "heat"))])
     ev = catalogue(path)["events"]
     assert len(ev) >= 1
     big = max(ev, key=lambda e: e.shear_drop)
     assert big.start_step == 11000 and big.shear_drop > 1.0
     assert big.slip > 0.3 and big.bonds_broken > 0 and big.heat > 0 and big.elastic_release > 0
+    # located on the fault: within its roughness (3 RMS heights) and a diameter of the mid-height
+    y = scene.position[:, 1]
+    assert big.location_points > big.bonds_broken
+    assert abs(big.location_y - 0.5 * (y.min() + y.max())) < 3 * 0.5 + 1.0
