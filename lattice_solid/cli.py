@@ -106,8 +106,8 @@ def _add_run(sub) -> None:
                         "default); results do not depend on it")
     p.add_argument("--fields", default=None, metavar="LIST",
                    help="comma-separated per-particle fields to write per frame, from position, velocity, "
-                        "force, heat (frictional heat per particle), virial (each particle's share of the pair "
-                        "virial, d x d) (default: position,velocity)")
+                        "force, heat (frictional heat per particle), virial_stress (each particle's share of the pair "
+                        "virial over its own volume, d x d) (default: position,velocity)")
     p.add_argument("--no-progress", action="store_true", help="do not show the progress bar (on stderr)")
     p.add_argument("--quiet", "-q", action="store_true", help="do not print the closing summary")
     p.set_defaults(func=_cmd_run)

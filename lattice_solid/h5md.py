@@ -20,8 +20,9 @@ Layout written by :class:`H5MDWriter` (``<group>`` defaults to ``all``, ``d`` is
                                  the order they broke (``lattice_solid.breaks``)
 
 Per-particle fields (``fields``): position, velocity, force (T, N, d); heat (T, N), the
-frictional heat of each particle; virial (T, N, d, d), each particle's share of the pair
-virial (``Engine.particle_virial``: sum_i W_i = stress V; W_i / V_i is its stress; units k r0^2).
+frictional heat of each particle; virial_stress (T, N, d, d), each particle's stress
+sigma_i = W_i / V_i: W_i its share of the pair virial (``Engine.particle_virial``, sum_i W_i =
+stress V), V_i its own area pi R_i^2 (2D) or volume 4/3 pi R_i^3 (3D), tension > 0, in k r0^(2-d).
 Observables include ``plate_displacement/<plate>`` (the plate's unwrapped displacement since the
 start, its slip) and ``plate_force/<plate>`` per axis, and ``kinetic_rate`` (dE_kin/dt).
 
@@ -66,7 +67,7 @@ from .checkpoint import write_checkpoint, write_scene
 from .errors import OutputBusyError, OutputError
 from .geometry.space import Space
 
-FIELDS = ("position", "velocity", "force", "heat", "virial")
+FIELDS = ("position", "velocity", "force", "heat", "virial_stress")
 H5MD_VERSION = (1, 1)
 
 
@@ -80,9 +81,15 @@ def _engine_field(sim, name: str) -> np.ndarray:
         return e.F
     if name == "heat":  # frictional heat per particle (half of each contact's heat to each side)
         return e.particle_heat()
-    if name == "virial":  # each particle's share of the pair virial (N, d, d)
-        return e.particle_virial()
+    if name == "virial_stress":  # each particle's share of the pair virial over its own volume (N, d, d)
+        return e.particle_virial() / particle_volume(e.radius, e.x.shape[1])[:, None, None]
     raise KeyError(name)
+
+
+def particle_volume(radius: np.ndarray, dim: int) -> np.ndarray:
+    """Each particle's own area pi R^2 (2D) or volume 4/3 pi R^3 (3D), the V_i of virial_stress."""
+    r = np.asarray(radius, float)
+    return np.pi * r * r if dim == 2 else 4.0 / 3.0 * np.pi * r ** 3
 
 
 def _chunk_frames(frame_shape) -> int:
@@ -370,7 +377,7 @@ class H5MDWriter:
         pg.create_dataset("mass", data=np.asarray(e.m, float))
         pg.create_dataset("radius", data=np.asarray(e.radius, float))
         for name in self.fields:
-            shape = {"heat": (n,), "virial": (n, d, d)}.get(name, (n, d))
+            shape = {"heat": (n,), "virial_stress": (n, d, d)}.get(name, (n, d))
             self._create_series(pg, name, shape, np.float64, compression=self.compression)
 
         f.create_group("observables")

@@ -10,6 +10,7 @@ from all_backends import backend_params
 from lattice_solid import Recorder, Simulation
 from lattice_solid.geometry.space import Space
 from lattice_solid.h5md import H5MDWriter, read_h5md
+from lattice_solid.observers import Callback
 from lattice_solid.scene_file import scene_from_dict
 
 
@@ -31,26 +32,8 @@ def every_step(scene, backend, steps):
     sim = Simulation(scene, backend=backend)
     rec = Recorder(every=1, positions=True, velocities=True)
     forces = []
-    sim.run(steps, observers=[rec, _Forces(forces)])
+    sim.run(steps, observers=[rec, Callback(lambda s: forces.append(s.engine.F.copy()), every=1)])
     return sim, rec, np.array(forces)
-
-
-class _Forces:
-    """Observer keeping F at every step."""
-
-    every = 1
-
-    def __init__(self, out):
-        self.out = out
-
-    def attach(self, sim):
-        pass
-
-    def __call__(self, sim):
-        self.out.append(sim.engine.F.copy())
-
-    def close(self, sim):
-        pass
 
 
 @pytest.mark.parametrize("backend", backend_params())
@@ -224,3 +207,23 @@ def test_native_observables_are_the_same_bits_for_any_thread_count():
     assert np.isfinite(got[0][-1]).any()  # bonds broke
     for a, b in zip(*got):
         assert a.tobytes() == b.tobytes()
+
+
+def test_virial_stress_field(tmp_path):
+    """--fields virial_stress: sigma_i V_i (V_i = pi R_i^2) summed over the particles is the
+    stress observable times the stress's volume at every frame; lsm render colours by it."""
+    from lattice_solid.cli import main
+    from lattice_solid.h5md import particle_volume
+    scene = fault_block(vx=0.05)
+    path = tmp_path / "run.h5"
+    sim = Simulation(scene, backend="reference")
+    volumes = []
+    sim.run(200, observers=[H5MDWriter(path, every=50, fields=("position", "virial_stress")),
+                            Callback(lambda s: volumes.append(np.prod(Space.of(scene).extent(s.engine.x, s.engine.radius))),
+                                     every=50)])
+    data = read_h5md(path)
+    sigma = data.particles["all"]["virial_stress"].value
+    total = np.einsum("tnab,n->tab", sigma, particle_volume(scene.radius, 2))
+    want = data.observables["stress"].value * np.array(volumes)[:, None, None]
+    np.testing.assert_allclose(total, want, rtol=1e-12, atol=1e-12)
+    assert main(["render", str(path), "--frame", "4", "--color", "stress", "--out", str(tmp_path / "s.png")]) == 0
