@@ -40,6 +40,11 @@ def small(table: dict) -> dict:
         for key, value in SMALL.items():
             if key in build:
                 build[key] = value if build.get("kind") != "fcc_lattice" else min(value, 2)
+        fault = build.get("fault")
+        if isinstance(fault, dict):  # a fault (and its gouge layer) that fits between the small lattice's plates
+            for key, most in (("amplitude", 0.5), ("gouge", 1.0)):
+                if key in fault:
+                    fault[key] = min(fault[key], most)
     return table
 
 
