@@ -19,14 +19,23 @@ drop (force drop per unit fault length in 2D, per unit fault area in 3D: the box
 the shear plane), slip (the mean fault slip, below), the ledger's changes over the event:
 elastic energy released (potential at the peak minus at the trough), heat made (frictional
 heat plus viscous dissipation), work of the plates, the kinetic energy's peak above its value
-at onset, bonds broken; the seismic moment proxy M0 = A * slip (rigidity 1 in model units, A
+at onset, bonds broken, the location (the centroid of the bonds broken and the particles heated by
+sliding in it, ``lattice_solid.locations``); the seismic moment proxy M0 = A * slip (rigidity 1 in model units, A
 the fault length or area) and the magnitude M = (2/3) log10 M0.
 
 Mean fault slip: the particles of the two largest bonded clusters at the first frame (the
 blocks either side of the fault) that have a particle of the other block within 1.5 r0 (r0 the
 mean particle diameter); the slip is the change, over the event, of the mean x of the upper
 block's fault particles minus that of the lower block's, positions unwrapped across periodic
-axes frame by frame.  It needs the positions (``--fields position``, the default) and bonds.
+axes frame by frame.  It needs the positions (``--fields position``, the default) and bonds;
+without them, or when no particle of one block is that near the other (a gouge layer between
+them), the slip is that of the plate ``plate`` along x (``plate_displacement``); ``rule["slip"]``
+says which.
+
+The run's energy budget and heat flow (``lattice_solid.budget``): the fractions of the work done
+on the model that went into heat, broken bonds, radiated kinetic energy and stored elastic
+energy over the whole file, and the heat produced per unit fault length (area in 3D) and time
+against the slip rate between frames, with the heat stress q / v, for the same slip.
 
 Gutenberg-Richter: b = log10(e) / (mean(M) - Mc) over the events with M >= Mc (Aki 1965, the
 maximum-likelihood estimator for continuous magnitudes), its standard error b / sqrt(n); Mc,
@@ -41,6 +50,9 @@ import math
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
+
+from .budget import heat_flow, partition
+from .locations import locate
 
 SIGMAS = 5.0
 MIN_DROP = 0.0
@@ -71,6 +83,10 @@ class Event:
     moment: float
     magnitude: float
     complete: bool
+    location_x: float
+    location_y: float
+    location_z: float      # NaN in 2D
+    location_points: int   # broken bonds and heated particles it is the centroid of
 
 
 def noise_sigma(s: np.ndarray) -> float:
@@ -185,7 +201,11 @@ def detect(data, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = M
     box = data.box
     edges = np.asarray(box.edges, float).reshape(-1)[:dim] if box is not None and box.edges is not None else None
     area = float(np.prod(edges[:-1])) if edges is not None else float("nan")
-    slip_series = _fault_slip(data)
+    slip_series, slip_of = _fault_slip(data), "fault"
+    if slip_series is None and f"plate_displacement/{plate}" in obs:  # (no fault particles: a gouge layer)
+        slip_series, slip_of = np.asarray(obs[f"plate_displacement/{plate}"].value, float)[:, 0], f"plate {plate}"
+    if slip_series is None:
+        slip_series, slip_of = np.full(len(s), np.nan), "none"
 
     def ledger(name):
         return np.asarray(obs[name].value, float) if name in obs else np.full(len(s), np.nan)
@@ -194,15 +214,20 @@ def detect(data, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = M
     heat = ledger("heat") + (ledger("dissipated") if "dissipated" in obs else 0.0)
     work, broken = ledger("plate_work"), ledger("bonds_broken")
     for k, (a, b, complete) in enumerate(zigzag(s, h)):
-        slip = abs(float(slip_series[b] - slip_series[a])) if slip_series is not None else float("nan")
+        slip = abs(float(slip_series[b] - slip_series[a]))
         moment = area * slip
+        where, points = locate(data, a, b, step)
+        where = [float(c) for c in where] + [float("nan")] * (3 - len(where))
         events.append(Event(
             k, int(step[a]), int(step[b]), float(time[a]), float(time[b]), float(time[b] - time[a]),
             float(s[a] - s[b]), float((s[a] - s[b]) / area), slip, float(pot[a] - pot[b]),
             float(heat[b] - heat[a]), float(work[b] - work[a]), float(np.max(kin[a:b + 1]) - kin[a]),
             int(broken[b] - broken[a]) if np.isfinite(broken[b] - broken[a]) else 0, moment,
-            float(2.0 / 3.0 * math.log10(moment)) if moment > 0 else float("nan"), complete))
-    return {"rule": rule, "events": events}
+            float(2.0 / 3.0 * math.log10(moment)) if moment > 0 else float("nan"), complete, *where, points))
+    rule["slip"] = slip_of
+    flow = heat_flow(time, ledger("heat"), slip_series, area)
+    flow["slip_of"] = slip_of
+    return {"rule": rule, "events": events, "budget": partition(obs) if "total" in obs else None, "heat_flow": flow}
 
 
 def catalogue(path, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = MIN_DROP,
@@ -225,7 +250,9 @@ def write(out: dict, path) -> None:
     """The catalogue as CSV (the events, one row each) or JSON (rule, events, b_value), by suffix."""
     path = str(path)
     if path.endswith(".json"):
-        doc = {"rule": out["rule"], "b_value": out["b_value"], "events": [asdict(e) for e in out["events"]]}
+        flow = {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in out["heat_flow"].items()}
+        doc = {"rule": out["rule"], "b_value": out["b_value"], "budget": out["budget"], "heat_flow": flow,
+               "events": [asdict(e) for e in out["events"]]}
         with open(path, "w") as f:
             json.dump(doc, f, indent=1, allow_nan=True)
             f.write("\n")
@@ -247,7 +274,17 @@ def summary(out: dict) -> list[str]:
         lines.append(f"shear force drop {min(drops):.3g} .. {max(drops):.3g}")
         slips = [e.slip for e in ev if np.isfinite(e.slip)]
         if slips:
-            lines.append(f"fault slip       {min(slips):.3g} .. {max(slips):.3g}")
+            lines.append(f"slip ({r.get('slip', 'fault')})".ljust(17) + f"{min(slips):.3g} .. {max(slips):.3g}")
+    bud = out.get("budget")
+    if bud is not None and bud["fractions"] is not None:
+        f = bud["fractions"]
+        lines.append(f"work done        {bud['work']:.4g}: heat {f['heat']:.1%}, broken bonds {f['bonds']:.1%}, "
+                     f"radiated {f['radiated']:.1%}, stored {f['stored']:.1%} (residual {f['residual']:.1e})")
+    flow = out.get("heat_flow")
+    if flow is not None and np.isfinite(flow["heat_stress"]):
+        lines.append(f"heat flow        {np.mean(flow['heat_flow']):.3g} per unit fault size and time at mean slip "
+                     f"rate {np.mean(flow['slip_rate']):.3g} ({flow['slip_of']} slip); heat stress q/v "
+                     f"{flow['heat_stress']:.3g}")
     b = out["b_value"]
     lines.append(f"b-value          {b['b']:.3g} +- {b['error']:.2g} (n = {b['n']}, Mc = {b['mc']:.3g})"
                  if b["b"] is not None else f"b-value          none: {b['note']}")
