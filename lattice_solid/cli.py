@@ -217,11 +217,9 @@ def _run_and_write(sim, args, out, fields, checkpoint_every, restart) -> int:
         _error(exc)
         return EXIT_INPUT
     except OutputError as exc:
-        _error(f"{exc}; the file holds the frames written before (up to step {writer.last_step})")
-        # HDF5's own shutdown can crash on a file whose writes failed: leave without it
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(EXIT_OUTPUT)
+        _error(f"{exc}; " + ("no frame was written" if writer.last_step is None else
+                             f"the file holds the frames written before (up to step {writer.last_step})"))
+        return EXIT_OUTPUT
     except KeyboardInterrupt:  # outside the run loop (the handler is in place inside it)
         _error(f"interrupted at step {sim.step}; {out} holds {writer.frames} frames up to step {writer.last_step}")
         return EXIT_INTERRUPTED

@@ -35,10 +35,10 @@ without a gap or a duplicate.
 Faults.  While a writer has the file open it holds an exclusive lock (``flock`` on
 ``<file>.lock`` beside it, released by the kernel when the process dies), so a second writer
 aimed at the same file is refused (``OutputBusyError``) before the file is opened or truncated.
-A failed write (a full disk) closes the file without another flush and raises ``OutputError``.
-HDF5 records the file's new end before a frame's data is written, so a write that fails in
-between can leave a file that HDF5 refuses to open ("truncated file"); a killed run (every
-write done) leaves a readable one.
+HDF5 writes through an ``ordered_io.OrderedFile``: a flush commits the bytes past the file's end
+before the in-place rewrites, and a failed write (a full disk) cuts the file back to the last
+flush, so the writer closes it unchanged and raises ``OutputError``; the file then holds every
+frame (and checkpoint) flushed before the failure, each element the same frames.
 
 Reading while the run is going: :func:`read_h5md` opens the file without HDF5 file locking when a
 writer in another process holds it (the data up to the last flushed frame is consistent).
@@ -56,6 +56,7 @@ import numpy as np
 from .checkpoint import write_checkpoint, write_scene
 from .errors import OutputBusyError, OutputError
 from .geometry.space import Space
+from .ordered_io import OrderedFile
 
 FIELDS = ("position", "velocity", "force", "heat")
 H5MD_VERSION = (1, 1)
@@ -118,6 +119,7 @@ class H5MDWriter:
         self.frames = 0           # frames written by this writer
         self.last_step: int | None = None
         self._file = None
+        self._io = None           # the file on disk under self._file (ordered_io.OrderedFile)
         self._sim = None
         self._ds = {}             # element path -> its (step, time, value) datasets, while the file is open
         self._cols = {}           # dataset (hash of its id) -> _Column, while the file is open
@@ -128,8 +130,6 @@ class H5MDWriter:
 
     # ------------------------------------------------------------ observer API
     def attach(self, sim) -> None:
-        import h5py
-
         if self._sim is not None:
             if sim is not self._sim:
                 raise ValueError(f"H5MDWriter({str(self.path)!r}) already records another simulation; "
@@ -148,7 +148,7 @@ class H5MDWriter:
             return
         self._lock()
         try:
-            self._file = h5py.File(self.path, "w")
+            self._open("w")
         except OSError as exc:
             self._unlock()
             raise OutputError(f"{self.path}: cannot be created ({exc})") from None
@@ -195,11 +195,10 @@ class H5MDWriter:
             self._fail(exc)
 
     def _fail(self, exc) -> None:
-        """A write failed: close the file without flushing again and raise OutputError.  (HDF5
-        records the file's new end before it writes a frame's data, so a write that fails in
-        between can leave a file HDF5 refuses to open as truncated.)
-        The writer's low-level dataset handles go first: HDF5 crashes closing a file whose
-        write failed while they are open."""
+        """A write failed: close the file with the disk as the last flush left it (the writes
+        held since are dropped: ordered_io) and raise OutputError.  The writer's low-level
+        dataset handles go first: HDF5 crashes closing a file whose write failed while they are
+        open."""
         import gc
         import sys
         self._broken = exc
@@ -212,6 +211,8 @@ class H5MDWriter:
             f, self._file = self._file, None
             self._ds, self._cols, self._clock, self._clock_frames, self._known = {}, {}, None, None, {}
             gc.collect()
+            if self._io is not None:
+                self._io.abandon()  # the disk keeps the last flush: nothing of the failed frame
             if f is not None:
                 f.close()
             del f
@@ -219,6 +220,7 @@ class H5MDWriter:
         except (OSError, RuntimeError):
             pass
         finally:
+            self._close_io()
             os.dup2(saved, 2)
             os.close(saved)
             os.close(quiet)
@@ -237,12 +239,30 @@ class H5MDWriter:
                     try:
                         self._file.close()
                     finally:
+                        self._close_io()
                         self._file = None
                         self._ds = {}
                         self._cols = {}
                         self._clock = None
                         self._clock_frames = None
                         self._unlock()
+
+    def _open(self, mode: str) -> None:
+        """Open the HDF5 file on an OrderedFile (flushes commit so that a failed write leaves
+        the file as the last flush left it: ordered_io)."""
+        import h5py
+
+        self._io = OrderedFile(self.path, create=mode == "w")
+        try:
+            self._file = h5py.File(self._io, mode)
+        except BaseException:
+            self._close_io()
+            raise
+
+    def _close_io(self) -> None:
+        io, self._io = self._io, None
+        if io is not None:
+            io.close()
 
     def _lock(self) -> None:
         """Take the exclusive lock beside the file (``<file>.lock``), or raise OutputBusyError."""
@@ -283,15 +303,13 @@ class H5MDWriter:
 
     # ---------------------------------------------------------------- internals
     def _reopen(self) -> None:
-        import h5py
-
         if self._file is not None:
             return
         if self._broken is not None:
             raise OutputError(f"writing {self.path} failed before ({' '.join(str(self._broken).split())})")
         self._lock()
         try:
-            self._file = h5py.File(self.path, "a")
+            self._open("a")
         except OSError as exc:
             self._unlock()
             raise OutputError(f"{self.path}: cannot be opened for appending ({exc})") from None

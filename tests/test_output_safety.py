@@ -4,7 +4,9 @@ the run with exit 4 and a readable file, and SIGTERM / SIGHUP / SIGINT stop the 
 boundary with a final frame and checkpoint (exit 128 + signum)."""
 from __future__ import annotations
 
+import re
 import resource
+import shutil
 import signal
 import subprocess
 import sys
@@ -81,10 +83,31 @@ def test_a_file_being_written_is_refused_before_it_is_touched(tmp_path, scene):
     assert len(steps) >= 6 and list(steps[:6]) == [0, 10, 20, 30, 40, 50]
 
 
-@pytest.mark.xfail(strict=True, reason="HDF5 writes the superblock's end of file before the data of a frame; "
-                   "a write that fails in between leaves a file shorter than its recorded end, which HDF5 "
-                   "refuses to open ('truncated file'): the run ends with exit 4 and one line, the file is "
-                   "not readable")
+def _elements(path):
+    """{element: (len step, len time, len value)} of every time-dependent element, as HDF5 reads the file."""
+    found = {}
+    with h5py.File(path, "r") as f:  # (a truncated file raises here)
+        f.visititems(lambda name, g: found.setdefault(name, tuple(len(g[k]) for k in ("step", "time", "value")))
+                     if isinstance(g, h5py.Group) and "value" in g and "step" in g else None)
+    return found
+
+
+def _assert_cut_short(full, cut, stderr):
+    """The run that met the full disk left every element holding the same frames, the full run's
+    bits, up to the step its message names (the last frame written)."""
+    assert stderr.strip().splitlines()[-1].startswith("error: writing") and "failed" in stderr
+    last = int(re.search(r"up to step (\d+)", stderr).group(1))
+    a, b = read_h5md(full), read_h5md(cut)
+    pos_a, pos_b = a.particles["all"]["position"], b.particles["all"]["position"]
+    n = len(pos_b.step)
+    assert 2 <= n < len(pos_a.step) and pos_b.step[-1] == last
+    assert set(_elements(cut).values()) == {(n, n, n)}, _elements(cut)
+    assert np.array_equal(pos_b.step, pos_a.step[:n]) and np.array_equal(pos_b.value, pos_a.value[:n])
+    assert b.observables.keys() == a.observables.keys()
+    for name, series in b.observables.items():
+        assert np.array_equal(series.value, a.observables[name].value[:n]), name
+
+
 def test_a_full_disk_ends_the_run_with_a_readable_file(tmp_path, scene):
     full, cut = tmp_path / "full.h5", tmp_path / "cut.h5"
     r = _lsm("run", scene, "--steps", 400, "--every", 5, "--out", full, "--no-progress", "-q")
@@ -97,16 +120,41 @@ def test_a_full_disk_ends_the_run_with_a_readable_file(tmp_path, scene):
 
     r = _lsm("run", scene, "--steps", 400, "--every", 5, "--out", cut, "--no-progress", "-q", preexec_fn=small_disk)
     assert r.returncode == 4, r.stderr
-    assert r.stderr.strip().splitlines()[-1].startswith("error: writing") and "failed" in r.stderr
+    _assert_cut_short(full, cut, r.stderr)
+
+
+def _can_mount_tmpfs():
+    return shutil.which("unshare") is not None and subprocess.run(
+        ["unshare", "-rm", "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt"], capture_output=True).returncode == 0
+
+
+@pytest.mark.skipif(not _can_mount_tmpfs(), reason="needs a user and mount namespace (unshare -rm) to mount a tmpfs")
+def test_a_full_tmpfs_leaves_a_readable_file_that_restarts(tmp_path, scene):
+    """A real full disk (ENOSPC on a tmpfs half the run's size), checkpoints on: the file reads as
+    above, and --restart from its last checkpoint ends in the uninterrupted run's frames."""
+    full, disk, cut = tmp_path / "full.h5", tmp_path / "disk", tmp_path / "cut.h5"
+    run = ["run", scene, "--steps", 400, "--every", 5, "--checkpoint-every", 50, "--no-progress", "-q"]
+    r = _lsm(*run, "--out", full)
+    assert r.returncode == 0, r.stderr
+    disk.mkdir()
+    script = tmp_path / "inside.sh"
+    script.write_text('size=$1 disk=$2 py=$3; shift 3\nmount -t tmpfs -o size=$size tmpfs "$disk" || exit 99\n'
+                      '"$py" -m lattice_solid "$@" 2>"$disk.err"; echo $? >"$disk.rc"; cp "$disk/cut.h5" "$disk.h5"\n')
+    subprocess.run(["unshare", "-rm", "sh", *map(str, [script, full.stat().st_size // 2, disk, sys.executable, *run,
+                                                       "--out", disk / "cut.h5"])], check=True, timeout=300)
+    stderr = (tmp_path / "disk.err").read_text()
+    assert (tmp_path / "disk.rc").read_text().strip() == "4", stderr
+    assert "No space left on device" in stderr
+    (tmp_path / "disk.h5").rename(cut)
+    _assert_cut_short(full, cut, stderr)
+    _, attrs, _ = read_checkpoint(cut)
+    at = int(attrs["step"])
+    r = _lsm("run", "--restart", cut, "--steps", 400 - at, "--no-progress", "-q")
+    assert r.returncode == 0, r.stderr
     a, b = read_h5md(full), read_h5md(cut)
-    pos_a, pos_b = a.particles["all"]["position"], b.particles["all"]["position"]
-    n = len(pos_b.step)
-    assert 2 <= n < len(pos_a.step)
-    assert np.array_equal(pos_b.step, pos_a.step[:n])
-    assert np.array_equal(pos_b.value, pos_a.value[:n])
-    for name, series in b.observables.items():  # every element holds the same complete frames
-        assert np.array_equal(series.value, a.observables[name].value[:len(series.value)]), name
-        assert len(series.value) >= n - 1
+    assert np.array_equal(a.particles["all"]["position"].step, b.particles["all"]["position"].step)
+    assert np.array_equal(a.particles["all"]["position"].value, b.particles["all"]["position"].value)
+    assert np.array_equal(a.observables["total"].value, b.observables["total"].value)
 
 
 def test_a_full_disk_ends_the_run_with_exit_4_and_one_line(tmp_path, scene):
