@@ -12,4 +12,4 @@ files, the plots and the table.  ``scenes`` holds the scenes the suites (and tes
 asserts a time.
 """
 
-SUITES = ("throughput", "parallel", "work-precision", "stability", "skip")
+SUITES = ("throughput", "parallel", "work-precision", "stability", "skip", "longrun")

@@ -43,7 +43,8 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"  # the committed baselines: one <suite>.json per suite
 GOALS_FILE = HERE / "goals.toml"
 MODULES = {"throughput": "suite_throughput", "parallel": "suite_parallel",
-           "work-precision": "suite_work_precision", "stability": "suite_stability", "skip": "suite_skip"}
+           "work-precision": "suite_work_precision", "stability": "suite_stability", "skip": "suite_skip",
+           "longrun": "suite_longrun"}
 assert tuple(MODULES) == SUITES
 
 

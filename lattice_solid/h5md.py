@@ -75,6 +75,13 @@ def _engine_field(sim, name: str) -> np.ndarray:
     raise KeyError(name)
 
 
+# HDF5's chunk cache, per dataset: two of the largest chunks _chunk_frames makes (the one being
+# filled and the one before).  A frame is appended, never read back, so more only holds finished
+# chunks: at h5py's default (8 MiB a dataset) a run's memory grew by its frames' size until each
+# dataset's cache was full.
+CHUNK_CACHE_BYTES = 2 * (1 << 15) * 8
+
+
 def _chunk_frames(frame_shape) -> int:
     """Frames per chunk: about 256 KiB of float64 per chunk, at least 1, at most 1024."""
     per = int(np.prod(frame_shape)) if len(frame_shape) else 1
@@ -254,7 +261,7 @@ class H5MDWriter:
 
         self._io = OrderedFile(self.path, create=mode == "w")
         try:
-            self._file = h5py.File(self._io, mode)
+            self._file = h5py.File(self._io, mode, rdcc_nbytes=CHUNK_CACHE_BYTES)
         except BaseException:
             self._close_io()
             raise

@@ -24,6 +24,7 @@ RESULT_KEYS = {
     "work-precision": ("cases",),
     "stability": ("cases", "limits", "growth_factor"),
     "skip": ("runs", "ratios"),
+    "longrun": ("runs",),
 }
 
 
@@ -70,7 +71,7 @@ def _check_peers(suite, results):
 
 # the suites that take 10-25 s even at their quick sizes run in the full run only (conftest.py);
 # "skip" (a few seconds) keeps the command, bench.json and its plots in the default run
-SLOW_SUITES = {"throughput", "parallel", "work-precision", "stability"}
+SLOW_SUITES = {"throughput", "parallel", "work-precision", "stability", "longrun"}
 
 
 @pytest.mark.parametrize("suite", [pytest.param(s, marks=[pytest.mark.slow] if s in SLOW_SUITES else []) for s in SUITES])

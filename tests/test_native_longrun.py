@@ -18,6 +18,11 @@ Two regimes, two kinds of agreement:
 The members are deterministic: this is a fixed draw, not a random test.  With M = 16 members,
 six observables and Z_MAX = 4 (Student t, 15 degrees of freedom), the chance that a correct
 backend fails on a given platform's round-off is about 0.7 %.
+
+Memory: the long-run benchmark's scenes (benchmarks/suite_longrun.py: a bonded fault, a gouge
+with the spring law), a tenth of its run lengths, each written to H5MD in 1000 frames: the
+resident memory stays flat (the suite's criterion), and the same criterion flags a run that
+keeps 4 kB a frame.
 """
 from __future__ import annotations
 
@@ -162,3 +167,38 @@ def test_long_run_statistics_detect_a_friction_error(null_ensemble, change):
     for m in (1, 2):
         z = z_scores(macroscopic(gouge(nudge=m, **change))[0], null_ensemble)
         assert max(abs(v) for v in z.values()) >= 2 * Z_MAX, z
+
+
+# ----------------------------------------------------------------------------- memory
+@pytest.mark.slow  # (about 10 s each)
+@pytest.mark.parametrize("name", ["fault", "gouge"])
+def test_long_run_memory_stays_flat(tmp_path, name):
+    from lattice_solid.benchmarks import suite_longrun as longrun
+    table, steps = longrun.RUNS[name]
+    r = longrun.long_run(table, steps // 10, tmp_path / "run.h5")
+    assert r["frames"] == r["frames_expected"] == longrun.FRAMES + 1
+    assert r["flat"], f"RSS grew {r['rss_growth_bytes'] / 2**20:.2f} MiB after the first tenth of the run"
+
+
+class _Leak:
+    """Observer keeping 4 kB at every call."""
+
+    def __init__(self, every):
+        self.every, self.kept = every, []
+
+    def attach(self, sim):
+        pass
+
+    def __call__(self, sim):
+        self.kept.append(np.full(512, float(len(self.kept))))  # (written: its pages are resident)
+
+    def close(self, sim):
+        pass
+
+
+@pytest.mark.slow
+def test_the_memory_criterion_flags_a_leak(tmp_path):
+    from lattice_solid.benchmarks import suite_longrun as longrun
+    steps = 20_000
+    r = longrun.long_run(longrun.FAULT, steps, tmp_path / "run.h5", observers=[_Leak(steps // longrun.FRAMES)])
+    assert not r["flat"], f"a leak of 4 kB a frame went unseen (RSS growth {r['rss_growth_bytes']} B)"
