@@ -14,11 +14,11 @@ Figures per run:
 - ``rss``: RSS at each sample; ``rss_growth_bytes``: the growth that a line fitted through the
   samples after the first tenth of the run makes over that part (``flat``: below
   FLAT_BYTES, which a run keeping 4 kB per frame exceeds);
-- ``residual``: the ledger's ``residual`` (total minus its value at step 0) at every frame; its
+- ``residual``: the ledger's ``residual`` (total minus its value at step 0), kept at 201 frames; its
   growth rate per step (least-squares slope against the step, over the whole run and over each
   half) and per unit of energy flow (slope against the flow); the energy flow at a frame is the
   sum of |change| of the plates' and gravity's work over the frames before it: the energy the
-  drive has put in or taken out;
+  drive has put in or taken out (the fits use every frame);
 - the frames the file holds, the file's size and particle-steps/s (one run: the residual is
   deterministic, and memory is sampled along the run).
 Native at 1 thread (the bits, and so the residual, are the same at any thread count).
@@ -123,13 +123,14 @@ def long_run(table: dict, steps: int, out: Path, threads: int = 1, observers=())
     obs = data.observables
     step, residual, flow = obs["residual"].step, obs["residual"].value, energy_flow(obs)
     half = len(step) // 2
+    pick = np.unique(np.linspace(0, len(step) - 1, SAMPLES + 1).astype(int))  # the series kept: 201 frames
     growth = rss_growth(sampler.steps, sampler.rss)
     return {"particles": scene.n, "steps": steps, "every": every, "frames": len(step),
             "frames_expected": steps // every + 1, "file_bytes": out.stat().st_size,
             "particle_steps_per_second": H.summarize([scene.n * steps / wall]), "wall_seconds": wall,
             "rss": {"steps": sampler.steps, "bytes": sampler.rss}, "rss_growth_bytes": growth,
             "rss_first": sampler.rss[0], "rss_max": max(sampler.rss), "flat": abs(growth) < FLAT_BYTES,
-            "residual": {"steps": step.tolist(), "value": residual.tolist(), "flow": flow.tolist()},
+            "residual": {k: v[pick].tolist() for k, v in (("steps", step), ("value", residual), ("flow", flow))},
             "residual_end": float(residual[-1]), "residual_max_abs": float(np.abs(residual).max()),
             "energy_flow_end": float(flow[-1]), "heat_end": float(obs["heat"].value[-1]),
             "residual_per_step": _slope(step, residual),
