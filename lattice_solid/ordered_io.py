@@ -28,13 +28,15 @@ class OrderedFile(io.RawIOBase):
     truncates the file (mode "w"), else it is opened for update (mode "a" or "r+")."""
 
     def __init__(self, path, create: bool):
-        flags = os.O_RDWR | os.O_CREAT | (os.O_TRUNC if create else 0) | getattr(os, "O_CLOEXEC", 0)
-        self._fd = os.open(path, flags, 0o644)
-        try:  # the lock HDF5 itself takes on a file it writes (other HDF5 programs see it)
-            import fcntl
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except ImportError:  # pragma: no cover - no flock on this platform
-            pass
+        self._fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+        try:  # the lock HDF5 itself takes on a file it writes (other HDF5 programs see it), then the cut
+            try:
+                import fcntl
+                fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except ImportError:  # pragma: no cover - no flock on this platform
+                pass
+            if create:
+                os.ftruncate(self._fd, 0)
         except OSError:
             os.close(self._fd)
             raise
