@@ -10,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 import h5py
@@ -124,8 +125,11 @@ def test_a_full_disk_ends_the_run_with_a_readable_file(tmp_path, scene):
 
 
 def _can_mount_tmpfs():
-    return shutil.which("unshare") is not None and subprocess.run(
-        ["unshare", "-rm", "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt"], capture_output=True).returncode == 0
+    if shutil.which("unshare") is None:
+        return False
+    with tempfile.TemporaryDirectory() as d:
+        return subprocess.run(["unshare", "-rm", "sh", "-c", 'mount -t tmpfs -o size=64k tmpfs "$0"', d],
+                              capture_output=True).returncode == 0
 
 
 @pytest.mark.skipif(not _can_mount_tmpfs(), reason="needs a user and mount namespace (unshare -rm) to mount a tmpfs")
