@@ -162,7 +162,11 @@ def solve_bounded(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, slid
                 # the working sets could then come back): searched along f + alpha (f_turn - f),
                 # free contacts projected onto their discs, sliding ones onto their circles; where
                 # no step lowers q, each contact to turn moves to its best point on its circle
-                delta = _newton_directions(W, u_free, f, u, sliding & (un > 0), zero_bound, bound, eps) - f
+                # (a sliding contact whose slip is within the tolerance has no direction to turn
+                # to: its row is the stick condition u_c = 0, which also keeps the Jacobian's
+                # bound/|u| terms finite)
+                delta = _newton_directions(W, u_free, f, u, sliding & (un > tol * u_scale), zero_bound, bound,
+                                           eps) - f
                 g, q0, alpha = u.ravel(), q(f), 1.0
                 # (near the solution a turn changes q by less than its round-off: then the Newton
                 # turn is taken as it is, where it converges quadratically)

@@ -87,13 +87,29 @@ def test_native_barrier_moves_every_stuck_contact():
     (contacts near their circles), and a pivot threshold taken from its largest entry made the
     dofs of stuck contacts inert: their slips stayed at ~1e-6, the barrier ran mu down to 1e-22
     without reaching its crossover, and these steps took 410-535 iterations."""
+    log = _native_gouge3d_solves(420, 25)
+    assert log.iterations.max() <= 100, dict(zip(log.step.tolist(), log.iterations.tolist()))
+
+
+def test_native_turns_leave_contacts_without_slip_alone():
+    """Native steps 641-720 of examples/gouge3d_shear.toml: each solve needs at most 250
+    iterations.  A sliding contact whose slip is within the tolerance has no direction to turn
+    to; given a turning dof anyway (bound/|u| of its linearised direction ~1e10), the Newton turns
+    stagnated near a residual of 1e-6 and these steps took up to 1647 iterations."""
+    log = _native_gouge3d_solves(640, 80)
+    assert log.iterations.max() <= 250, dict(zip(log.step.tolist(), log.iterations.tolist()))
+
+
+def _native_gouge3d_solves(start: int, steps: int):
+    """The native solves of steps start + 1 .. start + steps of examples/gouge3d_shear.toml, each
+    converged."""
     from lattice_solid.backends import available
     if "native" not in available():
         pytest.skip("backend 'native' is not built")
     sim = Simulation(load_scene(HERE.parent / "examples" / "gouge3d_shear.toml"), backend="native")
-    sim.engine.advance(420)
+    sim.engine.advance(start)
     sim.engine.take_solve_log()
-    sim.engine.advance(25)
+    sim.engine.advance(steps)
     log = sim.engine.take_solve_log()
-    assert log.converged.all() and len(log.step) == 25
-    assert log.iterations.max() <= 100, dict(zip(log.step.tolist(), log.iterations.tolist()))
+    assert log.converged.all() and log.step.tolist() == list(range(start + 1, start + steps + 1))
+    return log

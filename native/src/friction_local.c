@@ -232,7 +232,7 @@ static double turn_residual(const lprob_t *P, const double *f, lws_t *w, double 
 }
 
 /* 3D: one damped Newton step turning the slip directions (and re-solving the free block) */
-static int turn_directions(const lprob_t *P, double *f, lws_t *w, double eps) {
+static int turn_directions(const lprob_t *P, double *f, lws_t *w, double eps, double slip_min) {
   const int m = P->m;
   matvec(P, f, w->u);
   for (int c = 0; c < m; c++) {
@@ -241,7 +241,10 @@ static int turn_directions(const lprob_t *P, double *f, lws_t *w, double eps) {
     if (w->st[c] == ST_SLIDE) {
       const double *uc = w->u + c * K, *fc = f + c * K;
       double un = vnorm(uc);
-      if (un > 0.0) {
+      if (!(un > slip_min)) {
+        w->nd[c] = K; /* (a slip within the tolerance has no direction to turn to: its row is the
+                       * stick condition u_c = 0, as the reference's) */
+      } else {
         double fn = vnorm(fc);
         w->nd[c] = 1;
         w->tdir[c * K] = -fc[1] / fn;
@@ -616,7 +619,7 @@ static int turn_step(const lprob_t *P, double *f, lws_t *w, double eps, double t
   double *f_old = w->d;
   memcpy(f_old, f, sizeof(double) * (size_t)m * K);
   const double q0 = objective(P, f_old, w->u);
-  if (turn_directions(P, f, w, eps) != 0) return -1;
+  if (turn_directions(P, f, w, eps, tol * u_scale) != 0) return -1;
   double gd = 0.0;
   for (int i = 0; i < m * K; i++) gd = gd + w->u[i] * (f[i] - f_old[i]);
   const int small = fabs(gd) <= 1e-13 * fabs(q0);
