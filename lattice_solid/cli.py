@@ -8,7 +8,8 @@
     lsm compare SCENE.toml --with yade,liggghts --out DIR [--steps N]
     lsm render RUN.h5 (--out FRAME.png [--frame K] | --movie FILM.mp4 [--frames A:B]) [--color FIELD]
     lsm export RUN.h5 --format xdmf|vtk|extxyz --out PATH [--frame K | --frames A:B]
-    lsm events RUN.h5 [--out EVENTS.csv|EVENTS.json] [--plots DIR] [--plate NAME] [--sigmas S] [--min-drop F] [--mc M]
+    lsm events RUN.h5 [--out EVENTS.csv|EVENTS.json] [--plots DIR] [--plate NAME] [--detect stress,kinetic,bonds]
+               [--sigmas S] [--min-drop F] [--min-kinetic E] [--min-bonds B] [--mc M]
 
 Exit codes: 0 success; 1 verification failed; 2 invalid input (a scene that fails validation,
 an unknown backend, bad options, an existing output file without --overwrite, an output file
@@ -530,28 +531,47 @@ def _cmd_export(args) -> int:
     return EXIT_OK
 
 
+def _detect_list(text: str) -> tuple:
+    from .detectors import DETECTORS
+    names = tuple(n.strip() for n in text.split(","))
+    if not names or any(n not in DETECTORS for n in names) or len(set(names)) < len(names):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be distinct names among {','.join(DETECTORS)}")
+    return names
+
+
 def _add_events(sub) -> None:
-    from .events import MIN_DROP, SIGMAS
+    from .detectors import DEFAULT_DETECT, MIN_BONDS, MIN_DROP, MIN_KINETIC, SIGMAS
 
     p = sub.add_parser(
-        "events", help="the slip-event catalogue of an H5MD run (stress drops of a plate's shear force)",
-        description="Detects slip events in the recorded series (nothing is rerun): a drop of the plate's "
-                    "shear force |F_x| by at least h = max(S sigma, F), sigma the robust noise "
-                    "of its frame increments (1.4826 MAD), from the peak (onset) to the trough (the end of "
-                    "slip); lattice_solid/events.py states the rule. Prints a summary; --out writes the "
-                    "catalogue (CSV: one row per event; JSON: the rule, the events, the Gutenberg-Richter "
-                    "b-value). Bad input exits 2 and writes no file.")
+        "events", help="the slip-event catalogue of an H5MD run (stress drops, kinetic and bond-breaking bursts)",
+        description="Detects slip events in the recorded series (nothing is rerun), by the detectors of --detect: "
+                    "stress: a drop of the plate's shear force |F_x| by at least h = max(S sigma, F), sigma the "
+                    "robust noise of its frame increments (1.4826 MAD), from the peak (onset) to the trough; "
+                    "kinetic: a run of frames whose kinetic energy exceeds its median by more than max(S sigma, E), "
+                    "sigma = 1.4826 MAD of the kinetic energy, from the last quiet frame to the next; bonds: a run "
+                    "of frame intervals each breaking more bonds than median + S sigma of the per-interval counts, "
+                    "B bonds at least in all. Events of several detectors that overlap in time are one, spanning "
+                    "all of them; each row names its detectors. lattice_solid/detectors.py states the rules. Prints "
+                    "a summary; --out writes the catalogue (CSV: one row per event; JSON: the rule, the events, the "
+                    "Gutenberg-Richter b-value). Bad input exits 2 and writes no file.")
     p.add_argument("run", metavar="RUN.h5", help="the H5MD file (lsm run --out)")
     p.add_argument("--out", "-o", default=None, metavar="PATH", help="events.csv or events.json")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file or plots")
     p.add_argument("--plots", default=None, metavar="DIR",
                    help="write stress_time.png, frequency_size.png and locations.png (the event map) into DIR")
     p.add_argument("--plate", default="top", metavar="NAME", help="the plate whose shear force is read (default: top)")
+    p.add_argument("--detect", type=_detect_list, default=DEFAULT_DETECT, metavar="LIST",
+                   help=f"comma-separated detectors among stress, kinetic, bonds (default {','.join(DEFAULT_DETECT)})")
     p.add_argument("--sigmas", type=_option(float, "a number", lambda v: math.isfinite(v) and v >= 0, "must be >= 0"),
-                   default=SIGMAS, metavar="S", help=f"the threshold in noise sigmas (default {SIGMAS:g})")
+                   default=SIGMAS, metavar="S", help=f"every detector's threshold in noise sigmas (default {SIGMAS:g})")
     p.add_argument("--min-drop", type=_option(float, "a number", lambda v: math.isfinite(v) and v >= 0, "must be >= 0"),
                    default=MIN_DROP, metavar="F",
-                   help=f"the smallest shear force drop that counts (default {MIN_DROP:g})")
+                   help=f"stress: the smallest shear force drop that counts (default {MIN_DROP:g})")
+    p.add_argument("--min-kinetic", type=_option(float, "a number", lambda v: math.isfinite(v) and v >= 0,
+                                                 "must be >= 0"), default=MIN_KINETIC, metavar="E",
+                   help=f"kinetic: the smallest kinetic energy above the median that counts (default {MIN_KINETIC:g})")
+    p.add_argument("--min-bonds", type=_positive_int, default=MIN_BONDS, metavar="B",
+                   help=f"bonds: the fewest bonds a burst breaks (default {MIN_BONDS})")
     p.add_argument("--mc", type=_option(float, "a number", math.isfinite, "must be finite"), default=None,
                    metavar="M", help="the completeness magnitude of the b-value fit (default: the smallest)")
     p.set_defaults(func=_cmd_events)
@@ -580,7 +600,8 @@ def _cmd_events(args) -> int:
         _error(f"{args.run}: no such file")
         return EXIT_INPUT
     try:
-        out = catalogue(args.run, args.plate, args.sigmas, args.min_drop, args.mc)
+        out = catalogue(args.run, args.plate, args.mc, detect=args.detect, sigmas=args.sigmas, min_drop=args.min_drop,
+                        min_kinetic=args.min_kinetic, min_bonds=args.min_bonds)
     except EventsError as exc:
         _error(exc)
         return EXIT_INPUT

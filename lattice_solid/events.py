@@ -1,36 +1,36 @@
 """Slip events read off an H5MD run's recorded series (``lsm events``); nothing is rerun.
 
-The detection rule (peak-to-trough segmentation with hysteresis, a "zigzag"):
+Detection (``lattice_solid.detectors`` states each rule, its thresholds and their defaults):
+shear-force drops of the plate ``plate`` (default "top"; ``stress``), kinetic-energy bursts
+(``kinetic``) and bond-breaking bursts (``bonds``), chosen by ``detect`` (default: stress
+alone, the slip events the b-value is fitted to); the events the chosen detectors find are
+merged into one catalogue entry where they overlap in time, and each entry names the
+detectors that found it.  An event starts at its onset frame a (the last frame before it) and
+ends at frame b (the first frame after it; ``complete`` false when it is still going at the
+last frame).
 
-- the shear signal S_i = |F_x| of the plate ``plate`` (default "top"; the observable
-  ``plate_force/<plate>``, component 0, the shear direction) at each recorded frame i;
-- its noise sigma = 1.4826 MAD(dS), the robust standard deviation of the frame-to-frame
-  increments dS_i = S_{i+1} - S_i (loading increments are alike, slips are outliers);
-- the hysteresis h = max(sigmas * sigma, min_drop), defaults sigmas = 5 and min_drop = 0 (a
-  force: the smallest drop that counts; a noiseless signal, sigma = 0, needs one);
-- a peak is the highest S since the last trough, confirmed once S has fallen h below it; the
-  trough that follows is the lowest S before S rises h above it again.  Each peak -> trough
-  leg is one event: it starts at the peak's frame (the last frame before the shear force drops)
-  and ends at the trough's (where the slip stops and reloading starts).  A leg still falling
-  at the end of the file ends at its lowest frame so far (``complete`` false).
+Per event, each a change from frame a to frame b: start and end step and time, duration, shear
+force drop S_a - S_b of the plate's |F_x| (peak minus trough for a stress event alone; NaN
+without the plate's force), stress drop (force drop per unit fault length in 2D, per unit fault
+area in 3D: the box edges across the shear plane), slip (below), the ledger's changes: elastic
+energy released (potential at a minus at b), heat made (frictional heat plus viscous
+dissipation), work of the plates, the kinetic energy's peak over a .. b above its value at a,
+bonds broken (in the broken-bond table, else by the ``bonds_broken`` series), the location (the
+centroid of the bonds broken and the particles heated by sliding in it,
+``lattice_solid.locations``); the seismic moment proxy M0 = A * slip (rigidity 1 in model
+units, A the fault length or area) and the magnitude M = (2/3) log10 M0; the detectors.
 
-Per event: start and end step and time, duration, shear force drop S_peak - S_trough, stress
-drop (force drop per unit fault length in 2D, per unit fault area in 3D: the box edges across
-the shear plane), slip (the mean fault slip, below), the ledger's changes over the event:
-elastic energy released (potential at the peak minus at the trough), heat made (frictional
-heat plus viscous dissipation), work of the plates, the kinetic energy's peak above its value
-at onset, bonds broken, the location (the centroid of the bonds broken and the particles heated by
-sliding in it, ``lattice_solid.locations``); the seismic moment proxy M0 = A * slip (rigidity 1 in model units, A
-the fault length or area) and the magnitude M = (2/3) log10 M0.
-
-Mean fault slip: the particles of the two largest bonded clusters at the first frame (the
+Slip.  Fault slip: the particles of the two largest bonded clusters at the first frame (the
 blocks either side of the fault) that have a particle of the other block within 1.5 r0 (r0 the
 mean particle diameter); the slip is the change, over the event, of the mean x of the upper
 block's fault particles minus that of the lower block's, positions unwrapped across periodic
-axes frame by frame.  It needs the positions (``--fields position``, the default) and bonds;
-without them, or when no particle of one block is that near the other (a gouge layer between
-them), the slip is that of the plate ``plate`` along x (``plate_displacement``); ``rule["slip"]``
-says which.
+axes frame by frame.  Block slip: a file whose bonds join every particle into one cluster and
+whose scene has walls (a block sliding on a fixed wall, pulled through a plate) has as slip the
+change of the mean x of the block's particles that belong to no plate.  Both need the
+positions (``--fields position``, the default) and bonds; without them, or when no particle of
+one block is that near the other (a gouge layer between them), the slip is that of the plate
+``plate`` along x (``plate_displacement``); ``rule["slip"]`` says which ("fault", "block",
+"plate NAME" or "none").
 
 The run's energy budget and heat flow (``lattice_solid.budget``): the fractions of the work done
 on the model that went into heat, broken bonds, radiated kinetic energy and stored elastic
@@ -51,17 +51,13 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from . import detectors as dt
 from .budget import heat_flow, partition
+from .detectors import DEFAULT_DETECT, MIN_BONDS, MIN_DROP, MIN_KINETIC, SIGMAS, EventsError
 from .locations import locate
 
-SIGMAS = 5.0
-MIN_DROP = 0.0
 B_MIN_EVENTS = 10
 SLIP_REACH = 1.5      # fault particles: a particle of the other block within SLIP_REACH r0
-
-
-class EventsError(ValueError):
-    """The file lacks what detection needs (one line for ``lsm events``)."""
 
 
 @dataclass
@@ -87,35 +83,7 @@ class Event:
     location_y: float
     location_z: float      # NaN in 2D
     location_points: int   # broken bonds and heated particles it is the centroid of
-
-
-def noise_sigma(s: np.ndarray) -> float:
-    """1.4826 times the median absolute deviation of the increments of ``s``."""
-    d = np.diff(np.asarray(s, float))
-    if len(d) == 0:
-        return 0.0
-    return float(1.4826 * np.median(np.abs(d - np.median(d))))
-
-
-def zigzag(s: np.ndarray, h: float) -> list[tuple[int, int, bool]]:
-    """The (peak, trough, complete) frame indices of each drop of ``s`` by at least ``h`` (> 0)."""
-    s = np.asarray(s, float)
-    legs, hi, lo, falling = [], 0, 0, False
-    for i in range(1, len(s)):
-        if not falling:
-            if s[i] > s[hi]:
-                hi = i
-            elif s[hi] - s[i] >= h:
-                falling, lo = True, i
-        else:
-            if s[i] < s[lo]:
-                lo = i
-            elif s[i] - s[lo] >= h:
-                legs.append((hi, lo, True))
-                falling, hi = False, i
-    if falling:
-        legs.append((hi, lo, False))
-    return legs
+    detectors: str         # those that found it, "+"-joined (lattice_solid.detectors)
 
 
 def b_value(magnitudes, mc: float | None = None) -> dict:
@@ -133,8 +101,18 @@ def b_value(magnitudes, mc: float | None = None) -> dict:
     return {"b": b, "error": b / math.sqrt(n), "n": n, "mc": mc, "note": "Aki (1965) maximum likelihood"}
 
 
-def _fault_slip(data) -> np.ndarray | None:
-    """The mean fault slip at each frame (module docstring), or None without positions or blocks."""
+def _unwrapped_x(x: np.ndarray, periodic, edges) -> np.ndarray:
+    """x (T, N) of positions (T, N, d), unwrapped along a periodic x: the minimum-image step of
+    each particle between frames."""
+    steps = np.diff(x[:, :, 0], axis=0)
+    if periodic[0]:
+        steps -= edges[0] * np.round(steps / edges[0])
+    return x[0, :, 0] + np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(steps, axis=0)])
+
+
+def _fault_slip(data, scene=None) -> tuple[np.ndarray | None, str]:
+    """The fault's or the block's slip at each frame and which (module docstring), or (None, "none")
+    without positions or blocks; ``scene``: the file's scene (plates, walls), or None."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
@@ -143,21 +121,26 @@ def _fault_slip(data) -> np.ndarray | None:
     group = data.particles.get("all") or next(iter(data.particles.values()), {})
     pos = group.get("position") if group else None
     if pos is None or data.bonds is None or len(data.bonds) == 0:
-        return None
+        return None, "none"
     x = np.asarray(pos.value, float)
     n, dim = x.shape[1], x.shape[2]
     alive = data.bonds_intact.value[0] if data.bonds_intact is not None else np.ones(len(data.bonds), bool)
     b = data.bonds[alive]
     graph = coo_matrix((np.ones(len(b)), (b[:, 0], b[:, 1])), shape=(n, n))
     count, label = connected_components(graph, directed=False)
-    if count < 2:
-        return None
-    big = np.argsort(np.bincount(label))[::-1][:2]
-    up = dim - 1
     box = data.box
     periodic = box.periodic if box is not None and len(box.periodic) == dim else np.zeros(dim, bool)
     edges = np.asarray(box.edges, float).reshape(-1)[:dim] if box is not None and box.edges is not None \
         else np.ones(dim)
+    if count == 1 and scene is not None and scene.walls:  # one block on a fixed wall
+        free = np.ones(n, bool)
+        for pl in scene.plates:
+            free[np.asarray(pl.particles)] = False
+        return (_unwrapped_x(x, periodic, edges)[:, free].mean(axis=1), "block") if free.any() else (None, "none")
+    if count < 2:
+        return None, "none"
+    big = np.argsort(np.bincount(label))[::-1][:2]
+    up = dim - 1
     space = Space(np.zeros(dim), np.where(periodic, edges, np.maximum(edges, 1.0)), periodic)
     radius = data.static.get("all", {}).get("radius")
     radius = np.full(n, 0.5) if radius is None else np.asarray(radius, float)
@@ -168,52 +151,50 @@ def _fault_slip(data) -> np.ndarray | None:
     near[i[cross]] = near[j[cross]] = True
     blocks = [np.flatnonzero(near & (label == c)) for c in big]
     if any(len(p) == 0 for p in blocks):
-        return None
+        return None, "none"
     upper, lower = sorted(blocks, key=lambda p: -x[0, p, up].mean())
-    # unwrap x along a periodic axis: the minimum-image step of each particle between frames
-    steps = np.diff(x[:, :, 0], axis=0)
-    if periodic[0]:
-        steps -= edges[0] * np.round(steps / edges[0])
-    ux = x[0, :, 0] + np.concatenate([np.zeros((1, n)), np.cumsum(steps, axis=0)])
-    return ux[:, upper].mean(axis=1) - ux[:, lower].mean(axis=1)
+    ux = _unwrapped_x(x, periodic, edges)
+    return ux[:, upper].mean(axis=1) - ux[:, lower].mean(axis=1), "fault"
 
 
-def detect(data, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = MIN_DROP) -> dict:
-    """The catalogue of ``data`` (an H5MDData): {"rule", "events", "b_value"}."""
+def detect(data, plate: str = "top", detect=DEFAULT_DETECT, sigmas: float = SIGMAS, min_drop: float = MIN_DROP,
+           min_kinetic: float = MIN_KINETIC, min_bonds: int = MIN_BONDS, scene=None) -> dict:
+    """The catalogue of ``data`` (an H5MDData): {"rule", "events", "budget", "heat_flow"}.
+    ``detect``: the detectors (``lattice_solid.detectors``), their thresholds as named there;
+    ``scene``: the file's scene, for a block's slip (module docstring), or None."""
     obs = data.observables
-    key = f"plate_force/{plate}"
-    if key not in obs:
-        have = sorted(k.split("/", 1)[1] for k in obs if k.startswith("plate_force/"))
-        raise EventsError(f"the file has no observable {key} (plates recorded: {', '.join(have) or 'none'})")
-    series = obs[key]
-    s = np.abs(np.asarray(series.value, float)[:, 0])
-    step, time = np.asarray(series.step), np.asarray(series.time, float)
-    if len(s) < 3:
-        raise EventsError(f"{key} has {len(s)} frames: at least 3 are needed")
-    sigma = noise_sigma(s)
-    h = max(sigmas * sigma, min_drop)
-    if not h > 0:
-        raise EventsError(f"{key}: its noise sigma is {sigma:g}, so the threshold is 0: give a smallest drop (--min-drop)")
-    rule = {"signal": f"|{key}[x]|", "noise_sigma": sigma, "sigmas": sigmas, "min_drop": min_drop,
-            "hysteresis": h, "frames": len(s)}
-    events = []
-    dim = series.value.shape[1]
+    if "stress" in detect and f"plate_force/{plate}" not in obs:
+        raise dt.no_plate(obs, plate)
+    key = next((k for k in (f"plate_force/{plate}", "kinetic", "bonds_broken") if k in obs), None)
+    if key is None:
+        raise EventsError(f"the file has none of the observables plate_force/{plate}, kinetic, bonds_broken")
+    step, time = np.asarray(obs[key].step), np.asarray(obs[key].time, float)
+    if len(step) < 3:
+        raise EventsError(f"{key} has {len(step)} frames: at least 3 are needed")
+    found, rules = dt.find(data, step, plate, detect, sigmas, min_drop, min_kinetic, min_bonds)
+    force = dt.frame_series(obs, f"plate_force/{plate}", step)
+    s = np.abs(np.asarray(force.value, float)[:, 0]) if force is not None else np.full(len(step), np.nan)
+    rule = {"detect": list(detect), "sigmas": sigmas, "frames": len(step), **rules,
+            "merge": "events of the detectors that overlap in time (a < b of the one before) are one"}
     box = data.box
-    edges = np.asarray(box.edges, float).reshape(-1)[:dim] if box is not None and box.edges is not None else None
+    edges = np.asarray(box.edges, float).reshape(-1)[:box.dimension] if box is not None and box.edges is not None \
+        else None
     area = float(np.prod(edges[:-1])) if edges is not None else float("nan")
-    slip_series, slip_of = _fault_slip(data), "fault"
+    slip_series, slip_of = _fault_slip(data, scene)
     if slip_series is None and f"plate_displacement/{plate}" in obs:  # (no fault particles: a gouge layer)
         slip_series, slip_of = np.asarray(obs[f"plate_displacement/{plate}"].value, float)[:, 0], f"plate {plate}"
     if slip_series is None:
-        slip_series, slip_of = np.full(len(s), np.nan), "none"
+        slip_series, slip_of = np.full(len(step), np.nan), "none"
 
     def ledger(name):
-        return np.asarray(obs[name].value, float) if name in obs else np.full(len(s), np.nan)
+        return np.asarray(obs[name].value, float) if name in obs else np.full(len(step), np.nan)
 
     pot, kin = ledger("potential"), ledger("kinetic")
     heat = ledger("heat") + (ledger("dissipated") if "dissipated" in obs else 0.0)
-    work, broken = ledger("plate_work"), ledger("bonds_broken")
-    for k, (a, b, complete) in enumerate(zigzag(s, h)):
+    work = ledger("plate_work")
+    broken, _ = dt.broken_up_to(data, step)
+    events = []
+    for k, (a, b, complete, by) in enumerate(dt.merge(found)):
         slip = abs(float(slip_series[b] - slip_series[a]))
         moment = area * slip
         where, points = locate(data, a, b, step)
@@ -222,23 +203,28 @@ def detect(data, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = M
             k, int(step[a]), int(step[b]), float(time[a]), float(time[b]), float(time[b] - time[a]),
             float(s[a] - s[b]), float((s[a] - s[b]) / area), slip, float(pot[a] - pot[b]),
             float(heat[b] - heat[a]), float(work[b] - work[a]), float(np.max(kin[a:b + 1]) - kin[a]),
-            int(broken[b] - broken[a]) if np.isfinite(broken[b] - broken[a]) else 0, moment,
-            float(2.0 / 3.0 * math.log10(moment)) if moment > 0 else float("nan"), complete, *where, points))
+            int(broken[b] - broken[a]) if broken is not None else 0, moment,
+            float(2.0 / 3.0 * math.log10(moment)) if moment > 0 else float("nan"), complete, *where, points, by))
     rule["slip"] = slip_of
     flow = heat_flow(time, ledger("heat"), slip_series, area)
     flow["slip_of"] = slip_of
     return {"rule": rule, "events": events, "budget": partition(obs) if "total" in obs else None, "heat_flow": flow}
 
 
-def catalogue(path, plate: str = "top", sigmas: float = SIGMAS, min_drop: float = MIN_DROP,
-              mc: float | None = None) -> dict:
-    """``detect`` on the H5MD file at ``path``, plus the Gutenberg-Richter fit."""
+def catalogue(path, plate: str = "top", mc: float | None = None, **options) -> dict:
+    """``detect`` on the H5MD file at ``path`` (``options``: its keywords), with the scene the file
+    holds, plus the Gutenberg-Richter fit."""
+    import h5py
+
+    from .checkpoint import stored_scene
     from .h5md import read_h5md
     try:
         data = read_h5md(path)
+        with h5py.File(path, "r", locking=False) as f:
+            scene = stored_scene(f)
     except OSError as exc:
         raise EventsError(f"{path}: not a readable HDF5 file ({exc})") from None
-    out = detect(data, plate, sigmas, min_drop)
+    out = detect(data, plate, scene=scene, **options)
     out["b_value"] = b_value([e.magnitude for e in out["events"]], mc)
     return out
 
@@ -267,11 +253,17 @@ def write(out: dict, path) -> None:
 def summary(out: dict) -> list[str]:
     ev = out["events"]
     r = out["rule"]
-    lines = [f"{len(ev)} events in {r['frames']} frames ({r['signal']}: noise sigma {r['noise_sigma']:.3g}, "
-             f"hysteresis {r['hysteresis']:.3g})"]
-    if ev:
-        drops = [e.shear_drop for e in ev]
+    lines = [f"{len(ev)} events in {r['frames']} frames"]
+    for name in r["detect"]:
+        d, n = r[name], sum(name in e.detectors.split("+") for e in ev)
+        limit = f"noise sigma {d['noise_sigma']:.3g}, hysteresis {d['hysteresis']:.3g}" if name == "stress" else \
+            f"baseline {d['baseline']:.3g}, threshold {d['threshold']:.3g}" if name == "kinetic" else \
+            f"background {d['background_rate']:.3g} per frame, at least {d['min_bonds']} bonds"
+        lines.append(f"{name:<8} in {n:>4}: {d['signal']} ({limit})")
+    drops = [e.shear_drop for e in ev if np.isfinite(e.shear_drop)]
+    if drops:
         lines.append(f"shear force drop {min(drops):.3g} .. {max(drops):.3g}")
+    if ev:
         slips = [e.slip for e in ev if np.isfinite(e.slip)]
         if slips:
             lines.append(f"slip ({r.get('slip', 'fault')})".ljust(17) + f"{min(slips):.3g} .. {max(slips):.3g}")

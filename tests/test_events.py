@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from lattice_solid.cli import main
-from lattice_solid.events import b_value, detect, zigzag
+from lattice_solid.detectors import zigzag
+from lattice_solid.events import b_value, detect
 from lattice_solid.h5md import H5MDData, Series
 
 ROOT = Path(__file__).resolve().parents[1]
