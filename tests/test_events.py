@@ -209,3 +209,16 @@ def test_the_stick_slip_example_has_events(tmp_path):
     y = scene.position[:, 1]
     assert big.location_points > big.bonds_broken
     assert abs(big.location_y - 0.5 * (y.min() + y.max())) < 3 * 0.5 + 1.0
+
+
+def test_spring_block_events_match_its_stick_slip():
+    """The spring-driven block (verification case events_spring_block) run to an H5MD file on the
+    native backend (the reference where it is not built; fewer cycles there): the catalogue read
+    off the file has one row per stick-slip event of the block, each found by the stress and
+    kinetic detectors, its onset, end, slip and stress drop within the case's stated bounds."""
+    from all_backends import unavailable
+    from lattice_solid.verification.event_cases import compare
+    backend = "reference" if unavailable("native") else "native"
+    outcome = compare(backend, 5 if backend == "native" else 2)
+    assert outcome.passed, outcome.message
+    assert outcome.measured >= 3 and len(outcome.details["events"]) == outcome.measured

@@ -13,6 +13,7 @@ from lattice_solid.verification.registry import ALL_BACKENDS
 # each case keeps a run on the other backend, or is a peer case, in the default run
 SLOW = {
     ("stick_slip_spring_block", "reference"),  # 17 s (native: 1 s)
+    ("events_spring_block", "reference"),      # 30 s (native: 3 s)
     ("friction_no_parity", "reference"),       # 7 s (native: 0.7 s)
     ("friction_energy_heat", "reference"),     # 7 s (native: 1.2 s)
     ("friction_hysteresis", "reference"),      # 5 s (native: 0.1 s)

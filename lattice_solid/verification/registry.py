@@ -127,5 +127,6 @@ def load_all() -> dict[str, Case]:
     from . import friction_cases  # noqa: F401
     from . import schwarz_cases  # noqa: F401
     from . import stick_slip_cases  # noqa: F401
+    from . import event_cases  # noqa: F401
     from . import peer_cases  # noqa: F401
     return CASES
