@@ -18,7 +18,9 @@ themselves (outliers) do not raise it.  ``sigmas`` (default ``SIGMAS`` = 5) is s
   of the time), threshold h = max(sigmas sigma, min_kinetic), default min_kinetic = 0 (a
   noiseless signal needs one); a burst is a maximal run of frames i .. j with K - K_0 > h:
   a = i - 1 (the last quiet frame; 0 when the run starts at frame 0), b = j + 1 (the first quiet
-  frame again).
+  frame again).  The baseline is one number for the whole file: the waves of a run's start (the plates
+  setting the blocks in motion) and a slow drift of the quiet level exceed it too, and are
+  found as bursts (``examples/fault2d_stickslip.toml``: three in its first 3000 steps).
 - ``bonds``: n_k, the bonds broken in (s_k, s_(k+1)] (counted in the broken-bond table
   ``connectivity/broken_bonds``, else from the observable ``bonds_broken``), background rate
   r = median(n) + sigmas 1.4826 MAD(n) (0 when most frame intervals break no bond); a burst is
