@@ -13,10 +13,15 @@ def engine_class(name: str):
         from .native_engine import NativeEngine, load_library
         load_library()  # raises BackendError naming where it looked when liblsm was not built
         return NativeEngine
+    if name == "lammps":
+        from .lammps_engine import LammpsEngine, launch_command
+        launch_command(1)  # raises BackendError saying how to install LAMMPS when it is missing
+        return LammpsEngine
     raise BackendError(f"backend = {name!r}: unknown (available: {', '.join(available())})")
 
 
 def available() -> list[str]:
-    """The backends that can run here (native only when its library was built)."""
+    """The backends that can run here (native only when its library was built, lammps when installed)."""
+    from .lammps_engine import available as lammps_installed
     from .native_engine import available as native_built
-    return ["reference"] + (["native"] if native_built() else [])
+    return ["reference"] + (["native"] if native_built() else []) + (["lammps"] if lammps_installed() else [])

@@ -1,6 +1,6 @@
 """The ``lsm`` command line.
 
-    lsm run SCENE.toml --steps N --out run.h5 [--every K] [--backend NAME] [--threads T] [--no-progress]
+    lsm run SCENE.toml --steps N --out run.h5 [--every K] [--backend NAME] [--threads T] [--ranks R] [--no-progress]
             [--checkpoint-every C] [--overwrite]
     lsm run --restart run.h5 --steps N [--threads T]
     lsm verify [--out DIR] [--backend NAME] [--case NAME ...] [--list] [--no-progress]
@@ -104,6 +104,9 @@ def _add_run(sub) -> None:
     p.add_argument("--threads", "-t", type=_threads, default=None, metavar="T",
                    help=f"OpenMP threads of the native backend, 1..{NATIVE_MAX_THREADS} (default: its own "
                         "default); results do not depend on it")
+    p.add_argument("--ranks", type=_positive_int, default=None, metavar="R",
+                   help="MPI ranks of the lammps backend (default: 1); its results depend on R at round-off, "
+                        "growing in chaotic scenes (docs/lammps_backend.md)")
     p.add_argument("--fields", default=None, metavar="LIST",
                    help="comma-separated per-particle fields to write per frame, from position, velocity, "
                         "force, heat (frictional heat per particle), virial_stress (each particle's share of the pair "
@@ -146,6 +149,11 @@ def _cmd_run(args) -> int:
     try:
         scene = load_scene(args.scene)
         options = {} if args.threads is None or args.backend != "native" else {"threads": args.threads}
+        if args.ranks is not None:
+            if args.backend != "lammps":
+                _error(f"--ranks = {args.ranks}: MPI ranks are the lammps backend's (give --backend lammps)")
+                return EXIT_INPUT
+            options["ranks"] = args.ranks
         sim = Simulation(scene, backend=args.backend, **options)
     except (SceneError, BackendError) as exc:
         _error(exc)
