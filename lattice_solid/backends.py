@@ -17,11 +17,17 @@ def engine_class(name: str):
         from .lammps_engine import LammpsEngine, launch_command
         launch_command(1)  # raises BackendError saying how to install LAMMPS when it is missing
         return LammpsEngine
-    raise BackendError(f"backend = {name!r}: unknown (available: {', '.join(available())})")
+    raise BackendError(f"backend = {name!r}: unknown (available: {', '.join(available() + optional())})")
 
 
 def available() -> list[str]:
-    """The backends that can run here (native only when its library was built, lammps when installed)."""
-    from .lammps_engine import available as lammps_installed
+    """The model's own backends that can run here (native only when its library was built); the
+    lammps backend, which runs what LAMMPS maps exactly, is named by ``optional()``."""
     from .native_engine import available as native_built
-    return ["reference"] + (["native"] if native_built() else []) + (["lammps"] if lammps_installed() else [])
+    return ["reference"] + (["native"] if native_built() else [])
+
+
+def optional() -> list[str]:
+    """The peer-code backends installed here (lammps: ``pip install 'lammps[mpi]'``)."""
+    from .lammps_engine import available as lammps_installed
+    return ["lammps"] if lammps_installed() else []

@@ -70,8 +70,8 @@ _positive_float = _option(float, "a number", lambda v: math.isfinite(v) and v > 
 
 
 def _backends_text() -> str:
-    from .backends import available
-    return ", ".join(available())
+    from .backends import available, optional
+    return ", ".join(available() + optional())
 
 
 # =========================================================================== lsm run
