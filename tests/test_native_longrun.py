@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import mmap
 from pathlib import Path
 
 import numpy as np
@@ -181,7 +182,9 @@ def test_long_run_memory_stays_flat(tmp_path, name):
 
 
 class _Leak:
-    """Observer keeping 4 kB at every call."""
+    """Observer keeping one more written 4 KiB page at every call: a page of its own (an anonymous
+    mapping), so the leak shows in RSS whatever free memory the process's heap already holds
+    (small buffers would fill the heap's resident free chunks that earlier tests left)."""
 
     def __init__(self, every):
         self.every, self.kept = every, []
@@ -190,7 +193,9 @@ class _Leak:
         pass
 
     def __call__(self, sim):
-        self.kept.append(np.full(512, float(len(self.kept))))  # (written: its pages are resident)
+        page = mmap.mmap(-1, mmap.PAGESIZE)
+        page.write(b"\x01" * mmap.PAGESIZE)  # (written: resident)
+        self.kept.append(page)
 
     def close(self, sim):
         pass
