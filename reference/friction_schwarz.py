@@ -188,14 +188,16 @@ class Subdomain:
 
 
 def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f0=None, workers=1,
-                  max_iterations=500, damping=DAMPING, stats=None):
+                  max_iterations=500, damping=DAMPING, stats=None, adapt=False):
     """Restricted additive Schwarz for minimise f.W f/2 + u_free.f over |f_c| <= bound_c (module
     docstring).  ``blocks``: the owned sets (``partition_contacts``); ``width``: overlap layers;
     ``f0``: warm start; ``workers``: threads solving the blocks (any value gives the same bits);
     ``max_iterations``: the cap of each local ``solve_bounded``; ``damping``: sigma; ``stats``:
     a dict to add to: seconds of the "local" solves and of the "exchange" (the frozen outside
     terms, the owner gather and the residual), and "local_unconverged" (local solves that hit
-    their cap; the outer iteration goes on from their result, judged by the global residual).
+    their cap; the outer iteration goes on from their result, judged by the global residual);
+    ``adapt`` (one block): an outer iteration that did not halve the natural residual divides
+    sigma by ten for the next ones, down to ``PROXIMAL_MIN`` (``solve_proximal``).
 
     Returns f (C, k), outer iterations, inner iterations (local Newton iterations summed over
     blocks and outer iterations), converged (natural residual <= tol * max(bound))."""
@@ -217,7 +219,7 @@ def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f
     # contact's slip must be driven to zero at every step, or the residual slips the tolerance
     # leaves accumulate in the velocities, step after step, until the contact counts as sliding
     # (a particle resting on an incline then creeps and breaks free)
-    inner, outer, converged = 0, 0, False
+    inner, outer, converged, r_prev = 0, 0, False, np.inf
     pool = ThreadPoolExecutor(workers) if workers > 1 and len(subs) > 1 else None
     try:
         while not converged and outer < max_outer:
@@ -236,7 +238,12 @@ def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f
                 times["local_unconverged"] += not ok
                 times["exchange"] += t_exchange
                 times["local"] += t_local
-            converged = natural_residual(W, u_free, bound, f) <= threshold
+            r = natural_residual(W, u_free, bound, f)
+            converged = r <= threshold
+            if adapt and len(subs) == 1 and not converged and r > 0.5 * r_prev and damping > PROXIMAL_MIN:
+                damping = 0.1 * damping
+                subs = [Subdomain(W, blocks[0], subs[0].extended, k, damping)]
+            r_prev = r
             times["exchange"] += time.perf_counter() - t0
     finally:
         if pool is not None:
@@ -265,6 +272,7 @@ def solve_coulomb_schwarz(W, u_free, N, mu_stick, mu_dynamic, blocks, width=2, f
 
 
 PROXIMAL = 1e-6  # sigma of the proximal point iteration (solve_proximal)
+PROXIMAL_MIN = 1e-9  # the least sigma solve_proximal's adaptation falls to
 
 
 def solve_proximal(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sliding0=None, sigma=PROXIMAL):
@@ -279,11 +287,14 @@ def solve_proximal(W, u_free, bound, f0=None, tol=1e-10, max_iterations=500, sli
     self-stress forces that push contacts out of their discs.  The damped problems are well
     conditioned (sigma = 1e-6: each a few Newton iterations), self-stress modes stay at the warm
     start's, and the other modes
-    converge by a factor sigma / (lambda + sigma) per iteration: 1-3 iterations a step.  The fixed
+    converge by a factor sigma / (lambda + sigma) per iteration: 1-3 iterations a step.  A nearly
+    singular stuck network (lambda ~ 1e-8 diag(W): examples/gouge2d_shear.toml step 4521) would
+    take hundreds, so an iteration that does not halve the residual divides sigma by ten, down
+    to PROXIMAL_MIN = 1e-9 (the same rule natively).  The fixed
     point is the undamped solution.  It is the one-block, no-overlap case of ``solve_schwarz``
     (sigma there 1e-3, for the block iteration's sake); the
     native one-block solve is this iteration too.  Returns f, Newton iterations, converged."""
     C = len(u_free)
     f, _, newton, ok = solve_schwarz(W, u_free, bound, [np.arange(C)], 0, tol, max_iterations, f0, 1, max_iterations,
-                                     sigma)
+                                     sigma, adapt=True)
     return f, newton, ok

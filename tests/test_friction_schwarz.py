@@ -223,3 +223,26 @@ def test_friction_subdomains_validation():
             scene.replace(params=Params(friction="implicit", friction_subdomains=bad)).validate()
     scene.replace(params=Params(friction="implicit", friction_subdomains=4)).validate()
     scene.replace(params=Params(friction="implicit", friction_subdomains=None)).validate()
+
+
+def test_proximal_sigma_falls_on_a_nearly_singular_network():
+    """One block, every contact stuck, W with one eigenvalue 1e-8 of the others: the proximal
+    point iteration at the fixed sigma = 1e-6 contracts that mode by sigma/(lambda + sigma) =
+    0.99 an iteration and needs dozens; with sigma divided by ten after each iteration that does
+    not halve the residual (down to 1e-9: 0.09 an iteration) a few do, to the same solution."""
+    from lattice_solid.reference.friction_schwarz import PROXIMAL, solve_schwarz
+    rng = np.random.default_rng(3)
+    C = 30
+    Q = np.linalg.qr(rng.normal(size=(C, C)))[0]
+    W = sp.csr_matrix(Q @ np.diag(np.concatenate([[1e-8], rng.uniform(0.5, 1.5, C - 1)])) @ Q.T)
+    f_true = rng.uniform(-0.5, 0.5, (C, 1))
+    u_free = -(W @ f_true.ravel()).reshape(C, 1)
+    bound = np.full(C, 2.0)
+    outers, us = {}, {}
+    for adapt in (False, True):
+        f, outers[adapt], _, ok = solve_schwarz(W, u_free, bound, [np.arange(C)], 0, 1e-10, 5000, None, 1, 500,
+                                                PROXIMAL, adapt=adapt)
+        assert ok and natural_residual(W, u_free, bound, f) <= 1e-10 * bound.max()
+        us[adapt] = (W @ f.ravel()) + u_free.ravel()
+    assert outers[False] > 40 and outers[True] <= 8, outers
+    np.testing.assert_allclose(us[True], us[False], atol=1e-9)

@@ -187,3 +187,17 @@ def test_overlap_width_cuts_outer_iterations():
 def test_friction_overlap_is_validated():
     with pytest.raises(SceneError, match="friction_overlap"):
         implicit(gas(2), friction_overlap=-1).validate()
+
+
+def test_one_block_solve_of_a_nearly_singular_stuck_network():
+    """Step 4521 of examples/gouge2d_shear.toml: its stuck network is nearly singular (one mode
+    near 1e-8 of diag W), and at a fixed proximal sigma = 1e-6 the one-block solve took 366
+    iterations, the residual falling by 4 % an outer iteration; with sigma falling tenfold after
+    each outer iteration that does not halve the residual, at most 150."""
+    sim = Simulation(load_scene(EXAMPLES / "gouge2d_shear.toml"), backend="native")
+    sim.engine.advance(4520)
+    sim.engine.take_solve_log()
+    sim.engine.advance(1)
+    log = sim.engine.take_solve_log()
+    assert log.step.tolist() == [4521] and bool(log.converged[0])
+    assert log.iterations[0] <= 150, int(log.iterations[0])

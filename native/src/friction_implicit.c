@@ -23,7 +23,8 @@
  * `solver.overlap_layers` layers of coupled contacts; one outer iteration solves every extended block
  * with the outside frozen at the current iterate (plus the proximal damping sigma diag(W_EE): sigma =
  * 1e-3 with more than one block; 1e-6 with one, where the outer iteration is the reference's
- * solve_proximal), in parallel, and each contact takes its owner's value (restricted additive
+ * solve_proximal, and sigma falls tenfold after an outer iteration that does not halve the
+ * residual, down to 1e-9), in parallel, and each contact takes its owner's value (restricted additive
  * Schwarz).  Every block reads the same iterate and writes only its own contacts: the result is the
  * same bits for any thread count.  Converged when the natural residual max_c |f_c - P_c(f_c - rho_c
  * u_c)| <= tol max_c bound_c (rho_c = 1/max diag W_cc).

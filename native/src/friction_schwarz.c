@@ -180,6 +180,7 @@ void lsm_fr_blocks_free(blocks_t *B) {
  * the own block. */
 typedef struct {
   int valid;
+  double sigma;  /* the proximal term's sigma in val's own blocks */
   lprob_t P;     /* off, dia, len, col, val (u0, bound: the thread's) */
   int64_t *uoff, *ue;
   int32_t *ucol;
@@ -234,7 +235,18 @@ static int lcache_build(const sys_t *y, const int32_t *E, int m, double sigma, i
   L->uoff[m] = nu;
   for (int r = 0; r < m; r++) loc[E[r]] = -1;
   L->valid = 1;
+  L->sigma = sigma;
   return 0;
+}
+
+/* block E's own blocks with another sigma (W_cc (1 + sigma) on the diagonal) */
+static void lcache_set_sigma(const sys_t *y, const int32_t *E, int m, double sigma, lcache_t *L) {
+  for (int r = 0; r < m; r++) {
+    if (L->P.dia[r] < 0 || y->W.dia[E[r]] < 0) continue;
+    const double *Bv = y->W.val + y->W.dia[E[r]] * KK;
+    for (int k = 0; k < K; k++) L->P.val[L->P.dia[r] * KK + k * K + k] = Bv[k * K + k] + sigma * Bv[k * K + k];
+  }
+  L->sigma = sigma;
 }
 
 /* u0 and the bounds of block E, the updates in W's row order */
@@ -307,7 +319,7 @@ LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, in
   sys_t *y = tm->y;
   const blocks_t *B = tm->B;
   const int64_t C = y->C, c0 = C * th / T, c1 = C * (th + 1) / T;
-  const double sigma = B->nblk > 1 ? DAMPING : PROXIMAL;
+  double sigma = B->nblk > 1 ? DAMPING : PROXIMAL, r_prev = INFINITY;
   int32_t *loc = tm->locs + (int64_t)th * (C + 1);
   lws_t *const wp = &tm->ws[th];
   double *const g = tm->gs[th];
@@ -333,6 +345,10 @@ LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, in
         if (!L->valid && lcache_build(y, E, m, sigma, loc, L) != 0) {
           atomic_store(&tm->failed, 1); /* out of memory: the solve stops after this iteration */
           continue;
+        }
+        if (L->sigma != sigma) { /* (the one block's proximal sigma fell: new factors too) */
+          lcache_set_sigma(y, E, m, sigma, L);
+          tm->fcache[b].valid = 0;
         }
         lprob_t Pv = L->P;
         Pv.u0 = tm->u0s[th];
@@ -382,6 +398,10 @@ LSM_HOT static __attribute__((noinline)) int team_schwarz(team_t *tm, int th, in
       }
       return outer;
     }
+    /* one block: an outer iteration that did not halve the residual divides the proximal sigma
+     * by ten (reference friction_schwarz.py solve_proximal) */
+    if (B->nblk == 1 && rmax > 0.5 * r_prev && sigma > PROXIMAL_MIN) sigma = 0.1 * sigma;
+    r_prev = rmax;
   }
 }
 

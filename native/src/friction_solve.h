@@ -23,6 +23,7 @@
 #define LOCAL_TOL 0.1 /* the local solves' tolerance relative to the outer one (friction_schwarz.py) */
 #define DAMPING 1e-3 /* sigma of the proximal term with more than one block (friction_schwarz.py) */
 #define PROXIMAL 1e-6 /* sigma of the proximal point iteration of the one-block solve (friction.py) */
+#define PROXIMAL_MIN 1e-9 /* the least sigma it falls to (friction_schwarz.py PROXIMAL_MIN) */
 #define STALL 5 /* iterations without a decrease of q beyond round-off before the local solve calls the barrier solve */
 #define SWITCH 20 /* 3D: projected Newton iterations after which the barrier solve takes over as on a stall */
 #define PIVOT 1e-15 /* a pivot at most this times its own diagonal entry: the dof is inert (sky_factor) */
