@@ -64,7 +64,7 @@ import numpy as np
 
 from . import breaks
 from .checkpoint import write_checkpoint, write_scene
-from .errors import OutputBusyError, OutputError
+from .errors import BackendError, OutputBusyError, OutputError
 from .geometry.space import Space
 from .ordered_io import OrderedFile
 
@@ -85,6 +85,18 @@ def _engine_field(sim, name: str) -> np.ndarray:
     if name == "virial_stress":  # each particle's share of the pair virial over its own volume (N, d, d)
         return e.particle_virial() / particle_volume(e.radius, e.x.shape[1])[:, None, None]
     raise KeyError(name)
+
+
+def _provided_fields(sim, fields) -> tuple:
+    """The fields the backend provides; each other one is named in ``sim.not_recorded`` with why."""
+    keep = []
+    for name in fields:
+        try:
+            _engine_field(sim, name)
+            keep.append(name)
+        except BackendError as exc:
+            sim.not_recorded.setdefault(f"particles/{name}", str(exc))
+    return tuple(keep)
 
 
 def particle_volume(radius: np.ndarray, dim: int) -> np.ndarray:
@@ -401,6 +413,7 @@ class H5MDWriter:
         box.create_dataset("edges", data=edges.astype(float))
         pg.create_dataset("mass", data=np.asarray(e.m, float))
         pg.create_dataset("radius", data=np.asarray(e.radius, float))
+        self.fields = _provided_fields(sim, self.fields)
         for name in self.fields:
             shape = {"heat": (n,), "virial_stress": (n, d, d)}.get(name, (n, d))
             self._create_series(pg, name, shape, np.float64, compression=self.compression)

@@ -294,8 +294,8 @@ class LammpsEngine:
 
     def _no_friction_record(self, what: str):
         if self.scene.params.friction != "none":
-            raise BackendError(f"backend 'lammps': {what}: pair granular does not report which contacts slide or "
-                               "the heat its friction makes")
+            raise BackendError(f"backend 'lammps': {what}: LAMMPS books no frictional heat, and pair granular's "
+                               "per-contact tangential forces (which contacts slide) are not read back")
 
     def particle_heat(self) -> np.ndarray:
         self._no_friction_record("particle_heat")

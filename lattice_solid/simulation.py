@@ -11,7 +11,7 @@ import numpy as np
 from .backends import engine_class
 from .checkpoint import read_checkpoint
 from .engine import kinetic_rate
-from .errors import BlowUpError
+from .errors import BackendError, BlowUpError
 
 
 @dataclass
@@ -39,6 +39,7 @@ class RunSummary:
     wall_seconds: float
     particle_steps_per_second: float
     friction: dict | None = None  # implicit law: solves, iterations median / max, unconverged, worst residual
+    not_recorded: dict | None = None  # observable -> why the backend cannot provide it (Simulation.not_recorded)
 
     def lines(self) -> list[str]:
         return [
@@ -52,7 +53,8 @@ class RunSummary:
         ] + ([] if not self.friction else [
             f"friction solves      {self.friction['solves']}: iterations median {self.friction['iterations_median']:g}, "
             f"max {self.friction['iterations_max']}; unconverged {self.friction['unconverged']}; "
-            f"worst final residual {self.friction['worst_residual']:.2e} of max bound"])
+            f"worst final residual {self.friction['worst_residual']:.2e} of max bound"]) + [
+            f"not recorded         {name}: {why}" for name, why in (self.not_recorded or {}).items()]
 
 
 NORMAL_FORCE_FLOOR = 1e-9
@@ -76,6 +78,7 @@ class Simulation:
         self.engine = engine_class(backend)(scene, **backend_options)
         self._last_call: dict[int, int] = {}
         self.stop_signal: int | None = None  # the signal that stopped the last run (request_stop)
+        self.not_recorded: dict[str, str] = {}  # observable -> why the backend cannot provide it
 
     @classmethod
     def from_checkpoint(cls, path, backend: str | None = None, **backend_options) -> "Simulation":
@@ -128,7 +131,9 @@ class Simulation:
         |F_normal| is at most ``normal_force_floor``: the ratio of two round-off forces means
         nothing), and with
         friction the sliding-contact count and the implicit solve's cumulative iteration and
-        unconverged counts, and the last solve's iterations and final residual (over max bound)."""
+        unconverged counts, and the last solve's iterations and final residual (over max bound).
+        What the backend cannot provide (its BackendError) is left out and named, with why, in
+        ``not_recorded`` (and so in the run's summary)."""
         e = self.engine
         out = {"step": e.step, "time": e.time, "dt": e.dt}
         out.update(e.energy())
@@ -148,7 +153,10 @@ class Simulation:
             f = forces["top"]
             floor = normal_force_floor(self.scene)
             out["macroscopic_friction"] = abs(float(f[0])) / abs(float(f[-1])) if abs(f[-1]) > floor else float("nan")
-        fr = e.friction_summary()
+        try:
+            fr = e.friction_summary()
+        except BackendError as exc:
+            fr = self._not_recorded("sliding_contacts", exc)
         if fr is not None:
             out["sliding_contacts"] = fr.sliding
             if fr.law == "implicit":
@@ -157,6 +165,10 @@ class Simulation:
                 out["friction_solve_iterations"] = fr.last_iterations
                 out["friction_residual"] = fr.last_residual
         return out
+
+    def _not_recorded(self, name: str, exc: BackendError) -> None:
+        """Note that observable ``name`` is left out because the backend cannot provide it."""
+        self.not_recorded.setdefault(name, str(exc))
 
     # -------------------------------------------------------------------- run
     def _notify(self, observers, force=False) -> None:
@@ -217,7 +229,7 @@ class Simulation:
         return RunSummary(done, e.dt_used[0] if done else e.dt, e.dt_used[1] if done else e.dt,
                           int((~e.bonds_alive()).sum()) - broken0, en["residual"], abs(en["residual"]) / scale,
                           e.neighbour_builds(), wall, done * e.x.shape[0] / wall if wall > 0 else float("inf"),
-                          log.summary())
+                          log.summary(), dict(self.not_recorded))
 
 
 CALL_SECONDS = 0.1  # the most work one engine call is given, so a signal or a stop request is seen promptly

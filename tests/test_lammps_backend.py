@@ -112,3 +112,24 @@ def test_cli_ranks_zero_is_refused_without_a_file(tmp_path, capsys):
     assert rc == 2 and not (tmp_path / "r.h5").exists()
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--ranks" in err[0] and "0 must be >= 1" in err[0]
+
+
+def test_a_frictional_scene_runs_with_what_lammps_cannot_provide_named(tmp_path, capsys):
+    """The spring law on LAMMPS: the frames are written without the sliding-contact count and the
+    heat field, and the closing summary names each once, with why; nothing crashes."""
+    import h5py
+
+    from lattice_solid import cli
+    scene = Path(__file__).resolve().parents[1] / "examples" / "granular_pile.toml"
+    out = tmp_path / "pile.h5"
+    rc = cli.main(["run", str(scene), "--steps", "100", "--every", "50", "--out", str(out), "--backend", "lammps",
+                   "--fields", "position,heat", "--no-progress"])
+    assert rc == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("not recorded")]
+    assert len(lines) == 2 and "particles/heat: backend 'lammps': particle_heat" in lines[0]
+    assert "sliding_contacts: backend 'lammps': friction_summary" in lines[1]
+    with h5py.File(out) as f:
+        assert f["observables/contacts/step"][()].tolist() == [0, 50, 100]
+        assert "sliding_contacts" not in f["observables"] and "heat" not in f["particles/all"]
+        assert f["particles/all/position/value"].shape[0] == 3
+        assert np.isnan(f["observables/heat/value"][()]).all()  # the ledger's heat: not booked by LAMMPS
