@@ -1,5 +1,6 @@
 """Suite 1, throughput: particle-steps per second and ns per particle-step, reference vs native at
-1..T threads (vs the peers when ``lattice_solid.comparisons`` provides a throughput function), on
+1..T threads and the lammps backend on 1 and T MPI ranks (lammps_1, lammps_T; where LAMMPS is
+installed and maps the scene, else the rows are skipped with the reason) (vs the peers when ``lattice_solid.comparisons`` provides a throughput function), on
 the three scenes of ``scenes.SCENES`` (2D bonded lattice, 2D frictional
 granular assembly, 3D FCC block) at N = 1e3 .. 1e6 (quick: 1e3 and 4e3).
 
@@ -47,6 +48,27 @@ def _configs(ctx, scene, with_reference):
         for p in ctx.thread_counts():
             sims[f"native_{p}"] = Simulation(scene, backend="native", threads=p)
     return sims
+
+
+def lammps_ranks(ctx) -> list:
+    """The lammps rows' MPI ranks: lammps_1, and lammps_T on native's largest thread count T."""
+    return sorted({1, max(ctx.thread_counts())})
+
+
+def _lammps_configs(ctx, scene):
+    """lammps_1 and lammps_T (the lammps backend on 1 and T MPI ranks: the cores of native_1 and
+    native_T) on the scene, or ({}, why not): LAMMPS not installed, or a scene it does not map."""
+    from lattice_solid import Simulation
+    from lattice_solid.errors import BackendError
+    sims = {}
+    try:
+        for r in lammps_ranks(ctx):
+            sims[f"lammps_{r}"] = Simulation(scene, backend="lammps", ranks=r)
+    except BackendError as exc:
+        for sim in sims.values():
+            sim.engine.close()
+        return {}, str(exc)
+    return sims, None
 
 
 def prerun(ctx, scene, steps):
@@ -109,6 +131,8 @@ def measure(ctx, key, n, with_reference=True):
     build, text = SCENES[key]
     scene = prerun(ctx, build(n), PRERUN_STEPS[ctx.quick])
     sims = _configs(ctx, scene, with_reference)
+    lammps, lammps_why = _lammps_configs(ctx, scene)
+    sims.update(lammps)
     target = 0.06 if ctx.quick else (0.5 if n < 1_000_000 else 0.8)
     steps = _sized(sims, target)
     bare, bare_why = _bare(key, scene, target)
@@ -135,6 +159,8 @@ def measure(ctx, key, n, with_reference=True):
     if "native_1" in wall:
         out["speedup_vs_native_1"] = {k: H.paired_ratio(wall[k], wall["native_1"])
                                       for k in wall if k.startswith("native_") and k != "native_1"}
+    if lammps_why:
+        out["lammps"] = {"skipped": lammps_why}
     if bare_why:
         out["bare_bond_loop"] = {"skipped": bare_why}
     elif bare and "native_1" in cpu:  # both on the calling thread: per CPU second, paired rounds
@@ -144,6 +170,8 @@ def measure(ctx, key, n, with_reference=True):
     if "native_1" in sims:  # the fused pair pass's near list (native/README.md): refreshes, walks
         sc = sims["native_1"].engine.core.scalars()
         out["near_list_native_1"] = {"refreshes": int(sc["near_refreshes"]), "walks": int(sc["near_uses"])}
+    for name in [k for k in sims if k.startswith("lammps_")]:
+        sims[name].engine.close()
     del sims
     gc.collect()
     if n == PEER_SIZE[ctx.quick] or (ctx.quick and n == QUICK_SIZES[0]):
@@ -516,9 +544,14 @@ def run(ctx) -> dict:
             ctx.log(f"  {key:18s} N={r['particles']:8d}  " + "  ".join(
                 f"{k} {H.fmt(H.med(v))}" for k, v in ps.items()) + " particle-steps/s")
     configs = ["reference"] + [f"native_{p}" for p in ctx.thread_counts()] if H.native_available() else ["reference"]
+    configs += [f"lammps_{r}" for r in lammps_ranks(ctx)]
     configs += [c for c in BARE if any(c in r["particle_steps_per_second"] for r in rows)]
     for r in rows:
         notes += _bare_lines(r)
+    for key in SCENES:  # the scenes with no lammps rows, and why (once per scene)
+        why = next((r["lammps"]["skipped"] for r in rows if r["scene"] == key and "lammps" in r), None)
+        if why:
+            notes.append(f"{key}: no lammps rows: {why}")
     fracture = measure_fracture(ctx) if H.native_available() else {"skipped": "native backend not built"}
     for c, fr in fracture.get("configs", {}).items():
         notes.append(f"bond breaking ({fracture['particles']} lattice, {c}): {H.fmt(H.med(fr['fracturing_particle_steps_per_second']))} "

@@ -101,10 +101,23 @@ def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
         for c, fr in res["results"]["bond_breaking"]["configs"].items():
             assert sum(fr["bonds_broken_per_round"]) > 0 and fr["intact_bonds_broken"] == 0, (c, fr)
         _check_goals(suite, res)
+        _check_lammps_rows(res)
         for key, per in res["results"]["peak_rss"].items():  # memory per particle, both backends
             assert set(per) == {"native", "reference"} and all(r["bytes_per_particle"] > 0 for r in per.values()), per
     if suite == "parallel":
         _check_goals(suite, res)
+
+
+def _check_lammps_rows(res):
+    """lammps_1 and lammps_T rows on the bonded scenes where LAMMPS is installed; else (and on the
+    granular scene, mu_dynamic != mu_static) a note naming why there are none."""
+    from lattice_solid.lammps_engine import available
+    table = {(r[0], r[2]) for r in res["table"]["rows"]}
+    notes = "\n".join(res["notes"])
+    for key in ("lattice2d_bonded", "fcc3d_bonded") if available() else ():
+        assert {(key, "lammps_1"), (key, "lammps_2")} <= table, key
+    assert "granular2d_spring: no lammps rows: " + ("lammps cannot run this scene: mu_dynamic" if available()
+                                                    else "backend 'lammps': LAMMPS is not installed") in notes
 
 
 def _check_goals(suite, res):
@@ -226,3 +239,26 @@ def test_recorded_baselines_hold_no_path_of_a_machine():
     for f in sorted(RESULTS.glob("*.json")):
         text = f.read_text()
         assert not re.search(r"/(tmp|root|home)/", text), f.name
+
+
+def test_throughput_lammps_rows_run_where_the_scene_maps():
+    """The throughput suite's lammps_1 / lammps_T configurations: made on the bonded lattice (and
+    timed as the others are), refused with the reason on the granular scene (two friction
+    coefficients), and on any scene with the reason where LAMMPS is not installed."""
+    from lattice_solid.benchmarks import harness as H
+    from lattice_solid.benchmarks import suite_throughput as T
+    from lattice_solid.benchmarks.scenes import granular2d, lattice2d
+    from lattice_solid.lammps_engine import available
+    ctx = H.Context(out=".", quick=True, threads=2)
+    assert T.lammps_ranks(ctx) == [1, 2] and T.lammps_ranks(H.Context(out=".", threads=1)) == [1]
+    sims, why = T._lammps_configs(ctx, lattice2d(64))
+    if not available():
+        assert sims == {} and "LAMMPS is not installed" in why
+        return
+    assert why is None and list(sims) == ["lammps_1", "lammps_2"]
+    for name, sim in sims.items():
+        wall, cpu = H.rate(sim, 5)
+        assert wall > 0 and sim.engine.step == 5 and sim.engine.ranks == int(name[-1])
+        sim.engine.close()
+    sims, why = T._lammps_configs(ctx, granular2d(64))
+    assert sims == {} and "mu_dynamic = 0.5 != mu_static = 0.6" in why
