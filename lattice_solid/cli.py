@@ -72,7 +72,7 @@ _positive_float = _option(float, "a number", lambda v: math.isfinite(v) and v > 
 
 def _backends_text() -> str:
     from .backends import available, optional
-    return ", ".join(available() + optional())
+    return ", ".join(available() + optional()) + ("; lammps:N: lammps on N MPI ranks" if optional() else "")
 
 
 # =========================================================================== lsm run

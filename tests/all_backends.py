@@ -23,11 +23,11 @@ def unavailable(name: str) -> str | None:
     from lattice_solid.backends import engine_class
     from lattice_solid.errors import BackendError
 
-    try:  # (the loader says why: e.g. where it looked for the native library)
+    try:  # (the loader says why: e.g. where it looked for the native library, how to install LAMMPS)
         engine_class(name)
     except BackendError as exc:
         return f"backend {name!r} cannot run here: {exc}"
-    return f"backend {name!r} is not available here"
+    return None  # an optional backend that is installed (lammps, lammps:N)
 
 
 def backend_param(name: str, *marks, id: str | None = None, values=None):

@@ -133,3 +133,40 @@ def test_a_frictional_scene_runs_with_what_lammps_cannot_provide_named(tmp_path,
         assert "sliding_contacts" not in f["observables"] and "heat" not in f["particles/all"]
         assert f["particles/all/position/value"].shape[0] == 3
         assert np.isnan(f["observables/heat/value"][()]).all()  # the ledger's heat: not booked by LAMMPS
+
+
+def test_lammps_n_names_the_backend_on_n_ranks():
+    from lattice_solid.backends import engine_class, lammps_ranks
+    from lattice_solid.lammps_engine import LammpsEngine
+    assert engine_class("lammps") is LammpsEngine and [lammps_ranks(n) for n in ("lammps", "lammps:3")] == [1, 3]
+    cls = engine_class("lammps:2")
+    assert issubclass(cls, LammpsEngine) and cls is engine_class("lammps:2")
+    e = cls(_lattice())
+    assert e.ranks == 2 and e.name == "lammps"
+    e.close()
+    for bad in ("lammps:0", "lammps:x", "lammps:02", "lammps:", "lammps:-1"):
+        assert lammps_ranks(bad) is None
+        with pytest.raises(BackendError, match=rf"backend = '{bad}': unknown .*lammps:N runs lammps on N ranks"):
+            engine_class(bad)
+
+
+def test_verify_on_two_ranks_runs_what_applies_and_skips_the_rest(tmp_path, capsys):
+    import json
+
+    from lattice_solid import cli
+    rc = cli.main(["verify", "--out", str(tmp_path / "v"), "--backend", "lammps:2", "--case", "gravity_free_fall",
+                   "--case", "adaptive_dt_bounds", "--no-progress"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "verify (lammps:2): 1 of 1 cases passed; 1 skipped (adaptive_dt_bounds)" in out
+    rows = {r["name"]: r for r in json.loads((tmp_path / "v" / "report.json").read_text())["cases"]}
+    assert rows["gravity_free_fall"]["passed"] is True
+    assert "not applicable on lammps:2: it runs adaptive dt" in rows["adaptive_dt_bounds"]["message"]
+
+
+def test_verify_refuses_a_bad_rank_count_without_a_report(tmp_path, capsys):
+    from lattice_solid import cli
+    rc = cli.main(["verify", "--out", str(tmp_path / "v"), "--backend", "lammps:0", "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and not (tmp_path / "v").exists()
+    assert len(err) == 1 and "backend = 'lammps:0': unknown" in err[0] and "lammps:N" in err[0]

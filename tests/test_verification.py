@@ -1,5 +1,6 @@
 """Every registered verification case on every backend (the same registry `lsm verify` reports):
-one test over case x backend.  A case that does not apply to a backend (Case.backends) is
+one test over case x backend, the lammps backend at 1 and 2 ranks among them (skipped with the
+reason where LAMMPS is not installed).  A case that does not apply to a backend (Case.backends) is
 skipped with the reason it states (Case.only); a peer case (tag "peer": ours against YADE /
 LIGGGHTS) is skipped with the reason where a peer is not installed; no other case may skip."""
 import pytest
@@ -7,7 +8,7 @@ import pytest
 from all_backends import backend_param
 from plots import assert_plot
 from lattice_solid.verification import CASES, load_all
-from lattice_solid.verification.registry import ALL_BACKENDS
+from lattice_solid.verification.registry import LAMMPS_BACKENDS, WITH_LAMMPS
 
 # (case, backend) runs that take many seconds, left to the full run (conftest.py: slow tests);
 # each case keeps a run on the other backend, or is a peer case, in the default run
@@ -21,6 +22,16 @@ SLOW = {
     ("peer_settling_2d", "reference"), ("peer_settling_2d", "native"),      # 21 s, 11 s
     ("peer_sheared_layer", "reference"), ("peer_sheared_layer", "native"),  # 14 s, 4 s
     ("peer_settling_3d", "reference"), ("peer_settling_3d", "native"),      # 11 s, 3 s
+    # the lammps backend, one process per engine: its longest runs at 1 rank, and at 2 ranks (each
+    # round trip ~10x one rank's on two shared cores) every run but the fastest; all run in the full run
+    *{(name, b) for b in LAMMPS_BACKENDS for name in (
+        "force_is_gradient",      # 150 s (hypothesis draws)
+        "bond_breaking_rule",     # 16 s
+        "tension_first_failure",  # 12 s
+        "energy_drift_order")},   # 11 s
+    *{(name, "lammps:2") for name in (
+        "dimer_period", "restitution_dashpot", "wall_restitution", "energy_bound_3d",  # 44 s, 27 s, 26 s, 13 s
+        "force_law_oracle", "stability_bound", "triangular_uniaxial_modulus")},  # 11 s, 8 s, 7 s
 }
 
 
@@ -46,14 +57,14 @@ def _explain(name, backend, outcome) -> str:
 def _case_params():
     params = []
     for name, c in sorted(load_all().items()):
-        for b in ALL_BACKENDS:
+        for b in WITH_LAMMPS:
             marks = ([pytest.mark.peer] if "peer" in c.tags else []) + ([pytest.mark.slow] if (name, b) in SLOW else [])
             params.append(backend_param(b, *marks, id=f"{name}-{b}", values=(name, b)))
     return params
 
 
 def test_slow_runs_name_registered_cases():
-    assert {n for n, _ in SLOW} <= set(load_all()) and {b for _, b in SLOW} <= set(ALL_BACKENDS)
+    assert {n for n, _ in SLOW} <= set(load_all()) and {b for _, b in SLOW} <= set(WITH_LAMMPS)
 
 
 @pytest.mark.parametrize("name, backend", _case_params())

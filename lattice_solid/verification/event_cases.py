@@ -20,7 +20,7 @@ import numpy as np
 from ..events import catalogue
 from ..observers import Callback
 from .cases._common import case, require
-from .registry import check
+from .registry import check, NO_LAMMPS_IMPLICIT
 from .stick_slip_cases import BLOCK, spring_block_scene, spring_block_theory, stick_slip_events
 
 EVERY = 5            # steps between the file's frames
@@ -104,6 +104,7 @@ def compare(backend: str, cycles: int = 5):
 
 
 @case("events_spring_block",
+      only=NO_LAMMPS_IMPLICIT,
       title="The event catalogue of a spring-driven block's file: one row per stick-slip event, with its onset, "
             "slip and stress drop",
       quantity="lsm events (stress and kinetic detectors, plate driver) on the H5MD file (a frame every 5 steps) of "

@@ -13,7 +13,7 @@ import numpy as np
 from lattice_solid import Params, Scene, Wall
 
 from .cases._common import case, hypothesis_settings, record, require, run_property, simulation
-from .registry import Outcome, check, check_at_most
+from .registry import Outcome, check, check_at_most, NO_LAMMPS_CONTACTS, NO_LAMMPS_IMPLICIT
 
 G = 0.01  # gravity of the single-particle cases (non-dimensional)
 
@@ -45,6 +45,7 @@ def _slide_acceleration(scene, steps):
 
 
 @case("friction_incline",
+      only=NO_LAMMPS_IMPLICIT,
       title="Particle on an inclined frictional wall: stick below tan(theta) = mu_static, slide with g (sin - mu_d cos) above",
       quantity="tangential acceleration (fit over the second half of 50 time units) at tan(theta) = 1.5 mu_s, "
                "both laws; largest travel over 50 time units at tan(theta) = 0.9 mu_s (implicit) and "
@@ -92,6 +93,7 @@ def friction_incline(backend):
 
 
 @case("friction_incline_3d",
+      only=NO_LAMMPS_IMPLICIT,
       title="3D incline: the slip direction (a 2-vector) follows the tangential load",
       quantity="acceleration vector of a sphere on the wall z = 0 under gravity tilted towards (1, 2, 0)/sqrt(5), "
                "tan(theta) = 1.5 mu_s, implicit law",
@@ -118,6 +120,7 @@ def friction_incline_3d(backend):
 
 
 @case("friction_slide_stop",
+      only=NO_LAMMPS_IMPLICIT,
       title="Particle launched along a horizontal frictional wall stops after v0^2 / (2 mu_d g)",
       quantity="distance travelled by a unit particle launched at v0 = 0.1 on the wall y = 0, g = 0.01, "
                "mu_s = 0.5, mu_d = 0.4, dt = 0.05 (implicit) and 0.01 (spring, k_t = 10), both laws",
@@ -151,6 +154,7 @@ def friction_slide_stop(backend):
 
 
 @case("friction_hysteresis",
+      only=NO_LAMMPS_IMPLICIT,
       title="Static/dynamic hysteresis: for mu_d < tan(theta) < mu_s a resting particle sticks, a sliding one keeps sliding",
       quantity="tangential acceleration of a particle launched downslope, the final speed of one at rest, and of "
                "one launched upslope (decelerates by g (sin + mu_d cos), stops, then sticks), implicit law, "
@@ -212,6 +216,7 @@ def _end_slip(sim, last):
 
 
 @case("coulomb_limits",
+      only=NO_LAMMPS_CONTACTS,
       title="Coulomb limits at every contact of every step, both laws, 2D and 3D (hypothesis)",
       quantity="worst over 12 drawn granular boxes x 40 steps of: (|f_t| - mu_s N)/(mu_s N) for all contacts; "
                "| |f_t| - mu_d N |/(mu_d N) and 1 + cos(f_t, slip) for sliding contacts (implicit: slip = the "
@@ -432,6 +437,7 @@ def _sheared_layer(law, steps, seed=5):
 
 
 @case("friction_energy_heat",
+      only=NO_LAMMPS_IMPLICIT,
       title="Sheared frictional gouge: the energy balance closes with friction on; heat >= 0 and grows only while something slides",
       quantity="|energy residual| / plate work after 600 steps of shear (both laws); the smallest heat increment "
                "per step; the heat increment over steps with no sliding contact",
@@ -464,6 +470,7 @@ def friction_energy_heat(backend):
 
 
 @case("frictionless_unchanged",
+      only=NO_LAMMPS_IMPLICIT,
       title="friction = 'none' runs no friction pass, and zero friction coefficients reproduce it bit for bit",
       quantity="max |x_none - x_mu=0| after 300 steps of a settled gouge layer with random velocities, both laws",
       expected="0 exactly; no friction term in the engine's force list for friction = 'none'",

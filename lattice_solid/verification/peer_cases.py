@@ -27,10 +27,16 @@ import math
 
 import numpy as np
 
-from .registry import Outcome, check
-from .cases._common import case, require
+from .registry import NO_LAMMPS_PEER, Outcome, check
+from .cases._common import case as _case
+from .cases._common import require
 
 TAGS = ("peer",)
+
+
+def case(name: str, **fields):
+    """A peer case: on the model's own backends only (``NO_LAMMPS_PEER``)."""
+    return _case(name, only=NO_LAMMPS_PEER, **fields)
 
 
 # ============================================================================ shared

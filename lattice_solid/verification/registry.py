@@ -4,8 +4,10 @@
 A case is a scene plus a measured quantity plus the expected value with its source and a
 tolerance.  Its ``run(backend)`` returns an :class:`Outcome`; :func:`check` builds one from a
 measured and an expected number so that every case compares the same way.  ``backends`` names
-the backends a case applies to (both, unless it examines one backend's internals: then ``only``
-says why); on another backend it is reported as skipped, not run.
+the backends a case applies to: the model's own two (``ALL_BACKENDS``), and the lammps backend at 1
+and 2 ranks (``LAMMPS_BACKENDS``: ``backends=WITH_LAMMPS``) where LAMMPS runs the case's scenes and
+provides what it measures; ``only`` says why it leaves out the others (one reason for all of them).
+On another backend a case is reported as skipped, not run.
 """
 from __future__ import annotations
 
@@ -15,7 +17,19 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 CASES: dict[str, "Case"] = {}
-ALL_BACKENDS = ("reference", "native")
+ALL_BACKENDS = ("reference", "native")  # the model's own backends
+LAMMPS_BACKENDS = ("lammps", "lammps:2")  # the lammps backend on 1 and on 2 MPI ranks
+WITH_LAMMPS = ALL_BACKENDS + LAMMPS_BACKENDS  # every backend a case may name
+# why a case leaves out the lammps backend (docs/lammps_backend.md: what it refuses, what it gives)
+NO_LAMMPS_IMPLICIT = "its scenes use the implicit friction law, which the lammps backend refuses (LAMMPS has no fix for it)"
+NO_LAMMPS_LEDGER = ("it checks ledger entries LAMMPS does not book (released, dissipated, heat, plate work: NaN on "
+                    "the lammps backend)")
+NO_LAMMPS_TABLE = ("it reads our neighbour table (Engine.neighbour_pairs), which LAMMPS's per-rank lists with ghost "
+                   "atoms do not give")
+NO_LAMMPS_ADAPTIVE = "it runs adaptive dt, which the lammps backend refuses (LAMMPS runs a fixed step)"
+NO_LAMMPS_CONTACTS = ("it reads the friction law's per-contact record (Engine.friction_contacts), which the lammps "
+                      "backend does not give, on scenes drawn with the implicit law and mu_dynamic != mu_static")
+NO_LAMMPS_PEER = "it sets our model's backends against the peer codes, LAMMPS among them"
 
 
 @dataclass
@@ -75,10 +89,10 @@ def case(name: str, title: str, quantity: str, expected: str, source: str, toler
     def register(fn):
         if name in CASES:
             raise ValueError(f"verification case {name!r} registered twice")
-        bad = [b for b in backends if b not in ALL_BACKENDS]
+        bad = [b for b in backends if b not in WITH_LAMMPS]
         if bad or not backends:
-            raise ValueError(f"verification case {name!r}: backends {tuple(backends)!r} must be among {ALL_BACKENDS}")
-        if set(backends) != set(ALL_BACKENDS) and not only.strip():
+            raise ValueError(f"verification case {name!r}: backends {tuple(backends)!r} must be among {WITH_LAMMPS}")
+        if set(backends) != set(WITH_LAMMPS) and not only.strip():
             raise ValueError(f"verification case {name!r}: say why it applies to {tuple(backends)!r} alone (only=)")
         CASES[name] = Case(name, title, quantity, expected, source, tolerance, fn, backends=tuple(backends),
                            tags=tuple(tags), only=only)

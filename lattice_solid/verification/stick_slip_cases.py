@@ -17,7 +17,7 @@ import numpy as np
 from lattice_solid import Params, Plate, Scene, Wall
 
 from .cases._common import case, require, simulation
-from .registry import check
+from .registry import check, NO_LAMMPS_IMPLICIT
 
 BLOCK = dict(m=1.0, g=0.01, k=0.1, V=2e-3, mu_s=0.6, mu_d=0.4, dt=0.05)
 
@@ -107,6 +107,7 @@ def run_spring_block(cycles=10, law="implicit", **overrides):
 
 
 @case("stick_slip_spring_block",
+      only=NO_LAMMPS_IMPLICIT,
       title="Repeated stick-slip of a spring-driven block (implicit law): every event matches the spring-block solution",
       quantity="each of 10 events' onset force, slip distance, slip duration and stress drop, against the exact "
                "solution of stick_slip_cases.spring_block_theory; over every stuck interval, the block's speed and "
@@ -153,6 +154,7 @@ def stick_slip_spring_block(backend):
 
 
 @case("friction_no_parity",
+      only=NO_LAMMPS_IMPLICIT,
       title="Sheared gouge under the implicit law: the plate-force ratio has no even/odd-step parity",
       quantity="mean |F_x| / |F_y| of the top plate over even steps minus over odd steps, steps 101-700 of shear of "
                "a 120-grain 2D layer (mu_s = 0.5, mu_d = 0.4), against the spread of that difference over 10 "

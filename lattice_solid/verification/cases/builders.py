@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from lattice_solid import fcc_lattice, triangular_lattice
 from lattice_solid.geometry.space import Space
 
-from ..registry import check
+from ..registry import check, WITH_LAMMPS
 from ._common import case, require
 
 
@@ -53,6 +53,7 @@ def _oracle_nn_pairs(scene, R):
 
 
 @case("triangular_coordination",
+      backends=WITH_LAMMPS,
       title="Triangular lattice builder: 6 bonds per interior particle, bond count and lengths",
       quantity="degree of every interior particle of an open 10x8 lattice (all 6 neighbour sites occupied); "
                "total bonds of open 10x8 and x,y-periodic 10x8 lattices",
@@ -85,6 +86,7 @@ def triangular_coordination(backend: str):
 
 
 @case("fcc_coordination",
+      backends=WITH_LAMMPS,
       title="FCC lattice builder: 12 bonds per interior particle, bond count and lengths",
       quantity="degree of every interior particle of an open 3x3x3-cell FCC block (all 12 neighbour sites "
                "occupied); bonds of the fully periodic block",
@@ -125,6 +127,7 @@ def _crossing(scene, axis):
 
 
 @case("fault_cut",
+      backends=WITH_LAMMPS,
       title="Fault: the cut removes exactly the bonds crossing the mid-plane",
       quantity="bonds removed by fault=True: triangular 10x8 periodic in x, and a 3x3x4-cell FCC block periodic "
                "in x and y (cut normal to z)",

@@ -6,7 +6,7 @@ import numpy as np
 
 from lattice_solid import Box, Params, Scene, Wall, fcc_lattice, triangular_lattice
 
-from ..registry import check_at_most
+from ..registry import check_at_most, NO_LAMMPS_TABLE, WITH_LAMMPS
 from ._common import (
     EPS, case, hypothesis_settings, max_degree, pair_force_sum, random_packing, record, require,
     run_property, simulation)
@@ -75,6 +75,7 @@ def _breaking_lattice(periodic, seed=2):
 
 
 @case("momentum_conservation",
+      only=NO_LAMMPS_TABLE,
       title="Total momentum is conserved to round-off (bonds breaking, contacts with dashpots, periodic and open)",
       quantity="max_t |P(t) - P(0)|_inf / round-off budget, 12x12 triangular lattices (periodic and open), "
                "thermal velocities 0.1, break_strain 0.03, restitution 0.8, 1000 steps",
@@ -105,6 +106,7 @@ def momentum_conservation(backend: str):
 
 
 @case("angular_momentum_conservation",
+      only=NO_LAMMPS_TABLE,
       title="Angular momentum is conserved to round-off in open 2D and 3D scenes (central forces)",
       quantity="max_t |L(t) - L(0)|_inf / round-off budget: open 12x12 triangular lattice with breaking and "
                "dashpot contacts (1000 steps) and an open 3x3x3 FCC block (400 steps)",
@@ -182,6 +184,7 @@ def _draw_scene(d, **kw):
 
 
 @case("newton_third_law",
+      only=NO_LAMMPS_TABLE,
       title="Newton's third law: the total internal force vanishes to round-off (hypothesis-drawn scenes)",
       quantity="max over 25 random scenes x 6 steps of |sum_i F_i|_inf / (eps (z + N) sum_pairs |f|_1); "
                "also the total torque sum x_i x F_i for scenes with no periodic axis",
@@ -279,6 +282,7 @@ def oracle_forces(scene, x, v, alive):
 
 
 @case("force_law_oracle",
+      backends=WITH_LAMMPS,
       title="Forces and potential energies equal an independent O(N^2) evaluation of the documented laws",
       quantity="max over 20 random scenes (2D/3D, periodic or not, bonds, overlaps, dashpots, walls, damping, "
                "gravity) of max_i |F_i - F_i(oracle)| / max_i |F_i(oracle)|, and the same for U",
@@ -316,6 +320,7 @@ def force_law_oracle(backend: str):
 
 
 @case("force_is_gradient",
+      backends=WITH_LAMMPS,
       title="Conservative forces are minus the gradient of the booked potential energy (finite differences)",
       quantity="max over 15 random scenes of max_{i,a} |F_ia + dU/dx_ia| / max|F| with dU/dx by central "
                "differences (h = 1e-6) of the engine's own potential (bond + contact + wall)",

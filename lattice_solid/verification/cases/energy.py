@@ -9,7 +9,7 @@ import numpy as np
 from lattice_solid import Params, Wall, fcc_lattice, triangular_lattice
 from lattice_solid.geometry.stability import stable_dt
 
-from ..registry import check, check_at_most
+from ..registry import check, check_at_most, NO_LAMMPS_LEDGER, WITH_LAMMPS
 from ._common import case, loglog_slope, omega_max, record, require, shadow_bound, simulation, within
 
 
@@ -37,6 +37,7 @@ def _lattice_2d(dt):
 
 
 @case("energy_drift_order",
+      backends=WITH_LAMMPS,
       title="Velocity Verlet: energy error is second order in dt and does not drift",
       quantity="log-log slope of max |E_n - E_0| / E_0 against dt (undamped periodic 12x12 triangular lattice, "
                "thermal velocities 0.02, same physical time T = 20 at dt = 0.1, 0.05, 0.025, 0.0125)",
@@ -78,6 +79,7 @@ def energy_drift_order(backend: str):
 
 # ---------------------------------------------------------------------------- 3D bound
 @case("energy_bound_3d",
+      backends=WITH_LAMMPS,
       title="3D FCC lattice: energy fluctuation within the Verlet shadow bound, momentum at round-off",
       quantity="max |E_n - E_0| / E_0 over 600 steps of an undamped open 3x3x3 FCC block (108 particles, "
                "thermal velocities 0.03, dt = 0.05)",
@@ -103,6 +105,7 @@ def energy_bound_3d(backend: str):
 
 # ---------------------------------------------------------------------------- stability
 @case("stability_bound",
+      backends=WITH_LAMMPS,
       title="Time-step stability: Verlet is stable below 2/w_max and unstable above; stable_dt is a true bound",
       quantity="max relative energy error over 1500 steps at dt = 0.95 * 2/w_max (periodic 12x12 triangular "
                "lattice, thermal velocities 0.002, w_max from its dynamical matrix); growth at 1.05 * 2/w_max; "
@@ -233,6 +236,7 @@ def _ledger_scene(dt):
 
 
 @case("energy_balance_closes",
+      only=NO_LAMMPS_LEDGER,
       title="Energy ledger closes with damping, dashpots, gravity, plates (velocity and force driven), a wall and fracture",
       quantity="max |residual| / max(kinetic + potential) over T = 120 (14x12 lattice, dt = 0.05), with "
                "dissipated, released, plate_work and gravity_work all non-trivial",
@@ -292,6 +296,7 @@ def energy_balance_closes(backend: str):
 
 # ---------------------------------------------------------------------------- plate and gravity work
 @case("plate_work_integral",
+      only=NO_LAMMPS_LEDGER,
       title="plate_work is the work of the drives, gravity_work is m g . displacement",
       quantity="|plate_work - W_drive| / |plate_work| after 600 steps (dt = 0.05) of a damped 10x8 lattice under "
                "gravity, top plate velocity-driven (0.003, 0.004), bottom plate force-driven along x (0.02) and "

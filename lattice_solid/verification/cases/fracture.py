@@ -9,7 +9,7 @@ import numpy as np
 from lattice_solid import Callback, Params, Plate, Scene, triangular_lattice
 from lattice_solid.geometry.space import Space
 
-from ..registry import check, check_at_most
+from ..registry import check, check_at_most, NO_LAMMPS_LEDGER, WITH_LAMMPS
 from ._common import case, hypothesis_settings, record, require, run_property, simulation
 
 
@@ -34,6 +34,7 @@ def _first_false(alive):
 
 
 @case("bond_breaking_rule",
+      backends=WITH_LAMMPS,
       title="Bond breaking: a bond breaks at the first step its separation exceeds r_break, never reforms, "
             "and the broken set does not depend on particle order",
       quantity="violations over 20 hypothesis-drawn small lattices (3..5 x 3..5, open or x-periodic, random "
@@ -185,6 +186,7 @@ def _tension(bs, steps_to_failure, affine=True, damping=0.0, dt=0.05, every_forc
 
 
 @case("tension_first_failure",
+      backends=WITH_LAMMPS,
       title="Uniaxial tension of a triangular lattice: macroscopic strain at first bond failure",
       quantity="plate strain (separation change / initial, H = 7.79) at the first bond failure, 8x10 lattice "
                "periodic along x, bottom row fixed, top row pulled at V, break_strain 0.01, started on the "
@@ -244,6 +246,7 @@ def tension_first_failure(backend: str):
 
 
 @case("triangular_uniaxial_modulus",
+      backends=WITH_LAMMPS,
       title="Elastic response: plate force under uniaxial strain and the lattice modulus C11 = 3 sqrt(3) k / 4",
       quantity="max relative deviation of the top plate's force from the exact affine finite-strain force along "
                "the tension_first_failure loading (every 20 steps until the first break), and C11 from its slope",
@@ -275,6 +278,7 @@ def triangular_uniaxial_modulus(backend: str):
 
 
 @case("bond_release_exact",
+      only=NO_LAMMPS_LEDGER,
       title="Released energy is booked exactly when bonds break, including bonds held by driven plates",
       quantity="|jump of the energy residual at the breaking step| / released energy: bonded dimers flying "
                "apart (dt = 0.1, break_strain 0.05) with both particles free, with one a velocity-driven plate and "

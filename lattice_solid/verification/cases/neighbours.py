@@ -9,6 +9,7 @@ from lattice_solid.geometry.pairs import brute_force_pairs
 from lattice_solid.reference.neighbours import rebuild_required
 from lattice_solid.geometry.space import Space
 
+from ..registry import NO_LAMMPS_TABLE
 from ._common import case, hypothesis_settings, random_packing, record, require, run_property, simulation
 
 
@@ -33,6 +34,7 @@ def _gas(seed, dim, n, periodic, spread, alpha, speed, restitution):
 
 
 @case("neighbour_table_validity",
+      only=NO_LAMMPS_TABLE,
       title="Neighbour table: complete at every step, rebuilt exactly when the displacement criterion first "
             "demands it, equal to the brute-force list at every build",
       quantity="violations over 12 hypothesis-drawn runs of 80 steps (polydisperse 2D/3D gases, radius ratio "

@@ -8,7 +8,7 @@ import numpy as np
 
 from lattice_solid import Params, Scene, Wall
 
-from ..registry import check, check_at_most
+from ..registry import LAMMPS_BACKENDS, WITH_LAMMPS, check, check_at_most
 from ._common import EPS, case, crossings, loglog_slope, record, require, simulation, within
 
 
@@ -41,6 +41,7 @@ DIMER_DTS = (0.2, 0.1, 0.05, 0.025)
 
 
 @case("dimer_period",
+      backends=WITH_LAMMPS,
       title="Bonded dimer: oscillation period 2 pi sqrt(mu / k) and Verlet's dt^2 period error",
       quantity="period of r - r0 from its zero crossings over 20 periods, two unit masses, k_b = 1, initial "
                "stretch 0.01, dt = 0.1; plus dt = 0.2 .. 0.025 and masses (1, 3)",
@@ -145,7 +146,13 @@ def _ledger_check(r, label, ke0):
     return (f"|energy residual| / KE0 ({label})", res / ke0, f"<= {x / (1 - x):.3g}", res <= x / (1 - x) * ke0)
 
 
+def _books_dashpot(backend: str, e: float) -> bool:
+    """Whether the ledger check applies: LAMMPS books no dashpot work (the ledger is NaN with e < 1)."""
+    return e == 1.0 or backend not in LAMMPS_BACKENDS
+
+
 @case("restitution_dashpot",
+      backends=WITH_LAMMPS,
       title="Normal dashpot: coefficient of restitution and contact duration of a head-on impact",
       quantity="outgoing / incoming relative normal speed of two unit masses, restitution e = 0.5, "
                "dt = 0.02, approach speed 0.1; also e = 0.9, 1, unequal masses (1, 2), and contact durations",
@@ -158,7 +165,8 @@ def _ledger_check(r, label, ke0):
                 "[impulse of the dashpot jump misplaced within a step] + pi e zeta^2 w0 dt / (2 (1 - zeta^2)^1.5) "
                 "[the half-step velocity lag]; duration: zeta w0 dt + (w0 dt)^2/12. For e = 1 the bound "
                 "(w0 dt)^2/8 is Verlet's alone. Also required for every run: |energy residual| <= x/(1-x) KE0 "
-                "(the dashpot's work is booked exactly, only the spring's integration error remains). Unequal masses test m_eff in c.")
+                "(the dashpot's work is booked exactly, only the spring's integration error remains; on lammps, which books no "
+                "dashpot work, for e = 1 only). Unequal masses test m_eff in c.")
 def restitution_dashpot(backend: str):
     runs = {}
     checks = []
@@ -174,7 +182,8 @@ def restitution_dashpot(backend: str):
     head = runs[(0.5, (1.0, 1.0))]
     out = check(head["e"], 0.5, abs=_e_tol(0.5, head["zeta"], head["w0"], IMPACT_DT))
     for (e, masses), r in runs.items():
-        checks.append(_ledger_check(r, f"e={e}, masses={masses}", 0.5 * (masses[0] * masses[1] / sum(masses)) * 0.1**2))
+        if _books_dashpot(backend, e):
+            checks.append(_ledger_check(r, f"e={e}, masses={masses}", 0.5 * (masses[0] * masses[1] / sum(masses)) * 0.1**2))
     # convergence series for the plot (not asserted: the error depends on where the contact starts within a step)
     dts = [0.1, 0.05, 0.025, 0.0125]
     conv = [abs(_impact(0.5, dt)["e"] - 0.5) for dt in dts]
@@ -187,6 +196,7 @@ def restitution_dashpot(backend: str):
 
 
 @case("wall_restitution",
+      backends=WITH_LAMMPS,
       title="Wall contact: restitution, duration pi sqrt(m/k), tangential velocity untouched",
       quantity="outgoing / incoming normal speed of a unit mass hitting a wall at 0.1 with e = 0.5, dt = 0.02; "
                "also e = 1 (and energy), an oblique impact's tangential velocity, and contact durations",
@@ -194,8 +204,9 @@ def restitution_dashpot(backend: str):
       source="walls.py: F = k (R - d) n - c (v.n) n, c = 2 zeta sqrt(m k): the particle-against-a-fixed-wall "
              "spring-dashpot (m_eff = m), same solution as the pair impact; a frictionless wall exerts no "
              "tangential force",
-      tolerance="the same derived bounds as restitution_dashpot with w0 = sqrt(k/m); tangential velocity: "
-                "exact (no tangential force at all), so 0 change is required up to 1e-15.")
+      tolerance="the same derived bounds as restitution_dashpot with w0 = sqrt(k/m) (the energy residual on "
+                "lammps for e = 1 only); tangential velocity: exact (no tangential force at all), so 0 change is "
+                "required up to 1e-15.")
 def wall_restitution(backend: str):
     r = _impact(0.5, IMPACT_DT, wall=True, tangential=0.03)
     out = check(r["e"], 0.5, abs=_e_tol(0.5, r["zeta"], r["w0"], IMPACT_DT))
@@ -209,7 +220,8 @@ def wall_restitution(backend: str):
         if e == 1.0:
             tol = _e_tol(1.0, 0.0, q["w0"], IMPACT_DT)
             checks.append(("|e_meas - 1| (e=1)", abs(q["e"] - 1), f"<= {tol:.3g}", abs(q["e"] - 1) <= tol))
-        checks.append(_ledger_check(q, f"e={e}", 0.5 * 0.1**2))
+        if _books_dashpot(backend, e):
+            checks.append(_ledger_check(q, f"e={e}", 0.5 * 0.1**2))
     out.series = {"gap d - R (e = 0.5)": (r["t"], r["gap"])}
     out.xlabel, out.ylabel = "time", "distance to contact"
     out.details.update(duration=r["duration"], duration_expected=r["tc"])
@@ -218,6 +230,7 @@ def wall_restitution(backend: str):
 
 # ============================================================================ gravity
 @case("gravity_free_fall",
+      backends=WITH_LAMMPS,
       title="Free fall: Verlet is exact for a constant force; gravity_work = m g . displacement",
       quantity="max over 400 steps (dt = 0.1) of |x_n - (x0 + v0 t + g t^2/2)| for one particle in 2D and 3D, "
                "and |gravity_work - m g.(x_n - x0)|, |energy residual|",

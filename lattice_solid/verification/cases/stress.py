@@ -7,7 +7,7 @@ import numpy as np
 
 from lattice_solid import Box, fcc_lattice, triangular_lattice
 
-from ..registry import check
+from ..registry import check, WITH_LAMMPS
 from ._common import case, require, simulation
 
 
@@ -39,6 +39,7 @@ def iso(dim, s, k=1.0):
 
 
 @case("virial_stress",
+      backends=WITH_LAMMPS,
       title="Pair stress tensor equals the exact stress of homogeneously strained periodic lattices",
       quantity="max over the cases of |sigma(engine.stress()) - sigma_exact|_max / |sigma_exact|_max: periodic "
                "12x12 triangular lattice stretched 1 % along y, compressed isotropically 1 %, and a periodic "

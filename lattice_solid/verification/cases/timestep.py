@@ -8,6 +8,7 @@ import numpy as np
 from lattice_solid import Params, Scene, triangular_lattice
 from lattice_solid.geometry.stability import stable_dt
 
+from ..registry import NO_LAMMPS_ADAPTIVE
 from ._common import case, hypothesis_settings, record, require, run_property, simulation
 
 
@@ -21,6 +22,7 @@ def _rule(v, r0_min, p, dt_stable):
 
 
 @case("adaptive_dt_bounds",
+      only=NO_LAMMPS_ADAPTIVE,
       title="Adaptive dt: follows clip(max_move r0_min / v_max, dt_min, min(dt_max, dt_stable)) every step, "
             "never above the stability bound, and shrinks as velocities grow",
       quantity="max relative deviation of each step's dt from the rule evaluated on the velocities at the start "
