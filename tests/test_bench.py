@@ -111,11 +111,13 @@ def test_quick_suite_writes_json_and_plots(suite, tmp_path, capsys):
 def _check_lammps_rows(res):
     """lammps_1 and lammps_T rows on the bonded scenes where LAMMPS is installed; else (and on the
     granular scene, mu_dynamic != mu_static) a note naming why there are none."""
+    from lattice_solid.benchmarks.harness import Context
+    from lattice_solid.benchmarks.suite_throughput import lammps_ranks
     from lattice_solid.lammps_engine import available
     table = {(r[0], r[2]) for r in res["table"]["rows"]}
     notes = "\n".join(res["notes"])
     for key in ("lattice2d_bonded", "fcc3d_bonded") if available() else ():
-        assert {(key, "lammps_1"), (key, "lammps_2")} <= table, key
+        assert {(key, f"lammps_{r}") for r in lammps_ranks(Context(out="."))} <= table, key
     assert "granular2d_spring: no lammps rows: " + ("lammps cannot run this scene: mu_dynamic" if available()
                                                     else "backend 'lammps': LAMMPS is not installed") in notes
 
