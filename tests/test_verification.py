@@ -24,8 +24,8 @@ SLOW = {
     ("peer_settling_3d", "reference"), ("peer_settling_3d", "native"),      # 11 s, 3 s
     # the lammps backend, one process per engine: its longest runs at 1 rank, and at 2 ranks (each
     # round trip ~10x one rank's on two shared cores) every run but the fastest; all run in the full run
+    ("force_is_gradient", "lammps"),  # 150 s (hypothesis draws)
     *{(name, b) for b in LAMMPS_BACKENDS for name in (
-        "force_is_gradient",      # 150 s (hypothesis draws)
         "bond_breaking_rule",     # 16 s
         "tension_first_failure",  # 12 s
         "energy_drift_order")},   # 11 s

@@ -320,7 +320,9 @@ def force_law_oracle(backend: str):
 
 
 @case("force_is_gradient",
-      backends=WITH_LAMMPS,
+      backends=("reference", "native", "lammps"),
+      only="lammps:2: its finite differences build an engine per evaluation, a LAMMPS run on two ranks "
+           "each (about 2,000 MPI launches); the law is the same on one rank, where the case runs",
       title="Conservative forces are minus the gradient of the booked potential energy (finite differences)",
       quantity="max over 15 random scenes of max_{i,a} |F_ia + dU/dx_ia| / max|F| with dU/dx by central "
                "differences (h = 1e-6) of the engine's own potential (bond + contact + wall)",
