@@ -166,12 +166,7 @@ class Scene:
 
     def bond_r_break(self) -> np.ndarray:
         """Breaking separation of each bond (inf when bonds never break)."""
-        p, r0 = self.params, self.bond_r0()
-        if p.r_break is not None:
-            return np.full(len(r0), float(p.r_break))
-        if p.break_strain is not None:
-            return r0 * (1.0 + p.break_strain)
-        return np.full(len(r0), np.inf)
+        return _r_break_of(self.params, self.bond_r0())
 
     def replace(self, **changes) -> "Scene":
         return dataclasses.replace(self, **changes)
@@ -324,7 +319,22 @@ def _validate_box(s: Scene) -> None:
             raise SceneError(f"particles.position[{i}]", s.position[i].tolist(), f"must lie inside the periodic box along axis {a}")
 
 
+def _r_break_of(p, r0) -> np.ndarray:
+    """The breaking separation of bonds of equilibrium lengths r0 under params p (inf: never)."""
+    if p.r_break is not None:
+        return np.full(len(r0), float(p.r_break))
+    if p.break_strain is not None:
+        return r0 * (1.0 + p.break_strain)
+    return np.full(len(r0), np.inf)
+
+
+BOND_CHUNK = 1 << 16  # bonds checked at a time: the checks' temporaries stay a few MB for any scene
+
+
 def _validate_bonds(s: Scene) -> None:
+    """Indices in range, two particles, each pair once, r_break above r0 and no bond already
+    stretched beyond it: per chunk of BOND_CHUNK bonds, in order (the first offending bond is
+    named), so that the temporaries do not grow with the scene."""
     n = s.n
     if s.bonds is None or len(s.bonds) == 0:
         s.bonds = np.zeros((0, 2), dtype=np.int64)
@@ -332,33 +342,43 @@ def _validate_bonds(s: Scene) -> None:
     b = _index_array("bonds.pairs", s.bonds, "must be pairs of integer particle indices")
     if b.ndim != 2 or b.shape[1] != 2:
         raise SceneError("bonds.pairs", f"array of shape {b.shape}", "must have shape (B, 2)")
-    bad = (b < 0) | (b >= n)
-    if bad.any():
-        k = int(np.argwhere(bad)[0][0])
-        raise SceneError(f"bonds.pairs[{k}]", b[k].tolist(), f"particle indices must be in 0..{n - 1}")
-    if np.any(b[:, 0] == b[:, 1]):
-        k = int(np.argmax(b[:, 0] == b[:, 1]))
-        raise SceneError(f"bonds.pairs[{k}]", b[k].tolist(), "a bond joins two different particles")
-    b = np.sort(b, axis=1)
+    for c0 in range(0, len(b), BOND_CHUNK):
+        c = b[c0:c0 + BOND_CHUNK]
+        bad = (c < 0) | (c >= n)
+        if bad.any():
+            k = c0 + int(np.argwhere(bad)[0][0])
+            raise SceneError(f"bonds.pairs[{k}]", b[k].tolist(), f"particle indices must be in 0..{n - 1}")
+        if np.any(c[:, 0] == c[:, 1]):
+            k = c0 + int(np.argmax(c[:, 0] == c[:, 1]))
+            raise SceneError(f"bonds.pairs[{k}]", b[k].tolist(), "a bond joins two different particles")
+    b.sort(axis=1)  # (b is the validation's own array: _index_array copies)
     key = b[:, 0] * n + b[:, 1]
-    uniq, first = np.unique(key, return_index=True)
-    if len(uniq) != len(key):
+    key.sort()
+    if np.any(key[1:] == key[:-1]):
+        key = b[:, 0] * n + b[:, 1]
+        _, first = np.unique(key, return_index=True)
         dup = np.setdiff1d(np.arange(len(key)), first)[0]
         raise SceneError(f"bonds.pairs[{dup}]", b[dup].tolist(), "each pair may be bonded once")
+    del key
     s.bonds = b
     p = s.params
-    if p.r_break is not None:
-        r0 = s.bond_r0()
-        if np.any(p.r_break <= r0):
-            k = int(np.argmax(p.r_break <= r0))
-            raise SceneError("params.r_break", p.r_break, f"must exceed r0 = R_i + R_j = {r0[k]:.6g} of bond {k}")
     from .geometry.space import Space
-    dx = Space.of(s).displacement(s.position[b[:, 0]], s.position[b[:, 1]])
-    r = np.linalg.norm(dx, axis=1)
-    rb = s.bond_r_break()
-    if np.any(r > rb):
-        k = int(np.argmax(r > rb))
-        raise SceneError(f"bonds.pairs[{k}]", b[k].tolist(), f"separation {r[k]:.6g} already exceeds r_break = {rb[k]:.6g}")
+    space = Space.of(s)
+    for c0 in range(0, len(b), BOND_CHUNK):
+        c = b[c0:c0 + BOND_CHUNK]
+        r0 = s.radius[c[:, 0]] + s.radius[c[:, 1]]
+        if p.r_break is not None and np.any(p.r_break <= r0):
+            k = int(np.argmax(p.r_break <= r0))
+            raise SceneError("params.r_break", p.r_break, f"must exceed r0 = R_i + R_j = {r0[k]:.6g} of bond {c0 + k}")
+    for c0 in range(0, len(b), BOND_CHUNK):
+        c = b[c0:c0 + BOND_CHUNK]
+        r = np.linalg.norm(space.displacement(s.position[c[:, 0]], s.position[c[:, 1]]), axis=1)
+        r0 = s.radius[c[:, 0]] + s.radius[c[:, 1]]
+        rb = _r_break_of(p, r0)
+        if np.any(r > rb):
+            k = int(np.argmax(r > rb))
+            raise SceneError(f"bonds.pairs[{c0 + k}]", b[c0 + k].tolist(),
+                             f"separation {r[k]:.6g} already exceeds r_break = {rb[k]:.6g}")
 
 
 def _unit(name, v, d):

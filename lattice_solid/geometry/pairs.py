@@ -53,7 +53,9 @@ def build_pairs(x, radius, alpha, space: Space):
 
     Particles are binned into cells at least as wide as the largest cutoff, so every pair lies
     in the same or an adjacent cell (3^d cells).  Cell contents are padded into a dense
-    (cells, max occupancy) table so each neighbour offset is one vectorised block.
+    (cells, max occupancy) table so each neighbour offset is one vectorised block, whose pairs are
+    cut to those within the cutoff before the next block is made (the memory held is that of the
+    pairs kept and of one block's candidates, not of every candidate at once).
     Returns (i, j, r), sorted by (i, j)."""
     n, d = x.shape
     cutoff = (1.0 + alpha) * 2.0 * float(radius.max())
@@ -69,7 +71,7 @@ def build_pairs(x, radius, alpha, space: Space):
 
     occupied = np.flatnonzero(occupancy)
     occ_coords = np.stack(np.unravel_index(occupied, count), axis=1)
-    pi, pj = [], []
+    pi, pj, pr = [], [], []
     for offset in itertools.product((-1, 0, 1), repeat=d):
         nc = occ_coords + np.array(offset)
         valid = np.ones(len(nc), bool)
@@ -85,15 +87,17 @@ def build_pairs(x, radius, alpha, space: Space):
         ci = np.broadcast_to(a_cells[:, :, None], (len(a_cells), a_cells.shape[1], b_cells.shape[1]))
         cj = np.broadcast_to(b_cells[:, None, :], ci.shape)
         mask = (ci >= 0) & (cj >= 0) & (ci < cj)
-        pi.append(ci[mask])
-        pj.append(cj[mask])
+        bi, bj = ci[mask], cj[mask]
+        br = np.linalg.norm(space.displacement(x[bi], x[bj]), axis=1)
+        keep = br < (1.0 + alpha) * (radius[bi] + radius[bj])
+        pi.append(bi[keep])
+        pj.append(bj[keep])
+        pr.append(br[keep])
     i = np.concatenate(pi) if pi else np.zeros(0, np.int64)
     j = np.concatenate(pj) if pj else np.zeros(0, np.int64)
+    r = np.concatenate(pr) if pr else np.zeros(0)
     if np.any(space.periodic & (count < 3)):  # two offsets can reach the same cell: drop repeats
-        key = np.unique(i * n + j)
-        i, j = key // n, key % n
-    r = np.linalg.norm(space.displacement(x[i], x[j]), axis=1)
-    keep = r < (1.0 + alpha) * (radius[i] + radius[j])
-    i, j, r = i[keep], j[keep], r[keep]
+        _, first = np.unique(i * n + j, return_index=True)  # (r depends on the pair only)
+        i, j, r = i[first], j[first], r[first]
     o = np.lexsort((j, i))
     return i[o], j[o], r[o]
