@@ -463,13 +463,23 @@ def status():
 key, n, backend, steps = sys.argv[1], int(sys.argv[2]), sys.argv[3], int(sys.argv[4])
 scene = SCENES[key][0](n)
 gc.collect()
+try:  # glibc: the heap's free pages (the scene build's temporaries) go back, so the simulation's own
+    import ctypes  # allocations count in the peak instead of reusing pages counted in `before`
+    ctypes.CDLL("libc.so.6").malloc_trim(0)
+except (OSError, AttributeError):
+    pass
 before = status()["VmRSS"]
 open("/proc/self/clear_refs", "w").write("5")  # reset the high-water mark VmHWM
 sim = Simulation(scene, backend=backend)
 sim.engine.advance(steps)
 after = status()
-print(json.dumps({"particles": scene.n, "rss_before": before, "peak_rss": after["VmHWM"],
-                  "bytes_per_particle": (after["VmHWM"] - before) / scene.n}))
+out = {"particles": scene.n, "rss_before": before, "peak_rss": after["VmHWM"],
+       "bytes_per_particle": (after["VmHWM"] - before) / scene.n}
+if backend == "native":  # the core's allocation table beside it: where each byte goes
+    arrays = sim.engine.memory()
+    out["accounted_bytes_per_particle"] = sum(r["bytes_per_particle"] for r in arrays)
+    out["arrays"] = arrays
+print(json.dumps(out))
 """
 
 
@@ -501,7 +511,9 @@ def _memory_lines(mem) -> list:
         n = next((r["particles"] for r in per.values() if "particles" in r), "?")
         parts = [f"{b} {r['bytes_per_particle']:.0f}" if "bytes_per_particle" in r else f"{b} failed ({r.get('error', '')[-120:]})"
                  for b, r in per.items()]
-        lines.append(f"peak memory per particle ({key}, N={n}): " + ", ".join(parts) + " bytes (peak RSS)")
+        acc = per.get("native", {}).get("accounted_bytes_per_particle")
+        lines.append(f"peak memory per particle ({key}, N={n}): " + ", ".join(parts) + " bytes (peak RSS)"
+                     + (f"; the native core's allocation table {acc:.0f}" if acc is not None else ""))
     return lines
 
 

@@ -164,6 +164,7 @@ def _declare(lib):
         "lsm_free": (None, [vp]),
         "lsm_set_particles": (ctypes.c_int, [vp, c_double_p, c_double_p, c_double_p, c_double_p]),
         "lsm_set_bonds": (ctypes.c_int, [vp, ctypes.c_int64, c_int64_p, c_double_p, c_double_p]),
+        "lsm_set_bonds_uniform": (ctypes.c_int, [vp, ctypes.c_int64, c_int64_p, ctypes.c_double, ctypes.c_double]),
         "lsm_set_walls": (ctypes.c_int, [vp, ctypes.c_int64, c_double_p, c_double_p]),
         "lsm_set_plates": (ctypes.c_int, [vp, ctypes.c_int64, c_int64_p, c_int64_p, c_int64_p, c_double_p, c_double_p]),
         "lsm_init": (ctypes.c_int, [vp]),
@@ -183,6 +184,7 @@ def _declare(lib):
         "lsm_check_lists": (ctypes.c_int, [vp]),
         "lsm_permutation": (ctypes.c_int, [vp, c_int64_p]),
         "lsm_table": (ctypes.c_int64, [vp, c_int64_p, c_int64_p, c_int64_p, ctypes.c_int64]),
+        "lsm_memory": (ctypes.c_int64, [vp, ctypes.c_int64, ctypes.POINTER(ctypes.c_char_p), c_int64_p, c_int64_p]),
         "lsm_state_size": (ctypes.c_int64, [vp, ctypes.c_int]),
         "lsm_state_get": (ctypes.c_int, [vp, ctypes.c_int, vp]),
         "lsm_state_import": (ctypes.c_int, [vp, c_int64_p, ctypes.POINTER(vp)]),
@@ -261,13 +263,21 @@ class Core:
         if bonds is not None and len(bonds):
             bonds = check_array("bonds", bonds, (None, 2), np.int64)
             nb = len(bonds)
-            bond_r0 = check_array("bond_r0", bond_r0, (nb,), np.float64)
-            if not isinstance(bond_r_break, np.ndarray) or bond_r_break.dtype != np.float64 or bond_r_break.shape != (nb,) \
-                    or not bond_r_break.flags.c_contiguous or np.isnan(bond_r_break).any():
+            uniform = isinstance(bond_r0, float) and isinstance(bond_r_break, float)
+            if not uniform:
+                bond_r0 = check_array("bond_r0", bond_r0, (nb,), np.float64)
+            if uniform and not (np.isfinite(bond_r0) and bond_r0 > 0 and not np.isnan(bond_r_break)):
+                raise ValueError("bond_r0, bond_r_break: one length for every bond: r0 finite and > 0, r_break not NaN")
+            if not uniform and (not isinstance(bond_r_break, np.ndarray) or bond_r_break.dtype != np.float64
+                                or bond_r_break.shape != (nb,) or not bond_r_break.flags.c_contiguous
+                                or np.isnan(bond_r_break).any()):
                 raise ValueError("bond_r_break: float64 (B,) C-contiguous, no NaN (inf: never breaks)")
             if bonds.min() < 0 or bonds.max() >= n or np.any(bonds[:, 0] == bonds[:, 1]):
                 raise ValueError(f"bonds: indices must be distinct particles in 0..{n - 1}")
-            self._call("lsm_set_bonds", nb, _ptr(bonds, ctypes.c_int64), _ptr(bond_r0), _ptr(bond_r_break))
+            if uniform:
+                self._call("lsm_set_bonds_uniform", nb, _ptr(bonds, ctypes.c_int64), bond_r0, bond_r_break)
+            else:
+                self._call("lsm_set_bonds", nb, _ptr(bonds, ctypes.c_int64), _ptr(bond_r0), _ptr(bond_r_break))
         if walls:
             pts = np.ascontiguousarray([w[0] for w in walls], dtype=np.float64).reshape(-1, dim)
             nrm = np.ascontiguousarray([w[1] for w in walls], dtype=np.float64).reshape(-1, dim)
@@ -434,6 +444,16 @@ class Core:
         o = np.lexsort((j, i))
         return i[o], j[o], b[o]
 
+    def memory(self) -> list:
+        """The core's allocation table (lsm_memory): one (name, element_bytes, elements) row per
+        array it holds between calls, elements as allocated (capacities); the arrays of features the
+        scene does not use are not allocated and not listed."""
+        k = self._call("lsm_memory", 0, None, None, None)
+        names = (ctypes.c_char_p * max(k, 1))()
+        size, count = np.zeros(max(k, 1), np.int64), np.zeros(max(k, 1), np.int64)
+        self._call("lsm_memory", k, names, _ptr(size, ctypes.c_int64), _ptr(count, ctypes.c_int64))
+        return [(names[r].decode(), int(size[r]), int(count[r])) for r in range(k)]
+
     def permutation(self):
         out = np.zeros(self.n, np.int64)
         self._call("lsm_permutation", _ptr(out, ctypes.c_int64))
@@ -478,9 +498,10 @@ class NativeEngine:
         self.radius = np.ascontiguousarray(scene.radius, dtype=np.float64).copy()
         self.m.flags.writeable = False
         self.space = Space.of(scene)
-        v0 = np.ascontiguousarray(scene.velocity, dtype=np.float64).copy()
+        v0 = np.ascontiguousarray(scene.velocity, dtype=np.float64)  # (the core copies it; the plates' copy below)
         plates = None
         if scene.plates:
+            v0 = v0.copy()
             initial_plate_velocities(scene.plates, v0, self.m)
             plates = [(np.asarray(pl.particles, np.int64), [1 if m == "velocity" else 0 for m in pl.drive],
                        np.asarray(pl.value, float), v0[np.asarray(pl.particles)[0]].copy()) for pl in scene.plates]
@@ -510,11 +531,13 @@ class NativeEngine:
         ip[I_INITIAL_NO_SLIP] = 1
         nb = len(scene.bonds)
         self._nb = nb
-        self.core = Core(d, np.ascontiguousarray(scene.position, dtype=np.float64), v0, self.m.copy(),
-                         self.radius.copy(), params, ip,
+        # uniform bonds (one radius) go over as two lengths, not as two arrays of B lengths
+        uniform = scene.uniform_bond_lengths() if nb else None
+        self.core = Core(d, np.ascontiguousarray(scene.position, dtype=np.float64), v0, self.m, self.radius, params, ip,
                          bonds=np.ascontiguousarray(scene.bonds, dtype=np.int64) if nb else None,
-                         bond_r0=np.ascontiguousarray(scene.bond_r0(), dtype=np.float64) if nb else None,
-                         bond_r_break=np.ascontiguousarray(scene.bond_r_break(), dtype=np.float64) if nb else None,
+                         bond_r0=uniform[0] if uniform else np.ascontiguousarray(scene.bond_r0(), dtype=np.float64) if nb else None,
+                         bond_r_break=(uniform[1] if uniform else
+                                       np.ascontiguousarray(scene.bond_r_break(), dtype=np.float64) if nb else None),
                          walls=[(w.point, w.normal) for w in scene.walls], plates=plates)
         self._threads = threads
         self.failed = False
@@ -726,3 +749,12 @@ class NativeEngine:
     def timers(self) -> dict:
         """Seconds spent per phase in C since construction (omp_get_wtime)."""
         return self.core.timers()
+
+    def memory(self) -> list:
+        """Where each byte goes: the core's allocation table (``Core.memory``), one dict per array
+        ({"array", "element_bytes", "elements", "bytes_per_particle"}), largest first.  The
+        arrays the engine keeps in Python (``m``, ``radius``: 16 bytes a particle) and the
+        scene's own arrays are not in it."""
+        rows = [{"array": name, "element_bytes": size, "elements": count, "bytes_per_particle": size * count / self.scene.n}
+                for name, size, count in self.core.memory()]
+        return sorted(rows, key=lambda r: -r["bytes_per_particle"])

@@ -168,6 +168,15 @@ class Scene:
         """Breaking separation of each bond (inf when bonds never break)."""
         return _r_break_of(self.params, self.bond_r0())
 
+    def uniform_bond_lengths(self):
+        """(r0, r_break) shared by every bond when all particles have one radius (the values of
+        ``bond_r0`` and ``bond_r_break``, without their per-bond arrays), else None."""
+        r = self.radius
+        if len(self.bonds) == 0 or not np.all(r == r[0]):
+            return None
+        r0 = np.array([r[0] + r[0]])
+        return float(r0[0]), float(_r_break_of(self.params, r0)[0])
+
     def replace(self, **changes) -> "Scene":
         return dataclasses.replace(self, **changes)
 

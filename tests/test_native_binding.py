@@ -58,7 +58,7 @@ _C_TYPES = {
     "double *": ctypes.POINTER(ctypes.c_double), "const double *": ctypes.POINTER(ctypes.c_double),
     "int64_t *": ctypes.POINTER(ctypes.c_int64), "const int64_t *": ctypes.POINTER(ctypes.c_int64),
     "uint8_t *": ctypes.POINTER(ctypes.c_uint8), "void *": ctypes.c_void_p,
-    "const void **": ctypes.POINTER(ctypes.c_void_p),
+    "const void **": ctypes.POINTER(ctypes.c_void_p), "const char **": ctypes.POINTER(ctypes.c_char_p),
 }
 
 

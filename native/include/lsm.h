@@ -99,6 +99,8 @@ lsm *lsm_new(const double *params, const int64_t *iparams);
 void lsm_free(lsm *s);
 int lsm_set_particles(lsm *s, const double *x, const double *v, const double *mass, const double *radius);
 int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, const double *r_break);
+/* the same, every bond of equilibrium length r0 and breaking length r_break (no per-bond arrays) */
+int lsm_set_bonds_uniform(lsm *s, int64_t nb, const int64_t *pairs, double r0, double r_break);
 int lsm_set_walls(lsm *s, int64_t nw, const double *points, const double *normals);
 /* plate k has members[offsets[k] .. offsets[k+1]), drive[k*d + a] = 1 for velocity, 0 for force;
  * value (np, d); velocity (np, d): the initial rigid velocity of each plate */
@@ -137,6 +139,10 @@ int lsm_permutation(lsm *s, int64_t *out);
 int64_t lsm_contacts(lsm *s, int64_t cap, int64_t *a, int64_t *b, double *normal, double *N, double *force,
                      uint8_t *sliding, uint8_t *stopping, double *slip);
 int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap);
+/* the allocation table: every array the core holds between calls (name, element size in bytes,
+ * elements as allocated), the first cap rows written (name, element_bytes, elements may be NULL);
+ * returns the number of rows, or -1 on a bad handle */
+int64_t lsm_memory(lsm *s, int64_t cap, const char **name, int64_t *element_bytes, int64_t *elements);
 /* checkpoints: the number of values of state part `part` (LSM_ST_*), or -1 */
 int64_t lsm_state_size(lsm *s, int part);
 /* write part `part` into out (int64 or float64, lsm_state_size values) */

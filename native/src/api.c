@@ -139,10 +139,31 @@ int32_t *lsm_histograms(lsm *s, int T) {
   return s->work.histograms;
 }
 
+/* Room for a list of `count` entries that may grow a little at the next rebuild: 1/16 more (a
+ * granular table varies by less between rebuilds; 1/4 held 19 % of the lists' memory unused) */
+static int64_t list_capacity(int64_t count) { return count + count / 16 + 16; }
+
+/* the bonds' fates (broken_at = -1, break_x = 0), made at the first break: a scene whose bonds
+ * never break does not hold them.  Returns 0, or -2 out of memory. */
+int lsm_bond_fates(lsm *s) {
+  if (s->bonds.broken_at) return 0;
+  const int64_t nb = s->bonds.count;
+  int64_t *broken_at = lsm_alloc(sizeof(int64_t) * (size_t)nb);
+  double *break_x = lsm_alloc(sizeof(double) * (size_t)(nb * s->dim));
+  if (!broken_at || !break_x) {
+    free(broken_at), free(break_x);
+    return lsm_fail(-2, "out of memory (bond fates)");
+  }
+  for (int64_t b = 0; b < nb; b++) broken_at[b] = -1;
+  s->bonds.broken_at = broken_at, s->bonds.break_x = break_x;
+  return 0;
+}
+
 int lsm_grow_pairs(lsm *s, int64_t P) {
   if (P <= s->table.cap) return 0;
-  int64_t cap = P + P / 4 + 16;
-  REALLOC(s->table.i, cap); REALLOC(s->table.j, cap); REALLOC(s->table.bond, cap); REALLOC(s->table.r0, cap);
+  int64_t cap = list_capacity(P);
+  REALLOC(s->table.i, cap); REALLOC(s->table.j, cap); REALLOC(s->table.r0, cap);
+  if (s->has.bonds) REALLOC(s->table.bond, cap);
   REALLOC(s->table.flipped, cap);
   if (s->has.dashpot) REALLOC(s->table.dashpot_c, cap);
   if (s->has.friction) {
@@ -159,7 +180,7 @@ int lsm_grow_pairs(lsm *s, int64_t P) {
 
 int lsm_grow_cands(lsm *s, int64_t C) {
   if (C <= s->cand.cap && s->cand.cap > 0) return 0; /* (allocated once even for none: incidence_touching's padding) */
-  int64_t cap = C + C / 4 + 16;
+  int64_t cap = list_capacity(C);
   REALLOC(s->cand.pair, cap); REALLOC(s->cand.touching, cap); REALLOC(s->cand.incidence, 2 * cap);
   REALLOC(s->cand.incidence_touching, 2 * cap + 16); REALLOC(s->cand.second_slot, cap); REALLOC(s->near.list, cap);
   { /* the records on 64-byte lines (a 2D record with dashpot and spring friction is one line);
@@ -352,7 +373,8 @@ int lsm_set_particles(lsm *s, const double *x, const double *v, const double *ma
   return 0;
 }
 
-int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, const double *rb) {
+/* the bonds, bond b of lengths r0[b * stride], rb[b * stride] (stride 0: one pair of lengths for all) */
+static int set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, const double *rb, int64_t stride) {
   if (!s || s->initialised) return lsm_fail(-1, "bonds are set before lsm_init");
   if (!s->particles.m) return lsm_fail(-1, "set the particles first");
   if (nb < 0 || nb > 2000000000LL) return lsm_fail(-1, "bond count %lld out of range", (long long)nb);
@@ -360,13 +382,21 @@ int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, co
   const int n = s->n;
   s->bonds.count = (int)nb;
   s->has.bonds = nb > 0;
-  ALLOC(s->bonds.user_i, nb); ALLOC(s->bonds.user_j, nb); ALLOC(s->bonds.r0, nb); ALLOC(s->bonds.r_break, nb);
-  ALLOC(s->bonds.alive, nb); ALLOC(s->bonds.broken_at, nb); ALLOC(s->bonds.break_x, nb * s->dim);
+  s->bonds.uniform = nb > 0;
+  for (int64_t b = 0; b < nb && stride; b++)
+    if (r0[b] != r0[0] || !(rb[b] == rb[0])) s->bonds.uniform = 0;
+  if (nb > 0) {
+    s->bonds.uniform_r0 = r0[0];
+    s->bonds.uniform_r_break = rb[0];
+  }
+  ALLOC(s->bonds.user_i, nb); ALLOC(s->bonds.user_j, nb);
+  if (!s->bonds.uniform) { /* (uniform bonds: the two lengths, no array) */
+    ALLOC(s->bonds.r0, nb); ALLOC(s->bonds.r_break, nb); ALLOC(s->slots.r0, nb); ALLOC(s->slots.r_break, nb);
+  }
+  ALLOC(s->bonds.alive, nb); /* (broken_at and break_x at the first break: lsm_bond_fates) */
   ALLOC(s->slots.i, nb);
   ALLOC(s->slots.j, nb);
   ALLOC(s->slots.id, nb);
-  ALLOC(s->slots.r0, nb);
-  ALLOC(s->slots.r_break, nb);
   ALLOC(s->slots.overstretched, nb); ALLOC(s->slots.second_slot, nb);
   ALLOC(s->slots.first_offset, n + 1); ALLOC(s->slots.second_offset, n + 1);
   ALLOC(s->slots.force, nb * s->dim);
@@ -375,25 +405,24 @@ int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, co
     if (i < 0 || i >= n || j < 0 || j >= n || i == j)
       return lsm_fail(-1, "bond %lld = (%lld, %lld): indices must be distinct and in 0..%d", (long long)b,
                       (long long)i, (long long)j, n - 1);
-    if (!(r0[b] > 0.0) || !isfinite(r0[b]))
-      return lsm_fail(-1, "bond %lld: r0 = %g must be finite and > 0", (long long)b, r0[b]);
-    if (rb[b] != rb[b]) return lsm_fail(-1, "bond %lld: r_break is NaN", (long long)b);
+    const double r0b = r0[b * stride], rbb = rb[b * stride];
+    if (!(r0b > 0.0) || !isfinite(r0b)) return lsm_fail(-1, "bond %lld: r0 = %g must be finite and > 0", (long long)b, r0b);
+    if (rbb != rbb) return lsm_fail(-1, "bond %lld: r_break is NaN", (long long)b);
     s->bonds.user_i[b] = (int32_t)i;
     s->bonds.user_j[b] = (int32_t)j;
-    s->bonds.r0[b] = r0[b];
-    s->bonds.r_break[b] = rb[b];
+    if (!s->bonds.uniform) s->bonds.r0[b] = r0b, s->bonds.r_break[b] = rbb;
     s->bonds.alive[b] = 1;
-    s->bonds.broken_at[b] = -1;
-    if (isfinite(rb[b])) s->has.breakable_bonds = 1;
-  }
-  s->bonds.uniform = nb > 0;
-  for (int64_t b = 0; b < nb; b++)
-    if (r0[b] != r0[0] || !(rb[b] == rb[0])) s->bonds.uniform = 0;
-  if (nb > 0) {
-    s->bonds.uniform_r0 = r0[0];
-    s->bonds.uniform_r_break = rb[0];
+    if (isfinite(rbb)) s->has.breakable_bonds = 1;
   }
   return 0;
+}
+
+int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, const double *rb) {
+  return set_bonds(s, nb, pairs, r0, rb, 1);
+}
+
+int lsm_set_bonds_uniform(lsm *s, int64_t nb, const int64_t *pairs, double r0, double r_break) {
+  return set_bonds(s, nb, pairs, &r0, &r_break, 0);
 }
 
 int lsm_set_walls(lsm *s, int64_t nw, const double *points, const double *normals) {
@@ -580,7 +609,7 @@ int lsm_scalars(lsm *s, double *o) {
 int lsm_bonds(lsm *s, uint8_t *alive, int64_t *broken_at) {
   if (!s) return lsm_fail(-1, "null handle");
   if (s->bonds.count && alive) memcpy(alive, s->bonds.alive, (size_t)s->bonds.count);
-  if (s->bonds.count && broken_at) memcpy(broken_at, s->bonds.broken_at, sizeof(int64_t) * (size_t)s->bonds.count);
+  for (int64_t b = 0; broken_at && b < s->bonds.count; b++) broken_at[b] = s->bonds.broken_at ? s->bonds.broken_at[b] : -1;
   return 0;
 }
 
@@ -631,7 +660,8 @@ int lsm_plate_shift(lsm *s, double *out) {
 
 int lsm_bond_break_x(lsm *s, double *out) {
   if (!s || !out) return lsm_fail(-1, "null argument");
-  if (s->bonds.count) memcpy(out, s->bonds.break_x, sizeof(double) * (size_t)s->dim * (size_t)s->bonds.count);
+  const size_t bytes = sizeof(double) * (size_t)s->dim * (size_t)s->bonds.count;
+  if (bytes) s->bonds.break_x ? memcpy(out, s->bonds.break_x, bytes) : memset(out, 0, bytes);
   return 0;
 }
 
@@ -671,7 +701,7 @@ int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap) {
     int64_t u = s->particles.user_index[s->table.i[p]], w = s->particles.user_index[s->table.j[p]];
     i[p] = u < w ? u : w;
     j[p] = u < w ? w : u;
-    bond[p] = s->table.bond[p];
+    bond[p] = s->has.bonds ? s->table.bond[p] : -1;
   }
   return s->table.count;
 }
@@ -772,13 +802,14 @@ int lsm_state_get(lsm *s, int part, void *out) {
         }
       break;
     case LSM_ST_BONDS:
-      for (int b = 0; b < s->bonds.count; b++) I[2 * b] = s->bonds.alive[b], I[2 * b + 1] = s->bonds.broken_at[b];
+      for (int b = 0; b < s->bonds.count; b++)
+        I[2 * b] = s->bonds.alive[b], I[2 * b + 1] = s->bonds.broken_at ? s->bonds.broken_at[b] : -1;
       break;
     case LSM_ST_PLATE_VELOCITY:
       memcpy(D, s->plates.velocity, sizeof(double) * 3 * (size_t)s->plates.count);
       memcpy(D + 3 * s->plates.count, s->plates.shift, sizeof(double) * 3 * (size_t)s->plates.count);
       break;
-    case LSM_ST_BOND_BREAK_X: memcpy(D, s->bonds.break_x, sizeof(double) * (size_t)size); break;
+    case LSM_ST_BOND_BREAK_X: lsm_bond_break_x(s, D); break;
     case LSM_ST_BUILD_STEPS: memcpy(I, s->builds.steps, sizeof(int64_t) * (size_t)s->builds.count); break;
     case LSM_ST_REALS: {
       const double r[LSM_SR_COUNT] = {s->clock.time, s->clock.dt, s->clock.dt_lo, s->clock.dt_hi,
@@ -820,7 +851,13 @@ int lsm_state_import(lsm *s, const int64_t *sizes, const void **data) {
   if (sizes[LSM_ST_TABLE_J] != P || (P > 0 && (!data[LSM_ST_TABLE_I] || !data[LSM_ST_TABLE_J])))
     return lsm_fail(-1, "table pairs: the two index arrays differ in length");
   const int64_t *bonds = data[LSM_ST_BONDS];
-  for (int b = 0; b < s->bonds.count; b++) s->bonds.alive[b] = bonds[2 * b] != 0, s->bonds.broken_at[b] = bonds[2 * b + 1];
+  int any_broken = 0;
+  for (int b = 0; b < s->bonds.count; b++) any_broken |= bonds[2 * b + 1] >= 0;
+  if (any_broken && lsm_bond_fates(s) != 0) return -2;
+  for (int b = 0; b < s->bonds.count; b++) {
+    s->bonds.alive[b] = bonds[2 * b] != 0;
+    if (s->bonds.broken_at) s->bonds.broken_at[b] = bonds[2 * b + 1];
+  }
   int rc = d == 2 ? lsm_import_order_d2(s, data[LSM_ST_ORDER], P, data[LSM_ST_TABLE_I], data[LSM_ST_TABLE_J])
                   : lsm_import_order_d3(s, data[LSM_ST_ORDER], P, data[LSM_ST_TABLE_I], data[LSM_ST_TABLE_J]);
   if (rc) return rc;
@@ -879,7 +916,8 @@ int lsm_state_import(lsm *s, const int64_t *sizes, const void **data) {
     memcpy(s->plates.shift, (const double *)data[LSM_ST_PLATE_VELOCITY] + 3 * s->plates.count,
            sizeof(double) * 3 * (size_t)s->plates.count);
   }
-  if (s->bonds.count) memcpy(s->bonds.break_x, data[LSM_ST_BOND_BREAK_X], sizeof(double) * (size_t)d * (size_t)s->bonds.count);
+  if (s->bonds.break_x)
+    memcpy(s->bonds.break_x, data[LSM_ST_BOND_BREAK_X], sizeof(double) * (size_t)d * (size_t)s->bonds.count);
   const int64_t nb = sizes[LSM_ST_BUILD_STEPS];
   if (nb > s->builds.cap) {
     int64_t *steps = realloc(s->builds.steps, sizeof(int64_t) * (size_t)nb);

@@ -33,7 +33,7 @@ static int bond_blocks(lsm *s, int sources) {
   int apart = 1;
   for (int q = 0; q < s->slots.count && apart; q++)
     if (s->has.breakable_bonds &&
-        !(s->slots.r_break[q] >= s->particles.radius[s->slots.i[q]] + s->particles.radius[s->slots.j[q]]))
+        !(lsm_slot_r_break(s, q) >= s->particles.radius[s->slots.i[q]] + s->particles.radius[s->slots.j[q]]))
       apart = 0;
   s->bonds.apart = apart;
   return 0;
@@ -101,8 +101,7 @@ int lsm_rebuild_bonds(lsm *s) {
     s->slots.i[q] = lo;
     s->slots.j[q] = hi;
     s->slots.id[q] = b;
-    s->slots.r0[q] = s->bonds.r0[b];
-    s->slots.r_break[q] = s->bonds.r_break[b];
+    if (!s->bonds.uniform) s->slots.r0[q] = s->bonds.r0[b], s->slots.r_break[q] = s->bonds.r_break[b];
   }
   free(fill);
   return slot_incidence(s, 1);
@@ -121,9 +120,11 @@ int lsm_compact_bonds(lsm *s) {
     if (!s->slots.spare_i) s->slots.spare_i = lsm_alloc(sizeof(int32_t) * nb);
     if (!s->slots.spare_j) s->slots.spare_j = lsm_alloc(sizeof(int32_t) * nb);
     if (!s->slots.spare_id) s->slots.spare_id = lsm_alloc(sizeof(int32_t) * nb);
-    if (!s->slots.spare_r0) s->slots.spare_r0 = lsm_alloc(sizeof(double) * nb);
-    if (!s->slots.spare_r_break) s->slots.spare_r_break = lsm_alloc(sizeof(double) * nb);
-    if (!s->slots.spare_i || !s->slots.spare_j || !s->slots.spare_id || !s->slots.spare_r0 || !s->slots.spare_r_break)
+    const int lengths = !s->bonds.uniform; /* (uniform bonds have no per-slot lengths) */
+    if (lengths && !s->slots.spare_r0) s->slots.spare_r0 = lsm_alloc(sizeof(double) * nb);
+    if (lengths && !s->slots.spare_r_break) s->slots.spare_r_break = lsm_alloc(sizeof(double) * nb);
+    if (!s->slots.spare_i || !s->slots.spare_j || !s->slots.spare_id ||
+        (lengths && (!s->slots.spare_r0 || !s->slots.spare_r_break)))
       return lsm_fail(-2, "out of memory (bonds)");
   }
   if (T == 1) {
@@ -134,8 +135,7 @@ int lsm_compact_bonds(lsm *s) {
         s->slots.i[nl] = s->slots.i[q];
         s->slots.j[nl] = s->slots.j[q];
         s->slots.id[nl] = s->slots.id[q];
-        s->slots.r0[nl] = s->slots.r0[q];
-        s->slots.r_break[nl] = s->slots.r_break[q];
+        if (!s->bonds.uniform) s->slots.r0[nl] = s->slots.r0[q], s->slots.r_break[nl] = s->slots.r_break[q];
       }
       nl++;
     }
@@ -158,7 +158,7 @@ int lsm_compact_bonds(lsm *s) {
     for (int q = q0; q < q1; q++) {
       if (!s->bonds.alive[s->slots.id[q]]) continue;
       s->slots.spare_i[w] = s->slots.i[q], s->slots.spare_j[w] = s->slots.j[q], s->slots.spare_id[w] = s->slots.id[q];
-      s->slots.spare_r0[w] = s->slots.r0[q], s->slots.spare_r_break[w] = s->slots.r_break[q];
+      if (!s->bonds.uniform) s->slots.spare_r0[w] = s->slots.r0[q], s->slots.spare_r_break[w] = s->slots.r_break[q];
       w++;
     }
   }
@@ -194,7 +194,7 @@ static double released_energy(lsm *s, int q, int t, double dt, int with_prev) {
     for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[t][a][j] - s->particles.x[t][a][i];
     min_image(s, dx);
     double r = sqrt(dot(dx, dx));
-    double st = r - s->slots.r0[q];
+    double st = r - lsm_slot_r0(s, q);
     return 0.5 * s->params.k_bond * st * st;
   }
   const int c = s->particles.current;
@@ -205,7 +205,7 @@ static double released_energy(lsm *s, int q, int t, double dt, int with_prev) {
   }
   min_image(s, dx);
   double r = sqrt(dot(dx, dx));
-  double u = bond_force(dx, r, s->slots.r0[q], s->params.k_bond, f);
+  double u = bond_force(dx, r, lsm_slot_r0(s, q), s->params.k_bond, f);
   double dvv[DIM];
   for (int a = 0; a < DIM; a++) {
     double ai = s->particles.F[c][a][i] / s->particles.m[i], aj = s->particles.F[c][a][j] / s->particles.m[j];
@@ -379,8 +379,10 @@ static void freed_pair(lsm *s, int64_t q) {
 /* Break the bonds marked overstretched: each is booked as released and retired (alive, broken_at,
  * break_x: the midpoint of its pair in buffer t),
  * the table pair it frees noted for the candidates; the slots are not renumbered (the caller
- * compacts them, lsm_compact_bonds).  Returns the number broken. */
+ * compacts them, lsm_compact_bonds).  Returns the number broken, or -1 out of memory for the
+ * fates (nothing broken). */
 int lsm_break_marked(lsm *s, int t, int with_prev) {
+  if (lsm_bond_fates(s) != 0) return -1;
   double rel = 0.0;
   int m = 0;
   const int64_t freed0 = s->cand.freed_count;
@@ -409,7 +411,7 @@ int lsm_break_marked(lsm *s, int t, int with_prev) {
 int lsm_bond_pass(lsm *s, int t, int with_prev) {
   if (!bond_forces(s, t)) return 0;
   int m = lsm_break_marked(s, t, with_prev);
-  if (lsm_compact_bonds(s) != 0) return -1;
+  if (m < 0 || lsm_compact_bonds(s) != 0) return -1;
   bond_forces(s, t); /* the survivors, in the new slots (none is over r_break) */
   return m;
 }

@@ -152,8 +152,10 @@ struct lsm_plates {
 struct lsm_bond_set {
   int count;
   int32_t *user_i, *user_j;    /* the bonded particles (user indices) */
-  double *r0, *r_break;        /* equilibrium length, breaking length (may be inf) */
+  double *r0, *r_break;        /* equilibrium length, breaking length (may be inf); not allocated when
+                                  uniform (every bond has uniform_r0, uniform_r_break) */
   uint8_t *alive;
+  /* the fates, allocated at the first break (lsm_bond_fates): NULL while every bond is intact */
   int64_t *broken_at;          /* the step a bond broke at, -1 while intact */
   double *break_x;             /* (count * dim) x_i + dx / 2 at the break (dx = x_j - x_i, minimum image;
                                   not wrapped into the box), 0 while intact */
@@ -169,7 +171,7 @@ struct lsm_bond_set {
 struct lsm_bond_slots {
   int count;
   int32_t *i, *j, *id;         /* internal particles, user bond id */
-  double *r0, *r_break;
+  double *r0, *r_break;        /* per slot; not allocated when bonds.uniform (lsm_slot_r0, lsm_slot_r_break) */
   int32_t *spare_i, *spare_j, *spare_id; /* spare slot arrays (bonds.count each, made at the first */
   double *spare_r0, *spare_r_break;      /* parallel compaction): the compacted slots go there, then swap */
   double *force;               /* (count * dim) force of slot q on i, interleaved: force[q * dim + a] (one
@@ -200,7 +202,7 @@ struct lsm_table {
   int64_t count, cap;
   int64_t *row_offset;         /* pairs [row_offset[i], row_offset[i+1]) have first particle i */
   int32_t *i, *j;
-  int32_t *bond;               /* user bond id of the pair, or -1 */
+  int32_t *bond;               /* user bond id of the pair, or -1 (allocated only when the scene has bonds) */
   double *r0;                  /* contact distance R_i + R_j */
   double *dashpot_c;           /* dashpot: the pair's coefficient c = 2 zeta sqrt(m_eff k) (masses are fixed) */
   uint8_t *flipped;            /* 1 when user_index[i] > user_index[j]: the reference's (a, b) is (j, i) */
@@ -345,6 +347,7 @@ double *lsm_partials(lsm *s, int64_t nblocks);
 int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
                       int64_t *cap, int threads);
 int32_t *lsm_histograms(lsm *s, int T);
+int lsm_bond_fates(lsm *s);
 
 /* the per-thread histograms h (nth of them, n + 1 counts each) of one particle j: their total;
  * then their counts turned into each thread's first place in j's list, which starts at `at`
@@ -360,6 +363,12 @@ static inline void lsm_hist_places(int32_t *h, int n, int nth, int j, int32_t at
     *ht = at;
     at += c;
   }
+}
+
+/* bond slot q's equilibrium and breaking lengths (uniform bonds keep no per-slot copy) */
+static inline double lsm_slot_r0(const lsm *s, int64_t q) { return s->bonds.uniform ? s->bonds.uniform_r0 : s->slots.r0[q]; }
+static inline double lsm_slot_r_break(const lsm *s, int64_t q) {
+  return s->bonds.uniform ? s->bonds.uniform_r_break : s->slots.r_break[q];
 }
 
 /* the buffer after b (three rotate) */

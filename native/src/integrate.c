@@ -658,7 +658,7 @@ void lsm_fused_run(lsm *s, lsm_fused *f, int id, int nthreads, lsm_barrier *bar,
     if (id == 0) {
       int any = 0;
       for (int64_t blk = 0; blk < nblk; blk++) any |= s->fused.overstretched[blk];
-      if (any) f->broke = lsm_break_marked(s, t, f->with_prev) > 0; /* v[t] of their particles is untouched yet */
+      if (any) f->broke = lsm_break_marked(s, t, f->with_prev); /* v[t] of their particles is untouched yet */
     }
     team_sync(bar, sense);
     for (int64_t blk = lo; blk < hi; blk++)
@@ -682,6 +682,7 @@ int lsm_fused_end(lsm *s, lsm_fused *f) {
     s->counts.contacts = 0;
     if (s->has.friction && !s->has.implicit_friction) s->counts.sliding = 0, s->energy.friction = 0.0;
   }
+  if (f->broke < 0) return -2; /* (out of memory for the bonds' fates) */
   if (f->broke) { /* (lsm_break_marked set cand.stale when pairs were freed) */
     if (omp_in_parallel())
       s->slots.need_compaction = 1; /* thread 0 of the thread team: compacted after it, where it runs in parallel */
@@ -935,7 +936,7 @@ static int virial_item(const lsm *s, int kind, int64_t q, int *pi, int *pj, doub
   const double r = sqrt(dot(dx, dx));
   double t;
   if (kind == 0) {
-    t = s->params.k_bond * (r - s->slots.r0[q]) / (r > 0 ? r : 1.0);
+    t = s->params.k_bond * (r - lsm_slot_r0(s, q)) / (r > 0 ? r : 1.0);
   } else {
     const double r0 = s->table.r0[p];
     if (!(r < r0)) return 0;

@@ -433,7 +433,7 @@ static int pair_attributes(lsm *s, const carry_t *carry, int64_t ncarry) {
     if (s->has.bonds)
       for (int32_t q = s->slots.first_offset[i]; q < s->slots.first_offset[i + 1]; q++)
         if (s->slots.j[q] == j) b = s->slots.id[q];
-    tb->bond[p] = b;
+    if (s->has.bonds) tb->bond[p] = b;
     if (s->has.friction) {
       const carry_t *h = NULL; /* the pair's carried history, if it was a contact */
       for (int64_t e = coff[i]; e < coff[i + 1]; e++)
@@ -558,9 +558,12 @@ static inline int is_candidate(const lsm *s, int64_t p, int bonds) {
   return !(b >= 0 && s->bonds.alive[b]);
 }
 
-/* every row's candidates from the table (in parallel: each thread its rows, counted, then filled) */
-static void cand_select(lsm *s, int T) {
+/* every row's candidates from the table (in parallel: each thread its rows, counted, the list
+ * grown to the count, then filled), so that the list holds room for the candidates there are (none
+ * in an intact bonded lattice), not for every tabled pair.  Returns 0, or -2 out of memory. */
+static int cand_select(lsm *s, int T) {
   const int n = s->n, bonds = s->has.bonds;
+  int err = 0;
 #pragma omp parallel num_threads(T) if(T > 1)
   {
     const int th = omp_get_thread_num(), nth = omp_get_num_threads();
@@ -576,13 +579,15 @@ static void cand_select(lsm *s, int T) {
       s->cand.first_offset[0] = 0;
       for (int i = 0; i < n; i++) s->cand.first_offset[i + 1] += s->cand.first_offset[i];
       s->cand.count = s->cand.first_offset[n];
-    }
-    for (int i = lo; i < hi; i++) {
+      err = lsm_grow_cands(s, s->cand.count) != 0;
+    } /* (the implicit barrier: every thread sees err and the grown list) */
+    for (int i = lo; i < hi && !err; i++) {
       int32_t k = s->cand.first_offset[i];
       for (int64_t p = s->table.row_offset[i]; p < s->table.row_offset[i + 1]; p++)
         if (is_candidate(s, p, bonds)) s->cand.pair[k++] = (int32_t)p;
     }
   }
+  return err ? lsm_fail(-2, "out of memory (candidates)") : 0;
 }
 
 static int cmp_pair(const void *x, const void *y) {
@@ -674,13 +679,13 @@ static int cand_incidence(lsm *s, int T) {
 
 int lsm_candidates(lsm *s) {
   const int merge = s->cand.stale == 2 && s->cand.freed_count <= s->table.count / 8;
-  if (lsm_grow_cands(s, merge ? s->cand.count + s->cand.freed_count : s->table.count) != 0) return -2;
+  if (merge && lsm_grow_cands(s, s->cand.count + s->cand.freed_count) != 0) return -2;
   const int T = s->table.count >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
   if (!lsm_histograms(s, T)) return lsm_fail(-2, "out of memory (candidates)");
   if (merge)
     cand_merge(s);
-  else
-    cand_select(s, T);
+  else if (cand_select(s, T) != 0)
+    return -2;
   s->cand.freed_count = 0;
   if (cand_incidence(s, T) != 0) return -2;
   s->cand.stale = 0;
@@ -790,7 +795,7 @@ int lsm_check_lists(lsm *s) {
   free(cand), free(o1), free(io), free(inc), free(so), free(src), free(touch);
   if (rc || !s->has.bonds) return rc ? rc : bad;
   /* bond slots */
-  const size_t qi = sizeof(int32_t) * (size_t)nl, qd = sizeof(double) * (size_t)nl;
+  const size_t qi = sizeof(int32_t) * (size_t)nl, qd = s->bonds.uniform ? 0 : sizeof(double) * (size_t)nl;
   int32_t *bi = copy_of(s->slots.i, qi), *bj = copy_of(s->slots.j, qi), *bid = copy_of(s->slots.id, qi),
           *b1 = copy_of(s->slots.first_offset, in), *b2 = copy_of(s->slots.second_offset, in),
           *bx = copy_of(s->slots.second_slot, qi),
@@ -801,7 +806,7 @@ int lsm_check_lists(lsm *s) {
   if (!rc && (s->slots.count != nl || differs(bi, s->slots.i, qi) || differs(bj, s->slots.j, qi) ||
               differs(bid, s->slots.id, qi) || differs(b1, s->slots.first_offset, in) ||
               differs(b2, s->slots.second_offset, in) || differs(bx, s->slots.second_slot, qi) ||
-              differs(r0, s->slots.r0, qd) || differs(rb, s->slots.r_break, qd)))
+              (qd && (differs(r0, s->slots.r0, qd) || differs(rb, s->slots.r_break, qd)))))
     bad |= 2;
   for (int64_t b = 0; !rc && b < nblk; b++) /* every exact source of block b among the kept ones */
     for (int32_t e = s->slots.source_offset[b]; e < s->slots.source_offset[b + 1]; e++) {

@@ -139,7 +139,7 @@ static int step_end(lsm *s, step_ctx *k, int fuse, int drift_to, int bad, int64_
     s->solver_stats.pair_contacts = k->counts[3];
     /* bonds broken in the failed step are intact again (Engine._fail / BondSet.restore) */
     int unbroke = 0;
-    for (int64_t b = 0; b < s->bonds.count; b++)
+    for (int64_t b = 0; s->bonds.broken_at && b < s->bonds.count; b++)
       if (s->bonds.broken_at[b] == s->clock.step + 1) {
         s->bonds.alive[b] = 1;
         s->bonds.broken_at[b] = -1;
