@@ -162,10 +162,9 @@ int lsm_bond_fates(lsm *s) {
 int lsm_grow_pairs(lsm *s, int64_t P) {
   if (P <= s->table.cap) return 0;
   int64_t cap = list_capacity(P);
-  REALLOC(s->table.i, cap); REALLOC(s->table.j, cap); REALLOC(s->table.r0, cap);
+  REALLOC(s->table.i, cap); REALLOC(s->table.j, cap);
   if (s->has.bonds) REALLOC(s->table.bond, cap);
   REALLOC(s->table.flipped, cap);
-  if (s->has.dashpot) REALLOC(s->table.dashpot_c, cap);
   if (s->has.friction) {
     for (int a = 0; a < s->dim; a++) REALLOC(s->table.history.force[a], cap);
     REALLOC(s->table.history.sliding, cap); REALLOC(s->table.had_contact, cap);
@@ -181,7 +180,7 @@ int lsm_grow_pairs(lsm *s, int64_t P) {
 int lsm_grow_cands(lsm *s, int64_t C) {
   if (C <= s->cand.cap && s->cand.cap > 0) return 0; /* (allocated once even for none: incidence_touching's padding) */
   int64_t cap = list_capacity(C);
-  REALLOC(s->cand.pair, cap); REALLOC(s->cand.touching, cap); REALLOC(s->cand.incidence, 2 * cap);
+  REALLOC(s->cand.pair, cap); REALLOC(s->cand.r0, cap); REALLOC(s->cand.touching, cap); REALLOC(s->cand.incidence, 2 * cap);
   REALLOC(s->cand.incidence_touching, 2 * cap + 16); REALLOC(s->cand.second_slot, cap); REALLOC(s->near.list, cap);
   { /* the records on 64-byte lines (a 2D record with dashpot and spring friction is one line);
      * not copied: the candidates are renumbered after a growth, and the pair pass rewrites the
@@ -338,10 +337,10 @@ void lsm_free(lsm *s) {
   free(s->fused.gathered), free(s->fused.overstretched), free(s->fused.partials), free((void *)s->fused.ready);
   free(s->fused.exported);
   struct lsm_table *tb = &s->table;
-  free(tb->row_offset), free(tb->i), free(tb->j), free(tb->bond), free(tb->r0), free(tb->dashpot_c), free(tb->flipped);
+  free(tb->row_offset), free(tb->i), free(tb->j), free(tb->bond), free(tb->flipped);
   free(tb->history.sliding), free(tb->history.stopping), free(tb->had_contact);
   struct lsm_candidate_list *ca = &s->cand;
-  free(ca->pair), free(ca->record), free(ca->normal_force), free(ca->touching), free(ca->incidence_touching);
+  free(ca->pair), free(ca->r0), free(ca->record), free(ca->normal_force), free(ca->touching), free(ca->incidence_touching);
   free(ca->second_slot), free(ca->first_offset), free(ca->incidence_offset), free(ca->incidence), free(ca->freed);
   free(ca->source_offset), free(ca->source_block);
   free(s->near.list), free(s->near.count);

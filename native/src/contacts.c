@@ -27,7 +27,7 @@ static inline __attribute__((always_inline)) int64_t pair_loop(lsm *s, int t, do
     double dx[DIM], f[DIM];
     for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[t][a][j] - s->particles.x[t][a][i];
     min_image(s, dx);
-    const double r2 = dot(dx, dx), r0 = s->table.r0[p];
+    const double r2 = dot(dx, dx), r0 = s->cand.r0[q];
     if (mode == 1) { /* (no branch: the slot after the list is overwritten by the next one) */
       const double rn = r0 + h;
       near[listed] = (int32_t)q;
@@ -53,7 +53,7 @@ static inline __attribute__((always_inline)) int64_t pair_loop(lsm *s, int t, do
     for (int a = 0; a < DIM; a++) rec[a] = f[a];
     double normal = k * (r0 - r);
     if (dashpot) {
-      const double c = s->table.dashpot_c[p]; /* c2z sqrt(m_eff k), m_eff = m_i m_j / (m_i + m_j): at the build */
+      const double c = lsm_dashpot_coefficient(s, i, j);
       double dv[DIM], fd[DIM];
       for (int a = 0; a < DIM; a++) dv[a] = s->particles.v[t][a][j] - s->particles.v[t][a][i];
       dashpot_force(dx, r, dv, c, fd);

@@ -203,8 +203,6 @@ struct lsm_table {
   int64_t *row_offset;         /* pairs [row_offset[i], row_offset[i+1]) have first particle i */
   int32_t *i, *j;
   int32_t *bond;               /* user bond id of the pair, or -1 (allocated only when the scene has bonds) */
-  double *r0;                  /* contact distance R_i + R_j */
-  double *dashpot_c;           /* dashpot: the pair's coefficient c = 2 zeta sqrt(m_eff k) (masses are fixed) */
   uint8_t *flipped;            /* 1 when user_index[i] > user_index[j]: the reference's (a, b) is (j, i) */
   struct lsm_friction_history history; /* per pair (reference orientation) */
   uint8_t *had_contact;        /* 1 when the pair was a contact at the last evaluation */
@@ -214,6 +212,8 @@ struct lsm_table {
 struct lsm_candidate_list {
   int64_t count, cap;
   int32_t *pair;               /* the table pair of each candidate */
+  double *r0;                  /* its contact distance R_i + R_j (bonded pairs, never candidates while
+                                  intact, keep none) */
   /* each candidate's forces in one record of record_size doubles (the pair pass writes them, the
    * gather reads them: one 64-byte-aligned line a pair in 2D with dashpot and spring friction,
    * instead of one an array): [0, DIM) repulsion on the internal first particle, [DIM, 2 DIM) its
@@ -363,6 +363,13 @@ static inline void lsm_hist_places(int32_t *h, int n, int nth, int j, int32_t at
     *ht = at;
     at += c;
   }
+}
+
+/* the dashpot coefficient c = 2 zeta sqrt(m_eff k), m_eff = m_i m_j / (m_i + m_j), of a touching pair
+ * (computed where it acts, not kept per pair: a few touching pairs against every tabled one) */
+static inline double lsm_dashpot_coefficient(const lsm *s, int i, int j) {
+  const double mi = s->particles.m[i], mj = s->particles.m[j], m_eff = mi * mj / (mi + mj);
+  return (2.0 * s->params.zeta) * sqrt(m_eff * s->params.k_contact);
 }
 
 /* bond slot q's equilibrium and breaking lengths (uniform bonds keep no per-slot copy) */

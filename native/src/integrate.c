@@ -938,7 +938,7 @@ static int virial_item(const lsm *s, int kind, int64_t q, int *pi, int *pj, doub
   if (kind == 0) {
     t = s->params.k_bond * (r - lsm_slot_r0(s, q)) / (r > 0 ? r : 1.0);
   } else {
-    const double r0 = s->table.r0[p];
+    const double r0 = s->cand.r0[q];
     if (!(r < r0)) return 0;
     t = -s->params.k_contact * (r0 - r) / (r > 0 ? r : 1.0);
   }

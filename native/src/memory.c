@@ -100,14 +100,13 @@ int64_t lsm_memory(lsm *s, int64_t cap, const char **name, int64_t *element_byte
   ROW(&t, "table.row_offset", tb->row_offset, 1, (int64_t)n + 1);
   ROW(&t, "table.i, j", tb->i, 2, P);
   ROW(&t, "table.bond", tb->bond, 1, P);
-  ROW(&t, "table.r0", tb->r0, 1, P);
-  ROW(&t, "table.dashpot_c", tb->dashpot_c, 1, P);
   ROW(&t, "table.flipped", tb->flipped, 1, P);
   history_rows(&t, &tb->history, d, P, "table.history.force", "table.history.sliding", "table.history.slip",
                "table.history.stopping");
   ROW(&t, "table.had_contact", tb->had_contact, 1, P);
   const struct lsm_candidate_list *ca = &s->cand;
   ROW(&t, "cand.pair", ca->pair, 1, C);
+  ROW(&t, "cand.r0", ca->r0, 1, C);
   ROW(&t, "cand.record", ca->record, ca->record_size, C);
   ROW(&t, "cand.normal_force", ca->normal_force, 1, C);
   ROW(&t, "cand.touching", ca->touching, 1, C);

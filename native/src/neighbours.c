@@ -423,11 +423,6 @@ static int pair_attributes(lsm *s, const carry_t *carry, int64_t ncarry) {
 #pragma omp parallel for num_threads(s->threads) if(P >= LSM_PAR_MIN) schedule(static)
   for (int64_t p = 0; p < P; p++) {
     int32_t i = tb->i[p], j = tb->j[p];
-    tb->r0[p] = s->particles.radius[i] + s->particles.radius[j];
-    if (s->has.dashpot) { /* the pair pass's expression, once per build instead of every step */
-      const double mi = s->particles.m[i], mj = s->particles.m[j], m_eff = mi * mj / (mi + mj);
-      tb->dashpot_c[p] = (2.0 * s->params.zeta) * sqrt(m_eff * s->params.k_contact);
-    }
     tb->flipped[p] = s->particles.user_index[i] > s->particles.user_index[j];
     int32_t b = -1;
     if (s->has.bonds)
@@ -584,7 +579,10 @@ static int cand_select(lsm *s, int T) {
     for (int i = lo; i < hi && !err; i++) {
       int32_t k = s->cand.first_offset[i];
       for (int64_t p = s->table.row_offset[i]; p < s->table.row_offset[i + 1]; p++)
-        if (is_candidate(s, p, bonds)) s->cand.pair[k++] = (int32_t)p;
+        if (is_candidate(s, p, bonds)) {
+          s->cand.r0[k] = s->particles.radius[i] + s->particles.radius[s->table.j[p]];
+          s->cand.pair[k++] = (int32_t)p;
+        }
     }
   }
   return err ? lsm_fail(-2, "out of memory (candidates)") : 0;
@@ -604,6 +602,10 @@ static void cand_merge(lsm *s) {
   while (u >= 0)
     s->cand.pair[w--] = k >= 0 && s->cand.pair[k] > s->cand.freed[u] ? s->cand.pair[k--] : s->cand.freed[u--];
   s->cand.count += m;
+  for (int64_t q = 0; q < s->cand.count; q++) {
+    const int32_t p = s->cand.pair[q];
+    s->cand.r0[q] = s->particles.radius[s->table.i[p]] + s->particles.radius[s->table.j[p]];
+  }
   memset(s->cand.first_offset, 0, sizeof(int32_t) * (size_t)(n + 1));
   for (int64_t q = 0; q < s->cand.count; q++) s->cand.first_offset[s->table.i[s->cand.pair[q]] + 1]++;
   for (int i = 0; i < n; i++) s->cand.first_offset[i + 1] += s->cand.first_offset[i];
@@ -748,7 +750,7 @@ static int check_near(lsm *s) {
     double dx[DIM];
     for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[c][a][j] - s->particles.x[c][a][i];
     min_image(s, dx);
-    const double bound = s->table.r0[p] + s->near.margin - 2.0 * s->near.drift;
+    const double bound = s->cand.r0[q] + s->near.margin - 2.0 * s->near.drift;
     if (s->cand.touching[q] || !(sqrt(dot(dx, dx)) >= bound * (1.0 - 1e-12))) bad = 16;
   }
   free(listed);
