@@ -129,7 +129,8 @@ int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t *
   return err ? lsm_fail(-2, "out of memory") : 0;
 }
 
-/* T per-thread histograms of n + 1 counts (s->work.histograms, grown when more threads ask), or NULL */
+/* T per-thread histograms of n + 1 counts (s->work.histograms, grown when more threads ask), or NULL;
+ * held only while an incidence is made (lsm_release_histograms), not between calls */
 int32_t *lsm_histograms(lsm *s, int T) {
   if (s->work.histogram_threads < T) {
     free(s->work.histograms);
@@ -137,6 +138,12 @@ int32_t *lsm_histograms(lsm *s, int T) {
     s->work.histogram_threads = s->work.histograms ? T : 0;
   }
   return s->work.histograms;
+}
+
+void lsm_release_histograms(lsm *s) {
+  free(s->work.histograms);
+  s->work.histograms = NULL;
+  s->work.histogram_threads = 0;
 }
 
 /* Room for a list of `count` entries that may grow a little at the next rebuild: 1/16 more (a
@@ -293,8 +300,8 @@ static int alloc_particles(lsm *s) {
       if (s->has.dissipation) ALLOC(s->particles.F_diss[b][a], n);
     }
   for (int a = 0; a < s->dim; a++) ALLOC(s->particles.displacement[a], n);
-  ALLOC(s->particles.m, n); ALLOC(s->particles.radius, n); ALLOC(s->work.particle_buffer, n);
-  ALLOC(s->particles.user_index, n); ALLOC(s->particles.internal_index, n); ALLOC(s->particles.plate, n);
+  ALLOC(s->particles.m, n); ALLOC(s->particles.radius, n);
+  ALLOC(s->particles.user_index, n); ALLOC(s->particles.internal_index, n); /* (plate: lsm_set_plates) */
   ALLOC(s->cand.first_offset, n + 1); ALLOC(s->cand.incidence_offset, n + 1); ALLOC(s->table.row_offset, n + 1);
   if (s->has.friction) { ALLOC(s->particles.heat, n); ALLOC(s->particles.heat_next, n); }
   ALLOC(s->fused.gathered, lsm_nblocks(n));
@@ -306,7 +313,6 @@ static int alloc_particles(lsm *s) {
   for (int k = 0; k < n; k++) {
     s->particles.user_index[k] = k;
     s->particles.internal_index[k] = k;
-    s->particles.plate[k] = -1;
   }
   return 0;
 }
@@ -344,7 +350,7 @@ void lsm_free(lsm *s) {
   free(ca->second_slot), free(ca->first_offset), free(ca->incidence_offset), free(ca->incidence), free(ca->freed);
   free(ca->source_offset), free(ca->source_block);
   free(s->near.list), free(s->near.count);
-  free(s->work.particle_buffer), free(s->work.histograms), free(s->work.partials);
+  free(s->work.histograms), free(s->work.partials);
   free(s->builds.steps);
   free(s->solve_log.step), free(s->solve_log.iterations), free(s->solve_log.residual), free(s->solve_log.converged);
   free(s);
@@ -468,6 +474,7 @@ int lsm_set_plates(lsm *s, int64_t np, const int64_t *off, const int64_t *mem, c
   ALLOC(s->plates.velocity_driven, np * 3); ALLOC(s->plates.drive, np * 3); ALLOC(s->plates.mass, np);
   ALLOC(s->plates.velocity, np * 3); ALLOC(s->plates.velocity_saved, np * 3); ALLOC(s->plates.velocity_kick, np * 3);
   ALLOC(s->plates.shift, np * 3); ALLOC(s->plates.shift_saved, np * 3);
+  if (!s->particles.plate) ALLOC(s->particles.plate, n);
   for (int i = 0; i < n; i++) s->particles.plate[i] = -1;
   for (int64_t p = 0; p <= np; p++) s->plates.offset[p] = (int32_t)off[p];
   for (int64_t p = 0; p < np; p++) {

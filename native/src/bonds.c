@@ -75,6 +75,7 @@ static int slot_incidence(lsm *s, int sources) {
     for (int j = 0; j < n; j++) lsm_hist_places(s->work.histograms, n, nth, j, s->slots.second_offset[j]);
     for (int q = q0; q < q1; q++) s->slots.second_slot[h[s->slots.j[q]]++] = q;
   }
+  lsm_release_histograms(s);
   return bond_blocks(s, sources);
 }
 

@@ -103,7 +103,7 @@ struct lsm_particles {
                                   step leaves heat */
   int32_t *user_index;         /* internal -> user */
   int32_t *internal_index;     /* user -> internal */
-  int32_t *plate;              /* plate id or -1 */
+  int32_t *plate;              /* plate id or -1 (allocated only when the scene has plates) */
 };
 
 /* The first kick and drift of the next step, done early by the gather (fixed dt, no plates). */
@@ -255,9 +255,9 @@ struct lsm_near_list {
 
 /* Work arrays kept between calls. */
 struct lsm_work {
-  double *particle_buffer;     /* n doubles, for permutations */
   int32_t *histograms;         /* per-thread histograms of second particles (the candidates' and the
-                                  bond slots' incidence): n + 1 counts each, histogram_threads' worth */
+                                  bond slots' incidence): n + 1 counts each, histogram_threads' worth;
+                                  made for an incidence and released after it (NULL between calls) */
   int histogram_threads;
   double *partials;            /* block partial sums, LSM_NPART a block */
   int64_t partials_cap;
@@ -347,6 +347,7 @@ double *lsm_partials(lsm *s, int64_t nblocks);
 int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
                       int64_t *cap, int threads);
 int32_t *lsm_histograms(lsm *s, int T);
+void lsm_release_histograms(lsm *s);
 int lsm_bond_fates(lsm *s);
 
 /* the per-thread histograms h (nth of them, n + 1 counts each) of one particle j: their total;

@@ -1,8 +1,9 @@
 /* The allocation table (lsm_memory): every array the core holds between calls, by name, with its
  * element size and element count as allocated (capacities, not lengths in use).  Arrays a scene
  * does not use are not allocated and are not listed.  Left out: the struct itself and the fixed-size
- * fields (a few kB), the work arrays that live only inside one call (the table build's cell list and
- * search buffers, the implicit friction solve's system, which is made and freed in every solve). */
+ * fields (a few kB), the work arrays that live only inside one call (the table build's cell list,
+ * search buffers and permutation scratch, the incidences' per-thread histograms, the implicit
+ * friction solve's system, which is made and freed in every solve). */
 #include <string.h>
 
 #include "core.h"
@@ -57,6 +58,7 @@ int64_t lsm_memory(lsm *s, int64_t cap, const char **name, int64_t *element_byte
   ROW(&t, "particles.user_index", pt->user_index, 1, n);
   ROW(&t, "particles.internal_index", pt->internal_index, 1, n);
   ROW(&t, "particles.plate", pt->plate, 1, n);
+  /* (not listed: work.histograms, held only while an incidence is made) */
   const int64_t wall_contacts = (int64_t)n * s->walls.count;
   history_rows(&t, &s->walls.history, d, wall_contacts, "walls.history.force", "walls.history.sliding",
                "walls.history.slip", "walls.history.stopping");
@@ -119,8 +121,6 @@ int64_t lsm_memory(lsm *s, int64_t cap, const char **name, int64_t *element_byte
   ROW(&t, "cand.source_block", ca->source_block, 1, ca->source_cap);
   ROW(&t, "near.list", s->near.list, 1, C);
   ROW(&t, "near.count", s->near.count, 1, nblk);
-  ROW(&t, "work.particle_buffer", s->work.particle_buffer, 1, n);
-  ROW(&t, "work.histograms", s->work.histograms, s->work.histogram_threads, (int64_t)n + 1);
   ROW(&t, "work.partials", s->work.partials, 1, s->work.partials_cap);
   ROW(&t, "builds.steps", s->builds.steps, 1, s->builds.cap);
   ROW(&t, "solve_log.step, iterations", s->solve_log.step, 2, s->solve_log.cap);

@@ -73,15 +73,16 @@ static inline int64_t cell_coord(const grid_t *g, int a, double x) {
 }
 
 /* every array of arr[0 .. na) (n doubles each) permuted by ord (new k <- old ord[k]), in one parallel
- * region: array q is written into the storage array q - 1 just left (the first into
- * s->work.particle_buffer; the last one's old storage becomes the scratch), so the team meets at a
- * barrier between two arrays (barrier.h: cheaper than a region or an OpenMP barrier a time) */
-static void permute_all(lsm *s, double **arr[], int na, const int32_t *ord) {
+ * region: array q is written into the storage array q - 1 just left (the first into a scratch
+ * array made here; the last one's old storage is freed), so the team meets at a barrier between two
+ * arrays (barrier.h: cheaper than a region or an OpenMP barrier a time).  Returns 0, or -2. */
+static int permute_all(lsm *s, double **arr[], int na, const int32_t *ord) {
   const int n = s->n;
-  double *src[40], *dst[40];
+  double *src[40], *dst[40], *scratch = malloc(sizeof(double) * (size_t)n);
+  if (!scratch) return lsm_fail(-2, "out of memory (reordering)");
   for (int q = 0; q < na; q++) {
     src[q] = *arr[q];
-    dst[q] = q == 0 ? s->work.particle_buffer : src[q - 1];
+    dst[q] = q == 0 ? scratch : src[q - 1];
   }
   lsm_barrier bar;
 #pragma omp parallel num_threads(s->threads) if(n >= LSM_PAR_MIN)
@@ -99,7 +100,8 @@ static void permute_all(lsm *s, double **arr[], int na, const int32_t *ord) {
     }
   }
   for (int q = 0; q < na; q++) *arr[q] = dst[q];
-  s->work.particle_buffer = src[na - 1];
+  free(src[na - 1]);
+  return 0;
 }
 
 /* friction history carried over a rebuild: the pair (user indices u, w) and its history */
@@ -281,7 +283,7 @@ static int reorder_particles(lsm *s, const int32_t *ord, int64_t **cell) {
   arrs[na++] = &pt->m;
   arrs[na++] = &pt->radius;
   if (s->has.friction) arrs[na++] = &pt->heat;
-  permute_all(s, arrs, na, ord); /* (at most 3 x 3 x 4 + 3 = 39 arrays) */
+  if (permute_all(s, arrs, na, ord) != 0) return -2; /* (at most 3 x 3 x 4 + 3 = 39 arrays) */
   int32_t *user = lsm_alloc(sizeof(int32_t) * (size_t)n);
   if (!user) return lsm_fail(-2, "out of memory");
   for (int k = 0; k < n; k++) user[k] = pt->user_index[ord[k]];
@@ -689,7 +691,9 @@ int lsm_candidates(lsm *s) {
   else if (cand_select(s, T) != 0)
     return -2;
   s->cand.freed_count = 0;
-  if (cand_incidence(s, T) != 0) return -2;
+  const int rc = cand_incidence(s, T);
+  lsm_release_histograms(s);
+  if (rc != 0) return -2;
   s->cand.stale = 0;
   s->near.valid = 0; /* (a new list: the near list is made again at the next fused pass) */
   return 0;
