@@ -199,6 +199,16 @@ int lsm_grow_cands(lsm *s, int64_t C) {
   }
   if (s->has.friction) REALLOC(s->cand.normal_force, cap);
   s->cand.cap = cap;
+  return lsm_reserve_partials(s);
+}
+
+/* The reductions' partials sized for the largest pass the scene's lists can ask for: the particles,
+ * or the virial's bond and two candidate sums (lsm_virial; a pass over the bond slots or the
+ * candidates asks for less), so that no pass grows them (the thread team takes them as they are);
+ * made again when the candidate list grows.  Returns 0, or -2. */
+int lsm_reserve_partials(lsm *s) {
+  const int64_t particles = lsm_nblocks(s->n), lists = lsm_nblocks(s->bonds.count) + 2 * lsm_nblocks(s->cand.cap);
+  if (!lsm_partials(s, (particles > lists ? particles : lists) + 1)) return lsm_fail(-2, "out of memory (partials)");
   return 0;
 }
 
@@ -206,7 +216,7 @@ double *lsm_partials(lsm *s, int64_t nblocks) {
   if (nblocks * LSM_NPART > s->work.partials_cap) {
     int64_t cap = nblocks * LSM_NPART + 64;
     double *p = realloc(s->work.partials, sizeof(double) * (size_t)cap);
-    if (!p) return NULL; /* callers size this once at init (lsm_init reserves the largest) */
+    if (!p) return NULL; /* (lsm_reserve_partials sizes it for every pass but the implicit solve's) */
     s->work.partials = p;
     s->work.partials_cap = cap;
   }
@@ -517,8 +527,7 @@ int lsm_init(lsm *s) {
   for (int a = 0; a < s->dim; a++)
     if (s->box.periodic[a] && !(s->box.length[a] > 0.0))
       return lsm_fail(-1, "periodic axis %d needs a box length > 0", a);
-  if (!lsm_partials(s, lsm_nblocks((int64_t)n + 4 * (int64_t)s->bonds.count + 64 * (int64_t)n)))
-    return lsm_fail(-2, "out of memory");
+  if (lsm_reserve_partials(s) != 0) return -2;
   if (s->has.bonds) {
     int rc = s->dim == 2 ? lsm_rebuild_bonds_d2(s) : lsm_rebuild_bonds_d3(s);
     if (rc) return rc;

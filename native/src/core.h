@@ -344,6 +344,7 @@ void *lsm_alloc(size_t bytes);
 int lsm_grow_pairs(lsm *s, int64_t P);
 int lsm_grow_cands(lsm *s, int64_t C);
 double *lsm_partials(lsm *s, int64_t nblocks);
+int lsm_reserve_partials(lsm *s);
 int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
                       int64_t *cap, int threads);
 int32_t *lsm_histograms(lsm *s, int T);
