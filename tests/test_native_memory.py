@@ -10,13 +10,13 @@ from lattice_solid.benchmarks.suite_throughput import peak_rss
 pytestmark = pytest.mark.skipif(not native_engine.available(), reason="native backend not built")
 
 N = 100_000
-# bytes a particle of the allocation table at N (native/README.md, "Where each byte goes"):
-# lattice: 3 rotating x, v, F buffers (144), the bond slots and their forces (3 bonds a particle, 120),
-#   the table (3 pairs a particle, 74), the bond set (27) and the per-particle rest;
-# granular: 64-byte candidate records (3 candidates a particle, 204), the table with its friction history
-#   and dashpot coefficients (140), 4 rotating buffers with F_diss (192);
-# FCC: 6 bonds and 6 pairs a particle, 3 x 3 axes of rotating buffers (216)
-BOUND = {"lattice2d_bonded": 450, "granular2d_spring": 760, "fcc3d_bonded": 1024}
+# bytes a particle of the allocation table at N (native/README.md, "Where each byte goes"; measured 376,
+# 680, 672): lattice: 3 rotating x, v, F buffers (144), the bond slots and their forces (3 bonds a particle,
+#   104), the bond set (30), the table (3 pairs a particle, 50), no candidate: held to the 400 B it was cut for;
+# granular: 64-byte candidate records (3 candidates a particle, 204), the candidates' other arrays (133), the
+#   table with its friction history (94), 4 rotating buffers with F_diss (192): 720;
+# FCC: 6 bonds and 6 pairs a particle, 3 x 3 axes of rotating buffers (216): 720
+BOUND = {"lattice2d_bonded": 400, "granular2d_spring": 720, "fcc3d_bonded": 720}
 # what a peak RSS holds beyond the table: the engine's m and radius (16 B), the scene validation's and the
 # table build's temporaries, the heap's freed pages
 RSS_ABOVE = 200
@@ -42,9 +42,11 @@ def test_allocation_table_below_its_bound(key):
 def test_unused_features_hold_no_arrays():
     _, lattice = _table("lattice2d_bonded")
     names = {r["array"] for r in lattice}
-    # no friction, dashpot or pair of another kind; uniform bonds keep no lengths; intact bonds no fates
+    # no friction, dashpot, plates; uniform bonds keep no lengths; intact bonds no fates; no work array
+    # of one call kept between calls
     for absent in ("table.history.force", "particles.heat", "cand.normal_force", "table.dashpot_c",
-                   "particles.F_diss", "bonds.r0", "slots.r0", "bonds.broken_at", "bonds.break_x"):
+                   "particles.F_diss", "bonds.r0", "slots.r0", "bonds.broken_at", "bonds.break_x", "particles.plate",
+                   "work.histograms"):
         assert absent not in names, absent
     cand = next(r for r in lattice if r["array"] == "cand.pair")
     assert cand["elements"] < 100, "an intact lattice has no candidates: its list holds no room for the table"
