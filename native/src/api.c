@@ -129,7 +129,8 @@ int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t *
   return err ? lsm_fail(-2, "out of memory") : 0;
 }
 
-/* T per-thread histograms of n + 1 counts (s->work.histograms, grown when more threads ask), or NULL */
+/* T per-thread histograms of n + 1 counts (s->work.histograms, grown when more threads ask), or NULL;
+ * held only while an incidence is made (lsm_release_histograms), not between calls */
 int32_t *lsm_histograms(lsm *s, int T) {
   if (s->work.histogram_threads < T) {
     free(s->work.histograms);
@@ -139,12 +140,38 @@ int32_t *lsm_histograms(lsm *s, int T) {
   return s->work.histograms;
 }
 
+void lsm_release_histograms(lsm *s) {
+  free(s->work.histograms);
+  s->work.histograms = NULL;
+  s->work.histogram_threads = 0;
+}
+
+/* Room for a list of `count` entries that may grow a little at the next rebuild: 1/16 more (a
+ * granular table varies by less between rebuilds; 1/4 held 19 % of the lists' memory unused) */
+static int64_t list_capacity(int64_t count) { return count + count / 16 + 16; }
+
+/* the bonds' fates (broken_at = -1, break_x = 0), made at the first break: a scene whose bonds
+ * never break does not hold them.  Returns 0, or -2 out of memory. */
+int lsm_bond_fates(lsm *s) {
+  if (s->bonds.broken_at) return 0;
+  const int64_t nb = s->bonds.count;
+  int64_t *broken_at = lsm_alloc(sizeof(int64_t) * (size_t)nb);
+  double *break_x = lsm_alloc(sizeof(double) * (size_t)(nb * s->dim));
+  if (!broken_at || !break_x) {
+    free(broken_at), free(break_x);
+    return lsm_fail(-2, "out of memory (bond fates)");
+  }
+  for (int64_t b = 0; b < nb; b++) broken_at[b] = -1;
+  s->bonds.broken_at = broken_at, s->bonds.break_x = break_x;
+  return 0;
+}
+
 int lsm_grow_pairs(lsm *s, int64_t P) {
   if (P <= s->table.cap) return 0;
-  int64_t cap = P + P / 4 + 16;
-  REALLOC(s->table.i, cap); REALLOC(s->table.j, cap); REALLOC(s->table.bond, cap); REALLOC(s->table.r0, cap);
+  int64_t cap = list_capacity(P);
+  REALLOC(s->table.i, cap); REALLOC(s->table.j, cap);
+  if (s->has.bonds) REALLOC(s->table.bond, cap);
   REALLOC(s->table.flipped, cap);
-  if (s->has.dashpot) REALLOC(s->table.dashpot_c, cap);
   if (s->has.friction) {
     for (int a = 0; a < s->dim; a++) REALLOC(s->table.history.force[a], cap);
     REALLOC(s->table.history.sliding, cap); REALLOC(s->table.had_contact, cap);
@@ -159,8 +186,8 @@ int lsm_grow_pairs(lsm *s, int64_t P) {
 
 int lsm_grow_cands(lsm *s, int64_t C) {
   if (C <= s->cand.cap && s->cand.cap > 0) return 0; /* (allocated once even for none: incidence_touching's padding) */
-  int64_t cap = C + C / 4 + 16;
-  REALLOC(s->cand.pair, cap); REALLOC(s->cand.touching, cap); REALLOC(s->cand.incidence, 2 * cap);
+  int64_t cap = list_capacity(C);
+  REALLOC(s->cand.pair, cap); REALLOC(s->cand.r0, cap); REALLOC(s->cand.touching, cap); REALLOC(s->cand.incidence, 2 * cap);
   REALLOC(s->cand.incidence_touching, 2 * cap + 16); REALLOC(s->cand.second_slot, cap); REALLOC(s->near.list, cap);
   { /* the records on 64-byte lines (a 2D record with dashpot and spring friction is one line);
      * not copied: the candidates are renumbered after a growth, and the pair pass rewrites the
@@ -172,6 +199,16 @@ int lsm_grow_cands(lsm *s, int64_t C) {
   }
   if (s->has.friction) REALLOC(s->cand.normal_force, cap);
   s->cand.cap = cap;
+  return lsm_reserve_partials(s);
+}
+
+/* The reductions' partials sized for the largest pass the scene's lists can ask for: the particles,
+ * or the virial's bond and two candidate sums (lsm_virial; a pass over the bond slots or the
+ * candidates asks for less), so that no pass grows them (the thread team takes them as they are);
+ * made again when the candidate list grows.  Returns 0, or -2. */
+int lsm_reserve_partials(lsm *s) {
+  const int64_t particles = lsm_nblocks(s->n), lists = lsm_nblocks(s->bonds.count) + 2 * lsm_nblocks(s->cand.cap);
+  if (!lsm_partials(s, (particles > lists ? particles : lists) + 1)) return lsm_fail(-2, "out of memory (partials)");
   return 0;
 }
 
@@ -179,7 +216,7 @@ double *lsm_partials(lsm *s, int64_t nblocks) {
   if (nblocks * LSM_NPART > s->work.partials_cap) {
     int64_t cap = nblocks * LSM_NPART + 64;
     double *p = realloc(s->work.partials, sizeof(double) * (size_t)cap);
-    if (!p) return NULL; /* callers size this once at init (lsm_init reserves the largest) */
+    if (!p) return NULL; /* (lsm_reserve_partials sizes it for every pass but the implicit solve's) */
     s->work.partials = p;
     s->work.partials_cap = cap;
   }
@@ -273,8 +310,8 @@ static int alloc_particles(lsm *s) {
       if (s->has.dissipation) ALLOC(s->particles.F_diss[b][a], n);
     }
   for (int a = 0; a < s->dim; a++) ALLOC(s->particles.displacement[a], n);
-  ALLOC(s->particles.m, n); ALLOC(s->particles.radius, n); ALLOC(s->work.particle_buffer, n);
-  ALLOC(s->particles.user_index, n); ALLOC(s->particles.internal_index, n); ALLOC(s->particles.plate, n);
+  ALLOC(s->particles.m, n); ALLOC(s->particles.radius, n);
+  ALLOC(s->particles.user_index, n); ALLOC(s->particles.internal_index, n); /* (plate: lsm_set_plates) */
   ALLOC(s->cand.first_offset, n + 1); ALLOC(s->cand.incidence_offset, n + 1); ALLOC(s->table.row_offset, n + 1);
   if (s->has.friction) { ALLOC(s->particles.heat, n); ALLOC(s->particles.heat_next, n); }
   ALLOC(s->fused.gathered, lsm_nblocks(n));
@@ -286,7 +323,6 @@ static int alloc_particles(lsm *s) {
   for (int k = 0; k < n; k++) {
     s->particles.user_index[k] = k;
     s->particles.internal_index[k] = k;
-    s->particles.plate[k] = -1;
   }
   return 0;
 }
@@ -317,14 +353,14 @@ void lsm_free(lsm *s) {
   free(s->fused.gathered), free(s->fused.overstretched), free(s->fused.partials), free((void *)s->fused.ready);
   free(s->fused.exported);
   struct lsm_table *tb = &s->table;
-  free(tb->row_offset), free(tb->i), free(tb->j), free(tb->bond), free(tb->r0), free(tb->dashpot_c), free(tb->flipped);
+  free(tb->row_offset), free(tb->i), free(tb->j), free(tb->bond), free(tb->flipped);
   free(tb->history.sliding), free(tb->history.stopping), free(tb->had_contact);
   struct lsm_candidate_list *ca = &s->cand;
-  free(ca->pair), free(ca->record), free(ca->normal_force), free(ca->touching), free(ca->incidence_touching);
+  free(ca->pair), free(ca->r0), free(ca->record), free(ca->normal_force), free(ca->touching), free(ca->incidence_touching);
   free(ca->second_slot), free(ca->first_offset), free(ca->incidence_offset), free(ca->incidence), free(ca->freed);
   free(ca->source_offset), free(ca->source_block);
   free(s->near.list), free(s->near.count);
-  free(s->work.particle_buffer), free(s->work.histograms), free(s->work.partials);
+  free(s->work.histograms), free(s->work.partials);
   free(s->builds.steps);
   free(s->solve_log.step), free(s->solve_log.iterations), free(s->solve_log.residual), free(s->solve_log.converged);
   free(s);
@@ -352,7 +388,8 @@ int lsm_set_particles(lsm *s, const double *x, const double *v, const double *ma
   return 0;
 }
 
-int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, const double *rb) {
+/* the bonds, bond b of lengths r0[b * stride], rb[b * stride] (stride 0: one pair of lengths for all) */
+static int set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, const double *rb, int64_t stride) {
   if (!s || s->initialised) return lsm_fail(-1, "bonds are set before lsm_init");
   if (!s->particles.m) return lsm_fail(-1, "set the particles first");
   if (nb < 0 || nb > 2000000000LL) return lsm_fail(-1, "bond count %lld out of range", (long long)nb);
@@ -360,13 +397,21 @@ int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, co
   const int n = s->n;
   s->bonds.count = (int)nb;
   s->has.bonds = nb > 0;
-  ALLOC(s->bonds.user_i, nb); ALLOC(s->bonds.user_j, nb); ALLOC(s->bonds.r0, nb); ALLOC(s->bonds.r_break, nb);
-  ALLOC(s->bonds.alive, nb); ALLOC(s->bonds.broken_at, nb); ALLOC(s->bonds.break_x, nb * s->dim);
+  s->bonds.uniform = nb > 0;
+  for (int64_t b = 0; b < nb && stride; b++)
+    if (r0[b] != r0[0] || !(rb[b] == rb[0])) s->bonds.uniform = 0;
+  if (nb > 0) {
+    s->bonds.uniform_r0 = r0[0];
+    s->bonds.uniform_r_break = rb[0];
+  }
+  ALLOC(s->bonds.user_i, nb); ALLOC(s->bonds.user_j, nb);
+  if (!s->bonds.uniform) { /* (uniform bonds: the two lengths, no array) */
+    ALLOC(s->bonds.r0, nb); ALLOC(s->bonds.r_break, nb); ALLOC(s->slots.r0, nb); ALLOC(s->slots.r_break, nb);
+  }
+  ALLOC(s->bonds.alive, nb); /* (broken_at and break_x at the first break: lsm_bond_fates) */
   ALLOC(s->slots.i, nb);
   ALLOC(s->slots.j, nb);
   ALLOC(s->slots.id, nb);
-  ALLOC(s->slots.r0, nb);
-  ALLOC(s->slots.r_break, nb);
   ALLOC(s->slots.overstretched, nb); ALLOC(s->slots.second_slot, nb);
   ALLOC(s->slots.first_offset, n + 1); ALLOC(s->slots.second_offset, n + 1);
   ALLOC(s->slots.force, nb * s->dim);
@@ -375,25 +420,24 @@ int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, co
     if (i < 0 || i >= n || j < 0 || j >= n || i == j)
       return lsm_fail(-1, "bond %lld = (%lld, %lld): indices must be distinct and in 0..%d", (long long)b,
                       (long long)i, (long long)j, n - 1);
-    if (!(r0[b] > 0.0) || !isfinite(r0[b]))
-      return lsm_fail(-1, "bond %lld: r0 = %g must be finite and > 0", (long long)b, r0[b]);
-    if (rb[b] != rb[b]) return lsm_fail(-1, "bond %lld: r_break is NaN", (long long)b);
+    const double r0b = r0[b * stride], rbb = rb[b * stride];
+    if (!(r0b > 0.0) || !isfinite(r0b)) return lsm_fail(-1, "bond %lld: r0 = %g must be finite and > 0", (long long)b, r0b);
+    if (rbb != rbb) return lsm_fail(-1, "bond %lld: r_break is NaN", (long long)b);
     s->bonds.user_i[b] = (int32_t)i;
     s->bonds.user_j[b] = (int32_t)j;
-    s->bonds.r0[b] = r0[b];
-    s->bonds.r_break[b] = rb[b];
+    if (!s->bonds.uniform) s->bonds.r0[b] = r0b, s->bonds.r_break[b] = rbb;
     s->bonds.alive[b] = 1;
-    s->bonds.broken_at[b] = -1;
-    if (isfinite(rb[b])) s->has.breakable_bonds = 1;
-  }
-  s->bonds.uniform = nb > 0;
-  for (int64_t b = 0; b < nb; b++)
-    if (r0[b] != r0[0] || !(rb[b] == rb[0])) s->bonds.uniform = 0;
-  if (nb > 0) {
-    s->bonds.uniform_r0 = r0[0];
-    s->bonds.uniform_r_break = rb[0];
+    if (isfinite(rbb)) s->has.breakable_bonds = 1;
   }
   return 0;
+}
+
+int lsm_set_bonds(lsm *s, int64_t nb, const int64_t *pairs, const double *r0, const double *rb) {
+  return set_bonds(s, nb, pairs, r0, rb, 1);
+}
+
+int lsm_set_bonds_uniform(lsm *s, int64_t nb, const int64_t *pairs, double r0, double r_break) {
+  return set_bonds(s, nb, pairs, &r0, &r_break, 0);
 }
 
 int lsm_set_walls(lsm *s, int64_t nw, const double *points, const double *normals) {
@@ -440,6 +484,7 @@ int lsm_set_plates(lsm *s, int64_t np, const int64_t *off, const int64_t *mem, c
   ALLOC(s->plates.velocity_driven, np * 3); ALLOC(s->plates.drive, np * 3); ALLOC(s->plates.mass, np);
   ALLOC(s->plates.velocity, np * 3); ALLOC(s->plates.velocity_saved, np * 3); ALLOC(s->plates.velocity_kick, np * 3);
   ALLOC(s->plates.shift, np * 3); ALLOC(s->plates.shift_saved, np * 3);
+  if (!s->particles.plate) ALLOC(s->particles.plate, n);
   for (int i = 0; i < n; i++) s->particles.plate[i] = -1;
   for (int64_t p = 0; p <= np; p++) s->plates.offset[p] = (int32_t)off[p];
   for (int64_t p = 0; p < np; p++) {
@@ -482,8 +527,7 @@ int lsm_init(lsm *s) {
   for (int a = 0; a < s->dim; a++)
     if (s->box.periodic[a] && !(s->box.length[a] > 0.0))
       return lsm_fail(-1, "periodic axis %d needs a box length > 0", a);
-  if (!lsm_partials(s, lsm_nblocks((int64_t)n + 4 * (int64_t)s->bonds.count + 64 * (int64_t)n)))
-    return lsm_fail(-2, "out of memory");
+  if (lsm_reserve_partials(s) != 0) return -2;
   if (s->has.bonds) {
     int rc = s->dim == 2 ? lsm_rebuild_bonds_d2(s) : lsm_rebuild_bonds_d3(s);
     if (rc) return rc;
@@ -580,7 +624,7 @@ int lsm_scalars(lsm *s, double *o) {
 int lsm_bonds(lsm *s, uint8_t *alive, int64_t *broken_at) {
   if (!s) return lsm_fail(-1, "null handle");
   if (s->bonds.count && alive) memcpy(alive, s->bonds.alive, (size_t)s->bonds.count);
-  if (s->bonds.count && broken_at) memcpy(broken_at, s->bonds.broken_at, sizeof(int64_t) * (size_t)s->bonds.count);
+  for (int64_t b = 0; broken_at && b < s->bonds.count; b++) broken_at[b] = s->bonds.broken_at ? s->bonds.broken_at[b] : -1;
   return 0;
 }
 
@@ -631,7 +675,8 @@ int lsm_plate_shift(lsm *s, double *out) {
 
 int lsm_bond_break_x(lsm *s, double *out) {
   if (!s || !out) return lsm_fail(-1, "null argument");
-  if (s->bonds.count) memcpy(out, s->bonds.break_x, sizeof(double) * (size_t)s->dim * (size_t)s->bonds.count);
+  const size_t bytes = sizeof(double) * (size_t)s->dim * (size_t)s->bonds.count;
+  if (bytes) s->bonds.break_x ? memcpy(out, s->bonds.break_x, bytes) : memset(out, 0, bytes);
   return 0;
 }
 
@@ -671,7 +716,7 @@ int64_t lsm_table(lsm *s, int64_t *i, int64_t *j, int64_t *bond, int64_t cap) {
     int64_t u = s->particles.user_index[s->table.i[p]], w = s->particles.user_index[s->table.j[p]];
     i[p] = u < w ? u : w;
     j[p] = u < w ? w : u;
-    bond[p] = s->table.bond[p];
+    bond[p] = s->has.bonds ? s->table.bond[p] : -1;
   }
   return s->table.count;
 }
@@ -772,13 +817,14 @@ int lsm_state_get(lsm *s, int part, void *out) {
         }
       break;
     case LSM_ST_BONDS:
-      for (int b = 0; b < s->bonds.count; b++) I[2 * b] = s->bonds.alive[b], I[2 * b + 1] = s->bonds.broken_at[b];
+      for (int b = 0; b < s->bonds.count; b++)
+        I[2 * b] = s->bonds.alive[b], I[2 * b + 1] = s->bonds.broken_at ? s->bonds.broken_at[b] : -1;
       break;
     case LSM_ST_PLATE_VELOCITY:
       memcpy(D, s->plates.velocity, sizeof(double) * 3 * (size_t)s->plates.count);
       memcpy(D + 3 * s->plates.count, s->plates.shift, sizeof(double) * 3 * (size_t)s->plates.count);
       break;
-    case LSM_ST_BOND_BREAK_X: memcpy(D, s->bonds.break_x, sizeof(double) * (size_t)size); break;
+    case LSM_ST_BOND_BREAK_X: lsm_bond_break_x(s, D); break;
     case LSM_ST_BUILD_STEPS: memcpy(I, s->builds.steps, sizeof(int64_t) * (size_t)s->builds.count); break;
     case LSM_ST_REALS: {
       const double r[LSM_SR_COUNT] = {s->clock.time, s->clock.dt, s->clock.dt_lo, s->clock.dt_hi,
@@ -820,7 +866,13 @@ int lsm_state_import(lsm *s, const int64_t *sizes, const void **data) {
   if (sizes[LSM_ST_TABLE_J] != P || (P > 0 && (!data[LSM_ST_TABLE_I] || !data[LSM_ST_TABLE_J])))
     return lsm_fail(-1, "table pairs: the two index arrays differ in length");
   const int64_t *bonds = data[LSM_ST_BONDS];
-  for (int b = 0; b < s->bonds.count; b++) s->bonds.alive[b] = bonds[2 * b] != 0, s->bonds.broken_at[b] = bonds[2 * b + 1];
+  int any_broken = 0;
+  for (int b = 0; b < s->bonds.count; b++) any_broken |= bonds[2 * b + 1] >= 0;
+  if (any_broken && lsm_bond_fates(s) != 0) return -2;
+  for (int b = 0; b < s->bonds.count; b++) {
+    s->bonds.alive[b] = bonds[2 * b] != 0;
+    if (s->bonds.broken_at) s->bonds.broken_at[b] = bonds[2 * b + 1];
+  }
   int rc = d == 2 ? lsm_import_order_d2(s, data[LSM_ST_ORDER], P, data[LSM_ST_TABLE_I], data[LSM_ST_TABLE_J])
                   : lsm_import_order_d3(s, data[LSM_ST_ORDER], P, data[LSM_ST_TABLE_I], data[LSM_ST_TABLE_J]);
   if (rc) return rc;
@@ -879,7 +931,8 @@ int lsm_state_import(lsm *s, const int64_t *sizes, const void **data) {
     memcpy(s->plates.shift, (const double *)data[LSM_ST_PLATE_VELOCITY] + 3 * s->plates.count,
            sizeof(double) * 3 * (size_t)s->plates.count);
   }
-  if (s->bonds.count) memcpy(s->bonds.break_x, data[LSM_ST_BOND_BREAK_X], sizeof(double) * (size_t)d * (size_t)s->bonds.count);
+  if (s->bonds.break_x)
+    memcpy(s->bonds.break_x, data[LSM_ST_BOND_BREAK_X], sizeof(double) * (size_t)d * (size_t)s->bonds.count);
   const int64_t nb = sizes[LSM_ST_BUILD_STEPS];
   if (nb > s->builds.cap) {
     int64_t *steps = realloc(s->builds.steps, sizeof(int64_t) * (size_t)nb);

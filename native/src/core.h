@@ -103,7 +103,7 @@ struct lsm_particles {
                                   step leaves heat */
   int32_t *user_index;         /* internal -> user */
   int32_t *internal_index;     /* user -> internal */
-  int32_t *plate;              /* plate id or -1 */
+  int32_t *plate;              /* plate id or -1 (allocated only when the scene has plates) */
 };
 
 /* The first kick and drift of the next step, done early by the gather (fixed dt, no plates). */
@@ -152,8 +152,10 @@ struct lsm_plates {
 struct lsm_bond_set {
   int count;
   int32_t *user_i, *user_j;    /* the bonded particles (user indices) */
-  double *r0, *r_break;        /* equilibrium length, breaking length (may be inf) */
+  double *r0, *r_break;        /* equilibrium length, breaking length (may be inf); not allocated when
+                                  uniform (every bond has uniform_r0, uniform_r_break) */
   uint8_t *alive;
+  /* the fates, allocated at the first break (lsm_bond_fates): NULL while every bond is intact */
   int64_t *broken_at;          /* the step a bond broke at, -1 while intact */
   double *break_x;             /* (count * dim) x_i + dx / 2 at the break (dx = x_j - x_i, minimum image;
                                   not wrapped into the box), 0 while intact */
@@ -169,7 +171,7 @@ struct lsm_bond_set {
 struct lsm_bond_slots {
   int count;
   int32_t *i, *j, *id;         /* internal particles, user bond id */
-  double *r0, *r_break;
+  double *r0, *r_break;        /* per slot; not allocated when bonds.uniform (lsm_slot_r0, lsm_slot_r_break) */
   int32_t *spare_i, *spare_j, *spare_id; /* spare slot arrays (bonds.count each, made at the first */
   double *spare_r0, *spare_r_break;      /* parallel compaction): the compacted slots go there, then swap */
   double *force;               /* (count * dim) force of slot q on i, interleaved: force[q * dim + a] (one
@@ -200,9 +202,7 @@ struct lsm_table {
   int64_t count, cap;
   int64_t *row_offset;         /* pairs [row_offset[i], row_offset[i+1]) have first particle i */
   int32_t *i, *j;
-  int32_t *bond;               /* user bond id of the pair, or -1 */
-  double *r0;                  /* contact distance R_i + R_j */
-  double *dashpot_c;           /* dashpot: the pair's coefficient c = 2 zeta sqrt(m_eff k) (masses are fixed) */
+  int32_t *bond;               /* user bond id of the pair, or -1 (allocated only when the scene has bonds) */
   uint8_t *flipped;            /* 1 when user_index[i] > user_index[j]: the reference's (a, b) is (j, i) */
   struct lsm_friction_history history; /* per pair (reference orientation) */
   uint8_t *had_contact;        /* 1 when the pair was a contact at the last evaluation */
@@ -212,6 +212,8 @@ struct lsm_table {
 struct lsm_candidate_list {
   int64_t count, cap;
   int32_t *pair;               /* the table pair of each candidate */
+  double *r0;                  /* its contact distance R_i + R_j (bonded pairs, never candidates while
+                                  intact, keep none) */
   /* each candidate's forces in one record of record_size doubles (the pair pass writes them, the
    * gather reads them: one 64-byte-aligned line a pair in 2D with dashpot and spring friction,
    * instead of one an array): [0, DIM) repulsion on the internal first particle, [DIM, 2 DIM) its
@@ -253,9 +255,9 @@ struct lsm_near_list {
 
 /* Work arrays kept between calls. */
 struct lsm_work {
-  double *particle_buffer;     /* n doubles, for permutations */
   int32_t *histograms;         /* per-thread histograms of second particles (the candidates' and the
-                                  bond slots' incidence): n + 1 counts each, histogram_threads' worth */
+                                  bond slots' incidence): n + 1 counts each, histogram_threads' worth;
+                                  made for an incidence and released after it (NULL between calls) */
   int histogram_threads;
   double *partials;            /* block partial sums, LSM_NPART a block */
   int64_t partials_cap;
@@ -342,9 +344,12 @@ void *lsm_alloc(size_t bytes);
 int lsm_grow_pairs(lsm *s, int64_t P);
 int lsm_grow_cands(lsm *s, int64_t C);
 double *lsm_partials(lsm *s, int64_t nblocks);
+int lsm_reserve_partials(lsm *s);
 int lsm_block_sources(int n, const int32_t *off, const int32_t *first, int32_t **src_off, int32_t **src,
                       int64_t *cap, int threads);
 int32_t *lsm_histograms(lsm *s, int T);
+void lsm_release_histograms(lsm *s);
+int lsm_bond_fates(lsm *s);
 
 /* the per-thread histograms h (nth of them, n + 1 counts each) of one particle j: their total;
  * then their counts turned into each thread's first place in j's list, which starts at `at`
@@ -360,6 +365,19 @@ static inline void lsm_hist_places(int32_t *h, int n, int nth, int j, int32_t at
     *ht = at;
     at += c;
   }
+}
+
+/* the dashpot coefficient c = 2 zeta sqrt(m_eff k), m_eff = m_i m_j / (m_i + m_j), of a touching pair
+ * (computed where it acts, not kept per pair: a few touching pairs against every tabled one) */
+static inline double lsm_dashpot_coefficient(const lsm *s, int i, int j) {
+  const double mi = s->particles.m[i], mj = s->particles.m[j], m_eff = mi * mj / (mi + mj);
+  return (2.0 * s->params.zeta) * sqrt(m_eff * s->params.k_contact);
+}
+
+/* bond slot q's equilibrium and breaking lengths (uniform bonds keep no per-slot copy) */
+static inline double lsm_slot_r0(const lsm *s, int64_t q) { return s->bonds.uniform ? s->bonds.uniform_r0 : s->slots.r0[q]; }
+static inline double lsm_slot_r_break(const lsm *s, int64_t q) {
+  return s->bonds.uniform ? s->bonds.uniform_r_break : s->slots.r_break[q];
 }
 
 /* the buffer after b (three rotate) */

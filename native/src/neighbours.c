@@ -73,15 +73,16 @@ static inline int64_t cell_coord(const grid_t *g, int a, double x) {
 }
 
 /* every array of arr[0 .. na) (n doubles each) permuted by ord (new k <- old ord[k]), in one parallel
- * region: array q is written into the storage array q - 1 just left (the first into
- * s->work.particle_buffer; the last one's old storage becomes the scratch), so the team meets at a
- * barrier between two arrays (barrier.h: cheaper than a region or an OpenMP barrier a time) */
-static void permute_all(lsm *s, double **arr[], int na, const int32_t *ord) {
+ * region: array q is written into the storage array q - 1 just left (the first into a scratch
+ * array made here; the last one's old storage is freed), so the team meets at a barrier between two
+ * arrays (barrier.h: cheaper than a region or an OpenMP barrier a time).  Returns 0, or -2. */
+static int permute_all(lsm *s, double **arr[], int na, const int32_t *ord) {
   const int n = s->n;
-  double *src[40], *dst[40];
+  double *src[40], *dst[40], *scratch = malloc(sizeof(double) * (size_t)n);
+  if (!scratch) return lsm_fail(-2, "out of memory (reordering)");
   for (int q = 0; q < na; q++) {
     src[q] = *arr[q];
-    dst[q] = q == 0 ? s->work.particle_buffer : src[q - 1];
+    dst[q] = q == 0 ? scratch : src[q - 1];
   }
   lsm_barrier bar;
 #pragma omp parallel num_threads(s->threads) if(n >= LSM_PAR_MIN)
@@ -99,7 +100,8 @@ static void permute_all(lsm *s, double **arr[], int na, const int32_t *ord) {
     }
   }
   for (int q = 0; q < na; q++) *arr[q] = dst[q];
-  s->work.particle_buffer = src[na - 1];
+  free(src[na - 1]);
+  return 0;
 }
 
 /* friction history carried over a rebuild: the pair (user indices u, w) and its history */
@@ -281,7 +283,7 @@ static int reorder_particles(lsm *s, const int32_t *ord, int64_t **cell) {
   arrs[na++] = &pt->m;
   arrs[na++] = &pt->radius;
   if (s->has.friction) arrs[na++] = &pt->heat;
-  permute_all(s, arrs, na, ord); /* (at most 3 x 3 x 4 + 3 = 39 arrays) */
+  if (permute_all(s, arrs, na, ord) != 0) return -2; /* (at most 3 x 3 x 4 + 3 = 39 arrays) */
   int32_t *user = lsm_alloc(sizeof(int32_t) * (size_t)n);
   if (!user) return lsm_fail(-2, "out of memory");
   for (int k = 0; k < n; k++) user[k] = pt->user_index[ord[k]];
@@ -423,17 +425,12 @@ static int pair_attributes(lsm *s, const carry_t *carry, int64_t ncarry) {
 #pragma omp parallel for num_threads(s->threads) if(P >= LSM_PAR_MIN) schedule(static)
   for (int64_t p = 0; p < P; p++) {
     int32_t i = tb->i[p], j = tb->j[p];
-    tb->r0[p] = s->particles.radius[i] + s->particles.radius[j];
-    if (s->has.dashpot) { /* the pair pass's expression, once per build instead of every step */
-      const double mi = s->particles.m[i], mj = s->particles.m[j], m_eff = mi * mj / (mi + mj);
-      tb->dashpot_c[p] = (2.0 * s->params.zeta) * sqrt(m_eff * s->params.k_contact);
-    }
     tb->flipped[p] = s->particles.user_index[i] > s->particles.user_index[j];
     int32_t b = -1;
     if (s->has.bonds)
       for (int32_t q = s->slots.first_offset[i]; q < s->slots.first_offset[i + 1]; q++)
         if (s->slots.j[q] == j) b = s->slots.id[q];
-    tb->bond[p] = b;
+    if (s->has.bonds) tb->bond[p] = b;
     if (s->has.friction) {
       const carry_t *h = NULL; /* the pair's carried history, if it was a contact */
       for (int64_t e = coff[i]; e < coff[i + 1]; e++)
@@ -558,9 +555,12 @@ static inline int is_candidate(const lsm *s, int64_t p, int bonds) {
   return !(b >= 0 && s->bonds.alive[b]);
 }
 
-/* every row's candidates from the table (in parallel: each thread its rows, counted, then filled) */
-static void cand_select(lsm *s, int T) {
+/* every row's candidates from the table (in parallel: each thread its rows, counted, the list
+ * grown to the count, then filled), so that the list holds room for the candidates there are (none
+ * in an intact bonded lattice), not for every tabled pair.  Returns 0, or -2 out of memory. */
+static int cand_select(lsm *s, int T) {
   const int n = s->n, bonds = s->has.bonds;
+  int err = 0;
 #pragma omp parallel num_threads(T) if(T > 1)
   {
     const int th = omp_get_thread_num(), nth = omp_get_num_threads();
@@ -576,13 +576,18 @@ static void cand_select(lsm *s, int T) {
       s->cand.first_offset[0] = 0;
       for (int i = 0; i < n; i++) s->cand.first_offset[i + 1] += s->cand.first_offset[i];
       s->cand.count = s->cand.first_offset[n];
-    }
-    for (int i = lo; i < hi; i++) {
+      err = lsm_grow_cands(s, s->cand.count) != 0;
+    } /* (the implicit barrier: every thread sees err and the grown list) */
+    for (int i = lo; i < hi && !err; i++) {
       int32_t k = s->cand.first_offset[i];
       for (int64_t p = s->table.row_offset[i]; p < s->table.row_offset[i + 1]; p++)
-        if (is_candidate(s, p, bonds)) s->cand.pair[k++] = (int32_t)p;
+        if (is_candidate(s, p, bonds)) {
+          s->cand.r0[k] = s->particles.radius[i] + s->particles.radius[s->table.j[p]];
+          s->cand.pair[k++] = (int32_t)p;
+        }
     }
   }
+  return err ? lsm_fail(-2, "out of memory (candidates)") : 0;
 }
 
 static int cmp_pair(const void *x, const void *y) {
@@ -599,6 +604,10 @@ static void cand_merge(lsm *s) {
   while (u >= 0)
     s->cand.pair[w--] = k >= 0 && s->cand.pair[k] > s->cand.freed[u] ? s->cand.pair[k--] : s->cand.freed[u--];
   s->cand.count += m;
+  for (int64_t q = 0; q < s->cand.count; q++) {
+    const int32_t p = s->cand.pair[q];
+    s->cand.r0[q] = s->particles.radius[s->table.i[p]] + s->particles.radius[s->table.j[p]];
+  }
   memset(s->cand.first_offset, 0, sizeof(int32_t) * (size_t)(n + 1));
   for (int64_t q = 0; q < s->cand.count; q++) s->cand.first_offset[s->table.i[s->cand.pair[q]] + 1]++;
   for (int i = 0; i < n; i++) s->cand.first_offset[i + 1] += s->cand.first_offset[i];
@@ -674,15 +683,17 @@ static int cand_incidence(lsm *s, int T) {
 
 int lsm_candidates(lsm *s) {
   const int merge = s->cand.stale == 2 && s->cand.freed_count <= s->table.count / 8;
-  if (lsm_grow_cands(s, merge ? s->cand.count + s->cand.freed_count : s->table.count) != 0) return -2;
+  if (merge && lsm_grow_cands(s, s->cand.count + s->cand.freed_count) != 0) return -2;
   const int T = s->table.count >= LSM_PAR_MIN && s->threads > 1 ? s->threads : 1;
   if (!lsm_histograms(s, T)) return lsm_fail(-2, "out of memory (candidates)");
   if (merge)
     cand_merge(s);
-  else
-    cand_select(s, T);
+  else if (cand_select(s, T) != 0)
+    return -2;
   s->cand.freed_count = 0;
-  if (cand_incidence(s, T) != 0) return -2;
+  const int rc = cand_incidence(s, T);
+  lsm_release_histograms(s);
+  if (rc != 0) return -2;
   s->cand.stale = 0;
   s->near.valid = 0; /* (a new list: the near list is made again at the next fused pass) */
   return 0;
@@ -743,7 +754,7 @@ static int check_near(lsm *s) {
     double dx[DIM];
     for (int a = 0; a < DIM; a++) dx[a] = s->particles.x[c][a][j] - s->particles.x[c][a][i];
     min_image(s, dx);
-    const double bound = s->table.r0[p] + s->near.margin - 2.0 * s->near.drift;
+    const double bound = s->cand.r0[q] + s->near.margin - 2.0 * s->near.drift;
     if (s->cand.touching[q] || !(sqrt(dot(dx, dx)) >= bound * (1.0 - 1e-12))) bad = 16;
   }
   free(listed);
@@ -790,7 +801,7 @@ int lsm_check_lists(lsm *s) {
   free(cand), free(o1), free(io), free(inc), free(so), free(src), free(touch);
   if (rc || !s->has.bonds) return rc ? rc : bad;
   /* bond slots */
-  const size_t qi = sizeof(int32_t) * (size_t)nl, qd = sizeof(double) * (size_t)nl;
+  const size_t qi = sizeof(int32_t) * (size_t)nl, qd = s->bonds.uniform ? 0 : sizeof(double) * (size_t)nl;
   int32_t *bi = copy_of(s->slots.i, qi), *bj = copy_of(s->slots.j, qi), *bid = copy_of(s->slots.id, qi),
           *b1 = copy_of(s->slots.first_offset, in), *b2 = copy_of(s->slots.second_offset, in),
           *bx = copy_of(s->slots.second_slot, qi),
@@ -801,7 +812,7 @@ int lsm_check_lists(lsm *s) {
   if (!rc && (s->slots.count != nl || differs(bi, s->slots.i, qi) || differs(bj, s->slots.j, qi) ||
               differs(bid, s->slots.id, qi) || differs(b1, s->slots.first_offset, in) ||
               differs(b2, s->slots.second_offset, in) || differs(bx, s->slots.second_slot, qi) ||
-              differs(r0, s->slots.r0, qd) || differs(rb, s->slots.r_break, qd)))
+              (qd && (differs(r0, s->slots.r0, qd) || differs(rb, s->slots.r_break, qd)))))
     bad |= 2;
   for (int64_t b = 0; !rc && b < nblk; b++) /* every exact source of block b among the kept ones */
     for (int32_t e = s->slots.source_offset[b]; e < s->slots.source_offset[b + 1]; e++) {
