@@ -288,15 +288,16 @@ class ImplicitFriction(_FrictionBase):
         f0 = np.einsum("cdk,cd->ck", T, self.history.lookup(key, "force", np.zeros(ctx.x.shape[1])))
         slip0 = np.einsum("cdk,cd->ck", T, self.history.lookup(key, "slip", np.zeros(ctx.x.shape[1])))
         stopping0 = self.history.lookup(key, "stopping", False)
+        bounds = {"last": mu_stick * N}  # (the last pass's bounds: what the solve converged on)
         if self.subdomains is None:  # the coupled system at once, by proximal point iterations
             f, stuck, iters, ok, stopping = solve_coulomb(W, u_free, N, mu_stick, self.mu_d, f0, self.tol,
                                                           self.max_iterations, sliding0, self.mu_s, slip0, stopping0,
-                                                          inner=solve_proximal)
+                                                          inner=solve_proximal, bounds=bounds)
         else:  # the same problem, solved by overlapping spatial sub-systems (iterations: outer ones)
             blocks = partition_contacts(contact_centres(ctx.x, a, b, ctx.space), self.subdomains, ctx.space.lower)
             f, stuck, iters, ok, stopping = solve_coulomb_schwarz(
                 W, u_free, N, mu_stick, self.mu_d, blocks, self.overlap_width, f0, self.tol, self.max_iterations,
-                sliding0, self.mu_s, slip0, stopping0, max_outer=self.max_iterations)
+                sliding0, self.mu_s, slip0, stopping0, max_outer=self.max_iterations, bounds=bounds)
         u_end = (W @ f.ravel()).reshape(f.shape) + u_free if len(a) else u_free
         force = np.einsum("cdk,ck->cd", T, f)
         self._apply(F[self.kind], a, b, force)
@@ -313,9 +314,9 @@ class ImplicitFriction(_FrictionBase):
         st["iterations"] += iters
         st["max_iterations"] = max(st["max_iterations"], iters)
         st["last_iterations"] = iters
-        # the final natural residual against the final states' bounds (mu_d N sliding, mu_s N
-        # stuck or stopping), over the largest (Simulation warns when a solve did not converge)
-        final_bound = np.where(~stuck & ~stopping, self.mu_d, self.mu_s) * N
+        # the final natural residual against the last pass's bounds, the problem the convergence
+        # test judged, over the largest (Simulation warns when a solve did not converge)
+        final_bound = bounds["last"]
         scale = max(float(final_bound.max(initial=0.0)), 1e-300)
         st["last_residual"] = natural_residual(W, u_free, final_bound, f) / scale
         st["unconverged"] += not ok

@@ -256,7 +256,7 @@ def solve_schwarz(W, u_free, bound, blocks, width=2, tol=1e-10, max_outer=200, f
 
 def solve_coulomb_schwarz(W, u_free, N, mu_stick, mu_dynamic, blocks, width=2, f0=None, tol=1e-10,
                           max_iterations=500, sliding0=None, mu_static=None, slip0=None, stopping0=None,
-                          max_outer=200, workers=1, damping=DAMPING, stats=None):
+                          max_outer=200, workers=1, damping=DAMPING, stats=None, bounds=None):
     """``friction_solve.solve_coulomb`` (the static/dynamic hysteresis loop, unchanged) with
     ``solve_schwarz`` as its convex solve.  Same arguments and returns, plus the partition
     (``blocks``, ``width``) and the Schwarz options; its "iterations" are outer Schwarz
@@ -268,7 +268,7 @@ def solve_coulomb_schwarz(W, u_free, N, mu_stick, mu_dynamic, blocks, width=2, f
         return f, outer, ok
 
     return solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0, tol, max_iterations, sliding0, mu_static,
-                         slip0, stopping0, inner=inner)
+                         slip0, stopping0, inner=inner, bounds=bounds)
 
 
 PROXIMAL = 1e-6  # sigma of the proximal point iteration (solve_proximal)

@@ -358,7 +358,7 @@ def _newton_directions(W, u_free, f, u, S, zero, bound, eps):
 
 
 def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_iterations=500, sliding0=None,
-                  mu_static=None, slip0=None, stopping0=None, inner=None):
+                  mu_static=None, slip0=None, stopping0=None, inner=None, bounds=None):
     """The implicit static/dynamic friction conditions of the module docstring.
 
     Outer loop over the hysteresis: solve the convex problem with bounds mu_c N_c (``mu_stick``:
@@ -385,7 +385,9 @@ def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_it
 
     f0 (C, k), sliding0 (C,): a warm start (the previous step's forces and sliding states).
     inner: the convex solve of each pass, called like ``solve_bounded`` (the default) and
-    returning (f, iterations, converged); e.g. ``friction_schwarz.solve_schwarz``'s."""
+    returning (f, iterations, converged); e.g. ``friction_schwarz.solve_schwarz``'s.
+    bounds: a dict that receives the last pass's bounds mu_c N_c under "last" (the problem the
+    returned ``converged`` is about)."""
     C, k = u_free.shape
     if C == 0:
         return np.zeros((0, k)), np.zeros(0, bool), 0, True, np.zeros(0, bool)
@@ -405,6 +407,8 @@ def solve_coulomb(W, u_free, N, mu_stick, mu_dynamic, f0=None, tol=1e-10, max_it
     f, total, ok, start = f0, 0, True, sliding0
     solve = solve_bounded if inner is None else inner
     for _ in range(2 * C + 1):
+        if bounds is not None:
+            bounds["last"] = mu * N
         f, its, ok_pass = solve(W, u_free, mu * N, f, tol, max_iterations, start)
         start = None
         total += its

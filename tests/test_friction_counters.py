@@ -102,3 +102,19 @@ def test_circle_minimiser_is_the_best_point_on_the_circle():
         assert abs(u[0] * g[1] - u[1] * g[0]) <= 1e-9 * np.linalg.norm(u) * b  # parallel ...
         if np.linalg.norm(np.linalg.solve(A, r)) >= b:  # ... and opposite: it slides
             assert u @ g <= 1e-12 * np.linalg.norm(u) * b
+
+
+@pytest.mark.parametrize("backend", [backend_param("native")])  # (3000 reference steps: minutes)
+def test_a_converged_solve_reports_a_residual_within_its_tolerance(backend):
+    """Over 3000 steps of the 2D gouge every solve converges and reports a final residual within
+    the tolerance: the residual is judged against the last hysteresis pass's bounds, the problem
+    the convergence test judged.  (Against the final states' bounds, mu_s N for a contact that came
+    to rest at its mu_d N bound, a contact resting within the stick test's slip tolerance showed
+    1.5e-10 of max bound at a tolerance of 1e-10.)"""
+    scene = load_scene(EXAMPLES / "gouge2d_shear.toml")
+    sim = Simulation(scene, backend=backend)
+    sim.engine.take_solve_log()
+    sim.engine.advance(3000)
+    log = sim.engine.take_solve_log()
+    assert log.converged.all() and len(log.step) == 3000
+    assert log.residual.max() <= scene.params.friction_tolerance, float(log.residual.max())

@@ -279,9 +279,9 @@ static void write_back(lsm *s, const sys_t *y, const uint8_t *stuck, const uint8
   double heat = 0.0, nsl = 0.0, wsl = 0.0, wcn = 0.0, res = 0.0, bmax = 0.0;
   for (int64_t c = blk * LSM_BLK; c < c1; c++) {
     const double *T = y->T + c * DIM * K;
-    { /* the final natural residual against the final state's bound (mu_d N sliding, mu_s N
-       * stuck or stopping) */
-      const double b = (!stuck[c] && !stopping[c] ? s->params.mu_d : s->params.mu_s) * y->N[c];
+    { /* the final natural residual against the last pass's bound, the problem the convergence
+       * test judged (reference ImplicitFriction) */
+      const double b = y->bound[c];
       const double r = natural_residual_c(y->W.dia[c] >= 0 ? y->W.val + y->W.dia[c] * KK : NULL, y->f + c * K,
                                           y->u + c * K, b);
       if (r > res) res = r;
