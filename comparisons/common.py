@@ -78,6 +78,19 @@ class PeerRunError(RuntimeError):
     """The peer ran but failed; the message carries its log tail and the deck's folder."""
 
 
+def mpi_launcher(executable: str, ranks: int, missing: str) -> list:
+    """The command prefix that runs ``executable`` on ``ranks`` MPI ranks: none for one, else the
+    mpirun of its own MPI (``mpirun_of``); ``missing``: what PeerUnavailable says when there is none."""
+    if ranks < 1:
+        raise ValueError(f"ranks = {ranks}: must be >= 1")
+    if ranks == 1:
+        return []
+    mpirun = mpirun_of(find_executable(executable))
+    if mpirun is None:
+        raise PeerUnavailable(missing)
+    return [mpirun, "-np", str(ranks)]
+
+
 # ============================================================================ recording
 @dataclass
 class Record:

@@ -123,15 +123,8 @@ def _output_seconds(line: str):
 
 
 def launcher(ranks: int) -> list:
-    if ranks < 1:
-        raise ValueError(f"ranks = {ranks}: must be >= 1")
-    if ranks == 1:
-        return []
-    from .common import PeerUnavailable, find_executable, mpirun_of
-    mpirun = mpirun_of(find_executable(EXECUTABLE))
-    if mpirun is None:
-        raise PeerUnavailable(f"LAMMPS on {ranks} MPI ranks needs mpirun ({INSTALL} brings MPICH's)")
-    return [mpirun, "-np", str(ranks)]
+    from .common import mpi_launcher
+    return mpi_launcher(EXECUTABLE, ranks, f"LAMMPS on {ranks} MPI ranks needs mpirun ({INSTALL} brings MPICH's)")
 
 
 def run(scene, steps: int, record: Record, out: Path, timeout: float = 900.0, ranks: int = 1,

@@ -189,16 +189,9 @@ def launcher(ranks: int) -> list:
     """The command prefix for `ranks` MPI ranks: none for one (LIGGGHTS runs as one rank without
     mpirun), else mpirun (Open MPI's refusal to run as root is lifted through its environment
     variables, see run: MPICH ignores them)."""
-    if ranks < 1:
-        raise ValueError(f"ranks = {ranks}: must be >= 1")
-    if ranks == 1:
-        return []
-    from .common import PeerUnavailable, find_executable, mpirun_of
-    mpirun = mpirun_of(find_executable(EXECUTABLE))
-    if mpirun is None:
-        raise PeerUnavailable(f"LIGGGHTS on {ranks} MPI ranks needs mpirun, which is not on PATH (Debian: "
-                              "apt-get install -y openmpi-bin)")
-    return [mpirun, "-np", str(ranks)]
+    from .common import mpi_launcher
+    return mpi_launcher(EXECUTABLE, ranks, f"LIGGGHTS on {ranks} MPI ranks needs mpirun, which is not on PATH "
+                        "(Debian: apt-get install -y openmpi-bin)")
 
 
 # Open MPI refuses to start as root unless both are set (MPICH ignores them)
